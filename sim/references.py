@@ -1,0 +1,165 @@
+"""Reference trajectories: callables mapping step indices to (x, y, heading).
+
+A reference is any callable ``ref(k)`` taking an int or an integer array and returning a
+(3,) or (n, 3) float array of (x, y, theta), with an attribute ``period`` (int number of
+steps after which it repeats, or None). The classes here are periodic closed curves whose
+heading is the direction of the curve's analytic velocity.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["Circle", "Lemniscate", "Lissajous", "PeriodicReference"]
+
+
+def _positive(name: str, value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return value
+
+
+def _finite(name: str, value: float) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return value
+
+
+class PeriodicReference(ABC):
+    """A closed curve traversed once every ``period`` steps of ``dt`` seconds.
+
+    Subclasses give the position and its time derivative as functions of the phase
+    ``s = 2 pi k / period``; the heading is the direction of the velocity.
+    """
+
+    def __init__(self, period: int, dt: float, center: tuple[float, float]) -> None:
+        if isinstance(period, bool) or not isinstance(period, (int, np.integer)) or period < 2:
+            raise ValueError(f"period must be an int >= 2 (steps), got {period!r}")
+        self.period = int(period)
+        self.dt = _positive("dt", dt)
+        center_arr = np.asarray(center, dtype=float)
+        if center_arr.shape != (2,) or not np.all(np.isfinite(center_arr)):
+            raise ValueError(f"center must be 2 finite numbers, got {center!r}")
+        self.center = center_arr
+
+    @abstractmethod
+    def _curve(self, s: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """Return (x, y, dx/ds, dy/ds) relative to the centre at phases ``s``."""
+
+    def __call__(self, k: ArrayLike) -> NDArray[np.float64]:
+        k_arr = np.asarray(k)
+        if not np.issubdtype(k_arr.dtype, np.integer):
+            raise TypeError(f"k must be an int or an integer array, got dtype {k_arr.dtype}")
+        s = 2.0 * np.pi * (k_arr % self.period) / self.period
+        x, y, dx, dy = self._curve(s)
+        out = np.stack([x + self.center[0], y + self.center[1], np.arctan2(dy, dx)], axis=-1)
+        return out
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{k}={v!r}" for k, v in self._params().items())
+        return f"{type(self).__name__}({fields})"
+
+    def _params(self) -> dict:
+        return {"period": self.period, "dt": self.dt, "center": tuple(self.center.tolist())}
+
+
+class Lissajous(PeriodicReference):
+    """The course's Lissajous curve.
+
+    ``x = A sin(a t + delta)``, ``y = B sin(b t)`` with ``a = 2 pi / (period dt)``,
+    ``b = ratio * a`` and ``t = (k mod period) dt``. The defaults are the course's:
+    A = B = 2, period 100 steps of 0.5 s, ratio 3, delta = pi/2.
+    """
+
+    def __init__(
+        self,
+        A: float = 2.0,
+        B: float = 2.0,
+        period: int = 100,
+        ratio: int = 3,
+        delta: float = np.pi / 2,
+        dt: float = 0.5,
+        center: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        super().__init__(period, dt, center)
+        self.A = _positive("A", A)
+        self.B = _positive("B", B)
+        if isinstance(ratio, bool) or not isinstance(ratio, (int, np.integer)) or ratio < 1:
+            raise ValueError(f"ratio must be an int >= 1 for a periodic curve, got {ratio!r}")
+        self.ratio = int(ratio)
+        self.delta = _finite("delta", delta)
+
+    def _curve(self, s):
+        # s = a t, so d/ds = (1/a) d/dt: the heading (a direction) is unchanged.
+        b = self.ratio
+        x = self.A * np.sin(s + self.delta)
+        y = self.B * np.sin(b * s)
+        return x, y, self.A * np.cos(s + self.delta), self.B * b * np.cos(b * s)
+
+    def _params(self) -> dict:
+        extra = {"A": self.A, "B": self.B, "ratio": self.ratio, "delta": self.delta}
+        return {**extra, **super()._params()}
+
+
+class Circle(PeriodicReference):
+    """A circle of ``radius`` traversed counter-clockwise (or clockwise) once per period."""
+
+    def __init__(
+        self,
+        radius: float = 2.0,
+        period: int = 100,
+        dt: float = 0.5,
+        center: tuple[float, float] = (0.0, 0.0),
+        clockwise: bool = False,
+    ) -> None:
+        super().__init__(period, dt, center)
+        self.radius = _positive("radius", radius)
+        self.clockwise = bool(clockwise)
+
+    def _curve(self, s):
+        sign = -1.0 if self.clockwise else 1.0
+        r = self.radius
+        return (
+            r * np.cos(sign * s),
+            r * np.sin(sign * s),
+            -sign * r * np.sin(sign * s),
+            sign * r * np.cos(sign * s),
+        )
+
+    def _params(self) -> dict:
+        return {"radius": self.radius, "clockwise": self.clockwise, **super()._params()}
+
+
+class Lemniscate(PeriodicReference):
+    """Bernoulli's lemniscate (a figure eight) of half-width ``A``.
+
+    ``x = A cos s / (1 + sin^2 s)``, ``y = A sin s cos s / (1 + sin^2 s)``.
+    """
+
+    def __init__(
+        self,
+        A: float = 2.5,
+        period: int = 120,
+        dt: float = 0.5,
+        center: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        super().__init__(period, dt, center)
+        self.A = _positive("A", A)
+
+    def _curve(self, s):
+        sin, cos = np.sin(s), np.cos(s)
+        d = 1.0 + sin**2
+        x = self.A * cos / d
+        y = self.A * sin * cos / d
+        dx = -self.A * sin * (2.0 + cos**2) / d**2
+        dy = self.A * (np.cos(2 * s) * d - 2.0 * sin**2 * cos**2) / d**2
+        return x, y, dx, dy
+
+    def _params(self) -> dict:
+        return {"A": self.A, **super()._params()}
