@@ -22,7 +22,7 @@ __all__ = ["plot_errors", "plot_trajectory", "save_gif"]
 
 def _new_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Axes]:
     if ax is not None:
-        return ax.figure, ax
+        return ax.figure, ax  # type: ignore[return-value]
     fig = Figure(figsize=figsize)
     FigureCanvasAgg(fig)
     return fig, fig.add_subplot()
@@ -75,6 +75,10 @@ def plot_trajectory(
     s = result.states
     ax.plot(s[:, 0], s[:, 1], "-", color="tab:blue", lw=1.4, label="robot")
     a = s[::arrow_every]
+    lo = np.minimum(s[:, :2].min(axis=0), [ax.get_xlim()[0], ax.get_ylim()[0]])
+    hi = np.maximum(s[:, :2].max(axis=0), [ax.get_xlim()[1], ax.get_ylim()[1]])
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
     ax.quiver(
         a[:, 0],
         a[:, 1],
@@ -164,7 +168,7 @@ def save_gif(
     arrow = ax.quiver([s[0, 0]], [s[0, 1]], [1.0], [0.0], color="tab:blue", scale=12, width=0.01)
     label = ax.set_title("", fontsize=9)
     hit = result.scenario.in_collision(s[:, :2])
-    canvas = fig.canvas
+    canvas = FigureCanvasAgg(fig)
     frames = []
     for k in range(0, len(s), stride):
         trail.set_data(s[: k + 1, 0], s[: k + 1, 1])
