@@ -3,6 +3,7 @@ metrics and plots, used by every controller in the toolkit."""
 
 from sim import plot
 from sim.controllers import PController
+from sim.evaluate import Evaluation, MetricStats, evaluate, evaluate_many, markdown_table
 from sim.model import jacobian_control, jacobian_state, step, wrap_angle
 from sim.references import Circle, Lemniscate, Lissajous, PeriodicReference
 from sim.scenario import Scenario, course
@@ -11,15 +12,20 @@ from sim.simulate import Controller, Result, simulate
 __all__ = [
     "Circle",
     "Controller",
+    "Evaluation",
     "Lemniscate",
     "Lissajous",
+    "MetricStats",
     "PController",
     "PeriodicReference",
     "Result",
     "Scenario",
     "course",
+    "evaluate",
+    "evaluate_many",
     "jacobian_control",
     "jacobian_state",
+    "markdown_table",
     "plot",
     "simulate",
     "step",

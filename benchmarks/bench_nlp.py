@@ -1,0 +1,275 @@
+"""Benchmark: the sequential-QP CEC (``mpc.CEC``) against the full NLP on IPOPT (``mpc.NLP``).
+
+Three controllers run in closed loop on the course over the same noise seeds:
+
+- ``sqp``: ``mpc.CEC`` with its defaults (one QP per step on OSQP);
+- ``nlp-seed``: ``mpc.NLP`` with the seed's defaults (its cost, horizon 13);
+- ``nlp-matched``: ``mpc.NLP`` solving exactly the CEC's problem — the CEC's horizon,
+  weights, discount, terminal weight, quadratic heading term and per-step back-off — but
+  nonlinear, with hard constraints, to IPOPT's tolerance.
+
+Reported: time per step (median, p95, p99; the whole control call), the time ratio
+NLP / SQP, the errors, and the realised closed-loop cost under the CEC's weights and under
+the seed's weights. Then the open-loop optimality gap on shared states: along an SQP run,
+``nlp-matched`` is asked for a plan at every state the SQP saw, and both plans' controls
+are rolled through the nonlinear model and scored by the CEC's horizon cost.
+
+    python benchmarks/bench_nlp.py                 # 10 seeds, in this process
+    python benchmarks/bench_nlp.py --seeds 100 --workers 2
+
+Writes benchmarks/results/nlp.json (or ``--out``). Timings on a shared CPU are noisy: the
+ratio, measured in one run, is the figure to quote.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+import sim
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def realised_cost(
+    result: sim.Result,
+    Q: np.ndarray,
+    q: float,
+    R: np.ndarray,
+    heading: str,
+    gamma: float = 1.0,
+) -> float:
+    """Σ_k γ^k ℓ over a closed-loop run, scored like the controllers score their plans.
+
+    ``heading="quadratic"`` is the CEC's convention: ℓ_k = p̃_{k+1}ᵀ Q p̃_{k+1} +
+    q wrap(θ̃_{k+1})² + u_kᵀ R u_k. ``heading="seed"`` is the seed's: ℓ_k = p̃_kᵀ Q p̃_k +
+    q (1 − cos θ̃_k)² + u_kᵀ R u_k.
+    """
+    n = result.steps
+    e = result.states - result.refs
+    if heading == "quadratic":
+        ep, eth = e[1:, :2], sim.wrap_angle(e[1:, 2])
+        state = np.einsum("ki,ij,kj->k", ep, Q, ep) + q * eth**2
+    else:
+        ep, eth = e[:-1, :2], e[:-1, 2]
+        state = np.einsum("ki,ij,kj->k", ep, Q, ep) + q * (1 - np.cos(eth)) ** 2
+    u = result.controls
+    stage = state + np.einsum("ki,ij,kj->k", u, R, u)
+    return float(np.sum(gamma ** np.arange(n) * stage))
+
+
+def horizon_cost(cec, k: int, x: np.ndarray, controls: np.ndarray) -> tuple[float, float]:
+    """The CEC's horizon cost of ``controls`` from (k, x) under the nonlinear model.
+
+    Returns the cost and the worst violation of the CEC's back-off (m_t minus the clearance
+    of the predicted positions, <= 0 when every back-off is met).
+    """
+    scenario = cec.scenario
+    T = len(controls)
+    states = [np.asarray(x, dtype=float)]
+    for u in controls:  # benchmark code, not a control path
+        states.append(sim.step(states[-1], u, scenario.dt))
+    pred = np.array(states[1:])
+    refs = scenario.references(k + 1 + np.arange(T))
+    ep = pred[:, :2] - refs[:, :2]
+    eth = sim.wrap_angle(pred[:, 2] - refs[:, 2])
+    state = np.einsum("ti,ij,tj->t", ep, cec.Q, ep) + cec.q * eth**2
+    state[-1] *= cec.terminal
+    effort = np.einsum("ti,ij,tj->t", controls, cec.R, controls)
+    cost = float(np.sum(cec.gamma ** np.arange(T) * (state + effort)))
+    violation = float(np.max(cec.margins - scenario.clearance(pred[:, :2])))
+    return cost, violation
+
+
+def matched_nlp_kwargs(cec) -> dict:
+    """mpc.NLP keyword arguments that pose exactly ``cec``'s problem.
+
+    The CEC scores x_{t+1} with γ^t, the NLP scores x_t with γ^t, so the NLP's state
+    weights are the CEC's divided by γ; the CEC's terminal multiplier then carries over.
+    """
+    return {
+        "horizon": cec.horizon,
+        "Q": cec.Q / cec.gamma,
+        "q": max(cec.q, 1e-12) / cec.gamma,
+        "R": cec.R,
+        "gamma": cec.gamma,
+        "terminal": cec.terminal,
+        "margin": cec.margins,
+        "heading_cost": "quadratic",
+    }
+
+
+def make_matched_nlp(scenario: sim.Scenario):
+    """``mpc.NLP`` on the problem of ``mpc.CEC(scenario)`` (a picklable factory)."""
+    import mpc
+    from mpc.nlp import NLP
+
+    return NLP(scenario, **matched_nlp_kwargs(mpc.CEC(scenario)))
+
+
+def open_loop_gap(scenario: sim.Scenario, seed: int) -> dict:
+    """Score SQP and matched-NLP plans made at the same states along one SQP run."""
+    import mpc
+
+    cec = mpc.CEC(scenario)
+    nlp = make_matched_nlp(scenario)
+    cec.reset()
+    nlp.reset()
+    rng = np.random.default_rng(seed)
+    w = rng.standard_normal((scenario.steps, 3)) * np.asarray(scenario.noise_std)
+    x = np.array(scenario.x0, dtype=float)
+    rows = []
+    for k in range(scenario.steps):
+        u = cec(k, x)
+        nlp(k, x)
+        j_sqp, v_sqp = horizon_cost(cec, k, x, cec.plan.controls)
+        if nlp.plan.success:
+            j_nlp, v_nlp = horizon_cost(cec, k, x, nlp.plan.controls)
+            rows.append((j_sqp, j_nlp, v_sqp, v_nlp))
+        x = sim.step(x, scenario.clip_control(u), scenario.dt, w[k])
+    arr = np.array(rows)
+    rel = (arr[:, 0] - arr[:, 1]) / np.maximum(arr[:, 1], 1e-12)
+    return {
+        "seed": seed,
+        "steps_compared": len(rows),
+        "sqp_cost_mean": float(arr[:, 0].mean()),
+        "nlp_cost_mean": float(arr[:, 1].mean()),
+        "relative_gap_mean": float(rel.mean()),
+        "relative_gap_median": float(np.median(rel)),
+        "relative_gap_p95": float(np.percentile(rel, 95)),
+        "sqp_at_least_as_good_fraction": float(np.mean(rel <= 1e-6)),
+        "sqp_max_backoff_violation_m": float(arr[:, 2].max()),
+        "nlp_max_backoff_violation_m": float(arr[:, 3].max()),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=10, help="noise seeds 0..N-1 (default 10)")
+    parser.add_argument("--steps", type=int, default=None, help="control steps (default 240)")
+    parser.add_argument("--workers", default=None, help="None/1 (default), an int, or 'ray'")
+    parser.add_argument("--out", type=Path, default=RESULTS / "nlp.json", help="JSON output")
+    args = parser.parse_args(argv)
+    workers = args.workers
+    if workers not in (None, "ray"):
+        workers = int(workers)
+
+    try:
+        import mpc
+
+        cec_cls = mpc.CEC
+        from mpc.nlp import NLP
+
+        NLP(horizon=1)
+    except (ImportError, AttributeError) as exc:
+        print(f"cannot run: {exc}", file=sys.stderr)
+        return 2
+
+    scenario = sim.course()
+    if args.steps is not None:
+        scenario = scenario.replace(steps=args.steps)
+    cec = cec_cls(scenario)
+    seed_nlp = NLP(scenario)
+    costs = {
+        "cost_cec_weights": partial(realised_cost, Q=cec.Q, q=cec.q, R=cec.R, heading="quadratic"),
+        "cost_seed_weights": partial(
+            realised_cost, Q=seed_nlp.Q, q=seed_nlp.q, R=seed_nlp.R, heading="seed"
+        ),
+        "discounted_cost_seed_weights": partial(
+            realised_cost,
+            Q=seed_nlp.Q,
+            q=seed_nlp.q,
+            R=seed_nlp.R,
+            heading="seed",
+            gamma=seed_nlp.gamma,
+        ),
+    }
+    factories = {
+        "sqp": partial(cec_cls, scenario),
+        "nlp-seed": partial(NLP, scenario),
+        "nlp-matched": partial(make_matched_nlp, scenario),
+    }
+    t0 = time.perf_counter()
+    evs = sim.evaluate_many(
+        factories, scenario, seeds=range(args.seeds), workers=workers, metrics=costs
+    )
+    gap = open_loop_gap(scenario, seed=0)
+    wall = time.perf_counter() - t0
+
+    machine = (
+        f"{platform.node()} ({platform.machine()}, {os.cpu_count()} CPUs, "
+        f"Python {platform.python_version()}), workers={workers or 1}, shared CPU"
+    )
+    print(sim.markdown_table(evs))
+    sqp = evs["sqp"]
+    header = (
+        "| controller | ms/step median | p95 | p99 | ratio to sqp (median) | ratio (p95) "
+        "| cost, CEC weights | cost, seed weights | discounted, seed | error_trans |\n"
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    )
+    print(header)
+    summary = {}
+    for name, ev in evs.items():
+        s = ev.stats
+        ratio_med = ev.timing["median_ms"] / sqp.timing["median_ms"]
+        ratio_p95 = ev.timing["p95_ms"] / sqp.timing["p95_ms"]
+        print(
+            f"| {name} | {ev.timing['median_ms']:.3f} | {ev.timing['p95_ms']:.3f} "
+            f"| {ev.timing['p99_ms']:.3f} | {ratio_med:.1f} | {ratio_p95:.1f} "
+            f"| {s['cost_cec_weights'].mean:.2f} | {s['cost_seed_weights'].mean:.2f} "
+            f"| {s['discounted_cost_seed_weights'].mean:.3f} | {s['error_trans'].mean:.1f} |"
+        )
+        summary[name] = {
+            "timing": ev.timing,
+            "time_ratio_to_sqp_median": ratio_med,
+            "time_ratio_to_sqp_p95": ratio_p95,
+            "means": {m: st.mean for m, st in s.items()},
+            "ci95_half_width": {m: st.half_width for m, st in s.items()},
+            "collision_rate": ev.collision_rate,
+        }
+    matched = evs["nlp-matched"].stats["cost_cec_weights"].mean
+    closed_gap = (sqp.stats["cost_cec_weights"].mean - matched) / matched
+    print(
+        f"\nclosed-loop cost gap (CEC weights), (sqp - nlp-matched) / nlp-matched: "
+        f"{closed_gap:+.2%}"
+    )
+    print(
+        f"open-loop gap on {gap['steps_compared']} shared states (seed 0): mean "
+        f"{gap['relative_gap_mean']:+.2%}, median {gap['relative_gap_median']:+.2%}, "
+        f"p95 {gap['relative_gap_p95']:+.2%}; SQP max back-off violation "
+        f"{gap['sqp_max_backoff_violation_m']:.3f} m (soft), NLP "
+        f"{gap['nlp_max_backoff_violation_m']:.3f} m"
+    )
+    print(f"{machine}; {args.seeds} seeds x {scenario.steps} steps; wall {wall:.1f} s")
+
+    payload = {
+        "machine": machine,
+        "seeds": args.seeds,
+        "steps": scenario.steps,
+        "workers": str(workers or 1),
+        "wall_time_s": wall,
+        "nlp_matched_kwargs": {
+            k: (v.tolist() if isinstance(v, np.ndarray) else v)
+            for k, v in matched_nlp_kwargs(cec).items()
+        },
+        "controllers": summary,
+        "closed_loop_cost_gap_cec_weights": closed_gap,
+        "open_loop_gap": gap,
+        "evaluations": {name: ev.to_dict() for name, ev in evs.items()},
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(payload, indent=1) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""Tests of mpc.NLP, the seed's CasADi/IPOPT CEC used as the reference baseline."""
+
+from __future__ import annotations
+
+import sys
+from functools import partial
+
+import numpy as np
+import pytest
+
+import sim
+from mpc.nlp import NLP
+
+COURSE = sim.course()
+nlp_only = pytest.mark.nlp
+
+
+@pytest.fixture(scope="module")
+def controller() -> NLP:
+    return NLP(COURSE)
+
+
+def _in_limits(u: np.ndarray, scenario: sim.Scenario) -> bool:
+    return bool(
+        u.shape == (2,)
+        and np.all(np.isfinite(u))
+        and scenario.v_range[0] <= u[0] <= scenario.v_range[1]
+        and scenario.w_range[0] <= u[1] <= scenario.w_range[1]
+    )
+
+
+@nlp_only
+def test_controls_finite_and_in_range_from_many_states(controller):
+    rng = np.random.default_rng(1)
+    states = np.column_stack(
+        [rng.uniform(-3, 3, 25), rng.uniform(-3, 3, 25), rng.uniform(-np.pi, np.pi, 25)]
+    )
+    hard = np.array(
+        [
+            [1.0, 1.45, -np.pi / 2],  # inside the margin of C2, heading into it
+            [-2.0, -1.6, 0.0],  # inside C1 (a collision already happened)
+            [2.99, 0.0, 0.0],  # at the box edge, heading out
+            [3.2, 0.5, np.pi],  # outside the box
+            [0.0, 0.0, np.pi - 1e-9],  # heading at the wrap
+        ]
+    )
+    for k, x in enumerate(np.vstack([states, hard])):
+        controller.reset()
+        u = controller(k * 7, x)
+        assert _in_limits(u, COURSE), (k, x, u)
+
+
+@nlp_only
+def test_plan_satisfies_model_and_obstacle_constraints(controller):
+    controller.reset()
+    x = COURSE.x0.copy()
+    controller(0, x)
+    plan = controller.plan
+    assert plan.success and plan.fallback is None and plan.iterations > 0
+    assert plan.states.shape == (14, 3) and plan.controls.shape == (13, 2)
+    np.testing.assert_array_equal(plan.states[0], x)
+    predicted = sim.step(plan.states[:-1], plan.controls, COURSE.dt)
+    dtheta = sim.wrap_angle(predicted[:, 2] - plan.states[1:, 2])
+    np.testing.assert_allclose(predicted[:, :2], plan.states[1:, :2], atol=1e-6)
+    np.testing.assert_allclose(dtheta, 0.0, atol=1e-6)
+    assert COURSE.clearance(plan.states[1:, :2]).min() >= controller.margin - 1e-6
+    assert plan.solve_time > 0 and np.isfinite(plan.cost)
+
+
+@nlp_only
+def test_hard_obstacle_constraint_bends_the_plan_around_c1(controller):
+    # Around k = 57 the reference runs through C1: without the obstacle the plan would too.
+    free = NLP(COURSE.replace(obstacles=np.zeros((0, 3))))
+    k = 53
+    x = COURSE.references(k)
+    free(k, x)
+    controller.reset()
+    controller(k, x)
+    assert free.plan.success and controller.plan.success
+    assert COURSE.clearance(free.plan.states[1:, :2]).min() < 0  # runs through C1
+    assert COURSE.clearance(controller.plan.states[1:, :2]).min() >= controller.margin - 1e-6
+
+
+@nlp_only
+def test_warm_start_is_the_shifted_previous_plan(controller):
+    controller.reset()
+    x = COURSE.x0.copy()
+    controller(0, x)
+    plan = controller.plan
+    x1 = plan.states[1].copy()
+    guess = controller._initial_guess(x1, COURSE.references(1 + np.arange(14))).reshape(13, 5)
+    np.testing.assert_allclose(guess[:-1, :2], plan.controls[1:])
+    np.testing.assert_allclose(guess[-1, :2], plan.controls[-1])
+    np.testing.assert_allclose(guess[:-1, 2:], plan.states[2:])
+    expected_last = sim.step(plan.states[-1], plan.controls[-1], COURSE.dt)
+    np.testing.assert_allclose(guess[-1, 2:4], expected_last[:2])
+
+
+@nlp_only
+def test_short_closed_loop_run_is_collision_free():
+    scenario = COURSE.replace(steps=30)
+    ctrl = NLP(scenario)
+    result = sim.simulate(ctrl, scenario, seed=4)
+    assert result.collisions == 0 and result.min_clearance > 0
+    assert result.clipped == 0
+    assert ctrl.stats["steps"] == 30 and ctrl.stats["failures"] == 0
+    # It actually tracks: far better than standing still.
+    standing = sim.simulate(lambda k, x: np.zeros(2), scenario, seed=4)
+    assert result.error_trans < 0.5 * standing.error_trans
+
+
+@nlp_only
+def test_iteration_limit_failure_takes_the_safe_stop():
+    ctrl = NLP(COURSE, max_iter=1)
+    u = ctrl(0, COURSE.x0.copy())
+    assert ctrl.plan.status == "Maximum_Iterations_Exceeded" and not ctrl.plan.success
+    assert ctrl.plan.fallback == "stop"  # no previous plan to shift
+    assert u[0] == 0.0 and _in_limits(u, COURSE)
+    assert ctrl.stats["failures"] == 1 and ctrl.stats["stops"] == 1
+
+
+class _FailingSolver:
+    """Stands in for the IPOPT function: NaN iterate, a failure status."""
+
+    def __init__(self, status: str = "Infeasible_Problem_Detected"):
+        self.status = status
+
+    def __call__(self, **kwargs):
+        n = len(kwargs["x0"])
+        return {"x": np.full(n, np.nan), "f": np.nan}
+
+    def stats(self):
+        return {"return_status": self.status, "iter_count": 3}
+
+
+@nlp_only
+@pytest.mark.parametrize("status", ["Infeasible_Problem_Detected", "Solve_Succeeded"])
+def test_solver_failure_uses_shifted_plan_then_stop(status, monkeypatch):
+    ctrl = NLP(COURSE, horizon=4)
+    x = COURSE.x0.copy()
+    ctrl(0, x)
+    good = ctrl.plan
+    monkeypatch.setattr(ctrl, "_solver", _FailingSolver(status))  # NaN even if "succeeded"
+    for i in range(1, 4):
+        u = ctrl(i, good.states[i])
+        assert ctrl.plan.fallback == "shifted"
+        np.testing.assert_array_equal(u, good.controls[i])
+    u = ctrl(4, good.states[4])
+    assert ctrl.plan.fallback == "stop" and u[0] == 0.0 and _in_limits(u, COURSE)
+    assert ctrl.stats == {
+        "steps": 5,
+        "failures": 4,
+        "shifted": 3,
+        "stops": 1,
+        "iterations": 12 + good.iterations,
+    }
+    ctrl.reset()
+    assert ctrl.stats["steps"] == 0 and ctrl.plan.k == -1
+
+
+@nlp_only
+def test_per_step_margins_and_quadratic_heading():
+    margins = np.linspace(0.05, 0.6, 6)
+    ctrl = NLP(COURSE, horizon=6, margin=margins, heading_cost="quadratic")
+    flat = NLP(COURSE, horizon=6, margin=0.05, heading_cost="quadratic")
+    k = 51  # the reference heads into C1
+    ctrl(k, COURSE.references(k))
+    flat(k, COURSE.references(k))
+    clear = COURSE.clearance(ctrl.plan.states[1:, :2])
+    assert ctrl.plan.success and flat.plan.success
+    assert np.all(clear >= margins - 1e-6)
+    assert clear[-1] == pytest.approx(margins[-1], abs=1e-4)  # the growing margin binds
+    assert COURSE.clearance(flat.plan.states[-1, :2]) < margins[-1] - 0.1
+    # Inside a margin (k = 53) or even inside C1 (k = 55): "get no closer than now".
+    for k in (53, 55):
+        x = COURSE.references(k)
+        ctrl.reset()
+        ctrl(k, x)
+        now = COURSE.clearance(x[:2])
+        clear = COURSE.clearance(ctrl.plan.states[1:, :2])
+        assert ctrl.plan.success
+        assert now < margins[-1]
+        assert np.all(clear >= np.minimum(margins, now - 1e-3) - 1e-6)
+    # The quadratic heading term sees the 2π-nearest reference heading: a robot facing the
+    # reference heading up to 2π barely turns (a naive (θ − α)² would spin it at ω_max).
+    ref = COURSE.references(0)
+    x = np.array([ref[0], ref[1], ref[2] - 2 * np.pi])
+    ctrl.reset()
+    u = ctrl(0, x)
+    assert abs(u[1]) < 0.3
+
+
+@nlp_only
+def test_same_numbers_in_process_and_in_worker_processes():
+    scenario = COURSE.replace(steps=20)
+    make = partial(NLP, scenario)
+    a = sim.evaluate(make, scenario, seeds=[0, 1, 2], workers=None)
+    b = sim.evaluate(make, scenario, seeds=[0, 1, 2], workers=2)
+    for m in ("error_trans", "course_error_rot", "min_clearance"):
+        np.testing.assert_array_equal(a.values(m), b.values(m))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"horizon": 0}, r"horizon must be an int >= 1, got 0"),
+        ({"horizon": 2.5}, r"horizon must be an int >= 1, got 2\.5"),
+        ({"gamma": 0.0}, r"gamma must be a finite number in \(0\.0, 1\.0\], got 0\.0"),
+        ({"gamma": 1.5}, r"gamma must .* got 1\.5"),
+        ({"q": -1}, r"q must be a finite number in \(0\.0, inf\), got -1"),
+        ({"Q": [[1, 0], [0, -1]]}, r"Q must be positive definite"),
+        ({"Q": [[1, 2], [0, 1]]}, r"Q must be a finite symmetric matrix"),
+        ({"R": np.eye(3)}, r"R must be a 2x2 matrix or 2 diagonal entries, got shape \(3, 3\)"),
+        ({"R": "big"}, r"R must be a 2x2 matrix or 2 diagonal entries, got 'big'"),
+        ({"margin": -0.1}, r"margin must be a finite number in \[0\.0, inf\), got -0\.1"),
+        ({"terminal": float("nan")}, r"terminal must be a finite number .* got nan"),
+        ({"max_iter": 0}, r"max_iter must be an int >= 1, got 0"),
+        ({"margin": [0.1, 0.2]}, r"margin must be a number >= 0 or an array of shape \(13,\)"),
+        ({"margin": np.full(13, -0.1)}, r"margin must be .* got \[-0\.1"),
+        ({"heading_cost": "cos"}, r"heading_cost must be 'seed' or 'quadratic', got 'cos'"),
+        ({"tol": 0}, r"tol must be a finite number in \(0\.0, inf\), got 0"),
+    ],
+)
+def test_bad_parameters_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        NLP(COURSE, **kwargs)
+
+
+def test_bad_scenario_and_state():
+    with pytest.raises(TypeError, match="scenario must be a sim.Scenario, got dict"):
+        NLP({})
+    pytest.importorskip("casadi")
+    with pytest.raises(ValueError, match="x must be 3 finite numbers"):
+        NLP(COURSE, horizon=2)(0, np.array([0.0, np.nan, 0.0]))
+
+
+def test_missing_casadi_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "casadi", None)  # makes `import casadi` fail
+    with pytest.raises(ImportError, match=r"pip install safe-tracking\[nlp\]"):
+        NLP(COURSE)
