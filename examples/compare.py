@@ -30,6 +30,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 import sim
+from sim.evaluate import parse_workers
 
 CONTROLLERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 ERROR_METRICS = ("error_trans", "course_error_trans", "error_rot", "course_error_rot")
@@ -184,20 +185,6 @@ def write_csv(evaluations: dict[str, sim.Evaluation], path: Path) -> Path:
     return path
 
 
-def _workers(text: str) -> int | str | None:
-    if text == "ray":
-        return "ray"
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--workers must be an int or 'ray', got {text!r}"
-        ) from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"--workers must be >= 1, got {value}")
-    return None if value == 1 else value
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -208,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=20, help="noise seeds 0..N-1 (default 20)")
     parser.add_argument("--steps", type=int, default=None, help="control steps (default 240)")
     parser.add_argument(
-        "--workers", type=_workers, default=None, help="1 (default), an int, or 'ray'"
+        "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
     )
     parser.add_argument("--out", type=Path, default=Path("compare_out"), help="output folder")
     parser.add_argument("--policy-file", type=Path, help="GPI policy cache (.npz)")

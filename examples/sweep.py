@@ -33,6 +33,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 import sim
+from sim.evaluate import jsonable, parse_workers
 
 DEFAULT_GRIDS = {
     "cec": ["horizon=5,8,12,16", "q=0.05,0.1,0.3,1.0"],
@@ -135,31 +136,6 @@ def plot_heatmaps(axes: list[tuple[str, list]], error: np.ndarray, rate: np.ndar
     return path
 
 
-def _finite_or_none(obj):
-    """JSON has no nan: replace it (and numpy scalars) recursively."""
-    if isinstance(obj, dict):
-        return {k: _finite_or_none(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite_or_none(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    return None if isinstance(obj, float) and not np.isfinite(obj) else obj
-
-
-def _workers(text: str):
-    if text == "ray":
-        return "ray"
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--workers must be an int or 'ray', got {text!r}"
-        ) from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"--workers must be >= 1, got {value}")
-    return None if value == 1 else value
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--controller", choices=sorted(DEFAULT_GRIDS), default="cec")
@@ -171,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seeds", type=int, default=10, help="noise seeds 0..N-1 (default 10)")
     parser.add_argument("--steps", type=int, default=None, help="control steps (default 240)")
-    parser.add_argument("--workers", type=_workers, default=None, help="1, an int, or 'ray'")
+    parser.add_argument("--workers", type=parse_workers, default=None, help="1, an int, or 'ray'")
     parser.add_argument("--out", type=Path, default=Path("sweep_out"), help="output folder")
     args = parser.parse_args(argv)
     axes = args.grid or [parse_axis(t) for t in DEFAULT_GRIDS[args.controller]]
@@ -236,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         "cells": cells,
         "best": best["label"],
     }
-    (args.out / "sweep.json").write_text(json.dumps(_finite_or_none(payload), indent=1))
+    (args.out / "sweep.json").write_text(json.dumps(jsonable(payload), indent=1))
     (args.out / "sweep.md").write_text(table)
     print(f"saved {args.out}/sweep.png, sweep.json, sweep.md")
     return 0

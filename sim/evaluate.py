@@ -36,7 +36,16 @@ from scipy import stats as _stats
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
 
-__all__ = ["METRICS", "Evaluation", "MetricStats", "evaluate", "evaluate_many", "markdown_table"]
+__all__ = [
+    "METRICS",
+    "Evaluation",
+    "MetricStats",
+    "evaluate",
+    "evaluate_many",
+    "jsonable",
+    "markdown_table",
+    "parse_workers",
+]
 
 #: The per-run metrics that are aggregated (keys of :meth:`sim.Result.summary`).
 METRICS: tuple[str, ...] = (
@@ -116,12 +125,12 @@ def _timing(step_ms: NDArray[np.float64]) -> dict[str, float]:
     }
 
 
-def _jsonable(obj: Any) -> Any:
+def jsonable(obj: Any) -> Any:
     """Replace nan/inf by None and numpy scalars by Python ones, recursively."""
     if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
+        return {k: jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.generic):
         obj = obj.item()
     if isinstance(obj, float) and not math.isfinite(obj):
@@ -226,7 +235,7 @@ class Evaluation:
         }
         if step_times and self.step_ms is not None:
             out["step_ms"] = self.step_ms.tolist()
-        return _jsonable(out)
+        return jsonable(out)
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Evaluation:
@@ -391,6 +400,27 @@ def _check_seeds(seeds: Iterable[int]) -> tuple[int, ...]:
         dupes = sorted({s for s in out if out.count(s) > 1})
         raise ValueError(f"seeds must be distinct, got duplicates {dupes}")
     return tuple(out)
+
+
+def parse_workers(text: str) -> int | str | None:
+    """Parse a command line's ``--workers`` value: an int >= 1 or ``"ray"``.
+
+    Returns ``None`` for 1 (in-process), the int otherwise, or ``"ray"``.
+
+    Raises
+    ------
+    ValueError
+        Naming ``--workers`` and the text received.
+    """
+    if text == "ray":
+        return "ray"
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"--workers must be an int >= 1 or 'ray', got {text!r}") from None
+    if value < 1:
+        raise ValueError(f"--workers must be an int >= 1 or 'ray', got {value}")
+    return None if value == 1 else value
 
 
 def _check_workers(workers) -> int | str:
