@@ -1,1 +1,32 @@
-"""placeholder"""
+"""Generalized policy iteration on the discretised error-state MDP of a tracking scenario.
+
+``gpi.solve(scenario)`` builds the factored sparse MDP (:func:`build`, :class:`MDP`) on a
+:class:`Grid`, solves it by GPI with backward Gauss-Seidel sweeps over the cyclic time
+slices, and returns a :class:`Policy`, a controller in the ``sim`` protocol that can be
+saved and loaded.
+"""
+
+from gpi.exceptions import PolicyFileError, ScenarioMismatchError
+from gpi.grid import Grid, axis_nodes, periodic_axis_nodes
+from gpi.mdp import MDP, Parameters, build
+from gpi.policy import Policy, interpolate
+from gpi.solver import SolveResult, solve, solve_mdp
+from gpi.spreading import hat_weights, periodic_hat_weights
+
+__all__ = [
+    "MDP",
+    "Grid",
+    "Parameters",
+    "Policy",
+    "PolicyFileError",
+    "ScenarioMismatchError",
+    "SolveResult",
+    "axis_nodes",
+    "build",
+    "hat_weights",
+    "interpolate",
+    "periodic_axis_nodes",
+    "periodic_hat_weights",
+    "solve",
+    "solve_mdp",
+]

@@ -1,0 +1,460 @@
+"""Benchmark of gpi: build and solve times, memory, throughput, MDP toolboxes, closed loop.
+
+Each measurement runs in a fresh subprocess so that its peak RSS (``ru_maxrss``) is its
+own. Prints markdown tables and writes JSON to ``benchmarks/results/``.
+
+Examples
+--------
+    python benchmarks/bench_gpi.py                       # small + default grids, toolboxes
+    python benchmarks/bench_gpi.py --no-compare --repeat 3
+    python benchmarks/bench_gpi.py --closed-loop --seeds 100 --workers 2
+
+The toolboxes (mdptoolbox-hiive, mdpsolver) are optional: missing ones are reported as
+skipped. They get the same MDP materialised as full sparse matrices over all
+``n_t * N`` states (one per control), costs as negative rewards, and ``forbid_unsafe=False``
+so that every cost is finite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+GRIDS = {
+    "micro": {"n_x": 5, "n_y": 5, "n_theta": 6, "n_v": 2, "n_w": 3},
+    "tiny": {"n_x": 7, "n_y": 7, "n_theta": 8, "n_v": 3, "n_w": 5},
+    "small": "small",
+    "medium": {"n_x": 15, "n_y": 15, "n_theta": 16, "n_v": 4, "n_w": 7},
+    "default": "default",
+}
+# materialised full matrices beyond this many bytes are not attempted (the toolboxes break)
+TOOLBOX_BYTES_LIMIT = 3e9
+# mdpsolver takes nested Python lists: beyond this many stored probabilities it is skipped
+MDPSOLVER_ENTRIES_LIMIT = 2e7
+
+
+def _grid(name: str):
+    import gpi
+
+    spec = GRIDS[name]
+    if spec == "small":
+        return gpi.Grid.small()
+    if spec == "default":
+        return gpi.Grid.default()
+    return gpi.Grid(**spec)
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+
+
+def machine() -> dict:
+    """A description of the machine the numbers were measured on."""
+    import os
+
+    info = {"python": platform.python_version(), "platform": platform.platform()}
+    info["cpus"] = os.cpu_count()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu"] = line.split(":", 1)[1].strip()
+                break
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal"):
+                info["memory_gb"] = round(int(line.split()[1]) / 1024**2, 1)
+                break
+    except OSError:
+        pass
+    return info
+
+
+# ---------------------------------------------------------------- child: solve
+
+
+def child_solve(grid_name: str, eval_sweeps: int, tol: float) -> dict:
+    import gpi
+    import sim
+
+    scenario = sim.course()
+    grid = _grid(grid_name)
+    t0 = time.perf_counter()
+    mdp = gpi.build(scenario, grid)
+    build_time = time.perf_counter() - t0
+    rss_build = _peak_rss_mb()
+    values, _, result = gpi.solve_mdp(mdp, tol=tol, eval_sweeps=eval_sweeps)
+    # the greedy sweep is the first of each iteration (its time includes the residual check)
+    greedy_times = result.sweep_times[::eval_sweeps]
+    pairs = mdp.n_states * mdp.n_controls
+    return {
+        "grid": grid_name,
+        "shape": [mdp.n_t, *grid.slice_shape],
+        "states": mdp.n_states,
+        "controls": mdp.n_controls,
+        "nnz_factors": mdp.nnz,
+        "factors_mb": mdp.nbytes / 1e6,
+        "build_s": build_time,
+        "solve_s": result.solve_time,
+        "total_s": build_time + result.solve_time,
+        "iterations": result.nit,
+        "sweeps": result.nsweeps,
+        "eval_sweeps": eval_sweeps,
+        "greedy_sweep_s": float(np.mean(greedy_times)),
+        "sweep_s_all": [float(s) for s in result.sweep_times],
+        "residual": result.residual,
+        "residuals": result.residuals,
+        "converged": bool(result.success),
+        "pairs_per_s": pairs / float(np.mean(greedy_times)),
+        "peak_rss_build_mb": rss_build,
+        "peak_rss_mb": _peak_rss_mb(),
+        "value_max": float(values.max()),
+    }
+
+
+# ---------------------------------------------------------------- child: toolboxes
+
+
+def _full_nnz(mdp) -> int:
+    """Stored probabilities of the materialised full matrices, from the factor structure."""
+    total = 0
+    g = mdp.grid
+    n = mdp.states_per_slice
+    for t in range(mdp.n_t):
+        d_row = np.diff(mdp.position_factors[t].indptr).reshape(g.n_v, g.n_theta, -1)
+        h_row = np.diff(mdp.heading_factors[t].indptr).reshape(g.n_w, g.n_theta)
+        total += int(np.einsum("vkn,wk->", d_row.astype(np.int64), h_row.astype(np.int64)))
+    del n
+    return total
+
+
+def _bellman_residual(p, cost, gamma, v) -> float:
+    tv = (cost + gamma * np.stack([pa @ v for pa in p], axis=1)).min(axis=1)
+    return float(np.abs(tv - v).max() / np.abs(v).max())
+
+
+TOOLBOX_SOLVERS = {
+    "gpi": "gpi (Gauss-Seidel VI, factored)",
+    "vi": "mdptoolbox-hiive ValueIteration",
+    "vi-nobound": "mdptoolbox-hiive ValueIteration, iteration bound skipped",
+    "mpi": "mdptoolbox-hiive PolicyIterationModified",
+    "mdpsolver": "mdpsolver (C++ MPI)",
+}
+
+
+def child_compare(grid_name: str, tol: float, solver: str, memory_gb: float) -> dict:
+    """One solver on the materialised MDP of a grid, under an address-space limit."""
+    import gpi
+    import sim
+
+    scenario = sim.course()
+    mdp = gpi.build(scenario, _grid(grid_name), forbid_unsafe=False)
+    values, _, result = gpi.solve_mdp(mdp, tol=tol)
+    v_ref = values.ravel().astype(np.float64)
+    nnz = _full_nnz(mdp)
+    entry = {
+        "grid": grid_name,
+        "states": mdp.n_states,
+        "controls": mdp.n_controls,
+        "full_nnz": nnz,
+        "full_gb": (nnz * 12 + mdp.n_controls * (mdp.n_states + 1) * 4) / 1e9,
+        "solver": TOOLBOX_SOLVERS[solver],
+    }
+    if solver == "gpi":
+        entry.update(time_s=result.solve_time, iterations=result.nit, setup_s=mdp.build_time)
+        entry["residual"] = result.residual
+        entry["max_rel_diff"] = 0.0
+        return entry
+    if entry["full_gb"] > TOOLBOX_BYTES_LIMIT / 1e9:
+        entry["error"] = f"not attempted: the full matrices need {entry['full_gb']:.1f} GB"
+        return entry
+    if solver == "mdpsolver" and nnz > MDPSOLVER_ENTRIES_LIMIT:
+        entry["error"] = f"not attempted: {nnz:.1e} probabilities as nested Python lists"
+        return entry
+    try:
+        if solver in ("vi", "vi-nobound", "mpi"):
+            from hiive.mdptoolbox import mdp as toolbox
+        else:
+            import mdpsolver
+    except ImportError:
+        entry["error"] = "not installed"
+        return entry
+    import scipy.sparse as sp
+
+    t0 = time.perf_counter()
+    p = [sp.csr_matrix(m) for m in mdp.full_transitions()]
+    cost = mdp.stage_costs()
+    entry["setup_s"] = time.perf_counter() - t0
+    gamma = mdp.params.gamma
+    scale = float(np.abs(v_ref).max())
+    epsilon = tol * scale  # the toolboxes' tolerance is absolute, in reward units
+    limit = int(memory_gb * 1e9)
+    hard = resource.getrlimit(resource.RLIMIT_AS)[1]
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+    try:
+        t0 = time.perf_counter()
+        if solver in ("vi", "vi-nobound", "mpi"):
+            if solver == "mpi":
+                cls = toolbox.PolicyIterationModified
+            elif solver == "vi":
+                cls = toolbox.ValueIteration
+            else:  # the constructor's iteration bound is what is slow: skip it
+
+                class cls(toolbox.ValueIteration):
+                    def _boundIter(self, epsilon):
+                        pass
+
+            run = cls(p, -cost, gamma, epsilon=epsilon, max_iter=100000, skip_check=True)
+            entry["init_s"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            run.run()
+            v, entry["iterations"] = -np.asarray(run.V), run.iter
+        else:
+            n_s, n_a = mdp.n_states, mdp.n_controls
+            probs = [[None] * n_a for _ in range(n_s)]
+            cols = [[None] * n_a for _ in range(n_s)]
+            for a, pa in enumerate(p):
+                ptr, idx, dat = pa.indptr, pa.indices, pa.data
+                for s in range(n_s):
+                    lo, hi = ptr[s], ptr[s + 1]
+                    probs[s][a] = dat[lo:hi].tolist()
+                    cols[s][a] = idx[lo:hi].tolist()
+            model = mdpsolver.model()
+            model.mdp(
+                discount=gamma, rewards=(-cost).tolist(), tranMatProbs=probs, tranMatColumns=cols
+            )
+            entry["convert_s"] = time.perf_counter() - t0
+            model.solve(algorithm="mpi", tolerance=epsilon, update="standard")
+            v = -np.asarray(model.getValueVector())
+        entry["time_s"] = time.perf_counter() - t0
+    except MemoryError:
+        entry["error"] = f"MemoryError under a {memory_gb:.0f} GB address-space limit"
+        return entry
+    resource.setrlimit(resource.RLIMIT_AS, (hard, hard))
+    entry["residual"] = _bellman_residual(p, cost, gamma, v)
+    entry["max_rel_diff"] = float(np.abs(v - v_ref).max() / scale)
+    return entry
+
+
+# ---------------------------------------------------------------- child: closed loop
+
+
+_POLICY = None
+
+
+def _run_seed(seed: int) -> dict:
+    import sim
+
+    return sim.simulate(_POLICY, _POLICY.scenario, seed=seed).summary()
+
+
+def child_closed_loop(grid_name: str, seeds: int, workers: int, policy_file: str | None) -> dict:
+    from multiprocessing import get_context
+
+    import gpi
+    import sim
+
+    scenario = sim.course()
+    note = "solved"
+    policy = None
+    if policy_file and Path(policy_file).exists():
+        try:
+            policy = gpi.Policy.load(policy_file, scenario)
+            note = f"loaded {policy_file}"
+        except ValueError as exc:
+            print(f"cannot use {policy_file}: {exc}", file=sys.stderr)
+    if policy is None:
+        policy = gpi.solve(scenario, _grid(grid_name), progress=False)
+        if policy_file:
+            policy.save(policy_file)
+    global _POLICY
+    _POLICY = policy  # inherited by the forked workers
+    jobs = list(range(seeds))
+    if workers > 1:
+        with get_context("fork").Pool(workers) as pool:
+            runs = pool.map(_run_seed, jobs)
+    else:
+        runs = [_run_seed(j) for j in jobs]
+    keys = ("error_trans", "error_rot", "course_error_trans", "course_error_rot", "mean_ms")
+    agg = {
+        k: {
+            "mean": float(np.mean([r[k] for r in runs])),
+            "std": float(np.std([r[k] for r in runs])),
+        }
+        for k in keys
+    }
+    return {
+        "grid": grid_name,
+        "policy": note,
+        "seeds": seeds,
+        "metrics": agg,
+        "collisions": int(sum(r["collisions"] for r in runs)),
+        "runs_with_collision": int(sum(r["collisions"] > 0 for r in runs)),
+        "min_clearance": float(min(r["min_clearance"] for r in runs)),
+        "p99_ms": float(np.percentile([r["p99_ms"] for r in runs], 50)),
+        "max_ms": float(max(r["max_ms"] for r in runs)),
+        "clipped": int(sum(r["clipped"] for r in runs)),
+        "solve": None
+        if policy.result is None
+        else {
+            "build_s": policy.result["build_time"],
+            "solve_s": policy.result["solve_time"],
+            "residual": policy.result["residual"],
+        },
+    }
+
+
+# ---------------------------------------------------------------- parent
+
+
+def _spawn(args: list[str], timeout: float | None = None) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", *args]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"error": f"timed out after {timeout:.0f} s"}
+    if proc.returncode != 0:
+        last = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
+        return {"error": f"exit code {proc.returncode} {last}".strip()}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _fmt(x, digits=2) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return (
+            f"{x:.{digits}e}"
+            if (x != 0 and (abs(x) < 1e-2 or abs(x) >= 1e6))
+            else f"{x:.{digits}f}"
+        )
+    return str(x)
+
+
+def print_solve_table(rows: list[dict]) -> None:
+    print(
+        "| grid | states | controls | build s | solve s | total s | sweeps | s / greedy sweep "
+        "| pairs / s | residual | peak RSS MB |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        if "error" in r:
+            print(f"| {r.get('grid')} | error: {r['error']} |")
+            continue
+        print(
+            f"| {r['grid']} {'x'.join(map(str, r['shape']))} | {r['states']:,} | {r['controls']} "
+            f"| {r['build_s']:.2f} | {r['solve_s']:.2f} | {r['total_s']:.2f} | {r['sweeps']} "
+            f"| {r['greedy_sweep_s']:.3f} | {r['pairs_per_s']:.2e} | {r['residual']:.1e} "
+            f"| {r['peak_rss_mb']:.0f} |"
+        )
+
+
+def print_compare_table(rows: list[dict]) -> None:
+    print(
+        "| grid | states x controls | solver | setup s | solve s | iterations | residual "
+        "| max rel. diff to gpi | note |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        size = f"{r['states']:,} x {r['controls']}" if "states" in r else "-"
+        note = r.get("error", "")
+        if "convert_s" in r:
+            note = f"incl. {r['convert_s']:.1f} s list conversion"
+        if "init_s" in r:
+            note = f"constructor {r['init_s']:.1f} s"
+        if "error" in r:
+            note = r["error"]
+        print(
+            f"| {r.get('grid')} | {size} | {r.get('solver')} | {_fmt(r.get('setup_s'))} "
+            f"| {_fmt(r.get('time_s'))} | {_fmt(r.get('iterations'))} "
+            f"| {_fmt(r.get('residual'))} | {_fmt(r.get('max_rel_diff'))} | {note} |"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
+    parser.add_argument("--grids", nargs="+", default=["small", "default"], choices=list(GRIDS))
+    parser.add_argument("--repeat", type=int, default=1, help="solve runs per grid (best kept)")
+    parser.add_argument("--eval-sweeps", type=int, default=1)
+    parser.add_argument("--tol", type=float, default=1e-4)
+    parser.add_argument("--no-compare", action="store_true", help="skip the toolbox comparison")
+    parser.add_argument(
+        "--compare-grids",
+        nargs="+",
+        default=["micro", "tiny", "small", "default"],
+        choices=list(GRIDS),
+    )
+    parser.add_argument("--timeout", type=float, default=300, help="seconds per toolbox run")
+    parser.add_argument("--memory-gb", type=float, default=6, help="address-space cap per run")
+    parser.add_argument("--closed-loop", action="store_true", help="run the closed-loop check")
+    parser.add_argument("--seeds", type=int, default=100)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--policy-file", default=None, help="cache of the closed-loop policy")
+    parser.add_argument("--json", type=Path, default=None, help="output JSON file")
+    args = parser.parse_args(argv)
+
+    if args.child:
+        kind, *rest = args.child
+        if kind == "solve":
+            out = child_solve(rest[0], int(rest[1]), float(rest[2]))
+        elif kind == "compare":
+            out = child_compare(rest[0], float(rest[1]), rest[2], float(rest[3]))
+        elif kind == "closed-loop":
+            out = child_closed_loop(rest[0], int(rest[1]), int(rest[2]), rest[3] or None)
+        else:
+            raise SystemExit(f"unknown child {kind!r}")
+        print(json.dumps(out))
+        return 0
+
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    report: dict = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M")}
+    if args.closed_loop:
+        grid = args.grids[-1]
+        out = _spawn(
+            ["closed-loop", grid, str(args.seeds), str(args.workers), args.policy_file or ""]
+        )
+        report["closed_loop"] = out
+        print(json.dumps(out, indent=2))
+        path = args.json or RESULTS / "gpi_closed_loop.json"
+    else:
+        solves = []
+        for grid in args.grids:
+            runs = [
+                _spawn(["solve", grid, str(args.eval_sweeps), str(args.tol)])
+                for _ in range(args.repeat)
+            ]
+            ok = [r for r in runs if "error" not in r]
+            best = min(ok, key=lambda r: r["total_s"]) if ok else runs[0]
+            best["repeats_total_s"] = [r.get("total_s") for r in runs]
+            solves.append(best)
+        report["solve"] = solves
+        print_solve_table(solves)
+        if not args.no_compare:
+            comparisons = []
+            for g in args.compare_grids:
+                for solver in TOOLBOX_SOLVERS:
+                    cmd = ["compare", g, str(args.tol), solver, str(args.memory_gb)]
+                    entry = _spawn(cmd, timeout=args.timeout)
+                    entry.setdefault("grid", g)
+                    entry.setdefault("solver", TOOLBOX_SOLVERS[solver])
+                    comparisons.append(entry)
+            report["compare"] = comparisons
+            print()
+            print_compare_table(comparisons)
+        path = args.json or RESULTS / "gpi.json"
+    path.write_text(json.dumps(report, indent=2))
+    print(f"\nmachine: {report['machine']}\nwrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,485 @@
+"""The discretised error-state MDP: factored sparse transitions and stage costs.
+
+State ``(t, eth, ex, ey)`` on a :class:`~gpi.grid.Grid`, control ``u = (v, w)`` on the
+grid's control product. With the shared model ``x' = x + dt [v cos th, v sin th, w] + noise``
+the error ``e = (p - r_t, wrap(th - alpha_t))`` moves to the mean
+
+    ex' = ex + dt v cos(eth + alpha_t) + rx_t - rx_{t+1}
+    ey' = ey + dt v sin(eth + alpha_t) + ry_t - ry_{t+1}
+    eth' = eth + dt w + alpha_t - alpha_{t+1}
+
+so the displacement depends only on ``(t, eth, u)``, never on the position error, and the
+diagonal Gaussian noise acts on each axis independently. The transition matrix of slice t
+and control (v, w) therefore factors exactly as
+
+    P[t, v, w] = D[t, v] @ kron(H[t, w], I_xy)
+
+with ``H[t, w]`` the (n_theta x n_theta) heading factor and ``D[t, v]`` block-diagonal over
+the heading ``k`` with blocks ``X[t, k, v] (x) Y[t, k, v]`` (the 1-D position factors):
+``P[(k, i, j), (k', i', j')] = H[k, k'] X[i, i'] Y[j, j']``. Both factors are
+row-stochastic scipy.sparse CSR matrices, so their product is too; :meth:`MDP.transition_matrix`
+materialises it. Each axis spreads its Gaussian onto the nodes with hat-basis expectations
+(:mod:`gpi.spreading`).
+
+Collisions: a grid node is *unsafe* when its position ``r_t + e`` has clearance below
+``safety_margin``. Unsafe nodes pay ``collision_cost`` in their stage cost (a penalty), and
+with ``forbid_unsafe`` the controls whose noise-free next position is unsafe are disallowed
+(unless every control is, as from an unsafe node).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from gpi.grid import Grid
+from gpi.spreading import band, hat_weights, periodic_hat_weights
+from sim.model import wrap_angle
+from sim.scenario import Scenario
+
+__all__ = ["MDP", "Parameters", "build"]
+
+
+def _weight_matrix(name: str, value) -> tuple[tuple[float, float], tuple[float, float]]:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be 2 numbers or a 2 x 2 matrix, got {value!r}") from None
+    if arr.shape == (2,):
+        arr = np.diag(arr)
+    if arr.shape != (2, 2) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be 2 finite numbers or a 2 x 2 matrix, got {value!r}")
+    if not np.allclose(arr, arr.T) or np.linalg.eigvalsh(arr).min() < -1e-12:
+        raise ValueError(f"{name} must be symmetric positive semi-definite, got {value!r}")
+    return (float(arr[0, 0]), float(arr[0, 1])), (float(arr[1, 0]), float(arr[1, 1]))
+
+
+def _nonneg(name: str, value) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}") from None
+    if not (math.isfinite(out) and out >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return out
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """Costs and modelling choices of the MDP (validated).
+
+    The stage cost is ``l(e, u) = p~' Q p~ + q (1 - cos eth)^2 + u' R u``, plus
+    ``collision_cost`` on unsafe nodes.
+
+    Parameters
+    ----------
+    gamma : float
+        Discount factor in (0, 1).
+    Q : 2 numbers (diagonal) or 2 x 2 matrix
+        Position-error weight, symmetric PSD.
+    q : float
+        Heading-error weight, >= 0.
+    R : 2 numbers (diagonal) or 2 x 2 matrix
+        Control weight on (v, w), symmetric PSD.
+    collision_cost : float
+        Penalty, >= 0, in the stage cost of a node whose clearance is below ``safety_margin``.
+    safety_margin : float
+        Clearance in metres, >= 0, below which a position counts as unsafe.
+    forbid_unsafe : bool
+        Disallow the controls whose noise-free next position is unsafe.
+    prob_tol : float
+        Per-axis probabilities below this are dropped (each row renormalised), in [0, 0.01].
+
+    Notes
+    -----
+    The defaults were chosen on ``sim.course()`` by closed-loop runs (10 seeds each, the
+    default grid and the lookahead policy): ``gamma = 0.95`` (0.98 tracked no better and
+    needs more sweeps), ``Q = I`` on the position error, which is what the course scores,
+    a light heading weight ``q = 0.1`` (0.5 lowers error_rot but raises error_trans) and a
+    light ``R = diag(0.02, 0.01)`` (a heavier speed weight makes the robot lag the
+    reference). ``collision_cost = 20`` with ``safety_margin = 0.1`` m (2.5 noise standard
+    deviations) kept every run collision-free; larger margins detour further and cost
+    tracking error.
+    """
+
+    gamma: float = 0.95
+    Q: tuple = ((1.0, 0.0), (0.0, 1.0))
+    q: float = 0.1
+    R: tuple = ((0.02, 0.0), (0.0, 0.01))
+    collision_cost: float = 20.0
+    safety_margin: float = 0.1
+    forbid_unsafe: bool = True
+    prob_tol: float = 1e-6
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        try:
+            gamma = float(self.gamma)
+        except (TypeError, ValueError):
+            raise ValueError(f"gamma must be a number in (0, 1), got {self.gamma!r}") from None
+        if not (0 < gamma < 1):
+            raise ValueError(f"gamma must be a number in (0, 1), got {self.gamma!r}")
+        set_(self, "gamma", gamma)
+        set_(self, "Q", _weight_matrix("Q", self.Q))
+        set_(self, "R", _weight_matrix("R", self.R))
+        set_(self, "q", _nonneg("q", self.q))
+        set_(self, "collision_cost", _nonneg("collision_cost", self.collision_cost))
+        set_(self, "safety_margin", _nonneg("safety_margin", self.safety_margin))
+        if not isinstance(self.forbid_unsafe, (bool, np.bool_)):
+            raise ValueError(f"forbid_unsafe must be a bool, got {self.forbid_unsafe!r}")
+        set_(self, "forbid_unsafe", bool(self.forbid_unsafe))
+        tol = _nonneg("prob_tol", self.prob_tol)
+        if tol > 0.01:
+            raise ValueError(f"prob_tol must be in [0, 0.01], got {self.prob_tol!r}")
+        set_(self, "prob_tol", tol)
+
+    def to_dict(self) -> dict:
+        """The fields as a JSON-serialisable dict."""
+        out = asdict(self)
+        out["Q"] = [list(r) for r in self.Q]
+        out["R"] = [list(r) for r in self.R]
+        return out
+
+
+@dataclass(eq=False)
+class MDP:
+    """The discretised error MDP of a scenario on a grid.
+
+    Attributes
+    ----------
+    grid : Grid
+    params : Parameters
+    fingerprint : str
+        The scenario's :meth:`~sim.Scenario.fingerprint`.
+    n_t : int
+        Number of time slices (the reference's period).
+    x_nodes, y_nodes, theta_nodes : ndarray
+        The axes of the error state.
+    v_values, w_values : ndarray
+        The speeds and turn rates; control ``a = iv * n_w + iw`` is
+        ``(v_values[iv], w_values[iw])``.
+    references : ndarray, shape (n_t + 1, 3)
+        ``r_0 .. r_{n_t}`` (the last equals the first for a periodic reference).
+    position_factors : list of scipy.sparse.csr_array, each (n_v * N, N)
+        For each slice t, ``D[t, v]`` for v = 0 .. n_v - 1 stacked vertically (N states per
+        slice, float32 probabilities, int32 indices).
+    heading_factors : list of scipy.sparse.csr_array, each (n_w * n_theta, n_theta)
+        For each slice t, ``H[t, w]`` for w = 0 .. n_w - 1 stacked vertically.
+    state_cost : ndarray of float32, shape (n_t, N)
+        ``p~' Q p~ + q (1 - cos eth)^2`` plus the collision penalty, per node.
+    control_cost : ndarray of float32, shape (n_v, n_w)
+        ``u' R u`` per control.
+    forbidden : ndarray of bool, shape (n_t, n_v, N), or None
+        Whether speed ``v`` is disallowed at a node (its noise-free next position is
+        unsafe); the turn rate does not move the position within one step.
+    unsafe : ndarray of bool, shape (n_t, n_x, n_y)
+        Whether a node's position ``r_t + (ex, ey)`` has clearance below the margin.
+    build_time : float
+        Seconds spent in :func:`build`.
+    """
+
+    grid: Grid
+    params: Parameters
+    fingerprint: str
+    n_t: int
+    dt: float
+    x_nodes: NDArray[np.float64]
+    y_nodes: NDArray[np.float64]
+    theta_nodes: NDArray[np.float64]
+    v_values: NDArray[np.float64]
+    w_values: NDArray[np.float64]
+    references: NDArray[np.float64]
+    position_factors: list
+    heading_factors: list
+    state_cost: NDArray[np.float32]
+    control_cost: NDArray[np.float32]
+    forbidden: NDArray[np.bool_] | None
+    unsafe: NDArray[np.bool_]
+    build_time: float = 0.0
+    _heading_dense: NDArray[np.float32] | None = field(default=None, repr=False)
+
+    @property
+    def states_per_slice(self) -> int:
+        """N, the error states of one time slice."""
+        return self.grid.states_per_slice
+
+    @property
+    def n_states(self) -> int:
+        """Total number of states ``n_t * N``."""
+        return self.n_t * self.states_per_slice
+
+    @property
+    def n_controls(self) -> int:
+        """Number of controls ``n_v * n_w``."""
+        return self.grid.n_controls
+
+    @property
+    def controls(self) -> NDArray[np.float64]:
+        """All controls, shape (n_v * n_w, 2), control ``a = iv * n_w + iw``."""
+        v, w = np.meshgrid(self.v_values, self.w_values, indexing="ij")
+        return np.stack([v.ravel(), w.ravel()], axis=-1)
+
+    @property
+    def nnz(self) -> int:
+        """Stored probabilities of all the factors."""
+        return sum(m.nnz for m in self.position_factors) + sum(m.nnz for m in self.heading_factors)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the factors and the costs."""
+        mats = [*self.position_factors, *self.heading_factors]
+        total = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in mats)
+        total += self.state_cost.nbytes + self.control_cost.nbytes
+        if self.forbidden is not None:
+            total += self.forbidden.nbytes
+        return total
+
+    def heading_dense(self) -> NDArray[np.float32]:
+        """The heading factors as a dense array (n_t, n_w, n_theta, n_theta), cached."""
+        if self._heading_dense is None:
+            g = self.grid
+            self._heading_dense = np.stack(
+                [m.toarray().reshape(g.n_w, g.n_theta, g.n_theta) for m in self.heading_factors]
+            ).astype(np.float32)
+        return self._heading_dense
+
+    def _check_index(self, t: int, control: int) -> tuple[int, int]:
+        if not (0 <= t < self.n_t):
+            raise ValueError(f"t must be in [0, {self.n_t}), got {t!r}")
+        if not (0 <= control < self.n_controls):
+            raise ValueError(f"control must be in [0, {self.n_controls}), got {control!r}")
+        return divmod(int(control), self.grid.n_w)
+
+    def transition_factors(self, t: int, control: int) -> tuple[sp.csr_array, sp.csr_array]:
+        """The two sparse factors of slice ``t`` and control index ``control``.
+
+        Returns
+        -------
+        position : csr_array, shape (N, N)
+            ``D[t, v]``, block-diagonal over the heading.
+        heading : csr_array, shape (N, N)
+            ``kron(H[t, w], I_xy)``.
+
+        Their product is :meth:`transition_matrix`.
+        """
+        iv, iw = self._check_index(t, control)
+        n = self.states_per_slice
+        n_th = self.grid.n_theta
+        position = self.position_factors[t][iv * n : (iv + 1) * n]
+        heading = self.heading_factors[t][iw * n_th : (iw + 1) * n_th]
+        eye = sp.identity(self.grid.n_x * self.grid.n_y, dtype=np.float32, format="csr")
+        return sp.csr_array(position), sp.csr_array(sp.kron(heading, eye, format="csr"))
+
+    def transition_matrix(self, t: int, control: int) -> sp.csr_array:
+        """The full (N x N) transition matrix from slice ``t`` to slice ``t + 1 mod n_t``.
+
+        Row ``s = (k * n_x + i) * n_y + j`` is the distribution of the next error state
+        from node ``(theta_k, x_i, y_j)`` under control index ``control``.
+        """
+        position, heading = self.transition_factors(t, control)
+        return sp.csr_array(position @ heading)
+
+    def full_transitions(self) -> list[sp.csr_array]:
+        """Transition matrices over all ``n_t * N`` states, one per control (for toolboxes).
+
+        State ``t * N + s``; the rows of slice t lead to slice ``t + 1 mod n_t``. Only for
+        small grids: this materialises every product.
+        """
+        n = self.states_per_slice
+        out = []
+        for a in range(self.n_controls):
+            blocks = [self.transition_matrix(t, a).tocoo() for t in range(self.n_t)]
+            rows = np.concatenate([b.row + t * n for t, b in enumerate(blocks)])
+            cols = np.concatenate([b.col + ((t + 1) % self.n_t) * n for t, b in enumerate(blocks)])
+            data = np.concatenate([b.data for b in blocks]).astype(np.float64)
+            out.append(sp.csr_array((data, (rows, cols)), shape=(self.n_states, self.n_states)))
+        return out
+
+    def stage_costs(self) -> NDArray[np.float64]:
+        """Stage cost of every (state, control), shape (n_t * N, n_controls).
+
+        Forbidden pairs get ``+inf``.
+        """
+        cost = self.state_cost.astype(np.float64).reshape(-1, 1) + self.control_cost.reshape(1, -1)
+        if self.forbidden is not None:
+            n_w = self.grid.n_w
+            mask = np.repeat(self.forbidden.transpose(0, 2, 1), n_w, axis=2)
+            cost = np.where(mask.reshape(cost.shape), np.inf, cost)
+        return cost
+
+
+def _quadratic(m: tuple, a: NDArray, b: NDArray) -> NDArray:
+    return m[0][0] * a * a + (m[0][1] + m[1][0]) * a * b + m[1][1] * b * b
+
+
+def _csr(index: NDArray, prob: NDArray, n_cols: int) -> sp.csr_array:
+    """CSR from fixed-width rows, dropping the zero padding."""
+    keep = prob > 0
+    counts = keep.sum(axis=-1).ravel()
+    indptr = np.zeros(counts.size + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    idx_dtype = np.int32 if max(indptr[-1], n_cols) < 2**31 else np.int64
+    mat = sp.csr_array(
+        (prob[keep].astype(np.float32), index[keep].astype(idx_dtype), indptr.astype(idx_dtype)),
+        shape=(counts.size, n_cols),
+    )
+    mat.has_sorted_indices = True
+    return mat
+
+
+def build_slice(
+    scenario: Scenario, grid: Grid, params: Parameters, t: int, refs: NDArray[np.float64]
+) -> tuple[sp.csr_array, sp.csr_array]:
+    """The position and heading factors of one time slice (see :class:`MDP`).
+
+    ``refs`` holds the references ``r_t`` and ``r_{t+1}`` at rows t and t + 1.
+    """
+    dt = scenario.dt
+    sx, sy, sth = scenario.noise_std
+    xn, yn, thn = grid.x_nodes, grid.y_nodes, grid.theta_nodes
+    v, w = grid.control_values(scenario.v_range, scenario.w_range)
+    n_th, n_x, n_y = grid.slice_shape
+    r0, r1 = refs[t], refs[t + 1]
+
+    # heading factor, rows (w, k)
+    mean_th = thn[None, :] + dt * w[:, None] + wrap_angle(r0[2] - r1[2])
+    h_idx, h_prob = band(periodic_hat_weights(mean_th, thn, sth), params.prob_tol)
+    heading = _csr(h_idx, h_prob, n_th)
+
+    # position factors: 1-D spreads for each (v, k) and node, then their Kronecker blocks
+    angle = thn + r0[2]
+    dx = dt * v[:, None] * np.cos(angle)[None, :] + (r0[0] - r1[0])  # (n_v, n_th)
+    dy = dt * v[:, None] * np.sin(angle)[None, :] + (r0[1] - r1[1])
+    x_idx, x_prob = band(hat_weights(dx[..., None] + xn, xn, sx), params.prob_tol)
+    y_idx, y_prob = band(hat_weights(dy[..., None] + yn, yn, sy), params.prob_tol)
+    # (n_v, n_th, n_x, n_y, bx, by)
+    prob = x_prob[:, :, :, None, :, None] * y_prob[:, :, None, :, None, :]
+    k_off = (np.arange(n_th, dtype=np.int32) * (n_x * n_y))[None, :, None, None, None, None]
+    index = k_off + x_idx[:, :, :, None, :, None] * n_y + y_idx[:, :, None, :, None, :]
+    shape = (v.size * grid.states_per_slice, -1)
+    position = _csr(index.reshape(shape), prob.reshape(shape), grid.states_per_slice)
+    return position, heading
+
+
+def build(
+    scenario: Scenario,
+    grid: Grid | None = None,
+    params: Parameters | None = None,
+    **kwargs,
+) -> MDP:
+    """Discretise ``scenario`` on ``grid`` into an :class:`MDP`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Must have a periodic reference; its period is the number of time slices.
+    grid : Grid, optional
+        :meth:`Grid.default` if omitted.
+    params : Parameters, optional
+        Costs and modelling choices; or give its fields as keyword arguments
+        (``gamma=0.9, collision_cost=50``).
+
+    Returns
+    -------
+    MDP
+
+    Raises
+    ------
+    ValueError
+        For a non-periodic reference or bad parameters (naming them).
+    TypeError
+        For a scenario that is not a :class:`sim.Scenario` or a grid that is not a
+        :class:`Grid`.
+    """
+    t0 = time.perf_counter()
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    grid = Grid.default() if grid is None else grid
+    if not isinstance(grid, Grid):
+        raise TypeError(f"grid must be a gpi.Grid, got {type(grid).__name__}")
+    if params is None:
+        params = Parameters(**kwargs)
+    elif kwargs:
+        raise ValueError(f"give either params or keyword parameters, got both: {sorted(kwargs)}")
+    if scenario.period is None:
+        raise ValueError("scenario.reference must be periodic (period not None) for gpi")
+    n_t = scenario.period
+    refs = scenario.references(np.arange(n_t + 1))
+
+    positions, headings = [], []
+    for t in range(n_t):
+        position, heading = build_slice(scenario, grid, params, t, refs)
+        positions.append(position)
+        headings.append(heading)
+
+    state_cost, control_cost, forbidden, unsafe = costs(scenario, grid, params, refs[:n_t])
+    v, w = grid.control_values(scenario.v_range, scenario.w_range)
+    return MDP(
+        grid=grid,
+        params=params,
+        fingerprint=scenario.fingerprint(),
+        n_t=n_t,
+        dt=scenario.dt,
+        x_nodes=grid.x_nodes,
+        y_nodes=grid.y_nodes,
+        theta_nodes=grid.theta_nodes,
+        v_values=v,
+        w_values=w,
+        references=refs,
+        position_factors=positions,
+        heading_factors=headings,
+        state_cost=state_cost,
+        control_cost=control_cost,
+        forbidden=forbidden,
+        unsafe=unsafe,
+        build_time=time.perf_counter() - t0,
+    )
+
+
+def costs(
+    scenario: Scenario, grid: Grid, params: Parameters, refs: NDArray[np.float64]
+) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_] | None, NDArray[np.bool_]]:
+    """Stage costs, the forbidden speeds and the unsafe nodes for the slices of ``refs``.
+
+    Returns
+    -------
+    state_cost : (n, N) float32
+    control_cost : (n_v, n_w) float32
+    forbidden : (n, n_v, N) bool, or None without ``forbid_unsafe``
+    unsafe : (n, n_x, n_y) bool
+    """
+    n = len(refs)
+    xn, yn, thn = grid.x_nodes, grid.y_nodes, grid.theta_nodes
+    v, w = grid.control_values(scenario.v_range, scenario.w_range)
+    ex, ey = np.meshgrid(xn, yn, indexing="ij")
+    pos_cost = _quadratic(params.Q, ex, ey)  # (n_x, n_y)
+    head_cost = params.q * (1.0 - np.cos(thn)) ** 2  # (n_th,)
+    px = refs[:, 0, None, None] + ex
+    py = refs[:, 1, None, None] + ey
+    unsafe = scenario.clearance(np.stack([px, py], axis=-1)) < params.safety_margin
+    state = (
+        head_cost[None, :, None, None]
+        + pos_cost[None, None]
+        + params.collision_cost * unsafe[:, None].astype(float)
+    )
+    state_cost = state.reshape(n, -1).astype(np.float32)
+    vv, ww = np.meshgrid(v, w, indexing="ij")
+    control_cost = _quadratic(params.R, vv, ww).astype(np.float32)
+
+    forbidden = None
+    if params.forbid_unsafe:
+        angle = thn[None, :] + refs[:, 2, None]  # (n, n_th)
+        step_x = scenario.dt * v[None, :, None] * np.cos(angle)[:, None, :]  # (n, n_v, n_th)
+        step_y = scenario.dt * v[None, :, None] * np.sin(angle)[:, None, :]
+        nx = px[:, None, None] + step_x[..., None, None]  # (n, n_v, n_th, n_x, n_y)
+        ny = py[:, None, None] + step_y[..., None, None]
+        bad = scenario.clearance(np.stack([nx, ny], axis=-1)) < params.safety_margin
+        bad = bad.reshape(n, v.size, -1)
+        bad &= ~bad.all(axis=1, keepdims=True)
+        forbidden = bad
+    return state_cost, control_cost, forbidden, unsafe

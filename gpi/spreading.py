@@ -1,0 +1,146 @@
+"""Spreading a Gaussian onto the nodes of a grid axis.
+
+The probability given to node ``j`` of an axis for a next value ``Y ~ N(mu, sigma^2)`` is
+``E[lambda_j(Y)]``, with ``lambda_j`` the piecewise-linear hat basis functions of the
+(possibly non-uniform) axis. They are a partition of unity, so the probabilities are
+non-negative and sum to 1 for any ``sigma``; as ``sigma -> 0`` they become exactly the
+linear-interpolation weights of ``mu``, and for ``sigma`` much larger than the spacing
+they approach the Gaussian's mass per cell. The expectation has a closed form through
+
+    G(a) = E[(Y - a)_+] = (mu - a) Phi((mu - a) / sigma) + sigma phi((mu - a) / sigma),
+
+since the ramp ``clip((y - x_j) / h_j, 0, 1)`` has expectation ``S_j = (G(x_j) -
+G(x_{j+1})) / h_j`` and ``lambda_0 = 1 - S_0``, ``lambda_j = S_{j-1} - S_j``,
+``lambda_{n-1} = S_{n-2}``. On a bounded axis the end nodes' hats extend flat beyond the
+ends (mass past an end goes to the end node); on the periodic heading axis the hats wrap.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.special import ndtr
+
+__all__ = ["band", "hat_weights", "periodic_hat_weights"]
+
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+
+
+def _ramp_expectations(mean: NDArray, nodes: NDArray, std: float) -> NDArray:
+    """``S_j = E[clip((Y - x_j) / h_j, 0, 1)]`` for j = 0 .. n-2, shape (..., n - 1)."""
+    d = mean[..., None] - nodes  # (..., n)
+    if std == 0:
+        g = np.maximum(d, 0.0)
+    else:
+        z = d / std
+        with np.errstate(over="ignore"):  # z * z -> inf for tiny std: exp(-inf) = 0 is right
+            g = d * ndtr(z) + std * _INV_SQRT_2PI * np.exp(-0.5 * z * z)
+    h = np.diff(nodes)
+    ramp = (g[..., :-1] - g[..., 1:]) / h
+    return np.clip(ramp, 0.0, 1.0)
+
+
+def hat_weights(mean: ArrayLike, nodes: ArrayLike, std: float) -> NDArray[np.float64]:
+    """Probabilities of the nodes of a bounded axis for ``Y ~ N(mean, std^2)``.
+
+    Parameters
+    ----------
+    mean : array_like, shape (...)
+        Means of the next value.
+    nodes : array_like, shape (n,)
+        Strictly increasing nodes, n >= 2.
+    std : float
+        Standard deviation of the noise, >= 0 (0 gives the interpolation weights).
+
+    Returns
+    -------
+    ndarray, shape (..., n)
+        ``E[lambda_j(Y)]``, non-negative, summing to 1 along the last axis. Mass beyond an
+        end of the axis goes to the end node.
+    """
+    mean = np.asarray(mean, dtype=float)
+    nodes = np.asarray(nodes, dtype=float)
+    std = float(std)
+    if not (math.isfinite(std) and std >= 0):
+        raise ValueError(f"std must be a finite number >= 0, got {std!r}")
+    if nodes.ndim != 1 or nodes.size < 2 or np.any(np.diff(nodes) <= 0):
+        raise ValueError(f"nodes must be a strictly increasing 1-D array of >= 2, got {nodes!r}")
+    ramp = _ramp_expectations(mean, nodes, std)
+    ones = np.ones((*ramp.shape[:-1], 1))
+    zeros = np.zeros((*ramp.shape[:-1], 1))
+    upper = np.concatenate([ones, ramp], axis=-1)
+    lower = np.concatenate([ramp, zeros], axis=-1)
+    return np.maximum(upper - lower, 0.0)
+
+
+def periodic_hat_weights(
+    mean: ArrayLike, nodes: ArrayLike, std: float, period: float = 2.0 * math.pi
+) -> NDArray[np.float64]:
+    """Probabilities of the nodes of a periodic axis for ``Y ~ N(mean, std^2)`` (mod period).
+
+    Parameters
+    ----------
+    mean : array_like, shape (...)
+        Means, any real numbers (they are wrapped).
+    nodes : array_like, shape (n,)
+        Strictly increasing nodes in ``[nodes[0], nodes[0] + period)``, n >= 2.
+    std : float
+        Standard deviation, >= 0.
+    period : float
+        Length of the circle.
+
+    Returns
+    -------
+    ndarray, shape (..., n)
+        Non-negative, summing to 1; the hats wrap around (the last node's hat reaches the
+        first node at ``nodes[0] + period``).
+    """
+    nodes = np.asarray(nodes, dtype=float)
+    std = float(std)
+    if not (math.isfinite(std) and std >= 0):
+        raise ValueError(f"std must be a finite number >= 0, got {std!r}")
+    if nodes.ndim != 1 or nodes.size < 2 or np.any(np.diff(nodes) <= 0):
+        raise ValueError(f"nodes must be a strictly increasing 1-D array of >= 2, got {nodes!r}")
+    if nodes[-1] >= nodes[0] + period:
+        raise ValueError(f"nodes must span less than one period {period}, got {nodes!r}")
+    n = nodes.size
+    lo = nodes[0]
+    mean = lo + np.mod(np.asarray(mean, dtype=float) - lo, period)
+    copies = math.ceil(8.0 * std / period) + 1
+    offsets = period * np.arange(-copies, copies + 1)
+    extended = (offsets[:, None] + nodes[None, :]).ravel()
+    weights = hat_weights(mean, extended, std)
+    return weights.reshape(*weights.shape[:-1], 2 * copies + 1, n).sum(axis=-2)
+
+
+def band(
+    weights: NDArray[np.float64], tol: float = 1e-6
+) -> tuple[NDArray[np.int32], NDArray[np.float32]]:
+    """Drop probabilities below ``tol``, renormalise, and keep a fixed count per row.
+
+    Parameters
+    ----------
+    weights : ndarray, shape (..., n)
+        Rows of probabilities summing to 1.
+    tol : float
+        Entries below ``tol`` are set to zero before renormalising, in [0, 0.5).
+
+    Returns
+    -------
+    index : ndarray of int32, shape (..., b)
+        Sorted column indices of the kept entries of each row (``b`` is the largest kept
+        count over all rows; shorter rows are padded with zero-probability columns).
+    prob : ndarray of float32, shape (..., b)
+        Their probabilities, each row summing to 1 (to float32 rounding).
+    """
+    if not (0 <= tol < 0.5):
+        raise ValueError(f"tol must be in [0, 0.5), got {tol!r}")
+    w = np.where(weights >= tol, weights, 0.0)
+    w /= w.sum(axis=-1, keepdims=True)
+    width = int((w > 0).sum(axis=-1).max())
+    order = np.argsort(-w, axis=-1, kind="stable")[..., :width]
+    order.sort(axis=-1)
+    prob = np.take_along_axis(w, order, axis=-1)
+    return order.astype(np.int32), prob.astype(np.float32)

@@ -1,0 +1,160 @@
+"""Tests of gpi.Policy: interpolation, the controller, save and load."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import gpi
+import sim
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return sim.course()
+
+
+@pytest.fixture(scope="module")
+def policy(scenario):
+    return gpi.solve(scenario, gpi.Grid.small(), progress=False)
+
+
+def test_interpolation_is_exact_at_nodes_and_linear_between(policy):
+    grid = policy.grid
+    values = policy.values[7]
+    rng = np.random.default_rng(0)
+    k, i, j = rng.integers(grid.n_theta), rng.integers(grid.n_x - 1), rng.integers(grid.n_y - 1)
+    xn, yn, thn = grid.x_nodes, grid.y_nodes, grid.theta_nodes
+    at_node = gpi.interpolate(values, grid, np.array([xn[i], yn[j], thn[k]]))
+    assert at_node == pytest.approx(float(values[k, i, j]), rel=1e-6)
+    mid = np.array([(xn[i] + xn[i + 1]) / 2, yn[j], thn[k]])
+    expected = (float(values[k, i, j]) + float(values[k, i + 1, j])) / 2
+    assert gpi.interpolate(values, grid, mid) == pytest.approx(expected, rel=1e-6)
+    # the heading wraps: eth and eth + 2 pi interpolate alike, also between the last node and pi
+    e = np.array([0.1, -0.2, np.pi - 0.05])
+    assert gpi.interpolate(values, grid, e) == pytest.approx(
+        gpi.interpolate(values, grid, e - [0, 0, 2 * np.pi]), rel=1e-9
+    )
+    between = gpi.interpolate(values, grid, np.array([xn[i], yn[j], np.pi]))
+    assert between == pytest.approx(float(values[0, i, j]), rel=1e-6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(0, 500),
+    st.floats(-3, 3),
+    st.floats(-3, 3),
+    st.floats(-10, 10),
+    st.booleans(),
+)
+def test_policy_returns_controls_in_range(policy, scenario, k, px, py, th, lookahead):
+    policy.lookahead = lookahead
+    try:
+        u = policy(k, np.array([px, py, th]))
+    finally:
+        policy.lookahead = True
+    assert u.shape == (2,) and np.all(np.isfinite(u))
+    assert scenario.v_range[0] <= u[0] <= scenario.v_range[1]
+    assert scenario.w_range[0] <= u[1] <= scenario.w_range[1]
+
+
+def test_lookahead_rejects_unsafe_predictions(policy, scenario):
+    # heading straight at obstacle C1 from 0.25 m outside its edge: full speed would enter
+    x = np.array([1.0, 2.0 - 0.5 - 0.25, np.pi / 2])
+    u = policy(57, x)
+    nxt = sim.step(x, u, scenario.dt)
+    assert scenario.clearance(nxt[:2]) >= policy.safety_margin
+
+
+def test_policy_tracks_the_course_without_collisions(policy, scenario):
+    # even the small grid beats the starter P controller by far and stays out of obstacles
+    res = sim.simulate(policy, scenario, seed=3)
+    baseline = sim.simulate(sim.PController(scenario), scenario, seed=3)
+    assert res.collisions == 0 and res.clipped == 0
+    assert res.error_trans < 0.25 * baseline.error_trans
+
+
+def test_lookahead_beats_nearest_node_lookup(policy, scenario):
+    res = sim.simulate(policy, scenario, seed=1)
+    table = gpi.Policy(
+        scenario, policy.grid, policy.params, policy.values, policy.actions, lookahead=False
+    )
+    assert sim.simulate(table, scenario, seed=1).error_trans > res.error_trans
+
+
+def test_save_load_round_trip(policy, scenario, tmp_path):
+    path = policy.save(tmp_path / "policy.npz")
+    loaded = gpi.Policy.load(path, scenario)
+    np.testing.assert_array_equal(loaded.values, policy.values)
+    np.testing.assert_array_equal(loaded.actions, policy.actions)
+    assert loaded.grid == policy.grid and loaded.params == policy.params
+    assert loaded.result.nit == policy.result.nit and loaded.result.success
+    rng = np.random.default_rng(5)
+    for k in rng.integers(0, 240, 10):
+        x = np.array([*rng.uniform(-2.5, 2.5, 2), rng.uniform(-np.pi, np.pi)])
+        np.testing.assert_array_equal(loaded(int(k), x), policy(int(k), x))
+    assert gpi.Policy.load(path, scenario, lookahead=False).lookahead is False
+
+
+def test_save_adds_the_npz_suffix(policy, scenario, tmp_path):
+    path = policy.save(tmp_path / "cache" / "p")
+    assert path.name == "p.npz" and path.exists()
+
+
+def test_load_rejects_another_scenario(policy, scenario, tmp_path):
+    path = policy.save(tmp_path / "policy.npz")
+    other = scenario.replace(noise_std=(0.05, 0.05, 0.004))
+    with pytest.raises(gpi.ScenarioMismatchError, match="fingerprint") as info:
+        gpi.Policy.load(path, other)
+    assert isinstance(info.value, ValueError)
+
+
+def test_load_rejects_corrupt_files(policy, scenario, tmp_path):
+    good = policy.save(tmp_path / "good.npz").read_bytes()
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(good[: len(good) // 2])
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"not a zip file at all")
+    other = tmp_path / "other.npz"
+    np.savez(other, values=np.zeros(3))
+    for path, match in (
+        (truncated, "not a readable gpi policy"),
+        (garbage, "not a readable gpi policy"),
+        (other, "not a readable gpi policy"),
+        (tmp_path / "missing.npz", "no policy file"),
+    ):
+        with pytest.raises(gpi.PolicyFileError, match=match):
+            gpi.Policy.load(path, scenario)
+
+
+def test_load_rejects_inconsistent_contents(policy, scenario, tmp_path):
+    path = policy.save(tmp_path / "policy.npz")
+    with np.load(path) as data:
+        meta = str(data["meta"])
+        values = data["values"]
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, values=values[:, :2], actions=policy.actions, meta=np.array(meta))
+    with pytest.raises(gpi.PolicyFileError, match="inconsistent"):
+        gpi.Policy.load(bad, scenario)
+    np.savez(bad, values=values, actions=policy.actions, meta=np.array('{"format": "other"}'))
+    with pytest.raises(gpi.PolicyFileError, match="not a gpi policy"):
+        gpi.Policy.load(bad, scenario)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"candidates": (1, 5)}, r"candidates must be two ints >= 2, got \(1, 5\)"),
+        ({"safety_margin": -0.1}, r"safety_margin must be a finite number >= 0, got -0.1"),
+    ],
+)
+def test_bad_policy_options_raise(policy, scenario, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gpi.Policy(scenario, policy.grid, policy.params, policy.values, policy.actions, **kwargs)
+
+
+def test_bad_state_raises(policy):
+    with pytest.raises(ValueError, match="x must be 3 finite numbers"):
+        policy(0, np.array([0.0, np.nan, 0.0]))
