@@ -34,8 +34,8 @@ def _ramp_expectations(mean: NDArray, nodes: NDArray, std: float) -> NDArray:
     if std == 0:
         g = np.maximum(d, 0.0)
     else:
-        z = d / std
-        with np.errstate(over="ignore"):  # z * z -> inf for tiny std: exp(-inf) = 0 is right
+        with np.errstate(over="ignore"):  # |z| -> inf for tiny std: the limits are right
+            z = d / std
             g = d * ndtr(z) + std * _INV_SQRT_2PI * np.exp(-0.5 * z * z)
     h = np.diff(nodes)
     ramp = (g[..., :-1] - g[..., 1:]) / h
