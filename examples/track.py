@@ -11,6 +11,7 @@ Examples
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -58,7 +59,11 @@ def _gpi_policy(scenario: sim.Scenario, policy_file: Path | None):
         raise NotAvailable(f"the gpi package cannot be imported ({exc})") from None
     if not hasattr(gpi, "solve"):
         raise NotAvailable("gpi.solve (generalized policy iteration) is not built yet")
-    path = policy_file or Path(".gpi_cache") / f"policy-{scenario.fingerprint()}.npz"
+    # the cache key covers the scenario and the solver's default grid and parameters, so a
+    # policy solved with other defaults is not silently reused
+    defaults = hashlib.sha256(repr((gpi.Grid.default(), gpi.Parameters())).encode()).hexdigest()
+    name = f"policy-{scenario.fingerprint()}-{defaults[:8]}.npz"
+    path = policy_file or Path(".gpi_cache") / name
     if path.exists():
         try:
             return gpi.Policy.load(path, scenario), f"GPI policy loaded from {path}"
