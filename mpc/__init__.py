@@ -1,1 +1,31 @@
-"""placeholder"""
+"""Receding-horizon certainty-equivalent control of the unicycle as sequential QPs.
+
+``mpc.CEC(scenario)`` is a controller in the ``sim`` protocol; its QP is assembled in
+:mod:`mpc.problem` on a fixed sparsity pattern and solved by the OSQP fast path or any
+backend of :func:`available_solvers`. ``mpc.NLP(scenario)`` is the seed's full nonlinear
+CEC on CasADi + IPOPT (extra ``nlp``), the reference baseline.
+"""
+
+from mpc.backends import OSQP_SETTINGS, QPResult, available_solvers, make_backend
+from mpc.cec import CEC
+from mpc.exceptions import SolverNotFound
+from mpc.nlp import NLP, NLPPlan
+from mpc.plan import Plan
+from mpc.problem import TrackingQP, halfspaces, linearize, noise_margins, unwrap_headings
+
+__all__ = [
+    "CEC",
+    "NLP",
+    "OSQP_SETTINGS",
+    "NLPPlan",
+    "Plan",
+    "QPResult",
+    "SolverNotFound",
+    "TrackingQP",
+    "available_solvers",
+    "halfspaces",
+    "linearize",
+    "make_backend",
+    "noise_margins",
+    "unwrap_headings",
+]

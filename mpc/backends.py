@@ -1,0 +1,382 @@
+"""QP backends: the hand-built OSQP fast path, any qpsolvers solver, and a cvxpy reference.
+
+Every backend solves the same :class:`mpc.problem.TrackingQP` and returns a
+:class:`QPResult` in its variable layout:
+
+* ``"osqp"`` keeps one OSQP workspace for the whole run, set up once on the QP's fixed
+  sparsity pattern; each solve only updates q, l, u and A's values (which refactors the
+  KKT matrix numerically, not symbolically) and warm-starts from the shifted previous
+  primal and dual solution;
+* any name in ``qpsolvers.available_solvers`` (``"clarabel"``, ``"daqp"``, ``"proxqp"``,
+  ``"piqp"``, ``"highs"``, ``"scs"``, ...) converts the QP to qpsolvers' form
+  (``G z <= h``, ``A z = b``, ``lb <= z <= ub``) and calls ``qpsolvers.solve_problem``;
+* ``"cvxpy"`` writes the same QP readably in cvxpy (parameters for what changes, so it is
+  compiled once) — the reference the others are tested against.
+
+Backends are registered by try-import: :func:`available_solvers` lists what is installed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mpc.exceptions import SolverNotFound
+from mpc.problem import TrackingQP
+
+try:  # pragma: no cover - import guards
+    import osqp
+except ImportError:  # pragma: no cover
+    osqp = None
+try:  # pragma: no cover
+    import qpsolvers
+except ImportError:  # pragma: no cover
+    qpsolvers = None
+try:  # pragma: no cover
+    import cvxpy as cp
+except ImportError:  # pragma: no cover
+    cp = None
+
+__all__ = [
+    "OSQP_SETTINGS",
+    "Backend",
+    "CvxpyBackend",
+    "OSQPBackend",
+    "QPResult",
+    "QpsolversBackend",
+    "available_solvers",
+    "make_backend",
+]
+
+#: Settings of the OSQP fast path (overridable through ``solver_options``). Polishing is
+#: off (an extra factorisation that rarely pays here); termination is checked every 5
+#: iterations (cheap for a QP of ~50 variables, and warm starts mostly converge in 15-30);
+#: adaptive rho is updated on a fixed iteration interval, so a run is reproducible (a
+#: time-based interval would make iterates depend on the machine's load); max_iter bounds
+#: the time of the rare degenerate QP (robot stopped, many active bounds), which the CEC
+#: hands to its rescue solver.
+OSQP_SETTINGS: dict[str, Any] = {
+    "verbose": False,
+    "polishing": False,
+    "warm_starting": True,
+    "eps_abs": 1e-4,
+    "eps_rel": 1e-4,
+    "max_iter": 200,
+    "check_termination": 5,
+    "adaptive_rho": True,
+    "adaptive_rho_interval": 25,
+    "scaling": 10,
+}
+
+
+@dataclass(frozen=True, eq=False)
+class QPResult:
+    """One QP solve.
+
+    Attributes
+    ----------
+    z : ndarray or None
+        The solution in the QP's layout (None if the backend returned nothing).
+    y : ndarray or None
+        Dual solution in OSQP's convention, when the backend gives it (for warm starts).
+    status : str
+        The backend's status.
+    success : bool
+        True when the backend reports an accurate optimum and z is finite.
+    iterations : int
+        Solver iterations (0 when not reported).
+    solve_time : float
+        Seconds spent in the backend.
+    primal_residual, dual_residual : float
+        As reported by the backend, NaN when not.
+    objective : float
+        ½ zᵀ P z + qᵀ z at z as reported by the backend, NaN when not.
+    """
+
+    z: NDArray[np.float64] | None
+    y: NDArray[np.float64] | None
+    status: str
+    success: bool
+    iterations: int
+    solve_time: float
+    primal_residual: float = float("nan")
+    dual_residual: float = float("nan")
+    objective: float = float("nan")
+
+
+class Backend:
+    """Interface of a QP backend; :meth:`solve` solves the QP as last updated."""
+
+    name: str = "backend"
+
+    def solve(
+        self,
+        qp: TrackingQP,
+        z0: NDArray[np.float64] | None = None,
+        y0: NDArray[np.float64] | None = None,
+    ) -> QPResult:  # pragma: no cover - interface
+        """Solve ``qp``, warm-started from primal ``z0`` and dual ``y0`` when given."""
+        raise NotImplementedError
+
+
+class OSQPBackend(Backend):
+    """The fast path: one OSQP workspace, updated in place, warm-started.
+
+    Parameters
+    ----------
+    qp : TrackingQP
+        The QP whose sparsity pattern the workspace is set up on.
+    **settings
+        OSQP settings overriding :data:`OSQP_SETTINGS`.
+    """
+
+    name = "osqp"
+
+    def __init__(self, qp: TrackingQP, **settings: Any) -> None:
+        if osqp is None:  # pragma: no cover
+            raise SolverNotFound("osqp", available_solvers())
+        self.settings = {**OSQP_SETTINGS, **settings}
+        self.workspace = osqp.OSQP()
+        self.workspace.setup(qp.P, qp.q, qp.A, qp.l, qp.u, **self.settings)
+        self._solved = osqp.SolverStatus.OSQP_SOLVED
+
+    def solve(self, qp, z0=None, y0=None) -> QPResult:
+        """Update q, l, u and A's values, warm-start and solve."""
+        clock = time.perf_counter
+        t0 = clock()
+        ws = self.workspace
+        ws.update(q=qp.q, l=qp.l, u=qp.u, Ax=qp.A.data)
+        if z0 is not None:
+            ws.warm_start(x=z0, y=y0)
+        res = ws.solve(raise_error=False)
+        info = res.info
+        z = np.array(res.x)
+        success = info.status_val == self._solved and bool(np.all(np.isfinite(z)))
+        return QPResult(
+            z=z,
+            y=np.array(res.y),
+            status=info.status,
+            success=success,
+            iterations=int(info.iter),
+            solve_time=clock() - t0,
+            primal_residual=float(info.prim_res),
+            dual_residual=float(info.dual_res),
+            objective=float(info.obj_val),
+        )
+
+
+class QpsolversBackend(Backend):
+    """Any solver of qpsolvers, on the same QP converted to qpsolvers' form.
+
+    Parameters
+    ----------
+    qp : TrackingQP
+        The QP (only its structure is read here).
+    name : str
+        A name in ``qpsolvers.available_solvers``.
+    **options
+        Passed to ``qpsolvers.solve_problem`` (solver-specific settings).
+    """
+
+    def __init__(self, qp: TrackingQP, name: str, **options: Any) -> None:
+        if qpsolvers is None or name not in qpsolvers.available_solvers:
+            raise SolverNotFound(name, available_solvers())
+        self.name = name
+        self.options = options
+        self.dense = name not in qpsolvers.sparse_solvers
+        n = qp.n
+        self.lb = np.full(n, -np.inf)
+        self.ub = np.full(n, np.inf)
+        self.lb[qp.sl_u] = qp.l[qp.row_inp]
+        self.ub[qp.sl_u] = qp.u[qp.row_inp]
+        self.lb[qp.sl_s] = 0.0
+        rows = np.arange(qp.m)
+        ineq = np.r_[rows[qp.row_obs], rows[qp.row_box]]
+        self._lower_rows = ineq[np.isfinite(qp.l[ineq])]  # a z >= l  ->  -a z <= -l
+        self._upper_rows = ineq[np.isfinite(qp.u[ineq])]  # a z <= u
+        self._eq_rows = rows[qp.row_dyn]
+
+    def problem(self, qp: TrackingQP):
+        """The QP as a ``qpsolvers.Problem`` at its current values."""
+        if self.dense:
+            A = qp.A.toarray()
+            G = np.vstack([-A[self._lower_rows], A[self._upper_rows]])
+            Aeq = A[self._eq_rows]
+            P = qp.P_full.toarray()
+        else:
+            A = qp.A.tocsr()
+            G = sp.vstack([-A[self._lower_rows], A[self._upper_rows]], format="csc")
+            Aeq = A[self._eq_rows].tocsc()
+            P = qp.P_full
+        h = np.r_[-qp.l[self._lower_rows], qp.u[self._upper_rows]]
+        b = qp.l[self._eq_rows]
+        return qpsolvers.Problem(P, qp.q.copy(), G, h, Aeq, b, self.lb, self.ub)
+
+    def solve(self, qp, z0=None, y0=None) -> QPResult:
+        """Build the qpsolvers problem and solve it, warm-started from ``z0``."""
+        t0 = time.perf_counter()
+        try:
+            sol = qpsolvers.solve_problem(
+                self.problem(qp), solver=self.name, initvals=z0, **self.options
+            )
+        except Exception as exc:  # a backend crash must not crash the run
+            return QPResult(None, None, f"error: {exc}", False, 0, time.perf_counter() - t0)
+        elapsed = time.perf_counter() - t0
+        z = None if sol.x is None else np.asarray(sol.x, dtype=float)
+        found = bool(sol.found) and z is not None and bool(np.all(np.isfinite(z)))
+        return QPResult(
+            z=z,
+            y=None,
+            status="solved" if found else "failed",
+            success=found,
+            iterations=0,
+            solve_time=elapsed,
+            primal_residual=_safe(sol.primal_residual) if found else float("nan"),
+            dual_residual=_safe(sol.dual_residual) if found else float("nan"),
+        )
+
+
+def _safe(fn) -> float:
+    try:
+        return float(fn())
+    except Exception:  # pragma: no cover - residuals need all of the solution's fields
+        return float("nan")
+
+
+class CvxpyBackend(Backend):
+    """The readable reference: the same QP written in cvxpy, compiled once.
+
+    Parameters
+    ----------
+    qp : TrackingQP
+        The QP (weights, limits, margins are read here; the linearisation, references
+        and half-spaces become cvxpy parameters set at every solve).
+    solver : str, optional
+        The cvxpy solver ("CLARABEL" by default when installed).
+    **options
+        Passed to ``cvxpy.Problem.solve``.
+    """
+
+    name = "cvxpy"
+
+    def __init__(self, qp: TrackingQP, solver: str | None = None, **options: Any) -> None:
+        if cp is None:  # pragma: no cover
+            raise SolverNotFound("cvxpy", available_solvers())
+        if solver is None:
+            solver = "CLARABEL" if "CLARABEL" in cp.installed_solvers() else None
+        self.solver = solver
+        self.options = options
+        N, n_o = qp.horizon, qp.n_obstacles
+        self.U = U = cp.Variable((N, 2), name="u")  # u_0 ... u_{N-1}
+        self.X = X = cp.Variable((N, 3), name="x")  # x_1 ... x_N
+        self.S = S = cp.Variable(N, name="s")  # slacks of x_1 ... x_N
+        self.A_t = [cp.Parameter((3, 3), name=f"A_{t}") for t in range(N)]
+        self.B_t = [cp.Parameter((3, 2), name=f"B_{t}") for t in range(N)]
+        self.d_t = cp.Parameter((N, 3), name="d")  # c_t, plus A_0 x_0 at t = 0
+        self.ref = cp.Parameter((N, 3), name="ref")
+        self.normal = [cp.Parameter((N, 2), name=f"n_{j}") for j in range(n_o)]
+        self.offset = cp.Parameter((N, n_o), name="offset") if n_o else None
+
+        LQ = np.linalg.cholesky(qp.Q).T  # Q = LQᵀ LQ: keeps the problem DPP
+        cost = 0
+        for t in range(N):
+            cost += qp.stage_weights[t] * cp.quad_form(U[t], qp.R)
+            err = X[t, :2] - self.ref[t, :2]
+            cost += qp.state_weights[t] * cp.sum_squares(LQ @ err)  # errᵀ Q err
+            cost += qp.state_weights[t] * qp.q_heading * cp.square(X[t, 2] - self.ref[t, 2])
+        scale = qp.slack_weights / qp.slack_penalty  # heavier first step
+        cost += qp.slack_weights @ S + 0.5 * qp.slack_quadratic * cp.sum_squares(
+            cp.multiply(np.sqrt(scale), S)
+        )
+
+        cons = [X[0] == self.B_t[0] @ U[0] + self.d_t[0]]
+        for t in range(1, N):
+            cons.append(X[t] == self.A_t[t] @ X[t - 1] + self.B_t[t] @ U[t] + self.d_t[t])
+        cons += [
+            U[:, 0] >= qp.v_range[0],
+            U[:, 0] <= qp.v_range[1],
+            U[:, 1] >= qp.w_range[0],
+            U[:, 1] <= qp.w_range[1],
+            S >= 0,
+        ]
+        m = qp.margins
+        for j in range(n_o):
+            lhs = cp.sum(cp.multiply(self.normal[j], X[:, :2]), axis=1)
+            cons.append(lhs + S >= self.offset[:, j] + m)
+        xmin, xmax, ymin, ymax = qp.bounds
+        cons += [
+            X[:, 0] + S >= xmin + m,
+            X[:, 0] - S <= xmax - m,
+            X[:, 1] + S >= ymin + m,
+            X[:, 1] - S <= ymax - m,
+        ]
+        self.problem = cp.Problem(cp.Minimize(cost), cons)
+
+    def solve(self, qp, z0=None, y0=None) -> QPResult:
+        """Set the parameters from the QP's last update and solve."""
+        t0 = time.perf_counter()
+        N = qp.horizon
+        A, B, c = qp.dynamics()
+        d = c.copy()
+        d[0] += A[0] @ qp.x0
+        for t in range(N):
+            self.A_t[t].value = A[t]
+            self.B_t[t].value = B[t]
+        self.d_t.value = d
+        self.ref.value = qp.references
+        for j, param in enumerate(self.normal):
+            param.value = qp.normals[:, j, :]
+        if self.offset is not None:
+            self.offset.value = qp.offsets
+        try:
+            self.problem.solve(solver=self.solver, **self.options)
+        except Exception as exc:  # cvxpy.SolverError and friends
+            return QPResult(None, None, f"error: {exc}", False, 0, time.perf_counter() - t0)
+        elapsed = time.perf_counter() - t0
+        status = str(self.problem.status)
+        if self.U.value is None:
+            return QPResult(None, None, status, False, 0, elapsed)
+        z = qp.pack(self.U.value, self.X.value, self.S.value)
+        success = status == cp.OPTIMAL and bool(np.all(np.isfinite(z)))
+        stats = self.problem.solver_stats
+        iters = int(stats.num_iters) if stats is not None and stats.num_iters else 0
+        return QPResult(z, None, status, success, iters, elapsed)
+
+
+def available_solvers() -> list[str]:
+    """Names accepted by ``CEC(solver=...)`` on this machine, sorted.
+
+    ``"osqp"`` (the fast path), ``"cvxpy"`` when cvxpy is installed, and every solver
+    qpsolvers finds installed.
+    """
+    names = set()
+    if osqp is not None:
+        names.add("osqp")
+    if cp is not None:
+        names.add("cvxpy")
+    if qpsolvers is not None:
+        names.update(qpsolvers.available_solvers)
+    return sorted(names)
+
+
+def make_backend(name: str, qp: TrackingQP, options: dict[str, Any] | None = None) -> Backend:
+    """The backend called ``name`` for ``qp``.
+
+    Raises
+    ------
+    SolverNotFound
+        If ``name`` is not one of :func:`available_solvers`.
+    """
+    options = dict(options or {})
+    if not isinstance(name, str) or name not in available_solvers():
+        raise SolverNotFound(name, available_solvers())
+    if name == "osqp":
+        return OSQPBackend(qp, **options)
+    if name == "cvxpy":
+        return CvxpyBackend(qp, **options)
+    return QpsolversBackend(qp, name, **options)

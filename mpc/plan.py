@@ -1,0 +1,81 @@
+"""The result of one control call: the predicted trajectory and how it was obtained."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Plan"]
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """What the controller planned at step ``k``, and the solver's report.
+
+    Attributes
+    ----------
+    k : int
+        The step the plan was made at.
+    states : ndarray, shape (N + 1, 3)
+        The measured state x_k followed by the predicted x_{k+1} ... x_{k+N}; headings are
+        unwrapped along the horizon (continuous, not wrapped to [-pi, pi)).
+    controls : ndarray, shape (N, 2)
+        The planned controls u_k ... u_{k+N-1}; ``controls[0]`` is what was applied
+        (after the fallback, if one was taken, and a clip of the solver's tolerance).
+    references : ndarray, shape (N, 3)
+        The references r_{k+1} ... r_{k+N} the plan was scored against, headings unwrapped.
+    slacks : ndarray, shape (N,)
+        The constraint slacks; a positive entry means the obstacle or box back-off of
+        that step could not be met.
+    solver : str
+        The backend's name.
+    status : str
+        The backend's status of the last QP solved ("solved", "max_iter_reached", ...).
+    success : bool
+        Whether a QP solution was used (by the main solver or the rescue solver).
+    fallback : str or None
+        None when the main solver's solution was used; "rescue" when the rescue solver
+        solved the QP the main one failed on; "shifted" when the previous plan, shifted
+        by one step, was used; "stop" for the stop-and-turn control.
+    sqp_iterations : int
+        QPs solved at this step.
+    qp_iterations : int
+        Solver iterations summed over those QPs (0 when the backend does not report them).
+    solve_time : float
+        Seconds spent in the backend (update, warm start and solve) at this step.
+    objective : float
+        The QP's cost at the solution, constant term included (NaN after a fallback).
+    primal_residual, dual_residual : float
+        The backend's residuals for the last QP (NaN when not reported).
+    sqp_step : float
+        Max-norm change of the decision vector in the last SQP iteration (NaN for one).
+    """
+
+    k: int
+    states: NDArray[np.float64]
+    controls: NDArray[np.float64]
+    references: NDArray[np.float64]
+    slacks: NDArray[np.float64]
+    solver: str
+    status: str
+    success: bool
+    fallback: str | None
+    sqp_iterations: int
+    qp_iterations: int
+    solve_time: float
+    objective: float
+    primal_residual: float
+    dual_residual: float
+    sqp_step: float = float("nan")
+
+    @property
+    def horizon(self) -> int:
+        """N, the number of predicted steps."""
+        return len(self.controls)
+
+    @property
+    def max_slack(self) -> float:
+        """Largest constraint slack over the horizon (0 when every back-off is met)."""
+        return float(np.max(self.slacks, initial=0.0))

@@ -1,0 +1,578 @@
+"""The tracking QP of one sequential-QP iteration, assembled on a fixed sparsity pattern.
+
+The unicycle is linearised about a nominal trajectory (x̄_t, ū_t), t = 0 ... N, and the
+receding-horizon problem becomes the convex QP, in OSQP's form,
+
+    minimise    ½ zᵀ P z + qᵀ z
+    subject to  l <= A z <= u
+
+over ``z = [u_0 ... u_{N-1}, x_1 ... x_N, s_1 ... s_N]`` (controls, predicted states and
+one constraint slack per prediction step; x_0 is the measured state and not a variable).
+
+Cost (weights ``w_t = γ^(t-1)`` on x_t, ``terminal`` times that on x_N, ``γ^t`` on u_t)::
+
+    Σ_t w_t [(p_t − r_t)ᵀ Q (p_t − r_t) + q (θ_t − α_t)²] + Σ_t γ^t u_tᵀ R u_t
+        + Σ_t (ρ s_t + ½ μ s_t²)
+
+with the reference heading α_t unwrapped along the horizon, starting within π of the
+measured heading (see :func:`unwrap_headings`).
+
+Constraints, rows in this order (each block is indexed by the prediction step):
+
+* dynamics (3N, equalities): ``x_{t+1} = A_t x_t + B_t u_t + c_t``;
+* inputs (2N, hard): ``v_min <= v_t <= v_max``, ``ω_min <= ω_t <= ω_max``;
+* slacks (N): ``s_t >= 0``;
+* obstacles (N·n_obs): ``n_tjᵀ p_t + s_t >= n_tjᵀ c_j + r_j + m_t``, with ``n_tj`` the unit
+  normal from obstacle j's centre to the nominal position p̄_t — the tangent half-space,
+  which contains no point of the disc, so satisfying it is safe whatever the nominal;
+* box (4N): ``xmin + m_t <= px_t + s_t``, ``px_t − s_t <= xmax − m_t``, same for y.
+
+Only the values of A change from step to step (the linearisation and the normals), on a
+pattern fixed at construction; P is constant. :class:`TrackingQP` keeps, for every stored
+entry of A's CSC data, the index of the quantity it comes from, so an update is one
+vectorised gather.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+
+from sim.model import jacobian_control, jacobian_state
+
+__all__ = [
+    "TrackingQP",
+    "halfspaces",
+    "linearize",
+    "noise_margins",
+    "unwrap_headings",
+]
+
+
+def linearize(
+    states: ArrayLike, controls: ArrayLike, dt: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Linearise the Euler unicycle about nominal states and controls.
+
+    ``step(x, u) ≈ A x + B u + c`` near (x̄, ū), with the heading left unwrapped, so the
+    affine model is exact in u for a fixed x̄ and first-order accurate in x.
+
+    Parameters
+    ----------
+    states : array_like, shape (N, 3)
+        Nominal states x̄_t.
+    controls : array_like, shape (N, 2)
+        Nominal controls ū_t.
+    dt : float
+        Time step.
+
+    Returns
+    -------
+    A : ndarray, shape (N, 3, 3)
+    B : ndarray, shape (N, 3, 2)
+    c : ndarray, shape (N, 3)
+        ``c_t = f(x̄_t, ū_t) − A_t x̄_t − B_t ū_t`` with f the unwrapped Euler step.
+    """
+    states = np.asarray(states, dtype=float)
+    controls = np.asarray(controls, dtype=float)
+    A = jacobian_state(states, controls, dt)
+    B = jacobian_control(states, controls, dt)
+    # f(x̄, ū) − A x̄ − B ū, worked out: only the heading column of A contributes.
+    theta, v = states[:, 2], controls[:, 0]
+    c = np.zeros((len(states), 3))
+    c[:, 0] = dt * v * np.sin(theta) * theta
+    c[:, 1] = -dt * v * np.cos(theta) * theta
+    return A, B, c
+
+
+def halfspaces(
+    positions: ArrayLike, obstacles: ArrayLike, fallback: ArrayLike | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Tangent half-spaces that keep a position out of circular obstacles.
+
+    For obstacle j (centre c_j, radius r_j) and nominal position p̄_t the half-space is
+    ``n_tjᵀ p >= n_tjᵀ c_j + r_j`` with ``n_tj = (p̄_t − c_j) / ‖p̄_t − c_j‖``: it contains
+    no point of the disc, and its boundary touches the circle at the point nearest p̄_t.
+
+    Parameters
+    ----------
+    positions : array_like, shape (N, 2)
+        Nominal positions p̄_t.
+    obstacles : array_like, shape (n, 3)
+        Circles (x, y, radius).
+    fallback : array_like, shape (2,), optional
+        A position whose direction from the centre is used where p̄_t sits on a centre
+        (the direction is then undefined); the x axis if it sits there too.
+
+    Returns
+    -------
+    normals : ndarray, shape (N, n, 2)
+        Unit normals n_tj.
+    offsets : ndarray, shape (N, n)
+        ``n_tjᵀ c_j + r_j``; add the margin to get the row's lower bound.
+    """
+    positions = np.asarray(positions, dtype=float)
+    obstacles = np.asarray(obstacles, dtype=float)
+    centers, radii = obstacles[:, :2], obstacles[:, 2]
+    diff = positions[:, None, :] - centers[None, :, :]
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    degenerate = dist < 1e-9
+    if degenerate.any():
+        direction = np.broadcast_to(np.array([1.0, 0.0]), centers.shape).copy()
+        if fallback is not None:
+            alt = np.asarray(fallback, dtype=float)[None, :] - centers
+            alt_norm = np.linalg.norm(alt, axis=1)
+            ok = alt_norm >= 1e-9
+            direction[ok] = alt[ok] / alt_norm[ok, None]
+        diff = np.where(degenerate[..., None], direction[None, :, :], diff)
+        dist = np.where(degenerate, 1.0, dist)
+    normals = diff / dist[..., None]
+    offsets = normals[..., 0] * centers[:, 0] + normals[..., 1] * centers[:, 1] + radii
+    return normals, offsets
+
+
+def noise_margins(
+    horizon: int,
+    noise_std: ArrayLike,
+    dt: float,
+    v_max: float,
+    margin: float = 0.0,
+    backoff: float = 0.0,
+    backoff_steps: int | None = None,
+) -> NDArray[np.float64]:
+    """Obstacle and box back-off m_t for the predicted positions t = 1 ... N.
+
+    ``m_t = margin + backoff · σ_min(t, T)``, where σ_t is the standard deviation, in the
+    worst direction, of the position after t open-loop steps of motion noise (t steps of
+    the position noise plus the heading noise carried into position at speed ``v_max``),
+
+        σ_t² = t σ_p² + (v_max dt σ_θ)² Σ_{s=1}^{t-1} s²,  σ_p = max(σ_x, σ_y),
+
+    and T = ``backoff_steps`` caps the growth (None: no cap). The cap models the
+    feedback: the plan is re-made every step, so the uncertainty the robot actually meets
+    at a predicted point stops growing once the controller has had time to react, while
+    the first steps, whose headings are already committed (a unicycle moves along its
+    current heading), need the open-loop back-off. With ``backoff`` = κ the predicted
+    position of the next step keeps κ standard deviations of that step's noise.
+
+    Returns
+    -------
+    ndarray, shape (horizon,)
+    """
+    sx, sy, sth = (float(s) for s in np.asarray(noise_std, dtype=float))
+    t = np.arange(1, horizon + 1, dtype=float)
+    if backoff_steps is not None:
+        t = np.minimum(t, float(backoff_steps))
+    sum_sq = (t - 1) * t * (2 * t - 1) / 6.0
+    sigma = np.sqrt(t * max(sx, sy) ** 2 + (v_max * dt * sth) ** 2 * sum_sq)
+    return margin + backoff * sigma
+
+
+def unwrap_headings(heading: float, angles: ArrayLike) -> NDArray[np.float64]:
+    """Unwrap ``angles`` along the horizon, the first within π of ``heading``.
+
+    Each angle is moved by a multiple of 2π to lie within π of its predecessor, the first
+    one's predecessor being ``heading`` (the measured heading, itself unwrapped or not).
+    """
+    angles = np.asarray(angles, dtype=float)
+    steps = np.empty_like(angles)
+    steps[0] = angles[0] - heading
+    np.subtract(angles[1:], angles[:-1], out=steps[1:])
+    steps = (steps + np.pi) % (2.0 * np.pi) - np.pi
+    return heading + np.cumsum(steps)
+
+
+def _block_shift(n_blocks: int, block: int, offset: int, shift: int) -> NDArray[np.intp]:
+    """Indices that move a stacked block vector forward by ``shift`` blocks.
+
+    Entry t of the result's blocks comes from block min(t + shift, n_blocks − 1).
+    """
+    src = np.minimum(np.arange(n_blocks) + shift, n_blocks - 1)
+    return (offset + src[:, None] * block + np.arange(block)[None, :]).ravel()
+
+
+class TrackingQP:
+    """The QP of one SQP iteration, with P, A, l, u, q stored for OSQP and updated in place.
+
+    The slack of step t enters the QP scaled, as the variable ``σ_t = ρ s_t``: its linear
+    cost is then 1 instead of ρ, which keeps OSQP's cost scaling (driven by ‖q‖∞) from
+    shrinking the tracking cost by ρ — with unscaled slacks and ρ = 1000, OSQP needs
+    about four times more iterations. :meth:`unpack` and :meth:`pack` convert back.
+
+    Parameters
+    ----------
+    horizon : int
+        N, the number of predicted steps.
+    dt : float
+        Time step.
+    obstacles : array_like, shape (n, 3)
+        Circles (x, y, radius).
+    bounds : (xmin, xmax, ymin, ymax)
+        Box for the positions.
+    v_range, w_range : (low, high)
+        Hard input bounds.
+    Q : ndarray, shape (2, 2)
+        Position weight (symmetric positive definite).
+    q : float
+        Heading weight.
+    R : ndarray, shape (2, 2)
+        Control weight (symmetric positive definite).
+    gamma : float
+        Discount.
+    terminal : float
+        Multiplier of the state weight at the last step.
+    margins : array_like, shape (N,)
+        Back-off m_t of the obstacle and box rows (see :func:`noise_margins`).
+    slack_penalty : float
+        ρ, the linear (exact-penalty) weight of the slacks.
+    slack_quadratic : float
+        μ, a quadratic slack weight (½ μ s²) that also keeps P positive definite.
+    first_step_penalty : float
+        Multiplier of ρ and μ for the first predicted step's slack.
+    linearization_speed : float
+        The heading column of A_t (t >= 1) is taken at speed max(v̄_t, this), so a plan
+        that stops still sees that turning and then driving moves it sideways. The
+        first step's prediction x_1 is exact whatever this is (x_0 is data).
+
+    Attributes
+    ----------
+    P : scipy.sparse.csc_matrix
+        Upper triangle of the Hessian (OSQP's convention); ``P_full`` is the symmetric one.
+    q, l, u : ndarray
+        The vectors, updated in place by :meth:`update`.
+    A : scipy.sparse.csc_matrix
+        The constraint matrix; ``A.data`` is updated in place by :meth:`update`.
+    """
+
+    def __init__(
+        self,
+        horizon: int,
+        dt: float,
+        obstacles: ArrayLike,
+        bounds: tuple[float, float, float, float],
+        v_range: tuple[float, float],
+        w_range: tuple[float, float],
+        Q: NDArray[np.float64],
+        q: float,
+        R: NDArray[np.float64],
+        gamma: float,
+        terminal: float,
+        margins: ArrayLike,
+        slack_penalty: float = 1e3,
+        slack_quadratic: float = 1.0,
+        linearization_speed: float = 0.0,
+        first_step_penalty: float = 1.0,
+    ) -> None:
+        N = int(horizon)
+        self.horizon = N
+        self.dt = float(dt)
+        self.obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        n_o = len(self.obstacles)
+        self.n_obstacles = n_o
+        self.bounds = tuple(float(b) for b in bounds)
+        self.v_range = tuple(float(b) for b in v_range)
+        self.w_range = tuple(float(b) for b in w_range)
+        self.Q = np.asarray(Q, dtype=float)
+        self.q_heading = float(q)
+        self.R = np.asarray(R, dtype=float)
+        self.gamma = float(gamma)
+        self.terminal = float(terminal)
+        self.margins = np.asarray(margins, dtype=float).reshape(N)
+        self.slack_penalty = float(slack_penalty)
+        self.slack_quadratic = float(slack_quadratic)
+        self.linearization_speed = float(linearization_speed)
+        self.first_step_penalty = float(first_step_penalty)
+        # per-step penalties: the first step's (the only one not re-planned) is heavier
+        rho = np.full(N, self.slack_penalty)
+        rho[0] *= self.first_step_penalty
+        self.slack_weights = rho
+        dt = self.dt
+
+        # --- variable layout ---------------------------------------------------------
+        self.n = 6 * N
+        self.sl_u = slice(0, 2 * N)
+        self.sl_x = slice(2 * N, 5 * N)
+        self.sl_s = slice(5 * N, 6 * N)
+        t = np.arange(N)
+        iu = 2 * t[:, None] + np.arange(2)  # (N, 2): u_t
+        ix = 2 * N + 3 * t[:, None] + np.arange(3)  # (N, 3): x_{t+1}
+        js = 5 * N + t  # (N,): σ_{t+1} = ρ s_{t+1}
+
+        # --- row layout ----------------------------------------------------------------
+        self.row_dyn = slice(0, 3 * N)
+        self.row_inp = slice(3 * N, 5 * N)
+        self.row_slk = slice(5 * N, 6 * N)
+        self.row_obs = slice(6 * N, 6 * N + n_o * N)
+        self.row_box = slice(6 * N + n_o * N, 10 * N + n_o * N)
+        self.m = 10 * N + n_o * N
+        rd = 3 * t[:, None] + np.arange(3)  # (N, 3)
+        ri = 3 * N + 2 * t[:, None] + np.arange(2)  # (N, 2)
+        rs = 5 * N + t
+        ro = 6 * N + n_o * t[:, None] + np.arange(n_o)  # (N, n_o)
+        rb = 6 * N + n_o * N + 4 * t[:, None] + np.arange(4)  # (N, 4)
+
+        # --- the entries of A, with the source of their values -------------------------
+        # Each update writes the varying values into ``self._src``:
+        #   [ A_t[0:2, 2] for t = 1..N-1 (heading column) | B_t[0:2, 0] for t = 0..N-1 |
+        #     normals (N, n_o, 2) | constants ]
+        # and A.data is one gather from it. A dynamics row reads x_{t+1} − A_t x_t − B_t u_t.
+        rows, cols, srcs = [], [], []
+        n_a = 2 * (N - 1)
+        n_b = 2 * N
+        n_n = 2 * N * n_o
+        self._n_var = n_var = n_a + n_b + n_n
+        consts: list[float] = []
+
+        def add_const(r, c, value):
+            value = np.broadcast_to(np.asarray(value, dtype=float), np.shape(r)).ravel()
+            start = n_var + len(consts)
+            consts.extend(value.tolist())
+            rows.append(np.ravel(r))
+            cols.append(np.ravel(c))
+            srcs.append(start + np.arange(value.size))
+
+        add_const(rd, ix, 1.0)  # x_{t+1}
+        add_const(rd[1:], ix[:-1], -1.0)  # −I of A_t on x_t, t >= 1 (x_0 is data)
+        for k in range(2):  # −A_t[k, 2] on θ_t
+            rows.append(rd[1:, k])
+            cols.append(ix[:-1, 2])
+            srcs.append(2 * np.arange(N - 1) + k)
+        for k in range(2):  # −B_t[k, 0] on v_t
+            rows.append(rd[:, k])
+            cols.append(iu[:, 0])
+            srcs.append(n_a + 2 * np.arange(N) + k)
+        add_const(rd[:, 2], iu[:, 1], -dt)  # −B_t[2, 1] on ω_t
+        add_const(ri, iu, 1.0)  # input bounds
+        add_const(rs, js, 1.0)  # σ >= 0
+        if n_o:  # obstacles: nᵀ p + σ / ρ >= ...
+            for k in range(2):
+                rows.append(ro.ravel())
+                cols.append(np.repeat(ix[:, k], n_o))
+                srcs.append(n_a + n_b + 2 * np.arange(N * n_o) + k)
+            add_const(ro, np.repeat(js[:, None], n_o, axis=1), 1.0 / rho[:, None])
+        # box: px + s >= lo, px − s <= hi, py + s >= lo, py − s <= hi
+        coord = np.stack([ix[:, 0], ix[:, 0], ix[:, 1], ix[:, 1]], axis=1)
+        add_const(rb, coord, 1.0)
+        add_const(
+            rb, np.repeat(js[:, None], 4, axis=1), np.array([1.0, -1.0, 1.0, -1.0]) / rho[:, None]
+        )
+
+        rows_a = np.concatenate(rows)
+        cols_a = np.concatenate(cols)
+        srcs_a = np.concatenate(srcs)
+        self._src = np.zeros(n_var + len(consts))
+        self._src[n_var:] = consts
+        # Tag each entry with its position, let scipy sort into CSC, read the order back.
+        tag = sp.coo_matrix(
+            (np.arange(1, len(rows_a) + 1, dtype=float), (rows_a, cols_a)), shape=(self.m, self.n)
+        ).tocsc()
+        tag.sort_indices()
+        if tag.nnz != len(rows_a):  # pragma: no cover - a construction bug
+            raise RuntimeError("duplicate entries in the QP pattern")
+        self._a_gather = srcs_a[tag.data.astype(np.intp) - 1]
+        self.A = sp.csc_matrix(
+            (self._src[self._a_gather], tag.indices.copy(), tag.indptr.copy()),
+            shape=(self.m, self.n),
+        )
+
+        # --- cost ---------------------------------------------------------------------
+        self.stage_weights = self.gamma ** np.arange(N, dtype=float)  # on u_t and x_{t+1}
+        w_x = self.stage_weights.copy()
+        w_x[-1] *= self.terminal
+        self.state_weights = w_x
+        state_block = np.zeros((3, 3))
+        state_block[:2, :2] = self.Q
+        state_block[2, 2] = self.q_heading
+        blocks = [2.0 * g * self.R for g in self.stage_weights]
+        blocks += [2.0 * w * state_block for w in w_x]
+        # ½ μ_t s_t² with μ_t scaled like ρ_t, in σ_t = ρ_t s_t
+        blocks.append(np.diag(self.slack_quadratic * (rho / self.slack_penalty) / rho**2))
+        self.P_full = sp.block_diag(blocks, format="csc")
+        self.P = sp.triu(self.P_full, format="csc")
+        self.q = np.zeros(self.n)
+        self.q[self.sl_s] = 1.0  # ρ s = σ
+        self._q_pos = self.q[self.sl_x].reshape(N, 3)  # view
+        self._twoQw = 2.0 * self.Q  # r Q (Q symmetric), times w below
+        self._w_col = w_x[:, None]
+        self._wq = 2.0 * w_x * self.q_heading
+
+        # --- bounds -------------------------------------------------------------------
+        self.l = np.zeros(self.m)
+        self.u = np.zeros(self.m)
+        lo = np.array([self.v_range[0], self.w_range[0]])
+        hi = np.array([self.v_range[1], self.w_range[1]])
+        self.l[self.row_inp] = np.tile(lo, N)
+        self.u[self.row_inp] = np.tile(hi, N)
+        self.l[self.row_slk] = 0.0
+        self.u[self.row_slk] = np.inf
+        self.u[self.row_obs] = np.inf
+        xmin, xmax, ymin, ymax = self.bounds
+        mt = self.margins
+        inf = np.full(N, np.inf)
+        self.l[self.row_box] = np.stack([xmin + mt, -inf, ymin + mt, -inf], 1).ravel()
+        self.u[self.row_box] = np.stack([inf, xmax - mt, inf, ymax - mt], 1).ravel()
+        self._l_dyn = self.l[self.row_dyn].reshape(N, 3)  # views, written by update
+        self._u_dyn = self.u[self.row_dyn].reshape(N, 3)
+        self._l_obs = self.l[self.row_obs].reshape(N, n_o)
+
+        # --- warm-start shifts ------------------------------------------------------
+        self._shifts: dict[int, tuple[NDArray[np.intp], NDArray[np.intp]]] = {}
+        self.shift_primal, self.shift_dual = self.shift_indices(1)
+
+        # The data of the last update (read by the cvxpy backend and the tests).
+        self.x0 = np.zeros(3)
+        self.nominal_states = np.zeros((N + 1, 3))
+        self.nominal_controls = np.zeros((N, 2))
+        self.references = np.zeros((N, 3))
+        self.normals = np.zeros((N, n_o, 2))
+        self.offsets = np.zeros((N, n_o))
+
+    # ---------------------------------------------------------------------------------
+    def shift_indices(self, shift: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """Index arrays moving a primal z and a dual y ``shift`` steps forward in time.
+
+        ``z[primal]`` is the solution ``shift`` steps later, each block t taken from block
+        t + shift and the last one repeated; ``y[dual]`` likewise for the duals.
+        """
+        if shift not in self._shifts:
+            N, n_o = self.horizon, self.n_obstacles
+            primal = np.concatenate(
+                [
+                    _block_shift(N, 2, 0, shift),
+                    _block_shift(N, 3, 2 * N, shift),
+                    _block_shift(N, 1, 5 * N, shift),
+                ]
+            )
+            dual = np.concatenate(
+                [
+                    _block_shift(N, 3, 0, shift),
+                    _block_shift(N, 2, 3 * N, shift),
+                    _block_shift(N, 1, 5 * N, shift),
+                    _block_shift(N, n_o, 6 * N, shift),
+                    _block_shift(N, 4, 6 * N + n_o * N, shift),
+                ]
+            )
+            self._shifts[shift] = (primal, dual)
+        return self._shifts[shift]
+
+    def update(
+        self,
+        x0: NDArray[np.float64],
+        states: NDArray[np.float64],
+        controls: NDArray[np.float64],
+        references: NDArray[np.float64],
+    ) -> None:
+        """Re-linearise about a nominal trajectory and refresh q, l, u and A's values.
+
+        The hot path: closed-form Jacobian entries (the same as :func:`linearize`, which
+        uses ``sim``'s Jacobians and is what the tests compare against, when the nominal
+        speeds are >= ``linearization_speed``), vectorised over the horizon, gathered
+        into A's CSC data in place.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (3,)
+            The measured state (heading unwrapped consistently with ``states``).
+        states : ndarray, shape (N + 1, 3)
+            Nominal states x̄_0 ... x̄_N (x̄_0 is taken to be ``x0``).
+        controls : ndarray, shape (N, 2)
+            Nominal controls ū_0 ... ū_{N-1}.
+        references : ndarray, shape (N, 3)
+            r_1 ... r_N with the headings already unwrapped (:func:`unwrap_headings`).
+        """
+        N = self.horizon
+        dt = self.dt
+        self.x0 = x0
+        self.nominal_states = states
+        self.nominal_controls = controls
+        self.references = references
+        theta = states[:N, 2].copy()
+        theta[0] = x0[2]
+        dv = dt * np.maximum(controls[:, 0], self.linearization_speed)
+        cos, sin = np.cos(theta), np.sin(theta)
+        src = self._src
+        n_a = 2 * (N - 1)
+        # −A_t[0, 2] = dt v sin θ, −A_t[1, 2] = −dt v cos θ, for t >= 1
+        a = src[:n_a].reshape(N - 1, 2)
+        a[:, 0] = dv[1:] * sin[1:]
+        a[:, 1] = -dv[1:] * cos[1:]
+        b = src[n_a : n_a + 2 * N].reshape(N, 2)  # −B_t[:2, 0] = −dt (cos θ, sin θ)
+        b[:, 0] = -dt * cos
+        b[:, 1] = -dt * sin
+        # right-hand side c_t = f(x̄, ū) − A x̄ − B ū; for t = 0 it is c_0 + A_0 x_0 = x_0
+        dyn = self._l_dyn
+        dyn[:, 0] = dv * sin * theta
+        dyn[:, 1] = -dv * cos * theta
+        dyn[:, 2] = 0.0
+        dyn[0] = x0
+        self._u_dyn[:] = dyn
+        if self.n_obstacles:
+            normals, offsets = halfspaces(states[1:, :2], self.obstacles, fallback=x0[:2])
+            self.normals, self.offsets = normals, offsets
+            src[n_a + 2 * N : self._n_var] = normals.ravel()
+            np.add(offsets, self.margins[:, None], out=self._l_obs)
+        np.take(src, self._a_gather, out=self.A.data)
+        # linear cost: −2 w Q r for the positions, −2 w q α for the headings
+        self._q_pos[:, :2] = -self._w_col * (references[:, :2] @ self._twoQw)
+        self._q_pos[:, 2] = -self._wq * references[:, 2]
+
+    def dynamics(
+        self,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """(A_t, B_t, c_t) of the last update, from :func:`linearize` (the reference).
+
+        The heading column uses the floored speed of :meth:`update`; B_t the true one.
+        """
+        nominal = self.nominal_states[: self.horizon].copy()
+        nominal[0] = self.x0
+        controls = self.nominal_controls
+        A, _, c = linearize(
+            nominal,
+            np.column_stack([np.maximum(controls[:, 0], self.linearization_speed), controls[:, 1]]),
+            self.dt,
+        )
+        _, B, _ = linearize(nominal, controls, self.dt)
+        return A, B, c
+
+    def constant_cost(self) -> float:
+        """The cost's constant term Σ w_t (r_tᵀ Q r_t + q α_t²) at the last update."""
+        r = self.references
+        quad = np.einsum("ti,ij,tj->t", r[:, :2], self.Q, r[:, :2]) + self.q_heading * r[:, 2] ** 2
+        return float(self.state_weights @ quad)
+
+    def objective(self, z: NDArray[np.float64]) -> float:
+        """The full cost at z (in the QP's scaled layout), constant term included."""
+        return float(0.5 * z @ (self.P_full @ z) + self.q @ z + self.constant_cost())
+
+    def unpack(
+        self, z: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Split z into controls (N, 2), states x_1 ... x_N (N, 3) and slacks s (N,).
+
+        The controls and states are views into z; the slacks are unscaled (σ / ρ).
+        """
+        N = self.horizon
+        return (
+            z[self.sl_u].reshape(N, 2),
+            z[self.sl_x].reshape(N, 3),
+            z[self.sl_s] / self.slack_weights,
+        )
+
+    def pack(
+        self,
+        controls: NDArray[np.float64],
+        states: NDArray[np.float64],
+        slacks: NDArray[np.float64] | None = None,
+    ) -> NDArray[np.float64]:
+        """Stack controls (N, 2), states x_1 ... x_N (N, 3) and slacks s (N,) into z."""
+        z = np.empty(self.n)
+        z[self.sl_u] = np.ravel(controls)
+        z[self.sl_x] = np.ravel(states)
+        z[self.sl_s] = 0.0 if slacks is None else np.ravel(slacks) * self.slack_weights
+        return z
+
+    def violation(self, z: NDArray[np.float64]) -> float:
+        """Largest violation of l <= A z <= u at z (0 if feasible)."""
+        az = self.A @ z
+        return float(max(np.max(self.l - az, initial=0.0), np.max(az - self.u, initial=0.0)))
