@@ -227,6 +227,7 @@ def test_shift_indices_move_blocks():
 
 
 def test_exports():
-    assert mpc.__all__ == sorted(mpc.__all__)
+    # the order of __all__ is ruff's (RUF022); here: no duplicates, and every name exists
+    assert len(set(mpc.__all__)) == len(mpc.__all__)
     for name in mpc.__all__:
         assert hasattr(mpc, name)
