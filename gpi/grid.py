@@ -18,33 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.validation import check_int, check_number
+
 __all__ = ["Grid", "axis_nodes", "periodic_axis_nodes"]
 
 
-def _count(name: str, value, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _positive(name: str, value) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}") from None
-    if not (math.isfinite(out) and out > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return out
-
-
 def _concentration(name: str, value) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}") from None
-    if not (math.isfinite(out) and 0 <= out <= 20):
-        raise ValueError(f"{name} must be a finite number in [0, 20], got {value!r}")
-    return out
+    return check_number(name, value, 0.0, 20.0)
 
 
 def _stretch(s: NDArray[np.float64], c: float) -> NDArray[np.float64]:
@@ -69,8 +49,8 @@ def axis_nodes(n: int, extent: float, concentration: float = 0.0) -> NDArray[np.
     ndarray, shape (n,)
         Strictly increasing nodes, the first ``-extent`` and the last ``extent``.
     """
-    n = _count("n", n, 2)
-    extent = _positive("extent", extent)
+    n = check_int("n", n, 2)
+    extent = check_number("extent", extent, 0.0, low_open=True)
     p = _concentration("concentration", concentration)
     s = np.linspace(-1.0, 1.0, n)
     nodes = extent * _stretch(s, p)
@@ -96,7 +76,7 @@ def periodic_axis_nodes(n: int, concentration: float = 0.0) -> NDArray[np.float6
     ndarray, shape (n,)
         Strictly increasing nodes in [-pi, pi), the first one -pi.
     """
-    n = _count("n", n, 3)
+    n = check_int("n", n, 3)
     p = _concentration("concentration", concentration)
     s = -1.0 + 2.0 * np.arange(n) / n
     nodes = np.pi * _stretch(s, p)
@@ -142,12 +122,12 @@ class Grid:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        set_(self, "n_x", _count("n_x", self.n_x, 2))
-        set_(self, "n_y", _count("n_y", self.n_y, 2))
-        set_(self, "n_theta", _count("n_theta", self.n_theta, 3))
-        set_(self, "n_v", _count("n_v", self.n_v, 1))
-        set_(self, "n_w", _count("n_w", self.n_w, 1))
-        set_(self, "extent", _positive("extent", self.extent))
+        set_(self, "n_x", check_int("n_x", self.n_x, 2))
+        set_(self, "n_y", check_int("n_y", self.n_y, 2))
+        set_(self, "n_theta", check_int("n_theta", self.n_theta, 3))
+        set_(self, "n_v", check_int("n_v", self.n_v, 1))
+        set_(self, "n_w", check_int("n_w", self.n_w, 1))
+        set_(self, "extent", check_number("extent", self.extent, 0.0, low_open=True))
         set_(self, "concentration", _concentration("concentration", self.concentration))
         set_(
             self,

@@ -29,7 +29,6 @@ with ``forbid_unsafe`` the controls whose noise-free next position is unsafe are
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -41,32 +40,9 @@ from gpi.grid import Grid
 from gpi.spreading import band, hat_weights, periodic_hat_weights
 from sim.model import wrap_angle
 from sim.scenario import Scenario
+from sim.validation import check_number, check_weight_matrix
 
 __all__ = ["MDP", "Parameters", "build"]
-
-
-def _weight_matrix(name: str, value) -> tuple[tuple[float, float], tuple[float, float]]:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be 2 numbers or a 2 x 2 matrix, got {value!r}") from None
-    if arr.shape == (2,):
-        arr = np.diag(arr)
-    if arr.shape != (2, 2) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be 2 finite numbers or a 2 x 2 matrix, got {value!r}")
-    if not np.allclose(arr, arr.T) or np.linalg.eigvalsh(arr).min() < -1e-12:
-        raise ValueError(f"{name} must be symmetric positive semi-definite, got {value!r}")
-    return (float(arr[0, 0]), float(arr[0, 1])), (float(arr[1, 0]), float(arr[1, 1]))
-
-
-def _nonneg(name: str, value) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}") from None
-    if not (math.isfinite(out) and out >= 0):
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-    return out
 
 
 @dataclass(frozen=True)
@@ -118,25 +94,19 @@ class Parameters:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        try:
-            gamma = float(self.gamma)
-        except (TypeError, ValueError):
-            raise ValueError(f"gamma must be a number in (0, 1), got {self.gamma!r}") from None
-        if not (0 < gamma < 1):
-            raise ValueError(f"gamma must be a number in (0, 1), got {self.gamma!r}")
+        gamma = check_number("gamma", self.gamma, 0.0, 1.0, low_open=True, high_open=True)
         set_(self, "gamma", gamma)
-        set_(self, "Q", _weight_matrix("Q", self.Q))
-        set_(self, "R", _weight_matrix("R", self.R))
-        set_(self, "q", _nonneg("q", self.q))
-        set_(self, "collision_cost", _nonneg("collision_cost", self.collision_cost))
-        set_(self, "safety_margin", _nonneg("safety_margin", self.safety_margin))
+        # tuples, so that the frozen dataclass stays hashable
+        for name in ("Q", "R"):
+            matrix = check_weight_matrix(name, getattr(self, name), definite=False)
+            set_(self, name, tuple(tuple(float(v) for v in row) for row in matrix))
+        set_(self, "q", check_number("q", self.q, 0.0))
+        set_(self, "collision_cost", check_number("collision_cost", self.collision_cost, 0.0))
+        set_(self, "safety_margin", check_number("safety_margin", self.safety_margin, 0.0))
         if not isinstance(self.forbid_unsafe, (bool, np.bool_)):
             raise ValueError(f"forbid_unsafe must be a bool, got {self.forbid_unsafe!r}")
         set_(self, "forbid_unsafe", bool(self.forbid_unsafe))
-        tol = _nonneg("prob_tol", self.prob_tol)
-        if tol > 0.01:
-            raise ValueError(f"prob_tol must be in [0, 0.01], got {self.prob_tol!r}")
-        set_(self, "prob_tol", tol)
+        set_(self, "prob_tol", check_number("prob_tol", self.prob_tol, 0.0, 0.01))
 
     def to_dict(self) -> dict:
         """The fields as a JSON-serialisable dict."""

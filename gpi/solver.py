@@ -26,6 +26,7 @@ from gpi.grid import Grid
 from gpi.mdp import MDP, Parameters, build
 from gpi.sweeps import SliceData, greedy_backup, policy_backup, policy_matrix
 from sim.scenario import Scenario
+from sim.validation import check_int, check_number
 
 __all__ = ["SolveResult", "iterate", "slice_data", "solve", "solve_mdp"]
 
@@ -62,22 +63,6 @@ class SolveResult(OptimizeResult):
     eval_sweeps : int
     backend : str
     """
-
-
-def _check_int(name: str, value, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _check_tol(tol) -> float:
-    try:
-        out = float(tol)
-    except (TypeError, ValueError):
-        raise ValueError(f"tol must be a number in (0, 1), got {tol!r}") from None
-    if not (math.isfinite(out) and 0 < out < 1):
-        raise ValueError(f"tol must be a number in (0, 1), got {tol!r}")
-    return out
 
 
 def slice_data(mdp: MDP, t: int) -> SliceData:
@@ -217,9 +202,9 @@ def solve_mdp(
         The greedy control indices.
     result : SolveResult
     """
-    tol = _check_tol(tol)
-    max_iters = _check_int("max_iters", max_iters, 1)
-    eval_sweeps = _check_int("eval_sweeps", eval_sweeps, 1)
+    tol = check_number("tol", tol, 0.0, 1.0, low_open=True, high_open=True)
+    max_iters = check_int("max_iters", max_iters, 1)
+    eval_sweeps = check_int("eval_sweeps", eval_sweeps, 1)
     t0 = time.perf_counter()
     slices = [slice_data(mdp, t) for t in range(mdp.n_t)]
     v, actions, info = iterate(
@@ -284,9 +269,9 @@ def solve(
     """
     from gpi.policy import Policy
 
-    tol = _check_tol(tol)
-    max_iters = _check_int("max_iters", max_iters, 1)
-    eval_sweeps = _check_int("eval_sweeps", eval_sweeps, 1)
+    tol = check_number("tol", tol, 0.0, 1.0, low_open=True, high_open=True)
+    max_iters = check_int("max_iters", max_iters, 1)
+    eval_sweeps = check_int("eval_sweeps", eval_sweeps, 1)
     if backend not in ("numpy", "ray"):
         raise ValueError(f"backend must be 'numpy' or 'ray', got {backend!r}")
     grid = Grid.default() if grid is None else grid
@@ -297,7 +282,7 @@ def solve(
     if backend == "ray":
         from gpi.distributed import solve_ray
 
-        workers = _check_int("workers", workers, 1)
+        workers = check_int("workers", workers, 1)
         return solve_ray(
             scenario,
             grid,

@@ -20,52 +20,11 @@ from mpc.plan import Plan
 from mpc.problem import TrackingQP, noise_margins, unwrap_headings
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario, course
+from sim.validation import check_int, check_number, check_weight_matrix
 
 __all__ = ["CEC"]
 
 _TWO_PI = 2.0 * math.pi
-
-
-def _number(name: str, value: Any) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
-    if not math.isfinite(out):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    return out
-
-
-def _integer(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _weight_matrix(name: str, value: ArrayLike) -> NDArray[np.float64]:
-    """A symmetric positive definite 2x2 matrix, from (2, 2) or a (2,) diagonal."""
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"{name} must be a (2, 2) matrix or (2,) diagonal, got {value!r}"
-        ) from None
-    if arr.shape == (2,):
-        arr = np.diag(arr)
-    if arr.shape != (2, 2):
-        raise ValueError(
-            f"{name} must be a (2, 2) matrix or (2,) diagonal, got shape {arr.shape}: "
-            f"{np.asarray(value).tolist()}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    if not np.allclose(arr, arr.T, rtol=1e-10, atol=1e-12):
-        raise ValueError(f"{name} must be symmetric, got {arr.tolist()}")
-    if np.linalg.eigvalsh(arr).min() <= 0:
-        raise ValueError(f"{name} must be positive definite, got {arr.tolist()}")
-    return arr
 
 
 class CEC:
@@ -205,43 +164,25 @@ class CEC:
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
         self.scenario = scenario
-        self.horizon = _integer("horizon", horizon, 1)
-        self.Q = _weight_matrix("Q", Q)
-        self.R = _weight_matrix("R", R)
-        self.q = _number("q", q)
-        if self.q < 0:
-            raise ValueError(f"q must be >= 0, got {q!r}")
-        self.gamma = _number("gamma", gamma)
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"gamma must be in (0, 1], got {gamma!r}")
-        self.terminal = _number("terminal", terminal)
-        if self.terminal < 0:
-            raise ValueError(f"terminal must be >= 0, got {terminal!r}")
-        self.sqp_iters = _integer("sqp_iters", sqp_iters, 1)
-        self.margin = _number("margin", margin)
-        if self.margin < 0:
-            raise ValueError(f"margin must be >= 0, got {margin!r}")
-        self.backoff = _number("backoff", backoff)
-        if self.backoff < 0:
-            raise ValueError(f"backoff must be >= 0, got {backoff!r}")
+        self.horizon = check_int("horizon", horizon, 1)
+        self.Q = check_weight_matrix("Q", Q)
+        self.R = check_weight_matrix("R", R)
+        self.q = check_number("q", q, 0.0)
+        self.gamma = check_number("gamma", gamma, 0.0, 1.0, low_open=True)
+        self.terminal = check_number("terminal", terminal, 0.0)
+        self.sqp_iters = check_int("sqp_iters", sqp_iters, 1)
+        self.margin = check_number("margin", margin, 0.0)
+        self.backoff = check_number("backoff", backoff, 0.0)
         self.backoff_steps = (
-            None if backoff_steps is None else _integer("backoff_steps", backoff_steps, 1)
+            None if backoff_steps is None else check_int("backoff_steps", backoff_steps, 1)
         )
-        self.slack_penalty = _number("slack_penalty", slack_penalty)
-        if self.slack_penalty <= 0:
-            raise ValueError(f"slack_penalty must be > 0, got {slack_penalty!r}")
-        self.slack_quadratic = _number("slack_quadratic", slack_quadratic)
-        if self.slack_quadratic < 0:
-            raise ValueError(f"slack_quadratic must be >= 0, got {slack_quadratic!r}")
-        self.first_step_penalty = _number("first_step_penalty", first_step_penalty)
-        if self.first_step_penalty <= 0:
-            raise ValueError(f"first_step_penalty must be > 0, got {first_step_penalty!r}")
-        self.linearization_speed = _number("linearization_speed", linearization_speed)
-        if self.linearization_speed < 0:
-            raise ValueError(f"linearization_speed must be >= 0, got {linearization_speed!r}")
-        self.sqp_tol = _number("sqp_tol", sqp_tol)
-        if self.sqp_tol < 0:
-            raise ValueError(f"sqp_tol must be >= 0, got {sqp_tol!r}")
+        self.slack_penalty = check_number("slack_penalty", slack_penalty, 0.0, low_open=True)
+        self.slack_quadratic = check_number("slack_quadratic", slack_quadratic, 0.0)
+        self.first_step_penalty = check_number(
+            "first_step_penalty", first_step_penalty, 0.0, low_open=True
+        )
+        self.linearization_speed = check_number("linearization_speed", linearization_speed, 0.0)
+        self.sqp_tol = check_number("sqp_tol", sqp_tol, 0.0)
         if solver_options is not None and not isinstance(solver_options, dict):
             raise ValueError(f"solver_options must be a dict or None, got {solver_options!r}")
 

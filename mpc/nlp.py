@@ -15,7 +15,6 @@ when an :class:`NLP` is built, not when this module is imported.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -24,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario, course
+from sim.validation import check_int, check_number, check_weight_matrix
 
 __all__ = ["NLP", "NLPPlan"]
 
@@ -44,45 +44,9 @@ def _import_casadi():
     return casadi
 
 
-def _weight_matrix(name: str, value: ArrayLike) -> NDArray[np.float64]:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"{name} must be a 2x2 matrix or 2 diagonal entries, got {value!r}"
-        ) from None
-    if arr.shape == (2,):
-        arr = np.diag(arr)
-    if arr.shape != (2, 2):
-        raise ValueError(
-            f"{name} must be a 2x2 matrix or 2 diagonal entries, got shape {arr.shape}: {value!r}"
-        )
-    if not np.all(np.isfinite(arr)) or not np.allclose(arr, arr.T):
-        raise ValueError(f"{name} must be a finite symmetric matrix, got {arr.tolist()}")
-    if np.linalg.eigvalsh(arr).min() <= 0:
-        raise ValueError(f"{name} must be positive definite, got {arr.tolist()}")
-    return arr
-
-
-def _number(name: str, value, low: float, high: float, low_open: bool, high_open: bool) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    ok = math.isfinite(x) and (x > low if low_open else x >= low)
-    ok = ok and (x < high if high_open else x <= high)
-    if not ok:
-        lo = f"({low}" if low_open else f"[{low}"
-        hi = f"{high})" if high_open else f"{high}]"
-        raise ValueError(f"{name} must be a finite number in {lo}, {hi}, got {value!r}")
-    return x
-
-
 def _margins(value, horizon: int) -> NDArray[np.float64]:
     if np.ndim(value) == 0:
-        return np.full(horizon, _number("margin", value, 0.0, math.inf, False, True))
+        return np.full(horizon, check_number("margin", value, 0.0))
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -93,12 +57,6 @@ def _margins(value, horizon: int) -> NDArray[np.float64]:
             f"predicted step) of finite numbers >= 0, got {np.asarray(value).tolist()}"
         )
     return arr
-
-
-def _int(name: str, value, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
-    return int(value)
 
 
 @dataclass
@@ -228,19 +186,19 @@ class NLP:
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
         self.scenario = scenario
-        self.horizon = _int("horizon", horizon, 1)
-        self.Q = _weight_matrix("Q", Q)
-        self.q = _number("q", q, 0.0, math.inf, True, True)
-        self.R = _weight_matrix("R", R)
-        self.gamma = _number("gamma", gamma, 0.0, 1.0, True, False)
-        self.terminal = _number("terminal", terminal, 0.0, math.inf, False, True)
+        self.horizon = check_int("horizon", horizon, 1)
+        self.Q = check_weight_matrix("Q", Q)
+        self.q = check_number("q", q, 0.0, low_open=True)
+        self.R = check_weight_matrix("R", R)
+        self.gamma = check_number("gamma", gamma, 0.0, 1.0, low_open=True)
+        self.terminal = check_number("terminal", terminal, 0.0)
         self.margins = _margins(margin, self.horizon)
         self.margin = float(self.margins.min())
         if heading_cost not in ("seed", "quadratic"):
             raise ValueError(f"heading_cost must be 'seed' or 'quadratic', got {heading_cost!r}")
         self.heading_cost = heading_cost
-        self.max_iter = _int("max_iter", max_iter, 1)
-        self.tol = _number("tol", tol, 0.0, math.inf, True, True)
+        self.max_iter = check_int("max_iter", max_iter, 1)
+        self.tol = check_number("tol", tol, 0.0, low_open=True)
         self._build()
         self.reset()
 

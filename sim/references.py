@@ -8,27 +8,14 @@ heading is the direction of the curve's analytic velocity.
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sim.validation import check_number
+
 __all__ = ["Circle", "Lemniscate", "Lissajous", "PeriodicReference"]
-
-
-def _positive(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return value
-
-
-def _finite(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
 
 
 class PeriodicReference(ABC):
@@ -42,7 +29,7 @@ class PeriodicReference(ABC):
         if isinstance(period, bool) or not isinstance(period, (int, np.integer)) or period < 2:
             raise ValueError(f"period must be an int >= 2 (steps), got {period!r}")
         self.period = int(period)
-        self.dt = _positive("dt", dt)
+        self.dt = check_number("dt", dt, 0.0, low_open=True)
         center_arr = np.asarray(center, dtype=float)
         if center_arr.shape != (2,) or not np.all(np.isfinite(center_arr)):
             raise ValueError(f"center must be 2 finite numbers, got {center!r}")
@@ -88,12 +75,12 @@ class Lissajous(PeriodicReference):
         center: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         super().__init__(period, dt, center)
-        self.A = _positive("A", A)
-        self.B = _positive("B", B)
+        self.A = check_number("A", A, 0.0, low_open=True)
+        self.B = check_number("B", B, 0.0, low_open=True)
         if isinstance(ratio, bool) or not isinstance(ratio, (int, np.integer)) or ratio < 1:
             raise ValueError(f"ratio must be an int >= 1 for a periodic curve, got {ratio!r}")
         self.ratio = int(ratio)
-        self.delta = _finite("delta", delta)
+        self.delta = check_number("delta", delta)
 
     def _curve(self, s):
         # s = a t, so d/ds = (1/a) d/dt: the heading (a direction) is unchanged.
@@ -119,7 +106,7 @@ class Circle(PeriodicReference):
         clockwise: bool = False,
     ) -> None:
         super().__init__(period, dt, center)
-        self.radius = _positive("radius", radius)
+        self.radius = check_number("radius", radius, 0.0, low_open=True)
         self.clockwise = bool(clockwise)
 
     def _curve(self, s):
@@ -150,7 +137,7 @@ class Lemniscate(PeriodicReference):
         center: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         super().__init__(period, dt, center)
-        self.A = _positive("A", A)
+        self.A = check_number("A", A, 0.0, low_open=True)
 
     def _curve(self, s):
         sin, cos = np.sin(s), np.cos(s)

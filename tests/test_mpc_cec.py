@@ -221,9 +221,9 @@ def test_controls_are_finite_and_in_range(state, table, k, solver_fails):
 BAD = [
     ({"horizon": 0}, r"horizon must be an int >= 1, got 0"),
     ({"horizon": 2.5}, r"horizon must be an int >= 1, got 2\.5"),
-    ({"gamma": 0.0}, r"gamma must be in \(0, 1\], got 0\.0"),
-    ({"gamma": 1.5}, r"gamma must be in \(0, 1\], got 1\.5"),
-    ({"gamma": float("nan")}, r"gamma must be a finite number, got nan"),
+    ({"gamma": 0.0}, r"gamma must be a finite number in \(0, 1\], got 0\.0"),
+    ({"gamma": 1.5}, r"gamma must be a finite number in \(0, 1\], got 1\.5"),
+    ({"gamma": float("nan")}, r"gamma must be a finite number in \(0, 1\], got nan"),
     (
         {"Q": [[1.0, 0.0], [0.0, -1.0]]},
         r"Q must be positive definite, got \[\[1\.0, 0\.0\], \[0\.0, -1\.0\]\]",
@@ -233,15 +233,15 @@ BAD = [
     ({"Q": np.eye(3)}, r"Q must be a \(2, 2\) matrix or \(2,\) diagonal, got shape \(3, 3\)"),
     ({"R": [0.1, 0.0]}, r"R must be positive definite, got \[\[0\.1, 0\.0\], \[0\.0, 0\.0\]\]"),
     ({"R": [1.0, 2.0, 3.0]}, r"R must be a \(2, 2\) matrix or \(2,\) diagonal, got shape \(3,\)"),
-    ({"q": -0.1}, r"q must be >= 0, got -0\.1"),
-    ({"margin": -0.01}, r"margin must be >= 0, got -0\.01"),
-    ({"backoff": -1.0}, r"backoff must be >= 0, got -1\.0"),
-    ({"terminal": -2.0}, r"terminal must be >= 0, got -2\.0"),
+    ({"q": -0.1}, r"q must be a finite number >= 0, got -0\.1"),
+    ({"margin": -0.01}, r"margin must be a finite number >= 0, got -0\.01"),
+    ({"backoff": -1.0}, r"backoff must be a finite number >= 0, got -1\.0"),
+    ({"terminal": -2.0}, r"terminal must be a finite number >= 0, got -2\.0"),
     ({"sqp_iters": 0}, r"sqp_iters must be an int >= 1, got 0"),
-    ({"slack_penalty": 0.0}, r"slack_penalty must be > 0, got 0\.0"),
+    ({"slack_penalty": 0.0}, r"slack_penalty must be a finite number > 0, got 0\.0"),
     ({"backoff_steps": 0}, r"backoff_steps must be an int >= 1, got 0"),
-    ({"linearization_speed": -0.1}, r"linearization_speed must be >= 0, got -0\.1"),
-    ({"first_step_penalty": 0.0}, r"first_step_penalty must be > 0, got 0\.0"),
+    ({"linearization_speed": -0.1}, r"linearization_speed must be a finite number >= 0, got -0\.1"),
+    ({"first_step_penalty": 0.0}, r"first_step_penalty must be a finite number > 0, got 0\.0"),
 ]
 
 

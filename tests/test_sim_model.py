@@ -149,12 +149,12 @@ def test_circle_radius_and_lemniscate_shape():
 @pytest.mark.parametrize(
     "make, match",
     [
-        (lambda: sim.Lissajous(A=0), "A must be a finite number > 0, got 0.0"),
+        (lambda: sim.Lissajous(A=0), "A must be a finite number > 0, got 0"),
         (lambda: sim.Lissajous(period=1), "period must be an int >= 2"),
         (lambda: sim.Lissajous(ratio=1.5), "ratio must be an int >= 1"),
-        (lambda: sim.Circle(radius=-1), "radius must be a finite number > 0, got -1.0"),
+        (lambda: sim.Circle(radius=-1), "radius must be a finite number > 0, got -1"),
         (lambda: sim.Circle(center=(0, np.nan)), "center must be 2 finite numbers"),
-        (lambda: sim.Lemniscate(dt=0), "dt must be a finite number > 0, got 0.0"),
+        (lambda: sim.Lemniscate(dt=0), "dt must be a finite number > 0, got 0"),
     ],
 )
 def test_reference_parameter_errors(make, match):
