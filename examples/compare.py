@@ -77,26 +77,15 @@ def _gpi_factory(scenario: sim.Scenario, policy_file: Path | None) -> Callable:
         import gpi
     except Exception as exc:
         raise NotAvailable(f"the gpi package cannot be imported ({_one_line(exc)})") from None
-    solve = getattr(gpi, "solve", None)
-    policy_cls = getattr(gpi, "Policy", None)
-    if solve is None or policy_cls is None:
-        raise NotAvailable("gpi.solve / gpi.Policy (generalized policy iteration) not built yet")
-    path = policy_file or Path(".gpi_cache") / f"policy-{scenario.fingerprint()}.npz"
-    if path.exists():
-        try:
-            policy_cls.load(path, scenario)
-            print(f"gpi: using the cached policy {path}", file=sys.stderr)
-            return partial(policy_cls.load, path, scenario)
-        except Exception as exc:
-            print(f"gpi: cached {path} not usable ({_one_line(exc)}); solving", file=sys.stderr)
+    if not hasattr(gpi, "solve_cached"):
+        raise NotAvailable("gpi.solve (generalized policy iteration) not built yet")
     try:
-        policy = solve(scenario)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        policy.save(path)
+        _, path, loaded = gpi.solve_cached(scenario, path=policy_file)
     except Exception as exc:
         raise NotAvailable(f"gpi.solve failed: {_one_line(exc)}") from None
-    print(f"gpi: solved and saved the policy to {path}", file=sys.stderr)
-    return partial(policy_cls.load, path, scenario)
+    how = "using the cached policy" if loaded else "solved and saved the policy to"
+    print(f"gpi: {how} {path}", file=sys.stderr)
+    return partial(gpi.Policy.load, path, scenario)
 
 
 def build_factories(

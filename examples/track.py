@@ -11,7 +11,6 @@ Examples
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
 from pathlib import Path
@@ -57,21 +56,11 @@ def _gpi_policy(scenario: sim.Scenario, policy_file: Path | None):
         import gpi
     except ImportError as exc:
         raise NotAvailable(f"the gpi package cannot be imported ({exc})") from None
-    if not hasattr(gpi, "solve"):
+    if not hasattr(gpi, "solve_cached"):
         raise NotAvailable("gpi.solve (generalized policy iteration) is not built yet")
-    # the cache key covers the scenario and the solver's default grid and parameters, so a
-    # policy solved with other defaults is not silently reused
-    defaults = hashlib.sha256(repr((gpi.Grid.default(), gpi.Parameters())).encode()).hexdigest()
-    name = f"policy-{scenario.fingerprint()}-{defaults[:8]}.npz"
-    path = policy_file or Path(".gpi_cache") / name
-    if path.exists():
-        try:
-            return gpi.Policy.load(path, scenario), f"GPI policy loaded from {path}"
-        except ValueError as exc:
-            print(f"cached policy {path} not usable ({exc}); solving again", file=sys.stderr)
-    policy = gpi.solve(scenario)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    policy.save(path)
+    policy, path, loaded = gpi.solve_cached(scenario, path=policy_file)
+    if loaded:
+        return policy, f"GPI policy loaded from {path}"
     res = policy.result
     note = (
         f"GPI policy solved in {res.build_time + res.solve_time:.1f} s "

@@ -6,6 +6,7 @@ slices, and returns a :class:`Policy`, a controller in the ``sim`` protocol that
 saved and loaded.
 """
 
+from gpi.cache import cache_path, solve_cached
 from gpi.exceptions import PolicyFileError, ScenarioMismatchError
 from gpi.grid import Grid, axis_nodes, periodic_axis_nodes
 from gpi.mdp import MDP, Parameters, build
@@ -23,10 +24,12 @@ __all__ = [
     "SolveResult",
     "axis_nodes",
     "build",
+    "cache_path",
     "hat_weights",
     "interpolate",
     "periodic_axis_nodes",
     "periodic_hat_weights",
     "solve",
+    "solve_cached",
     "solve_mdp",
 ]

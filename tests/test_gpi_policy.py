@@ -158,3 +158,24 @@ def test_bad_policy_options_raise(policy, scenario, kwargs, match):
 def test_bad_state_raises(policy):
     with pytest.raises(ValueError, match="x must be 3 finite numbers"):
         policy(0, np.array([0.0, np.nan, 0.0]))
+
+
+def test_solve_cached_solves_once_then_loads(scenario, tmp_path):
+    small = gpi.Grid.small()
+    first, path, loaded = gpi.solve_cached(scenario, small, cache_dir=tmp_path, progress=False)
+    assert not loaded and path.exists() and path.parent == tmp_path
+    again, path2, loaded2 = gpi.solve_cached(scenario, small, cache_dir=tmp_path, progress=False)
+    assert loaded2 and path2 == path
+    np.testing.assert_array_equal(again.values, first.values)
+    # other settings get another file, and the settings do not clash
+    other = gpi.cache_path(scenario, small, gpi.Parameters(gamma=0.9), tmp_path)
+    assert other != path
+    assert gpi.cache_path(scenario.replace(dt=0.4), small, None, tmp_path) != path
+
+
+def test_solve_cached_never_overwrites_a_given_file(scenario, tmp_path):
+    bad = tmp_path / "mine.npz"
+    bad.write_bytes(b"not a policy")
+    with pytest.raises(gpi.PolicyFileError):
+        gpi.solve_cached(scenario, gpi.Grid.small(), path=bad, progress=False)
+    assert bad.read_bytes() == b"not a policy"
