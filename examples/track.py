@@ -39,8 +39,8 @@ def make_controller(solver: str, scenario: sim.Scenario, policy_file: Path | Non
             raise NotAvailable("mpc.NLP (the CasADi/IPOPT reference) is not built yet")
         try:
             return mpc.NLP(scenario), "NLP CEC (CasADi + IPOPT)"
-        except ImportError as exc:
-            raise NotAvailable(f"{exc}; install it with pip install -e '.[nlp]'") from None
+        except ImportError as exc:  # the message names the install command
+            raise NotAvailable(str(exc)) from None
     if not hasattr(mpc, "CEC"):
         raise NotAvailable("mpc.CEC (the sequential-QP CEC) is not built yet")
     backend = "osqp" if solver == "sqp" else solver

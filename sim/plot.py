@@ -169,6 +169,11 @@ def save_gif(
     label = ax.set_title("", fontsize=9)
     hit = result.scenario.in_collision(s[:, :2])
     canvas = FigureCanvasAgg(fig)
+    moving = (trail, ref_dot, arrow, label)
+    for artist in moving:
+        artist.set_animated(True)
+    canvas.draw()  # the static scene once; each frame restores it and draws the moving parts
+    background = canvas.copy_from_bbox(fig.bbox)
     frames = []
     for k in range(0, len(s), stride):
         trail.set_data(s[: k + 1, 0], s[: k + 1, 1])
@@ -177,7 +182,9 @@ def save_gif(
         arrow.set_UVC([np.cos(s[k, 2])], [np.sin(s[k, 2])])
         arrow.set_color("red" if hit[k] else "tab:blue")
         label.set_text(f"t = {k * result.scenario.dt:5.1f} s  (step {k})")
-        canvas.draw()
+        canvas.restore_region(background)
+        for artist in moving:
+            fig.draw_artist(artist)
         rgba = np.asarray(canvas.buffer_rgba())
         frames.append(Image.fromarray(rgba[..., :3]).quantize(colors=64))
     frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
