@@ -23,6 +23,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import ndtr
 
+from sim.validation import check_number
+
 __all__ = ["band", "hat_weights", "periodic_hat_weights"]
 
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -40,6 +42,14 @@ def _ramp_expectations(mean: NDArray, nodes: NDArray, std: float) -> NDArray:
     h = np.diff(nodes)
     ramp = (g[..., :-1] - g[..., 1:]) / h
     return np.clip(ramp, 0.0, 1.0)
+
+
+def _check_axis(nodes: ArrayLike, std: float) -> tuple[NDArray[np.float64], float]:
+    nodes = np.asarray(nodes, dtype=float)
+    std = check_number("std", std, 0.0)
+    if nodes.ndim != 1 or nodes.size < 2 or np.any(np.diff(nodes) <= 0):
+        raise ValueError(f"nodes must be a strictly increasing 1-D array of >= 2, got {nodes!r}")
+    return nodes, std
 
 
 def hat_weights(mean: ArrayLike, nodes: ArrayLike, std: float) -> NDArray[np.float64]:
@@ -61,12 +71,7 @@ def hat_weights(mean: ArrayLike, nodes: ArrayLike, std: float) -> NDArray[np.flo
         end of the axis goes to the end node.
     """
     mean = np.asarray(mean, dtype=float)
-    nodes = np.asarray(nodes, dtype=float)
-    std = float(std)
-    if not (math.isfinite(std) and std >= 0):
-        raise ValueError(f"std must be a finite number >= 0, got {std!r}")
-    if nodes.ndim != 1 or nodes.size < 2 or np.any(np.diff(nodes) <= 0):
-        raise ValueError(f"nodes must be a strictly increasing 1-D array of >= 2, got {nodes!r}")
+    nodes, std = _check_axis(nodes, std)
     ramp = _ramp_expectations(mean, nodes, std)
     ones = np.ones((*ramp.shape[:-1], 1))
     zeros = np.zeros((*ramp.shape[:-1], 1))
@@ -97,12 +102,7 @@ def periodic_hat_weights(
         Non-negative, summing to 1; the hats wrap around (the last node's hat reaches the
         first node at ``nodes[0] + period``).
     """
-    nodes = np.asarray(nodes, dtype=float)
-    std = float(std)
-    if not (math.isfinite(std) and std >= 0):
-        raise ValueError(f"std must be a finite number >= 0, got {std!r}")
-    if nodes.ndim != 1 or nodes.size < 2 or np.any(np.diff(nodes) <= 0):
-        raise ValueError(f"nodes must be a strictly increasing 1-D array of >= 2, got {nodes!r}")
+    nodes, std = _check_axis(nodes, std)
     if nodes[-1] >= nodes[0] + period:
         raise ValueError(f"nodes must span less than one period {period}, got {nodes!r}")
     n = nodes.size
