@@ -27,14 +27,14 @@ from gpi.grid import Grid
 from gpi.mdp import Parameters, build_slice, costs
 from gpi.sweeps import SliceData, greedy_backup, policy_backup, policy_matrix
 from sim.scenario import Scenario
+from sim.validation import check_int
 
 __all__ = ["SliceBlock", "solve_ray", "split_blocks"]
 
 
 def split_blocks(n_t: int, workers: int) -> list[tuple[int, int]]:
     """Split ``range(n_t)`` into ``min(workers, n_t)`` contiguous near-equal blocks."""
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    workers = check_int("workers", workers, 1)
     edges = np.linspace(0, n_t, min(workers, n_t) + 1).round().astype(int)
     return [(int(a), int(b)) for a, b in itertools.pairwise(edges)]
 
