@@ -31,6 +31,7 @@ import numpy as np
 
 import mpc
 import sim
+from sim.cli import parse_steps
 
 METRICS = ("error_trans", "error_rot", "course_error_trans", "course_error_rot")
 
@@ -208,7 +209,9 @@ def quality_table(rows: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3, help="noise seeds 0 .. SEEDS-1")
-    parser.add_argument("--steps", type=int, default=None, help="steps per run (default all)")
+    parser.add_argument(
+        "--steps", type=parse_steps, default=None, help="steps per run (default all)"
+    )
     parser.add_argument("--out", default=None, help="JSON output path")
     parser.add_argument(
         "--solvers",

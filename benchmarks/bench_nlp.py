@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import sim
+from sim.cli import course_scenario, parse_steps
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -154,7 +155,9 @@ def open_loop_gap(scenario: sim.Scenario, seed: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10, help="noise seeds 0..N-1 (default 10)")
-    parser.add_argument("--steps", type=int, default=None, help="control steps (default 240)")
+    parser.add_argument(
+        "--steps", type=parse_steps, default=None, help="control steps (default 240)"
+    )
     parser.add_argument("--workers", default=None, help="None/1 (default), an int, or 'ray'")
     parser.add_argument("--out", type=Path, default=RESULTS / "nlp.json", help="JSON output")
     args = parser.parse_args(argv)
@@ -173,9 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cannot run: {exc}", file=sys.stderr)
         return 2
 
-    scenario = sim.course()
-    if args.steps is not None:
-        scenario = scenario.replace(steps=args.steps)
+    scenario = course_scenario(args.steps)
     cec = cec_cls(scenario)
     seed_nlp = NLP(scenario)
     costs = {

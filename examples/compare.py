@@ -30,7 +30,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 import sim
-from sim.evaluate import parse_workers
+from sim.cli import course_scenario, parse_steps, parse_workers
 
 CONTROLLERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 ERROR_METRICS = ("error_trans", "course_error_trans", "error_rot", "course_error_rot")
@@ -182,7 +182,9 @@ def main(argv: list[str] | None = None) -> int:
         help=f"comma-separated subset of {','.join(CONTROLLERS)} (default: all)",
     )
     parser.add_argument("--seeds", type=int, default=20, help="noise seeds 0..N-1 (default 20)")
-    parser.add_argument("--steps", type=int, default=None, help="control steps (default 240)")
+    parser.add_argument(
+        "--steps", type=parse_steps, default=None, help="control steps (default 240)"
+    )
     parser.add_argument(
         "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
     )
@@ -200,11 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
 
-    scenario = sim.course()
-    if args.steps is not None:
-        if args.steps < 1:
-            parser.error(f"--steps must be >= 1, got {args.steps}")
-        scenario = scenario.replace(steps=args.steps)
+    scenario = course_scenario(args.steps)
 
     factories, skipped = build_factories(names, scenario, args.policy_file)
     for name, reason in skipped.items():

@@ -33,7 +33,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 import sim
-from sim.evaluate import jsonable, parse_workers
+from sim.cli import course_scenario, parse_steps, parse_workers
+from sim.evaluate import jsonable
 
 DEFAULT_GRIDS = {
     "cec": ["horizon=5,8,12,16", "q=0.05,0.1,0.3,1.0"],
@@ -146,7 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         help="an axis name=v1,v2,... (give exactly two; defaults depend on --controller)",
     )
     parser.add_argument("--seeds", type=int, default=10, help="noise seeds 0..N-1 (default 10)")
-    parser.add_argument("--steps", type=int, default=None, help="control steps (default 240)")
+    parser.add_argument(
+        "--steps", type=parse_steps, default=None, help="control steps (default 240)"
+    )
     parser.add_argument("--workers", type=parse_workers, default=None, help="1, an int, or 'ray'")
     parser.add_argument("--out", type=Path, default=Path("sweep_out"), help="output folder")
     args = parser.parse_args(argv)
@@ -155,11 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"give exactly two --grid axes, got {len(axes)}")
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
-    scenario = sim.course()
-    if args.steps is not None:
-        if args.steps < 1:
-            parser.error(f"--steps must be >= 1, got {args.steps}")
-        scenario = scenario.replace(steps=args.steps)
+    scenario = course_scenario(args.steps)
     try:
         cls = controller_class(args.controller)
         grid = grid_factories(cls, scenario, axes)

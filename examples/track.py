@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import sim
+from sim.cli import course_scenario, parse_steps
 
 SOLVERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 
@@ -78,7 +79,9 @@ def main(argv: list[str] | None = None) -> int:
         "(daqp, proxqp, piqp, clarabel, ...) for the CEC's QPs (default: sqp)",
     )
     parser.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
-    parser.add_argument("--steps", type=int, default=None, help="control steps (default 240)")
+    parser.add_argument(
+        "--steps", type=parse_steps, default=None, help="control steps (default 240)"
+    )
     parser.add_argument("--no-noise", action="store_true", help="run the noise-free model")
     parser.add_argument("--plot", type=Path, metavar="FILE.png", help="save the trajectory")
     parser.add_argument("--gif", type=Path, metavar="FILE.gif", help="save an animation")
@@ -86,11 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--policy-file", type=Path, help="GPI policy cache (.npz)")
     args = parser.parse_args(argv)
 
-    scenario = sim.course()
-    if args.steps is not None:
-        if args.steps < 1:
-            parser.error(f"--steps must be >= 1, got {args.steps}")
-        scenario = scenario.replace(steps=args.steps)
+    scenario = course_scenario(args.steps)
     try:
         controller, note = make_controller(args.solver, scenario, args.policy_file)
     except NotAvailable as exc:

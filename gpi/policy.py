@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from gpi.exceptions import PolicyFileError, ScenarioMismatchError
 from gpi.grid import Grid
 from gpi.mdp import Parameters
+from sim.evaluate import jsonable
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario
 
@@ -244,7 +245,7 @@ class Policy:
             "lookahead": self.lookahead,
             "candidates": list(self.candidates),
             "safety_margin": self.safety_margin,
-            "result": _jsonable(self.result),
+            "result": None if self.result is None else jsonable(dict(self.result)),
         }
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(
@@ -314,16 +315,3 @@ class Policy:
             return cls(scenario, grid, params, values, actions, result=result, **kwargs)
         except (KeyError, TypeError, ValueError) as exc:
             raise PolicyFileError(f"{path} holds an inconsistent gpi policy: {exc}") from None
-
-
-def _jsonable(result) -> dict | None:
-    if result is None:
-        return None
-    out = {}
-    for key, value in dict(result).items():
-        if isinstance(value, (np.floating, np.integer, np.bool_)):
-            value = value.item()
-        if isinstance(value, (list, tuple)):
-            value = [v.item() if isinstance(v, np.generic) else v for v in value]
-        out[key] = value
-    return out

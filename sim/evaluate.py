@@ -44,7 +44,6 @@ __all__ = [
     "evaluate_many",
     "jsonable",
     "markdown_table",
-    "parse_workers",
 ]
 
 #: The per-run metrics that are aggregated (keys of :meth:`sim.Result.summary`).
@@ -400,27 +399,6 @@ def _check_seeds(seeds: Iterable[int]) -> tuple[int, ...]:
         dupes = sorted({s for s in out if out.count(s) > 1})
         raise ValueError(f"seeds must be distinct, got duplicates {dupes}")
     return tuple(out)
-
-
-def parse_workers(text: str) -> int | str | None:
-    """Parse a command line's ``--workers`` value: an int >= 1 or ``"ray"``.
-
-    Returns ``None`` for 1 (in-process), the int otherwise, or ``"ray"``.
-
-    Raises
-    ------
-    ValueError
-        Naming ``--workers`` and the text received.
-    """
-    if text == "ray":
-        return "ray"
-    try:
-        value = int(text)
-    except ValueError:
-        raise ValueError(f"--workers must be an int >= 1 or 'ray', got {text!r}") from None
-    if value < 1:
-        raise ValueError(f"--workers must be an int >= 1 or 'ray', got {value}")
-    return None if value == 1 else value
 
 
 def _check_workers(workers) -> int | str:
