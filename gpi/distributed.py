@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
 import time
 
 import numpy as np
@@ -26,6 +25,7 @@ from numpy.typing import NDArray
 from gpi.grid import Grid
 from gpi.mdp import Parameters, build_slice, costs
 from gpi.sweeps import SliceData, greedy_backup, policy_backup, policy_matrix
+from sim.parallel import init_ray
 from sim.scenario import Scenario
 from sim.validation import check_int
 
@@ -121,16 +121,6 @@ class SliceBlock:
         return self.values, self.actions
 
 
-def _ray():
-    try:
-        import ray
-    except ImportError:
-        raise ImportError(
-            "backend='ray' needs ray: pip install -e '.[ray]' (or pip install ray)"
-        ) from None
-    return ray
-
-
 def solve_ray(
     scenario: Scenario,
     grid: Grid,
@@ -153,17 +143,12 @@ def solve_ray(
     from gpi.policy import Policy
     from gpi.solver import STATUS_MESSAGES, SolveResult
 
-    ray = _ray()
+    ray = init_ray("backend='ray'")
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
     if scenario.period is None:
         raise ValueError("scenario.reference must be periodic (period not None) for gpi")
     blocks = split_blocks(scenario.period, workers)
-    if not ray.is_initialized():
-        if os.environ.get("RAY_ADDRESS"):
-            ray.init()  # connect to the cluster
-        else:
-            ray.init(include_dashboard=False, log_to_driver=False)
     remote = ray.remote(SliceBlock)
     t0 = time.perf_counter()
     actors = [remote.remote(scenario, grid, params, a, b) for a, b in blocks]

@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats as _stats
 
+from sim.parallel import init_ray
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
 
@@ -58,7 +59,6 @@ METRICS: tuple[str, ...] = (
     "mean_ms",
 )
 
-_RAY_HINT = "pip install safe-tracking[ray]"
 _PICKLE_HINT = (
     "use a top-level function or a functools.partial of a class or top-level function; "
     "lambdas and functions defined inside other functions cannot be sent to processes"
@@ -434,17 +434,6 @@ def _default_name(make_controller: Callable) -> str:
     return str(getattr(func, "__name__", type(func).__name__))
 
 
-def _init_ray():
-    try:
-        import ray
-    except ImportError as exc:
-        raise ImportError(f"workers='ray' needs Ray, which is not installed: {_RAY_HINT}") from exc
-    if not ray.is_initialized():
-        address = os.environ.get("RAY_ADDRESS") or None
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    return ray
-
-
 def _execute(
     tasks: list[tuple[str, Factory, tuple[int, ...]]],
     scenario: Scenario,
@@ -460,7 +449,7 @@ def _execute(
             out.append((token, _run_seeds(controller, scenario, noise, seeds, metrics)))
         return out
     if workers == "ray":
-        ray = _init_ray()
+        ray = init_ray("workers='ray'")
         remote = ray.remote(num_cpus=1)(_run_chunk)
         scenario_ref = ray.put(scenario)
         factory_refs: dict[str, Any] = {}
@@ -535,7 +524,7 @@ def evaluate_many(
     if workers == 1:
         n_chunks = 1
     elif workers == "ray":
-        n_chunks = 2 * max(1, int(_init_ray().cluster_resources().get("CPU", 1)))
+        n_chunks = 2 * max(1, int(init_ray("workers='ray'").cluster_resources().get("CPU", 1)))
     else:
         n_chunks = 2 * workers
     tasks = [

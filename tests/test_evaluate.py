@@ -126,7 +126,7 @@ def test_ray_local_equals_in_process(in_process):
 
 def test_ray_missing_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` raise ImportError
-    with pytest.raises(ImportError, match=r"pip install safe-tracking\[ray\]"):
+    with pytest.raises(ImportError, match=r"pip install -e \"\.\[ray\]\""):
         sim.evaluate(_p_factory(), SCENARIO, seeds=[0], workers="ray")
 
 
