@@ -8,9 +8,10 @@ and writes it as JSON::
 
     python benchmarks/bench_cec.py --seeds 3 --out benchmarks/results/cec.json
 
-Quality (``--quality``): the 100-seed check of the issue's targets — the course, the
-course with its noise doubled, and a circle and a lemniscate with obstacles placed on
-their paths — with the OSQP defaults, over ``--seeds`` seeds in ``--workers`` processes::
+Quality (``--quality``): the 100-seed check of the issue's targets — the registered
+scenarios course, course-noise2x, and circle and lemniscate with obstacles placed on
+their paths (``sim.make_scenario``) — with the OSQP defaults, over ``--seeds`` seeds in
+``--workers`` processes::
 
     python benchmarks/bench_cec.py --quality --seeds 100 --out benchmarks/results/cec_quality.json
 
@@ -36,47 +37,17 @@ from sim.cli import parse_steps
 METRICS = ("error_trans", "error_rot", "course_error_trans", "course_error_rot")
 
 
-def circle_scenario() -> sim.Scenario:
-    """A radius-2 circle (period 100) with two obstacles centred on the path."""
-    ref = sim.Circle(radius=2.0, period=100)
-    obstacles = np.array(
-        [
-            [2.0 * np.cos(np.pi / 3), 2.0 * np.sin(np.pi / 3), 0.4],
-            [2.0 * np.cos(10 * np.pi / 9), 2.0 * np.sin(10 * np.pi / 9), 0.3],
-        ]
-    )
-    return sim.course().replace(
-        reference=ref, obstacles=obstacles, x0=np.array([1.5, 0.0, np.pi / 2]), name="circle"
-    )
-
-
-def lemniscate_scenario() -> sim.Scenario:
-    """A figure eight (half-width 2.5, period 120) with obstacles on the crossing and a lobe."""
-    ref = sim.Lemniscate(A=2.5, period=120)
-    lobe = ref(np.array([15]))[0, :2]  # a point on the path, an eighth of a period in
-    obstacles = np.array([[0.0, 0.0, 0.25], [lobe[0], lobe[1], 0.3]])
-    return sim.course().replace(
-        reference=ref, obstacles=obstacles, x0=np.array([2.2, 0.0, np.pi / 2]), name="lemniscate"
-    )
+QUALITY_SCENARIOS = ("course", "course-noise2x", "circle", "lemniscate")
 
 
 def quality_scenarios() -> dict[str, sim.Scenario]:
-    """The scenarios of the quality check, by name."""
-    course = sim.course()
-    doubled = course.replace(
-        noise_std=tuple(2.0 * s for s in course.noise_std), name="course_noise_x2"
-    )
-    return {
-        "course": course,
-        "course_noise_x2": doubled,
-        "circle": circle_scenario(),
-        "lemniscate": lemniscate_scenario(),
-    }
+    """The scenarios of the quality check, by name, from the registry."""
+    return {name: sim.make_scenario(name) for name in QUALITY_SCENARIOS}
 
 
 def _run(args: tuple[str, str, int, int | None]) -> dict:
     scenario_name, solver, seed, steps = args
-    scenario = quality_scenarios()[scenario_name]
+    scenario = sim.make_scenario(scenario_name)
     if steps is not None:
         scenario = scenario.replace(steps=steps)
     controller = mpc.CEC(scenario, solver=solver)

@@ -5,7 +5,8 @@ from sim import plot
 from sim.controllers import PController
 from sim.evaluate import Evaluation, MetricStats, evaluate, evaluate_many, markdown_table
 from sim.model import jacobian_control, jacobian_state, step, wrap_angle
-from sim.references import Circle, Lemniscate, Lissajous, PeriodicReference
+from sim.references import Circle, Lemniscate, Lissajous, PeriodicReference, Waypoints
+from sim.registry import list_scenarios, make_scenario, register_scenario
 from sim.scenario import Scenario, course
 from sim.simulate import Controller, Result, simulate
 
@@ -20,13 +21,17 @@ __all__ = [
     "PeriodicReference",
     "Result",
     "Scenario",
+    "Waypoints",
     "course",
     "evaluate",
     "evaluate_many",
     "jacobian_control",
     "jacobian_state",
+    "list_scenarios",
+    "make_scenario",
     "markdown_table",
     "plot",
+    "register_scenario",
     "simulate",
     "step",
     "wrap_angle",

@@ -37,6 +37,22 @@ def _range(name: str, value) -> tuple[float, float]:
     return lo, hi
 
 
+def _check_reference_speed(reference, dt: float, v_range: tuple[float, float]) -> None:
+    """A reference declaring ``max_speed`` (e.g. sim.Waypoints) must be drivable."""
+    speed = getattr(reference, "max_speed", None)
+    if speed is None:
+        return
+    ref_dt = getattr(reference, "dt", None)
+    if ref_dt is not None and not math.isclose(float(ref_dt), dt, rel_tol=1e-12):
+        raise ValueError(
+            f"reference dt must equal the scenario's dt {dt!r}, got reference dt {ref_dt!r}"
+        )
+    if float(speed) > v_range[1] * (1.0 + 1e-12):
+        raise ValueError(
+            f"reference speed must be <= v_range[1] = {v_range[1]!r}, got {float(speed)!r} m/s"
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     """A tracking problem: follow ``reference`` from ``x0`` without leaving the free space.
@@ -142,6 +158,7 @@ class Scenario:
         period = getattr(self.reference, "period", None)
         if period is not None and (isinstance(period, bool) or int(period) != period or period < 1):
             raise ValueError(f"reference.period must be an int >= 1 or None, got {period!r}")
+        _check_reference_speed(self.reference, self.dt, self.v_range)
         probe = np.asarray(self.reference(np.arange(2)), dtype=float)
         if probe.shape != (2, 3):
             raise ValueError(

@@ -1,0 +1,85 @@
+"""Draw every registered scenario (reference, obstacles, x0) into ``docs/scenarios/NAME.png``.
+
+python docs/scenarios/draw.py [--out docs/scenarios] [NAME ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
+
+import sim
+
+
+def draw(scenario: sim.Scenario) -> Figure:
+    """A figure of ``scenario``: box, obstacles, one period of the reference, x0."""
+    fig = Figure(figsize=(5.0, 5.0))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    xmin, xmax, ymin, ymax = scenario.bounds
+    ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, ec="0.3"))
+    for cx, cy, r in scenario.obstacles:
+        ax.add_patch(Circle((cx, cy), r, color="tab:red", alpha=0.4, lw=0))
+    n = scenario.period or scenario.steps
+    ref = scenario.references(np.arange(n + 1))
+    ax.plot(ref[:, 0], ref[:, 1], "-", color="0.45", lw=1.2, label="reference")
+    every = max(1, n // 12)
+    ax.quiver(
+        ref[:-1:every, 0],
+        ref[:-1:every, 1],
+        np.cos(ref[:-1:every, 2]),
+        np.sin(ref[:-1:every, 2]),
+        color="0.45",
+        scale=25,
+        width=0.004,
+    )
+    points = getattr(scenario.reference, "points", None)
+    if points is not None:
+        ax.plot(points[:, 0], points[:, 1], "s", color="0.2", ms=4, label="waypoints")
+    x0 = scenario.x0
+    ax.plot(*x0[:2], "o", color="tab:blue", label="x0")
+    ax.arrow(
+        x0[0],
+        x0[1],
+        0.4 * np.cos(x0[2]),
+        0.4 * np.sin(x0[2]),
+        color="tab:blue",
+        width=0.03,
+        length_includes_head=True,
+    )
+    pad = 0.05 * max(xmax - xmin, ymax - ymin)
+    ax.set_xlim(xmin - pad, xmax + pad)
+    ax.set_ylim(ymin - pad, ymax + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    period = "open path" if scenario.period is None else f"period {scenario.period} steps"
+    ax.set_title(f"{scenario.name}: {period}, {len(scenario.obstacles)} obstacles", fontsize=10)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*", help="scenarios (default: all registered)")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent)
+    args = parser.parse_args(argv)
+    if not args.out.is_dir():
+        print(f"error: --out {str(args.out)!r} is not a directory", file=sys.stderr)
+        return 2
+    for name in args.names or sim.list_scenarios():
+        path = args.out / f"{name}.png"
+        draw(sim.make_scenario(name)).savefig(path, dpi=100)
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,246 @@
+"""A registry of named scenarios, in the style of Gymnasium's ``register``/``make``.
+
+``make_scenario("slalom")`` builds a registered scenario (or loads a ``.toml`` scenario
+file), ``list_scenarios()`` names them, ``register_scenario(name, factory)`` adds one. The
+built-ins are documented with pictures in ``docs/scenarios/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from collections.abc import Callable
+
+import numpy as np
+
+from sim.references import Circle, Lemniscate, Waypoints
+from sim.scenario import Scenario, course
+
+__all__ = ["list_scenarios", "make_scenario", "register_scenario"]
+
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*\Z")
+_REGISTRY: dict[str, Callable[[], Scenario]] = {}
+_FIELDS = tuple(f.name for f in dataclasses.fields(Scenario))
+
+
+def register_scenario(name: str, factory: Callable[[], Scenario]) -> None:
+    """Register ``factory`` (called without arguments, returns a Scenario) as ``name``.
+
+    Parameters
+    ----------
+    name : str
+        Letters, digits, ``-``, ``_`` and ``.``, starting with a letter or digit, not
+        ending in ``.toml`` (that is how files are told apart from names).
+    factory : callable
+        ``factory() -> Scenario``; called afresh by every :func:`make_scenario`.
+
+    Raises
+    ------
+    ValueError
+        For a malformed name or one that is already registered.
+    TypeError
+        If ``factory`` is not callable.
+    """
+    if not isinstance(name, str) or not _NAME.match(name) or name.lower().endswith(".toml"):
+        raise ValueError(
+            "scenario name must be letters, digits, '-', '_' or '.', starting with a letter "
+            f"or digit and not ending in '.toml', got {name!r}"
+        )
+    if name in _REGISTRY:
+        raise ValueError(f"scenario {name!r} is already registered")
+    if not callable(factory):
+        raise TypeError(f"factory must be callable (returning a sim.Scenario), got {factory!r}")
+    _REGISTRY[name] = factory
+
+
+def list_scenarios() -> list[str]:
+    """The registered scenario names, sorted."""
+    return sorted(_REGISTRY)
+
+
+def _is_file_name(name: str | os.PathLike) -> bool:
+    return isinstance(name, os.PathLike) or str(name).lower().endswith(".toml")
+
+
+def make_scenario(name: str | os.PathLike, /, **overrides) -> Scenario:
+    """Build the scenario registered as ``name``, or load a ``.toml`` scenario file.
+
+    Parameters
+    ----------
+    name : str or path
+        A registered name (see :func:`list_scenarios`) or the path of a scenario file
+        (ending in ``.toml``; see :func:`sim.load_scenario`).
+    **overrides
+        Scenario fields to change (``steps=100``, ``noise_std=(...)``, ...), validated.
+
+    Returns
+    -------
+    Scenario
+        A fresh scenario; its ``name`` is the registered name (or the file's) unless
+        overridden.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name (the message lists the known ones), an unknown override field,
+        or a bad override value or file.
+    TypeError
+        If a factory does not return a Scenario.
+    """
+    unknown = sorted(set(overrides) - set(_FIELDS))
+    if unknown:
+        raise ValueError(
+            f"unknown scenario field(s) {unknown} in the overrides; known: {list(_FIELDS)}"
+        )
+    if _is_file_name(name):
+        from sim.scenario_file import load_scenario
+
+        scenario = load_scenario(name)
+    else:
+        if not isinstance(name, str):
+            raise TypeError(f"scenario name must be a str or a path, got {name!r}")
+        factory = _REGISTRY.get(name)
+        if factory is None:
+            raise ValueError(
+                f"unknown scenario {name!r}; registered: {', '.join(list_scenarios())} "
+                "(or give the path of a .toml scenario file)"
+            )
+        scenario = factory()
+        if not isinstance(scenario, Scenario):
+            raise TypeError(
+                f"the factory of scenario {name!r} must return a sim.Scenario, "
+                f"got {type(scenario).__name__}"
+            )
+        if scenario.name != name:
+            scenario = scenario.replace(name=name)
+    return scenario.replace(**overrides) if overrides else scenario
+
+
+# --------------------------------------------------------------------------- built-ins
+
+
+def _course_noise2x() -> Scenario:
+    """The course with the motion noise's standard deviations doubled, (0.08, 0.08, 0.008)."""
+    base = course()
+    return base.replace(noise_std=tuple(2.0 * s for s in base.noise_std))
+
+
+def _circle() -> Scenario:
+    """A radius-2 circle (period 100 steps, 0.25 m/s) with two obstacles centred on the path.
+
+    Obstacles (1, 1.732, 0.4) at 60° and (-1.879, -0.684, 0.3) at 200°; the rest is the
+    course's (x0 = (1.5, 0, π/2), noise, limits, box).
+    """
+    obstacles = np.array(
+        [
+            [2.0 * np.cos(np.pi / 3), 2.0 * np.sin(np.pi / 3), 0.4],
+            [2.0 * np.cos(10 * np.pi / 9), 2.0 * np.sin(10 * np.pi / 9), 0.3],
+        ]
+    )
+    return course().replace(
+        reference=Circle(radius=2.0, period=100),
+        obstacles=obstacles,
+        x0=np.array([1.5, 0.0, np.pi / 2]),
+    )
+
+
+def _lemniscate() -> Scenario:
+    """A figure eight (half-width 2.5, period 120) with obstacles on the crossing and a lobe.
+
+    Obstacles (0, 0, 0.25) on the crossing and a disc of radius 0.3 on the path an eighth
+    of a period in (step 15); x0 = (2.2, 0, π/2), the rest is the course's.
+    """
+    ref = Lemniscate(A=2.5, period=120)
+    lobe = ref(np.array([15]))[0, :2]
+    obstacles = np.array([[0.0, 0.0, 0.25], [lobe[0], lobe[1], 0.3]])
+    return course().replace(reference=ref, obstacles=obstacles, x0=np.array([2.2, 0.0, np.pi / 2]))
+
+
+def _slalom() -> Scenario:
+    """A closed path weaving between 8 poles on alternating sides (a slalom on a ring).
+
+    The path is a :class:`~sim.Waypoints` spline through 48 points of the wavy circle
+    r(φ) = 2 + 0.45 sin 4φ, driven at 0.5 m/s (period 59 steps). The poles, of radius
+    0.25 m, stand at the 8 extremes of the wave on the inner side of the bends: at radius
+    2.45 − 0.35 = 2.1 where the path swings out and 1.55 + 0.35 = 1.9 where it swings in,
+    so the reference passes 0.10 m from each pole's edge, less than the CEC's back-off
+    (0.15 m for the next step, 0.37 m from 6 steps ahead): the controller has to cut each
+    bend wide. Course noise, limits and box; x0 is the path's first point and heading.
+    """
+    waves, radius, amplitude, pole, gap = 4, 2.0, 0.45, 0.25, 0.1
+    phi = np.linspace(0.0, 2.0 * np.pi, 12 * waves, endpoint=False)
+    r = radius + amplitude * np.sin(waves * phi)
+    reference = Waypoints(np.column_stack([r * np.cos(phi), r * np.sin(phi)]), speed=0.5)
+    extremes = (np.pi / 2 + np.pi * np.arange(2 * waves)) / waves
+    swing_out = np.arange(2 * waves) % 2 == 0
+    centres = np.where(swing_out, radius + amplitude - gap - pole, radius - amplitude + gap + pole)
+    obstacles = np.column_stack(
+        [centres * np.cos(extremes), centres * np.sin(extremes), np.full(2 * waves, pole)]
+    )
+    return course().replace(reference=reference, obstacles=obstacles, x0=reference(0).copy())
+
+
+def _narrow_gap() -> Scenario:
+    """A figure eight whose crossing runs through a 1.1 m passage between two discs.
+
+    Reference: :class:`~sim.Lemniscate` (half-width 2.5 m, period 60 steps, about
+    0.44 m/s), crossed twice a period at ±45°. Obstacles: discs of radius 0.5 at
+    (0, ±1.05), so the passage at x = 0 is 1.1 m wide. The CEC's noise back-off with its
+    defaults on the course noise (σ = 0.04, 0.04, 0.004; :func:`mpc.problem.noise_margins`
+    with backoff 3.75 and backoff_steps 6) grows from 0.15 m for the next step to
+    m_max = 0.372 m: the passage is 1.1 / 0.372 = 2.96 back-offs wide, leaving a 0.37 m
+    band for the planned positions. The diagonal reference passes only 0.28 m from the
+    discs' edges, inside the back-off, so the controller has to straighten the crossing
+    through the middle of the gap. Course noise, limits and box; x0 = the path's start
+    (2.5, 0) heading up.
+    """
+    width, disc = 1.1, 0.5
+    reference = Lemniscate(A=2.5, period=60)
+    offset = width / 2 + disc
+    obstacles = np.array([[0.0, offset, disc], [0.0, -offset, disc]])
+    return course().replace(reference=reference, obstacles=obstacles, x0=reference(0).copy())
+
+
+def _waypoints_lab() -> Scenario:
+    """A closed :class:`~sim.Waypoints` tour of an 8 m x 6 m room with six obstacles.
+
+    The path is a periodic spline through 9 waypoints round a central table (radius 0.9 m
+    at (4, 2.8), 0.70 m from the path), driven at 0.5 m/s (period 81 steps). Five pillars
+    of radius 0.25-0.35 m stand 0.09-0.22 m from the path, inside the CEC's back-off,
+    on both sides of it. Box (0, 8, 0, 6), course noise and limits, x0 = the first
+    waypoint (1, 1) with the path's heading.
+    """
+    points = [
+        (1.0, 1.0), (3.0, 0.7), (5.0, 1.3), (7.0, 0.9), (7.3, 3.0),
+        (6.2, 5.0), (4.0, 4.4), (2.2, 5.2), (0.8, 3.6),
+    ]  # fmt: skip
+    reference = Waypoints(points, speed=0.5)
+    obstacles = np.array(
+        [
+            [4.0, 2.8, 0.9],
+            [3.0, 1.05, 0.25],
+            [6.5, 4.0, 0.3],
+            [1.25, 3.2, 0.35],
+            [5.3, 1.75, 0.3],
+            [3.0, 5.3, 0.3],
+        ]
+    )
+    return course().replace(
+        reference=reference,
+        obstacles=obstacles,
+        x0=reference(0).copy(),
+        bounds=(0.0, 8.0, 0.0, 6.0),
+    )
+
+
+for _name, _factory in (
+    ("course", course),
+    ("course-noise2x", _course_noise2x),
+    ("circle", _circle),
+    ("lemniscate", _lemniscate),
+    ("slalom", _slalom),
+    ("narrow-gap", _narrow_gap),
+    ("waypoints-lab", _waypoints_lab),
+):
+    register_scenario(_name, _factory)

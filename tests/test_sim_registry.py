@@ -1,0 +1,148 @@
+"""The scenario registry: make/list/register and the built-in scenarios."""
+
+import numpy as np
+import pytest
+
+import mpc
+import sim
+from sim import registry
+
+BUILT_INS = [
+    "circle",
+    "course",
+    "course-noise2x",
+    "lemniscate",
+    "narrow-gap",
+    "slalom",
+    "waypoints-lab",
+]
+
+
+@pytest.fixture
+def private_registry(monkeypatch):
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+
+
+def test_built_ins_are_listed_and_named():
+    assert set(BUILT_INS) <= set(sim.list_scenarios())
+    assert sim.list_scenarios() == sorted(sim.list_scenarios())
+    for name in BUILT_INS:
+        scenario = sim.make_scenario(name)
+        assert isinstance(scenario, sim.Scenario) and scenario.name == name
+        assert scenario.clearance(scenario.x0[:2]) > 0.3
+
+
+def test_course_is_exactly_sim_course():
+    assert sim.make_scenario("course").fingerprint() == sim.course().fingerprint()
+    doubled = sim.make_scenario("course-noise2x")
+    assert doubled.noise_std == (0.08, 0.08, 0.008)
+    assert (
+        doubled.fingerprint() == sim.course().replace(noise_std=(0.08, 0.08, 0.008)).fingerprint()
+    )
+
+
+def test_circle_and_lemniscate_keep_the_benchmark_numbers():
+    circle = sim.make_scenario("circle")
+    assert isinstance(circle.reference, sim.Circle) and circle.period == 100
+    np.testing.assert_allclose(
+        circle.obstacles, [[1.0, np.sqrt(3.0), 0.4], [-1.8793852, -0.6840403, 0.3]], atol=1e-7
+    )
+    np.testing.assert_allclose(circle.x0, [1.5, 0.0, np.pi / 2])
+    lem = sim.make_scenario("lemniscate")
+    assert isinstance(lem.reference, sim.Lemniscate) and lem.period == 120
+    assert lem.reference.A == 2.5
+    lobe = lem.reference(15)[:2]
+    np.testing.assert_allclose(lem.obstacles, [[0.0, 0.0, 0.25], [*lobe, 0.3]])
+    np.testing.assert_allclose(lem.x0, [2.2, 0.0, np.pi / 2])
+
+
+def test_overrides_are_validated_fields():
+    short = sim.make_scenario("slalom", steps=50, noise_std=(0.0, 0.0, 0.0))
+    assert short.steps == 50 and short.noise_std == (0.0, 0.0, 0.0) and short.name == "slalom"
+    assert sim.make_scenario("course", name="mine").name == "mine"
+    with pytest.raises(ValueError, match=r"unknown scenario field\(s\) \['stepz'\]"):
+        sim.make_scenario("course", stepz=3)
+    with pytest.raises(ValueError, match="steps must be an int >= 1"):
+        sim.make_scenario("course", steps=0)
+
+
+def test_unknown_name_lists_the_known_ones():
+    with pytest.raises(ValueError, match="unknown scenario 'cours'; registered: circle, course"):
+        sim.make_scenario("cours")
+    with pytest.raises(TypeError, match="scenario name must be a str or a path"):
+        sim.make_scenario(3)
+
+
+def test_register_and_make(private_registry):
+    sim.register_scenario("my-lab_2.0", lambda: sim.course().replace(steps=10))
+    assert "my-lab_2.0" in sim.list_scenarios()
+    made = sim.make_scenario("my-lab_2.0")
+    assert made.steps == 10 and made.name == "my-lab_2.0"
+    assert sim.make_scenario("my-lab_2.0") is not made  # a fresh scenario each time
+    with pytest.raises(ValueError, match="scenario 'my-lab_2.0' is already registered"):
+        sim.register_scenario("my-lab_2.0", sim.course)
+    with pytest.raises(ValueError, match="scenario 'course' is already registered"):
+        sim.register_scenario("course", sim.course)
+
+
+@pytest.mark.parametrize("name", ["", "-lead", "has space", "a/b", "x.toml", 7, None])
+def test_bad_names(private_registry, name):
+    with pytest.raises(ValueError, match="scenario name must be"):
+        sim.register_scenario(name, sim.course)
+
+
+def test_bad_factories(private_registry):
+    with pytest.raises(TypeError, match="factory must be callable"):
+        sim.register_scenario("nope", 3)
+    sim.register_scenario("not-a-scenario", lambda: "course")
+    with pytest.raises(TypeError, match="must return a sim.Scenario, got str"):
+        sim.make_scenario("not-a-scenario")
+
+
+def _side_of_path(scenario, points):
+    """+1 left of the reference, -1 right, at the nearest point of one period."""
+    ref = scenario.references(np.arange(scenario.period))
+    sides, order = [], []
+    for p in points:
+        k = int(np.argmin(np.linalg.norm(ref[:, :2] - p, axis=1)))
+        tangent = np.array([np.cos(ref[k, 2]), np.sin(ref[k, 2])])
+        d = p - ref[k, :2]
+        sides.append(np.sign(tangent[0] * d[1] - tangent[1] * d[0]))
+        order.append(k)
+    return np.array(sides)[np.argsort(order)]
+
+
+def test_slalom_weaves_between_poles_on_alternating_sides():
+    sc = sim.make_scenario("slalom")
+    assert sc.period is not None and len(sc.obstacles) >= 4
+    sides = _side_of_path(sc, sc.obstacles[:, :2])
+    assert np.all(sides[1:] == -sides[:-1]) and sides[0] == -sides[-1]
+    ref = sc.references(np.arange(sc.period))
+    assert sc.clearance(ref[:, :2]).min() > 0.05  # the reference itself is free
+
+
+def test_narrow_gap_is_about_three_back_offs_wide():
+    sc = sim.make_scenario("narrow-gap")
+    assert sc.period is not None and len(sc.obstacles) == 2
+    (x1, y1, r1), (x2, y2, r2) = sc.obstacles
+    width = np.hypot(x2 - x1, y2 - y1) - r1 - r2
+    backoff = mpc.CEC(sc).margins.max()
+    assert 2.7 <= width / backoff <= 3.3
+    # the path runs through the passage: it crosses the segment between the centres
+    ref = sc.references(np.arange(sc.period + 1))[:, :2]
+    mid = 0.5 * (sc.obstacles[0, :2] + sc.obstacles[1, :2])
+    assert np.linalg.norm(ref - mid, axis=1).min() < 0.1
+
+
+def test_waypoints_lab_is_a_waypoint_path_in_a_room():
+    sc = sim.make_scenario("waypoints-lab")
+    assert isinstance(sc.reference, sim.Waypoints) and sc.reference.closed
+    assert len(sc.obstacles) >= 3 and sc.bounds != sim.course().bounds
+
+
+@pytest.mark.parametrize("name", BUILT_INS)
+def test_cec_runs_every_built_in_safely(name):
+    sc = sim.make_scenario(name)
+    result = sim.simulate(mpc.CEC(sc), sc, seed=0)
+    assert result.collisions == 0
+    assert result.error_trans < 2.0 * sc.steps * 0.25
