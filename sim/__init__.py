@@ -8,6 +8,7 @@ from sim.model import jacobian_control, jacobian_state, step, wrap_angle
 from sim.references import Circle, Lemniscate, Lissajous, PeriodicReference, Waypoints
 from sim.registry import list_scenarios, make_scenario, register_scenario
 from sim.scenario import Scenario, course
+from sim.scenario_file import load_scenario
 from sim.simulate import Controller, Result, simulate
 
 __all__ = [
@@ -28,6 +29,7 @@ __all__ = [
     "jacobian_control",
     "jacobian_state",
     "list_scenarios",
+    "load_scenario",
     "make_scenario",
     "markdown_table",
     "plot",

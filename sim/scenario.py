@@ -9,6 +9,7 @@ import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -235,6 +236,16 @@ class Scenario:
         for part in parts:
             digest.update(np.ascontiguousarray(part, dtype=np.float64).tobytes())
         return digest.hexdigest()[:16]
+
+    def save(self, path) -> Path:
+        """Write this scenario as a TOML scenario file (see :mod:`sim.scenario_file`).
+
+        :func:`sim.load_scenario` reads it back exactly. Raises ``ValueError`` if the
+        reference is not a sim.Lissajous, sim.Circle, sim.Lemniscate or sim.Waypoints.
+        """
+        from sim.scenario_file import save_scenario
+
+        return save_scenario(self, path)
 
     def replace(self, **changes) -> Scenario:
         """A copy with some fields changed (validated again)."""
