@@ -1,13 +1,32 @@
 """The shared simulator: the unicycle model, scenarios, references, closed-loop runs,
-metrics and plots, used by every controller in the toolkit."""
+metrics, Monte Carlo evaluation and plots, used by every controller in the toolkit.
 
-from sim import plot
+``import sim`` stays light: :mod:`sim.plot` (matplotlib, Pillow) is imported on first use
+of ``sim.plot``, and Ray only by :func:`sim.parallel.init_ray`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+from typing import TYPE_CHECKING
+
 from sim.controllers import PController
-from sim.evaluate import Evaluation, MetricStats, evaluate, evaluate_many, markdown_table
+from sim.evaluate import (
+    Evaluation,
+    MetricStats,
+    evaluate,
+    evaluate_many,
+    markdown_table,
+    write_csv,
+)
 from sim.model import jacobian_control, jacobian_state, step, wrap_angle
 from sim.references import Circle, Lemniscate, Lissajous, PeriodicReference
 from sim.scenario import Scenario, course
 from sim.simulate import Controller, Result, simulate
+
+if TYPE_CHECKING:
+    from sim import plot
 
 __all__ = [
     "Circle",
@@ -30,4 +49,18 @@ __all__ = [
     "simulate",
     "step",
     "wrap_angle",
+    "write_csv",
 ]
+
+_LAZY_MODULES = ("plot",)
+
+
+def __getattr__(name: str) -> ModuleType:
+    """Import the plotting module on first use (``sim.plot``), so ``import sim`` is light."""
+    if name in _LAZY_MODULES:
+        return importlib.import_module(f"sim.{name}")
+    raise AttributeError(f"module 'sim' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -6,6 +6,7 @@ import numpy as np
 
 from sim.model import wrap_angle
 from sim.scenario import Scenario, course
+from sim.validation import check_number
 
 __all__ = ["PController"]
 
@@ -22,15 +23,21 @@ class PController:
         Supplies the reference and the limits; :func:`sim.course` by default.
     k_v, k_w : float
         Gains, >= 0 (the starter's 0.55 and 1.0 by default).
+
+    Raises
+    ------
+    TypeError
+        If ``scenario`` is not a :class:`sim.Scenario`.
+    ValueError
+        If a gain is not a finite number >= 0.
     """
 
     def __init__(self, scenario: Scenario | None = None, k_v: float = 0.55, k_w: float = 1.0):
-        for name, gain in (("k_v", k_v), ("k_w", k_w)):
-            if not (np.isfinite(gain) and gain >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {gain!r}")
+        if scenario is not None and not isinstance(scenario, Scenario):
+            raise TypeError(f"scenario must be a sim.Scenario or None, got {scenario!r}")
+        self.k_v = check_number("k_v", k_v, 0.0)
+        self.k_w = check_number("k_w", k_w, 0.0)
         self.scenario = course() if scenario is None else scenario
-        self.k_v = float(k_v)
-        self.k_w = float(k_w)
 
     def __call__(self, k: int, x: np.ndarray) -> np.ndarray:
         ref = self.scenario.references(k)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sim.validation import check_number
+
 __all__ = ["jacobian_control", "jacobian_state", "step", "wrap_angle"]
 
 
@@ -27,18 +29,42 @@ def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
     ndarray
         ``angle`` shifted by a multiple of 2 pi into [-pi, pi).
     """
-    a = np.asarray(angle, dtype=float)
+    try:
+        a = np.asarray(angle, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"angle must be numbers (radians), got {angle!r}") from None
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def _split(x: ArrayLike, u: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    x = np.asarray(x, dtype=float)
-    u = np.asarray(u, dtype=float)
-    if x.shape[-1:] != (3,):
-        raise ValueError(f"x must have shape (..., 3), got shape {x.shape}")
-    if u.shape[-1:] != (2,):
-        raise ValueError(f"u must have shape (..., 2), got shape {u.shape}")
-    return x, u
+def _finite(name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
+    try:
+        raw = np.asarray(value)
+        if raw.dtype.kind not in "iuf":
+            raise TypeError
+        arr = raw.astype(float, copy=False)
+    except (TypeError, ValueError):
+        message = f"{name} must be a float array of shape (..., {size}), got {value!r}"
+        raise ValueError(message) from None
+    if arr.shape[-1:] != (size,):
+        raise ValueError(f"{name} must have shape (..., {size}), got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        bad = arr[~np.isfinite(arr).all(axis=-1)] if arr.ndim > 1 else arr
+        raise ValueError(f"{name} must be finite, got {bad[:3].tolist()} (first non-finite)")
+    return arr
+
+
+def _split(
+    x: ArrayLike, u: ArrayLike, dt: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    x = _finite("x", x, 3)
+    u = _finite("u", u, 2)
+    try:
+        np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+    except ValueError:
+        raise ValueError(
+            f"x and u batch shapes must broadcast, got x {x.shape} and u {u.shape}"
+        ) from None
+    return x, u, check_number("dt", dt, 0.0, low_open=True)
 
 
 def step(
@@ -64,16 +90,26 @@ def step(
     -------
     ndarray, shape broadcast(x, u)[:-1] + (3,)
         Next states, heading wrapped to [-pi, pi).
+
+    Raises
+    ------
+    ValueError
+        If ``x``, ``u`` or ``noise`` have the wrong last axis, are not numbers or are not
+        finite, or ``dt`` is not a finite number > 0; the message names which.
     """
-    x, u = _split(x, u)
-    if not dt > 0:
-        raise ValueError(f"dt must be > 0, got {dt!r}")
+    x, u, dt = _split(x, u, dt)
     theta = x[..., 2]
     v = u[..., 0]
     delta = np.stack([np.cos(theta) * v, np.sin(theta) * v, u[..., 1]], axis=-1)
     nxt = x + dt * delta
     if noise is not None:
-        nxt = nxt + np.asarray(noise, dtype=float)
+        noise = _finite("noise", noise, 3)
+        try:
+            nxt = nxt + noise
+        except ValueError:
+            raise ValueError(
+                f"noise shape {noise.shape} must broadcast against the states {nxt.shape}"
+            ) from None
     nxt[..., 2] = wrap_angle(nxt[..., 2])
     return nxt
 
@@ -86,7 +122,7 @@ def jacobian_state(x: ArrayLike, u: ArrayLike, dt: float) -> NDArray[np.float64]
     ndarray, shape (..., 3, 3)
         ``d step / d x`` at (x, u).
     """
-    x, u = _split(x, u)
+    x, u, dt = _split(x, u, dt)
     batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
     theta = np.broadcast_to(x[..., 2], batch)
     v = np.broadcast_to(u[..., 0], batch)
@@ -107,7 +143,7 @@ def jacobian_control(x: ArrayLike, u: ArrayLike, dt: float) -> NDArray[np.float6
     ndarray, shape (..., 3, 2)
         ``d step / d u`` at (x, u).
     """
-    x, u = _split(x, u)
+    x, u, dt = _split(x, u, dt)
     batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
     theta = np.broadcast_to(x[..., 2], batch)
     jac = np.zeros((*batch, 3, 2))

@@ -8,32 +8,39 @@ heading is the direction of the curve's analytic velocity.
 
 from __future__ import annotations
 
+import warnings
 from abc import ABC, abstractmethod
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.validation import check_number
+from sim.validation import check_array, check_bool, check_int, check_number
 
 __all__ = ["Circle", "Lemniscate", "Lissajous", "PeriodicReference"]
 
 
 class PeriodicReference(ABC):
-    """A closed curve traversed once every ``period`` steps of ``dt`` seconds.
+    """A closed curve traversed once every ``period`` steps.
 
-    Subclasses give the position and its time derivative as functions of the phase
-    ``s = 2 pi k / period``; the heading is the direction of the velocity.
+    Subclasses give the position and its derivative as functions of the phase
+    ``s = 2 pi k / period``; the heading is the direction of the velocity. The curve is
+    defined in steps, not seconds: the scenario's ``dt`` sets how fast it is traversed.
+    The ``dt`` argument of the subclasses is deprecated and ignored (a DeprecationWarning);
+    it is still validated so that a wrong value is not silently taken.
     """
 
-    def __init__(self, period: int, dt: float, center: tuple[float, float]) -> None:
-        if isinstance(period, bool) or not isinstance(period, (int, np.integer)) or period < 2:
-            raise ValueError(f"period must be an int >= 2 (steps), got {period!r}")
-        self.period = int(period)
-        self.dt = check_number("dt", dt, 0.0, low_open=True)
-        center_arr = np.asarray(center, dtype=float)
-        if center_arr.shape != (2,) or not np.all(np.isfinite(center_arr)):
-            raise ValueError(f"center must be 2 finite numbers, got {center!r}")
-        self.center = center_arr
+    def __init__(self, period: int, center: tuple[float, float], dt: float | None = None) -> None:
+        if dt is not None:
+            check_number("dt", dt, 0.0, low_open=True)
+            warnings.warn(
+                f"{type(self).__name__}(dt=...) is ignored: a reference is defined in steps "
+                "and the scenario's dt sets the time; the argument will be removed",
+                DeprecationWarning,
+                stacklevel=3,
+            )
+        self.period = check_int("period", period, 2)
+        self.center = check_array("center", center, (2,))
+        self.center.setflags(write=False)
 
     @abstractmethod
     def _curve(self, s: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
@@ -53,15 +60,15 @@ class PeriodicReference(ABC):
         return f"{type(self).__name__}({fields})"
 
     def _params(self) -> dict:
-        return {"period": self.period, "dt": self.dt, "center": tuple(self.center.tolist())}
+        return {"period": self.period, "center": tuple(self.center.tolist())}
 
 
 class Lissajous(PeriodicReference):
     """The course's Lissajous curve.
 
-    ``x = A sin(a t + delta)``, ``y = B sin(b t)`` with ``a = 2 pi / (period dt)``,
-    ``b = ratio * a`` and ``t = (k mod period) dt``. The defaults are the course's:
-    A = B = 2, period 100 steps of 0.5 s, ratio 3, delta = pi/2.
+    ``x = A sin(s + delta)``, ``y = B sin(ratio s)`` with the phase
+    ``s = 2 pi (k mod period) / period``. The defaults are the course's: A = B = 2,
+    period 100 steps (50 s at the course's dt of 0.5 s), ratio 3, delta = pi/2.
     """
 
     def __init__(
@@ -71,19 +78,16 @@ class Lissajous(PeriodicReference):
         period: int = 100,
         ratio: int = 3,
         delta: float = np.pi / 2,
-        dt: float = 0.5,
+        dt: float | None = None,
         center: tuple[float, float] = (0.0, 0.0),
     ) -> None:
-        super().__init__(period, dt, center)
+        super().__init__(period, center, dt)
         self.A = check_number("A", A, 0.0, low_open=True)
         self.B = check_number("B", B, 0.0, low_open=True)
-        if isinstance(ratio, bool) or not isinstance(ratio, (int, np.integer)) or ratio < 1:
-            raise ValueError(f"ratio must be an int >= 1 for a periodic curve, got {ratio!r}")
-        self.ratio = int(ratio)
+        self.ratio = check_int("ratio", ratio, 1)
         self.delta = check_number("delta", delta)
 
     def _curve(self, s):
-        # s = a t, so d/ds = (1/a) d/dt: the heading (a direction) is unchanged.
         b = self.ratio
         x = self.A * np.sin(s + self.delta)
         y = self.B * np.sin(b * s)
@@ -101,13 +105,13 @@ class Circle(PeriodicReference):
         self,
         radius: float = 2.0,
         period: int = 100,
-        dt: float = 0.5,
+        dt: float | None = None,
         center: tuple[float, float] = (0.0, 0.0),
         clockwise: bool = False,
     ) -> None:
-        super().__init__(period, dt, center)
+        super().__init__(period, center, dt)
         self.radius = check_number("radius", radius, 0.0, low_open=True)
-        self.clockwise = bool(clockwise)
+        self.clockwise = check_bool("clockwise", clockwise)
 
     def _curve(self, s):
         sign = -1.0 if self.clockwise else 1.0
@@ -133,10 +137,10 @@ class Lemniscate(PeriodicReference):
         self,
         A: float = 2.5,
         period: int = 120,
-        dt: float = 0.5,
+        dt: float | None = None,
         center: tuple[float, float] = (0.0, 0.0),
     ) -> None:
-        super().__init__(period, dt, center)
+        super().__init__(period, center, dt)
         self.A = check_number("A", A, 0.0, low_open=True)
 
     def _curve(self, s):

@@ -6,7 +6,6 @@
 from __future__ import annotations
 
 import hashlib
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -14,20 +13,25 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.references import Lissajous
+from sim.validation import check_array, check_int, check_number
 
-__all__ = ["Scenario", "course"]
+__all__ = [
+    "MAX_STEPS",
+    "REFERENCE_HORIZON_ALLOWANCE",
+    "Scenario",
+    "check_reference_values",
+    "course",
+]
+
+
+#: Steps beyond ``steps`` at which a non-periodic reference is checked on construction: a
+#: receding-horizon controller asks for the reference up to its horizon past the last step,
+#: and 64 steps covers every horizon in this toolkit (the CEC's default is 9).
+REFERENCE_HORIZON_ALLOWANCE = 64
 
 
 def _float_tuple(name: str, value, size: int) -> tuple[float, ...]:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be {size} numbers, got {value!r}") from None
-    if arr.shape != (size,):
-        raise ValueError(f"{name} must have shape ({size},), got shape {arr.shape}: {value!r}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return tuple(float(v) for v in arr)
+    return tuple(float(v) for v in check_array(name, value, (size,)))
 
 
 def _range(name: str, value) -> tuple[float, float]:
@@ -35,6 +39,70 @@ def _range(name: str, value) -> tuple[float, float]:
     if not lo < hi:
         raise ValueError(f"{name} must be (low, high) with low < high, got {value!r}")
     return lo, hi
+
+
+def check_reference_values(values, steps, what: str = "reference") -> NDArray[np.float64]:
+    """``values`` (what ``reference(steps)`` returned) as a finite (n, 3) float array.
+
+    Raises
+    ------
+    ValueError
+        Naming ``reference``, the first bad step and its value, if the output has the wrong
+        shape, is not numeric or is not finite.
+    """
+    steps = np.asarray(steps)
+    try:
+        raw = np.asarray(values)
+        if raw.dtype.kind not in "iuf":
+            raise TypeError
+        arr = raw.astype(float)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{what}(k) must return numbers (x, y, theta), got {_short(values)} "
+            f"for k = {steps.min()}..{steps.max()}"
+        ) from None
+    if arr.shape != (len(steps), 3):
+        raise ValueError(
+            f"{what}(k) for an array k of {len(steps)} steps must return shape "
+            f"({len(steps)}, 3), got shape {arr.shape}"
+        )
+    bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
+    if bad.size:
+        i = bad[0]
+        raise ValueError(
+            f"{what}(k) must be finite, got {arr[i].tolist()} at step k={int(steps[i])} "
+            f"({bad.size} non-finite steps in {int(steps[0])}..{int(steps[-1])})"
+        )
+    return arr
+
+
+def _last_axis(name: str, value, size: int) -> NDArray[np.float64]:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        message = f"{name} must be a float array of shape (..., {size}), got {value!r}"
+        raise ValueError(message) from None
+    if arr.shape[-1:] != (size,):
+        raise ValueError(f"{name} must have shape (..., {size}), got shape {arr.shape}")
+    return arr
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 120 else text[:120] + "..."
+
+
+#: Largest ``steps`` accepted: a run keeps all of its states, so a bound keeps a typo from
+#: becoming a MemoryError (10^6 steps are 40 MB of states, controls and references).
+MAX_STEPS = 1_000_000
+
+
+def _is_array_like(value) -> bool:
+    try:
+        np.asarray(value)
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,12 +133,20 @@ class Scenario:
     bounds : (xmin, xmax, ymin, ymax)
         The box the robot must stay in.
 
+    name : str
+        A label, for tables and file names.
+
     Raises
     ------
     ValueError
-        Naming the field and the value, for wrong shapes, non-finite numbers, radius <= 0,
-        dt <= 0, negative noise, empty or reversed ranges, steps < 1, or x0 inside an
-        obstacle or outside the bounds.
+        Naming the field and the value, for wrong shapes, non-numeric or non-finite numbers,
+        radius <= 0, dt <= 0, negative noise, empty or reversed ranges, steps outside
+        [1, :data:`MAX_STEPS`], x0 inside an obstacle or outside the bounds, or a reference
+        that fails, has the wrong shape or is not finite at some step a run can ask for: one
+        period when ``reference.period`` is set, else ``steps`` + 1 +
+        :data:`REFERENCE_HORIZON_ALLOWANCE` steps (the message names the step and value).
+    TypeError
+        If ``name`` is not a str.
     """
 
     reference: Callable
@@ -86,36 +162,24 @@ class Scenario:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        if not isinstance(self.name, str):
+            raise TypeError(f"name must be a str, got {self.name!r}")
         if not callable(self.reference):
             raise ValueError(f"reference must be callable, got {self.reference!r}")
-        try:
-            obstacles = np.array(self.obstacles, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"obstacles must be an (n, 3) array of (x, y, radius), got {self.obstacles!r}"
-            ) from None
-        if obstacles.size == 0:
-            obstacles = np.zeros((0, 3))
-        elif obstacles.ndim != 2 or obstacles.shape[1] != 3:
-            raise ValueError(
-                f"obstacles must have shape (n, 3) of (x, y, radius), got shape {obstacles.shape}"
+        obstacles = np.asarray(self.obstacles) if _is_array_like(self.obstacles) else None
+        if obstacles is not None and obstacles.shape in ((0,), (0, 3)):
+            obstacles = np.zeros((0, 3))  # no obstacles: [] or an empty (0, 3) array
+        else:
+            obstacles = check_array(
+                "obstacles", self.obstacles, (None, 3), what="of rows (x, y, radius)"
             )
-        if not np.all(np.isfinite(obstacles)):
-            raise ValueError(f"obstacles must be finite, got {obstacles.tolist()}")
         if np.any(obstacles[:, 2] <= 0):
             raise ValueError(f"obstacles radius must be > 0, got radii {obstacles[:, 2].tolist()}")
         obstacles.setflags(write=False)
         set_(self, "obstacles", obstacles)
 
-        dt = float(self.dt)
-        if not (math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a finite number > 0, got {self.dt!r}")
-        set_(self, "dt", dt)
-        if isinstance(self.steps, bool) or not isinstance(self.steps, (int, np.integer)):
-            raise ValueError(f"steps must be an int >= 1, got {self.steps!r}")
-        if self.steps < 1:
-            raise ValueError(f"steps must be an int >= 1, got {self.steps!r}")
-        set_(self, "steps", int(self.steps))
+        set_(self, "dt", check_number("dt", self.dt, 0.0, low_open=True))
+        set_(self, "steps", check_int("steps", self.steps, 1, MAX_STEPS))
 
         noise_std = _float_tuple("noise_std", self.noise_std, 3)
         if min(noise_std) < 0:
@@ -138,14 +202,37 @@ class Scenario:
             raise ValueError(f"x0 must lie inside bounds {bounds}, got x0={x0.tolist()}")
         if self.in_obstacle(x0[:2]):
             raise ValueError(f"x0 must lie outside the obstacles, got x0={x0.tolist()}")
+        self._check_reference()
 
+    def _check_reference(self) -> None:
+        """Evaluate the reference over every step a run can ask for, and check it."""
         period = getattr(self.reference, "period", None)
-        if period is not None and (isinstance(period, bool) or int(period) != period or period < 1):
-            raise ValueError(f"reference.period must be an int >= 1 or None, got {period!r}")
-        probe = np.asarray(self.reference(np.arange(2)), dtype=float)
-        if probe.shape != (2, 3):
+        if period is not None:
+            check_int("reference.period", period, 1)
+            n = int(period)
+        else:
+            n = self.steps + 1 + REFERENCE_HORIZON_ALLOWANCE
+        k = np.arange(n)
+        try:
+            values = self.reference(k)
+        except Exception as exc:
             raise ValueError(
-                f"reference(np.arange(2)) must return shape (2, 3), got shape {probe.shape}"
+                f"reference(k) failed for the integer array k = 0..{n - 1}: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
+        table = check_reference_values(values, k)
+        try:
+            first = np.asarray(self.reference(np.int64(0)), dtype=float)
+        except Exception as exc:
+            raise ValueError(
+                f"reference(k) failed for the int k = 0: {type(exc).__name__}: {exc}"
+            ) from exc
+        if first.shape != (3,):
+            raise ValueError(f"reference(k) for an int k must return shape (3,), got {first.shape}")
+        if not np.allclose(first, table[0], rtol=1e-9, atol=1e-9, equal_nan=False):
+            raise ValueError(
+                f"reference(0) = {first.tolist()} differs from reference(np.arange(n))[0] = "
+                f"{table[0].tolist()}"
             )
 
     @property
@@ -163,7 +250,7 @@ class Scenario:
 
         Positive inside the free space, negative inside an obstacle or outside the box.
         """
-        p = np.asarray(p, dtype=float)
+        p = _last_axis("p", p, 2)
         xmin, xmax, ymin, ymax = self.bounds
         box = np.minimum.reduce(
             [p[..., 0] - xmin, xmax - p[..., 0], p[..., 1] - ymin, ymax - p[..., 1]]
@@ -176,13 +263,13 @@ class Scenario:
 
     def in_bounds(self, p) -> NDArray[np.bool_]:
         """Whether positions ``p`` (..., 2) lie inside the box (edges included)."""
-        p = np.asarray(p, dtype=float)
+        p = _last_axis("p", p, 2)
         xmin, xmax, ymin, ymax = self.bounds
         return (p[..., 0] >= xmin) & (p[..., 0] <= xmax) & (p[..., 1] >= ymin) & (p[..., 1] <= ymax)
 
     def in_obstacle(self, p) -> NDArray[np.bool_]:
         """Whether positions ``p`` (..., 2) lie inside an obstacle (edges included)."""
-        p = np.asarray(p, dtype=float)
+        p = _last_axis("p", p, 2)
         if len(self.obstacles) == 0:
             return np.zeros(p.shape[:-1], dtype=bool)
         d = np.linalg.norm(p[..., None, :] - self.obstacles[:, :2], axis=-1)
@@ -196,7 +283,7 @@ class Scenario:
         """Clip controls (..., 2) to ``v_range`` x ``w_range``."""
         lo = np.array([self.v_range[0], self.w_range[0]])
         hi = np.array([self.v_range[1], self.w_range[1]])
-        return np.clip(u, lo, hi)
+        return np.clip(_last_axis("u", u, 2), lo, hi)
 
     def fingerprint(self) -> str:
         """A hex digest of every number that defines the scenario.

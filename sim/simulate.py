@@ -1,20 +1,26 @@
 """Closed-loop runs of a controller on a scenario, and the metrics they are judged by.
 
 A controller is any callable ``controller(k: int, x: ndarray) -> ndarray`` of shape (2,),
-optionally with a ``reset()`` method that :func:`simulate` calls before the run.
+optionally with a ``reset()`` method that :func:`simulate` calls before the run and a
+``step_info()`` method returning diagnostics of its most recent call (a dict of bool, int,
+float or str, the same keys at every call), which :func:`simulate` collects into
+:attr:`Result.info`.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from sim.model import step, wrap_angle
-from sim.scenario import Scenario
+from sim.scenario import Scenario, check_reference_values
+from sim.statistics import info_summary
+from sim.validation import check_bool, check_seed
 
 __all__ = ["Controller", "Result", "simulate"]
 
@@ -46,6 +52,9 @@ class Result:
         Steps at which the controller returned a control outside the limits.
     seed : int or None
         The noise seed.
+    info : dict of str to ndarray, shape (N,)
+        The controller's per-step diagnostics (its ``step_info()`` after each call), one
+        array per key; empty when the controller has no ``step_info``.
     """
 
     scenario: Scenario
@@ -55,6 +64,7 @@ class Result:
     step_times: NDArray[np.float64]
     clipped: int
     seed: int | None = None
+    info: dict[str, NDArray] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -111,6 +121,12 @@ class Result:
         """Seconds spent in the controller over the run."""
         return float(self.step_times.sum())
 
+    def info_summary(self) -> dict[str, Any]:
+        """:attr:`info` aggregated over the steps (see :func:`sim.statistics.info_summary`):
+        the share of steps for bool keys, the mean for numbers, the share of each value
+        for str keys."""
+        return info_summary(self.info)
+
     def summary(self) -> dict:
         """The metrics and timings as a JSON-serialisable dict."""
         ms = self.step_times * 1e3
@@ -136,7 +152,10 @@ class Result:
 
 def _check_control(k: int, u) -> NDArray[np.float64]:
     try:
-        arr = np.asarray(u, dtype=float)
+        raw = np.asarray(u)
+        if raw.dtype.kind not in "iuf":
+            raise TypeError
+        arr = raw.astype(float)
     except (TypeError, ValueError):
         raise ValueError(f"controller returned a non-numeric control at step {k}: {u!r}") from None
     if arr.shape != (2,):
@@ -146,6 +165,56 @@ def _check_control(k: int, u) -> NDArray[np.float64]:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"controller returned a non-finite control at step {k}: {arr.tolist()}")
     return arr
+
+
+def _info_kind(value: Any) -> str | None:
+    if isinstance(value, (bool, np.bool_)):
+        return "bool"
+    if isinstance(value, (str, np.str_)):
+        return "str"
+    if isinstance(value, (int, np.integer)):
+        return "int"
+    if isinstance(value, (float, np.floating)):
+        return "float"
+    return None
+
+
+class _InfoRecorder:
+    """Collects ``controller.step_info()`` after each call into one list per key."""
+
+    def __init__(self, step_info):
+        self.step_info = step_info
+        self.columns: dict[str, list] = {}
+        self.kinds: dict[str, str] = {}
+
+    def record(self, k: int) -> None:
+        info = self.step_info()
+        if not isinstance(info, Mapping):
+            raise TypeError(f"controller.step_info() must return a dict, got {info!r} at step {k}")
+        if k == 0:
+            self.columns = {key: [] for key in info}
+        elif info.keys() != self.columns.keys():
+            raise ValueError(
+                f"controller.step_info() must return the same keys at every step, got "
+                f"{sorted(map(str, info))} at step {k} and {sorted(self.columns)} at step 0"
+            )
+        for key, value in info.items():
+            kind = _info_kind(value)
+            if not isinstance(key, str) or kind is None:
+                raise TypeError(
+                    f"controller.step_info() must map str keys to bool, int, float or str, "
+                    f"got {key!r}: {value!r} at step {k}"
+                )
+            known = self.kinds.setdefault(key, kind)
+            if known != kind and {known, kind} != {"int", "float"}:
+                raise TypeError(
+                    f"controller.step_info()[{key!r}] must keep one type, got {kind} "
+                    f"{value!r} at step {k} after {known}"
+                )
+            self.columns[key].append(value)
+
+    def arrays(self) -> dict[str, NDArray]:
+        return {key: np.asarray(values) for key, values in self.columns.items()}
 
 
 def simulate(
@@ -162,11 +231,13 @@ def simulate(
     Parameters
     ----------
     controller : callable
-        ``controller(k, x) -> (2,)``; its ``reset()`` is called first if it has one.
+        ``controller(k, x) -> (2,)``; its ``reset()`` is called first if it has one, and
+        its ``step_info()`` after every call if it has one (collected in
+        :attr:`Result.info`).
     scenario : Scenario
         What to run.
     seed : int, optional
-        Seed of the noise generator.
+        Seed of the noise generator, >= 0.
     noise : bool
         If False, the noise-free model is run (the generator is not used).
 
@@ -176,15 +247,25 @@ def simulate(
 
     Raises
     ------
+    TypeError
+        If ``scenario`` is not a :class:`Scenario`, ``controller`` is not callable,
+        ``seed`` is not None or an int, ``noise`` is not a bool, or ``step_info()`` returns
+        something other than a dict of bool/int/float/str.
     ValueError
-        If the controller returns a control that is not 2 finite numbers; the message names
-        the step and the value. Finite controls outside the limits are clipped and counted.
+        If ``seed`` < 0; if the controller returns a control that is not 2 finite numbers
+        (the message names the step and the value; finite controls outside the limits are
+        clipped and counted); if ``step_info()`` changes its keys; or if the reference is
+        not finite at a step of the run (naming ``reference``, the step and the value).
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
     if not callable(controller):
         raise TypeError(f"controller must be callable, got {controller!r}")
+    seed = check_seed("seed", seed)
+    noise = check_bool("noise", noise)
     n = scenario.steps
+    k_all = np.arange(n + 1)
+    refs = check_reference_values(scenario.references(k_all), k_all)
     if noise:
         w = np.random.default_rng(seed).standard_normal((n, 3)) * np.asarray(scenario.noise_std)
     else:
@@ -192,12 +273,16 @@ def simulate(
     reset = getattr(controller, "reset", None)
     if callable(reset):
         reset()
+    step_info = getattr(controller, "step_info", None)
+    recorder = _InfoRecorder(step_info) if callable(step_info) else None
 
     states = np.empty((n + 1, 3))
     controls = np.empty((n, 2))
     step_times = np.empty(n)
     states[0] = scenario.x0
     states[0, 2] = wrap_angle(states[0, 2])
+    lo = np.array([scenario.v_range[0], scenario.w_range[0]])
+    hi = np.array([scenario.v_range[1], scenario.w_range[1]])
     clipped = 0
     clock = time.perf_counter
     for k in range(n):
@@ -205,12 +290,13 @@ def simulate(
         t0 = clock()
         u = controller(k, x)
         step_times[k] = clock() - t0
+        if recorder is not None:
+            recorder.record(k)
         u = _check_control(k, u)
-        u_clipped = scenario.clip_control(u)
+        u_clipped = np.clip(u, lo, hi)
         clipped += bool(np.any(u_clipped != u))
         controls[k] = u_clipped
         states[k + 1] = step(states[k], u_clipped, scenario.dt, w[k])
-    refs = scenario.references(np.arange(n + 1))
     return Result(
         scenario=scenario,
         states=states,
@@ -219,4 +305,5 @@ def simulate(
         step_times=step_times,
         clipped=clipped,
         seed=seed,
+        info={} if recorder is None else recorder.arrays(),
     )

@@ -1,7 +1,9 @@
 """Checks of user-supplied parameters, shared by every package of the toolkit.
 
-Each check returns the value converted (``int``, ``float`` or an array) or raises a
-``ValueError`` whose message names the parameter, what it must be, and the value received.
+Each check returns the value converted (``int``, ``float``, ``bool`` or an array) or raises
+a ``ValueError`` (a ``TypeError`` for :func:`check_bool` and :func:`check_seed` given the
+wrong type) whose message names the parameter, what it must be, and the value received.
+Strings are never taken for numbers: ``"2.5"`` is refused like ``"abc"``.
 """
 
 from __future__ import annotations
@@ -12,13 +14,44 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["check_int", "check_number", "check_weight_matrix"]
+__all__ = [
+    "check_array",
+    "check_bool",
+    "check_int",
+    "check_number",
+    "check_seed",
+    "check_weight_matrix",
+]
 
 
-def check_int(name: str, value: Any, minimum: int) -> int:
-    """``value`` as an int >= ``minimum`` (bools and floats are refused)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+def check_int(name: str, value: Any, minimum: int, maximum: int | None = None) -> int:
+    """``value`` as an int >= ``minimum`` (and <= ``maximum``); bools and floats are refused."""
+    bounded = f" in [{minimum}, {maximum}]" if maximum is not None else f" >= {minimum}"
+    if (
+        isinstance(value, (bool, np.bool_))
+        or not isinstance(value, (int, np.integer))
+        or value < minimum
+        or (maximum is not None and value > maximum)
+    ):
+        raise ValueError(f"{name} must be an int{bounded}, got {value!r}")
+    return int(value)
+
+
+def check_bool(name: str, value: Any) -> bool:
+    """``value`` as a bool; only ``True``/``False`` (Python or numpy) are accepted."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be a bool, got {value!r}")
+    return bool(value)
+
+
+def check_seed(name: str, value: Any) -> int | None:
+    """A random seed: None or an int >= 0 (what ``np.random.default_rng`` takes)."""
+    if value is None:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be None or an int >= 0, got {value!r}")
+    if value < 0:
+        raise ValueError(f"{name} must be None or an int >= 0, got {value!r}")
     return int(value)
 
 
@@ -48,16 +81,16 @@ def check_number(
     name : str
         The parameter's name, for the message.
     value : Any
-        What was received.
+        What was received: an int or float (Python or numpy); bools and strings are refused.
     low, high : float, optional
         Bounds; ``low_open`` / ``high_open`` exclude them.
     """
     text = f"{name} must be a finite number{_range_text(low, high, low_open, high_open)}"
-    if isinstance(value, (bool, np.bool_)):
+    if isinstance(value, (bool, np.bool_, str, bytes)):
         raise ValueError(f"{text}, got {value!r}")
     try:
         out = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{text}, got {value!r}") from None
     ok = math.isfinite(out)
     if ok and low is not None:
@@ -67,6 +100,37 @@ def check_number(
     if not ok:
         raise ValueError(f"{text}, got {value!r}")
     return out
+
+
+def check_array(
+    name: str, value: Any, shape: tuple[int | None, ...], *, what: str = ""
+) -> NDArray[np.float64]:
+    """``value`` as a finite float array of ``shape`` (``None`` matches any length).
+
+    Only numbers are accepted (ints and floats, Python or numpy): strings, bools, objects
+    and ragged sequences are refused. ``what`` describes the entries for the message (for
+    example ``"(x, y, radius)"``).
+    """
+    shape_text = "(" + ", ".join("n" if s is None else str(s) for s in shape)
+    shape_text += ",)" if len(shape) == 1 else ")"
+    text = f"{name} must be an array of shape {shape_text}{' ' + what if what else ''}"
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{text}, got {value!r}") from None
+    if raw.dtype.kind not in "iuf" and raw.size:
+        raise ValueError(f"{text} of numbers, got {_short(value)}")
+    arr = raw.astype(float)
+    if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
+        raise ValueError(f"{text}, got shape {arr.shape}: {_short(value)}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {_short(value)}")
+    return arr
+
+
+def _short(value: Any) -> str:
+    text = repr(np.asarray(value).tolist()) if isinstance(value, np.ndarray) else repr(value)
+    return text if len(text) <= 200 else text[:200] + "..."
 
 
 def check_weight_matrix(name: str, value: Any, definite: bool = True) -> NDArray[np.float64]:
@@ -82,7 +146,10 @@ def check_weight_matrix(name: str, value: Any, definite: bool = True) -> NDArray
         Require positive definite (True) or only positive semi-definite (False).
     """
     try:
-        arr = np.array(value, dtype=float)
+        raw = np.asarray(value)
+        if raw.dtype.kind not in "iuf":
+            raise TypeError
+        arr = raw.astype(float)
     except (TypeError, ValueError):
         raise ValueError(
             f"{name} must be a (2, 2) matrix or (2,) diagonal, got {value!r}"

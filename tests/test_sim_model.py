@@ -39,7 +39,7 @@ def test_step_rejects_bad_shapes_and_dt():
         sim.step(np.zeros(2), np.zeros(2), 0.5)
     with pytest.raises(ValueError, match=r"u must have shape \(\.\.\., 2\)"):
         sim.step(np.zeros(3), np.zeros(3), 0.5)
-    with pytest.raises(ValueError, match="dt must be > 0, got -0.5"):
+    with pytest.raises(ValueError, match="dt must be a finite number > 0, got -0.5"):
         sim.step(np.zeros(3), np.zeros(2), -0.5)
 
 
@@ -153,8 +153,8 @@ def test_circle_radius_and_lemniscate_shape():
         (lambda: sim.Lissajous(period=1), "period must be an int >= 2"),
         (lambda: sim.Lissajous(ratio=1.5), "ratio must be an int >= 1"),
         (lambda: sim.Circle(radius=-1), "radius must be a finite number > 0, got -1"),
-        (lambda: sim.Circle(center=(0, np.nan)), "center must be 2 finite numbers"),
-        (lambda: sim.Lemniscate(dt=0), "dt must be a finite number > 0, got 0"),
+        (lambda: sim.Circle(center=(0, np.nan)), "center must be finite"),
+        (lambda: sim.Lemniscate(period=float("inf")), "period must be an int >= 2, got inf"),
     ],
 )
 def test_reference_parameter_errors(make, match):

@@ -8,7 +8,7 @@ from sim.validation import check_int, check_number, check_weight_matrix
 
 def test_conversions():
     assert check_int("n", np.int64(3), 1) == 3 and isinstance(check_int("n", 3, 1), int)
-    assert check_number("x", "2.5") == 2.5
+    assert check_number("x", np.float32(2.5)) == 2.5
     assert check_number("x", 0.0, 0.0) == 0.0
     np.testing.assert_array_equal(check_weight_matrix("Q", [1.0, 2.0]), np.diag([1.0, 2.0]))
     np.testing.assert_array_equal(
@@ -24,6 +24,9 @@ def test_conversions():
         (lambda: check_int("n", 0, 1), "n must be an int >= 1, got 0"),
         (lambda: check_number("x", float("nan")), "x must be a finite number, got nan"),
         (lambda: check_number("x", None), "x must be a finite number, got None"),
+        (lambda: check_number("x", "2.5"), "x must be a finite number, got '2.5'"),
+        (lambda: check_number("x", float("inf")), "x must be a finite number, got inf"),
+        (lambda: check_int("n", 5, 0, 3), r"n must be an int in \[0, 3\], got 5"),
         (lambda: check_number("x", True), "x must be a finite number, got True"),
         (
             lambda: check_number("x", 0.0, 0.0, low_open=True),

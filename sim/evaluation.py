@@ -1,0 +1,295 @@
+"""Evaluations: the runs of a controller over many seeds, and their output formats.
+
+An :class:`Evaluation` holds the per-seed summaries and their statistics
+(:mod:`sim.statistics`); it writes and reads JSON, writes CSV (:func:`write_csv` for several
+at once) and markdown (:func:`markdown_table` compares several side by side).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim.statistics import METRICS, MetricStats
+
+__all__ = ["Evaluation", "diagnostics_text", "jsonable", "markdown_table", "write_csv"]
+
+
+def jsonable(obj: Any) -> Any:
+    """Replace nan/inf by None and numpy scalars by Python ones, recursively."""
+    if isinstance(obj, dict):
+        return {k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _from_json_value(obj: Any) -> Any:
+    return math.nan if obj is None else obj
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """The runs of one controller over many noise seeds, and their aggregates.
+
+    Attributes
+    ----------
+    name : str
+        The controller's label.
+    scenario : str
+        The scenario's name.
+    fingerprint : str
+        :meth:`sim.Scenario.fingerprint` of the scenario.
+    seeds : tuple of int
+        The noise seeds, in the order given.
+    runs : tuple of dict
+        :meth:`sim.Result.summary` of each seed's run (plus any extra metrics), in seed order.
+    timing : dict
+        ``mean_ms``, ``median_ms``, ``p95_ms``, ``p99_ms``, ``max_ms`` of the time per
+        control step over all steps of all runs.
+    noise : bool
+        Whether the runs had motion noise.
+    workers : str
+        How the runs were executed (``"1"``, ``"2"``, ``"ray"``...).
+    wall_time_s : float
+        Wall-clock seconds of the call that produced it (shared by all Evaluations of one
+        :func:`evaluate_many` call).
+    confidence : float
+        Level of the confidence intervals.
+    metric_names : tuple of str
+        The aggregated metrics: :data:`METRICS` plus any extra ones.
+    step_ms : ndarray, shape (n_seeds, steps), or None
+        Milliseconds per control step of every run (None when loaded from JSON without it).
+    diagnostics : dict
+        The controller's per-step diagnostics (:attr:`sim.Result.info`) pooled over all
+        steps of all runs by :func:`sim.statistics.info_summary`: for example ``rescued``,
+        the share of steps whose QP was rescued, or ``fallback``, the share of each
+        fallback mode. Empty for controllers without ``step_info()``.
+    """
+
+    name: str
+    scenario: str
+    fingerprint: str
+    seeds: tuple[int, ...]
+    runs: tuple[dict, ...]
+    timing: dict[str, float]
+    noise: bool = True
+    workers: str = "1"
+    wall_time_s: float = math.nan
+    confidence: float = 0.95
+    metric_names: tuple[str, ...] = METRICS
+    step_ms: NDArray[np.float64] | None = field(default=None, repr=False)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+    def values(self, metric: str) -> NDArray[np.float64]:
+        """The per-seed values of ``metric``, in seed order.
+
+        Raises
+        ------
+        KeyError
+            Naming ``metric`` and the available ones, if no run has it (also with no runs).
+        """
+        available = sorted(self.runs[0]) if self.runs else []
+        if metric not in available:
+            raise KeyError(f"unknown metric {metric!r}; available: {available}")
+        return np.array([run[metric] for run in self.runs], dtype=float)
+
+    @property
+    def stats(self) -> dict[str, MetricStats]:
+        """:class:`MetricStats` of every metric in :attr:`metric_names`."""
+        return {m: MetricStats.of(self.values(m), self.confidence) for m in self.metric_names}
+
+    @property
+    def n_runs(self) -> int:
+        """Number of runs."""
+        return len(self.runs)
+
+    @property
+    def collision_rate(self) -> float:
+        """Fraction of runs with at least one collision."""
+        return float(np.mean(self.values("collisions") > 0))
+
+    def to_dict(self, step_times: bool = False) -> dict:
+        """Everything as a JSON-serialisable dict (nan becomes None).
+
+        Parameters
+        ----------
+        step_times : bool
+            Also include :attr:`step_ms` (large: one number per step and seed).
+        """
+        out = {
+            "name": self.name,
+            "scenario": self.scenario,
+            "fingerprint": self.fingerprint,
+            "seeds": list(self.seeds),
+            "noise": self.noise,
+            "workers": self.workers,
+            "wall_time_s": self.wall_time_s,
+            "confidence": self.confidence,
+            "metric_names": list(self.metric_names),
+            "collision_rate": self.collision_rate,
+            "timing": dict(self.timing),
+            "stats": {m: vars(s) for m, s in self.stats.items()},
+            "runs": [dict(run) for run in self.runs],
+            "diagnostics": dict(self.diagnostics),
+        }
+        if step_times and self.step_ms is not None:
+            out["step_ms"] = self.step_ms.tolist()
+        return jsonable(out)
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> Evaluation:
+        """Rebuild an Evaluation from :meth:`to_dict` output (statistics are recomputed)."""
+        runs = tuple({k: _from_json_value(v) for k, v in run.items()} for run in data["runs"])
+        step_ms = data.get("step_ms")
+        return cls(
+            name=data["name"],
+            scenario=data["scenario"],
+            fingerprint=data["fingerprint"],
+            seeds=tuple(int(s) for s in data["seeds"]),
+            runs=runs,
+            timing={k: _from_json_value(v) for k, v in data["timing"].items()},
+            noise=bool(data["noise"]),
+            workers=str(data["workers"]),
+            wall_time_s=_from_json_value(data["wall_time_s"]),
+            confidence=float(data["confidence"]),
+            metric_names=tuple(data["metric_names"]),
+            step_ms=None if step_ms is None else np.asarray(step_ms, dtype=float),
+            diagnostics=dict(data.get("diagnostics", {})),
+        )
+
+    def to_json(self, path: str | os.PathLike, step_times: bool = False) -> Path:
+        """Write :meth:`to_dict` as JSON to ``path``; returns the path."""
+        path = Path(path)
+        path.write_text(json.dumps(self.to_dict(step_times), indent=1) + "\n")
+        return path
+
+    @classmethod
+    def from_json(cls, path: str | os.PathLike) -> Evaluation:
+        """Read an Evaluation written by :meth:`to_json`."""
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+    def to_csv(self, path: str | os.PathLike) -> Path:
+        """Write the per-seed summaries as CSV (one row per seed, a ``controller`` column)."""
+        return write_csv([self], path)
+
+    def to_markdown(self) -> str:
+        """A one-row markdown table (see :func:`markdown_table`)."""
+        return markdown_table([self])
+
+
+def _fmt(value: float, digits: int) -> str:
+    return "–" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _mean_ci(s: MetricStats, digits: int = 1) -> str:
+    if not math.isfinite(s.half_width):
+        return _fmt(s.mean, digits)
+    return f"{_fmt(s.mean, digits)} ± {_fmt(s.half_width, digits)}"
+
+
+def markdown_table(evaluations: Iterable[Evaluation] | Mapping[str, Evaluation]) -> str:
+    """Compare Evaluations in one markdown table, one row each.
+
+    Errors are ``mean ± half-width of the confidence interval``; the clearance column is
+    the worst (smallest) clearance over all runs; the collision rate counts runs with any
+    collision; times are percentiles of the time per control step over all steps.
+
+    Parameters
+    ----------
+    evaluations : iterable of Evaluation, or mapping of label to Evaluation
+        The rows, in order (a mapping's keys replace the Evaluations' names).
+
+    Returns
+    -------
+    str
+        The table, with a header line and a trailing newline.
+    """
+    if isinstance(evaluations, Mapping):
+        rows = list(evaluations.items())
+    else:
+        rows = [(getattr(e, "name", None), e) for e in evaluations]
+    if not rows:
+        raise ValueError("evaluations must contain at least one Evaluation, got none")
+    for _, ev in rows:
+        if not isinstance(ev, Evaluation):
+            raise TypeError(f"evaluations must hold sim.Evaluation objects, got {ev!r}")
+    level = {round(ev.confidence * 100) for _, ev in rows}
+    ci = "/".join(f"{p}%" for p in sorted(level))
+    header = (
+        "| controller | runs | error_trans | error_rot | course_error_trans | course_error_rot "
+        "| min clearance [m] | collision rate | ms/step median | p95 | p99 |\n"
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
+    )
+    lines = []
+    for label, ev in rows:
+        if not ev.runs:
+            raise ValueError(f"evaluations must have runs, got none in {label!r}")
+        s = ev.stats
+        hits = int(np.count_nonzero(ev.values("collisions") > 0))
+        lines.append(
+            f"| {label} | {ev.n_runs} | {_mean_ci(s['error_trans'])} | {_mean_ci(s['error_rot'])} "
+            f"| {_mean_ci(s['course_error_trans'])} | {_mean_ci(s['course_error_rot'])} "
+            f"| {_fmt(s['min_clearance'].min, 3)} | {hits}/{ev.n_runs} ({ev.collision_rate:.0%}) "
+            f"| {_fmt(ev.timing['median_ms'], 2)} | {_fmt(ev.timing['p95_ms'], 2)} "
+            f"| {_fmt(ev.timing['p99_ms'], 2)} |"
+        )
+    note = (
+        f"\nErrors: mean ± {ci} confidence half-width over the runs (t-distribution); "
+        "min clearance: worst over all runs; times: over all control steps.\n"
+    )
+    diagnostics = [
+        f"- {label}: {diagnostics_text(ev.diagnostics)}" for label, ev in rows if ev.diagnostics
+    ]
+    if diagnostics:
+        note += "\nController diagnostics (share or mean over all steps):\n"
+        note += "\n".join(diagnostics) + "\n"
+    return header + "\n".join(lines) + "\n" + note
+
+
+def diagnostics_text(diagnostics: Mapping[str, Any]) -> str:
+    """One line for :attr:`Evaluation.diagnostics`: shares in %, means, value shares."""
+    parts = []
+    for key, value in diagnostics.items():
+        if isinstance(value, Mapping):
+            shares = ", ".join(
+                f"{v or '(none)'} {share:.1%}"
+                for v, share in sorted(value.items(), key=lambda item: -item[1])
+            )
+            parts.append(f"{key}: {shares}")
+        elif isinstance(value, float):
+            parts.append(f"{key} {value:.4g}")
+    return "; ".join(parts)
+
+
+def write_csv(evaluations: Iterable[Evaluation], path: str | os.PathLike) -> Path:
+    """The per-seed summaries of several Evaluations in one CSV, a ``controller`` column first.
+
+    The columns are the union of the runs' keys in first-seen order (empty where a run
+    lacks one).
+    """
+    evaluations = list(evaluations)
+    for ev in evaluations:
+        if not isinstance(ev, Evaluation):
+            raise TypeError(f"evaluations must hold sim.Evaluation objects, got {ev!r}")
+    path = Path(path)
+    rows = [{"controller": ev.name, **run} for ev in evaluations for run in ev.runs]
+    columns = list(dict.fromkeys(["controller", *(key for row in rows for key in row)]))
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
