@@ -14,7 +14,8 @@ Examples
     RAY_ADDRESS=auto python examples/sweep.py --seeds 100 --workers ray
 
 A parameter named ``<name>_scale`` multiplies the controller's default ``<name>`` (for
-example ``Q_scale=2`` doubles the default position weight).
+example ``Q_scale=2`` doubles the default position weight). Every grid point's controller
+is built once before any run, so a value the controller refuses is reported at once.
 """
 
 from __future__ import annotations
@@ -23,56 +24,74 @@ import argparse
 import inspect
 import itertools
 import json
+import math
 import sys
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 import sim
-from sim.cli import course_scenario, parse_steps, parse_workers
-from sim.evaluate import jsonable
+from sim.cli import (
+    MAX_SEEDS,
+    ArgumentParser,
+    blame,
+    course_scenario,
+    int_in,
+    output_dir,
+    parse_steps,
+    parse_workers,
+    run_main,
+)
+from sim.evaluation import jsonable
 
 DEFAULT_GRIDS = {
     "cec": ["horizon=5,8,12,16", "q=0.05,0.1,0.3,1.0"],
     "nlp": ["horizon=5,8,13,16", "q=0.35,0.7,1.4,2.8"],
     "p": ["k_v=0.3,0.55,0.8,1.0", "k_w=0.5,1.0,1.5,2.0"],
 }
+OUTPUTS = ("sweep.png", "sweep.json", "sweep.md")
 
 
 def controller_class(name: str) -> type:
     """The controller class for ``name`` ("cec", "nlp" or "p")."""
     if name == "p":
         return sim.PController
+    import mpc
+
     if name == "nlp":
-        from mpc.nlp import NLP
-
-        return NLP
+        return mpc.NLP
     if name == "cec":
-        import mpc
-
-        if not hasattr(mpc, "CEC"):
-            raise ImportError("mpc.CEC is not built yet; try --controller p or nlp")
         return mpc.CEC
     raise ValueError(f"controller must be 'cec', 'nlp' or 'p', got {name!r}")
 
 
 def parse_axis(text: str) -> tuple[str, list]:
-    """``"name=v1,v2,..."`` to (name, values); ints stay ints."""
+    """``--grid``: ``"name=v1,v2,..."`` to (name, values); finite, distinct numbers.
+
+    A value written without a decimal point or exponent stays an int (``5`` but not
+    ``5.0``), so a float where an int is required is refused by the controller.
+    """
     name, sep, values = text.partition("=")
-    if not sep or not name or not values:
-        raise argparse.ArgumentTypeError(f"--grid must look like name=v1,v2,..., got {text!r}")
+    name = name.strip()
+    if not sep or not name.isidentifier() or not values.strip():
+        raise argparse.ArgumentTypeError(f"must look like name=v1,v2,..., got {text!r}")
     out: list = []
     for v in values.split(","):
+        v = v.strip()
         try:
             num = float(v)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"--grid {name}: not a number: {v!r}") from None
-        out.append(int(num) if num.is_integer() and "." not in v else num)
-    return name.strip(), out
+            raise argparse.ArgumentTypeError(f"{name}: not a number: {v!r} in {text!r}") from None
+        if not math.isfinite(num):
+            raise argparse.ArgumentTypeError(f"{name}: values must be finite, got {v!r}")
+        is_int = v.lstrip("+-").isdigit()
+        out.append(int(v) if is_int else num)
+    dupes = sorted({v for v in out if out.count(v) > 1})
+    if dupes:
+        raise argparse.ArgumentTypeError(f"{name}: values must be distinct, got {dupes} twice")
+    return name, out
 
 
 def resolve_params(cls: type, params: dict) -> dict:
@@ -89,8 +108,9 @@ def resolve_params(cls: type, params: dict) -> dict:
                 raise ValueError(f"{cls.__name__}.{base_name} has no numeric default to scale")
             out[base_name] = value * np.asarray(base, dtype=float)
         else:
-            if key not in signature.parameters:
-                raise ValueError(f"{cls.__name__} has no parameter {key!r}")
+            if key not in signature.parameters or key == "scenario":
+                names = [p for p in signature.parameters if p != "scenario"]
+                raise ValueError(f"{cls.__name__} has no parameter {key!r}; it has {names}")
             out[key] = value
     return out
 
@@ -98,47 +118,25 @@ def resolve_params(cls: type, params: dict) -> dict:
 def grid_factories(
     cls: type, scenario: sim.Scenario, axes: list[tuple[str, list]]
 ) -> dict[str, tuple[dict, Callable]]:
-    """Label to (grid point, picklable factory) for every point of the two-axis grid."""
+    """Label to (grid point, picklable factory) for every point of the two-axis grid.
+
+    Each factory is called once here, so that a value the controller refuses raises now
+    (a ValueError naming ``--grid``, the point and the controller's message).
+    """
     (n1, v1), (n2, v2) = axes
     out = {}
     for a, b in itertools.product(v1, v2):
         point = {n1: a, n2: b}
         label = f"{n1}={a}, {n2}={b}"
-        out[label] = (point, partial(cls, scenario, **resolve_params(cls, point)))
+        with blame("--grid", label):
+            make = partial(cls, scenario, **resolve_params(cls, point))
+            make()
+        out[label] = (point, make)
     return out
 
 
-def plot_heatmaps(axes: list[tuple[str, list]], error: np.ndarray, rate: np.ndarray, path, title):
-    """Two heat maps over the grid: mean error_trans and collision rate, values written in."""
-    (n1, v1), (n2, v2) = axes
-    fig = Figure(figsize=(10.0, 4.2), layout="constrained")
-    FigureCanvasAgg(fig)
-    panels = fig.subplots(1, 2)
-    for ax, data, label, cmap, fmt in (
-        (panels[0], error, "mean error_trans", "viridis", "{:.1f}"),
-        (panels[1], rate, "collision rate", "Reds", "{:.0%}"),
-    ):
-        limits = (0.0, 1.0) if label == "collision rate" else (None, None)
-        im = ax.imshow(
-            data, origin="lower", cmap=cmap, aspect="auto", vmin=limits[0], vmax=limits[1]
-        )
-        ax.set_xticks(range(len(v2)), [str(v) for v in v2])
-        ax.set_yticks(range(len(v1)), [str(v) for v in v1])
-        ax.set_xlabel(n2)
-        ax.set_ylabel(n1)
-        ax.set_title(label)
-        fig.colorbar(im, ax=ax)
-        for i, j in itertools.product(range(len(v1)), range(len(v2))):
-            r, g, b, _ = im.cmap(im.norm(data[i, j]))
-            ink = "k" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "w"  # readable on the cell
-            ax.text(j, i, fmt.format(data[i, j]), ha="center", va="center", color=ink, fontsize=8)
-    fig.suptitle(title)
-    fig.savefig(path, dpi=110)
-    return path
-
-
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--controller", choices=sorted(DEFAULT_GRIDS), default="cec")
     parser.add_argument(
         "--grid",
@@ -146,25 +144,23 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         help="an axis name=v1,v2,... (give exactly two; defaults depend on --controller)",
     )
-    parser.add_argument("--seeds", type=int, default=10, help="noise seeds 0..N-1 (default 10)")
+    parser.add_argument(
+        "--seeds", type=int_in(1, MAX_SEEDS), default=10, help="noise seeds 0..N-1 (default 10)"
+    )
     parser.add_argument(
         "--steps", type=parse_steps, default=None, help="control steps (default 240)"
     )
     parser.add_argument("--workers", type=parse_workers, default=None, help="1, an int, or 'ray'")
-    parser.add_argument("--out", type=Path, default=Path("sweep_out"), help="output folder")
+    parser.add_argument("--out", type=output_dir, default=Path("sweep_out"), help="output folder")
     args = parser.parse_args(argv)
     axes = args.grid or [parse_axis(t) for t in DEFAULT_GRIDS[args.controller]]
     if len(axes) != 2:
-        parser.error(f"give exactly two --grid axes, got {len(axes)}")
-    if args.seeds < 1:
-        parser.error(f"--seeds must be >= 1, got {args.seeds}")
+        parser.error(f"argument --grid: give exactly two axes, got {len(axes)}")
+    if axes[0][0] == axes[1][0]:
+        parser.error(f"argument --grid: the two axes must differ, got {axes[0][0]!r} twice")
     scenario = course_scenario(args.steps)
-    try:
-        cls = controller_class(args.controller)
-        grid = grid_factories(cls, scenario, axes)
-    except (ImportError, ValueError) as exc:
-        print(f"cannot sweep: {exc}", file=sys.stderr)
-        return 2
+    cls = controller_class(args.controller)
+    grid = grid_factories(cls, scenario, axes)
 
     evs = sim.evaluate_many(
         {label: make for label, (_, make) in grid.items()},
@@ -189,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
                 "collision_rate": ev.collision_rate,
                 "min_clearance": ev.stats["min_clearance"].min,
                 "timing": ev.timing,
+                "diagnostics": ev.diagnostics,
             }
         )
     table = sim.markdown_table(evs)
@@ -196,9 +193,10 @@ def main(argv: list[str] | None = None) -> int:
     best = min(cells, key=lambda c: (c["collision_rate"], c["error_trans"]["mean"]))
     print(f"best (fewest collisions, then lowest mean error_trans): {best['label']}")
 
-    args.out.mkdir(parents=True, exist_ok=True)
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
     title = f"{cls.__name__} on {scenario.name}: {args.seeds} seeds x {scenario.steps} steps"
-    plot_heatmaps(axes, error, rate, args.out / "sweep.png", title)
+    sim.plot.plot_grid(axes, error, rate, title).savefig(out / "sweep.png", dpi=110)
     payload = {
         "controller": args.controller,
         "axes": {n1: v1, n2: v2},
@@ -211,11 +209,11 @@ def main(argv: list[str] | None = None) -> int:
         "cells": cells,
         "best": best["label"],
     }
-    (args.out / "sweep.json").write_text(json.dumps(jsonable(payload), indent=1))
-    (args.out / "sweep.md").write_text(table)
-    print(f"saved {args.out}/sweep.png, sweep.json, sweep.md")
+    (out / "sweep.json").write_text(json.dumps(jsonable(payload), indent=1) + "\n")
+    (out / "sweep.md").write_text(table)
+    print(f"saved {out}/{', '.join(OUTPUTS)}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))

@@ -10,102 +10,98 @@ Examples
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 import sim
-from sim.cli import course_scenario, parse_steps
+from sim.cli import (
+    ArgumentParser,
+    blame,
+    course_scenario,
+    gif_file,
+    parse_seed,
+    parse_steps,
+    plot_file,
+    policy_file,
+    run_main,
+)
+from sim.evaluation import diagnostics_text, jsonable
 
 SOLVERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 
 
-class NotAvailable(Exception):
-    """The chosen solver cannot be used here (not built yet, or a dependency is missing)."""
-
-
-def make_controller(solver: str, scenario: sim.Scenario, policy_file: Path | None):
+def make_controller(solver: str, scenario: sim.Scenario, policy_path: Path | None):
     """Build the controller named ``solver``; returns (controller, a note for the user)."""
     if solver == "p":
         return sim.PController(scenario), "starter P controller"
     if solver == "gpi":
-        return _gpi_policy(scenario, policy_file)
-    try:
-        import mpc
-    except ImportError as exc:
-        raise NotAvailable(f"the mpc package cannot be imported ({exc})") from None
+        import gpi
+
+        policy, path, loaded = gpi.solve_cached(scenario, path=policy_path)
+        if loaded:
+            return policy, f"GPI policy loaded from {path}"
+        res = policy.result
+        note = (
+            f"GPI policy solved in {res.build_time + res.solve_time:.1f} s "
+            f"({res.nit} iterations, converged={res.success}); saved to {path}"
+        )
+        return policy, note
+    import mpc
+
     if solver == "nlp":
-        if not hasattr(mpc, "NLP"):
-            raise NotAvailable("mpc.NLP (the CasADi/IPOPT reference) is not built yet")
-        try:
-            return mpc.NLP(scenario), "NLP CEC (CasADi + IPOPT)"
-        except ImportError as exc:  # the message names the install command
-            raise NotAvailable(str(exc)) from None
-    if not hasattr(mpc, "CEC"):
-        raise NotAvailable("mpc.CEC (the sequential-QP CEC) is not built yet")
+        return mpc.NLP(scenario), "NLP CEC (CasADi + IPOPT)"
     backend = "osqp" if solver == "sqp" else solver
-    try:
+    with blame("--solver", solver):
         controller = mpc.CEC(scenario, solver=backend)
-    except ValueError as exc:  # unknown or uninstalled backend: the message lists them
-        raise NotAvailable(str(exc)) from None
     return controller, f"sequential-QP CEC on {backend}"
 
 
-def _gpi_policy(scenario: sim.Scenario, policy_file: Path | None):
-    try:
-        import gpi
-    except ImportError as exc:
-        raise NotAvailable(f"the gpi package cannot be imported ({exc})") from None
-    if not hasattr(gpi, "solve_cached"):
-        raise NotAvailable("gpi.solve (generalized policy iteration) is not built yet")
-    policy, path, loaded = gpi.solve_cached(scenario, path=policy_file)
-    if loaded:
-        return policy, f"GPI policy loaded from {path}"
-    res = policy.result
-    note = (
-        f"GPI policy solved in {res.build_time + res.solve_time:.1f} s "
-        f"({res.nit} iterations, converged={res.success}); saved to {path}"
-    )
-    return policy, note
-
-
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--solver",
         default="sqp",
         help=f"one of {', '.join(SOLVERS)}, or any installed qpsolvers backend name "
         "(daqp, proxqp, piqp, clarabel, ...) for the CEC's QPs (default: sqp)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    parser.add_argument("--seed", type=parse_seed, default=0, help="noise seed >= 0 (default 0)")
     parser.add_argument(
         "--steps", type=parse_steps, default=None, help="control steps (default 240)"
     )
     parser.add_argument("--no-noise", action="store_true", help="run the noise-free model")
-    parser.add_argument("--plot", type=Path, metavar="FILE.png", help="save the trajectory")
-    parser.add_argument("--gif", type=Path, metavar="FILE.gif", help="save an animation")
+    parser.add_argument(
+        "--plot", type=plot_file, metavar="FILE.png", help="save the trajectory (.png, .pdf, ...)"
+    )
+    parser.add_argument("--gif", type=gif_file, metavar="FILE.gif", help="save an animation")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    parser.add_argument("--policy-file", type=Path, help="GPI policy cache (.npz)")
+    parser.add_argument(
+        "--policy-file", type=policy_file, metavar="FILE.npz", help="GPI policy cache (.npz)"
+    )
     args = parser.parse_args(argv)
+    if args.policy_file is not None and args.solver != "gpi":
+        parser.error(
+            f"argument --policy-file: only used with --solver gpi, got --solver {args.solver}"
+        )
+    if args.plot is not None and args.gif is not None and args.plot.resolve() == args.gif.resolve():
+        parser.error(f"argument --gif: the same file as --plot: {str(args.gif)!r}")
 
     scenario = course_scenario(args.steps)
-    try:
-        controller, note = make_controller(args.solver, scenario, args.policy_file)
-    except NotAvailable as exc:
-        print(f"not available yet: {exc}", file=sys.stderr)
-        return 2
-
+    controller, note = make_controller(args.solver, scenario, args.policy_file)
     result = sim.simulate(controller, scenario, seed=args.seed, noise=not args.no_noise)
     summary = result.summary()
     summary["solver"] = args.solver
+    diagnostics = result.info_summary()
+    if diagnostics:
+        summary["diagnostics"] = diagnostics
     if args.plot:
-        sim.plot.plot_trajectory(result, title=f"{args.solver}: {note}").savefig(args.plot, dpi=120)
+        figure = sim.plot.plot_trajectory(result, title=f"{args.solver}: {note}")
+        figure.savefig(args.plot, dpi=120)
     if args.gif:
         sim.plot.save_gif(result, args.gif)
 
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(json.dumps(jsonable(summary), indent=2))
         return 0
     print(f"{args.solver}: {note}")
     print(f"Total time: {summary['total_time_s']:.3f} s")
@@ -124,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         f"Collisions: {summary['collisions']}, minimum clearance "
         f"{summary['min_clearance']:.3f} m, clipped controls {summary['clipped']}"
     )
+    if diagnostics:
+        print(f"Diagnostics: {diagnostics_text(diagnostics)}")
     for name, path in (("trajectory", args.plot), ("animation", args.gif)):
         if path:
             print(f"Saved {name} to {path}")
@@ -131,4 +129,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))

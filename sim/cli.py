@@ -1,42 +1,291 @@
-"""Argument types shared by the command-line scripts in ``examples/`` and ``benchmarks/``.
+"""What every command-line script of the toolkit shares: argument types, output checks, errors.
 
-Each type raises :class:`argparse.ArgumentTypeError` naming the option and the text
-received, so that argparse prints that message.
+A script builds its parser with :class:`ArgumentParser`, uses the types below for its
+options, and ends with ``sys.exit(run_main(main))``. Then every user error ends the same
+way: one line ``error: ...`` on stderr naming the option and the value, exit status 2
+(argparse's convention), no traceback:
+
+- a malformed option (``--seed -1``, ``--steps 10**12``, ``--plot x.xyz``) is refused by
+  its type while the arguments are parsed, before anything is computed;
+- output paths (``--plot``, ``--gif``, ``--json FILE``, ``--out``, ``--policy-file``) are
+  checked at the same time: the folder exists and is writable, the path is not a folder,
+  and the extension is a format the writer (matplotlib, Pillow, numpy) can produce;
+- an error the library raises later (``ValueError``, ``TypeError``, ``OSError``, a missing
+  optional dependency's ``ImportError``) is printed by :func:`run_main` as one line; wrap
+  the call in :func:`blame` to prefix the option it came from.
+
+Set ``SAFE_TRACKING_TRACEBACK=1`` to get the traceback instead (for debugging).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
 
-from sim.scenario import Scenario, course
+from sim.scenario import MAX_STEPS, Scenario, course
 
-__all__ = ["course_scenario", "parse_steps", "parse_workers"]
+__all__ = [
+    "EXIT_USAGE",
+    "MAX_SEEDS",
+    "ArgumentParser",
+    "UsageError",
+    "blame",
+    "check_output_dir",
+    "check_output_file",
+    "course_scenario",
+    "gif_file",
+    "int_in",
+    "json_file",
+    "one_line",
+    "output_dir",
+    "output_file",
+    "parse_seed",
+    "parse_steps",
+    "parse_workers",
+    "plot_file",
+    "policy_file",
+    "run_main",
+]
+
+#: Exit status of a usage error (argparse's).
+EXIT_USAGE = 2
+
+#: Environment variable that makes :func:`run_main` re-raise with the traceback.
+TRACEBACK_ENV = "SAFE_TRACKING_TRACEBACK"
+
+#: Largest ``--seeds`` count accepted by :func:`int_in` users in the scripts.
+MAX_SEEDS = 1_000_000
+
+
+class UsageError(Exception):
+    """A user error found by a script after parsing; :func:`run_main` prints it as is."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """An :class:`argparse.ArgumentParser` whose errors are one ``error: ...`` line, exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"error: {one_line(message)}\n")
+
+
+def one_line(exc: BaseException | str) -> str:
+    """The text of an exception (or a message) on one line."""
+    text = str(exc).strip()
+    if isinstance(exc, BaseException) and not text:
+        text = type(exc).__name__
+    if isinstance(exc, KeyError) and text.startswith(("'", '"')):
+        text = text[1:-1]  # KeyError's str() quotes its message
+    return " ".join(text.split())
+
+
+def run_main(main: Callable[[Sequence[str] | None], int | None], argv=None) -> int:
+    """Call ``main(argv)``; user errors become one ``error: ...`` line and exit status 2.
+
+    Catches :class:`UsageError`, ``ValueError``, ``TypeError``, ``KeyError``, ``OSError``
+    (unwritable or missing files), ``ImportError`` (an optional dependency missing: the
+    library's message names the install command) and ``MemoryError``; everything else
+    propagates with its traceback. ``KeyboardInterrupt`` exits with 130.
+    """
+    try:
+        return int(main(argv) or 0)
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+    except (UsageError, ValueError, TypeError, KeyError, OSError, ImportError, MemoryError) as exc:
+        if os.environ.get(TRACEBACK_ENV):
+            raise
+        print(f"error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+@contextlib.contextmanager
+def blame(option: str, value: Any = None) -> Iterator[None]:
+    """Re-raise a library ``ValueError``/``TypeError`` as a :class:`UsageError` naming the option.
+
+    >>> with blame("--solver", "nope"):   # doctest: +SKIP
+    ...     mpc.CEC(scenario, solver="nope")
+    error: --solver 'nope': solver must be one of ...
+    """
+    try:
+        yield
+    except (ValueError, TypeError) as exc:
+        shown = f" {value!r}" if value is not None else ""
+        raise UsageError(f"{option}{shown}: {one_line(exc)}") from exc
+
+
+# ------------------------------------------------------------------------ numbers
+def int_in(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an int in [minimum, maximum] (decimal digits only)."""
+    bounded = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text.strip(), 10)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an int {bounded}, got {text!r}") from None
+        if value < minimum or (maximum is not None and value > maximum):
+            raise argparse.ArgumentTypeError(f"must be an int {bounded}, got {text!r}")
+        return value
+
+    parse.__name__ = f"int {bounded}"
+    return parse
+
+
+parse_seed = int_in(0, 2**63 - 1)
+parse_seed.__doc__ = "``--seed``: an int >= 0 (numpy's seeds are non-negative)."
+
+parse_steps = int_in(1, MAX_STEPS)
+parse_steps.__doc__ = f"``--steps``: an int in [1, {MAX_STEPS}] (:data:`sim.scenario.MAX_STEPS`)."
 
 
 def parse_workers(text: str) -> int | str | None:
     """``--workers``: an int >= 1 or ``"ray"``; returns None for 1 (in-process)."""
-    if text == "ray":
+    if text.strip() == "ray":
         return "ray"
     try:
-        value = int(text)
+        value = int(text.strip(), 10)
     except ValueError:
         value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"--workers must be an int >= 1 or 'ray', got {text!r}")
+    if not 1 <= value <= 1024:
+        raise argparse.ArgumentTypeError(f"must be an int in [1, 1024] or 'ray', got {text!r}")
     return None if value == 1 else value
 
 
-def parse_steps(text: str) -> int:
-    """``--steps``: an int >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"--steps must be an int >= 1, got {text!r}")
-    return value
+# ------------------------------------------------------------------------ output paths
+def _writable_folder(folder: Path, what: str) -> None:
+    if not folder.exists():
+        raise ValueError(f"{what}: folder {str(folder)!r} does not exist")
+    if not folder.is_dir():
+        raise ValueError(f"{what}: {str(folder)!r} is not a folder")
+    try:  # a real probe: os.access says yes to root even on read-only file systems
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ValueError(f"{what}: folder {str(folder)!r} is not writable ({reason})") from None
 
 
+def check_output_file(path: str | os.PathLike, formats: Iterable[str], what: str = "") -> Path:
+    """Check that a file of one of ``formats`` (extensions without the dot) can be written.
+
+    Raises
+    ------
+    ValueError
+        If the path is empty or a folder, its extension is missing or not in ``formats``,
+        its folder does not exist or is not writable, or the file exists read-only.
+    """
+    text = os.fspath(path)
+    what = what or repr(text)
+    formats = sorted({f.lower().lstrip(".") for f in formats})
+    if not text.strip():
+        raise ValueError(f"{what}: an empty path")
+    path = Path(text)
+    if path.is_dir() or text.endswith(("/", os.sep)):
+        example = f"{text.rstrip('/')}/out.{'png' if 'png' in formats else formats[0]}"
+        raise ValueError(f"{what} is a folder; give a file name such as {example!r}")
+    suffix = path.suffix.lower().lstrip(".")
+    choices = ", ".join(f".{f}" for f in formats)
+    if not suffix:
+        raise ValueError(f"{what} has no extension; use one of {choices}")
+    if suffix not in formats:
+        raise ValueError(
+            f"{what}: .{suffix} is not a format that can be written; use one of {choices}"
+        )
+    _writable_folder(path.parent, what)
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ValueError(f"{what}: file exists and is not writable")
+    return path
+
+
+def check_output_dir(path: str | os.PathLike, what: str = "") -> Path:
+    """Check that ``path`` is a writable folder or can be created (its parents included)."""
+    text = os.fspath(path)
+    what = what or repr(text)
+    if not text.strip():
+        raise ValueError(f"{what}: an empty path")
+    path = Path(text)
+    if path.exists():
+        if not path.is_dir():
+            raise ValueError(f"{what} exists and is not a folder")
+        _writable_folder(path, what)
+        return path
+    ancestor = path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ValueError(f"{what}: {str(ancestor)!r} is not a folder, cannot create {text!r} in it")
+    _writable_folder(ancestor, what)
+    return path
+
+
+def _as_type(check: Callable[[str], Path], name: str) -> Callable[[str], Path]:
+    def parse(text: str) -> Path:
+        try:
+            return check(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(one_line(exc)) from None
+
+    parse.__name__ = name
+    return parse
+
+
+def output_file(formats: Iterable[str] | Callable[[], Iterable[str]], name: str = "file"):
+    """An argparse type for an output file of the given formats, checked while parsing.
+
+    ``formats`` may be a callable (evaluated on first use, e.g. to ask matplotlib only when
+    the option is given).
+    """
+
+    def check(text: str) -> Path:
+        allowed = formats() if callable(formats) else formats
+        return check_output_file(text, allowed, repr(text))
+
+    return _as_type(check, name)
+
+
+def _figure_formats() -> list[str]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    return [f for f in FigureCanvasAgg.get_supported_filetypes() if f != "avif"]
+
+
+#: ``--plot FILE``: any format matplotlib's Agg canvas writes (.png, .pdf, .svg, ...).
+plot_file = output_file(_figure_formats, "figure file")
+#: ``--gif FILE.gif``: :func:`sim.plot.save_gif` writes GIF (Pillow).
+gif_file = output_file(("gif",), "GIF file")
+#: ``--json FILE.json``.
+json_file = output_file(("json",), "JSON file")
+#: ``--out FOLDER``: a writable folder, or one that can be created.
+output_dir = _as_type(lambda text: check_output_dir(text, repr(text)), "folder")
+
+
+def _check_policy_file(text: str) -> Path:
+    if not text.strip():
+        raise ValueError(f"{text!r}: an empty path")
+    path = Path(text)
+    if path.is_dir():
+        raise ValueError(f"{text!r} is a folder, not a policy file (.npz)")
+    if path.suffix.lower() != ".npz":
+        raise ValueError(f"{text!r}: a policy file must end in .npz")
+    if path.exists():
+        if not os.access(path, os.R_OK):
+            raise ValueError(f"{text!r} is not readable")
+        return path
+    _writable_folder(path.parent, repr(text))  # it will be solved and saved there
+    return path
+
+
+#: ``--policy-file FILE.npz``: an existing readable policy, or a new file in a writable folder.
+policy_file = _as_type(_check_policy_file, "policy file")
+
+
+# ------------------------------------------------------------------------ scenarios
 def course_scenario(steps: int | None = None) -> Scenario:
     """:func:`sim.course`, cut to ``steps`` control steps when given."""
     scenario = course()

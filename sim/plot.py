@@ -6,6 +6,10 @@ through ``pyplot``, so it works on machines without a display. GIFs are written 
 
 from __future__ import annotations
 
+import itertools
+import os
+import platform
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +19,38 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 from PIL import Image
 
+from sim.evaluation import Evaluation
 from sim.simulate import Result
+from sim.validation import check_int
 
-__all__ = ["plot_errors", "plot_trajectory", "save_gif"]
+__all__ = [
+    "plot_error_boxes",
+    "plot_errors",
+    "plot_grid",
+    "plot_timing",
+    "plot_trajectory",
+    "save_gif",
+]
+
+#: The error metrics of :func:`plot_error_boxes`, one panel each.
+ERROR_METRICS = ("error_trans", "course_error_trans", "error_rot", "course_error_rot")
+
+
+def _check_result(result: Result) -> None:
+    if not isinstance(result, Result):
+        raise TypeError(f"result must be a sim.Result, got {type(result).__name__}")
+
+
+def _check_evaluations(evaluations: Mapping[str, Evaluation]) -> dict[str, Evaluation]:
+    if not isinstance(evaluations, Mapping) or not evaluations:
+        raise TypeError(
+            f"evaluations must be a non-empty mapping of label to sim.Evaluation, "
+            f"got {evaluations!r}"
+        )
+    for label, ev in evaluations.items():
+        if not isinstance(ev, Evaluation):
+            raise TypeError(f"evaluations[{label!r}] must be a sim.Evaluation, got {ev!r}")
+    return dict(evaluations)
 
 
 def _new_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Axes]:
@@ -68,8 +101,8 @@ def plot_trajectory(
     -------
     Figure
     """
-    if arrow_every < 1:
-        raise ValueError(f"arrow_every must be >= 1, got {arrow_every!r}")
+    _check_result(result)
+    arrow_every = check_int("arrow_every", arrow_every, 1)
     fig, ax = _new_axes(ax, (6.0, 6.0))
     _draw_scene(ax, result)
     s = result.states
@@ -111,6 +144,7 @@ def plot_errors(result: Result, title: str | None = None) -> Figure:
     Figure
         Two stacked axes: ‖p_k − r_k‖ and |wrap(θ_k − α_k)|, with the clearance.
     """
+    _check_result(result)
     fig = Figure(figsize=(7.0, 4.5))
     FigureCanvasAgg(fig)
     ax_p, ax_h = fig.subplots(2, 1, sharex=True)
@@ -155,11 +189,13 @@ def save_gif(
     Path
         The file written.
     """
-    if stride < 1:
-        raise ValueError(f"stride must be >= 1, got {stride!r}")
-    if fps < 1:
-        raise ValueError(f"fps must be >= 1, got {fps!r}")
+    _check_result(result)
+    stride = check_int("stride", stride, 1)
+    fps = check_int("fps", fps, 1, 100)
+    dpi = check_int("dpi", dpi, 10, 1000)
     path = Path(path)
+    if path.suffix.lower() != ".gif":
+        raise ValueError(f"path must end in .gif (the animation is a GIF), got {str(path)!r}")
     fig, ax = _new_axes(None, (5.0, 5.0))
     _draw_scene(ax, result)
     s, refs = result.states, result.refs
@@ -189,3 +225,107 @@ def save_gif(
         frames.append(Image.fromarray(rgba[..., :3]).quantize(colors=64))
     frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
     return path
+
+
+def plot_error_boxes(
+    evaluations: Mapping[str, Evaluation], metrics: Sequence[str] = ERROR_METRICS
+) -> Figure:
+    """Box plots of the per-seed errors of each controller, one panel per metric.
+
+    Parameters
+    ----------
+    evaluations : mapping of label to Evaluation
+    metrics : sequence of str
+        Metrics of the Evaluations, one panel each.
+    """
+    evaluations = _check_evaluations(evaluations)
+    fig = Figure(figsize=(4.0 * len(metrics), 4.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = np.atleast_1d(fig.subplots(1, len(metrics)))
+    labels = list(evaluations)
+    for ax, metric in zip(axes, metrics):
+        data = [evaluations[name].values(metric) for name in labels]
+        ax.boxplot(data, tick_labels=labels, showmeans=True)
+        ax.set_title(metric)
+        ax.grid(axis="y", alpha=0.3)
+    n = {ev.n_runs for ev in evaluations.values()}
+    fig.suptitle(f"errors over {'/'.join(map(str, sorted(n)))} noise seeds (box: quartiles)")
+    return fig
+
+
+def plot_timing(evaluations: Mapping[str, Evaluation]) -> Figure:
+    """Bars of the median ms per control step, with the p95 and p99 marked (log scale)."""
+    evaluations = _check_evaluations(evaluations)
+    fig = Figure(figsize=(6.0, 4.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    labels = list(evaluations)
+    x = np.arange(len(labels))
+    median = np.array([evaluations[n].timing["median_ms"] for n in labels])
+    p95 = np.array([evaluations[n].timing["p95_ms"] for n in labels])
+    p99 = np.array([evaluations[n].timing["p99_ms"] for n in labels])
+    ax.bar(x, median, color="tab:blue", label="median")
+    ax.scatter(x, p95, marker="_", s=400, color="tab:orange", label="p95", zorder=3)
+    ax.scatter(x, p99, marker="_", s=400, color="tab:red", label="p99", zorder=3)
+    for xi, m in zip(x, median):
+        ax.annotate(f"{m:.3g}", (xi, m), ha="center", va="bottom", fontsize=8)
+    ax.set_xticks(x, labels)
+    ax.set_yscale("log")
+    ax.set_ylabel("ms per control step")
+    ax.set_title(f"time per step ({platform.machine()}, {os.cpu_count()} CPUs)")
+    ax.legend()
+    ax.grid(axis="y", alpha=0.3, which="both")
+    return fig
+
+
+def plot_grid(
+    axes: Sequence[tuple[str, Sequence]],
+    error: np.ndarray,
+    rate: np.ndarray,
+    title: str = "",
+) -> Figure:
+    """Two heat maps over a two-parameter grid: mean error_trans and collision rate.
+
+    Parameters
+    ----------
+    axes : two (name, values) pairs
+        The grid's rows (first) and columns (second).
+    error, rate : ndarray, shape (len(rows), len(columns))
+        Mean error_trans and collision rate of each cell; the values are written in.
+    title : str
+        The figure's title.
+    """
+    if len(axes) != 2:
+        raise ValueError(f"axes must be two (name, values) pairs, got {len(axes)}")
+    (n1, v1), (n2, v2) = axes
+    error = np.asarray(error, dtype=float)
+    rate = np.asarray(rate, dtype=float)
+    for name, data in (("error", error), ("rate", rate)):
+        if data.shape != (len(v1), len(v2)):
+            raise ValueError(
+                f"{name} must have shape ({len(v1)}, {len(v2)}) of the grid, got {data.shape}"
+            )
+    fig = Figure(figsize=(10.0, 4.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    panels = fig.subplots(1, 2)
+    for ax, data, label, cmap, fmt in (
+        (panels[0], error, "mean error_trans", "viridis", "{:.1f}"),
+        (panels[1], rate, "collision rate", "Reds", "{:.0%}"),
+    ):
+        limits = (0.0, 1.0) if label == "collision rate" else (None, None)
+        im = ax.imshow(
+            data, origin="lower", cmap=cmap, aspect="auto", vmin=limits[0], vmax=limits[1]
+        )
+        ax.set_xticks(range(len(v2)), [str(v) for v in v2])
+        ax.set_yticks(range(len(v1)), [str(v) for v in v1])
+        ax.set_xlabel(n2)
+        ax.set_ylabel(n1)
+        ax.set_title(label)
+        fig.colorbar(im, ax=ax)
+        for i, j in itertools.product(range(len(v1)), range(len(v2))):
+            r, g, b, _ = im.cmap(im.norm(data[i, j]))
+            ink = "k" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "w"  # readable on the cell
+            ax.text(j, i, fmt.format(data[i, j]), ha="center", va="center", color=ink, fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return fig

@@ -235,14 +235,21 @@ def test_sweep_example_maps_each_cell_to_its_parameters(tmp_path):
             assert data["collision_rate"][i][j] == ev.collision_rate
 
 
-def test_compare_example_skips_unavailable_and_saves_plots(tmp_path, capsys):
+def test_compare_example_skips_missing_dependencies_and_saves_outputs(
+    tmp_path, capsys, monkeypatch
+):
     compare = _load_example("compare")
-    argv = ["--controllers", "p,warp", "--seeds", "2", "--steps", "30", "--out", str(tmp_path)]
+    monkeypatch.setitem(sys.modules, "casadi", None)  # `import casadi` raises ImportError
+    argv = ["--controllers", "p,nlp", "--seeds", "2", "--steps", "30", "--out", str(tmp_path)]
     assert compare.main(argv) == 0
     out, err = capsys.readouterr()
     assert "| p | 2 |" in out
-    assert "skipped warp: unknown controller" in err
-    for name in ("compare.md", "compare.json", "compare.csv", "errors.png", "ms_per_step.png"):
+    assert "skipped nlp:" in err and "casadi" in err.lower()
+    for name in compare.OUTPUTS:
         assert (tmp_path / name).stat().st_size > 0
     data = json.loads((tmp_path / "compare.json").read_text())
-    assert data["skipped"] == {"warp": f"unknown controller, expected one of {compare.CONTROLLERS}"}
+    assert list(data["evaluations"]) == ["p"] and "nlp" in data["skipped"]
+    # the CSV is the library's: one row per seed, the same numbers as the Evaluation
+    rows = list(csv.DictReader((tmp_path / "compare.csv").open()))
+    ev = sim.Evaluation.from_dict(data["evaluations"]["p"])
+    assert [float(r["error_trans"]) for r in rows] == pytest.approx(ev.values("error_trans"))
