@@ -65,7 +65,6 @@ _REFERENCES: dict[str, tuple[type, dict[str, Any]]] = {
             "ratio": "int",
             "delta": "float",
             "center": ("floats", 2),
-            "dt": "float",
         },
     ),
     "circle": (
@@ -75,12 +74,11 @@ _REFERENCES: dict[str, tuple[type, dict[str, Any]]] = {
             "period": "int",
             "center": ("floats", 2),
             "clockwise": "bool",
-            "dt": "float",
         },
     ),
     "lemniscate": (
         Lemniscate,
-        {"A": "float", "period": "int", "center": ("floats", 2), "dt": "float"},
+        {"A": "float", "period": "int", "center": ("floats", 2)},
     ),
     "waypoints": (
         Waypoints,
@@ -204,7 +202,8 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     fields = {k: _convert(path, k, v, _TOP[k]) for k, v in data.items() if k != "reference"}
     kwargs = {k: _convert(path, f"reference.{k}", v, schema[k]) for k, v in ref_keys.items()}
     dt = fields.get("dt", Scenario.dt)
-    kwargs.setdefault("dt", dt)
+    if "dt" in schema:  # a waypoint path is timed by the scenario's dt
+        kwargs.setdefault("dt", dt)
     if "center" in kwargs:
         kwargs["center"] = tuple(kwargs["center"])
     try:
@@ -284,7 +283,7 @@ def _reference_table(scenario: Scenario) -> dict[str, Any]:
             f"{type(ref).__name__}); the format holds sim.Lissajous, sim.Circle, "
             "sim.Lemniscate and sim.Waypoints references"
         )
-    if float(params["dt"]) == scenario.dt:
+    if "dt" in params and float(params["dt"]) == scenario.dt:
         del params["dt"]  # the scenario's, the default
     return {"type": kind, **params}
 

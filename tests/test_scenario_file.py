@@ -46,15 +46,14 @@ def scenarios(draw):
     if kind == "lissajous":
         ref = sim.Lissajous(
             A=draw(small), B=draw(small), period=period, ratio=draw(st.integers(1, 5)),
-            delta=draw(finite), dt=draw(st.sampled_from([dt, 0.5])), center=center,
+            delta=draw(finite), center=center,
         )  # fmt: skip
     elif kind == "circle":
         ref = sim.Circle(
             radius=draw(small), period=period, center=center, clockwise=draw(st.booleans()),
-            dt=dt,
         )  # fmt: skip
     elif kind == "lemniscate":
-        ref = sim.Lemniscate(A=draw(small), period=period, center=center, dt=dt)
+        ref = sim.Lemniscate(A=draw(small), period=period, center=center)
     else:
         n = draw(st.integers(3, 8))
         angles = np.sort(draw(st.lists(st.floats(0, 6.2), min_size=n, max_size=n, unique=True)))
@@ -156,7 +155,7 @@ BAD = [
     ('[extra]\na = 1\n[reference]\ntype = "circle"\n', "unknown key 'extra' = \\{'a': 1\\}"),
     ('steps = 240.0\n[reference]\ntype = "circle"\n', "steps must be an integer, got 240.0"),
     ('steps = "240"\n[reference]\ntype = "circle"\n', "steps must be an integer, got '240'"),
-    ('steps = 0\n[reference]\ntype = "circle"\n', "steps must be an int >= 1, got 0"),
+    ('steps = 0\n[reference]\ntype = "circle"\n', r"steps must be an int in \[1, 1000000\], got 0"),
     ('dt = true\n[reference]\ntype = "circle"\n', "dt must be a number, got True"),
     ('dt = -1\n[reference]\ntype = "circle"\n', "dt must be a finite number > 0, got -1"),
     ('dt = nan\n[reference]\ntype = "circle"\n', "dt must be a finite number > 0"),

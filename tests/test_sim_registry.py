@@ -62,7 +62,7 @@ def test_overrides_are_validated_fields():
     assert sim.make_scenario("course", name="mine").name == "mine"
     with pytest.raises(ValueError, match=r"unknown scenario field\(s\) \['stepz'\]"):
         sim.make_scenario("course", stepz=3)
-    with pytest.raises(ValueError, match="steps must be an int >= 1"):
+    with pytest.raises(ValueError, match=r"steps must be an int in \[1, "):
         sim.make_scenario("course", steps=0)
 
 
