@@ -2,6 +2,7 @@
 metrics and plots, used by every controller in the toolkit."""
 
 from sim import plot
+from sim.certify import Certification, certify
 from sim.controllers import PController
 from sim.evaluate import Evaluation, MetricStats, evaluate, evaluate_many, markdown_table
 from sim.model import jacobian_control, jacobian_state, step, wrap_angle
@@ -10,6 +11,7 @@ from sim.scenario import Scenario, course
 from sim.simulate import Controller, Result, simulate
 
 __all__ = [
+    "Certification",
     "Circle",
     "Controller",
     "Evaluation",
@@ -20,6 +22,7 @@ __all__ = [
     "PeriodicReference",
     "Result",
     "Scenario",
+    "certify",
     "course",
     "evaluate",
     "evaluate_many",

@@ -1,0 +1,264 @@
+"""Certify a controller's safety over many noise seeds: a collision bound, clearance
+quantiles and the worst runs.
+
+Runs ``--runs`` seeds from ``--seed-start`` through :func:`sim.certify` (in batches, with a
+progress bar), appending one row per seed to ``OUT/runs.csv``; running the same command
+again continues where it stopped. Then writes to ``OUT``: ``report.md`` (the table and the
+worst runs with the commands that replay them), ``summary.json``, ``min_clearance.png``
+(histogram, worst runs marked) and ``worst_<rank>_seed<seed>.png`` (their trajectories).
+
+The default seeds start at 100000, away from the seeds 0-99 the controllers were tuned
+and compared on.
+
+Examples
+--------
+    python examples/certify.py --runs 1000 --workers 2 --out /tmp/certify
+    RAY_ADDRESS=auto python examples/certify.py --runs 20000 --workers ray --out docs/certify
+    python examples/certify.py --solver gpi --runs 2000 --workers 2 --out /tmp/certify-gpi
+    python examples/certify.py --scenario course-noise2x --runs 2000 --out /tmp/noise2x
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shlex
+import sys
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+import sim
+from sim.cli import parse_steps, parse_workers
+
+SOLVERS = ("sqp", "gpi", "p", "nlp")
+COURSE_STEPS = 240
+
+
+def _course_noise2x() -> sim.Scenario:
+    course = sim.course()
+    noise = tuple(2 * s for s in course.noise_std)
+    return course.replace(noise_std=noise, name="course-noise2x")
+
+
+#: The scenarios known here until the registry (sim.make_scenario, issue 9) is merged.
+BUILTIN_SCENARIOS: dict[str, Callable[[], sim.Scenario]] = {
+    "course": sim.course,
+    "course-noise2x": _course_noise2x,
+}
+
+
+def load_scenario(name: str) -> sim.Scenario:
+    """The scenario called ``name``; raises ValueError naming the known ones."""
+    # With the scenario registry merged this is: return sim.make_scenario(name)
+    if name not in BUILTIN_SCENARIOS:
+        raise ValueError(f"--scenario must be one of {', '.join(BUILTIN_SCENARIOS)}, got {name!r}")
+    return BUILTIN_SCENARIOS[name]()
+
+
+class _Parser(argparse.ArgumentParser):
+    """Argument errors as one ``error: ...`` line and exit status 2."""
+
+    def error(self, message: str):
+        print(f"error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+class UsageError(Exception):
+    """A bad option value found after parsing (one line for the user)."""
+
+
+def _positive_int(option: str, minimum: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = minimum - 1
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{option} must be an int >= {minimum}, got {text!r}")
+        return value
+
+    return parse
+
+
+def make_factory(solver: str, scenario: sim.Scenario, policy_file: Path | None) -> Callable:
+    """A picklable factory of the controller ``solver`` (as in examples/track.py)."""
+    if solver == "p":
+        return partial(sim.PController, scenario)
+    if solver == "gpi":
+        try:
+            import gpi
+        except ImportError as exc:
+            raise UsageError(f"--solver gpi: the gpi package cannot be imported ({exc})") from None
+        _, path, loaded = gpi.solve_cached(scenario, path=policy_file)
+        how = "loaded the cached policy" if loaded else "solved and saved the policy to"
+        print(f"gpi: {how} {path}", file=sys.stderr)
+        return partial(gpi.Policy.load, path, scenario)
+    try:
+        import mpc
+    except ImportError as exc:
+        raise UsageError(f"--solver {solver}: the mpc package cannot be imported ({exc})") from None
+    if solver == "nlp":
+        try:
+            mpc.NLP(scenario, horizon=1)
+        except ImportError as exc:
+            raise UsageError(f"--solver nlp: {exc}") from None
+        return partial(mpc.NLP, scenario)
+    return partial(mpc.CEC, scenario)
+
+
+def replay_command(args: argparse.Namespace, seed: int) -> str:
+    """The examples/track.py command that replays ``seed`` with this solver and scenario."""
+    cmd = ["python", "examples/track.py", "--solver", args.solver, "--seed", str(seed)]
+    if args.scenario != "course":
+        cmd += ["--scenario", args.scenario]
+    if args.steps is not None:
+        cmd += ["--steps", str(args.steps)]
+    if args.policy_file is not None:
+        cmd += ["--policy-file", str(args.policy_file)]
+    return shlex.join(cmd)
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out must be a folder, got the file {out}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out} cannot be created: {exc.strerror}") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out} is not writable")
+
+
+def _worst_plots(cert: sim.Certification, factory: Callable, args, out: Path) -> list[str]:
+    lines = [
+        "| rank | seed | min clearance [m] | at step | steps in collision | error_trans | replay |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for rank, row in enumerate(cert.worst(args.worst), start=1):
+        seed, step = row["seed"], row["min_clearance_step"]
+        result = cert.replay(factory, seed)
+        if not np.isclose(result.min_clearance, row["min_clearance"], rtol=0, atol=1e-12):
+            print(
+                f"warning: replaying seed {seed} gives min clearance {result.min_clearance:.6f}"
+                f", the row says {row['min_clearance']:.6f} (the controller is not reproducible)",
+                file=sys.stderr,
+            )
+        title = (
+            f"{args.solver} on {cert.scenario.name}, seed {seed}: min clearance "
+            f"{row['min_clearance']:.4f} m at step {step}"
+        )
+        fig = sim.plot.plot_trajectory(result, title=title)
+        ax = fig.axes[0]
+        ax.plot(*result.states[step, :2], "o", ms=12, mfc="none", mec="tab:red", mew=2)
+        fig.savefig(out / f"worst_{rank}_seed{seed}.png", dpi=110)
+        command = replay_command(args, seed)
+        lines.append(
+            f"| {rank} | {seed} | {row['min_clearance']:.4f} | {step} | {row['collisions']} "
+            f"| {row['error_trans']:.2f} | `{command}` |"
+        )
+        print(f"worst #{rank}: seed {seed}, min clearance {row['min_clearance']:.4f} m: {command}")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _Parser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="course", help="course (default) or course-noise2x")
+    parser.add_argument(
+        "--solver", default="sqp", choices=SOLVERS, help="the controller, as in examples/track.py"
+    )
+    parser.add_argument(
+        "--runs", type=_positive_int("--runs", 1), default=1000, help="seeds (default 1000)"
+    )
+    parser.add_argument(
+        "--seed-start",
+        type=_positive_int("--seed-start", 0),
+        default=100000,
+        help="the first seed (default 100000)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=parse_workers,
+        default=None,
+        help="1 (in-process, default), N processes, or 'ray' (RAY_ADDRESS or a local Ray)",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=_positive_int("--batch-size", 1),
+        default=None,
+        help="seeds per batch (rows saved after each; default 25 per worker)",
+    )
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--steps", type=parse_steps, default=None, help="cut the runs short")
+    parser.add_argument(
+        "--worst", type=_positive_int("--worst", 0), default=5, help="worst runs kept (5)"
+    )
+    parser.add_argument("--policy-file", type=Path, help="GPI policy file (.npz)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.steps is not None:
+            scenario = scenario.replace(steps=args.steps)
+        _check_out(args.out)
+        factory = make_factory(args.solver, scenario, args.policy_file)
+        csv_path = args.out / "runs.csv"
+        if csv_path.exists():
+            print(f"resuming from {csv_path}", file=sys.stderr)
+        cert = sim.certify(
+            factory,
+            scenario,
+            runs=args.runs,
+            workers=args.workers,
+            seed_start=args.seed_start,
+            batch_size=args.batch_size,
+            path=csv_path,
+            name=args.solver,
+            fresh=args.solver != "gpi",  # a GPI policy is stateless and large to load
+            progress=not args.no_progress,
+        )
+    except (UsageError, ValueError, TypeError, ImportError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted: the finished batches are in {args.out / 'runs.csv'}; "
+            "run the same command again to continue",
+            file=sys.stderr,
+        )
+        return 130
+
+    table = cert.to_markdown()
+    worst = _worst_plots(cert, factory, args, args.out)
+    fig = cert.plot_histogram(worst=args.worst)
+    fig.savefig(args.out / "min_clearance.png", dpi=120)
+    cert.to_json(args.out / "summary.json")
+    machine = f"{platform.node()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
+    command = shlex.join(["python", "examples/certify.py", *(argv or sys.argv[1:])])
+    report = [
+        f"# Certification: {args.solver} on {cert.scenario.name}",
+        "",
+        f"`{command}` — {machine}; this call ran {cert.new_runs} runs in "
+        f"{cert.wall_time_s:.1f} s with workers={cert.workers}.",
+        "",
+        table,
+        f"## The {len(worst) - 2} runs closest to an obstacle",
+        "",
+        *worst,
+        "",
+    ]
+    (args.out / "report.md").write_text("\n".join(report))
+    print(table)
+    print(f"Saved {args.out / 'report.md'}, summary.json, min_clearance.png and the worst runs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,949 @@
+"""Safety certification: tens of thousands of closed-loop runs, resumable, with exact bounds.
+
+:func:`certify` runs a controller once per noise seed ``seed_start, seed_start + 1, ...`` in
+batches — in this process, in a pool of processes or as Ray tasks — and appends one row
+per seed to a CSV file (flushed and fsynced after every batch). A rerun with the same
+arguments reads the file and runs only the seeds it lacks, so an interrupted certification
+(Ctrl-C, a killed worker) loses at most the batch in flight and never repeats or loses a
+seed. A sidecar ``<name>.meta.json`` records what the rows are of (the scenario's
+fingerprint, the controller's name and settings, the seed range); a file of other
+arguments is refused.
+
+The :class:`Certification` it returns reports the collision count with the exact
+Clopper–Pearson upper bound on the per-run collision probability (and the same per step),
+quantiles of the minimum clearance, the mean tracking error, the runs per second, the
+worst runs (to replay with :meth:`Certification.replay` or ``examples/track.py --seed``),
+a histogram (:meth:`Certification.plot_histogram`) and a markdown table.
+
+The rows of a seed depend only on the seed, the scenario and the controller, so the same
+seeds give the same rows whatever ``workers`` or the batches are — except the timing
+columns :data:`TIMING_COLUMNS` — provided the controller's ``reset()`` forgets everything
+from the previous run (a worker reuses one controller for its seeds).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import os
+import pickle
+import time
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import stats
+
+from sim.parallel import init_ray
+from sim.scenario import Scenario
+from sim.simulate import Result, simulate
+
+__all__ = [
+    "COLUMNS",
+    "FORMAT",
+    "QUANTILES",
+    "TIMING_COLUMNS",
+    "Certification",
+    "CertificationFileError",
+    "certify",
+    "clopper_pearson",
+    "controller_settings",
+    "metadata_path",
+]
+
+#: Identifies the file layout in the metadata sidecar.
+FORMAT = "safe-tracking certify rows v1"
+
+#: The CSV columns, one row per seed. ``min_clearance_step`` is the step k in 1..N at
+#: which the run came closest; ``first_collision_step`` is the first step in collision
+#: (-1 for none); ``collisions`` counts the steps in collision.
+COLUMNS: tuple[str, ...] = (
+    "seed",
+    "error_trans",
+    "error_rot",
+    "course_error_trans",
+    "course_error_rot",
+    "min_clearance",
+    "min_clearance_step",
+    "collisions",
+    "first_collision_step",
+    "clipped",
+    "mean_ms",
+    "max_ms",
+)
+_INT_COLUMNS = frozenset(
+    {"seed", "min_clearance_step", "collisions", "first_collision_step", "clipped"}
+)
+
+#: The columns that depend on the machine rather than the seed.
+TIMING_COLUMNS: tuple[str, ...] = ("mean_ms", "max_ms")
+
+#: The quantiles of the minimum clearance that are reported.
+QUANTILES: tuple[float, ...] = (0.001, 0.01, 0.5)
+
+_PICKLE_HINT = (
+    "use a top-level function or a functools.partial of a class or top-level function; "
+    "lambdas and functions defined inside other functions cannot be sent to processes"
+)
+
+Factory = Callable[[], Callable]
+
+
+class CertificationFileError(ValueError):
+    """The results file cannot be resumed: other arguments, or not a certify file."""
+
+
+# --------------------------------------------------------------------------- statistics
+def clopper_pearson(
+    successes: int, trials: int, confidence: float = 0.95
+) -> tuple[float, float, float]:
+    """Exact (Clopper–Pearson) bounds on a binomial probability.
+
+    Parameters
+    ----------
+    successes, trials : int
+        ``0 <= successes <= trials``, ``trials >= 1``.
+    confidence : float
+        Level in (0, 1).
+
+    Returns
+    -------
+    upper : float
+        The one-sided upper bound: the probability p such that seeing ``successes`` or
+        fewer has probability ``1 − confidence`` (``beta.ppf(confidence, k + 1, n − k)``);
+        for 0 in n it is ``1 − (1 − confidence)^(1/n)``, 3.0e-2 for n = 100, 1.5e-4 for
+        n = 20,000 at 95 %.
+    low, high : float
+        The two-sided interval at the same level (each tail ``(1 − confidence) / 2``).
+    """
+    k, n = int(successes), int(trials)
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"need 0 <= successes <= trials and trials >= 1, got {k} in {n}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    alpha = 1.0 - confidence
+    upper = 1.0 if k == n else float(stats.beta.ppf(confidence, k + 1, n - k))
+    low = 0.0 if k == 0 else float(stats.beta.ppf(alpha / 2, k, n - k + 1))
+    high = 1.0 if k == n else float(stats.beta.ppf(1 - alpha / 2, k + 1, n - k))
+    return upper, low, high
+
+
+# --------------------------------------------------------------------------- identity
+def _plain(value: Any, depth: int = 0) -> Any:
+    """``value`` as JSON-ready numbers and strings, or ``...`` (Ellipsis) to leave it out."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return v if math.isfinite(v) else repr(v)
+    if isinstance(value, np.ndarray):
+        if value.size > 256 or value.dtype.kind not in "biuf":
+            return ...
+        return _plain(value.tolist(), depth)
+    if isinstance(value, (tuple, list)) and depth < 3 and len(value) <= 256:
+        out = [_plain(v, depth + 1) for v in value]
+        return ... if any(v is ... for v in out) else out
+    if isinstance(value, dict) and depth < 3:
+        out = {str(k): _plain(v, depth + 1) for k, v in value.items()}
+        return ... if any(v is ... for v in out.values()) else out
+    return ...
+
+
+def controller_settings(controller: Any) -> dict[str, Any]:
+    """What identifies a controller: its class and its public numeric and string settings.
+
+    Public attributes that are numbers, strings, None, or small arrays, tuples and dicts
+    of them are kept (so a changed default changes the settings); objects (solvers,
+    plans, the scenario) and large arrays are left out.
+
+    Parameters
+    ----------
+    controller : object
+        A freshly built controller.
+
+    Returns
+    -------
+    dict
+        ``{"class": "module.Qualname", "attributes": {...}}``, JSON-serialisable.
+    """
+    cls = type(controller)
+    attributes = {}
+    for key, value in sorted(getattr(controller, "__dict__", {}).items()):
+        if key.startswith("_") or isinstance(value, Scenario):
+            continue
+        plain = _plain(value)
+        if plain is not ...:
+            attributes[key] = plain
+    return {"class": f"{cls.__module__}.{cls.__qualname__}", "attributes": attributes}
+
+
+def _digest(obj: Any) -> str:
+    text = json.dumps(obj, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _default_name(make_controller: Callable) -> str:
+    func = getattr(make_controller, "func", make_controller)  # functools.partial
+    return str(getattr(func, "__qualname__", getattr(func, "__name__", type(func).__name__)))
+
+
+def metadata_path(path: str | os.PathLike) -> Path:
+    """The metadata sidecar of the results file ``path``: ``runs.csv`` → ``runs.meta.json``."""
+    path = Path(path)
+    return path.with_name(path.stem + ".meta.json")
+
+
+# --------------------------------------------------------------------------- result
+@dataclass(frozen=True, eq=False)
+class Certification:
+    """The rows of a certification and what they show.
+
+    Attributes
+    ----------
+    name : str
+        The controller's label.
+    settings : dict
+        :func:`controller_settings` of the controller (or the ones given to :func:`certify`).
+    scenario : Scenario
+        What was run.
+    seed_start : int
+        The first seed; the seeds are ``seed_start ... seed_start + n_runs − 1``.
+    rows : dict of str to ndarray
+        One array per column of :data:`COLUMNS`, in seed order.
+    noise : bool
+        Whether the runs had motion noise.
+    fresh : bool
+        Whether each run had a freshly built controller.
+    workers : str
+        How this call ran its seeds (``"1"``, ``"2"``, ``"ray"``).
+    batch_size : int
+        Seeds per batch in this call.
+    wall_time_s : float
+        Wall-clock seconds this call spent running seeds.
+    new_runs : int
+        Seeds run by this call (the others were read from the file).
+    path : Path or None
+        The results file.
+    confidence : float
+        Level of the bounds, 0.95 by default.
+    """
+
+    name: str
+    settings: dict[str, Any]
+    scenario: Scenario
+    seed_start: int
+    rows: dict[str, NDArray]
+    noise: bool = True
+    fresh: bool = True
+    workers: str = "1"
+    batch_size: int = 1
+    wall_time_s: float = math.nan
+    new_runs: int = 0
+    path: Path | None = None
+    confidence: float = 0.95
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    # ---------------------------------------------------------------- counts
+    @property
+    def n_runs(self) -> int:
+        """Number of runs (rows)."""
+        return len(self.rows["seed"])
+
+    @property
+    def seeds(self) -> NDArray[np.int64]:
+        """The seeds, in order."""
+        return self.rows["seed"]
+
+    @property
+    def steps(self) -> int:
+        """Control steps per run."""
+        return self.scenario.steps
+
+    @property
+    def collision_runs(self) -> int:
+        """Runs with at least one step in collision."""
+        return int(np.count_nonzero(self.rows["collisions"] > 0))
+
+    @property
+    def collision_steps(self) -> int:
+        """Steps in collision, over all runs."""
+        return int(self.rows["collisions"].sum())
+
+    @property
+    def run_bound(self) -> float:
+        """One-sided Clopper–Pearson upper bound on the per-run collision probability."""
+        return clopper_pearson(self.collision_runs, self.n_runs, self.confidence)[0]
+
+    @property
+    def step_bound(self) -> float:
+        """The same on the probability that a step is in collision (steps of a run are
+        not independent, so this is indicative; :attr:`run_bound` is the defensible one)."""
+        return clopper_pearson(self.collision_steps, self.n_runs * self.steps, self.confidence)[0]
+
+    @property
+    def clearance_quantiles(self) -> dict[float, float]:
+        """Quantiles :data:`QUANTILES` of the per-run minimum clearance (linear interpolation)."""
+        values = np.quantile(self.rows["min_clearance"], QUANTILES)
+        return {q: float(v) for q, v in zip(QUANTILES, values)}
+
+    @property
+    def error_trans(self) -> tuple[float, float]:
+        """Mean of ``error_trans`` and the half-width of its t confidence interval."""
+        x = self.rows["error_trans"]
+        if len(x) < 2:
+            return float(x.mean()), math.nan
+        half = stats.t.ppf(0.5 + self.confidence / 2, len(x) - 1) * x.std(ddof=1)
+        return float(x.mean()), float(half / math.sqrt(len(x)))
+
+    @property
+    def runs_per_second(self) -> float:
+        """Runs per wall-clock second of this call (nan when it ran none)."""
+        if self.new_runs == 0 or not self.wall_time_s > 0:
+            return math.nan
+        return self.new_runs / self.wall_time_s
+
+    def worst(self, k: int = 5) -> list[dict[str, Any]]:
+        """The ``k`` rows of smallest minimum clearance, closest first (ties by seed)."""
+        order = np.lexsort((self.rows["seed"], self.rows["min_clearance"]))[: max(0, int(k))]
+        return [self.row(i) for i in order]
+
+    def row(self, index: int) -> dict[str, Any]:
+        """Row ``index`` (in seed order) as a dict."""
+        return {c: self.rows[c][index].item() for c in COLUMNS}
+
+    # ---------------------------------------------------------------- use
+    def replay(self, make_controller: Factory, seed: int) -> Result:
+        """Run ``seed`` again with a fresh controller: the full :class:`sim.Result` of a row."""
+        return simulate(make_controller(), self.scenario, seed=int(seed), noise=self.noise)
+
+    def summary(self) -> dict[str, Any]:
+        """The figures as a JSON-serialisable dict."""
+        upper, low, high = clopper_pearson(self.collision_runs, self.n_runs, self.confidence)
+        s_upper, s_low, s_high = clopper_pearson(
+            self.collision_steps, self.n_runs * self.steps, self.confidence
+        )
+        mean, half = self.error_trans
+        nan_none = lambda v: v if math.isfinite(v) else None  # noqa: E731
+        return {
+            "controller": self.name,
+            "settings": self.settings,
+            "scenario": self.scenario.name,
+            "fingerprint": self.scenario.fingerprint(),
+            "noise": self.noise,
+            "fresh_controller_per_run": self.fresh,
+            "seeds": [self.seed_start, self.seed_start + self.n_runs - 1],
+            "runs": self.n_runs,
+            "steps_per_run": self.steps,
+            "confidence": self.confidence,
+            "collision_runs": self.collision_runs,
+            "run_collision_upper": upper,
+            "run_collision_interval": [low, high],
+            "collision_steps": self.collision_steps,
+            "step_collision_upper": s_upper,
+            "step_collision_interval": [s_low, s_high],
+            "min_clearance": float(self.rows["min_clearance"].min()),
+            "min_clearance_quantiles": {str(q): v for q, v in self.clearance_quantiles.items()},
+            "error_trans_mean": mean,
+            "error_trans_half_width": nan_none(half),
+            "error_rot_mean": float(self.rows["error_rot"].mean()),
+            "mean_ms": float(self.rows["mean_ms"].mean()),
+            "worst": self.worst(5),
+            "workers": self.workers,
+            "batch_size": self.batch_size,
+            "new_runs": self.new_runs,
+            "wall_time_s": nan_none(self.wall_time_s),
+            "runs_per_second": nan_none(self.runs_per_second),
+            "path": None if self.path is None else str(self.path),
+        }
+
+    def to_json(self, path: str | os.PathLike) -> Path:
+        """Write :meth:`summary` as JSON; returns the path."""
+        path = Path(path)
+        path.write_text(json.dumps(self.summary(), indent=1) + "\n")
+        return path
+
+    def to_markdown(self) -> str:
+        """The figures as a one-row markdown table, with a line saying how they are defined."""
+        q = self.clearance_quantiles
+        mean, half = self.error_trans
+        err = f"{mean:.2f}" if not math.isfinite(half) else f"{mean:.2f} ± {half:.2f}"
+        rate = self.runs_per_second
+        level = f"{self.confidence:.0%}"
+        header = (
+            f"| scenario | controller | runs | runs with collision | P(collision) per run, "
+            f"{level} upper | steps in collision | per step, {level} upper "
+            "| min clearance q0.1 % [m] | q1 % | q50 % | worst [m] | error_trans | runs/s |\n"
+            "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+            "| ---: | ---: |\n"
+        )
+        row = (
+            f"| {self.scenario.name} | {self.name} | {self.n_runs:,} | {self.collision_runs} "
+            f"| {self.run_bound:.2e} | {self.collision_steps} | {self.step_bound:.2e} "
+            f"| {q[0.001]:.4f} | {q[0.01]:.4f} | {q[0.5]:.4f} "
+            f"| {self.rows['min_clearance'].min():.4f} | {err} "
+            f"| {'–' if not math.isfinite(rate) else f'{rate:.1f}'} |\n"
+        )
+        note = (
+            f"\nSeeds {self.seed_start}–{self.seed_start + self.n_runs - 1}, "
+            f"{self.steps} steps a run. Upper bounds: exact one-sided Clopper–Pearson at "
+            f"{level}; the per-step one treats steps as independent (indicative only). "
+            "error_trans: mean ± t half-width. runs/s: this call's new runs over its wall "
+            f"time ({self.workers} worker(s)).\n"
+        )
+        return header + row + note
+
+    def plot_histogram(self, worst: int = 5, bins: int = 80):
+        """Histogram of the per-run minimum clearance with the ``worst`` runs marked.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        clearance = self.rows["min_clearance"]
+        fig = Figure(figsize=(8.0, 4.2), layout="constrained")
+        FigureCanvasAgg(fig)
+        ax = fig.add_subplot()
+        ax.hist(clearance, bins=bins, color="tab:blue", alpha=0.75, log=True)
+        ax.axvline(0.0, color="tab:red", lw=1.5, label="collision (clearance 0)")
+        for q, v in self.clearance_quantiles.items():
+            if q < 0.5:
+                ax.axvline(v, color="0.3", ls=":", lw=1.0)
+                ax.annotate(
+                    f"q{q:.1%}",
+                    (v, 1),
+                    xycoords=("data", "axes fraction"),
+                    rotation=90,
+                    va="top",
+                    ha="right",
+                    fontsize=8,
+                )
+        rows = self.worst(worst)
+        ax.plot(
+            [r["min_clearance"] for r in rows],
+            [0.7] * len(rows),
+            "v",
+            color="tab:red",
+            ms=8,
+            label=f"{len(rows)} worst runs",
+        )
+        for r in rows:
+            ax.annotate(
+                f"{r['seed']}",
+                (r["min_clearance"], 0.7),
+                textcoords="offset points",
+                xytext=(0, 7),
+                rotation=60,
+                fontsize=7,
+                color="tab:red",
+            )
+        ax.set_xlabel("minimum clearance over the run [m]")
+        ax.set_ylabel("runs")
+        ax.set_title(
+            f"{self.name} on {self.scenario.name}: {self.collision_runs} of {self.n_runs:,} runs "
+            f"with a collision (per-run {self.confidence:.0%} upper bound {self.run_bound:.1e})",
+            fontsize=10,
+        )
+        ax.legend(loc="upper right", fontsize=8)
+        return fig
+
+
+# --------------------------------------------------------------------------- workers
+_WORKER_CONTROLLER: dict[str, Callable] = {}
+
+
+def _row(result: Result, seed: int) -> tuple:
+    clearances = result.clearances[1:]
+    hits = np.flatnonzero(result.scenario.in_collision(result.states[1:, :2]))
+    ms = result.step_times * 1e3
+    return (
+        int(seed),
+        result.error_trans,
+        result.error_rot,
+        result.course_error_trans,
+        result.course_error_rot,
+        float(clearances.min()),
+        int(np.argmin(clearances)) + 1,
+        len(hits),
+        int(hits[0]) + 1 if len(hits) else -1,
+        int(result.clipped),
+        float(ms.mean()),
+        float(ms.max()),
+    )
+
+
+def _run_seeds(
+    controller: Callable | None,
+    make_controller: Factory,
+    scenario: Scenario,
+    noise: bool,
+    seeds: Sequence[int],
+) -> list[tuple]:
+    """Rows of ``seeds``: with ``controller`` reused, or (None) a fresh one per run."""
+    rows = []
+    for s in seeds:
+        run_controller = make_controller() if controller is None else controller
+        rows.append(_row(simulate(run_controller, scenario, seed=s, noise=noise), s))
+    return rows
+
+
+def _run_chunk(
+    token: str,
+    make_controller: Factory,
+    scenario: Scenario,
+    noise: bool,
+    fresh: bool,
+    seeds: Sequence[int],
+) -> list[tuple]:
+    """Worker entry point: unless ``fresh``, the controller is built once per worker and call."""
+    controller = None
+    if not fresh:
+        controller = _WORKER_CONTROLLER.get(token)
+        if controller is None:
+            _WORKER_CONTROLLER.clear()
+            controller = _WORKER_CONTROLLER[token] = make_controller()
+    return _run_seeds(controller, make_controller, scenario, noise, seeds)
+
+
+def _split(seeds: Sequence[int], parts: int) -> list[list[int]]:
+    parts = max(1, min(parts, len(seeds)))
+    return [c.tolist() for c in np.array_split(np.asarray(seeds, dtype=np.int64), parts)]
+
+
+class _InProcess:
+    parallel = 1
+
+    def __init__(
+        self, controller: Callable | None, factory: Factory, scenario: Scenario, noise: bool
+    ) -> None:
+        self.args = (controller, factory, scenario, noise)
+
+    def run(self, batch: Sequence[int]) -> Iterator[list[tuple]]:
+        for seed in batch:
+            yield _run_seeds(*self.args, [seed])
+
+    def close(self) -> None:
+        pass
+
+
+class _Pool:
+    def __init__(
+        self, workers: int, factory: Factory, scenario: Scenario, noise: bool, fresh: bool
+    ) -> None:
+        self.parallel = workers
+        self.args = (uuid.uuid4().hex, factory, scenario, noise, fresh)
+        # 'spawn': fork is unsafe once threads exist (BLAS, CasADi, Ray)
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+
+    def run(self, batch: Sequence[int]) -> Iterator[list[tuple]]:
+        pending = {
+            self.pool.submit(_run_chunk, *self.args, chunk)
+            for chunk in _split(batch, 4 * self.parallel)
+        }
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    yield future.result()
+        finally:
+            for future in pending:
+                future.cancel()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+class _Ray:
+    def __init__(self, factory: Factory, scenario: Scenario, noise: bool, fresh: bool) -> None:
+        self.ray = ray = init_ray("workers='ray'")
+        self.parallel = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        # a task whose worker dies is run again by Ray (max_retries)
+        self.remote = ray.remote(num_cpus=1, max_retries=3)(_run_chunk)
+        self.args = (uuid.uuid4().hex, ray.put(factory), ray.put(scenario), noise, fresh)
+
+    def run(self, batch: Sequence[int]) -> Iterator[list[tuple]]:
+        ray = self.ray
+        pending = [self.remote.remote(*self.args, c) for c in _split(batch, 4 * self.parallel)]
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                yield ray.get(done[0])
+        finally:
+            for ref in pending:
+                ray.cancel(ref)
+
+    def close(self) -> None:
+        pass
+
+
+# --------------------------------------------------------------------------- file
+def _parse_rows(path: Path, seeds: range) -> dict[int, tuple]:
+    """The complete rows in ``path`` (a torn last line, from a kill mid-write, is cut off)."""
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with path.open("r+b") as fh:
+            fh.truncate(data.rfind(b"\n") + 1)
+        data = data[: data.rfind(b"\n") + 1]
+    lines = data.decode().splitlines()
+    if not lines:
+        return {}
+    reader = csv.reader(lines)
+    header = tuple(next(reader))
+    if header != COLUMNS:
+        raise CertificationFileError(
+            f"{path} has columns {list(header)}, expected {list(COLUMNS)}: not a certify file "
+            "of this version; use another path"
+        )
+    out: dict[int, tuple] = {}
+    for lineno, fields in enumerate(reader, start=2):
+        try:
+            if len(fields) != len(COLUMNS):
+                raise ValueError(f"{len(fields)} fields")
+            row = tuple(int(v) if c in _INT_COLUMNS else float(v) for c, v in zip(COLUMNS, fields))
+        except ValueError as exc:
+            raise CertificationFileError(f"{path}, line {lineno} is corrupt ({exc})") from None
+        seed = row[0]
+        if seed not in seeds:
+            raise CertificationFileError(
+                f"{path}, line {lineno}: seed {seed} outside the seed range "
+                f"{seeds.start}..{seeds.stop - 1}"
+            )
+        if seed in out:
+            raise CertificationFileError(f"{path}, line {lineno}: seed {seed} appears twice")
+        out[seed] = row
+    return out
+
+
+def _check_metadata(meta_file: Path, expected: dict[str, Any], csv_file: Path) -> None:
+    try:
+        found = json.loads(meta_file.read_text())
+    except (OSError, ValueError) as exc:
+        raise CertificationFileError(f"cannot read {meta_file}: {exc}") from None
+    if not isinstance(found, dict) or found.get("format") != FORMAT:
+        raise CertificationFileError(f"{meta_file} is not a certify metadata file ({FORMAT})")
+    labels = {
+        "columns": "columns",
+        "scenario_fingerprint": "scenario fingerprint",
+        "scenario": "scenario name",
+        "controller": "controller name",
+        "settings_digest": "controller settings",
+        "seed_start": "seed_start",
+        "runs": "runs",
+        "noise": "noise",
+        "fresh": "fresh",
+    }
+    diffs = []
+    for key, label in labels.items():
+        if found.get(key) != expected[key]:
+            here, there = expected[key], found.get(key)
+            if key == "settings_digest":
+                changed = _changed_settings(expected["settings"], found.get("settings") or {})
+                here, there = f"{here} ({changed})", there
+            diffs.append(f"{label} {here!r} here, {there!r} in the file")
+    if diffs:
+        raise CertificationFileError(
+            f"{csv_file} holds runs of other arguments: {'; '.join(diffs)}. Use another path "
+            f"(or delete {csv_file} and {meta_file} to start over)"
+        )
+
+
+def _changed_settings(here: dict, there: dict) -> str:
+    a, b = here.get("attributes", {}), there.get("attributes", {})
+    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    if here.get("class") != there.get("class"):
+        keys.insert(0, "class")
+    return "differs in " + (", ".join(keys[:6]) or "?")
+
+
+def _append(fh, rows: list[tuple]) -> None:
+    writer = csv.writer(fh, lineterminator="\n")
+    writer.writerows(rows)  # floats as repr: they read back exactly
+    fh.flush()
+    os.fsync(fh.fileno())
+
+
+# --------------------------------------------------------------------------- certify
+def _check_int(name: str, value: Any, low: int) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an int >= {low}, got {value!r}")
+    if value < low:
+        raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+    return int(value)
+
+
+def _check_workers(workers: Any) -> int | str:
+    if workers is None:
+        return 1
+    if isinstance(workers, str):
+        if workers != "ray":
+            raise ValueError(f"workers must be None, an int >= 1 or 'ray', got {workers!r}")
+        return workers
+    if isinstance(workers, (bool, np.bool_)) or not isinstance(workers, (int, np.integer)):
+        raise TypeError(f"workers must be None, an int >= 1 or 'ray', got {workers!r}")
+    if workers < 1:
+        raise ValueError(f"workers must be None, an int >= 1 or 'ray', got {workers!r}")
+    return int(workers)
+
+
+def certify(
+    make_controller: Factory,
+    scenario: Scenario,
+    runs: int = 1000,
+    workers: int | str | None = None,
+    *,
+    seed_start: int = 0,
+    batch_size: int | None = None,
+    path: str | os.PathLike | None = None,
+    name: str | None = None,
+    settings: dict[str, Any] | None = None,
+    noise: bool = True,
+    fresh: bool = True,
+    confidence: float = 0.95,
+    progress: bool = True,
+) -> Certification:
+    """Run seeds ``seed_start ... seed_start + runs − 1`` in batches, resumably, and report.
+
+    Parameters
+    ----------
+    make_controller : callable
+        ``make_controller()`` returns a fresh controller. It is called once here (its
+        :func:`controller_settings` identify the rows) and then once per run (or per
+        worker, see ``fresh``). For processes and Ray it is pickled: a top-level function
+        or a ``functools.partial`` such as ``partial(mpc.CEC, scenario)``.
+    scenario : Scenario
+        What to run.
+    runs : int
+        Number of seeds, >= 1. Default 1000.
+    workers : None, int or "ray"
+        ``None`` or 1: in this process; an int > 1: a pool of that many processes
+        ('spawn'; a script needs an ``if __name__ == "__main__":`` guard); ``"ray"``: Ray
+        tasks on the cluster at ``RAY_ADDRESS`` when set, else on a local Ray
+        (:func:`sim.parallel.init_ray`); a task whose worker dies is retried by Ray.
+    seed_start : int
+        The first seed, >= 0.
+    batch_size : int, optional
+        Seeds per batch, >= 1: the rows are written after each batch, so an interruption
+        loses at most this many runs. Default 25 per parallel worker (at most ``runs``).
+    path : path-like, optional
+        The CSV file the rows are appended to (its folder must exist), with the metadata
+        sidecar :func:`metadata_path`. If it exists, its rows are kept and only the
+        missing seeds are run; it must be of the same scenario (fingerprint), controller
+        (name and settings), seeds, ``noise`` and ``fresh``. None: nothing is written,
+        nothing resumed.
+    name : str, optional
+        The controller's label; the factory's name by default.
+    settings : dict, optional
+        What identifies the controller in the metadata (JSON-serialisable); by default
+        :func:`controller_settings` of a freshly built controller.
+    noise : bool
+        Run with motion noise (default) or noise-free.
+    fresh : bool
+        Build a fresh controller for every run (default), so that a row is exactly the
+        run ``sim.simulate(make_controller(), scenario, seed)`` (and ``track.py --seed``)
+        gives, whatever the controller's ``reset()`` leaves behind. False: one controller
+        per worker, reused (:func:`sim.simulate` calls ``reset()`` before each run) —
+        for controllers that are expensive to build and keep no state between runs.
+    confidence : float
+        Level of the bounds, in (0, 1).
+    progress : bool
+        Show a tqdm progress bar (runs, rate, time left, collisions so far) on stderr.
+
+    Returns
+    -------
+    Certification
+        All ``runs`` rows, from the file and from this call.
+
+    Raises
+    ------
+    TypeError, ValueError
+        For bad arguments, naming them and the value.
+    CertificationFileError
+        (a ValueError) if ``path`` holds rows of other arguments or is corrupt.
+    RuntimeError
+        If a pool worker process dies; the rows of the finished batches are in the file,
+        and a rerun continues from there.
+    KeyboardInterrupt
+        Passed on after the pool is shut down; the finished batches are in the file.
+
+    Examples
+    --------
+    >>> from functools import partial
+    >>> import sim
+    >>> scenario = sim.course().replace(steps=20)
+    >>> cert = sim.certify(partial(sim.PController, scenario), scenario, runs=4, progress=False)
+    >>> cert.n_runs, cert.collision_runs  # the starter's P controller cuts through C1
+    (4, 4)
+    """
+    if not callable(make_controller):
+        raise TypeError(f"make_controller must be callable, got {make_controller!r}")
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    runs = _check_int("runs", runs, 1)
+    seed_start = _check_int("seed_start", seed_start, 0)
+    workers = _check_workers(workers)
+    if batch_size is not None:
+        batch_size = _check_int("batch_size", batch_size, 1)
+    if not isinstance(noise, (bool, np.bool_)):
+        raise TypeError(f"noise must be a bool, got {noise!r}")
+    if not isinstance(fresh, (bool, np.bool_)):
+        raise TypeError(f"fresh must be a bool, got {fresh!r}")
+    noise, fresh = bool(noise), bool(fresh)
+    if not (isinstance(confidence, (int, float)) and 0 < confidence < 1):
+        raise ValueError(f"confidence must be a number in (0, 1), got {confidence!r}")
+    if settings is not None and not isinstance(settings, dict):
+        raise TypeError(f"settings must be a dict or None, got {settings!r}")
+    if path is not None:
+        if not isinstance(path, (str, os.PathLike)):
+            raise TypeError(f"path must be a path or None, got {path!r}")
+        path = Path(path)
+        if path.is_dir():
+            raise ValueError(f"path must be a file (the CSV of rows), got the folder {path}")
+        if not path.parent.is_dir():
+            raise ValueError(f"path's folder does not exist: {path.parent}")
+    if workers != 1:
+        for what, obj in (("make_controller", make_controller), ("scenario", scenario)):
+            try:
+                pickle.dumps(obj)
+            except (pickle.PicklingError, AttributeError, TypeError) as exc:
+                raise TypeError(
+                    f"{what} must be picklable for workers={workers!r} ({_PICKLE_HINT}), "
+                    f"got {obj!r}: {exc}"
+                ) from None
+
+    label = _default_name(make_controller) if name is None else str(name)
+    probe = make_controller()
+    if not callable(probe):
+        raise TypeError(f"make_controller() must return a callable controller, got {probe!r}")
+    if settings is None:
+        settings = controller_settings(probe)
+    try:
+        settings_digest = _digest(settings)
+    except TypeError as exc:
+        raise TypeError(f"settings must be JSON-serialisable, got {settings!r}: {exc}") from None
+    seeds = range(seed_start, seed_start + runs)
+
+    done: dict[int, tuple] = {}
+    fh = None
+    if path is not None:
+        meta = {
+            "format": FORMAT,
+            "columns": list(COLUMNS),
+            "scenario": scenario.name,
+            "scenario_fingerprint": scenario.fingerprint(),
+            "controller": label,
+            "settings_digest": settings_digest,
+            "settings": settings,
+            "seed_start": seed_start,
+            "runs": runs,
+            "noise": noise,
+            "fresh": fresh,
+            "steps": scenario.steps,
+        }
+        meta_file = metadata_path(path)
+        if meta_file.exists():
+            _check_metadata(meta_file, meta, path)
+        elif path.exists() and path.stat().st_size > 0:
+            raise CertificationFileError(
+                f"{path} exists without its metadata file {meta_file}: cannot tell what its "
+                "rows are of; use another path"
+            )
+        else:
+            tmp = meta_file.with_name(meta_file.name + ".tmp")
+            tmp.write_text(json.dumps(meta, indent=1) + "\n")
+            os.replace(tmp, meta_file)
+        if path.exists():
+            done = _parse_rows(path, seeds)
+        fh = path.open("a", newline="")
+        if fh.tell() == 0:
+            csv.writer(fh, lineterminator="\n").writerow(COLUMNS)
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    todo = [s for s in seeds if s not in done]
+    executor = None
+    wall = 0.0
+    try:
+        if todo:
+            if workers == 1:
+                executor = _InProcess(None if fresh else probe, make_controller, scenario, noise)
+            elif workers == "ray":
+                executor = _Ray(make_controller, scenario, noise, fresh)
+            else:
+                executor = _Pool(workers, make_controller, scenario, noise, fresh)
+            size = batch_size or 25 * executor.parallel
+            bar = _progress_bar(progress, runs, len(done), label)
+            hits = sum(1 for r in done.values() if r[7] > 0)
+            t0 = time.perf_counter()
+            try:
+                for start in range(0, len(todo), size):
+                    batch_rows: list[tuple] = []
+                    try:
+                        for rows in executor.run(todo[start : start + size]):
+                            batch_rows.extend(rows)
+                            hits += sum(1 for r in rows if r[7] > 0)
+                            if bar is not None:
+                                bar.set_postfix(collisions=hits, refresh=False)
+                                bar.update(len(rows))
+                    except BrokenProcessPool as exc:
+                        raise RuntimeError(
+                            f"a worker process died ({exc}); {len(done)} of {runs} runs are "
+                            + (f"saved in {path}" if path else "done (no path: not saved)")
+                            + "; run again with the same arguments to continue"
+                        ) from exc
+                    batch_rows.sort()
+                    if fh is not None:
+                        _append(fh, batch_rows)
+                    done.update((r[0], r) for r in batch_rows)
+            finally:
+                wall = time.perf_counter() - t0
+                if bar is not None:
+                    bar.close()
+        else:
+            size = batch_size or 1
+    finally:
+        if executor is not None:
+            executor.close()
+        if fh is not None:
+            fh.close()
+
+    table = [done[s] for s in seeds]
+    columns = {
+        c: np.array([r[i] for r in table], dtype=np.int64 if c in _INT_COLUMNS else float)
+        for i, c in enumerate(COLUMNS)
+    }
+    return Certification(
+        name=label,
+        settings=settings,
+        scenario=scenario,
+        seed_start=seed_start,
+        rows=columns,
+        noise=noise,
+        fresh=fresh,
+        workers=str(workers),
+        batch_size=size,
+        wall_time_s=wall,
+        new_runs=len(todo),
+        path=path,
+        confidence=float(confidence),
+    )
+
+
+def _progress_bar(enabled: bool, total: int, initial: int, label: str):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, unit="run", desc=f"certify {label}", smoothing=0.1)
