@@ -1,0 +1,310 @@
+"""Benchmark: ``mpc.CEC`` against the course problem written as do-mpc's examples write an MPC.
+
+The peer is what a user would build with do-mpc (https://www.do-mpc.com): a
+``do_mpc.model.Model("discrete")`` with the Euler unicycle as its right-hand side, the
+reference as time-varying parameters (``_tvp``, filled by a ``tvp_fun`` for every stage
+of the horizon), the CEC's weights in ``set_objective`` (position error ``p̃ᵀQp̃``, heading
+as the chord ``q·2(1 − cos θ̃)``, control ``uᵀRu`` in the stage term; the terminal weight
+on the last stage), input bounds in ``mpc.bounds``, and soft nonlinear constraints
+(``set_nl_cons(..., soft_constraint=True)``) keeping ``--margin`` from each obstacle and
+the box, solved by IPOPT (do-mpc's default, MUMPS) with its output suppressed.
+
+Both controllers run in closed loop on the course over the same seeds, interleaved (the
+order alternates seed by seed), in this process. Reported per controller: ms per control
+step (median, p95, p99 over all steps, the whole control call), the ratio of the medians
+and of the means from this run, error_trans (mean ± std), runs with a collision, the
+smallest clearance, and for do-mpc the steps at which IPOPT did not report success
+(do-mpc then returns IPOPT's last iterate, as it does for its own users).
+
+    python benchmarks/bench_peers.py --seeds 5
+    python benchmarks/bench_peers.py               # 100 seeds, writes results/peers.json
+
+Timings on a shared CPU are noisy: quote the ratio, measured in one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import sim
+from sim.cli import parse_steps
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+class DoMPCController:
+    """The course problem as a do-mpc MPC, behind the ``sim`` controller protocol.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The problem (reference, obstacles, box, limits, dt).
+    horizon : int
+        Stages of the horizon (the CEC's default, 9).
+    Q, q, R, terminal : the CEC's default weights
+        Position weight diag(Q), heading weight q, control weight diag(R), and the
+        multiplier of the last stage's state weight.
+    margin : float
+        Clearance kept from the obstacles and the box (m), >= 0. Default 0.15: the CEC's
+        back-off for the next step (3.75 σ of the course's noise), held over the horizon.
+    penalty : float
+        do-mpc's ``penalty_term_cons`` on the slacks of the soft constraints, > 0.
+    """
+
+    def __init__(
+        self,
+        scenario: sim.Scenario,
+        horizon: int = 9,
+        Q: tuple[float, float] = (1.0, 1.0),
+        q: float = 0.01,
+        R: tuple[float, float] = (0.01, 0.003),
+        terminal: float = 20.0,
+        margin: float = 0.15,
+        penalty: float = 1e4,
+    ) -> None:
+        import casadi as ca
+
+        with warnings.catch_warnings():  # do-mpc warns about its optional features
+            warnings.simplefilter("ignore")
+            import do_mpc
+
+        if not (isinstance(horizon, int) and horizon >= 1):
+            raise ValueError(f"horizon must be an int >= 1, got {horizon!r}")
+        if not (margin >= 0 and penalty > 0):
+            raise ValueError(f"need margin >= 0 and penalty > 0, got {margin!r}, {penalty!r}")
+        self.scenario = scenario
+        self.horizon = horizon
+        self.margin = float(margin)
+        self.penalty = float(penalty)
+        dt = scenario.dt
+
+        model = do_mpc.model.Model("discrete")
+        px = model.set_variable("_x", "px")
+        py = model.set_variable("_x", "py")
+        th = model.set_variable("_x", "theta")
+        v = model.set_variable("_u", "v")
+        w = model.set_variable("_u", "omega")
+        rx = model.set_variable("_tvp", "rx")
+        ry = model.set_variable("_tvp", "ry")
+        rth = model.set_variable("_tvp", "rtheta")
+        model.set_rhs("px", px + dt * ca.cos(th) * v)
+        model.set_rhs("py", py + dt * ca.sin(th) * v)
+        model.set_rhs("theta", th + dt * w)
+        state_cost = Q[0] * (px - rx) ** 2 + Q[1] * (py - ry) ** 2 + q * 2 * (1 - ca.cos(th - rth))
+        model.set_expression("state_cost", state_cost)
+        model.set_expression("control_cost", R[0] * v**2 + R[1] * w**2)
+        model.setup()
+
+        mpc = do_mpc.controller.MPC(model)
+        mpc.set_param(n_horizon=horizon, t_step=dt, n_robust=0, store_full_solution=False)
+        mpc.settings.supress_ipopt_output()
+        mpc.set_objective(
+            lterm=model.aux["state_cost"] + model.aux["control_cost"],
+            mterm=terminal * model.aux["state_cost"],
+        )
+        mpc.set_rterm(v=0.0, omega=0.0)  # the CEC penalises u, not its changes
+        mpc.bounds["lower", "_u", "v"], mpc.bounds["upper", "_u", "v"] = scenario.v_range
+        mpc.bounds["lower", "_u", "omega"], mpc.bounds["upper", "_u", "omega"] = scenario.w_range
+        for i, (cx, cy, r) in enumerate(scenario.obstacles.tolist()):
+            # (r + m)² − ‖p − c‖² <= 0, softened
+            expr = (r + margin) ** 2 - ((px - cx) ** 2 + (py - cy) ** 2)
+            mpc.set_nl_cons(f"obstacle_{i}", expr, ub=0.0, soft_constraint=True,
+                            penalty_term_cons=penalty)  # fmt: skip
+        xmin, xmax, ymin, ymax = scenario.bounds
+        for name, expr in (
+            ("box_xmin", xmin + margin - px),
+            ("box_xmax", px - (xmax - margin)),
+            ("box_ymin", ymin + margin - py),
+            ("box_ymax", py - (ymax - margin)),
+        ):
+            mpc.set_nl_cons(name, expr, ub=0.0, soft_constraint=True, penalty_term_cons=penalty)
+
+        self._tvp = mpc.get_tvp_template()
+        mpc.set_tvp_fun(self._tvp_fun)
+        with warnings.catch_warnings():  # casadi's numpy notice, from do-mpc's own checks
+            warnings.simplefilter("ignore", FutureWarning)
+            mpc.setup()
+        self.mpc = mpc
+        self.failures = 0
+
+    def _tvp_fun(self, t_now: float):
+        k = int(np.rint(float(np.ravel(t_now)[0]) / self.scenario.dt))
+        refs = self.scenario.references(k + np.arange(self.horizon + 1))
+        for i, (x, y, th) in enumerate(refs):
+            self._tvp["_tvp", i, "rx"] = x
+            self._tvp["_tvp", i, "ry"] = y
+            self._tvp["_tvp", i, "rtheta"] = th
+        return self._tvp
+
+    def reset(self) -> None:
+        """Start a run: the history cleared and the initial guess at the scenario's x0."""
+        self.mpc.reset_history()
+        self.mpc.x0 = np.asarray(self.scenario.x0, dtype=float).reshape(-1, 1)
+        self.mpc.set_initial_guess()
+        self.failures = 0
+
+    def __call__(self, k: int, x: np.ndarray) -> np.ndarray:
+        self.mpc.t0 = k * self.scenario.dt  # the tvp of stage i is the reference at k + i
+        u = np.asarray(self.mpc.make_step(np.asarray(x, dtype=float).reshape(-1, 1))).ravel()
+        if not self.mpc.solver_stats["success"]:
+            self.failures += 1
+        if not np.all(np.isfinite(u)):
+            u = np.zeros(2)  # never seen; keeps the run going and is counted as a failure
+        return u
+
+
+def _stats(results: list[sim.Result], failures: list[int] | None = None) -> dict:
+    ms = np.concatenate([r.step_times for r in results]) * 1e3
+    err = np.array([r.error_trans for r in results])
+    out = {
+        "runs": len(results),
+        "median_ms": float(np.median(ms)),
+        "mean_ms": float(ms.mean()),
+        "p95_ms": float(np.percentile(ms, 95)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(ms.max()),
+        "error_trans_mean": float(err.mean()),
+        "error_trans_std": float(err.std(ddof=1)) if len(err) > 1 else None,
+        "error_rot_mean": float(np.mean([r.error_rot for r in results])),
+        "runs_with_collision": int(sum(r.collisions > 0 for r in results)),
+        "collision_steps": int(sum(r.collisions for r in results)),
+        "min_clearance": float(min(r.min_clearance for r in results)),
+        "per_seed": [
+            {
+                "seed": r.seed,
+                "error_trans": r.error_trans,
+                "collisions": r.collisions,
+                "min_clearance": r.min_clearance,
+                "median_ms": float(np.median(r.step_times) * 1e3),
+            }
+            for r in results
+        ],
+    }
+    if failures is not None:
+        out["ipopt_failed_steps"] = int(sum(failures))
+        for row, n in zip(out["per_seed"], failures):
+            row["ipopt_failed_steps"] = n
+    return out
+
+
+def _table(cec: dict, peer: dict, seeds: int) -> str:
+    ratio_median = peer["median_ms"] / cec["median_ms"]
+    ratio_mean = peer["mean_ms"] / cec["mean_ms"]
+
+    def row(label: str, s: dict, ratio: str, fails: str) -> str:
+        std = "–" if s["error_trans_std"] is None else f"{s['error_trans_std']:.2f}"
+        return (
+            f"| {label} | {s['median_ms']:.2f} | {s['p95_ms']:.2f} | {s['p99_ms']:.2f} "
+            f"| {ratio} | {s['error_trans_mean']:.2f} ± {std} | {s['runs_with_collision']}/{seeds} "
+            f"| {s['min_clearance']:.3f} | {fails} |"
+        )
+
+    return "\n".join(
+        [
+            "| controller | ms/step median | p95 | p99 | time ratio (median; mean) "
+            "| error_trans (mean ± std) | runs with collision | min clearance [m] "
+            "| IPOPT steps not successful |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            row("mpc.CEC (SQP on OSQP)", cec, "1", "–"),
+            row(
+                "do-mpc (IPOPT, soft constraints)",
+                peer,
+                f"{ratio_median:.1f} ; {ratio_mean:.1f}",
+                str(peer["ipopt_failed_steps"]),
+            ),
+        ]
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=parse_steps, default=100, help="seeds 0..N-1 (100)")
+    parser.add_argument("--steps", type=parse_steps, default=None, help="cut the runs short")
+    parser.add_argument("--margin", type=float, default=0.15, help="do-mpc's clearance (m)")
+    parser.add_argument("--out", type=Path, default=RESULTS / "peers.json", help="JSON output")
+    args = parser.parse_args(argv)
+    if (args.out.exists() and args.out.is_dir()) or not args.out.parent.is_dir():
+        print(f"error: --out must be a file in an existing folder, got {args.out}", file=sys.stderr)
+        return 2
+    if not (np.isfinite(args.margin) and args.margin >= 0):
+        print(f"error: --margin must be a number >= 0, got {args.margin}", file=sys.stderr)
+        return 2
+    try:
+        with warnings.catch_warnings():  # do-mpc warns about its optional features
+            warnings.simplefilter("ignore")
+            import do_mpc
+    except ImportError:
+        print('error: do-mpc is not installed: pip install -e ".[bench]"', file=sys.stderr)
+        return 2
+
+    import mpc
+
+    scenario = sim.course()
+    if args.steps is not None:
+        scenario = scenario.replace(steps=args.steps)
+    t0 = time.perf_counter()
+    peer = DoMPCController(scenario, margin=args.margin)
+    build_s = time.perf_counter() - t0
+    cec = mpc.CEC(scenario)
+    runs: dict[str, list[sim.Result]] = {"cec": [], "do-mpc": []}
+    failures: list[int] = []
+    for seed in range(args.seeds):
+        order = ("cec", "do-mpc") if seed % 2 == 0 else ("do-mpc", "cec")
+        for name in order:
+            controller = cec if name == "cec" else peer
+            runs[name].append(sim.simulate(controller, scenario, seed=seed))
+            if name == "do-mpc":
+                failures.append(peer.failures)
+        c, p = runs["cec"][-1], runs["do-mpc"][-1]
+        print(
+            f"seed {seed}: cec {np.median(c.step_times) * 1e3:.2f} ms, error {c.error_trans:.1f}, "
+            f"collisions {c.collisions} | do-mpc {np.median(p.step_times) * 1e3:.2f} ms, "
+            f"error {p.error_trans:.1f}, collisions {p.collisions}, "
+            f"IPOPT not successful {failures[-1]}",
+            file=sys.stderr,
+        )
+    wall = time.perf_counter() - t0
+    cec_stats = _stats(runs["cec"])
+    peer_stats = _stats(runs["do-mpc"], failures)
+    table = _table(cec_stats, peer_stats, args.seeds)
+    print(table)
+    payload = {
+        "command": "python benchmarks/bench_peers.py " + " ".join(argv or sys.argv[1:]),
+        "machine": {
+            "node": platform.node(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "do_mpc": do_mpc.__version__,
+        },
+        "scenario": scenario.name,
+        "steps": scenario.steps,
+        "seeds": args.seeds,
+        "do_mpc_settings": {
+            "horizon": peer.horizon,
+            "margin": peer.margin,
+            "penalty_term_cons": peer.penalty,
+            "build_s": build_s,
+        },
+        "ratio_median_ms": peer_stats["median_ms"] / cec_stats["median_ms"],
+        "ratio_mean_ms": peer_stats["mean_ms"] / cec_stats["mean_ms"],
+        "wall_time_s": wall,
+        "cec": cec_stats,
+        "do_mpc": peer_stats,
+        "table": table,
+    }
+    args.out.write_text(json.dumps(payload, indent=1) + "\n")
+    print(f"Saved {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
