@@ -11,6 +11,7 @@ import importlib
 from types import ModuleType
 from typing import TYPE_CHECKING
 
+from sim.certify import Certification, certify
 from sim.controllers import PController
 from sim.evaluate import (
     Evaluation,
@@ -31,6 +32,7 @@ if TYPE_CHECKING:
     from sim import plot
 
 __all__ = [
+    "Certification",
     "Circle",
     "Controller",
     "Evaluation",
@@ -42,6 +44,7 @@ __all__ = [
     "Result",
     "Scenario",
     "Waypoints",
+    "certify",
     "course",
     "evaluate",
     "evaluate_many",
