@@ -1,9 +1,10 @@
 """Generalized policy iteration on the discretised error-state MDP of a tracking scenario.
 
-``gpi.solve(scenario)`` builds the factored sparse MDP (:func:`build`, :class:`MDP`) on a
-:class:`Grid`, solves it by GPI with backward Gauss-Seidel sweeps over the cyclic time
-slices, and returns a :class:`Policy`, a controller in the ``sim`` protocol that can be
-saved and loaded.
+``gpi.solve(scenario)`` builds the MDP with separable transitions (:func:`build`,
+:class:`MDP`) on a :class:`Grid`, solves it by GPI with backward Gauss-Seidel sweeps over
+the cyclic time slices (in this process, or over Ray actors with ``backend="ray"``), and
+returns a :class:`Policy`, a controller in the ``sim`` protocol that can be saved and
+loaded. States are ``(t, theta, x, y)`` in this order everywhere.
 """
 
 from gpi.cache import cache_path, solve_cached
@@ -11,7 +12,8 @@ from gpi.exceptions import PolicyFileError, ScenarioMismatchError
 from gpi.grid import Grid, axis_nodes, periodic_axis_nodes
 from gpi.mdp import MDP, Parameters, build
 from gpi.policy import Policy, interpolate
-from gpi.solver import SolveResult, solve, solve_mdp
+from gpi.result import SolveResult
+from gpi.solver import solve, solve_mdp
 from gpi.spreading import hat_weights, periodic_hat_weights
 
 __all__ = [

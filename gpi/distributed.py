@@ -1,124 +1,207 @@
-"""A Ray backend for :func:`gpi.solve`: time slices split into blocks held by actors.
+"""A Ray backend for :func:`gpi.solve`: every slice's headings split over actors working at once.
 
-Each actor builds and keeps only its own block of consecutive time slices (their sparse
-factors, costs, values and greedy controls), so the memory of a grid is spread over the
-actors, and the actors may live on the nodes of a cluster. A backward Gauss-Seidel sweep
-runs the blocks in turn from the last to the first: each block sweeps its slices starting
-from the first slice of the next block and hands its own first slice to the previous block.
-Only these boundary slices (N floats each) move between actors, passed actor to actor as
-Ray object references without a round trip through the driver. The iterates are the same
-as the single-process solver's, so the values agree to float rounding.
+The error states of a slice are split by heading into ``workers`` contiguous ranges, one per
+Ray actor (:class:`HeadingBlock`). An actor builds and keeps only its range of every slice:
+the rows of the heading spreads, the position spreads, the costs, the forbidden controls,
+the values and the greedy controls, so each holds about ``1 / workers`` of the MDP. A
+backup of slice t needs the whole next slice ``V_{t+1}`` (the heading spread mixes all
+headings) but writes only the actor's range, so in a backward sweep all the actors back up
+their ranges of slice t *at the same time*; each then receives the others' new parts of
+``V_t`` (``N / workers`` float32 each) and goes on to slice ``t - 1``. The driver submits
+a whole sweep as a chain of Ray tasks whose arguments are the previous slice's object
+references, so the parts go actor to actor through the object store, never through the
+driver; it waits only for the residual at the end of a greedy sweep.
 
-Ray connects to the cluster named by ``RAY_ADDRESS`` when it is set and starts a local
-one otherwise (``pip install -e '.[ray]'``).
+The iterates are exactly those of the single-process Gauss-Seidel solve (the same backups,
+split by rows), and the loop is the same :func:`gpi.sweeps.iterate`.
+
+Ray connects to the cluster named by ``RAY_ADDRESS`` when it is set and starts a local one
+otherwise (:func:`sim.parallel.init_ray`). Per backup of a slice each actor sends its part
+(``4 N / workers`` bytes) to every other actor; per sweep that is
+``n_t * 4 N * (workers - 1)`` bytes in all (32 MB per sweep for 8 M states and 2 actors),
+plus two floats per actor for the residual.
 """
 
 from __future__ import annotations
 
 import itertools
-import math
+import resource
 import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from gpi.grid import Grid
-from gpi.mdp import Parameters, build_slice, costs
-from gpi.sweeps import SliceData, greedy_backup, policy_backup, policy_matrix
+from gpi.mdp import Parameters, check_scenario, costs, slice_chunks, spreads
+from gpi.result import SolveResult
+from gpi.sweeps import SliceData, greedy_backup, iterate, policy_backup
 from sim.parallel import init_ray
 from sim.scenario import Scenario
 from sim.validation import check_int
 
-__all__ = ["SliceBlock", "solve_ray", "split_blocks"]
+if TYPE_CHECKING:
+    from gpi.policy import Policy
+
+__all__ = ["HeadingBlock", "RayEngine", "solve_ray", "split_headings"]
 
 
-def split_blocks(n_t: int, workers: int) -> list[tuple[int, int]]:
-    """Split ``range(n_t)`` into ``min(workers, n_t)`` contiguous near-equal blocks."""
+def split_headings(n_theta: int, workers: int) -> list[tuple[int, int]]:
+    """Split ``range(n_theta)`` into ``min(workers, n_theta)`` contiguous near-equal ranges."""
     workers = check_int("workers", workers, 1)
-    edges = np.linspace(0, n_t, min(workers, n_t) + 1).round().astype(int)
+    edges = np.linspace(0, n_theta, min(workers, n_theta) + 1).round().astype(int)
     return [(int(a), int(b)) for a, b in itertools.pairwise(edges)]
 
 
-class SliceBlock:
-    """The slices ``start .. stop - 1`` of the MDP, their values and greedy controls.
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
 
-    Used as a Ray actor by :func:`solve_ray`; plain Python otherwise (for tests).
+
+class HeadingBlock:
+    """The headings ``start .. stop - 1`` of every slice: their spreads, costs and values.
+
+    Used as a Ray actor by :func:`solve_ray`; plain Python otherwise (for tests). The
+    backups take the next slice's values as the parts of all the blocks, in heading order.
     """
 
     def __init__(
         self, scenario: Scenario, grid: Grid, params: Parameters, start: int, stop: int
     ) -> None:
         t0 = time.perf_counter()
-        n_t = scenario.period
+        n_t = check_scenario(scenario)
         refs = scenario.references(np.arange(n_t + 1))
-        state_cost, control_cost, forbidden, _ = costs(scenario, grid, params, refs[start:stop])
+        n_th, n_x, n_y = grid.slice_shape
+        n_k, n_xy = stop - start, n_x * n_y
         self.gamma = params.gamma
         self.start, self.stop = start, stop
-        self.slices: list[SliceData] = []
-        for i, t in enumerate(range(start, stop)):
-            position, heading = build_slice(scenario, grid, params, t, refs)
-            self.slices.append(
-                SliceData(
-                    position=position,
-                    heading=heading.toarray().reshape(grid.n_w, grid.n_theta, grid.n_theta),
-                    state_cost=state_cost[i],
-                    control_cost=control_cost,
-                    forbidden=None if forbidden is None else forbidden[i],
-                )
-            )
-        n = grid.states_per_slice
-        self.values = np.zeros((stop - start, n), np.float32)
-        self.actions = np.zeros((stop - start, n), np.int16)
-        self._fixed: list | None = None
+        self.heading = np.empty((n_t, grid.n_w, n_k, n_th), np.float32)
+        self.x_spread = np.empty((n_t, n_k, grid.n_v, n_x, n_x), np.float32)
+        self.y_spread_t = np.empty((n_t, n_k, grid.n_v, n_y, n_y), np.float32)
+        self.state_cost = np.empty((n_t, n_k * n_xy), np.float32)
+        self.forbidden = (
+            np.empty((n_t, grid.n_v, n_k * n_xy), bool) if params.forbid_unsafe else None
+        )
+        for a, b in slice_chunks(n_t, grid):
+            heading, x, y = spreads(scenario, grid, params, refs[a : b + 1])
+            self.heading[a:b] = heading[:, :, start:stop]
+            self.x_spread[a:b] = x[:, start:stop]
+            self.y_spread_t[a:b] = y[:, start:stop].swapaxes(-1, -2)
+            state, self.control_cost, bad, _ = costs(scenario, grid, params, refs[a:b])
+            state = state.reshape(b - a, n_th, n_xy)[:, start:stop]
+            self.state_cost[a:b] = state.reshape(b - a, -1)
+            if self.forbidden is not None:
+                bad = bad.reshape(b - a, grid.n_v, n_th, n_xy)[:, :, start:stop]
+                self.forbidden[a:b] = bad.reshape(b - a, grid.n_v, -1)
+        self.values = np.zeros((n_t, n_k * n_xy), np.float32)
+        self.actions = np.zeros((n_t, n_k * n_xy), np.int16)
         self.build_time = time.perf_counter() - t0
-        self.nbytes = sum(
-            s.position.data.nbytes + s.position.indices.nbytes + s.position.indptr.nbytes
-            for s in self.slices
+
+    def _data(self, t: int) -> SliceData:
+        return SliceData(
+            heading=self.heading[t],
+            x_spread=self.x_spread[t],
+            y_spread_t=self.y_spread_t[t],
+            state_cost=self.state_cost[t],
+            control_cost=self.control_cost,
+            forbidden=None if self.forbidden is None else self.forbidden[t],
         )
 
-    def info(self) -> dict:
-        """Build time and bytes of this block's factors."""
-        return {"build_time": self.build_time, "nbytes": self.nbytes, "slices": len(self.slices)}
+    def info(self) -> dict[str, float]:
+        """Seconds to build, bytes held, and the process's peak RSS in MB so far."""
+        arrays = [self.heading, self.x_spread, self.y_spread_t, self.state_cost, self.values]
+        arrays += [self.actions] + ([] if self.forbidden is None else [self.forbidden])
+        return {
+            "build_time": self.build_time,
+            "nbytes": float(sum(a.nbytes for a in arrays)),
+            "peak_rss_mb": _peak_rss_mb(),
+        }
 
-    def greedy_sweep(self, v_next: NDArray[np.float32]) -> NDArray[np.float32]:
-        """Greedy backups of the block's slices from the last to the first.
+    def part(self, t: int) -> NDArray[np.float32]:
+        """This block's values of slice ``t``."""
+        return self.values[t]
 
-        ``v_next`` is the values of slice ``stop`` (mod n_t); returns those of ``start``.
-        """
-        self._fixed = None
-        nxt = v_next
-        for i in range(len(self.slices) - 1, -1, -1):
-            self.values[i], self.actions[i] = greedy_backup(self.slices[i], nxt, self.gamma)
-            nxt = self.values[i]
-        return self.values[0].copy()
+    def greedy(self, t: int, *next_parts: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Greedy backup of the block's part of slice ``t``; returns the new part."""
+        v_next = np.concatenate(next_parts)
+        self.values[t], self.actions[t] = greedy_backup(self._data(t), v_next, self.gamma)
+        return self.values[t]
 
-    def policy_sweep(self, v_next: NDArray[np.float32]) -> NDArray[np.float32]:
-        """Backups of the current greedy controls, from the last slice to the first."""
-        if self._fixed is None:
-            self._fixed = [policy_matrix(s, a) for s, a in zip(self.slices, self.actions)]
-        nxt = v_next
-        for i in range(len(self.slices) - 1, -1, -1):
-            matrix, cost = self._fixed[i]
-            self.values[i] = policy_backup(self.slices[i], matrix, cost, nxt, self.gamma)
-            nxt = self.values[i]
-        return self.values[0].copy()
+    def policy(self, t: int, *next_parts: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Backup of the current greedy controls of the block's part of slice ``t``."""
+        v_next = np.concatenate(next_parts)
+        data = self._data(t)
+        self.values[t] = policy_backup(data, self.actions[t], v_next, self.gamma)
+        return self.values[t]
 
-    def last_residual(self, v_next: NDArray[np.float32]) -> float:
-        """``max |T V - V|`` of the block's last slice given the next slice's values."""
-        check, _ = greedy_backup(self.slices[-1], v_next, self.gamma)
-        return float(np.abs(check - self.values[-1]).max())
-
-    def max_abs(self) -> float:
-        """``max |V|`` over the block."""
-        return float(np.abs(self.values).max())
-
-    def first_values(self) -> NDArray[np.float32]:
-        """The values of the block's first slice."""
-        return self.values[0].copy()
+    def residual(self, *first_parts: NDArray[np.float32]) -> tuple[float, float]:
+        """``max |T V - V|`` of the block's part of the last slice, and its ``max |V|``."""
+        check, _ = greedy_backup(self._data(-1), np.concatenate(first_parts), self.gamma)
+        return float(np.abs(check - self.values[-1]).max()), float(np.abs(self.values).max())
 
     def solution(self) -> tuple[NDArray[np.float32], NDArray[np.int16]]:
-        """The block's values and greedy controls."""
+        """The block's values and greedy controls, each (n_t, n_k * n_x * n_y)."""
         return self.values, self.actions
+
+
+class RayEngine:
+    """The :class:`gpi.sweeps.Engine` over Ray actors holding :class:`HeadingBlock` s.
+
+    Works as well on plain :class:`HeadingBlock` objects through :class:`_Direct`
+    (for tests without Ray).
+    """
+
+    def __init__(self, actors: list[Any], n_t: int, get: Any) -> None:
+        self.actors = actors
+        self.n_t = n_t
+        self._get = get
+        self._first = [a.part.remote(0) for a in actors]
+
+    def _sweep(self, method: str) -> list[Any]:
+        parts = self._first
+        for t in range(self.n_t - 1, -1, -1):
+            parts = [getattr(a, method).remote(t, *parts) for a in self.actors]
+        self._first = parts
+        return parts
+
+    def greedy_sweep(self) -> None:
+        self._sweep("greedy")
+
+    def policy_sweep(self) -> None:
+        self._get(self._sweep("policy"))  # wait, so that the sweep's time is its own
+
+    def residual(self) -> tuple[float, float]:
+        out = self._get([a.residual.remote(*self._first) for a in self.actors])
+        return max(d for d, _ in out), max(s for _, s in out)
+
+    def solution(self) -> tuple[NDArray[np.float32], NDArray[np.int16]]:
+        parts = self._get([a.solution.remote() for a in self.actors])
+        n_t = self.n_t
+        values = np.concatenate([v.reshape(n_t, -1) for v, _ in parts], axis=1)
+        actions = np.concatenate([a.reshape(n_t, -1) for _, a in parts], axis=1)
+        return values, actions
+
+
+class _Method:
+    def __init__(self, fn: Any) -> None:
+        self._fn = fn
+
+    def remote(self, *args: Any) -> Any:
+        return self._fn(*args)
+
+
+class _Direct:
+    """A :class:`HeadingBlock` called like a Ray actor handle (``block.greedy.remote``)."""
+
+    def __init__(self, block: HeadingBlock) -> None:
+        self.block = block
+
+    def __getattr__(self, name: str) -> _Method:
+        return _Method(getattr(self.block, name))
+
+
+def local_engine(blocks: list[HeadingBlock], n_t: int) -> RayEngine:
+    """The Ray engine's exact schedule on in-process blocks (no Ray): for tests."""
+    return RayEngine([_Direct(b) for b in blocks], n_t, get=lambda x: x)
 
 
 def solve_ray(
@@ -131,94 +214,66 @@ def solve_ray(
     eval_sweeps: int,
     progress: bool,
     workers: int,
-):
-    """GPI with the time slices split over ``workers`` Ray actors (see the module doc).
+) -> Policy:
+    """GPI with every slice's headings split over ``workers`` Ray actors (see the module doc).
+
+    The actors need one CPU each; ``workers`` is capped at the grid's ``n_theta``.
 
     Returns
     -------
     Policy
-        With ``policy.result.backend == "ray"``; the values equal the single-process
-        solve's to float rounding.
+        With ``policy.result.backend == "ray"``, ``result.workers`` the actors and
+        ``result.worker_peak_rss_mb`` their peak memory; the values equal the
+        single-process solve's to float rounding.
+
+    Raises
+    ------
+    ValueError
+        If ``workers`` exceeds the CPUs of the Ray cluster (the actors could not all start).
     """
     from gpi.policy import Policy
-    from gpi.solver import STATUS_MESSAGES, SolveResult
 
+    n_t = check_scenario(scenario)
+    workers = check_int("workers", workers, 1)
     ray = init_ray("backend='ray'")
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-    if scenario.period is None:
-        raise ValueError("scenario.reference must be periodic (period not None) for gpi")
-    blocks = split_blocks(scenario.period, workers)
-    remote = ray.remote(SliceBlock)
+    cpus = int(ray.cluster_resources().get("CPU", 0))
+    ranges = split_headings(grid.n_theta, workers)
+    if len(ranges) > cpus:
+        raise ValueError(
+            f"workers must be <= the {cpus} CPUs of the Ray cluster (one per actor), got {workers}"
+        )
+    remote = ray.remote(num_cpus=1, scheduling_strategy="SPREAD")(HeadingBlock)
     t0 = time.perf_counter()
-    actors = [remote.remote(scenario, grid, params, a, b) for a, b in blocks]
-    infos = ray.get([actor.info.remote() for actor in actors])
-    build_time = time.perf_counter() - t0
-
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=max_iters, desc="gpi[ray]", unit="it", leave=False)
-    residuals: list[float] = []
-    sweep_times: list[float] = []
-    success = False
-    nit = 0
-    t_solve = time.perf_counter()
+    actors = [remote.remote(scenario, grid, params, a, b) for a, b in ranges]
     try:
-        first = actors[0].first_values.remote()
-        for it in range(max_iters):
-            nit = it + 1
-            ts = time.perf_counter()
-            boundary = first
-            for actor in reversed(actors):
-                boundary = actor.greedy_sweep.remote(boundary)
-            first = boundary
-            diff = actors[-1].last_residual.remote(first)
-            scale = max(ray.get([a.max_abs.remote() for a in actors]))
-            residual = ray.get(diff) / max(scale, np.finfo(np.float32).tiny)
-            sweep_times.append(time.perf_counter() - ts)
-            residuals.append(residual)
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(residual=f"{residual:.2e}")
-            if residual <= tol:
-                success = True
-                break
-            for _ in range(eval_sweeps - 1):
-                ts = time.perf_counter()
-                boundary = first
-                for actor in reversed(actors):
-                    boundary = actor.policy_sweep.remote(boundary)
-                first = boundary
-                ray.get(first)
-                sweep_times.append(time.perf_counter() - ts)
-        parts = ray.get([a.solution.remote() for a in actors])
+        ray.get([a.info.remote() for a in actors])
+        build_time = time.perf_counter() - t0
+        t_solve = time.perf_counter()
+        engine = RayEngine(actors, n_t, ray.get)
+        info = iterate(
+            engine,
+            tol=tol,
+            max_iters=max_iters,
+            eval_sweeps=eval_sweeps,
+            progress=progress,
+            desc="gpi[ray]",
+        )
+        values, actions = engine.solution()
+        solve_time = time.perf_counter() - t_solve
+        memory = [i["peak_rss_mb"] for i in ray.get([a.info.remote() for a in actors])]
     finally:
-        if bar is not None:
-            bar.close()
         for actor in actors:
             ray.kill(actor)
-    values = np.concatenate([p[0] for p in parts])
-    actions = np.concatenate([p[1] for p in parts])
-    status = 0 if success else 1
-    result = SolveResult(
-        success=success,
-        status=status,
-        message=STATUS_MESSAGES[status],
-        nit=nit,
-        nsweeps=len(sweep_times),
-        residual=residuals[-1] if residuals else math.inf,
-        residuals=residuals,
-        sweep_times=sweep_times,
+    result = SolveResult.from_info(
+        info,
         build_time=build_time,
-        solve_time=time.perf_counter() - t_solve,
-        n_states=scenario.period * grid.states_per_slice,
+        solve_time=solve_time,
+        n_states=n_t * grid.states_per_slice,
         n_controls=grid.n_controls,
         tol=tol,
         eval_sweeps=eval_sweeps,
         backend="ray",
         workers=len(actors),
-        block_bytes=[i["nbytes"] for i in infos],
+        worker_peak_rss_mb=memory,
     )
     return Policy(scenario, grid, params, values, actions, result=result)

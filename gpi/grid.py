@@ -1,9 +1,10 @@
 """The discretisation of the error state and of the controls.
 
-The error state of the MDP is ``(t, ex, ey, eth)``: the time slice ``t`` in
-``0 .. n_t - 1`` (the reference's period), the position error ``(ex, ey) = p - r_t`` on a
-grid over ``[-extent, extent]^2`` and the heading error ``eth = wrap(theta - alpha_t)`` on a
-periodic grid over ``[-pi, pi)``. The axes may be non-uniform: with ``concentration``
+The error state of the MDP is ``(t, eth, ex, ey)``, in this axis order everywhere in
+:mod:`gpi` (a value array has shape ``(n_t, n_theta, n_x, n_y)``): the time slice ``t`` in
+``0 .. n_t - 1`` (the reference's period), the heading error ``eth = wrap(theta - alpha_t)``
+on a periodic grid over ``[-pi, pi)`` and the position error ``(ex, ey) = p - r_t`` on a
+grid over ``[-extent, extent]^2``. The axes may be non-uniform: with ``concentration``
 c > 0 the nodes are ``extent * sinh(c s) / sinh(c)`` for ``s`` uniform in ``[-1, 1]``, finer
 near zero error (the spacing grows smoothly by about ``cosh(c)`` from the centre to the
 ends). The controls are the product of ``n_v`` speeds and ``n_w`` turn rates spread
@@ -20,7 +21,12 @@ from numpy.typing import NDArray
 
 from sim.validation import check_int, check_number
 
-__all__ = ["Grid", "axis_nodes", "periodic_axis_nodes"]
+__all__ = ["ACTION_DTYPE", "MAX_CONTROLS", "Grid", "axis_nodes", "periodic_axis_nodes"]
+
+#: The dtype of the greedy control indices of a solved policy.
+ACTION_DTYPE = np.int16
+#: The most controls ``n_v * n_w`` a :class:`Grid` may have (indices fit ACTION_DTYPE).
+MAX_CONTROLS = int(np.iinfo(ACTION_DTYPE).max)
 
 
 def _concentration(name: str, value) -> float:
@@ -108,7 +114,8 @@ class Grid:
         Non-uniformity c >= 0 of the heading axis (see :func:`periodic_axis_nodes`).
 
     The state count of one time slice is ``n_theta * n_x * n_y``; a state of a slice is
-    indexed in C order over ``(theta, x, y)``.
+    indexed in C order over ``(theta, x, y)``. At most :data:`MAX_CONTROLS` (32767)
+    controls ``n_v * n_w``, so that control indices fit in int16.
     """
 
     n_x: int = 21
@@ -127,6 +134,11 @@ class Grid:
         set_(self, "n_theta", check_int("n_theta", self.n_theta, 3))
         set_(self, "n_v", check_int("n_v", self.n_v, 1))
         set_(self, "n_w", check_int("n_w", self.n_w, 1))
+        if self.n_v * self.n_w > MAX_CONTROLS:
+            raise ValueError(
+                f"n_v * n_w must be <= {MAX_CONTROLS} (int16 control indices), got "
+                f"{self.n_v} * {self.n_w} = {self.n_v * self.n_w}"
+            )
         set_(self, "extent", check_number("extent", self.extent, 0.0, low_open=True))
         set_(self, "concentration", _concentration("concentration", self.concentration))
         set_(

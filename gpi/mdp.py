@@ -1,25 +1,29 @@
-"""The discretised error-state MDP: factored sparse transitions and stage costs.
+"""The discretised error-state MDP: separable transitions and stage costs.
 
-State ``(t, eth, ex, ey)`` on a :class:`~gpi.grid.Grid`, control ``u = (v, w)`` on the
-grid's control product. With the shared model ``x' = x + dt [v cos th, v sin th, w] + noise``
-the error ``e = (p - r_t, wrap(th - alpha_t))`` moves to the mean
+State ``(t, eth, ex, ey)`` on a :class:`~gpi.grid.Grid` (the state-axis order used
+everywhere in :mod:`gpi`: a slice's values are an array of shape ``(n_theta, n_x, n_y)``
+and state ``s = (k * n_x + i) * n_y + j`` is node ``(theta_k, x_i, y_j)``), control
+``u = (v, w)`` on the grid's control product, control index ``a = iv * n_w + iw``. With
+the shared model ``x' = x + dt [v cos th, v sin th, w] + noise`` the error
+``e = (p - r_t, wrap(th - alpha_t))`` moves to the mean
 
     ex' = ex + dt v cos(eth + alpha_t) + rx_t - rx_{t+1}
     ey' = ey + dt v sin(eth + alpha_t) + ry_t - ry_{t+1}
     eth' = eth + dt w + alpha_t - alpha_{t+1}
 
 so the displacement depends only on ``(t, eth, u)``, never on the position error, and the
-diagonal Gaussian noise acts on each axis independently. The transition matrix of slice t
-and control (v, w) therefore factors exactly as
+diagonal Gaussian noise acts on each axis independently. The transition probability of
+slice t and control (v, w) therefore separates exactly into three 1-D spreads,
 
-    P[t, v, w] = D[t, v] @ kron(H[t, w], I_xy)
+    P[(k, i, j), (k', i', j')] = H[t, w][k, k'] X[t, k, v][i, i'] Y[t, k, v][j, j'],
 
-with ``H[t, w]`` the (n_theta x n_theta) heading factor and ``D[t, v]`` block-diagonal over
-the heading ``k`` with blocks ``X[t, k, v] (x) Y[t, k, v]`` (the 1-D position factors):
-``P[(k, i, j), (k', i', j')] = H[k, k'] X[i, i'] Y[j, j']``. Both factors are
-row-stochastic scipy.sparse CSR matrices, so their product is too; :meth:`MDP.transition_matrix`
-materialises it. Each axis spreads its Gaussian onto the nodes with hat-basis expectations
-(:mod:`gpi.spreading`).
+the heading spread ``H[t, w]`` (n_theta x n_theta) and, per heading k, the position
+spreads ``X[t, k, v]`` (n_x x n_x) and ``Y[t, k, v]`` (n_y x n_y). :class:`MDP` stores only
+these small dense row-stochastic float32 matrices; the backups (:mod:`gpi.sweeps`) apply
+them to the (theta, x, y) value array as batched products ``X (H V) Y^T``, and
+:meth:`MDP.transition_matrix` materialises the sparse (N x N) matrix for tests and the
+MDP-toolbox comparison. Each axis spreads its Gaussian onto the nodes with hat-basis
+expectations (:mod:`gpi.spreading`).
 
 Collisions: a grid node is *unsafe* when its position ``r_t + e`` has clearance below
 ``safety_margin``. Unsafe nodes pay ``collision_cost`` in their stage cost (a penalty), and
@@ -30,19 +34,33 @@ with ``forbid_unsafe`` the controls whose noise-free next position is unsafe are
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from gpi.grid import Grid
-from gpi.spreading import band, hat_weights, periodic_hat_weights
+from gpi.spreading import hat_weights, periodic_hat_weights, truncate
 from sim.model import wrap_angle
 from sim.scenario import Scenario
 from sim.validation import check_number, check_weight_matrix
 
-__all__ = ["MDP", "Parameters", "build"]
+__all__ = [
+    "BUILD_CHUNK_BYTES",
+    "MDP",
+    "Parameters",
+    "build",
+    "check_scenario",
+    "costs",
+    "grid_clearance",
+    "slice_chunks",
+    "spreads",
+]
+
+#: Bytes of float64 workspace per chunk of time slices built at once by :func:`build`
+#: (the spreads' and the forbidden controls' intermediates); bounds the build's peak memory.
+BUILD_CHUNK_BYTES = 64 * 2**20
 
 
 @dataclass(frozen=True)
@@ -135,11 +153,13 @@ class MDP:
         ``(v_values[iv], w_values[iw])``.
     references : ndarray, shape (n_t + 1, 3)
         ``r_0 .. r_{n_t}`` (the last equals the first for a periodic reference).
-    position_factors : list of scipy.sparse.csr_array, each (n_v * N, N)
-        For each slice t, ``D[t, v]`` for v = 0 .. n_v - 1 stacked vertically (N states per
-        slice, float32 probabilities, int32 indices).
-    heading_factors : list of scipy.sparse.csr_array, each (n_w * n_theta, n_theta)
-        For each slice t, ``H[t, w]`` for w = 0 .. n_w - 1 stacked vertically.
+    heading_spread : ndarray of float32, shape (n_t, n_w, n_theta, n_theta)
+        ``H[t, w][k, k']``, the probability of next heading node k' from node k.
+    x_spread : ndarray of float32, shape (n_t, n_theta, n_v, n_x, n_x)
+        ``X[t, k, v][i, i']``, the probability of next x node i' from node i at heading k.
+    y_spread_t : ndarray of float32, shape (n_t, n_theta, n_v, n_y, n_y)
+        The transposes of ``Y[t, k, v][j, j']``, the same for y: ``y_spread_t[t, k, v, j', j]``
+        (stored transposed because the backups multiply by ``Y^T``).
     state_cost : ndarray of float32, shape (n_t, N)
         ``p~' Q p~ + q (1 - cos eth)^2`` plus the collision penalty, per node.
     control_cost : ndarray of float32, shape (n_v, n_w)
@@ -164,14 +184,14 @@ class MDP:
     v_values: NDArray[np.float64]
     w_values: NDArray[np.float64]
     references: NDArray[np.float64]
-    position_factors: list
-    heading_factors: list
+    heading_spread: NDArray[np.float32]
+    x_spread: NDArray[np.float32]
+    y_spread_t: NDArray[np.float32]
     state_cost: NDArray[np.float32]
     control_cost: NDArray[np.float32]
     forbidden: NDArray[np.bool_] | None
     unsafe: NDArray[np.bool_]
     build_time: float = 0.0
-    _heading_dense: NDArray[np.float32] | None = field(default=None, repr=False)
 
     @property
     def states_per_slice(self) -> int:
@@ -196,27 +216,19 @@ class MDP:
 
     @property
     def nnz(self) -> int:
-        """Stored probabilities of all the factors."""
-        return sum(m.nnz for m in self.position_factors) + sum(m.nnz for m in self.heading_factors)
+        """Non-zero probabilities of the three spreads."""
+        return sum(
+            int(np.count_nonzero(a)) for a in (self.heading_spread, self.x_spread, self.y_spread_t)
+        )
 
     @property
     def nbytes(self) -> int:
-        """Bytes held by the factors and the costs."""
-        mats = [*self.position_factors, *self.heading_factors]
-        total = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in mats)
-        total += self.state_cost.nbytes + self.control_cost.nbytes
+        """Bytes held by the spreads, the costs and the forbidden controls."""
+        arrays = [self.heading_spread, self.x_spread, self.y_spread_t]
+        arrays += [self.state_cost, self.control_cost, self.unsafe]
         if self.forbidden is not None:
-            total += self.forbidden.nbytes
-        return total
-
-    def heading_dense(self) -> NDArray[np.float32]:
-        """The heading factors as a dense array (n_t, n_w, n_theta, n_theta), cached."""
-        if self._heading_dense is None:
-            g = self.grid
-            self._heading_dense = np.stack(
-                [m.toarray().reshape(g.n_w, g.n_theta, g.n_theta) for m in self.heading_factors]
-            ).astype(np.float32)
-        return self._heading_dense
+            arrays.append(self.forbidden)
+        return sum(a.nbytes for a in arrays)
 
     def _check_index(self, t: int, control: int) -> tuple[int, int]:
         if not (0 <= t < self.n_t):
@@ -226,30 +238,32 @@ class MDP:
         return divmod(int(control), self.grid.n_w)
 
     def transition_factors(self, t: int, control: int) -> tuple[sp.csr_array, sp.csr_array]:
-        """The two sparse factors of slice ``t`` and control index ``control``.
+        """Two sparse factors of slice ``t`` and control index ``control`` (materialised).
 
         Returns
         -------
         position : csr_array, shape (N, N)
-            ``D[t, v]``, block-diagonal over the heading.
+            ``D[t, v]``, block-diagonal over the heading k with blocks
+            ``kron(X[t, k, v], Y[t, k, v])``.
         heading : csr_array, shape (N, N)
             ``kron(H[t, w], I_xy)``.
 
         Their product is :meth:`transition_matrix`.
         """
         iv, iw = self._check_index(t, control)
-        n = self.states_per_slice
-        n_th = self.grid.n_theta
-        position = self.position_factors[t][iv * n : (iv + 1) * n]
-        heading = self.heading_factors[t][iw * n_th : (iw + 1) * n_th]
+        x, y_t = self.x_spread[t, :, iv], self.y_spread_t[t, :, iv]
+        blocks = [sp.kron(sp.csr_array(x[k]), sp.csr_array(y_t[k].T)) for k in range(len(x))]
+        position = sp.block_diag(blocks, format="csr")
         eye = sp.identity(self.grid.n_x * self.grid.n_y, dtype=np.float32, format="csr")
-        return sp.csr_array(position), sp.csr_array(sp.kron(heading, eye, format="csr"))
+        heading = sp.kron(sp.csr_array(self.heading_spread[t, iw]), eye, format="csr")
+        return sp.csr_array(position), sp.csr_array(heading)
 
     def transition_matrix(self, t: int, control: int) -> sp.csr_array:
         """The full (N x N) transition matrix from slice ``t`` to slice ``t + 1 mod n_t``.
 
         Row ``s = (k * n_x + i) * n_y + j`` is the distribution of the next error state
-        from node ``(theta_k, x_i, y_j)`` under control index ``control``.
+        from node ``(theta_k, x_i, y_j)`` under control index ``control``. Materialised
+        from the spreads, for tests and toolboxes; the solvers never build it.
         """
         position, heading = self.transition_factors(t, control)
         return sp.csr_array(position @ heading)
@@ -270,6 +284,13 @@ class MDP:
             out.append(sp.csr_array((data, (rows, cols)), shape=(self.n_states, self.n_states)))
         return out
 
+    def full_nnz(self) -> int:
+        """Stored probabilities of :meth:`full_transitions`, counted without building them."""
+        h = np.count_nonzero(self.heading_spread, axis=-1).astype(np.int64)  # (t, w, k)
+        x = np.count_nonzero(self.x_spread, axis=-1).sum(axis=-1, dtype=np.int64)  # (t, k, v)
+        y = np.count_nonzero(self.y_spread_t, axis=-2).sum(axis=-1, dtype=np.int64)
+        return int(np.einsum("twk,tkv,tkv->", h, x, y))
+
     def stage_costs(self) -> NDArray[np.float64]:
         """Stage cost of every (state, control), shape (n_t * N, n_controls).
 
@@ -287,53 +308,92 @@ def _quadratic(m: tuple, a: NDArray, b: NDArray) -> NDArray:
     return m[0][0] * a * a + (m[0][1] + m[1][0]) * a * b + m[1][1] * b * b
 
 
-def _csr(index: NDArray, prob: NDArray, n_cols: int) -> sp.csr_array:
-    """CSR from fixed-width rows, dropping the zero padding."""
-    keep = prob > 0
-    counts = keep.sum(axis=-1).ravel()
-    indptr = np.zeros(counts.size + 1, dtype=np.int64)
-    np.cumsum(counts, out=indptr[1:])
-    idx_dtype = np.int32 if max(indptr[-1], n_cols) < 2**31 else np.int64
-    mat = sp.csr_array(
-        (prob[keep].astype(np.float32), index[keep].astype(idx_dtype), indptr.astype(idx_dtype)),
-        shape=(counts.size, n_cols),
-    )
-    mat.has_sorted_indices = True
-    return mat
+def grid_clearance(
+    scenario: Scenario, x: NDArray[np.float64], y: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``scenario.clearance`` of the product grids of ``x`` (..., n_x) and ``y`` (..., n_y).
+
+    Returns shape (..., n_x, n_y), equal bit for bit to ``scenario.clearance`` of the
+    stacked positions ``(x[..., i], y[..., j])`` (the same float operations: box edges,
+    then ``sqrt(dx^2 + dy^2) - r`` per obstacle), but computed per axis where it
+    separates, so many times faster on large grids.
+    """
+    xmin, xmax, ymin, ymax = scenario.bounds
+    box_x = np.minimum(x - xmin, xmax - x)[..., :, None]
+    box_y = np.minimum(y - ymin, ymax - y)[..., None, :]
+    out = np.minimum(box_x, box_y)
+    for cx, cy, r in scenario.obstacles:
+        dx = x - cx
+        dy = y - cy
+        dist = np.sqrt((dx * dx)[..., :, None] + (dy * dy)[..., None, :])
+        dist -= r
+        np.minimum(out, dist, out=out)
+    return out
 
 
-def build_slice(
-    scenario: Scenario, grid: Grid, params: Parameters, t: int, refs: NDArray[np.float64]
-) -> tuple[sp.csr_array, sp.csr_array]:
-    """The position and heading factors of one time slice (see :class:`MDP`).
+def check_scenario(scenario: Scenario) -> int:
+    """The period of ``scenario``'s reference, checking that gpi can discretise it.
 
-    ``refs`` holds the references ``r_t`` and ``r_{t+1}`` at rows t and t + 1.
+    Raises
+    ------
+    TypeError
+        If ``scenario`` is not a :class:`sim.Scenario`.
+    ValueError
+        If its reference is not periodic.
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    if scenario.period is None:
+        raise ValueError("scenario.reference must be periodic (period not None) for gpi")
+    return int(scenario.period)
+
+
+def spreads(
+    scenario: Scenario, grid: Grid, params: Parameters, refs: NDArray[np.float64]
+) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
+    """The heading and position spreads of the slices from ``refs[:-1]`` to ``refs[1:]``.
+
+    Parameters
+    ----------
+    refs : ndarray, shape (n + 1, 3)
+        The references ``r_t .. r_{t+n}`` of n consecutive slices and the next one.
+
+    Returns
+    -------
+    heading : (n, n_w, n_theta, n_theta) float32
+    x : (n, n_theta, n_v, n_x, n_x) float32
+    y : (n, n_theta, n_v, n_y, n_y) float32
+        See :class:`MDP`; each row holds the hat expectations of one axis, entries below
+        ``params.prob_tol`` dropped and the row renormalised.
     """
     dt = scenario.dt
     sx, sy, sth = scenario.noise_std
     xn, yn, thn = grid.x_nodes, grid.y_nodes, grid.theta_nodes
     v, w = grid.control_values(scenario.v_range, scenario.w_range)
+    r0, r1 = refs[:-1], refs[1:]
+    tol = params.prob_tol
+
+    # heading spread, rows (t, w, k)
+    turn = wrap_angle(r0[:, 2] - r1[:, 2])[:, None, None]
+    mean_th = thn[None, None, :] + dt * w[None, :, None] + turn
+    heading = truncate(periodic_hat_weights(mean_th, thn, sth), tol)
+
+    # position spreads: the mean displacement of (t, k, v), the same from every node
+    angle = thn[None, :] + r0[:, 2, None]  # (n, n_th)
+    step = dt * v[None, None, :]
+    dx = step * np.cos(angle)[..., None] + (r0[:, 0] - r1[:, 0])[:, None, None]  # (n, n_th, n_v)
+    dy = step * np.sin(angle)[..., None] + (r0[:, 1] - r1[:, 1])[:, None, None]
+    x = truncate(hat_weights(dx[..., None] + xn, xn, sx), tol)
+    y = truncate(hat_weights(dy[..., None] + yn, yn, sy), tol)
+    return heading, x, y
+
+
+def slice_chunks(n_t: int, grid: Grid) -> list[tuple[int, int]]:
+    """Ranges of time slices built together, each within :data:`BUILD_CHUNK_BYTES`."""
     n_th, n_x, n_y = grid.slice_shape
-    r0, r1 = refs[t], refs[t + 1]
-
-    # heading factor, rows (w, k)
-    mean_th = thn[None, :] + dt * w[:, None] + wrap_angle(r0[2] - r1[2])
-    h_idx, h_prob = band(periodic_hat_weights(mean_th, thn, sth), params.prob_tol)
-    heading = _csr(h_idx, h_prob, n_th)
-
-    # position factors: 1-D spreads for each (v, k) and node, then their Kronecker blocks
-    angle = thn + r0[2]
-    dx = dt * v[:, None] * np.cos(angle)[None, :] + (r0[0] - r1[0])  # (n_v, n_th)
-    dy = dt * v[:, None] * np.sin(angle)[None, :] + (r0[1] - r1[1])
-    x_idx, x_prob = band(hat_weights(dx[..., None] + xn, xn, sx), params.prob_tol)
-    y_idx, y_prob = band(hat_weights(dy[..., None] + yn, yn, sy), params.prob_tol)
-    # (n_v, n_th, n_x, n_y, bx, by)
-    prob = x_prob[:, :, :, None, :, None] * y_prob[:, :, None, :, None, :]
-    k_off = (np.arange(n_th, dtype=np.int32) * (n_x * n_y))[None, :, None, None, None, None]
-    index = k_off + x_idx[:, :, :, None, :, None] * n_y + y_idx[:, :, None, :, None, :]
-    shape = (v.size * grid.states_per_slice, -1)
-    position = _csr(index.reshape(shape), prob.reshape(shape), grid.states_per_slice)
-    return position, heading
+    per_slice = 8 * n_th * grid.n_v * (n_x * n_x + n_y * n_y + 4 * n_x * n_y)
+    size = max(1, min(n_t, BUILD_CHUNK_BYTES // per_slice))
+    return [(a, min(a + size, n_t)) for a in range(0, n_t, size)]
 
 
 def build(
@@ -367,8 +427,7 @@ def build(
         :class:`Grid`.
     """
     t0 = time.perf_counter()
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    n_t = check_scenario(scenario)
     grid = Grid.default() if grid is None else grid
     if not isinstance(grid, Grid):
         raise TypeError(f"grid must be a gpi.Grid, got {type(grid).__name__}")
@@ -376,18 +435,23 @@ def build(
         params = Parameters(**kwargs)
     elif kwargs:
         raise ValueError(f"give either params or keyword parameters, got both: {sorted(kwargs)}")
-    if scenario.period is None:
-        raise ValueError("scenario.reference must be periodic (period not None) for gpi")
-    n_t = scenario.period
     refs = scenario.references(np.arange(n_t + 1))
 
-    positions, headings = [], []
-    for t in range(n_t):
-        position, heading = build_slice(scenario, grid, params, t, refs)
-        positions.append(position)
-        headings.append(heading)
-
-    state_cost, control_cost, forbidden, unsafe = costs(scenario, grid, params, refs[:n_t])
+    n_th, n_x, n_y = grid.slice_shape
+    n = grid.states_per_slice
+    heading = np.empty((n_t, grid.n_w, n_th, n_th), np.float32)
+    x = np.empty((n_t, n_th, grid.n_v, n_x, n_x), np.float32)
+    y_t = np.empty((n_t, n_th, grid.n_v, n_y, n_y), np.float32)
+    state_cost = np.empty((n_t, n), np.float32)
+    unsafe = np.empty((n_t, n_x, n_y), bool)
+    forbidden = np.empty((n_t, grid.n_v, n), bool) if params.forbid_unsafe else None
+    control_cost = None
+    for a, b in slice_chunks(n_t, grid):
+        heading[a:b], x[a:b], y = spreads(scenario, grid, params, refs[a : b + 1])
+        y_t[a:b] = y.swapaxes(-1, -2)
+        state_cost[a:b], control_cost, bad, unsafe[a:b] = costs(scenario, grid, params, refs[a:b])
+        if forbidden is not None:
+            forbidden[a:b] = bad
     v, w = grid.control_values(scenario.v_range, scenario.w_range)
     return MDP(
         grid=grid,
@@ -401,8 +465,9 @@ def build(
         v_values=v,
         w_values=w,
         references=refs,
-        position_factors=positions,
-        heading_factors=headings,
+        heading_spread=heading,
+        x_spread=x,
+        y_spread_t=y_t,
         state_cost=state_cost,
         control_cost=control_cost,
         forbidden=forbidden,
@@ -446,9 +511,9 @@ def costs(
         angle = thn[None, :] + refs[:, 2, None]  # (n, n_th)
         step_x = scenario.dt * v[None, :, None] * np.cos(angle)[:, None, :]  # (n, n_v, n_th)
         step_y = scenario.dt * v[None, :, None] * np.sin(angle)[:, None, :]
-        nx = px[:, None, None] + step_x[..., None, None]  # (n, n_v, n_th, n_x, n_y)
-        ny = py[:, None, None] + step_y[..., None, None]
-        bad = scenario.clearance(np.stack([nx, ny], axis=-1)) < params.safety_margin
+        nx = refs[:, 0, None, None, None] + xn + step_x[..., None]  # (n, n_v, n_th, n_x)
+        ny = refs[:, 1, None, None, None] + yn + step_y[..., None]
+        bad = grid_clearance(scenario, nx, ny) < params.safety_margin
         bad = bad.reshape(n, v.size, -1)
         bad &= ~bad.all(axis=1, keepdims=True)
         forbidden = bad

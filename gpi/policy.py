@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from gpi.exceptions import PolicyFileError, ScenarioMismatchError
 from gpi.grid import Grid
 from gpi.mdp import Parameters
+from gpi.result import SolveResult
 from sim.evaluate import jsonable
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario
@@ -275,8 +276,6 @@ class Policy:
         ScenarioMismatchError
             (a PolicyFileError) if it was solved for a different scenario.
         """
-        from gpi.solver import SolveResult
-
         path = Path(path)
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")

@@ -25,9 +25,13 @@ from scipy.special import ndtr
 
 from sim.validation import check_number
 
-__all__ = ["band", "hat_weights", "periodic_hat_weights"]
+__all__ = ["PERIODIC_TAIL_STDS", "band", "hat_weights", "periodic_hat_weights", "truncate"]
 
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+
+#: Standard deviations of the Gaussian's tail kept on each side when a periodic axis is
+#: unrolled into copies (the mass beyond 8 standard deviations is below 1e-15).
+PERIODIC_TAIL_STDS = 8.0
 
 
 def _ramp_expectations(mean: NDArray, nodes: NDArray, std: float) -> NDArray:
@@ -108,11 +112,42 @@ def periodic_hat_weights(
     n = nodes.size
     lo = nodes[0]
     mean = lo + np.mod(np.asarray(mean, dtype=float) - lo, period)
-    copies = math.ceil(8.0 * std / period) + 1
+    copies = math.ceil(PERIODIC_TAIL_STDS * std / period) + 1
     offsets = period * np.arange(-copies, copies + 1)
     extended = (offsets[:, None] + nodes[None, :]).ravel()
     weights = hat_weights(mean, extended, std)
     return weights.reshape(*weights.shape[:-1], 2 * copies + 1, n).sum(axis=-2)
+
+
+def _check_tol(tol: float) -> float:
+    if not (0 <= tol < 0.5):
+        raise ValueError(f"tol must be in [0, 0.5), got {tol!r}")
+    return tol
+
+
+def _truncated(weights: NDArray[np.float64], tol: float) -> NDArray[np.float64]:
+    w = np.where(weights >= tol, weights, 0.0)
+    w /= w.sum(axis=-1, keepdims=True)
+    return w
+
+
+def truncate(weights: NDArray[np.float64], tol: float = 1e-6) -> NDArray[np.float32]:
+    """Drop probabilities below ``tol`` and renormalise each row, as a dense float32 array.
+
+    The same probabilities as :func:`band` (which stores them as index and value columns).
+
+    Parameters
+    ----------
+    weights : ndarray, shape (..., n)
+        Rows of probabilities summing to 1.
+    tol : float
+        Entries below ``tol`` are set to zero before renormalising, in [0, 0.5).
+
+    Returns
+    -------
+    ndarray of float32, shape (..., n)
+    """
+    return _truncated(weights, _check_tol(tol)).astype(np.float32)
 
 
 def band(
@@ -135,10 +170,7 @@ def band(
     prob : ndarray of float32, shape (..., b)
         Their probabilities, each row summing to 1 (to float32 rounding).
     """
-    if not (0 <= tol < 0.5):
-        raise ValueError(f"tol must be in [0, 0.5), got {tol!r}")
-    w = np.where(weights >= tol, weights, 0.0)
-    w /= w.sum(axis=-1, keepdims=True)
+    w = _truncated(weights, _check_tol(tol))
     width = int((w > 0).sum(axis=-1).max())
     order = np.argsort(-w, axis=-1, kind="stable")[..., :width]
     order.sort(axis=-1)

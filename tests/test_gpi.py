@@ -10,7 +10,9 @@ from hypothesis import strategies as st
 
 import gpi
 import sim
-from gpi.spreading import band, hat_weights, periodic_hat_weights
+from gpi.solver import slice_data
+from gpi.spreading import band, hat_weights, periodic_hat_weights, truncate
+from gpi.sweeps import greedy_backup, policy_backup
 
 TWO_PI = 2.0 * np.pi
 
@@ -97,6 +99,15 @@ def test_periodic_weights_cross_minus_pi():
     assert np.count_nonzero(w > 1e-12) == 2
 
 
+def test_truncate_keeps_the_band_probabilities():
+    w = hat_weights(np.linspace(-1, 1, 7), np.linspace(-2, 2, 9), 0.3)
+    idx, prob = band(w, 1e-3)
+    dense = truncate(w, 1e-3)
+    assert dense.dtype == np.float32
+    np.testing.assert_array_equal(np.take_along_axis(dense, idx, axis=-1), prob)
+    np.testing.assert_allclose(dense.sum(axis=-1), 1.0, atol=1e-6)
+
+
 def test_band_renormalises_and_pads():
     w = np.array([[0.5, 0.5 - 1e-8, 1e-8, 0.0], [0.0, 0.0, 1.0, 0.0]])
     idx, prob = band(w, 1e-6)
@@ -137,9 +148,9 @@ def test_transition_rows_are_probabilities(course_small):
             assert p.shape == (mdp.states_per_slice,) * 2
             assert p.data.min() >= 0
             np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-5)
-    for m in mdp.position_factors[:3] + mdp.heading_factors[:3]:
-        assert m.data.dtype == np.float32 and m.indices.dtype == np.int32
-        np.testing.assert_allclose(m.sum(axis=1), 1.0, atol=1e-5)
+    for spread in (mdp.heading_spread, mdp.x_spread, mdp.y_spread_t.swapaxes(-1, -2)):
+        assert spread.dtype == np.float32 and spread.min() >= 0
+        np.testing.assert_allclose(spread.sum(axis=-1), 1.0, atol=1e-5)
 
 
 def _direct_row(scenario, grid, t, iv, iw, k, i, j):
@@ -197,6 +208,41 @@ def test_factors_multiply_to_the_transition_matrix():
     np.testing.assert_allclose(full[4].sum(axis=1), 1.0, atol=1e-5)
 
 
+@pytest.mark.parametrize("grid", [TINY, gpi.Grid.small()], ids=["tiny", "small"])
+def test_separable_backups_equal_the_materialised_transitions(grid):
+    # the batched X (H V) Y^T products against the sparse (N x N) matrices, per control
+    scenario = short_scenario() if grid is TINY else sim.course()
+    mdp = gpi.build(scenario, grid)
+    gamma = mdp.params.gamma
+    rng = np.random.default_rng(3)
+    cost = mdp.stage_costs().reshape(mdp.n_t, mdp.states_per_slice, mdp.n_controls)
+    for t in (0, mdp.n_t // 2, mdp.n_t - 1):
+        v_next = rng.uniform(0.0, 50.0, mdp.states_per_slice).astype(np.float32)
+        v64 = v_next.astype(np.float64)
+        q = np.stack(
+            [mdp.transition_matrix(t, a) @ v64 for a in range(mdp.n_controls)], axis=1
+        )  # (N, controls)
+        q = cost[t] + gamma * q
+        data = slice_data(mdp, t)
+        values, actions = greedy_backup(data, v_next, gamma)
+        scale = np.abs(v64).max()
+        np.testing.assert_allclose(values, q.min(axis=1), rtol=1e-6, atol=1e-6 * scale)
+        chosen = q[np.arange(mdp.states_per_slice), actions]
+        np.testing.assert_allclose(chosen, q.min(axis=1), rtol=1e-6, atol=1e-6 * scale)
+        fixed = rng.integers(mdp.n_controls, size=mdp.states_per_slice)
+        fixed = np.where(np.isfinite(q[np.arange(q.shape[0]), fixed]), fixed, actions)
+        evaluated = policy_backup(data, fixed, v_next, gamma)
+        expected = q[np.arange(mdp.states_per_slice), fixed]
+        np.testing.assert_allclose(evaluated, expected, rtol=1e-6, atol=1e-6 * scale)
+
+
+def test_greedy_ties_go_to_the_lowest_control_index():
+    mdp = gpi.build(short_scenario(), TINY, forbid_unsafe=False, R=[0.0, 0.0])
+    data = slice_data(mdp, 0)
+    _, actions = greedy_backup(data, np.zeros(mdp.states_per_slice, np.float32), 0.9)
+    assert np.all(actions == 0)  # a constant next value: every control ties
+
+
 def test_heading_error_wraps_in_the_transitions():
     # without heading noise each row of H[t, w] holds the periodic interpolation weights of
     # the wrapped mean eth + dt w + alpha_t - alpha_{t+1}; from the last node (just below
@@ -210,7 +256,7 @@ def test_heading_error_wraps_in_the_transitions():
     nodes = TINY.theta_nodes
     w_values = mdp.w_values
     for t in (0, 3):
-        h = mdp.heading_factors[t].toarray().reshape(TINY.n_w, TINY.n_theta, TINY.n_theta)
+        h = mdp.heading_spread[t]
         dalpha = mdp.references[t, 2] - mdp.references[t + 1, 2]
         for iw in range(TINY.n_w):
             for k in range(TINY.n_theta):
@@ -240,6 +286,18 @@ def test_costs_penalise_and_forbid_unsafe_nodes(course_small):
     unsafe = np.broadcast_to(mdp.unsafe[:, None], (mdp.n_t, grid.n_theta, grid.n_x, grid.n_y))
     assert not (mdp.forbidden[:, 0] & ~unsafe.reshape(mdp.n_t, -1)).any()
     assert not mdp.forbidden.all(axis=1).any()
+
+
+def test_grid_clearance_equals_the_scenario_clearance():
+    from gpi.mdp import grid_clearance
+
+    scenario = sim.course()
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-4, 4, (3, 2, 17))
+    y = rng.uniform(-4, 4, (3, 2, 13))
+    px, py = np.broadcast_arrays(x[..., :, None], y[..., None, :])
+    expected = scenario.clearance(np.stack([px, py], axis=-1))
+    np.testing.assert_array_equal(grid_clearance(scenario, x, y), expected)
 
 
 def _exact_policy_iteration(mdp):
@@ -333,6 +391,10 @@ def test_non_periodic_reference_is_rejected():
         (lambda: gpi.Grid(n_theta=2.5), r"n_theta must be an int >= 3, got 2.5"),
         (lambda: gpi.Grid(extent=-1), r"extent must be a finite number > 0, got -1"),
         (lambda: gpi.Grid(concentration=-0.5), r"concentration must be .*got -0.5"),
+        (
+            lambda: gpi.Grid(n_v=200, n_w=200),
+            r"n_v \* n_w must be <= 32767 \(int16 control indices\), got 200 \* 200 = 40000",
+        ),
         (lambda: gpi.Parameters(gamma=1.0), r"gamma must be a finite number in \(0, 1\), got 1.0"),
         (lambda: gpi.Parameters(Q=[1.0, -1.0]), r"Q must be positive semi-definite"),
         (
