@@ -304,7 +304,7 @@ def _script(*args: str) -> subprocess.CompletedProcess:
     ("args", "message"),
     [
         (["--runs", "0"], "--runs must be an int >= 1, got '0'"),
-        (["--workers", "x"], "--workers must be an int >= 1 or 'ray', got 'x'"),
+        (["--workers", "x"], "--workers: must be an int in [1, 1024] or 'ray', got 'x'"),
         (["--solver", "lqr"], "invalid choice: 'lqr'"),
         (["--scenario", "moon"], "--scenario must be one of course, course-noise2x, got 'moon'"),
     ],
