@@ -1,17 +1,17 @@
 """Benchmark of ``mpc.CEC``: time per control step and tracking errors, per QP backend.
 
-Speed (default): runs the CEC with its defaults on ``sim.course()`` for a few noise seeds
-with every available backend (the OSQP fast path, each installed qpsolvers solver, and
-the cvxpy reference), prints a markdown table of the per-step time (median, p95, p99,
-max over all steps of all seeds, the whole control call included) and the mean errors,
-and writes it as JSON::
+Speed (default): runs the CEC with its defaults on ``--scenario`` (default: the course)
+for a few noise seeds with every available backend (the OSQP fast path, each installed
+qpsolvers solver, and the cvxpy reference), prints a markdown table of the per-step time
+(median, p95, p99, max over all steps of all seeds, the whole control call included) and
+the mean errors, and writes it as JSON::
 
     python benchmarks/bench_cec.py --seeds 3 --out benchmarks/results/cec.json
 
-Quality (``--quality``): the 100-seed check of the issue's targets — the registered
-scenarios course, course-noise2x, and circle and lemniscate with obstacles placed on
-their paths (``sim.make_scenario``) — with the OSQP defaults, over ``--seeds`` seeds in
-``--workers`` processes::
+Quality (``--quality``): the 100-seed check of the issue's targets on every built-in
+scenario of the registry (``sim.make_scenario``: course, course-noise2x, circle and
+lemniscate with obstacles on their paths, slalom, narrow-gap, waypoints-lab), or only on
+``--scenario``, with the OSQP defaults, over ``--seeds`` seeds in ``--workers`` processes::
 
     python benchmarks/bench_cec.py --quality --seeds 100 --out benchmarks/results/cec_quality.json
 
@@ -32,17 +32,25 @@ import numpy as np
 
 import mpc
 import sim
-from sim.cli import parse_steps
+from sim.cli import add_scenario_argument, parse_steps
 
 METRICS = ("error_trans", "error_rot", "course_error_trans", "course_error_rot")
 
 
-QUALITY_SCENARIOS = ("course", "course-noise2x", "circle", "lemniscate")
+QUALITY_SCENARIOS = (
+    "course",
+    "course-noise2x",
+    "circle",
+    "lemniscate",
+    "slalom",
+    "narrow-gap",
+    "waypoints-lab",
+)
 
 
-def quality_scenarios() -> dict[str, sim.Scenario]:
-    """The scenarios of the quality check, by name, from the registry."""
-    return {name: sim.make_scenario(name) for name in QUALITY_SCENARIOS}
+def quality_scenarios(names=QUALITY_SCENARIOS) -> dict[str, sim.Scenario]:
+    """The scenarios of the quality check, by name (or file), from the registry."""
+    return {name: sim.make_scenario(name) for name in names}
 
 
 def _run(args: tuple[str, str, int, int | None]) -> dict:
@@ -93,12 +101,12 @@ def _machine() -> dict:
     }
 
 
-def speed(seeds: int, steps: int | None, solvers: list[str]) -> dict:
-    """Per-backend timing and errors on the course, one process, seeds 0 .. seeds-1."""
+def speed(seeds: int, steps: int | None, solvers: list[str], scenario: str = "course") -> dict:
+    """Per-backend timing and errors on ``scenario``, one process, seeds 0 .. seeds-1."""
     rows = {}
     for solver in solvers:
         t0 = time.perf_counter()
-        runs = [_run(("course", solver, seed, steps)) for seed in range(seeds)]
+        runs = [_run((scenario, solver, seed, steps)) for seed in range(seeds)]
         ms = np.concatenate([r["step_ms"] for r in runs])
         rows[solver] = {
             "runs": len(runs),
@@ -117,10 +125,12 @@ def speed(seeds: int, steps: int | None, solvers: list[str]) -> dict:
     return rows
 
 
-def quality(seeds: int, steps: int | None, workers: int, solver: str) -> dict:
+def quality(
+    seeds: int, steps: int | None, workers: int, solver: str, names=QUALITY_SCENARIOS
+) -> dict:
     """The 100-seed check: per scenario, mean/std of the errors and collision counts."""
     out = {}
-    for name in quality_scenarios():
+    for name in quality_scenarios(names):
         t0 = time.perf_counter()
         runs = _pool_map([(name, solver, s, steps) for s in range(seeds)], workers)
         row: dict = {"runs": len(runs)}
@@ -193,12 +203,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quality", action="store_true", help="run the quality check instead")
     parser.add_argument("--workers", type=int, default=2, help="processes for --quality")
     parser.add_argument("--solver", default="osqp", help="backend for --quality")
+    add_scenario_argument(parser, default=None)
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
 
     if args.quality:
-        rows = quality(args.seeds, args.steps, args.workers, args.solver)
+        names = QUALITY_SCENARIOS if args.scenario is None else (args.scenario,)
+        rows = quality(args.seeds, args.steps, args.workers, args.solver, names)
         table = quality_table(rows)
         out = args.out or "benchmarks/results/cec_quality.json"
     else:
@@ -208,12 +220,13 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"unknown solvers {unknown}; available: {mpc.available_solvers()}")
         # the fast path first, the cvxpy reference last
         solvers = sorted(solvers, key=lambda s: (s != "osqp", s == "cvxpy", s))
-        rows = speed(args.seeds, args.steps, solvers)
+        rows = speed(args.seeds, args.steps, solvers, args.scenario or "course")
         table = speed_table(rows)
         out = args.out or "benchmarks/results/cec.json"
     print(table)
     payload = {
         "mode": "quality" if args.quality else "speed",
+        "scenario": args.scenario,
         "seeds": args.seeds,
         "steps": args.steps,
         "machine": _machine(),

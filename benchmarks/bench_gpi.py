@@ -8,6 +8,7 @@ Examples
     python benchmarks/bench_gpi.py                       # small + default grids, toolboxes
     python benchmarks/bench_gpi.py --no-compare --repeat 3
     python benchmarks/bench_gpi.py --closed-loop --seeds 100 --workers 2
+    python benchmarks/bench_gpi.py --closed-loop --scenario slalom --seeds 20
 
 The toolboxes (mdptoolbox-hiive, mdpsolver) are optional: missing ones are reported as
 skipped. They get the same MDP materialised as full sparse matrices over all
@@ -29,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
+_SCENARIO = "course"  # --scenario, passed on to the child processes
 
 GRIDS = {
     "micro": {"n_x": 5, "n_y": 5, "n_theta": 6, "n_v": 2, "n_w": 3},
@@ -85,7 +87,7 @@ def child_solve(grid_name: str, eval_sweeps: int, tol: float) -> dict:
     import gpi
     import sim
 
-    scenario = sim.course()
+    scenario = sim.make_scenario(_SCENARIO)
     grid = _grid(grid_name)
     t0 = time.perf_counter()
     mdp = gpi.build(scenario, grid)
@@ -155,7 +157,7 @@ def child_compare(grid_name: str, tol: float, solver: str, memory_gb: float) -> 
     import gpi
     import sim
 
-    scenario = sim.course()
+    scenario = sim.make_scenario(_SCENARIO)
     mdp = gpi.build(scenario, _grid(grid_name), forbid_unsafe=False)
     values, _, result = gpi.solve_mdp(mdp, tol=tol)
     v_ref = values.ravel().astype(np.float64)
@@ -262,7 +264,7 @@ def child_closed_loop(grid_name: str, seeds: int, workers: int, policy_file: str
     import gpi
     import sim
 
-    scenario = sim.course()
+    scenario = sim.make_scenario(_SCENARIO)
     note = "solved"
     policy = None
     if policy_file and Path(policy_file).exists():
@@ -317,6 +319,7 @@ def child_closed_loop(grid_name: str, seeds: int, workers: int, policy_file: str
 
 def _spawn(args: list[str], timeout: float | None = None) -> dict:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", *args]
+    cmd += ["--scenario", _SCENARIO]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -400,7 +403,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--policy-file", default=None, help="cache of the closed-loop policy")
     parser.add_argument("--json", type=Path, default=None, help="output JSON file")
+    from sim.cli import add_scenario_argument, periodic_reference_error, print_error
+
+    add_scenario_argument(parser)
     args = parser.parse_args(argv)
+    global _SCENARIO
+    _SCENARIO = args.scenario
 
     if args.child:
         kind, *rest = args.child
@@ -415,8 +423,13 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(out))
         return 0
 
+    from sim.registry import make_scenario
+
+    if message := periodic_reference_error(make_scenario(args.scenario), "bench_gpi.py"):
+        return print_error(message)
     RESULTS.mkdir(parents=True, exist_ok=True)
     report: dict = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M")}
+    report["scenario"] = args.scenario
     if args.closed_loop:
         grid = args.grids[-1]
         out = _spawn(

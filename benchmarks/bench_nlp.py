@@ -1,6 +1,7 @@
 """Benchmark: the sequential-QP CEC (``mpc.CEC``) against the full NLP on IPOPT (``mpc.NLP``).
 
-Three controllers run in closed loop on the course over the same noise seeds:
+Three controllers run in closed loop on a scenario (``--scenario``, default the course)
+over the same noise seeds:
 
 - ``sqp``: ``mpc.CEC`` with its defaults (one QP per step on OSQP);
 - ``nlp-seed``: ``mpc.NLP`` with the seed's defaults (its cost, horizon 13);
@@ -35,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 import sim
-from sim.cli import course_scenario, parse_steps
+from sim.cli import add_scenario_argument, parse_steps, scenario_from_args
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -160,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--workers", default=None, help="None/1 (default), an int, or 'ray'")
     parser.add_argument("--out", type=Path, default=RESULTS / "nlp.json", help="JSON output")
+    add_scenario_argument(parser)
     args = parser.parse_args(argv)
     workers = args.workers
     if workers not in (None, "ray"):
@@ -176,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cannot run: {exc}", file=sys.stderr)
         return 2
 
-    scenario = course_scenario(args.steps)
+    scenario = scenario_from_args(args)
     cec = cec_cls(scenario)
     seed_nlp = NLP(scenario)
     costs = {
@@ -249,10 +251,14 @@ def main(argv: list[str] | None = None) -> int:
         f"{gap['sqp_max_backoff_violation_m']:.3f} m (soft), NLP "
         f"{gap['nlp_max_backoff_violation_m']:.3f} m"
     )
-    print(f"{machine}; {args.seeds} seeds x {scenario.steps} steps; wall {wall:.1f} s")
+    print(
+        f"{machine}; scenario {scenario.name!r}; {args.seeds} seeds x {scenario.steps} steps; "
+        f"wall {wall:.1f} s"
+    )
 
     payload = {
         "machine": machine,
+        "scenario": scenario.name,
         "seeds": args.seeds,
         "steps": scenario.steps,
         "workers": str(workers or 1),

@@ -1,4 +1,4 @@
-"""Compare the controllers on the course over many noise seeds.
+"""Compare the controllers on a scenario (default: the course) over many noise seeds.
 
 Runs each available controller — p (the starter's P controller), sqp (``mpc.CEC``), cvxpy
 (``mpc.CEC(solver="cvxpy")``), gpi (``gpi.solve``) and nlp (``mpc.NLP``, CasADi + IPOPT) —
@@ -30,7 +30,13 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 import sim
-from sim.cli import course_scenario, parse_steps, parse_workers
+from sim.cli import (
+    add_scenario_argument,
+    parse_steps,
+    parse_workers,
+    periodic_reference_error,
+    scenario_from_args,
+)
 
 CONTROLLERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 ERROR_METRICS = ("error_trans", "course_error_trans", "error_rot", "course_error_rot")
@@ -73,6 +79,8 @@ def _nlp_factory(scenario: sim.Scenario) -> Callable:
 
 
 def _gpi_factory(scenario: sim.Scenario, policy_file: Path | None) -> Callable:
+    if message := periodic_reference_error(scenario, "gpi"):
+        raise NotAvailable(message)
     try:
         import gpi
     except Exception as exc:
@@ -197,12 +205,13 @@ def main(argv: list[str] | None = None) -> int:
         help="cvxpy (the readable reference, about 100x slower) runs on the first N seeds "
         "only (default 5)",
     )
+    add_scenario_argument(parser)
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
 
-    scenario = course_scenario(args.steps)
+    scenario = scenario_from_args(args)
 
     factories, skipped = build_factories(names, scenario, args.policy_file)
     for name, reason in skipped.items():
@@ -224,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
     machine = (
         f"{platform.node()} ({platform.machine()}, {os.cpu_count()} CPUs, "
         f"Python {platform.python_version()}); workers={args.workers or 1}; "
-        f"{args.seeds} seeds x {scenario.steps} steps"
+        f"{args.seeds} seeds x {scenario.steps} steps on scenario {scenario.name!r}"
     )
     print(table)
     print(machine)

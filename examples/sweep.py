@@ -33,7 +33,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 import sim
-from sim.cli import course_scenario, parse_steps, parse_workers
+from sim.cli import add_scenario_argument, parse_steps, parse_workers, scenario_from_args
 from sim.evaluate import jsonable
 
 DEFAULT_GRIDS = {
@@ -152,13 +152,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--workers", type=parse_workers, default=None, help="1, an int, or 'ray'")
     parser.add_argument("--out", type=Path, default=Path("sweep_out"), help="output folder")
+    add_scenario_argument(parser)
     args = parser.parse_args(argv)
     axes = args.grid or [parse_axis(t) for t in DEFAULT_GRIDS[args.controller]]
     if len(axes) != 2:
         parser.error(f"give exactly two --grid axes, got {len(axes)}")
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
-    scenario = course_scenario(args.steps)
+    scenario = scenario_from_args(args)
     try:
         cls = controller_class(args.controller)
         grid = grid_factories(cls, scenario, axes)

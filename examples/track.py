@@ -1,4 +1,4 @@
-"""Track the course's reference with one controller and print the seed's statistics.
+"""Track a scenario's reference with one controller and print the seed's statistics.
 
 Examples
 --------
@@ -6,6 +6,8 @@ Examples
     python examples/track.py --solver p --gif out.gif --plot out.png
     python examples/track.py --solver gpi --seed 3 --json
     python examples/track.py --solver daqp        # any installed qpsolvers backend
+    python examples/track.py --scenario slalom    # any registered scenario (--list-scenarios)
+    python examples/track.py --scenario examples/scenarios/my-circle.toml --solver sqp
 """
 
 from __future__ import annotations
@@ -16,7 +18,13 @@ import sys
 from pathlib import Path
 
 import sim
-from sim.cli import course_scenario, parse_steps
+from sim.cli import (
+    add_scenario_argument,
+    parse_steps,
+    periodic_reference_error,
+    print_error,
+    scenario_from_args,
+)
 
 SOLVERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 
@@ -87,9 +95,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--gif", type=Path, metavar="FILE.gif", help="save an animation")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--policy-file", type=Path, help="GPI policy cache (.npz)")
+    add_scenario_argument(parser)
     args = parser.parse_args(argv)
 
-    scenario = course_scenario(args.steps)
+    scenario = scenario_from_args(args)
+    if args.solver == "gpi" and (message := periodic_reference_error(scenario)):
+        return print_error(message)
     try:
         controller, note = make_controller(args.solver, scenario, args.policy_file)
     except NotAvailable as exc:
@@ -108,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(summary, indent=2))
         return 0
     print(f"{args.solver}: {note}")
+    print(f"Scenario: {scenario.name} ({scenario.steps} steps of {scenario.dt:g} s)")
     print(f"Total time: {summary['total_time_s']:.3f} s")
     print(
         f"Average iteration time: {summary['mean_ms']:.3f} ms "

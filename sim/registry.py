@@ -203,7 +203,7 @@ def _narrow_gap() -> Scenario:
 
 
 def _waypoints_lab() -> Scenario:
-    """A closed :class:`~sim.Waypoints` tour of an 8 m x 6 m room with six obstacles.
+    """A closed waypoint tour of an 8 m x 6 m room with six obstacles (sim.Waypoints).
 
     The path is a periodic spline through 9 waypoints round a central table (radius 0.9 m
     at (4, 2.8), 0.70 m from the path), driven at 0.5 m/s (period 81 steps). Five pillars

@@ -1,11 +1,15 @@
 """The scenario registry: make/list/register and the built-in scenarios."""
 
+import argparse
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import mpc
 import sim
-from sim import registry
+from sim import cli, registry
 
 BUILT_INS = [
     "circle",
@@ -146,3 +150,59 @@ def test_cec_runs_every_built_in_safely(name):
     result = sim.simulate(mpc.CEC(sc), sc, seed=0)
     assert result.collisions == 0
     assert result.error_trans < 2.0 * sc.steps * 0.25
+
+
+# ------------------------------------------------------------------ --scenario in scripts
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load_script(relative: str):
+    spec = importlib.util.spec_from_file_location(f"script_{Path(relative).stem}", ROOT / relative)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_scenario_argument_default_listing_and_errors(capsys):
+    parser = argparse.ArgumentParser(prog="x")
+    parser.add_argument("--steps", type=int, default=None)
+    cli.add_scenario_argument(parser)
+    args = parser.parse_args([])
+    assert cli.scenario_from_args(args).fingerprint() == sim.course().fingerprint()
+    args = parser.parse_args(["--scenario", "slalom", "--steps", "12"])
+    made = cli.scenario_from_args(args)
+    assert made.name == "slalom" and made.steps == 12
+    with pytest.raises(SystemExit) as info:
+        parser.parse_args(["--list-scenarios"])
+    assert info.value.code == 0
+    listing = capsys.readouterr().out
+    assert all(name in listing for name in BUILT_INS)
+    with pytest.raises(SystemExit) as info:
+        parser.parse_args(["--scenario", "nope"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --scenario: unknown scenario 'nope'; registered: circle" in err
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--scenario", str(ROOT / "missing.toml")])
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_track_runs_a_hand_written_file_and_refuses_gpi_on_an_open_path(capsys):
+    track = _load_script("examples/track.py")
+    hand = str(ROOT / "examples" / "scenarios" / "my-circle.toml")
+    assert track.main(["--scenario", hand, "--solver", "sqp", "--steps", "30"]) == 0
+    out = capsys.readouterr().out
+    assert "Scenario: my-circle (30 steps" in out and "Final error_trans" in out
+    assert "Collisions: 0" in out
+    open_path = str(ROOT / "examples" / "scenarios" / "corridor-open.toml")
+    assert track.main(["--scenario", open_path, "--solver", "gpi"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --solver gpi needs a scenario with a")
+
+
+def test_bench_gpi_refuses_an_open_path(capsys):
+    bench = _load_script("benchmarks/bench_gpi.py")
+    open_path = str(ROOT / "examples" / "scenarios" / "corridor-open.toml")
+    assert bench.main(["--closed-loop", "--scenario", open_path]) == 2
+    assert "needs a scenario with a periodic reference" in capsys.readouterr().err
