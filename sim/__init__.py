@@ -22,6 +22,7 @@ __all__ = [
     "PeriodicReference",
     "Result",
     "Scenario",
+    "TrackingEnv",
     "Waypoints",
     "course",
     "evaluate",
@@ -38,3 +39,12 @@ __all__ = [
     "step",
     "wrap_angle",
 ]
+
+
+def __getattr__(name: str):
+    # sim.TrackingEnv imports gymnasium (the extra "gym") only when it is asked for
+    if name == "TrackingEnv":
+        from sim.env import TrackingEnv
+
+        return TrackingEnv
+    raise AttributeError(f"module 'sim' has no attribute {name!r}")

@@ -1,0 +1,263 @@
+"""A Gymnasium environment for a scenario: :class:`TrackingEnv`, registered as ``SafeTracking-v0``.
+
+Needs the optional dependency gymnasium (``pip install -e ".[gym]"``); ``import sim`` does
+not import it: the environment is registered when this module is imported, so either ::
+
+    import sim.env, gymnasium
+    env = gymnasium.make("SafeTracking-v0", scenario="slalom")
+
+or, importing the module through Gymnasium's ``module:id`` syntax,
+``gymnasium.make("sim.env:SafeTracking-v0", scenario="my.toml")``.
+
+The environment is the same closed loop as :func:`sim.simulate`: the motion noise of an
+episode is drawn up front from the generator that ``reset(seed=s)`` seeds, exactly as
+``sim.simulate(..., seed=s)`` draws it, and the control is clipped to the limits.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+try:
+    import gymnasium as gym
+    from gymnasium import spaces
+except ImportError as exc:  # pragma: no cover - exercised only without the extra
+    raise ImportError(
+        "sim.env needs gymnasium: pip install -e '.[gym]' (or pip install gymnasium)"
+    ) from exc
+
+from sim.model import step, wrap_angle
+from sim.registry import make_scenario
+from sim.scenario import Scenario
+from sim.validation import check_int, check_number, check_weight_matrix
+
+__all__ = ["ENV_ID", "TrackingEnv"]
+
+ENV_ID = "SafeTracking-v0"
+
+
+def _as_scenario(scenario: str | os.PathLike | Scenario) -> Scenario:
+    if isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, (str, os.PathLike)):
+        return make_scenario(scenario)
+    raise TypeError(
+        "scenario must be a sim.Scenario, a registered name or a .toml path, "
+        f"got {type(scenario).__name__}"
+    )
+
+
+class TrackingEnv(gym.Env):
+    """Track a scenario's reference with the unicycle, under its motion noise.
+
+    Observation (float64, length 6 + 3 ``lookahead``):
+
+    - the state (x, y, θ), θ in [−π, π);
+    - the tracking error of the current step in the robot's frame: the reference position
+      minus the robot's, rotated by −θ (forward, left), and wrap(α − θ);
+    - for each of the next ``lookahead`` reference points r_{k+1} … r_{k+lookahead}: its
+      position relative to the robot in the robot's frame and wrap(α − θ).
+
+    Action: (v, ω) in the Box ``v_range`` × ``w_range``; actions outside it are clipped
+    (and counted in ``info["clipped"]``), as :func:`sim.simulate` does.
+
+    Reward: minus the stage cost of the step k → k + 1,
+    ``(p − r)ᵀ Q (p − r) + q · wrap(θ − α)² + uᵀ R u`` at the new state and reference
+    (the defaults are mpc.CEC's weights), minus ``collision_penalty`` when the new
+    position is outside the free space. ``terminated`` on a collision, ``truncated`` after
+    ``scenario.steps`` steps.
+
+    ``info`` carries the metrics so far, with :class:`sim.Result`'s conventions:
+    ``step``, ``error_trans``, ``error_rot``, ``course_error_trans``,
+    ``course_error_rot``, ``collisions``, ``min_clearance`` (inf before the first step),
+    ``clearance``, ``clipped``, and the exact ``state`` and ``reference``.
+
+    Parameters
+    ----------
+    scenario : Scenario, str or path
+        A scenario, a registered name (:func:`sim.list_scenarios`) or a ``.toml`` file.
+    lookahead : int
+        Number of future reference points observed, >= 0. Default 5.
+    Q : array_like, (2, 2) or (2,)
+        Position error weight, symmetric positive semi-definite. Default diag(1, 1).
+    q : float
+        Heading error weight, >= 0. Default 0.01.
+    R : array_like, (2, 2) or (2,)
+        Control weight, symmetric positive semi-definite. Default diag(0.01, 0.003).
+    collision_penalty : float
+        Subtracted from the reward of a step that ends in a collision, >= 0. Default 100.
+    render_mode : None or "rgb_array"
+        "rgb_array": :meth:`render` returns an image of the scene and the path so far.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 2}
+
+    def __init__(
+        self,
+        scenario: str | os.PathLike | Scenario = "course",
+        lookahead: int = 5,
+        Q=(1.0, 1.0),
+        q: float = 0.01,
+        R=(0.01, 0.003),
+        collision_penalty: float = 100.0,
+        render_mode: str | None = None,
+    ) -> None:
+        self.scenario = _as_scenario(scenario)
+        self.lookahead = check_int("lookahead", lookahead, 0)
+        self.Q = check_weight_matrix("Q", Q, definite=False)
+        self.q = check_number("q", q, 0.0)
+        self.R = check_weight_matrix("R", R, definite=False)
+        self.collision_penalty = check_number("collision_penalty", collision_penalty, 0.0)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+
+        sc = self.scenario
+        lo = np.array([sc.v_range[0], sc.w_range[0]])
+        hi = np.array([sc.v_range[1], sc.w_range[1]])
+        self.action_space = spaces.Box(lo, hi, dtype=np.float64)
+        # Positions stay within the box until the step that leaves it ends the episode,
+        # which moves at most v_max dt plus the noise: 20 standard deviations pad it.
+        pad = max(abs(sc.v_range[0]), abs(sc.v_range[1])) * sc.dt + 20.0 * max(sc.noise_std)
+        pad = max(pad, 1.0)
+        xmin, xmax, ymin, ymax = sc.bounds
+        reach = np.hypot(xmax - xmin, ymax - ymin) + 2.0 * pad  # any two points of the pad
+        low = np.tile([-reach, -reach, -np.pi], 2 + self.lookahead)
+        high = -low
+        low[:3] = xmin - pad, ymin - pad, -np.pi
+        high[:3] = xmax + pad, ymax + pad, np.pi
+        self.observation_space = spaces.Box(low, high, dtype=np.float64)
+        self._noise = np.zeros((sc.steps, 3))
+        self._k = 0
+        self._states = np.empty((sc.steps + 1, 3))
+        self._refs = sc.references(np.arange(sc.steps + 1 + self.lookahead))
+        self._clipped = 0
+        self._done = True
+
+    # ------------------------------------------------------------------ gymnasium API
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float64], dict[str, Any]]:
+        """Start an episode at ``scenario.x0``; ``seed`` seeds the episode's noise.
+
+        The noise of the whole episode is drawn here, ``standard_normal((steps, 3)) ·
+        noise_std`` from the generator, exactly as ``sim.simulate(..., seed=seed)`` draws
+        it (Gymnasium's generator for a seed is ``np.random.default_rng(seed)``'s).
+        ``options={"noise": False}`` runs the noise-free model.
+        """
+        super().reset(seed=seed)
+        sc = self.scenario
+        noise = True if options is None else options.get("noise", True)
+        if noise:
+            self._noise = self.np_random.standard_normal((sc.steps, 3)) * np.asarray(sc.noise_std)
+        else:
+            self._noise = np.zeros((sc.steps, 3))
+        self._k = 0
+        self._states[0] = sc.x0
+        self._states[0, 2] = wrap_angle(sc.x0[2])
+        self._clipped = 0
+        self._done = False
+        return self._observation(), self._info()
+
+    def step(self, action) -> tuple[NDArray[np.float64], float, bool, bool, dict[str, Any]]:
+        """Apply (v, ω) for one time step."""
+        if self._done:
+            raise RuntimeError("the episode is over: call reset() before step()")
+        try:
+            u = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be 2 numbers (v, omega), got {action!r}") from None
+        if u.shape != (2,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"action must be 2 finite numbers (v, omega), got {action!r}")
+        sc = self.scenario
+        u_clipped = sc.clip_control(u)
+        self._clipped += bool(np.any(u_clipped != u))
+        k = self._k
+        x = step(self._states[k], u_clipped, sc.dt, self._noise[k])
+        self._states[k + 1] = x
+        self._k = k + 1
+        ref = self._refs[k + 1]
+        e = x[:2] - ref[:2]
+        e_theta = float(wrap_angle(x[2] - ref[2]))
+        cost = float(e @ self.Q @ e + self.q * e_theta**2 + u_clipped @ self.R @ u_clipped)
+        collided = bool(sc.in_collision(x[:2]))
+        reward = -cost - (self.collision_penalty if collided else 0.0)
+        terminated = collided
+        truncated = not terminated and self._k >= sc.steps
+        self._done = terminated or truncated
+        return self._observation(), reward, terminated, truncated, self._info()
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """With ``render_mode="rgb_array"``: an image of the scene and the path so far."""
+        if self.render_mode is None:
+            return None
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        from matplotlib.patches import Circle, Rectangle
+
+        sc = self.scenario
+        fig = Figure(figsize=(4.0, 4.0), dpi=80)
+        canvas = FigureCanvasAgg(fig)
+        ax = fig.add_subplot()
+        xmin, xmax, ymin, ymax = sc.bounds
+        ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, ec="0.3"))
+        for cx, cy, r in sc.obstacles:
+            ax.add_patch(Circle((cx, cy), r, color="tab:red", alpha=0.4, lw=0))
+        n = sc.period or sc.steps
+        ref = sc.references(np.arange(n + 1))
+        ax.plot(ref[:, 0], ref[:, 1], "--", color="0.55", lw=1.0)
+        path = self._states[: self._k + 1]
+        ax.plot(path[:, 0], path[:, 1], "-", color="tab:blue", lw=1.2)
+        ax.plot(*self._refs[self._k, :2], "o", color="0.4", ms=4)
+        ax.plot(*path[-1, :2], "o", color="tab:blue", ms=5)
+        ax.set_xlim(xmin, xmax)
+        ax.set_ylim(ymin, ymax)
+        ax.set_aspect("equal")
+        ax.set_title(f"{sc.name}: step {self._k}", fontsize=9)
+        canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+    # ------------------------------------------------------------------ helpers
+
+    def _observation(self) -> NDArray[np.float64]:
+        x = self._states[self._k]
+        k = self._k
+        ahead = self._refs[k : k + 1 + self.lookahead]  # current and the next lookahead
+        cos, sin = np.cos(x[2]), np.sin(x[2])
+        d = ahead[:, :2] - x[:2]
+        rel = np.column_stack([cos * d[:, 0] + sin * d[:, 1], -sin * d[:, 0] + cos * d[:, 1]])
+        rel_theta = wrap_angle(ahead[:, 2] - x[2])
+        rel_all = np.column_stack([rel, rel_theta]).ravel()
+        return np.concatenate([x, rel_all])
+
+    def _info(self) -> dict[str, Any]:
+        k = self._k
+        states = self._states[: k + 1]
+        refs = self._refs[: k + 1]
+        pos_err = np.linalg.norm(states[1:, :2] - refs[1:, :2], axis=1)
+        rot_err = np.abs(wrap_angle(states[1:, 2] - refs[1:, 2]))
+        course_pos = np.linalg.norm(states[1:, :2] - refs[:-1, :2], axis=1)
+        course_rot = np.abs(wrap_angle(states[1:, 2] - refs[:-1, 2]))
+        clearances = self.scenario.clearance(states[:, :2])
+        return {
+            "step": k,
+            "error_trans": float(pos_err.sum()),
+            "error_rot": float(rot_err.sum()),
+            "course_error_trans": float(course_pos.sum()),
+            "course_error_rot": float(course_rot.sum()),
+            "collisions": int(np.count_nonzero(self.scenario.in_collision(states[1:, :2]))),
+            "min_clearance": float(clearances[1:].min()) if k > 0 else float("inf"),
+            "clearance": float(clearances[-1]),
+            "clipped": int(self._clipped),
+            "state": states[-1].copy(),
+            "reference": refs[-1].copy(),
+        }
+
+
+if ENV_ID not in gym.registry:
+    gym.register(id=ENV_ID, entry_point="sim.env:TrackingEnv", kwargs={"scenario": "course"})
