@@ -220,6 +220,11 @@ class Waypoints:
         if self.closed and len(pts) > 1 and np.array_equal(pts[0], pts[-1]):
             pts = pts[:-1]
         chords = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        if self.closed and np.array_equal(pts[0], pts[-1]):
+            raise ValueError(
+                f"points must not repeat consecutively, got the closing point {pts[0].tolist()} "
+                "twice at the end of a closed path"
+            )
         if np.any(chords == 0):
             i = int(np.flatnonzero(chords == 0)[0])
             raise ValueError(
@@ -240,6 +245,17 @@ class Waypoints:
         )
         self._velocity = self._spline.derivative()
         self._knots = knots
+        # With the chord-length parameter the spline's speed is about 1; where it nearly
+        # vanishes the path doubles back on itself (a cusp) and has no heading.
+        fine = knots[:-1, None] + np.diff(knots)[:, None] * np.linspace(0.0, 1.0, 65)
+        spline_speed = np.linalg.norm(self._velocity(fine), axis=-1)
+        if spline_speed.min() < 1e-2:
+            i = int(np.argmin(spline_speed.min(axis=1)))
+            raise ValueError(
+                "points must not double back on themselves: the spline through them stops "
+                f"(a cusp) between points[{i}] = {knots_pts[i].tolist()} and the next one "
+                f"{knots_pts[i + 1].tolist()}; spread the points or add some"
+            )
         # arc length at each knot: Gauss-Legendre on every piece (a cubic's speed is smooth)
         self._knot_arc = np.concatenate([[0.0], np.cumsum(self._arc(knots[:-1], knots[1:]))])
         self.length = float(self._knot_arc[-1])

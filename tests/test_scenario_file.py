@@ -4,7 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import sim
@@ -62,9 +62,12 @@ def scenarios(draw):
         points = np.column_stack([radii * np.cos(angles), radii * np.sin(angles)])
         if len(np.unique(np.round(points, 6), axis=0)) < 3:
             points = np.array([[0.0, 0.0], [1.0, 0.0], [0.3, 0.9]])
-        ref = sim.Waypoints(
-            points, speed=draw(st.floats(0.01, 0.2)), dt=dt, closed=draw(st.booleans())
-        )
+        speed, closed = draw(st.floats(0.01, 0.2)), draw(st.booleans())
+        try:
+            ref = sim.Waypoints(points, speed=speed, dt=dt, closed=closed)
+        except ValueError as exc:  # a path that doubles back: not a scenario
+            assume("double back" not in str(exc))
+            raise
     lo_x, lo_y = draw(finite), draw(finite)
     bounds = (lo_x, lo_x + draw(small), lo_y, lo_y + draw(small))
     x0 = [

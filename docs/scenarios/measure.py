@@ -1,0 +1,85 @@
+"""The scenario table: mpc.CEC (defaults) on every built-in scenario over noise seeds.
+
+    python docs/scenarios/measure.py [--seeds 100] [--workers 1] [--out docs/scenarios]
+
+Writes ``results.md`` and ``results.json`` in ``--out``: per scenario the runs with a
+collision, error_trans (mean ± 95 % half-width), error_rot, the worst clearance over all
+runs and the time per control step (median, p99 over all steps of all runs), measured by
+:func:`sim.evaluate`. Timings depend on the machine and its load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+from functools import partial
+from pathlib import Path
+
+import mpc
+import sim
+from sim.cli import parse_workers
+
+
+def measure(names: list[str], seeds: int, workers) -> dict[str, sim.Evaluation]:
+    out = {}
+    for name in names:
+        scenario = sim.make_scenario(name)
+        out[name] = sim.evaluate(
+            partial(mpc.CEC, scenario), scenario, seeds=range(seeds), workers=workers, name=name
+        )
+        ev = out[name]
+        print(
+            f"  {name}: error_trans {ev.stats['error_trans'].mean:.2f}, "
+            f"collision runs {int((ev.values('collisions') > 0).sum())}, "
+            f"min clearance {ev.stats['min_clearance'].min:.3f}, wall {ev.wall_time_s:.0f} s",
+            file=sys.stderr,
+        )
+    return out
+
+
+def table(evaluations: dict[str, sim.Evaluation]) -> str:
+    lines = [
+        "| scenario | runs | runs with collision | error_trans | error_rot | min clearance m "
+        "| ms/step median | p99 |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name, ev in evaluations.items():
+        st = ev.stats
+        lines.append(
+            f"| {name} | {ev.n_runs} | {int((ev.values('collisions') > 0).sum())} "
+            f"| {st['error_trans'].mean:.2f} ± {st['error_trans'].half_width:.2f} "
+            f"| {st['error_rot'].mean:.2f} ± {st['error_rot'].half_width:.2f} "
+            f"| {st['min_clearance'].min:.3f} | {ev.timing['median_ms']:.2f} "
+            f"| {ev.timing['p99_ms']:.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*", help="scenarios (default: every registered one)")
+    parser.add_argument("--seeds", type=int, default=100, help="noise seeds 0..N-1")
+    parser.add_argument("--workers", type=parse_workers, default=None, help="1, an int, 'ray'")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent)
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    if not args.out.is_dir():
+        print(f"error: --out {str(args.out)!r} is not a directory", file=sys.stderr)
+        return 2
+    evaluations = measure(args.names or sim.list_scenarios(), args.seeds, args.workers)
+    text = table(evaluations)
+    machine = f"{platform.node()}, Python {platform.python_version()}, workers={args.workers or 1}"
+    print(text)
+    print(machine)
+    (args.out / "results.md").write_text(text + "\n\n" + machine + "\n")
+    payload = {"machine": machine, "evaluations": {n: e.to_dict() for n, e in evaluations.items()}}
+    (args.out / "results.json").write_text(json.dumps(payload, indent=1) + "\n")
+    print(f"wrote {args.out / 'results.md'} and results.json", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
