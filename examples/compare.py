@@ -10,6 +10,7 @@ Examples
 --------
     python examples/compare.py --seeds 100 --workers 2
     python examples/compare.py --controllers p,nlp --seeds 10 --steps 120 --out /tmp/cmp
+    python examples/compare.py --scenario narrow-gap --controllers sqp,gpi --seeds 20
     RAY_ADDRESS=auto python examples/compare.py --seeds 1000 --workers ray
 """
 
