@@ -1,4 +1,4 @@
-"""Compare the controllers on the course over many noise seeds.
+"""Compare the controllers on a scenario (default: the course) over many noise seeds.
 
 Runs each chosen controller — p (the starter's P controller), sqp (``mpc.CEC``), cvxpy
 (``mpc.CEC(solver="cvxpy")``), gpi (``gpi.solve``) and nlp (``mpc.NLP``, CasADi + IPOPT) —
@@ -11,6 +11,7 @@ Examples
 --------
     python examples/compare.py --seeds 100 --workers 2
     python examples/compare.py --controllers p,nlp --seeds 10 --steps 120 --out /tmp/cmp
+    python examples/compare.py --scenario narrow-gap --controllers sqp,gpi --seeds 20
     RAY_ADDRESS=auto python examples/compare.py --seeds 1000 --workers ray
 """
 
@@ -29,14 +30,16 @@ import sim
 from sim.cli import (
     MAX_SEEDS,
     ArgumentParser,
-    course_scenario,
+    add_scenario_argument,
     int_in,
     one_line,
     output_dir,
     parse_steps,
     parse_workers,
+    periodic_reference_error,
     policy_file,
     run_main,
+    scenario_from_args,
 )
 
 CONTROLLERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
@@ -112,14 +115,19 @@ def main(argv: list[str] | None = None) -> int:
         help="cvxpy (the readable reference, about 100x slower) runs on the first N seeds "
         "only (default 5)",
     )
+    add_scenario_argument(parser)
     args = parser.parse_args(argv)
     if args.policy_file is not None and "gpi" not in args.controllers:
         parser.error("argument --policy-file: only used with the gpi controller")
-    scenario = course_scenario(args.steps)
+    scenario = scenario_from_args(args)
 
     factories: dict[str, Callable] = {}
     skipped: dict[str, str] = {}
     for name in args.controllers:
+        if name == "gpi" and (message := periodic_reference_error(scenario, "gpi")):
+            skipped[name] = message
+            print(f"skipped {name}: {message}", file=sys.stderr)
+            continue
         try:
             factories[name] = make_factory(name, scenario, args.policy_file)
         except ImportError as exc:  # an optional dependency: skip with its install hint
@@ -141,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     machine = (
         f"{platform.node()} ({platform.machine()}, {os.cpu_count()} CPUs, "
         f"Python {platform.python_version()}); workers={args.workers or 1}; "
-        f"{args.seeds} seeds x {scenario.steps} steps"
+        f"{args.seeds} seeds x {scenario.steps} steps on scenario {scenario.name!r}"
     )
     skipped_lines = "".join(f"- skipped {n}: {r}\n" for n, r in skipped.items())
     print(table)

@@ -36,13 +36,14 @@ import sim
 from sim.cli import (
     MAX_SEEDS,
     ArgumentParser,
+    add_scenario_argument,
     blame,
-    course_scenario,
     int_in,
     output_dir,
     parse_steps,
     parse_workers,
     run_main,
+    scenario_from_args,
 )
 from sim.evaluation import jsonable
 
@@ -152,13 +153,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--workers", type=parse_workers, default=None, help="1, an int, or 'ray'")
     parser.add_argument("--out", type=output_dir, default=Path("sweep_out"), help="output folder")
+    add_scenario_argument(parser)
     args = parser.parse_args(argv)
     axes = args.grid or [parse_axis(t) for t in DEFAULT_GRIDS[args.controller]]
     if len(axes) != 2:
         parser.error(f"argument --grid: give exactly two axes, got {len(axes)}")
     if axes[0][0] == axes[1][0]:
         parser.error(f"argument --grid: the two axes must differ, got {axes[0][0]!r} twice")
-    scenario = course_scenario(args.steps)
+    scenario = scenario_from_args(args)
     cls = controller_class(args.controller)
     grid = grid_factories(cls, scenario, axes)
 

@@ -1,4 +1,4 @@
-"""Track the course's reference with one controller and print the seed's statistics.
+"""Track a scenario's reference with one controller and print the seed's statistics.
 
 Examples
 --------
@@ -6,6 +6,8 @@ Examples
     python examples/track.py --solver p --gif out.gif --plot out.png
     python examples/track.py --solver gpi --seed 3 --json
     python examples/track.py --solver daqp        # any installed qpsolvers backend
+    python examples/track.py --scenario slalom    # any registered scenario (--list-scenarios)
+    python examples/track.py --scenario examples/scenarios/my-circle.toml --solver sqp
 """
 
 from __future__ import annotations
@@ -17,14 +19,17 @@ from pathlib import Path
 import sim
 from sim.cli import (
     ArgumentParser,
+    UsageError,
+    add_scenario_argument,
     blame,
-    course_scenario,
     gif_file,
     parse_seed,
     parse_steps,
+    periodic_reference_error,
     plot_file,
     policy_file,
     run_main,
+    scenario_from_args,
 )
 from sim.evaluation import diagnostics_text, jsonable
 
@@ -78,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--policy-file", type=policy_file, metavar="FILE.npz", help="GPI policy cache (.npz)"
     )
+    add_scenario_argument(parser)
     args = parser.parse_args(argv)
     if args.policy_file is not None and args.solver != "gpi":
         parser.error(
@@ -86,7 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.plot is not None and args.gif is not None and args.plot.resolve() == args.gif.resolve():
         parser.error(f"argument --gif: the same file as --plot: {str(args.gif)!r}")
 
-    scenario = course_scenario(args.steps)
+    scenario = scenario_from_args(args)
+    if args.solver == "gpi" and (message := periodic_reference_error(scenario)):
+        raise UsageError(message)
     controller, note = make_controller(args.solver, scenario, args.policy_file)
     result = sim.simulate(controller, scenario, seed=args.seed, noise=not args.no_noise)
     summary = result.summary()
@@ -104,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(jsonable(summary), indent=2))
         return 0
     print(f"{args.solver}: {note}")
+    print(f"Scenario: {scenario.name} ({scenario.steps} steps of {scenario.dt:g} s)")
     print(f"Total time: {summary['total_time_s']:.3f} s")
     print(
         f"Average iteration time: {summary['mean_ms']:.3f} ms "

@@ -30,6 +30,7 @@ from sim.simulate import Controller, Result, simulate
 
 if TYPE_CHECKING:
     from sim import plot
+    from sim.env import TrackingEnv
 
 __all__ = [
     "Certification",
@@ -43,6 +44,7 @@ __all__ = [
     "PeriodicReference",
     "Result",
     "Scenario",
+    "TrackingEnv",
     "Waypoints",
     "certify",
     "course",
@@ -65,10 +67,15 @@ __all__ = [
 _LAZY_MODULES = ("plot",)
 
 
-def __getattr__(name: str) -> ModuleType:
-    """Import the plotting module on first use (``sim.plot``), so ``import sim`` is light."""
+def __getattr__(name: str) -> ModuleType | type:
+    """Import on first use what needs an optional or heavy dependency, so ``import sim`` is
+    light: ``sim.plot`` (matplotlib, Pillow) and ``sim.TrackingEnv`` (gymnasium, extra gym)."""
     if name in _LAZY_MODULES:
         return importlib.import_module(f"sim.{name}")
+    if name == "TrackingEnv":
+        from sim.env import TrackingEnv
+
+        return TrackingEnv
     raise AttributeError(f"module 'sim' has no attribute {name!r}")
 
 
