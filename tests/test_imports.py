@@ -1,0 +1,95 @@
+"""Light imports and honest exports.
+
+``import sim``, ``import mpc`` and ``import gpi`` must not import plotting, progress bars or
+optional solvers (issue 10.2): each is checked in a fresh interpreter. Each package's
+``__all__`` must list exactly its public names (issue 10.8).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+HEAVY = ("matplotlib", "PIL", "tqdm", "cvxpy", "casadi", "ray")
+PENDING = "fixed on the other helpers' branches (issue 10.2 for mpc/gpi), not yet merged here"
+
+
+def _modules_after_import(package: str) -> list[str]:
+    code = (
+        "import json, sys\n"
+        f"import {package}\n"
+        f"print(json.dumps(sorted(m for m in {list(HEAVY)!r} if m in sys.modules)))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    return json.loads(out.stdout)
+
+
+def test_import_sim_is_light():
+    assert _modules_after_import("sim") == []
+
+
+@pytest.mark.parametrize(
+    "package",
+    [
+        pytest.param("mpc", marks=pytest.mark.xfail(strict=False, reason=PENDING)),
+        pytest.param("gpi", marks=pytest.mark.xfail(strict=False, reason=PENDING)),
+    ],
+)
+def test_import_mpc_and_gpi_are_light(package):
+    assert _modules_after_import(package) == []
+
+
+def test_sim_plot_loads_on_first_use():
+    code = (
+        "import sys, sim\n"
+        "assert 'matplotlib' not in sys.modules\n"
+        "assert callable(sim.plot.plot_trajectory)\n"
+        "assert 'matplotlib' in sys.modules and 'sim.plot' in sys.modules\n"
+        "try:\n    sim.nope\nexcept AttributeError as e:\n    print(e)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "module 'sim' has no attribute 'nope'" in out.stdout
+
+
+def _public_names(module: types.ModuleType) -> set[str]:
+    """Names a user would take as the package's API: public classes, functions and
+    constants defined in the package (not re-exported third-party modules)."""
+    names = set()
+    for name, value in vars(module).items():
+        if name.startswith("_") or name == "annotations":
+            continue
+        if isinstance(value, (types.ModuleType, bool)):
+            continue  # submodules are reached as attributes; TYPE_CHECKING and the like
+        owner = getattr(value, "__module__", module.__name__) or ""
+        if owner.split(".")[0] != module.__name__ and not isinstance(
+            value, (int, float, str, tuple, dict)
+        ):
+            continue
+        names.add(name)
+    return names
+
+
+@pytest.mark.parametrize("package", ["sim", "mpc", "gpi"])
+def test_all_lists_exactly_the_public_names(package):
+    # the order of __all__ is ruff's (RUF022), checked by `ruff check`
+    module = importlib.import_module(package)
+    listed = list(module.__all__)
+    assert len(set(listed)) == len(listed), "duplicates in __all__"
+    missing = [name for name in listed if not hasattr(module, name)]
+    assert missing == [], f"{package}.__all__ names that do not exist: {missing}"
+    lazy = set(getattr(module, "_LAZY_MODULES", ()))
+    unlisted = sorted(_public_names(module) - set(listed) - lazy)
+    assert unlisted == [], f"public names of {package} missing from __all__: {unlisted}"
