@@ -84,7 +84,7 @@ CASES = [
     ("track", ["--solver", "gpi", "--policy-file", "other.npz", "--steps", "3"], "other.npz"),
     ("track", ["--solver", "p", "--policy-file", "other.npz"], "--policy-file"),
     ("compare", ["--controllers", "p", "--policy-file", "other.npz"], "--policy-file"),
-    ("compare", ["--controllers", "gpi", "--policy-file", "corrupt.npz", "--steps", "3"], "corrupt"),
+    ("compare", ["--controllers", "gpi", "--policy-file", "corrupt.npz"], "corrupt"),
     # controllers
     ("track", ["--solver", "nope", "--steps", "3"], "--solver"),
     ("compare", ["--controllers", "warp"], "--controllers"),
