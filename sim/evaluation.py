@@ -220,8 +220,12 @@ def markdown_table(evaluations: Iterable[Evaluation] | Mapping[str, Evaluation])
     """
     if isinstance(evaluations, Mapping):
         rows = list(evaluations.items())
-    else:
+    elif isinstance(evaluations, Iterable) and not isinstance(evaluations, (str, bytes)):
         rows = [(getattr(e, "name", None), e) for e in evaluations]
+    else:
+        raise TypeError(
+            f"evaluations must be an iterable or mapping of sim.Evaluation, got {evaluations!r}"
+        )
     if not rows:
         raise ValueError("evaluations must contain at least one Evaluation, got none")
     for _, ev in rows:
@@ -281,7 +285,12 @@ def write_csv(evaluations: Iterable[Evaluation], path: str | os.PathLike) -> Pat
     The columns are the union of the runs' keys in first-seen order (empty where a run
     lacks one).
     """
-    evaluations = list(evaluations)
+    if isinstance(evaluations, Mapping):
+        evaluations = list(evaluations.values())
+    elif isinstance(evaluations, Iterable) and not isinstance(evaluations, (str, bytes)):
+        evaluations = list(evaluations)
+    else:
+        raise TypeError(f"evaluations must be an iterable of sim.Evaluation, got {evaluations!r}")
     for ev in evaluations:
         if not isinstance(ev, Evaluation):
             raise TypeError(f"evaluations must hold sim.Evaluation objects, got {ev!r}")

@@ -30,7 +30,10 @@ def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
         ``angle`` shifted by a multiple of 2 pi into [-pi, pi).
     """
     try:
-        a = np.asarray(angle, dtype=float)
+        raw = np.asarray(angle)
+        if raw.dtype.kind not in "iuf":
+            raise TypeError
+        a = raw.astype(float, copy=False)
     except (TypeError, ValueError):
         raise ValueError(f"angle must be numbers (radians), got {angle!r}") from None
     return (a + np.pi) % (2.0 * np.pi) - np.pi

@@ -242,8 +242,11 @@ class Scenario:
         return None if period is None else int(period)
 
     def references(self, k) -> NDArray[np.float64]:
-        """Reference states at step(s) ``k`` as floats, shape (..., 3)."""
-        return np.asarray(self.reference(np.asarray(k, dtype=np.int64)), dtype=float)
+        """Reference states at step(s) ``k`` (an int or an integer array), shape (..., 3)."""
+        k_arr = np.asarray(k)
+        if k_arr.dtype.kind not in "iu":
+            raise TypeError(f"k must be an int or an integer array, got {k!r}")
+        return np.asarray(self.reference(k_arr.astype(np.int64, copy=False)), dtype=float)
 
     def clearance(self, p) -> NDArray[np.float64]:
         """Signed distance of positions ``p`` (..., 2) to the edge of the free space.

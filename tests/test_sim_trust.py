@@ -233,3 +233,18 @@ def test_write_csv_joins_several_evaluations(tmp_path):
     assert [float(r["error_trans"]) for r in rows[:2]] == pytest.approx(
         evs["a"].values("error_trans")
     )
+
+
+@pytest.mark.xfail(
+    strict=False,
+    reason="issue 8.1: a reused mpc.CEC does not repeat a run bit for bit (in-process one "
+    "controller serves all seeds, a worker one per chunk); fixed on the cec helper's branch",
+)
+def test_cec_evaluation_is_the_same_whatever_the_workers_at_noise_5x():
+    mpc = pytest.importorskip("mpc")
+    scenario = COURSE.replace(noise_std=tuple(5 * np.asarray(COURSE.noise_std)), steps=80)
+    make = partial(mpc.CEC, scenario)
+    one = sim.evaluate(make, scenario, seeds=range(4))
+    two = sim.evaluate(make, scenario, seeds=range(4), workers=2)
+    for metric in ("error_trans", "error_rot", "min_clearance", "collisions"):
+        np.testing.assert_array_equal(one.values(metric), two.values(metric))
