@@ -41,6 +41,24 @@ from sim.cli import parse_steps
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
+class _Parser(argparse.ArgumentParser):
+    """Argument errors as one ``error: ...`` line and exit status 2."""
+
+    def error(self, message: str):
+        print(f"error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _seeds(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--seeds must be an int >= 1, got {text!r}")
+    return value
+
+
 class DoMPCController:
     """The course problem as a do-mpc MPC, behind the ``sim`` controller protocol.
 
@@ -162,8 +180,35 @@ class DoMPCController:
         return u
 
 
-def _stats(results: list[sim.Result], failures: list[int] | None = None) -> dict:
+class CPUTimed:
+    """A controller wrapper that records the CPU time of every call (``time.process_time``).
+
+    On a shared machine the wall time of a 20 ms call includes the time the scheduler gave
+    to other processes, which a 0.3 ms call mostly escapes; CPU time does not.
+    """
+
+    def __init__(self, controller) -> None:
+        self.controller = controller
+        self.cpu_s: list[float] = []
+
+    def reset(self) -> None:
+        self.cpu_s = []
+        reset = getattr(self.controller, "reset", None)
+        if callable(reset):
+            reset()
+
+    def __call__(self, k: int, x: np.ndarray) -> np.ndarray:
+        t0 = time.process_time()
+        u = self.controller(k, x)
+        self.cpu_s.append(time.process_time() - t0)
+        return u
+
+
+def _stats(
+    results: list[sim.Result], cpu_s: list[list[float]], failures: list[int] | None = None
+) -> dict:
     ms = np.concatenate([r.step_times for r in results]) * 1e3
+    cpu_ms = np.concatenate(cpu_s) * 1e3
     err = np.array([r.error_trans for r in results])
     out = {
         "runs": len(results),
@@ -172,6 +217,8 @@ def _stats(results: list[sim.Result], failures: list[int] | None = None) -> dict
         "p95_ms": float(np.percentile(ms, 95)),
         "p99_ms": float(np.percentile(ms, 99)),
         "max_ms": float(ms.max()),
+        "cpu_median_ms": float(np.median(cpu_ms)),
+        "cpu_mean_ms": float(cpu_ms.mean()),
         "error_trans_mean": float(err.mean()),
         "error_trans_std": float(err.std(ddof=1)) if len(err) > 1 else None,
         "error_rot_mean": float(np.mean([r.error_rot for r in results])),
@@ -196,38 +243,78 @@ def _stats(results: list[sim.Result], failures: list[int] | None = None) -> dict
     return out
 
 
+def ratios(cec: dict, peer: dict) -> dict[str, float]:
+    """do-mpc / CEC time per step: wall median and mean, CPU median and mean."""
+    return {
+        key: peer[key] / cec[key]
+        for key in ("median_ms", "mean_ms", "cpu_median_ms", "cpu_mean_ms")
+    }
+
+
 def _table(cec: dict, peer: dict, seeds: int) -> str:
-    ratio_median = peer["median_ms"] / cec["median_ms"]
-    ratio_mean = peer["mean_ms"] / cec["mean_ms"]
+    r = ratios(cec, peer)
 
     def row(label: str, s: dict, ratio: str, fails: str) -> str:
         std = "–" if s["error_trans_std"] is None else f"{s['error_trans_std']:.2f}"
         return (
             f"| {label} | {s['median_ms']:.2f} | {s['p95_ms']:.2f} | {s['p99_ms']:.2f} "
-            f"| {ratio} | {s['error_trans_mean']:.2f} ± {std} | {s['runs_with_collision']}/{seeds} "
-            f"| {s['min_clearance']:.3f} | {fails} |"
+            f"| {s['cpu_median_ms']:.2f} | {ratio} | {s['error_trans_mean']:.2f} ± {std} "
+            f"| {s['runs_with_collision']}/{seeds} | {s['min_clearance']:.3f} | {fails} |"
         )
 
+    ratio = (
+        f"{r['median_ms']:.1f} ; {r['mean_ms']:.1f} ; {r['cpu_median_ms']:.1f} ; "
+        f"{r['cpu_mean_ms']:.1f}"
+    )
     return "\n".join(
         [
-            "| controller | ms/step median | p95 | p99 | time ratio (median; mean) "
-            "| error_trans (mean ± std) | runs with collision | min clearance [m] "
-            "| IPOPT steps not successful |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            "| controller | ms/step median | p95 | p99 | CPU ms/step median "
+            "| time ratio (median; mean; CPU median; CPU mean) | error_trans (mean ± std) "
+            "| runs with collision | min clearance [m] | IPOPT steps not successful |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
             row("mpc.CEC (SQP on OSQP)", cec, "1", "–"),
-            row(
-                "do-mpc (IPOPT, soft constraints)",
-                peer,
-                f"{ratio_median:.1f} ; {ratio_mean:.1f}",
-                str(peer["ipopt_failed_steps"]),
-            ),
+            row("do-mpc (IPOPT, soft constraints)", peer, ratio, str(peer["ipopt_failed_steps"])),
         ]
     )
 
 
+def _write(args, argv, scenario, peer, build_s, t0, runs, cpu, failures, do_mpc) -> str:
+    """Aggregate the seeds run so far, write the JSON, and return the table."""
+    done = len(runs["do-mpc"])
+    cec_stats = _stats(runs["cec"], cpu["cec"])
+    peer_stats = _stats(runs["do-mpc"], cpu["do-mpc"], failures)
+    table = _table(cec_stats, peer_stats, done)
+    payload = {
+        "command": "python benchmarks/bench_peers.py " + " ".join(argv or sys.argv[1:]),
+        "machine": {
+            "node": platform.node(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "do_mpc": do_mpc.__version__,
+        },
+        "scenario": scenario.name,
+        "steps": scenario.steps,
+        "seeds": args.seeds,
+        "seeds_done": done,
+        "do_mpc_settings": {
+            "horizon": peer.horizon,
+            "margin": peer.margin,
+            "penalty_term_cons": peer.penalty,
+            "build_s": build_s,
+        },
+        "ratios": ratios(cec_stats, peer_stats),
+        "wall_time_s": time.perf_counter() - t0,
+        "cec": cec_stats,
+        "do_mpc": peer_stats,
+        "table": table,
+    }
+    args.out.write_text(json.dumps(payload, indent=1) + "\n")
+    return table
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=parse_steps, default=100, help="seeds 0..N-1 (100)")
+    parser = _Parser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=_seeds, default=100, help="seeds 0..N-1 (100)")
     parser.add_argument("--steps", type=parse_steps, default=None, help="cut the runs short")
     parser.add_argument("--margin", type=float, default=0.15, help="do-mpc's clearance (m)")
     parser.add_argument("--out", type=Path, default=RESULTS / "peers.json", help="JSON output")
@@ -254,14 +341,15 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     peer = DoMPCController(scenario, margin=args.margin)
     build_s = time.perf_counter() - t0
-    cec = mpc.CEC(scenario)
+    controllers = {"cec": CPUTimed(mpc.CEC(scenario)), "do-mpc": CPUTimed(peer)}
     runs: dict[str, list[sim.Result]] = {"cec": [], "do-mpc": []}
+    cpu: dict[str, list[list[float]]] = {"cec": [], "do-mpc": []}
     failures: list[int] = []
     for seed in range(args.seeds):
         order = ("cec", "do-mpc") if seed % 2 == 0 else ("do-mpc", "cec")
         for name in order:
-            controller = cec if name == "cec" else peer
-            runs[name].append(sim.simulate(controller, scenario, seed=seed))
+            runs[name].append(sim.simulate(controllers[name], scenario, seed=seed))
+            cpu[name].append(controllers[name].cpu_s)
             if name == "do-mpc":
                 failures.append(peer.failures)
         c, p = runs["cec"][-1], runs["do-mpc"][-1]
@@ -272,36 +360,10 @@ def main(argv: list[str] | None = None) -> int:
             f"IPOPT not successful {failures[-1]}",
             file=sys.stderr,
         )
-    wall = time.perf_counter() - t0
-    cec_stats = _stats(runs["cec"])
-    peer_stats = _stats(runs["do-mpc"], failures)
-    table = _table(cec_stats, peer_stats, args.seeds)
+        # written after every seed, so an interrupted run leaves its seeds so far
+        table = _write(args, argv, scenario, peer, build_s, t0, runs, cpu, failures, do_mpc)
     print(table)
-    payload = {
-        "command": "python benchmarks/bench_peers.py " + " ".join(argv or sys.argv[1:]),
-        "machine": {
-            "node": platform.node(),
-            "cpus": os.cpu_count(),
-            "python": platform.python_version(),
-            "do_mpc": do_mpc.__version__,
-        },
-        "scenario": scenario.name,
-        "steps": scenario.steps,
-        "seeds": args.seeds,
-        "do_mpc_settings": {
-            "horizon": peer.horizon,
-            "margin": peer.margin,
-            "penalty_term_cons": peer.penalty,
-            "build_s": build_s,
-        },
-        "ratio_median_ms": peer_stats["median_ms"] / cec_stats["median_ms"],
-        "ratio_mean_ms": peer_stats["mean_ms"] / cec_stats["mean_ms"],
-        "wall_time_s": wall,
-        "cec": cec_stats,
-        "do_mpc": peer_stats,
-        "table": table,
-    }
-    args.out.write_text(json.dumps(payload, indent=1) + "\n")
+
     print(f"Saved {args.out}")
     return 0
 

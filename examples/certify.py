@@ -207,8 +207,6 @@ def main(argv: list[str] | None = None) -> int:
         _check_out(args.out)
         factory = make_factory(args.solver, scenario, args.policy_file)
         csv_path = args.out / "runs.csv"
-        if csv_path.exists():
-            print(f"resuming from {csv_path}", file=sys.stderr)
         cert = sim.certify(
             factory,
             scenario,
@@ -235,6 +233,12 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 130
 
+    if cert.new_runs < cert.n_runs:
+        print(
+            f"resumed: {cert.n_runs - cert.new_runs} runs read from {csv_path}, "
+            f"{cert.new_runs} run now",
+            file=sys.stderr,
+        )
     table = cert.to_markdown()
     worst = _worst_plots(cert, factory, args, args.out)
     fig = cert.plot_histogram(worst=args.worst)

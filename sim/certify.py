@@ -440,15 +440,17 @@ class Certification:
             ms=8,
             label=f"{len(rows)} worst runs",
         )
-        for r in rows:
-            ax.annotate(
-                f"{r['seed']}",
-                (r["min_clearance"], 0.7),
-                textcoords="offset points",
-                xytext=(0, 7),
-                rotation=60,
+        if rows:
+            listing = "\n".join(f"seed {r['seed']}: {r['min_clearance']:.4f} m" for r in rows)
+            ax.text(
+                0.02,
+                0.97,
+                f"closest runs\n{listing}",
+                transform=ax.transAxes,
+                va="top",
                 fontsize=7,
-                color="tab:red",
+                family="monospace",
+                bbox={"fc": "white", "ec": "0.7", "alpha": 0.9},
             )
         ax.set_xlabel("minimum clearance over the run [m]")
         ax.set_ylabel("runs")

@@ -3,6 +3,7 @@ resumes; files of other arguments are refused; the bounds are exact Clopper–Pe
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -289,62 +290,78 @@ def test_importing_sim_does_not_import_tqdm():
 
 
 # --------------------------------------------------------------------------- the script
-def _script(*args: str) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
-    return subprocess.run(
-        [sys.executable, str(ROOT / "examples" / "certify.py"), *args],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=ROOT,
-    )
+def _load_example(name: str):
+    spec = importlib.util.spec_from_file_location(f"example_{name}", ROOT / "examples" / name)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def certify_script():
+    return _load_example("certify.py")
+
+
+def _run(script, args: list[str], capsys) -> tuple[int, str, str]:
+    try:
+        code = script.main(args)
+    except SystemExit as exc:  # argparse
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
 
 
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--runs", "0"], "--runs must be an int >= 1, got '0'"),
-        (["--workers", "x"], "--workers must be an int >= 1 or 'ray', got 'x'"),
-        (["--solver", "lqr"], "invalid choice: 'lqr'"),
+        (["--runs", "0"], "argument --runs: --runs must be an int >= 1, got '0'"),
+        (["--workers", "x"], "argument --workers: --workers must be an int >= 1 or 'ray', got 'x'"),
+        (["--solver", "lqr"], "argument --solver: invalid choice: 'lqr'"),
         (["--scenario", "moon"], "--scenario must be one of course, course-noise2x, got 'moon'"),
+        (["--steps", "-3"], "argument --steps: --steps must be an int >= 1, got '-3'"),
     ],
 )
-def test_script_bad_arguments_one_error_line(tmp_path, args, message):
-    out = _script(*args, "--out", str(tmp_path / "out"))
-    assert out.returncode == 2
-    assert out.stderr.strip().splitlines() == [f"error: {message}"] or message in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1 and out.stderr.startswith("error: ")
-    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+def test_script_bad_arguments_one_error_line(tmp_path, certify_script, capsys, args, message):
+    out_dir = tmp_path / "out"
+    code, _, err = _run(certify_script, [*args, "--out", str(out_dir)], capsys)
+    assert code == 2
+    assert len(err.splitlines()) == 1 and err.startswith(f"error: {message}")
+    assert not out_dir.exists() or not any(out_dir.iterdir())
 
 
-def test_script_refuses_a_file_as_out_before_computing(tmp_path):
+def test_script_refuses_a_file_as_out_before_computing(tmp_path, certify_script, capsys):
     target = tmp_path / "file"
     target.write_text("")
-    out = _script("--out", str(target), "--runs", "2")
+    code, _, err = _run(certify_script, ["--out", str(target), "--runs", "2"], capsys)
+    assert code == 2 and err == f"error: --out must be a folder, got the file {target}\n"
+
+
+def test_script_refuses_other_arguments_in_out(tmp_path, certify_script, capsys):
+    args = ["--runs", "2", "--steps", "20", "--worst", "0", "--no-progress", "--out", str(tmp_path)]
+    assert _run(certify_script, args, capsys)[0] == 0
+    code, _, err = _run(certify_script, [*args, "--seed-start", "5"], capsys)
     assert (
-        out.returncode == 2
-        and out.stderr == f"error: --out must be a folder, got the file {target}\n"
+        code == 2 and err.startswith("error: ") and "seed_start 5 here, 100000 in the file" in err
     )
 
 
-def test_script_writes_the_report_and_track_replays_the_worst_seed(tmp_path):
+def test_script_writes_the_report_and_track_replays_the_worst_seed(
+    tmp_path, certify_script, capsys
+):
     out_dir = tmp_path / "cert"
     args = ["--runs", "4", "--steps", "20", "--seed-start", "7", "--worst", "2", "--no-progress"]
-    out = _script(*args, "--out", str(out_dir))
-    assert out.returncode == 0, out.stderr
+    code, out, err = _run(certify_script, [*args, "--out", str(out_dir)], capsys)
+    assert code == 0, err
     for name in ("runs.csv", "runs.meta.json", "report.md", "summary.json", "min_clearance.png"):
         assert (out_dir / name).is_file()
     summary = json.loads((out_dir / "summary.json").read_text())
     worst = summary["worst"][0]
     assert (out_dir / f"worst_1_seed{worst['seed']}.png").is_file()
     command = f"python examples/track.py --solver sqp --seed {worst['seed']} --steps 20"
-    assert command in out.stdout and command in (out_dir / "report.md").read_text()
-    replay = subprocess.run(
-        [sys.executable, *command.split()[1:], "--json"],
-        capture_output=True, text=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
-        check=True,
-    )  # fmt: skip
-    assert json.loads(replay.stdout)["min_clearance"] == worst["min_clearance"]
-    again = _script(*args, "--out", str(out_dir))  # resumes: nothing left to run
-    assert again.returncode == 0 and "resuming from" in again.stderr
+    assert command in out and command in (out_dir / "report.md").read_text()
+    track = _load_example("track.py")
+    code, replay, _ = _run(track, [*command.split()[2:], "--json"], capsys)
+    assert code == 0 and json.loads(replay)["min_clearance"] == worst["min_clearance"]
+    code, _, err = _run(certify_script, [*args, "--out", str(out_dir)], capsys)  # resumes
+    assert code == 0 and "resumed: 4 runs read from" in err
     assert len((out_dir / "runs.csv").read_text().splitlines()) == 5
