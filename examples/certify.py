@@ -249,8 +249,10 @@ def main(argv: list[str] | None = None) -> int:
     report = [
         f"# Certification: {args.solver} on {cert.scenario.name}",
         "",
-        f"`{command}` — {machine}; this call ran {cert.new_runs} runs in "
-        f"{cert.wall_time_s:.1f} s with workers={cert.workers}.",
+        f"`{command}` — {machine}; the {cert.n_runs} runs took "
+        f"{sum(x['wall_time_s'] for x in cert.sessions):.0f} s over {len(cert.sessions)} "
+        f"call(s) (workers {', '.join(sorted({x['workers'] for x in cert.sessions}))}); "
+        "timings on a shared machine are rough.",
         "",
         table,
         f"## The {len(worst) - 2} runs closest to an obstacle",

@@ -34,7 +34,8 @@ import uuid
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from datetime import datetime, timezone
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -58,6 +59,7 @@ __all__ = [
     "clopper_pearson",
     "controller_settings",
     "metadata_path",
+    "sessions_path",
 ]
 
 #: Identifies the file layout in the metadata sidecar.
@@ -204,6 +206,23 @@ def metadata_path(path: str | os.PathLike) -> Path:
     return path.with_name(path.stem + ".meta.json")
 
 
+def sessions_path(path: str | os.PathLike) -> Path:
+    """The log of calls that ran seeds into ``path``: ``runs.csv`` → ``runs.sessions.jsonl``."""
+    path = Path(path)
+    return path.with_name(path.stem + ".sessions.jsonl")
+
+
+def _read_sessions(path: Path) -> list[dict[str, Any]]:
+    out = []
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except ValueError:
+                continue  # a torn last line
+    return out
+
+
 # --------------------------------------------------------------------------- result
 @dataclass(frozen=True, eq=False)
 class Certification:
@@ -237,6 +256,10 @@ class Certification:
         The results file.
     confidence : float
         Level of the bounds, 0.95 by default.
+    sessions : tuple of dict
+        Every call that ran seeds into the file (:func:`sessions_path`), this one included:
+        ``started`` (UTC), ``new_runs``, ``wall_time_s``, ``workers``, ``batch_size``,
+        ``interrupted``.
     """
 
     name: str
@@ -252,7 +275,7 @@ class Certification:
     new_runs: int = 0
     path: Path | None = None
     confidence: float = 0.95
-    _cache: dict = field(default_factory=dict, repr=False)
+    sessions: tuple[dict[str, Any], ...] = ()
 
     # ---------------------------------------------------------------- counts
     @property
@@ -313,6 +336,13 @@ class Certification:
             return math.nan
         return self.new_runs / self.wall_time_s
 
+    @property
+    def overall_runs_per_second(self) -> float:
+        """Runs per wall-clock second over all :attr:`sessions` (nan when none ran seeds)."""
+        runs = sum(int(x.get("new_runs", 0)) for x in self.sessions)
+        wall = sum(float(x.get("wall_time_s", 0.0)) for x in self.sessions)
+        return runs / wall if runs and wall > 0 else math.nan
+
     def worst(self, k: int = 5) -> list[dict[str, Any]]:
         """The ``k`` rows of smallest minimum clearance, closest first (ties by seed)."""
         order = np.lexsort((self.rows["seed"], self.rows["min_clearance"]))[: max(0, int(k))]
@@ -364,6 +394,8 @@ class Certification:
             "new_runs": self.new_runs,
             "wall_time_s": nan_none(self.wall_time_s),
             "runs_per_second": nan_none(self.runs_per_second),
+            "overall_runs_per_second": nan_none(self.overall_runs_per_second),
+            "sessions": list(self.sessions),
             "path": None if self.path is None else str(self.path),
         }
 
@@ -378,7 +410,7 @@ class Certification:
         q = self.clearance_quantiles
         mean, half = self.error_trans
         err = f"{mean:.2f}" if not math.isfinite(half) else f"{mean:.2f} ± {half:.2f}"
-        rate = self.runs_per_second
+        rate = self.overall_runs_per_second
         level = f"{self.confidence:.0%}"
         header = (
             f"| scenario | controller | runs | runs with collision | P(collision) per run, "
@@ -398,8 +430,8 @@ class Certification:
             f"\nSeeds {self.seed_start}–{self.seed_start + self.n_runs - 1}, "
             f"{self.steps} steps a run. Upper bounds: exact one-sided Clopper–Pearson at "
             f"{level}; the per-step one treats steps as independent (indicative only). "
-            "error_trans: mean ± t half-width. runs/s: this call's new runs over its wall "
-            f"time ({self.workers} worker(s)).\n"
+            "error_trans: mean ± t half-width. runs/s: runs over wall time, summed over the "
+            f"{len(self.sessions)} call(s) that ran them (this one: workers={self.workers}).\n"
         )
         return header + row + note
 
@@ -419,18 +451,9 @@ class Certification:
         ax = fig.add_subplot()
         ax.hist(clearance, bins=bins, color="tab:blue", alpha=0.75, log=True)
         ax.axvline(0.0, color="tab:red", lw=1.5, label="collision (clearance 0)")
+        styles = {0.001: ":", 0.01: "--", 0.5: "-."}
         for q, v in self.clearance_quantiles.items():
-            if q < 0.5:
-                ax.axvline(v, color="0.3", ls=":", lw=1.0)
-                ax.annotate(
-                    f"q{q:.1%}",
-                    (v, 1),
-                    xycoords=("data", "axes fraction"),
-                    rotation=90,
-                    va="top",
-                    ha="right",
-                    fontsize=8,
-                )
+            ax.axvline(v, color="0.3", ls=styles.get(q, ":"), lw=1.0, label=f"q{q:.1%} = {v:.4f} m")
         rows = self.worst(worst)
         ax.plot(
             [r["min_clearance"] for r in rows],
@@ -443,11 +466,12 @@ class Certification:
         if rows:
             listing = "\n".join(f"seed {r['seed']}: {r['min_clearance']:.4f} m" for r in rows)
             ax.text(
-                0.02,
-                0.97,
+                0.99,
+                0.62,
                 f"closest runs\n{listing}",
                 transform=ax.transAxes,
                 va="top",
+                ha="right",
                 fontsize=7,
                 family="monospace",
                 bbox={"fc": "white", "ec": "0.7", "alpha": 0.9},
@@ -877,6 +901,10 @@ def certify(
     todo = [s for s in seeds if s not in done]
     executor = None
     wall = 0.0
+    size = batch_size or 1
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    n_before = len(done)
+    interrupted = True
     try:
         if todo:
             if workers == 1:
@@ -913,13 +941,24 @@ def certify(
                 wall = time.perf_counter() - t0
                 if bar is not None:
                     bar.close()
-        else:
-            size = batch_size or 1
+        interrupted = False
     finally:
         if executor is not None:
             executor.close()
         if fh is not None:
             fh.close()
+        session = {
+            "started": started,
+            "new_runs": len(done) - n_before,
+            "wall_time_s": wall,
+            "workers": str(workers),
+            "batch_size": size,
+            "interrupted": interrupted,
+        }
+        if path is not None and todo:
+            with sessions_path(path).open("a") as log:
+                log.write(json.dumps(session) + "\n")
+    sessions = _read_sessions(sessions_path(path)) if path is not None else [session]
 
     table = [done[s] for s in seeds]
     columns = {
@@ -940,6 +979,7 @@ def certify(
         new_runs=len(todo),
         path=path,
         confidence=float(confidence),
+        sessions=tuple(x for x in sessions if x.get("new_runs")),
     )
 
 

@@ -163,6 +163,9 @@ def test_ctrl_c_keeps_finished_batches_and_a_pool_resume_completes_them(tmp_path
 
     resumed = sim.certify(FACTORY, SCENARIO, runs=RUNS, workers=2, batch_size=2, **common)
     assert resumed.new_runs == RUNS - 2
+    log = [(x["new_runs"], x["workers"], x["interrupted"]) for x in resumed.sessions]
+    assert log == [(2, "1", True), (RUNS - 2, "2", False)]
+    assert resumed.overall_runs_per_second > 0
     np.testing.assert_array_equal(_table(resumed), _table(reference))
     seeds = [int(line.split(",")[0]) for line in path.read_text().splitlines()[1:]]
     assert sorted(seeds) == list(range(SEED_START, SEED_START + RUNS))  # none twice or lost
