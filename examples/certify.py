@@ -207,8 +207,6 @@ def main(argv: list[str] | None = None) -> int:
         _check_out(args.out)
         factory = make_factory(args.solver, scenario, args.policy_file)
         csv_path = args.out / "runs.csv"
-        if csv_path.exists():
-            print(f"resuming from {csv_path}", file=sys.stderr)
         cert = sim.certify(
             factory,
             scenario,
@@ -235,6 +233,12 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 130
 
+    if cert.new_runs < cert.n_runs:
+        print(
+            f"resumed: {cert.n_runs - cert.new_runs} runs read from {csv_path}, "
+            f"{cert.new_runs} run now",
+            file=sys.stderr,
+        )
     table = cert.to_markdown()
     worst = _worst_plots(cert, factory, args, args.out)
     fig = cert.plot_histogram(worst=args.worst)
@@ -245,8 +249,10 @@ def main(argv: list[str] | None = None) -> int:
     report = [
         f"# Certification: {args.solver} on {cert.scenario.name}",
         "",
-        f"`{command}` — {machine}; this call ran {cert.new_runs} runs in "
-        f"{cert.wall_time_s:.1f} s with workers={cert.workers}.",
+        f"`{command}` — {machine}; the {cert.n_runs} runs took "
+        f"{sum(x['wall_time_s'] for x in cert.sessions):.0f} s over {len(cert.sessions)} "
+        f"call(s) (workers {', '.join(sorted({x['workers'] for x in cert.sessions}))}); "
+        "timings on a shared machine are rough.",
         "",
         table,
         f"## The {len(worst) - 2} runs closest to an obstacle",
