@@ -7,7 +7,11 @@ Examples
 --------
     python benchmarks/bench_gpi.py                       # small + default grids, toolboxes
     python benchmarks/bench_gpi.py --no-compare --repeat 3
-    python benchmarks/bench_gpi.py --closed-loop --seeds 100 --workers 2
+    python benchmarks/bench_gpi.py --grids default fine fine-u --no-compare
+    python benchmarks/bench_gpi.py --grids fine --ray 1 2 --no-compare   # Ray speedup
+    python benchmarks/bench_gpi.py --closed-loop --grids default fine --seeds 10 --workers 2
+
+The targets of issue 11 (:data:`TARGETS`) are checked in the solve table's last column.
 
 The toolboxes (mdptoolbox-hiive, mdpsolver) are optional: missing ones are reported as
 skipped. They get the same MDP materialised as full sparse matrices over all
@@ -18,11 +22,13 @@ so that every cost is finite.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -36,6 +42,16 @@ GRIDS = {
     "small": "small",
     "medium": {"n_x": 15, "n_y": 15, "n_theta": 16, "n_v": 4, "n_w": 7},
     "default": "default",
+    "31x31x36": {"n_x": 31, "n_y": 31, "n_theta": 36},
+    # issue 11: 41 x 41 x 48 x 100 slices = 8.07 M states, 66 and 231 controls
+    "fine": {"n_x": 41, "n_y": 41, "n_theta": 48},
+    "fine-u": {"n_x": 41, "n_y": 41, "n_theta": 48, "n_v": 11, "n_w": 21},
+}
+# issue 11's targets on the 2-core machine: build + solve seconds, peak RSS MB, residual
+TARGETS = {
+    "default": {"total_s": 3.0, "peak_rss_mb": 800.0},
+    "fine": {"total_s": 60.0, "peak_rss_mb": 4000.0, "residual": 1e-4},
+    "fine-u": {"peak_rss_mb": 6000.0},
 }
 # materialised full matrices beyond this many bytes are not attempted (the toolboxes break)
 TOOLBOX_BYTES_LIMIT = 3e9
@@ -81,30 +97,51 @@ def machine() -> dict:
 # ---------------------------------------------------------------- child: solve
 
 
-def child_solve(grid_name: str, eval_sweeps: int, tol: float) -> dict:
+def child_solve(grid_name: str, eval_sweeps: int, tol: float, ray_workers: int = 0) -> dict:
+    """Build and solve one grid in this (fresh) process; ``ray_workers > 0`` uses Ray actors."""
     import gpi
     import sim
 
     scenario = sim.course()
     grid = _grid(grid_name)
-    t0 = time.perf_counter()
-    mdp = gpi.build(scenario, grid)
-    build_time = time.perf_counter() - t0
-    rss_build = _peak_rss_mb()
-    values, _, result = gpi.solve_mdp(mdp, tol=tol, eval_sweeps=eval_sweeps)
+    if ray_workers:
+        cpu0 = time.process_time()
+        policy = gpi.solve(
+            scenario, grid, tol=tol, eval_sweeps=eval_sweeps, backend="ray",
+            workers=ray_workers, progress=False,
+        )  # fmt: skip
+        result, values = policy.result, policy.values
+        build_time = result.build_time
+        rss_build = float("nan")
+        cpu_s = float("nan")  # the work is in the actors' processes
+        nnz = nbytes = None
+        del cpu0
+    else:
+        cpu0 = time.process_time()
+        t0 = time.perf_counter()
+        mdp = gpi.build(scenario, grid)
+        build_time = time.perf_counter() - t0
+        rss_build = _peak_rss_mb()
+        values, _, result = gpi.solve_mdp(mdp, tol=tol, eval_sweeps=eval_sweeps)
+        cpu_s = time.process_time() - cpu0
+        nnz, nbytes = mdp.nnz, mdp.nbytes / 1e6
     # the greedy sweep is the first of each iteration (its time includes the residual check)
     greedy_times = result.sweep_times[::eval_sweeps]
-    pairs = mdp.n_states * mdp.n_controls
+    n_states, n_controls = result.n_states, result.n_controls
+    pairs = n_states * n_controls
     return {
         "grid": grid_name,
-        "shape": [mdp.n_t, *grid.slice_shape],
-        "states": mdp.n_states,
-        "controls": mdp.n_controls,
-        "nnz_factors": mdp.nnz,
-        "factors_mb": mdp.nbytes / 1e6,
+        "backend": result.backend,
+        "workers": result.workers,
+        "shape": [scenario.period, *grid.slice_shape],
+        "states": n_states,
+        "controls": n_controls,
+        "nnz_factors": nnz,
+        "factors_mb": nbytes,
         "build_s": build_time,
         "solve_s": result.solve_time,
         "total_s": build_time + result.solve_time,
+        "cpu_s": cpu_s,
         "iterations": result.nit,
         "sweeps": result.nsweeps,
         "eval_sweeps": eval_sweeps,
@@ -116,24 +153,12 @@ def child_solve(grid_name: str, eval_sweeps: int, tol: float) -> dict:
         "pairs_per_s": pairs / float(np.mean(greedy_times)),
         "peak_rss_build_mb": rss_build,
         "peak_rss_mb": _peak_rss_mb(),
+        "worker_peak_rss_mb": result.worker_peak_rss_mb,
         "value_max": float(values.max()),
     }
 
 
 # ---------------------------------------------------------------- child: toolboxes
-
-
-def _full_nnz(mdp) -> int:
-    """Stored probabilities of the materialised full matrices, from the factor structure."""
-    total = 0
-    g = mdp.grid
-    n = mdp.states_per_slice
-    for t in range(mdp.n_t):
-        d_row = np.diff(mdp.position_factors[t].indptr).reshape(g.n_v, g.n_theta, -1)
-        h_row = np.diff(mdp.heading_factors[t].indptr).reshape(g.n_w, g.n_theta)
-        total += int(np.einsum("vkn,wk->", d_row.astype(np.int64), h_row.astype(np.int64)))
-    del n
-    return total
 
 
 def _bellman_residual(p, cost, gamma, v) -> float:
@@ -159,7 +184,7 @@ def child_compare(grid_name: str, tol: float, solver: str, memory_gb: float) -> 
     mdp = gpi.build(scenario, _grid(grid_name), forbid_unsafe=False)
     values, _, result = gpi.solve_mdp(mdp, tol=tol)
     v_ref = values.ravel().astype(np.float64)
-    nnz = _full_nnz(mdp)
+    nnz = mdp.full_nnz()
     entry = {
         "grid": grid_name,
         "states": mdp.n_states,
@@ -247,18 +272,8 @@ def child_compare(grid_name: str, tol: float, solver: str, memory_gb: float) -> 
 # ---------------------------------------------------------------- child: closed loop
 
 
-_POLICY = None
-
-
-def _run_seed(seed: int) -> dict:
-    import sim
-
-    return sim.simulate(_POLICY, _POLICY.scenario, seed=seed).summary()
-
-
 def child_closed_loop(grid_name: str, seeds: int, workers: int, policy_file: str | None) -> dict:
-    from multiprocessing import get_context
-
+    """Solve (or load) the grid's policy and run it on the course with :func:`sim.evaluate`."""
     import gpi
     import sim
 
@@ -273,35 +288,29 @@ def child_closed_loop(grid_name: str, seeds: int, workers: int, policy_file: str
             print(f"cannot use {policy_file}: {exc}", file=sys.stderr)
     if policy is None:
         policy = gpi.solve(scenario, _grid(grid_name), progress=False)
-        if policy_file:
-            policy.save(policy_file)
-    global _POLICY
-    _POLICY = policy  # inherited by the forked workers
-    jobs = list(range(seeds))
-    if workers > 1:
-        with get_context("fork").Pool(workers) as pool:
-            runs = pool.map(_run_seed, jobs)
-    else:
-        runs = [_run_seed(j) for j in jobs]
-    keys = ("error_trans", "error_rot", "course_error_trans", "course_error_rot", "mean_ms")
-    agg = {
-        k: {
-            "mean": float(np.mean([r[k] for r in runs])),
-            "std": float(np.std([r[k] for r in runs])),
-        }
-        for k in keys
-    }
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(policy_file) if policy_file else Path(tmp) / "policy.npz"
+        if note == "solved":
+            policy.save(path)
+        # each worker loads the saved policy (no module state, no private pool)
+        make = functools.partial(gpi.Policy.load, path, scenario)
+        evaluation = sim.evaluate(
+            make, scenario, seeds=range(seeds), workers=None if workers <= 1 else workers,
+            name=f"gpi {grid_name}",
+        )  # fmt: skip
+    stats = evaluation.stats
+    keys = ("error_trans", "error_rot", "course_error_trans", "course_error_rot")
+    agg = {k: {"mean": stats[k].mean, "std": stats[k].std} for k in keys if k in stats}
     return {
         "grid": grid_name,
         "policy": note,
         "seeds": seeds,
         "metrics": agg,
-        "collisions": int(sum(r["collisions"] for r in runs)),
-        "runs_with_collision": int(sum(r["collisions"] > 0 for r in runs)),
-        "min_clearance": float(min(r["min_clearance"] for r in runs)),
-        "p99_ms": float(np.percentile([r["p99_ms"] for r in runs], 50)),
-        "max_ms": float(max(r["max_ms"] for r in runs)),
-        "clipped": int(sum(r["clipped"] for r in runs)),
+        "evaluation": evaluation.to_dict(),
+        "collisions": int(evaluation.values("collisions").sum()),
+        "runs_with_collision": int((evaluation.values("collisions") > 0).sum()),
+        "min_clearance": float(evaluation.values("min_clearance").min()),
+        "timing": evaluation.timing,
         "solve": None
         if policy.result is None
         else {
@@ -339,21 +348,39 @@ def _fmt(x, digits=2) -> str:
     return str(x)
 
 
+def check_targets(row: dict) -> str:
+    """``ok`` or the missed targets of :data:`TARGETS` for a solve row ("-" without any)."""
+    if row.get("backend") == "ray":
+        return "-"
+    targets = TARGETS.get(row.get("grid"), {})
+    if not targets:
+        return "-"
+    missed = [
+        f"{key} {row[key]:.3g} > {limit:g}"
+        for key, limit in targets.items()
+        if not row.get(key, float("inf")) <= limit
+    ]
+    return "ok" if not missed else "missed: " + ", ".join(missed)
+
+
 def print_solve_table(rows: list[dict]) -> None:
     print(
-        "| grid | states | controls | build s | solve s | total s | sweeps | s / greedy sweep "
-        "| pairs / s | residual | peak RSS MB |"
+        "| grid | backend | states | controls | build s | solve s | total s | cpu s | sweeps "
+        "| s / greedy sweep | pairs / s | residual | peak RSS MB | per-actor peak MB | targets |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("|" + " --- |" * 15)
     for r in rows:
         if "error" in r:
             print(f"| {r.get('grid')} | error: {r['error']} |")
             continue
+        backend = r["backend"] if r["backend"] == "numpy" else f"ray x {r['workers']}"
+        actors = " / ".join(f"{m:.0f}" for m in r["worker_peak_rss_mb"]) or "-"
         print(
-            f"| {r['grid']} {'x'.join(map(str, r['shape']))} | {r['states']:,} | {r['controls']} "
-            f"| {r['build_s']:.2f} | {r['solve_s']:.2f} | {r['total_s']:.2f} | {r['sweeps']} "
-            f"| {r['greedy_sweep_s']:.3f} | {r['pairs_per_s']:.2e} | {r['residual']:.1e} "
-            f"| {r['peak_rss_mb']:.0f} |"
+            f"| {r['grid']} {'x'.join(map(str, r['shape']))} | {backend} | {r['states']:,} "
+            f"| {r['controls']} | {r['build_s']:.2f} | {r['solve_s']:.2f} | {r['total_s']:.2f} "
+            f"| {_fmt(r['cpu_s'])} | {r['sweeps']} | {r['greedy_sweep_s']:.3f} "
+            f"| {r['pairs_per_s']:.2e} | {r['residual']:.1e} | {r['peak_rss_mb']:.0f} "
+            f"| {actors} | {check_targets(r)} |"
         )
 
 
@@ -384,6 +411,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     parser.add_argument("--grids", nargs="+", default=["small", "default"], choices=list(GRIDS))
     parser.add_argument("--repeat", type=int, default=1, help="solve runs per grid (best kept)")
+    parser.add_argument(
+        "--ray",
+        type=int,
+        nargs="+",
+        default=[],
+        metavar="N",
+        help="also solve each grid with backend='ray' and N actors (e.g. --ray 1 2)",
+    )
+    parser.add_argument(
+        "--ray-only", action="store_true", help="with --ray: skip the single-process solves"
+    )
     parser.add_argument("--eval-sweeps", type=int, default=1)
     parser.add_argument("--tol", type=float, default=1e-4)
     parser.add_argument("--no-compare", action="store_true", help="skip the toolbox comparison")
@@ -405,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.child:
         kind, *rest = args.child
         if kind == "solve":
-            out = child_solve(rest[0], int(rest[1]), float(rest[2]))
+            out = child_solve(rest[0], int(rest[1]), float(rest[2]), int(rest[3]))
         elif kind == "compare":
             out = child_compare(rest[0], float(rest[1]), rest[2], float(rest[3]))
         elif kind == "closed-loop":
@@ -418,24 +456,27 @@ def main(argv: list[str] | None = None) -> int:
     RESULTS.mkdir(parents=True, exist_ok=True)
     report: dict = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M")}
     if args.closed_loop:
-        grid = args.grids[-1]
-        out = _spawn(
-            ["closed-loop", grid, str(args.seeds), str(args.workers), args.policy_file or ""]
-        )
-        report["closed_loop"] = out
-        print(json.dumps(out, indent=2))
+        report["closed_loop"] = []
+        for grid in args.grids:
+            out = _spawn(
+                ["closed-loop", grid, str(args.seeds), str(args.workers), args.policy_file or ""]
+            )
+            out.setdefault("grid", grid)
+            report["closed_loop"].append(out)
+            summary = {k: v for k, v in out.items() if k != "evaluation"}
+            print(json.dumps(summary, indent=2))
         path = args.json or RESULTS / "gpi_closed_loop.json"
     else:
         solves = []
         for grid in args.grids:
-            runs = [
-                _spawn(["solve", grid, str(args.eval_sweeps), str(args.tol)])
-                for _ in range(args.repeat)
-            ]
-            ok = [r for r in runs if "error" not in r]
-            best = min(ok, key=lambda r: r["total_s"]) if ok else runs[0]
-            best["repeats_total_s"] = [r.get("total_s") for r in runs]
-            solves.append(best)
+            for ray_workers in ([] if args.ray_only and args.ray else [0]) + args.ray:
+                cmd = ["solve", grid, str(args.eval_sweeps), str(args.tol), str(ray_workers)]
+                runs = [_spawn(cmd) for _ in range(args.repeat)]
+                ok = [r for r in runs if "error" not in r]
+                best = min(ok, key=lambda r: r["total_s"]) if ok else runs[0]
+                best.setdefault("grid", grid)
+                best["repeats_total_s"] = [r.get("total_s") for r in runs]
+                solves.append(best)
         report["solve"] = solves
         print_solve_table(solves)
         if not args.no_compare:

@@ -81,17 +81,16 @@ class HeadingBlock:
         self.forbidden = (
             np.empty((n_t, grid.n_v, n_k * n_xy), bool) if params.forbid_unsafe else None
         )
+        rows = slice(start, stop)
         for a, b in slice_chunks(n_t, grid):
-            heading, x, y = spreads(scenario, grid, params, refs[a : b + 1])
-            self.heading[a:b] = heading[:, :, start:stop]
-            self.x_spread[a:b] = x[:, start:stop]
-            self.y_spread_t[a:b] = y[:, start:stop].swapaxes(-1, -2)
-            state, self.control_cost, bad, _ = costs(scenario, grid, params, refs[a:b])
-            state = state.reshape(b - a, n_th, n_xy)[:, start:stop]
-            self.state_cost[a:b] = state.reshape(b - a, -1)
+            self.heading[a:b], self.x_spread[a:b], y = spreads(
+                scenario, grid, params, refs[a : b + 1], rows
+            )
+            self.y_spread_t[a:b] = y.swapaxes(-1, -2)
+            state, self.control_cost, bad, _ = costs(scenario, grid, params, refs[a:b], rows)
+            self.state_cost[a:b] = state
             if self.forbidden is not None:
-                bad = bad.reshape(b - a, grid.n_v, n_th, n_xy)[:, :, start:stop]
-                self.forbidden[a:b] = bad.reshape(b - a, grid.n_v, -1)
+                self.forbidden[a:b] = bad
         self.values = np.zeros((n_t, n_k * n_xy), np.float32)
         self.actions = np.zeros((n_t, n_k * n_xy), np.int16)
         self.build_time = time.perf_counter() - t0

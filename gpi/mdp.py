@@ -60,7 +60,7 @@ __all__ = [
 
 #: Bytes of float64 workspace per chunk of time slices built at once by :func:`build`
 #: (the spreads' and the forbidden controls' intermediates); bounds the build's peak memory.
-BUILD_CHUNK_BYTES = 64 * 2**20
+BUILD_CHUNK_BYTES = 16 * 2**20
 
 
 @dataclass(frozen=True)
@@ -349,7 +349,11 @@ def check_scenario(scenario: Scenario) -> int:
 
 
 def spreads(
-    scenario: Scenario, grid: Grid, params: Parameters, refs: NDArray[np.float64]
+    scenario: Scenario,
+    grid: Grid,
+    params: Parameters,
+    refs: NDArray[np.float64],
+    headings: slice = slice(None),
 ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
     """The heading and position spreads of the slices from ``refs[:-1]`` to ``refs[1:]``.
 
@@ -357,29 +361,32 @@ def spreads(
     ----------
     refs : ndarray, shape (n + 1, 3)
         The references ``r_t .. r_{t+n}`` of n consecutive slices and the next one.
+    headings : slice
+        The heading nodes k (rows) to compute, all by default (n_k of them).
 
     Returns
     -------
-    heading : (n, n_w, n_theta, n_theta) float32
-    x : (n, n_theta, n_v, n_x, n_x) float32
-    y : (n, n_theta, n_v, n_y, n_y) float32
+    heading : (n, n_w, n_k, n_theta) float32
+    x : (n, n_k, n_v, n_x, n_x) float32
+    y : (n, n_k, n_v, n_y, n_y) float32
         See :class:`MDP`; each row holds the hat expectations of one axis, entries below
         ``params.prob_tol`` dropped and the row renormalised.
     """
     dt = scenario.dt
     sx, sy, sth = scenario.noise_std
     xn, yn, thn = grid.x_nodes, grid.y_nodes, grid.theta_nodes
+    rows = thn[headings]
     v, w = grid.control_values(scenario.v_range, scenario.w_range)
     r0, r1 = refs[:-1], refs[1:]
     tol = params.prob_tol
 
     # heading spread, rows (t, w, k)
     turn = wrap_angle(r0[:, 2] - r1[:, 2])[:, None, None]
-    mean_th = thn[None, None, :] + dt * w[None, :, None] + turn
+    mean_th = rows[None, None, :] + dt * w[None, :, None] + turn
     heading = truncate(periodic_hat_weights(mean_th, thn, sth), tol)
 
     # position spreads: the mean displacement of (t, k, v), the same from every node
-    angle = thn[None, :] + r0[:, 2, None]  # (n, n_th)
+    angle = rows[None, :] + r0[:, 2, None]  # (n, n_k)
     step = dt * v[None, None, :]
     dx = step * np.cos(angle)[..., None] + (r0[:, 0] - r1[:, 0])[:, None, None]  # (n, n_th, n_v)
     dy = step * np.sin(angle)[..., None] + (r0[:, 1] - r1[:, 1])[:, None, None]
@@ -477,19 +484,26 @@ def build(
 
 
 def costs(
-    scenario: Scenario, grid: Grid, params: Parameters, refs: NDArray[np.float64]
+    scenario: Scenario,
+    grid: Grid,
+    params: Parameters,
+    refs: NDArray[np.float64],
+    headings: slice = slice(None),
 ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_] | None, NDArray[np.bool_]]:
     """Stage costs, the forbidden speeds and the unsafe nodes for the slices of ``refs``.
 
+    ``headings`` selects the heading nodes k (all by default, n_k of them); a state of the
+    result is ``(k, i, j)`` over those.
+
     Returns
     -------
-    state_cost : (n, N) float32
+    state_cost : (n, n_k * n_x * n_y) float32
     control_cost : (n_v, n_w) float32
-    forbidden : (n, n_v, N) bool, or None without ``forbid_unsafe``
+    forbidden : (n, n_v, n_k * n_x * n_y) bool, or None without ``forbid_unsafe``
     unsafe : (n, n_x, n_y) bool
     """
     n = len(refs)
-    xn, yn, thn = grid.x_nodes, grid.y_nodes, grid.theta_nodes
+    xn, yn, thn = grid.x_nodes, grid.y_nodes, grid.theta_nodes[headings]
     v, w = grid.control_values(scenario.v_range, scenario.w_range)
     ex, ey = np.meshgrid(xn, yn, indexing="ij")
     pos_cost = _quadratic(params.Q, ex, ey)  # (n_x, n_y)
