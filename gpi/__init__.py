@@ -6,8 +6,9 @@ slices, and returns a :class:`Policy`, a controller in the ``sim`` protocol that
 saved and loaded.
 """
 
-from gpi.cache import cache_path, solve_cached
+from gpi.cache import cache_dir, cache_key, cache_path, solve_cached
 from gpi.exceptions import PolicyFileError, ScenarioMismatchError
+from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid, axis_nodes, periodic_axis_nodes
 from gpi.mdp import MDP, Parameters, build
 from gpi.policy import Policy, interpolate
@@ -24,9 +25,12 @@ __all__ = [
     "SolveResult",
     "axis_nodes",
     "build",
+    "cache_dir",
+    "cache_key",
     "cache_path",
     "hat_weights",
     "interpolate",
+    "mdp_fingerprint",
     "periodic_axis_nodes",
     "periodic_hat_weights",
     "solve",

@@ -1,38 +1,73 @@
 """The solved policy: a controller on continuous states, saved and loaded as .npz.
 
-On a continuous state the policy looks one step ahead: for each candidate control (a
-product set, by default finer than the MDP's control grid) it predicts the noise-free next
-state with the shared model, takes the expectation of the interpolated value function
-``V_{t+1}`` over the position noise (3-point Gauss-Hermite per axis) and picks the control
-of least ``u' R u + gamma E[V_{t+1}]``. Candidates whose predicted position has clearance
-below ``safety_margin`` are rejected; if every candidate is, the one with the largest
-predicted clearance is taken. ``lookahead=False`` gives the plain nearest-node lookup of
-the greedy grid policy.
+On a continuous state the policy looks ahead on the interpolated value function. With
+``horizon=1`` each candidate control (a product set, by default finer than the MDP's
+control grid) is scored by ``u' R u + gamma E[V_{t+1}(e')]``, the expectation over the
+position noise by ``quadrature`` Gauss-Hermite points per axis (1: the mean only). With
+``horizon=2`` the ``prune`` best one-step candidates are scored again by a two-step
+lookahead ``u0' R u0 + gamma [l(e1) + min_u1 (u1' R u1 + gamma E[V_{t+2}(e2)])]`` over the
+MDP's control grid for ``u1``, with the stage cost ``l`` evaluated exactly at the
+continuous predicted error. Candidates whose predicted position has clearance below
+``safety_margin`` are rejected; if every candidate is, the one with the largest predicted
+clearance is taken. ``lookahead=False`` gives the plain nearest-node lookup of the greedy
+grid policy.
+
+A policy file binds its arrays to its metadata: the meta records each array's shape, dtype
+and SHA-256, and a checksum over the canonical meta JSON; :meth:`Policy.load` verifies all
+of them and names what does not match.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
 import zipfile
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.polynomial.hermite_e import hermegauss
 from numpy.typing import NDArray
 
 from gpi.exceptions import PolicyFileError, ScenarioMismatchError
+from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
 from gpi.mdp import Parameters
 from sim.evaluate import jsonable
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario
+from sim.validation import check_int, check_number
 
-__all__ = ["Policy", "interpolate"]
+if TYPE_CHECKING:
+    from gpi.solver import SolveResult
 
-FORMAT_VERSION = 1
-_GH_NODES = np.array([-math.sqrt(3.0), 0.0, math.sqrt(3.0)])
-_GH_WEIGHTS = np.array([1.0 / 6.0, 2.0 / 3.0, 1.0 / 6.0])
+__all__ = [
+    "DEFAULT_CANDIDATES",
+    "DEFAULT_HORIZON",
+    "DEFAULT_PRUNE",
+    "DEFAULT_QUADRATURE",
+    "FORMAT_VERSION",
+    "Policy",
+    "interpolate",
+]
+
+#: Version of the .npz policy file layout; files of another version are refused.
+FORMAT_VERSION = 2
+#: Speeds x turn rates of the lookahead's candidate controls (spread over the limits).
+DEFAULT_CANDIDATES = (11, 21)
+#: Gauss-Hermite points per position axis of the noise expectation at the last step.
+DEFAULT_QUADRATURE = 1
+#: Steps of the lookahead (1 or 2).
+DEFAULT_HORIZON = 2
+#: One-step candidates re-scored by the two-step lookahead.
+DEFAULT_PRUNE = 12
+#: The options a policy file stores and :meth:`Policy.load` accepts as overrides.
+OPTIONS = ("lookahead", "candidates", "safety_margin", "quadrature", "horizon", "prune")
+
+_ARRAYS = ("values", "actions")
+_VALUES_DTYPE = np.dtype(np.float32)
 
 
 def _axis_cell(nodes: NDArray, x: NDArray) -> tuple[NDArray, NDArray]:
@@ -68,10 +103,14 @@ def interpolate(values: NDArray, grid: Grid, error: NDArray[np.float64]) -> NDAr
     ndarray, shape (...)
         The interpolated values (exact at the nodes).
     """
+    return _interpolate(values, grid.x_nodes, grid.y_nodes, grid.theta_nodes, error)
+
+
+def _interpolate(values, x_nodes, y_nodes, theta_nodes, error) -> NDArray[np.float64]:
     error = np.asarray(error, dtype=float)
-    i, fx = _axis_cell(grid.x_nodes, error[..., 0])
-    j, fy = _axis_cell(grid.y_nodes, error[..., 1])
-    k0, k1, fth = _periodic_cell(grid.theta_nodes, error[..., 2])
+    i, fx = _axis_cell(x_nodes, error[..., 0])
+    j, fy = _axis_cell(y_nodes, error[..., 1])
+    k0, k1, fth = _periodic_cell(theta_nodes, error[..., 2])
     out = np.zeros(error.shape[:-1])
     for k, wk in ((k0, 1.0 - fth), (k1, fth)):
         out += wk * (
@@ -79,6 +118,65 @@ def interpolate(values: NDArray, grid: Grid, error: NDArray[np.float64]) -> NDAr
             + fx * ((1.0 - fy) * values[k, i + 1, j] + fy * values[k, i + 1, j + 1])
         )
     return out
+
+
+def _control_product(n_v: int, n_w: int, scenario: Scenario) -> NDArray[np.float64]:
+    v = np.linspace(*scenario.v_range, n_v)
+    w = np.linspace(*scenario.w_range, n_w)
+    gv, gw = np.meshgrid(v, w, indexing="ij")
+    return np.stack([gv.ravel(), gw.ravel()], axis=-1)
+
+
+def _quadratic_form(matrix: tuple, u: NDArray) -> NDArray[np.float64]:
+    return np.einsum("...i,ij,...j->...", u, np.array(matrix), u)
+
+
+def _check_options(options: dict[str, Any]) -> dict[str, Any]:
+    """Validated lookahead options (a TypeError/ValueError names the bad one)."""
+    out = {}
+    for name, value in options.items():
+        if name == "lookahead":
+            if not isinstance(value, (bool, np.bool_)):
+                raise TypeError(f"lookahead must be a bool, got {value!r}")
+            out[name] = bool(value)
+        elif name == "candidates":
+            if (
+                not isinstance(value, (tuple, list))
+                or len(value) != 2
+                or any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) for c in value)
+                or min(value) < 2
+            ):
+                raise ValueError(f"candidates must be two ints >= 2, got {value!r}")
+            out[name] = (int(value[0]), int(value[1]))
+        elif name == "safety_margin":
+            if value is not None:
+                value = check_number("safety_margin", value, 0.0)
+            out[name] = value
+        elif name == "quadrature":
+            out[name] = check_int("quadrature", value, 1)
+            if out[name] > 9:
+                raise ValueError(f"quadrature must be an int in [1, 9], got {value!r}")
+        elif name == "horizon":
+            if isinstance(value, bool) or value not in (1, 2):
+                raise ValueError(f"horizon must be 1 or 2, got {value!r}")
+            out[name] = int(value)
+        elif name == "prune":
+            out[name] = check_int("prune", value, 1)
+        else:
+            raise TypeError(f"unexpected keyword argument {name!r}; the options are {OPTIONS}")
+    return out
+
+
+def _canonical(meta: dict) -> bytes:
+    return json.dumps(meta, sort_keys=True, separators=(",", ":")).encode()
+
+
+def _array_digest(arr: NDArray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()
+
+
+def _index_dtype(n_controls: int) -> np.dtype:
+    return np.dtype(np.int16 if n_controls <= np.iinfo(np.int16).max + 1 else np.int32)
 
 
 class Policy:
@@ -92,20 +190,28 @@ class Policy:
     params : Parameters
     values : ndarray, shape (n_t, N) or (n_t, n_theta, n_x, n_y)
         The value function.
-    actions : ndarray, shape (n_t, N) or (n_t, n_theta, n_x, n_y)
-        The greedy control indices ``iv * n_w + iw`` on the grid.
+    actions : integer ndarray, shape (n_t, N) or (n_t, n_theta, n_x, n_y)
+        The greedy control indices ``iv * n_w + iw`` on the grid, in ``[0, n_controls)``.
     result : SolveResult, optional
         How the values were obtained.
     lookahead : bool
-        One-step lookahead on the interpolated values (default) or nearest-node lookup.
+        Lookahead on the interpolated values (default) or nearest-node lookup.
     candidates : (int, int)
-        Speeds x turn rates of the lookahead's candidate controls, each >= 2.
+        Speeds x turn rates of the lookahead's candidate controls, each >= 2; default
+        :data:`DEFAULT_CANDIDATES`.
     safety_margin : float, optional
         Clearance in metres below which a predicted position is rejected; by default the
         MDP's ``params.safety_margin``.
+    quadrature : int
+        Gauss-Hermite points per position axis, 1 to 9, of the noise expectation of the
+        values at the end of the lookahead; 1 uses the predicted mean only.
+    horizon : {1, 2}
+        Steps of the lookahead.
+    prune : int
+        With ``horizon=2``, how many of the best one-step candidates get the two-step score.
 
     Calling ``policy(k, x)`` returns a control (v, w) of shape (2,) within the scenario's
-    limits.
+    limits; :meth:`step_info` describes the last call.
     """
 
     def __init__(
@@ -115,79 +221,125 @@ class Policy:
         params: Parameters,
         values: NDArray,
         actions: NDArray,
-        result=None,
+        result: SolveResult | None = None,
         *,
         lookahead: bool = True,
-        candidates: tuple[int, int] = (11, 21),
+        candidates: tuple[int, int] = DEFAULT_CANDIDATES,
         safety_margin: float | None = None,
+        quadrature: int = DEFAULT_QUADRATURE,
+        horizon: int = DEFAULT_HORIZON,
+        prune: int = DEFAULT_PRUNE,
     ) -> None:
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-        if scenario.period is None:
-            raise ValueError("scenario.reference must be periodic (period not None) for gpi")
+        if not isinstance(grid, Grid):
+            raise TypeError(f"grid must be a gpi.Grid, got {type(grid).__name__}")
+        if not isinstance(params, Parameters):
+            raise TypeError(f"params must be a gpi.Parameters, got {type(params).__name__}")
+        self.fingerprint = mdp_fingerprint(scenario)
         self.scenario = scenario
         self.grid = grid
         self.params = params
         self.n_t = scenario.period
         shape = (self.n_t, *grid.slice_shape)
-        values = np.asarray(values, dtype=np.float32)
+        values = np.asarray(values)
         actions = np.asarray(actions)
         if values.size != math.prod(shape) or actions.size != math.prod(shape):
             raise ValueError(
                 f"values and actions must have {math.prod(shape)} entries {shape}, got shapes "
                 f"{values.shape} and {actions.shape}"
             )
+        if not np.issubdtype(values.dtype, np.floating):
+            raise TypeError(f"values must be a float array, got dtype {values.dtype}")
+        if not np.issubdtype(actions.dtype, np.integer):
+            raise TypeError(
+                f"actions must be an integer array of control indices, got dtype {actions.dtype}"
+            )
         if not np.all(np.isfinite(values)):
             raise ValueError("values must be finite")
-        if actions.min() < 0 or actions.max() >= grid.n_controls:
-            raise ValueError(f"actions must be control indices in [0, {grid.n_controls})")
-        self.values = values.reshape(shape)
-        self.actions = actions.astype(np.int16).reshape(shape)
+        low, high = int(actions.min()), int(actions.max())
+        if low < 0 or high >= grid.n_controls:
+            raise ValueError(
+                f"actions must be control indices in [0, {grid.n_controls}), got values in "
+                f"[{low}, {high}]"
+            )
+        self.values = values.astype(_VALUES_DTYPE).reshape(shape)
+        self.actions = actions.astype(_index_dtype(grid.n_controls)).reshape(shape)
         self.result = result
-        self.lookahead = bool(lookahead)
-        if (
-            len(candidates) != 2
-            or any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) for c in candidates)
-            or min(candidates) < 2
-        ):
-            raise ValueError(f"candidates must be two ints >= 2, got {candidates!r}")
-        self.candidates = (int(candidates[0]), int(candidates[1]))
-        margin = params.safety_margin if safety_margin is None else float(safety_margin)
-        if not (math.isfinite(margin) and margin >= 0):
-            raise ValueError(f"safety_margin must be a finite number >= 0, got {safety_margin!r}")
-        self.safety_margin = margin
-        self.fingerprint = scenario.fingerprint()
+        opts = _check_options(
+            {
+                "lookahead": lookahead,
+                "candidates": candidates,
+                "safety_margin": safety_margin,
+                "quadrature": quadrature,
+                "horizon": horizon,
+                "prune": prune,
+            }
+        )
+        self.lookahead: bool = opts["lookahead"]
+        self.candidates: tuple[int, int] = opts["candidates"]
+        margin = opts["safety_margin"]
+        self.safety_margin: float = params.safety_margin if margin is None else margin
+        self.quadrature: int = opts["quadrature"]
+        self.horizon: int = opts["horizon"]
+        self.prune: int = opts["prune"]
+
+        self._nodes = (grid.x_nodes, grid.y_nodes, grid.theta_nodes)
         self._refs = scenario.references(np.arange(self.n_t + 1))
         v, w = grid.control_values(scenario.v_range, scenario.w_range)
         gv, gw = np.meshgrid(v, w, indexing="ij")
         self._grid_controls = np.stack([gv.ravel(), gw.ravel()], axis=-1)
-        cv = np.linspace(*scenario.v_range, self.candidates[0])
-        cw = np.linspace(*scenario.w_range, self.candidates[1])
-        uv, uw = np.meshgrid(cv, cw, indexing="ij")
-        self._candidates = np.stack([uv.ravel(), uw.ravel()], axis=-1)
-        r = np.array(params.R)
-        self._control_cost = np.einsum("mi,ij,mj->m", self._candidates, r, self._candidates)
+        self._grid_control_cost = _quadratic_form(params.R, self._grid_controls)
+        self._candidates = _control_product(*self.candidates, scenario)
+        self._control_cost = _quadratic_form(params.R, self._candidates)
+        nodes, weights = hermegauss(self.quadrature)
+        weights = weights / weights.sum()
         sx, sy, _ = scenario.noise_std
-        ox, oy = np.meshgrid(sx * _GH_NODES, sy * _GH_NODES, indexing="ij")
+        ox, oy = np.meshgrid(sx * nodes, sy * nodes, indexing="ij")
         self._noise_offsets = np.stack([ox.ravel(), oy.ravel(), np.zeros(ox.size)], axis=-1)
-        self._noise_weights = np.outer(_GH_WEIGHTS, _GH_WEIGHTS).ravel()
+        self._noise_weights = np.outer(weights, weights).ravel()
+        self._info = self._empty_info()
 
     def __repr__(self) -> str:
         return (
             f"Policy(scenario={self.scenario.name!r}, n_t={self.n_t}, grid={self.grid}, "
-            f"lookahead={self.lookahead})"
+            f"lookahead={self.lookahead}, horizon={self.horizon})"
         )
+
+    # ---------------------------------------------------------------- evaluation
 
     def error(self, k: int, x: NDArray) -> NDArray[np.float64]:
         """The error state ``(p - r_t, wrap(theta - alpha_t))`` at step ``k``."""
-        r = self._refs[k % self.n_t]
-        x = np.asarray(x, dtype=float)
-        return np.array([x[0] - r[0], x[1] - r[1], float(wrap_angle(x[2] - r[2]))])
+        return self._error(np.asarray(x, dtype=float), (k % self.n_t))
+
+    def _error(self, x: NDArray, t: int) -> NDArray[np.float64]:
+        r = self._refs[t]
+        e = np.empty(x.shape)
+        e[..., 0] = x[..., 0] - r[0]
+        e[..., 1] = x[..., 1] - r[1]
+        e[..., 2] = wrap_angle(x[..., 2] - r[2])
+        return e
 
     def value(self, k: int, x: NDArray) -> float:
         """The interpolated value of state ``x`` at step ``k``."""
         t = k % self.n_t
-        return float(interpolate(self.values[t], self.grid, self.error(k, x)))
+        return float(_interpolate(self.values[t], *self._nodes, self.error(k, x)))
+
+    def _expected_value(self, t: int, x_next: NDArray) -> NDArray[np.float64]:
+        """``E[V_t(error(x_next) + w)]`` over the position noise, shape ``x_next.shape[:-1]``."""
+        e = self._error(x_next, t)
+        if self.quadrature == 1:
+            return _interpolate(self.values[t], *self._nodes, e)
+        points = _interpolate(self.values[t], *self._nodes, e[..., None, :] + self._noise_offsets)
+        return points @ self._noise_weights
+
+    def _state_cost(self, t: int, x: NDArray) -> NDArray[np.float64]:
+        """The MDP's state cost at continuous states ``x`` (..., 3) of slice ``t``."""
+        e = self._error(x, t)
+        p = self.params
+        cost = _quadratic_form(p.Q, e[..., :2]) + p.q * (1.0 - np.cos(e[..., 2])) ** 2
+        unsafe = self.scenario.clearance(x[..., :2]) < p.safety_margin
+        return cost + p.collision_cost * unsafe
 
     def grid_action(self, k: int, x: NDArray) -> NDArray[np.float64]:
         """The greedy grid control of the node nearest to the error of ``x`` at step ``k``."""
@@ -198,120 +350,293 @@ class Policy:
         a = self.actions[k % self.n_t, int(d.argmin()), i, j]
         return self._grid_controls[a].copy()
 
+    def lookahead_values(self, k: int, x: NDArray, controls: NDArray) -> NDArray[np.float64]:
+        """The lookahead score of each of ``controls`` (m, 2) from state ``x`` at step ``k``.
+
+        The score of :attr:`horizon` steps (lower is better); safety is not applied.
+        """
+        x = np.asarray(x, dtype=float)
+        controls = np.atleast_2d(np.asarray(controls, dtype=float))
+        return self._scores(k, x, controls, step(x, controls, self.scenario.dt))
+
+    def _scores(self, k: int, x: NDArray, controls: NDArray, x_next: NDArray) -> NDArray:
+        gamma = self.params.gamma
+        t1 = (k + 1) % self.n_t
+        cost = _quadratic_form(self.params.R, controls)
+        if self.horizon == 1:
+            return cost + gamma * self._expected_value(t1, x_next)
+        t2 = (k + 2) % self.n_t
+        m, n = len(x_next), len(self._grid_controls)
+        x2 = step(
+            np.broadcast_to(x_next[:, None, :], (m, n, 3)),
+            np.broadcast_to(self._grid_controls, (m, n, 2)),
+            self.scenario.dt,
+        )
+        second = self._grid_control_cost + gamma * self._expected_value(t2, x2)
+        unsafe = self.scenario.clearance(x2[..., :2]) < self.safety_margin
+        second = second + self.params.collision_cost * unsafe
+        return cost + gamma * (self._state_cost(t1, x_next) + second.min(axis=1))
+
     def __call__(self, k: int, x: NDArray) -> NDArray[np.float64]:
         x = np.asarray(x, dtype=float)
         if x.shape != (3,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x must be 3 finite numbers, got {x!r}")
         if not self.lookahead:
-            return self.grid_action(k, x)
+            u = self.grid_action(k, x)
+            clearance = float(self.scenario.clearance(step(x, u, self.scenario.dt)[:2]))
+            safe = clearance >= self.safety_margin
+            self._info = {
+                "value": float(self.lookahead_values(k, x, u)[0]),
+                "candidates_safe": int(safe),
+                "fallback": not safe,
+                "clearance": clearance,
+            }
+            return u
         cand = self._candidates
         nxt = step(x, cand, self.scenario.dt)  # (m, 3)
-        tn = (k + 1) % self.n_t
-        r = self._refs[tn]
-        err = np.empty_like(nxt)
-        err[:, 0] = nxt[:, 0] - r[0]
-        err[:, 1] = nxt[:, 1] - r[1]
-        err[:, 2] = wrap_angle(nxt[:, 2] - r[2])
-        expected = interpolate(self.values[tn], self.grid, err[:, None, :] + self._noise_offsets)
-        cost = self._control_cost + self.params.gamma * (expected @ self._noise_weights)
         clearance = self.scenario.clearance(nxt[:, :2])
         safe = clearance >= self.safety_margin
-        if safe.any():
-            best = int(np.where(safe, cost, np.inf).argmin())
-        else:
+        n_safe = int(safe.sum())
+        if n_safe == 0:
             best = int(clearance.argmax())
+            score = float(self._scores(k, x, cand[best : best + 1], nxt[best : best + 1])[0])
+        elif self.horizon == 1:
+            cost = np.where(safe, self._one_step(k, nxt), np.inf)
+            best = int(cost.argmin())
+            score = float(cost[best])
+        else:
+            cost = np.where(safe, self._one_step(k, nxt), np.inf)
+            keep = min(self.prune, n_safe)
+            short = np.argpartition(cost, keep - 1)[:keep]
+            scores = self._scores(k, x, cand[short], nxt[short])
+            best = int(short[scores.argmin()])
+            score = float(scores.min())
+        self._info = {
+            "value": score,
+            "candidates_safe": n_safe,
+            "fallback": n_safe == 0,
+            "clearance": float(clearance[best]),
+        }
         return cand[best].copy()
+
+    def _one_step(self, k: int, x_next: NDArray) -> NDArray[np.float64]:
+        t1 = (k + 1) % self.n_t
+        return self._control_cost + self.params.gamma * self._expected_value(t1, x_next)
+
+    @staticmethod
+    def _empty_info() -> dict[str, bool | int | float]:
+        return {"value": math.nan, "candidates_safe": 0, "fallback": False, "clearance": math.nan}
+
+    def reset(self) -> None:
+        """Forget the diagnostics of the previous call (the policy itself has no state)."""
+        self._info = self._empty_info()
+
+    def step_info(self) -> dict[str, bool | int | float]:
+        """Diagnostics of the most recent call (the same keys at every call).
+
+        Returns
+        -------
+        dict
+            ``value`` (float): the lookahead score of the returned control (lower is
+            better); ``candidates_safe`` (int): candidates whose predicted clearance is at
+            least the safety margin (0 or 1 for the grid lookup); ``fallback`` (bool): none
+            was, and the control of largest predicted clearance was taken; ``clearance``
+            (float): the returned control's predicted clearance in metres. NaN / 0 / False
+            before the first call.
+        """
+        return dict(self._info)
 
     # ---------------------------------------------------------------- persistence
 
+    def _options(self) -> dict[str, Any]:
+        return {
+            "lookahead": self.lookahead,
+            "candidates": list(self.candidates),
+            "safety_margin": self.safety_margin,
+            "quadrature": self.quadrature,
+            "horizon": self.horizon,
+            "prune": self.prune,
+        }
+
     def save(self, path: str | os.PathLike) -> Path:
-        """Save to ``path`` (.npz): values, actions, grid, parameters, scenario fingerprint.
+        """Save to ``path`` (.npz): values, actions, grid, parameters, MDP fingerprint.
+
+        The meta records the shape, dtype and SHA-256 of each array and a checksum of the
+        canonical meta JSON, which :meth:`load` verifies.
 
         Returns
         -------
         Path
-            The file written (numpy adds ``.npz`` if missing).
+            The file written (``.npz`` is added if missing).
         """
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
+        arrays = {"values": self.values, "actions": self.actions}
         meta = {
             "format": "gpi.Policy",
             "version": FORMAT_VERSION,
             "fingerprint": self.fingerprint,
             "scenario": self.scenario.name,
+            "n_t": self.n_t,
             "grid": self.grid.to_dict(),
             "params": self.params.to_dict(),
-            "lookahead": self.lookahead,
-            "candidates": list(self.candidates),
-            "safety_margin": self.safety_margin,
+            "options": self._options(),
             "result": None if self.result is None else jsonable(dict(self.result)),
+            "arrays": {
+                name: {
+                    "shape": list(arr.shape),
+                    "dtype": arr.dtype.str,
+                    "sha256": _array_digest(arr),
+                }
+                for name, arr in arrays.items()
+            },
         }
+        meta["checksum"] = hashlib.sha256(_canonical(meta)).hexdigest()
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(
-            path,
-            values=self.values,
-            actions=self.actions,
-            meta=np.array(json.dumps(meta)),
-        )
+        np.savez_compressed(path, **arrays, meta=np.array(json.dumps(meta)))
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike, scenario: Scenario, **options) -> Policy:
+    def load(cls, path: str | os.PathLike, scenario: Scenario, **options: Any) -> Policy:
         """Load a policy saved by :meth:`save` for ``scenario``.
 
         Parameters
         ----------
         path : path-like
         scenario : Scenario
-            Must be the scenario the policy was solved for.
+            Must pose the MDP the policy was solved for (:func:`gpi.mdp_fingerprint`); its
+            ``steps``, ``x0`` and name may differ.
         **options
-            Override the saved ``lookahead``, ``candidates`` or ``safety_margin``.
+            Override the saved ``lookahead``, ``candidates``, ``safety_margin``,
+            ``quadrature``, ``horizon`` or ``prune``.
 
         Raises
         ------
+        TypeError
+            For an unknown keyword or a scenario that is not a :class:`sim.Scenario`.
+        ValueError
+            For a bad option value (naming it).
         PolicyFileError
-            (a ValueError) if the file is missing, corrupt or not a gpi policy.
+            (a ValueError) if the file is missing, corrupt, altered or not a gpi policy;
+            the message names what does not match.
         ScenarioMismatchError
-            (a PolicyFileError) if it was solved for a different scenario.
+            (a PolicyFileError) if it was solved for an MDP of another scenario.
         """
-        from gpi.solver import SolveResult
-
+        overrides = _check_options(options)
         path = Path(path)
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                values = data["values"]
-                actions = data["actions"]
-                meta = json.loads(str(data["meta"]))
-        except FileNotFoundError:
-            raise PolicyFileError(f"no policy file at {path}") from None
-        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
-            raise PolicyFileError(f"{path} is not a readable gpi policy file: {exc}") from None
-        if not isinstance(meta, dict) or meta.get("format") != "gpi.Policy":
-            raise PolicyFileError(f"{path} is not a gpi policy file (no gpi.Policy header)")
-        if meta.get("version") != FORMAT_VERSION:
-            raise PolicyFileError(
-                f"{path} has policy format version {meta.get('version')!r}, "
-                f"this gpi reads version {FORMAT_VERSION}"
-            )
-        fingerprint = scenario.fingerprint()
-        if meta.get("fingerprint") != fingerprint:
+        fingerprint = mdp_fingerprint(scenario)
+        arrays, meta = _read(path)
+        _verify(path, arrays, meta)
+        if meta["fingerprint"] != fingerprint:
             raise ScenarioMismatchError(
-                f"{path} was solved for scenario {meta.get('scenario')!r} with fingerprint "
-                f"{meta.get('fingerprint')!r}, not for {scenario.name!r} ({fingerprint!r})"
+                f"{path} was solved for scenario {meta.get('scenario')!r} whose MDP has "
+                f"fingerprint {meta['fingerprint']!r}, not for {scenario.name!r} "
+                f"({fingerprint!r}): its reference, obstacles, bounds, dt, noise or limits differ"
             )
-        try:
-            grid = Grid(**meta["grid"])
-            params = Parameters(**meta["params"])
-            kwargs = {
-                "lookahead": meta["lookahead"],
-                "candidates": tuple(meta["candidates"]),
-                "safety_margin": meta["safety_margin"],
-            }
-            kwargs.update(options)
-            result = None if meta.get("result") is None else SolveResult(meta["result"])
-            return cls(scenario, grid, params, values, actions, result=result, **kwargs)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise PolicyFileError(f"{path} holds an inconsistent gpi policy: {exc}") from None
+        grid, params, stored, result = _parse_meta(path, meta, arrays)
+        stored.update(overrides)
+        return cls(scenario, grid, params, arrays["values"], arrays["actions"], result, **stored)
+
+
+def _read(path: Path) -> tuple[dict[str, NDArray], dict]:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in _ARRAYS}
+            meta = json.loads(str(data["meta"]))
+    except FileNotFoundError:
+        raise PolicyFileError(f"no policy file at {path}") from None
+    except IsADirectoryError:
+        raise PolicyFileError(f"{path} is a directory, not a gpi policy file") from None
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        raise PolicyFileError(f"{path} is not a readable gpi policy file: {exc}") from None
+    if not isinstance(meta, dict) or meta.get("format") != "gpi.Policy":
+        raise PolicyFileError(f"{path} is not a gpi policy file (no gpi.Policy header)")
+    if meta.get("version") != FORMAT_VERSION:
+        raise PolicyFileError(
+            f"{path} has policy format version {meta.get('version')!r}, "
+            f"this gpi reads version {FORMAT_VERSION}"
+        )
+    return arrays, meta
+
+
+def _verify(path: Path, arrays: dict[str, NDArray], meta: dict) -> None:
+    """Check the meta checksum, then each array's shape, dtype and digest against the meta."""
+    stored = meta.get("checksum")
+    body = {key: value for key, value in meta.items() if key != "checksum"}
+    if not isinstance(stored, str) or hashlib.sha256(_canonical(body)).hexdigest() != stored:
+        raise PolicyFileError(
+            f"{path}: the metadata checksum does not match (the meta was edited or damaged)"
+        )
+    records = meta.get("arrays")
+    if not isinstance(records, dict) or set(records) != set(_ARRAYS):
+        raise PolicyFileError(f"{path}: the meta does not describe the arrays {_ARRAYS}")
+    for name in _ARRAYS:
+        arr, record = arrays[name], records[name]
+        if not isinstance(record, dict):
+            raise PolicyFileError(f"{path}: the meta record of {name} is not a mapping")
+        if list(arr.shape) != record.get("shape"):
+            raise PolicyFileError(
+                f"{path}: {name} has shape {list(arr.shape)}, the meta says {record.get('shape')}"
+            )
+        if arr.dtype.str != record.get("dtype"):
+            raise PolicyFileError(
+                f"{path}: {name} has dtype {arr.dtype.str}, the meta says {record.get('dtype')}"
+            )
+        if _array_digest(arr) != record.get("sha256"):
+            raise PolicyFileError(
+                f"{path}: the {name} checksum does not match its meta (the array was altered)"
+            )
+
+
+def _parse_meta(path: Path, meta: dict, arrays: dict[str, NDArray]):
+    """Grid, parameters, stored options and result from a verified meta."""
+    from gpi.solver import SolveResult
+
+    try:
+        grid = Grid(**meta["grid"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PolicyFileError(f"{path}: bad grid in the meta: {exc}") from None
+    try:
+        params = Parameters(**meta["params"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PolicyFileError(f"{path}: bad params in the meta: {exc}") from None
+    n_t = meta.get("n_t")
+    shape = [n_t, *grid.slice_shape]
+    for name in _ARRAYS:
+        if list(arrays[name].shape) != shape:
+            raise PolicyFileError(
+                f"{path}: {name} has shape {list(arrays[name].shape)}, but the meta's n_t and "
+                f"grid (n_theta={grid.n_theta}, n_x={grid.n_x}, n_y={grid.n_y}) give {shape}"
+            )
+    if arrays["values"].dtype != _VALUES_DTYPE:
+        raise PolicyFileError(f"{path}: values must be float32, got {arrays['values'].dtype}")
+    actions = arrays["actions"]
+    if not np.issubdtype(actions.dtype, np.integer):
+        raise PolicyFileError(
+            f"{path}: actions must be integer control indices, got dtype {actions.dtype}"
+        )
+    if actions.size and (actions.min() < 0 or actions.max() >= grid.n_controls):
+        raise PolicyFileError(
+            f"{path}: actions hold indices in [{actions.min()}, {actions.max()}], outside the "
+            f"grid's [0, {grid.n_controls}) controls"
+        )
+    if not np.all(np.isfinite(arrays["values"])):
+        raise PolicyFileError(f"{path}: values are not all finite")
+    stored = meta.get("options")
+    if not isinstance(stored, dict) or set(stored) != set(OPTIONS):
+        raise PolicyFileError(f"{path}: the meta's options must be exactly {OPTIONS}")
+    stored = dict(stored)
+    if isinstance(stored["candidates"], list):
+        stored["candidates"] = tuple(stored["candidates"])
+    try:
+        stored = _check_options(stored)
+    except (TypeError, ValueError) as exc:
+        raise PolicyFileError(f"{path}: bad option in the meta: {exc}") from None
+    try:
+        result = None if meta.get("result") is None else SolveResult(meta["result"])
+    except (TypeError, ValueError) as exc:
+        raise PolicyFileError(f"{path}: bad result in the meta: {exc}") from None
+    return grid, params, stored, result

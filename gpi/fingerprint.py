@@ -1,0 +1,56 @@
+"""The fingerprint of what a scenario's error MDP depends on.
+
+A GPI policy is valid for every scenario that poses the same MDP: the same reference over
+one period, obstacles, box, time step, noise and control limits. The start state, the run
+length ``steps`` and the name do not enter the MDP, so they do not enter the fingerprint
+either (a policy solved for the 240-step course also drives ``course().replace(steps=100)``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+from sim.scenario import Scenario
+
+__all__ = ["REFERENCE_DECIMALS", "mdp_fingerprint"]
+
+#: Reference values are rounded to this many decimals before hashing, so that the last
+#: bits of a trigonometric evaluation on another platform do not change the fingerprint.
+REFERENCE_DECIMALS = 12
+
+
+def mdp_fingerprint(scenario: Scenario) -> str:
+    """A hex digest (16 characters) of every number the scenario's error MDP depends on.
+
+    Covered: the reference's period and its values over one period, the obstacles, the
+    bounds, ``dt``, ``noise_std``, ``v_range`` and ``w_range``. Not covered: ``x0``,
+    ``steps`` and ``name``.
+
+    Raises
+    ------
+    TypeError
+        If ``scenario`` is not a :class:`sim.Scenario`.
+    ValueError
+        If its reference is not periodic (gpi needs a period).
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    if scenario.period is None:
+        raise ValueError("scenario.reference must be periodic (period not None) for gpi")
+    digest = hashlib.sha256(b"gpi.mdp/1")
+    parts = {
+        "period": np.array([scenario.period], dtype=np.float64),
+        "reference": np.round(scenario.references(np.arange(scenario.period)), REFERENCE_DECIMALS),
+        "obstacles": scenario.obstacles,
+        "bounds": np.array(scenario.bounds),
+        "dt": np.array([scenario.dt]),
+        "noise_std": np.array(scenario.noise_std),
+        "limits": np.array([*scenario.v_range, *scenario.w_range]),
+    }
+    for name, part in parts.items():
+        arr = np.ascontiguousarray(part, dtype=np.float64) + 0.0  # -0.0 hashes as 0.0
+        digest.update(f"{name}{arr.shape}".encode())
+        digest.update(arr.tobytes())
+    return digest.hexdigest()[:16]
