@@ -16,6 +16,7 @@ Examples
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 import json
 import os
@@ -72,7 +73,9 @@ def _nlp_factory(scenario: sim.Scenario) -> Callable:
     return partial(NLP, scenario)
 
 
-def _gpi_factory(scenario: sim.Scenario, policy_file: Path | None) -> Callable:
+def _gpi_factory(
+    scenario: sim.Scenario, policy_file: Path | None, no_cache: bool = False
+) -> Callable:
     try:
         import gpi
     except Exception as exc:
@@ -80,16 +83,22 @@ def _gpi_factory(scenario: sim.Scenario, policy_file: Path | None) -> Callable:
     if not hasattr(gpi, "solve_cached"):
         raise NotAvailable("gpi.solve (generalized policy iteration) not built yet")
     try:
-        _, path, loaded = gpi.solve_cached(scenario, path=policy_file)
+        policy, path, loaded = gpi.solve_cached(scenario, path=policy_file, use_cache=not no_cache)
     except Exception as exc:
         raise NotAvailable(f"gpi.solve failed: {_one_line(exc)}") from None
+    if path is None:  # --no-cache: each worker gets a copy of the solved policy
+        print("gpi: solved the policy (not cached)", file=sys.stderr)
+        return partial(copy.deepcopy, policy)
     how = "using the cached policy" if loaded else "solved and saved the policy to"
     print(f"gpi: {how} {path}", file=sys.stderr)
     return partial(gpi.Policy.load, path, scenario)
 
 
 def build_factories(
-    names: list[str], scenario: sim.Scenario, policy_file: Path | None = None
+    names: list[str],
+    scenario: sim.Scenario,
+    policy_file: Path | None = None,
+    no_cache: bool = False,
 ) -> tuple[dict[str, Callable], dict[str, str]]:
     """Picklable controller factories for the available ``names``, and why others are not.
 
@@ -111,7 +120,7 @@ def build_factories(
             elif name == "cvxpy":
                 factories[name] = _cec_factory(scenario, solver="cvxpy")
             elif name == "gpi":
-                factories[name] = _gpi_factory(scenario, policy_file)
+                factories[name] = _gpi_factory(scenario, policy_file, no_cache)
             elif name == "nlp":
                 factories[name] = _nlp_factory(scenario)
             else:
@@ -191,6 +200,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("compare_out"), help="output folder")
     parser.add_argument("--policy-file", type=Path, help="GPI policy cache (.npz)")
     parser.add_argument(
+        "--no-cache", action="store_true", help="solve the GPI policy without the file cache"
+    )
+    parser.add_argument(
         "--cvxpy-seeds",
         type=int,
         default=5,
@@ -204,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
 
     scenario = course_scenario(args.steps)
 
-    factories, skipped = build_factories(names, scenario, args.policy_file)
+    factories, skipped = build_factories(names, scenario, args.policy_file, args.no_cache)
     for name, reason in skipped.items():
         print(f"skipped {name}: {reason}", file=sys.stderr)
     if not factories:

@@ -25,12 +25,14 @@ class NotAvailable(Exception):
     """The chosen solver cannot be used here (not built yet, or a dependency is missing)."""
 
 
-def make_controller(solver: str, scenario: sim.Scenario, policy_file: Path | None):
+def make_controller(
+    solver: str, scenario: sim.Scenario, policy_file: Path | None, no_cache: bool = False
+):
     """Build the controller named ``solver``; returns (controller, a note for the user)."""
     if solver == "p":
         return sim.PController(scenario), "starter P controller"
     if solver == "gpi":
-        return _gpi_policy(scenario, policy_file)
+        return _gpi_policy(scenario, policy_file, no_cache)
     try:
         import mpc
     except ImportError as exc:
@@ -52,20 +54,21 @@ def make_controller(solver: str, scenario: sim.Scenario, policy_file: Path | Non
     return controller, f"sequential-QP CEC on {backend}"
 
 
-def _gpi_policy(scenario: sim.Scenario, policy_file: Path | None):
+def _gpi_policy(scenario: sim.Scenario, policy_file: Path | None, no_cache: bool = False):
     try:
         import gpi
     except ImportError as exc:
         raise NotAvailable(f"the gpi package cannot be imported ({exc})") from None
     if not hasattr(gpi, "solve_cached"):
         raise NotAvailable("gpi.solve (generalized policy iteration) is not built yet")
-    policy, path, loaded = gpi.solve_cached(scenario, path=policy_file)
+    policy, path, loaded = gpi.solve_cached(scenario, path=policy_file, use_cache=not no_cache)
     if loaded:
         return policy, f"GPI policy loaded from {path}"
     res = policy.result
     note = (
         f"GPI policy solved in {res.build_time + res.solve_time:.1f} s "
-        f"({res.nit} iterations, converged={res.success}); saved to {path}"
+        f"({res.nit} iterations, converged={res.success}); "
+        + ("not cached" if path is None else f"saved to {path}")
     )
     return policy, note
 
@@ -87,11 +90,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--gif", type=Path, metavar="FILE.gif", help="save an animation")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--policy-file", type=Path, help="GPI policy cache (.npz)")
+    parser.add_argument(
+        "--no-cache", action="store_true", help="solve the GPI policy without the file cache"
+    )
     args = parser.parse_args(argv)
 
     scenario = course_scenario(args.steps)
     try:
-        controller, note = make_controller(args.solver, scenario, args.policy_file)
+        controller, note = make_controller(args.solver, scenario, args.policy_file, args.no_cache)
     except NotAvailable as exc:
         print(f"not available yet: {exc}", file=sys.stderr)
         return 2
