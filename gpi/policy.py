@@ -70,20 +70,53 @@ _ARRAYS = ("values", "actions")
 _VALUES_DTYPE = np.dtype(np.float32)
 
 
-def _axis_cell(nodes: NDArray, x: NDArray) -> tuple[NDArray, NDArray]:
-    """Left node index and fraction of ``x`` on a bounded axis (clamped at the ends)."""
-    i = np.clip(np.searchsorted(nodes, x, side="right") - 1, 0, nodes.size - 2)
-    f = np.clip((x - nodes[i]) / (nodes[i + 1] - nodes[i]), 0.0, 1.0)
-    return i, f
+class _Interpolator:
+    """Multilinear interpolation on the grid's axes, as one gather of the 8 cell corners.
 
+    Works on a slice padded with its first heading row appended (shape
+    ``(n_theta + 1, n_x, n_y)``, flattened), so that the periodic heading needs no modulo.
+    """
 
-def _periodic_cell(nodes: NDArray, x: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-    """Left and right node indices and fraction on the periodic heading axis."""
-    ext = np.append(nodes, nodes[0] + 2.0 * np.pi)
-    x = nodes[0] + np.mod(x - nodes[0], 2.0 * np.pi)
-    k = np.clip(np.searchsorted(ext, x, side="right") - 1, 0, nodes.size - 1)
-    f = np.clip((x - ext[k]) / (ext[k + 1] - ext[k]), 0.0, 1.0)
-    return k, (k + 1) % nodes.size, f
+    def __init__(self, grid: Grid) -> None:
+        self.x_nodes, self.y_nodes = grid.x_nodes, grid.y_nodes
+        self.theta_ext = np.append(grid.theta_nodes, grid.theta_nodes[0] + 2.0 * np.pi)
+        self.inv_dx = 1.0 / np.diff(self.x_nodes)
+        self.inv_dy = 1.0 / np.diff(self.y_nodes)
+        self.inv_dth = 1.0 / np.diff(self.theta_ext)
+        self.n_x, self.n_y, self.n_theta = grid.n_x, grid.n_y, grid.n_theta
+        xy = self.n_x * self.n_y
+        self.corners = np.array(
+            [0, 1, self.n_y, self.n_y + 1, xy, xy + 1, xy + self.n_y, xy + self.n_y + 1]
+        )
+
+    @staticmethod
+    def pad(values: NDArray) -> NDArray:
+        """Slices ``(..., n_theta, n_x, n_y)`` with the first heading row appended, flattened."""
+        padded = np.concatenate([values, values[..., :1, :, :]], axis=-3)
+        return padded.reshape(*values.shape[:-3], -1)
+
+    @staticmethod
+    def _cell(nodes, inv, x, last):
+        i = np.searchsorted(nodes, x, side="right") - 1
+        np.clip(i, 0, last, out=i)
+        f = (x - nodes[i]) * inv[i]
+        np.clip(f, 0.0, 1.0, out=f)
+        return i, f
+
+    def __call__(self, padded: NDArray, error: NDArray) -> NDArray[np.float64]:
+        error = np.asarray(error, dtype=float)
+        shape = error.shape[:-1]
+        e = error.reshape(-1, 3)
+        i, fx = self._cell(self.x_nodes, self.inv_dx, e[:, 0], self.n_x - 2)
+        j, fy = self._cell(self.y_nodes, self.inv_dy, e[:, 1], self.n_y - 2)
+        th = self.theta_ext[0] + np.mod(e[:, 2] - self.theta_ext[0], 2.0 * np.pi)
+        k, fth = self._cell(self.theta_ext, self.inv_dth, th, self.n_theta - 1)
+        base = (k * self.n_x + i) * self.n_y + j
+        v = padded[base + self.corners[:, None]]  # (8, m)
+        gx, gy = 1.0 - fx, 1.0 - fy
+        low = gx * (gy * v[0] + fy * v[1]) + fx * (gy * v[2] + fy * v[3])
+        high = gx * (gy * v[4] + fy * v[5]) + fx * (gy * v[6] + fy * v[7])
+        return ((1.0 - fth) * low + fth * high).reshape(shape)
 
 
 def interpolate(values: NDArray, grid: Grid, error: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -103,21 +136,10 @@ def interpolate(values: NDArray, grid: Grid, error: NDArray[np.float64]) -> NDAr
     ndarray, shape (...)
         The interpolated values (exact at the nodes).
     """
-    return _interpolate(values, grid.x_nodes, grid.y_nodes, grid.theta_nodes, error)
-
-
-def _interpolate(values, x_nodes, y_nodes, theta_nodes, error) -> NDArray[np.float64]:
-    error = np.asarray(error, dtype=float)
-    i, fx = _axis_cell(x_nodes, error[..., 0])
-    j, fy = _axis_cell(y_nodes, error[..., 1])
-    k0, k1, fth = _periodic_cell(theta_nodes, error[..., 2])
-    out = np.zeros(error.shape[:-1])
-    for k, wk in ((k0, 1.0 - fth), (k1, fth)):
-        out += wk * (
-            (1.0 - fx) * ((1.0 - fy) * values[k, i, j] + fy * values[k, i, j + 1])
-            + fx * ((1.0 - fy) * values[k, i + 1, j] + fy * values[k, i + 1, j + 1])
-        )
-    return out
+    values = np.asarray(values)
+    if values.shape != grid.slice_shape:
+        raise ValueError(f"values must have shape {grid.slice_shape}, got {values.shape}")
+    return _Interpolator(grid)(_Interpolator.pad(values.astype(float)), error)
 
 
 def _control_product(n_v: int, n_w: int, scenario: Scenario) -> NDArray[np.float64]:
@@ -284,7 +306,8 @@ class Policy:
         self.horizon: int = opts["horizon"]
         self.prune: int = opts["prune"]
 
-        self._nodes = (grid.x_nodes, grid.y_nodes, grid.theta_nodes)
+        self._interp = _Interpolator(grid)
+        self._padded = _Interpolator.pad(self.values)
         self._refs = scenario.references(np.arange(self.n_t + 1))
         v, w = grid.control_values(scenario.v_range, scenario.w_range)
         gv, gw = np.meshgrid(v, w, indexing="ij")
@@ -323,14 +346,14 @@ class Policy:
     def value(self, k: int, x: NDArray) -> float:
         """The interpolated value of state ``x`` at step ``k``."""
         t = k % self.n_t
-        return float(_interpolate(self.values[t], *self._nodes, self.error(k, x)))
+        return float(self._interp(self._padded[t], self.error(k, x)))
 
     def _expected_value(self, t: int, x_next: NDArray) -> NDArray[np.float64]:
         """``E[V_t(error(x_next) + w)]`` over the position noise, shape ``x_next.shape[:-1]``."""
         e = self._error(x_next, t)
         if self.quadrature == 1:
-            return _interpolate(self.values[t], *self._nodes, e)
-        points = _interpolate(self.values[t], *self._nodes, e[..., None, :] + self._noise_offsets)
+            return self._interp(self._padded[t], e)
+        points = self._interp(self._padded[t], e[..., None, :] + self._noise_offsets)
         return points @ self._noise_weights
 
     def _state_cost(self, t: int, x: NDArray) -> NDArray[np.float64]:
