@@ -18,6 +18,7 @@ Examples
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -46,7 +47,9 @@ CONTROLLERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 OUTPUTS = ("compare.md", "compare.json", "compare.csv", "errors.png", "ms_per_step.png")
 
 
-def make_factory(name: str, scenario: sim.Scenario, policy_path: Path | None) -> Callable:
+def make_factory(
+    name: str, scenario: sim.Scenario, policy_path: Path | None, no_cache: bool = False
+) -> Callable:
     """A picklable factory (a functools.partial) of the controller ``name``.
 
     Raises
@@ -59,7 +62,10 @@ def make_factory(name: str, scenario: sim.Scenario, policy_path: Path | None) ->
     if name == "gpi":
         import gpi
 
-        _, path, loaded = gpi.solve_cached(scenario, path=policy_path)
+        policy, path, loaded = gpi.solve_cached(scenario, path=policy_path, use_cache=not no_cache)
+        if path is None:  # --no-cache: each worker gets a copy of the solved policy
+            print("gpi: solved the policy (not cached)", file=sys.stderr)
+            return partial(copy.deepcopy, policy)
         how = "using the cached policy" if loaded else "solved and saved the policy to"
         print(f"gpi: {how} {path}", file=sys.stderr)
         return partial(gpi.Policy.load, path, scenario)
@@ -109,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=output_dir, default=Path("compare_out"), help="output folder")
     parser.add_argument("--policy-file", type=policy_file, help="GPI policy cache (.npz)")
     parser.add_argument(
+        "--no-cache", action="store_true", help="solve the GPI policy without the file cache"
+    )
+    parser.add_argument(
         "--cvxpy-seeds",
         type=int_in(1, MAX_SEEDS),
         default=5,
@@ -129,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"skipped {name}: {message}", file=sys.stderr)
             continue
         try:
-            factories[name] = make_factory(name, scenario, args.policy_file)
+            factories[name] = make_factory(name, scenario, args.policy_file, args.no_cache)
         except ImportError as exc:  # an optional dependency: skip with its install hint
             skipped[name] = one_line(exc)
             print(f"skipped {name}: {skipped[name]}", file=sys.stderr)

@@ -36,20 +36,23 @@ from sim.evaluation import diagnostics_text, jsonable
 SOLVERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 
 
-def make_controller(solver: str, scenario: sim.Scenario, policy_path: Path | None):
+def make_controller(
+    solver: str, scenario: sim.Scenario, policy_path: Path | None, no_cache: bool = False
+):
     """Build the controller named ``solver``; returns (controller, a note for the user)."""
     if solver == "p":
         return sim.PController(scenario), "starter P controller"
     if solver == "gpi":
         import gpi
 
-        policy, path, loaded = gpi.solve_cached(scenario, path=policy_path)
+        policy, path, loaded = gpi.solve_cached(scenario, path=policy_path, use_cache=not no_cache)
         if loaded:
             return policy, f"GPI policy loaded from {path}"
         res = policy.result
         note = (
             f"GPI policy solved in {res.build_time + res.solve_time:.1f} s "
-            f"({res.nit} iterations, converged={res.success}); saved to {path}"
+            f"({res.nit} iterations, converged={res.success}); "
+            + ("not cached" if path is None else f"saved to {path}")
         )
         return policy, note
     import mpc
@@ -84,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
         "--policy-file", type=policy_file, metavar="FILE.npz", help="GPI policy cache (.npz)"
     )
     add_scenario_argument(parser)
+    parser.add_argument(
+        "--no-cache", action="store_true", help="solve the GPI policy without the file cache"
+    )
     args = parser.parse_args(argv)
     if args.policy_file is not None and args.solver != "gpi":
         parser.error(
@@ -95,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     scenario = scenario_from_args(args)
     if args.solver == "gpi" and (message := periodic_reference_error(scenario)):
         raise UsageError(message)
-    controller, note = make_controller(args.solver, scenario, args.policy_file)
+    controller, note = make_controller(args.solver, scenario, args.policy_file, args.no_cache)
     result = sim.simulate(controller, scenario, seed=args.seed, noise=not args.no_noise)
     summary = result.summary()
     summary["solver"] = args.solver
