@@ -132,7 +132,6 @@ class Scenario:
         Limits on linear and angular velocity.
     bounds : (xmin, xmax, ymin, ymax)
         The box the robot must stay in.
-
     name : str
         A label, for tables and file names.
 
