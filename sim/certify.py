@@ -322,7 +322,7 @@ class Certification:
 
     @property
     def error_trans(self) -> tuple[float, float]:
-        """Mean of ``error_trans`` and the half-width of its t confidence interval."""
+        """(mean, half-width of the t confidence interval) of ``error_trans`` over the runs."""
         x = self.rows["error_trans"]
         if len(x) < 2:
             return float(x.mean()), math.nan
@@ -561,7 +561,7 @@ class _InProcess:
         for seed in batch:
             yield _run_seeds(*self.args, [seed])
 
-    def close(self) -> None:
+    def close(self, wait: bool = True) -> None:
         pass
 
 
@@ -588,8 +588,8 @@ class _Pool:
             for future in pending:
                 future.cancel()
 
-    def close(self) -> None:
-        self.pool.shutdown(wait=False, cancel_futures=True)
+    def close(self, wait: bool = True) -> None:
+        self.pool.shutdown(wait=wait, cancel_futures=True)
 
 
 class _Ray:
@@ -611,7 +611,7 @@ class _Ray:
             for ref in pending:
                 ray.cancel(ref)
 
-    def close(self) -> None:
+    def close(self, wait: bool = True) -> None:
         pass
 
 
@@ -944,7 +944,7 @@ def certify(
         interrupted = False
     finally:
         if executor is not None:
-            executor.close()
+            executor.close(wait=not interrupted)
         if fh is not None:
             fh.close()
         session = {
