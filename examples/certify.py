@@ -32,56 +32,23 @@ from pathlib import Path
 import numpy as np
 
 import sim
-from sim.cli import parse_steps, parse_workers
+from sim.cli import (
+    ArgumentParser,
+    UsageError,
+    add_scenario_argument,
+    int_in,
+    output_dir,
+    parse_seed,
+    parse_steps,
+    parse_workers,
+    periodic_reference_error,
+    policy_file,
+    run_main,
+    scenario_from_args,
+)
 
 SOLVERS = ("sqp", "gpi", "p", "nlp")
 COURSE_STEPS = 240
-
-
-def _course_noise2x() -> sim.Scenario:
-    course = sim.course()
-    noise = tuple(2 * s for s in course.noise_std)
-    return course.replace(noise_std=noise, name="course-noise2x")
-
-
-#: The scenarios known here until the registry (sim.make_scenario, issue 9) is merged.
-BUILTIN_SCENARIOS: dict[str, Callable[[], sim.Scenario]] = {
-    "course": sim.course,
-    "course-noise2x": _course_noise2x,
-}
-
-
-def load_scenario(name: str) -> sim.Scenario:
-    """The scenario called ``name``; raises ValueError naming the known ones."""
-    # With the scenario registry merged this is: return sim.make_scenario(name)
-    if name not in BUILTIN_SCENARIOS:
-        raise ValueError(f"--scenario must be one of {', '.join(BUILTIN_SCENARIOS)}, got {name!r}")
-    return BUILTIN_SCENARIOS[name]()
-
-
-class _Parser(argparse.ArgumentParser):
-    """Argument errors as one ``error: ...`` line and exit status 2."""
-
-    def error(self, message: str):
-        print(f"error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
-class UsageError(Exception):
-    """A bad option value found after parsing (one line for the user)."""
-
-
-def _positive_int(option: str, minimum: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            value = minimum - 1
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{option} must be an int >= {minimum}, got {text!r}")
-        return value
-
-    return parse
 
 
 def make_factory(solver: str, scenario: sim.Scenario, policy_file: Path | None) -> Callable:
@@ -122,17 +89,6 @@ def replay_command(args: argparse.Namespace, seed: int) -> str:
     return shlex.join(cmd)
 
 
-def _check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out must be a folder, got the file {out}")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"--out {out} cannot be created: {exc.strerror}") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise UsageError(f"--out {out} is not writable")
-
-
 def _worst_plots(cert: sim.Certification, factory: Callable, args, out: Path) -> list[str]:
     lines = [
         "| rank | seed | min clearance [m] | at step | steps in collision | error_trans | replay |",
@@ -165,17 +121,15 @@ def _worst_plots(cert: sim.Certification, factory: Callable, args, out: Path) ->
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="course", help="course (default) or course-noise2x")
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    add_scenario_argument(parser)
     parser.add_argument(
         "--solver", default="sqp", choices=SOLVERS, help="the controller, as in examples/track.py"
     )
-    parser.add_argument(
-        "--runs", type=_positive_int("--runs", 1), default=1000, help="seeds (default 1000)"
-    )
+    parser.add_argument("--runs", type=int_in(1, 10**8), default=1000, help="seeds (default 1000)")
     parser.add_argument(
         "--seed-start",
-        type=_positive_int("--seed-start", 0),
+        type=parse_seed,
         default=100000,
         help="the first seed (default 100000)",
     )
@@ -187,26 +141,24 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--batch-size",
-        type=_positive_int("--batch-size", 1),
+        type=int_in(1, 10**6),
         default=None,
         help="seeds per batch (rows saved after each; default 25 per worker)",
     )
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--out", type=output_dir, required=True, help="output folder")
     parser.add_argument("--steps", type=parse_steps, default=None, help="cut the runs short")
-    parser.add_argument(
-        "--worst", type=_positive_int("--worst", 0), default=5, help="worst runs kept (5)"
-    )
-    parser.add_argument("--policy-file", type=Path, help="GPI policy file (.npz)")
+    parser.add_argument("--worst", type=int_in(0, 1000), default=5, help="worst runs kept (5)")
+    parser.add_argument("--policy-file", type=policy_file, help="GPI policy file (.npz)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
 
+    scenario = scenario_from_args(args)
+    if args.solver == "gpi" and (message := periodic_reference_error(scenario)):
+        raise UsageError(message)
+    args.out.mkdir(parents=True, exist_ok=True)
+    factory = make_factory(args.solver, scenario, args.policy_file)
+    csv_path = args.out / "runs.csv"
     try:
-        scenario = load_scenario(args.scenario)
-        if args.steps is not None:
-            scenario = scenario.replace(steps=args.steps)
-        _check_out(args.out)
-        factory = make_factory(args.solver, scenario, args.policy_file)
-        csv_path = args.out / "runs.csv"
         cert = sim.certify(
             factory,
             scenario,
@@ -219,15 +171,12 @@ def main(argv: list[str] | None = None) -> int:
             fresh=args.solver != "gpi",  # a GPI policy is stateless and large to load
             progress=not args.no_progress,
         )
-    except (UsageError, ValueError, TypeError, ImportError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except RuntimeError as exc:
+    except RuntimeError as exc:  # a killed worker: the finished batches are saved
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(
-            f"\ninterrupted: the finished batches are in {args.out / 'runs.csv'}; "
+            f"\ninterrupted: the finished batches are in {csv_path}; "
             "run the same command again to continue",
             file=sys.stderr,
         )
@@ -267,4 +216,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))

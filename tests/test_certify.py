@@ -26,6 +26,7 @@ from sim.certify import (
     clopper_pearson,
     metadata_path,
 )
+from sim.cli import run_main
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = sim.course().replace(steps=20)
@@ -307,7 +308,7 @@ def certify_script():
 
 def _run(script, args: list[str], capsys) -> tuple[int, str, str]:
     try:
-        code = script.main(args)
+        code = run_main(script.main, args)
     except SystemExit as exc:  # argparse
         code = exc.code
     out = capsys.readouterr()
@@ -317,11 +318,11 @@ def _run(script, args: list[str], capsys) -> tuple[int, str, str]:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--runs", "0"], "argument --runs: --runs must be an int >= 1, got '0'"),
-        (["--workers", "x"], "argument --workers: --workers must be an int >= 1 or 'ray', got 'x'"),
+        (["--runs", "0"], "argument --runs: must be an int in [1, 100000000], got '0'"),
+        (["--workers", "x"], "argument --workers: must be an int in [1, 1024] or 'ray', got 'x'"),
         (["--solver", "lqr"], "argument --solver: invalid choice: 'lqr'"),
-        (["--scenario", "moon"], "--scenario must be one of course, course-noise2x, got 'moon'"),
-        (["--steps", "-3"], "argument --steps: --steps must be an int >= 1, got '-3'"),
+        (["--scenario", "moon"], "argument --scenario: unknown scenario 'moon'; registered:"),
+        (["--steps", "-3"], "argument --steps: must be an int in [1, 1000000], got '-3'"),
     ],
 )
 def test_script_bad_arguments_one_error_line(tmp_path, certify_script, capsys, args, message):
@@ -336,7 +337,9 @@ def test_script_refuses_a_file_as_out_before_computing(tmp_path, certify_script,
     target = tmp_path / "file"
     target.write_text("")
     code, _, err = _run(certify_script, ["--out", str(target), "--runs", "2"], capsys)
-    assert code == 2 and err == f"error: --out must be a folder, got the file {target}\n"
+    assert (
+        code == 2 and err == f"error: argument --out: {str(target)!r} exists and is not a folder\n"
+    )
 
 
 def test_script_refuses_other_arguments_in_out(tmp_path, certify_script, capsys):
