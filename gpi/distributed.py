@@ -27,21 +27,19 @@ from __future__ import annotations
 import itertools
 import resource
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from gpi.grid import Grid
 from gpi.mdp import Parameters, check_scenario, costs, slice_chunks, spreads
+from gpi.policy import Policy
 from gpi.result import SolveResult
 from gpi.sweeps import SliceData, greedy_backup, iterate, policy_backup
 from sim.parallel import init_ray
 from sim.scenario import Scenario
 from sim.validation import check_int
-
-if TYPE_CHECKING:
-    from gpi.policy import Policy
 
 __all__ = ["HeadingBlock", "RayEngine", "solve_ray", "split_headings"]
 
@@ -230,8 +228,6 @@ def solve_ray(
     ValueError
         If ``workers`` exceeds the CPUs of the Ray cluster (the actors could not all start).
     """
-    from gpi.policy import Policy
-
     n_t = check_scenario(scenario)
     workers = check_int("workers", workers, 1)
     ray = init_ray("backend='ray'")

@@ -74,9 +74,12 @@ def expected_next(
     """``scale * E[V_{t+1} | s, u]`` for the states of ``data`` and every control.
 
     Every product is a stack of small matrix products: ``H[w]`` (n_k x n_theta) against
-    each ``V[:, i', :]`` (n_theta x n_y), then for each (k, v) the ``n_w`` slabs
-    ``W[k, w]`` stacked (n_w n_x x n_y) against ``Y[k, v]^T``, then ``X[k, v]`` against
-    each slab.
+    each ``V[:, i', :]`` (n_theta x n_y), then each slab ``W[k, w]`` (n_x x n_y) against
+    ``Y[k, v]^T`` and ``X[k, v]`` against the result. Each is far below OpenBLAS's
+    threading threshold (m n k <= 262144, so up to about 60 nodes per axis), so a backup
+    runs on one core whatever the BLAS settings: threaded BLAS on such small products
+    spins and, on a loaded machine, ran many times slower. Parallelism comes from
+    processes instead (:mod:`gpi.distributed`).
 
     Parameters
     ----------
@@ -100,8 +103,8 @@ def expected_next(
     # W[i', w, k, j'] = sum_k' H[w][k, k'] V[k', i', j']
     w = np.matmul(data.heading[None], v[:, None])  # (i', w, k, j')
     w = np.ascontiguousarray(w.transpose(2, 1, 0, 3))  # (k, w, i', j')
-    u = np.matmul(w.reshape(n_k, 1, n_w * n_x, n_y), data.y_spread_t)  # (k, v, w i', j)
-    q = np.matmul(data.x_spread[:, :, None], u.reshape(n_k, n_v, n_w, n_x, n_y))  # (k,v,w,i,j)
+    u = np.matmul(w[:, None], data.y_spread_t[:, :, None])  # (k, v, w, i', j)
+    q = np.matmul(data.x_spread[:, :, None], u)  # (k, v, w, i, j)
     return q.reshape(n_k, n_v, n_w, n_x * n_y)
 
 
