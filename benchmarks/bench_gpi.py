@@ -105,6 +105,12 @@ def child_solve(grid_name: str, eval_sweeps: int, tol: float, ray_workers: int =
     scenario = sim.course()
     grid = _grid(grid_name)
     if ray_workers:
+        import os
+
+        # Ray starts its workers at niceness 15; on a shared machine they then get only
+        # what the other processes leave, so the comparison with one process would be
+        # one of priorities, not of work. Equal priority unless the caller set it.
+        os.environ.setdefault("RAY_worker_niceness", "0")
         cpu0 = time.process_time()
         policy = gpi.solve(
             scenario, grid, tol=tol, eval_sweeps=eval_sweeps, backend="ray",
