@@ -179,3 +179,64 @@ def test_solve_cached_never_overwrites_a_given_file(scenario, tmp_path):
     with pytest.raises(gpi.PolicyFileError):
         gpi.solve_cached(scenario, gpi.Grid.small(), path=bad, progress=False)
     assert bad.read_bytes() == b"not a policy"
+
+
+def test_lookahead_scores_match_their_definition(policy, scenario):
+    grid, params = policy.grid, policy.params
+    args = (scenario, grid, params, policy.values, policy.actions)
+    x, k = np.array([0.4, -1.1, 0.3]), 42
+    controls = np.array([[0.0, 0.0], [0.5, -0.4], [1.0, 1.0], [0.3, 0.7]])
+    R, Q = np.array(params.R), np.array(params.Q)
+
+    def error(t, state):
+        r = scenario.references(t % scenario.period)
+        return np.array([state[0] - r[0], state[1] - r[1], sim.wrap_angle(state[2] - r[2])])
+
+    def value(t, state, offset=(0.0, 0.0)):
+        e = error(t, state) + [*offset, 0.0]
+        return float(gpi.interpolate(policy.values[t % policy.n_t], grid, e))
+
+    one = gpi.Policy(*args, horizon=1, quadrature=1)
+    three = gpi.Policy(*args, horizon=1, quadrature=3)
+    two = gpi.Policy(*args, horizon=2, quadrature=1)
+    sx, sy, _ = scenario.noise_std
+    nodes, weights = np.sqrt(3.0) * np.array([-1.0, 0.0, 1.0]), np.array([1, 4, 1]) / 6
+    grid_v, grid_w = grid.control_values(scenario.v_range, scenario.w_range)
+    for u, s1, s3, s2 in zip(
+        controls,
+        one.lookahead_values(k, x, controls),
+        three.lookahead_values(k, x, controls),
+        two.lookahead_values(k, x, controls),
+        strict=True,
+    ):
+        x1 = sim.step(x, u, scenario.dt)
+        assert s1 == pytest.approx(u @ R @ u + params.gamma * value(k + 1, x1), rel=1e-6)
+        expected = sum(
+            wi * wj * value(k + 1, x1, (sx * ni, sy * nj))
+            for ni, wi in zip(nodes, weights, strict=True)
+            for nj, wj in zip(nodes, weights, strict=True)
+        )
+        assert s3 == pytest.approx(u @ R @ u + params.gamma * expected, rel=1e-6)
+        e1 = error(k + 1, x1)
+        stage = e1[:2] @ Q @ e1[:2] + params.q * (1 - np.cos(e1[2])) ** 2
+        stage += params.collision_cost * (scenario.clearance(x1[:2]) < params.safety_margin)
+        best = min(
+            np.array([v, w]) @ R @ np.array([v, w])
+            + params.gamma * value(k + 2, x2 := sim.step(x1, np.array([v, w]), scenario.dt))
+            + params.collision_cost * (scenario.clearance(x2[:2]) < two.safety_margin)
+            for v in grid_v
+            for w in grid_w
+        )
+        assert s2 == pytest.approx(u @ R @ u + params.gamma * (stage + best), rel=1e-6)
+
+
+def test_the_two_step_lookahead_picks_the_best_pruned_candidate(policy, scenario):
+    args = (scenario, policy.grid, policy.params, policy.values, policy.actions)
+    full = gpi.Policy(*args, horizon=2, prune=10_000)  # every safe candidate re-scored
+    x, k = np.array([-0.5, 1.5, -2.0]), 17
+    u = full(k, x)
+    scores = full.lookahead_values(k, x, full._candidates)
+    nxt = sim.step(x, full._candidates, scenario.dt)
+    scores[scenario.clearance(nxt[:, :2]) < full.safety_margin] = np.inf
+    np.testing.assert_array_equal(u, full._candidates[scores.argmin()])
+    assert full.step_info()["value"] == pytest.approx(scores.min())
