@@ -193,7 +193,7 @@ def test_lookahead_scores_match_their_definition(policy, scenario):
         return np.array([state[0] - r[0], state[1] - r[1], sim.wrap_angle(state[2] - r[2])])
 
     def value(t, state, offset=(0.0, 0.0)):
-        e = error(t, state) + [*offset, 0.0]
+        e = np.add(error(t, state), [*offset, 0.0])
         return float(gpi.interpolate(policy.values[t % policy.n_t], grid, e))
 
     one = gpi.Policy(*args, horizon=1, quadrature=1)
