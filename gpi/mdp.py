@@ -42,7 +42,7 @@ from sim.model import wrap_angle
 from sim.scenario import Scenario
 from sim.validation import check_number, check_weight_matrix
 
-__all__ = ["MDP", "Parameters", "build"]
+__all__ = ["MDP", "Parameters", "build", "collision_penalty"]
 
 
 @dataclass(frozen=True)
@@ -66,6 +66,10 @@ class Parameters:
         Penalty, >= 0, in the stage cost of a node whose clearance is below ``safety_margin``.
     safety_margin : float
         Clearance in metres, >= 0, below which a position counts as unsafe.
+    collision_ramp : float
+        Width in metres, >= 0, of a buffer beyond ``safety_margin`` over which the
+        collision penalty falls linearly from ``collision_cost`` to 0 (0: a step at the
+        margin). See :func:`collision_penalty`.
     forbid_unsafe : bool
         Disallow the controls whose noise-free next position is unsafe.
     prob_tol : float
@@ -78,9 +82,13 @@ class Parameters:
     needs more sweeps), ``Q = I`` on the position error, which is what the course scores,
     a light heading weight ``q = 0.1`` (0.5 lowers error_rot but raises error_trans) and a
     light ``R = diag(0.02, 0.01)`` (a heavier speed weight makes the robot lag the
-    reference). ``collision_cost = 20`` with ``safety_margin = 0.1`` m (2.5 noise standard
-    deviations) kept every run collision-free; larger margins detour further and cost
-    tracking error.
+    reference). ``collision_cost = 20`` on nodes within ``safety_margin = 0.05`` m: the
+    penalty acts on grid nodes (0.09 to 0.8 m apart), so the interpolated values repel a
+    whole cell further than the margin; 0.1 m cost 1.7 in error_trans on the course (20
+    seeds, ``benchmarks/bench_gpi_policy.py``). The safety of the closed loop comes from
+    :class:`gpi.Policy`, which rejects every control whose predicted position is within 4
+    noise standard deviations of an obstacle. ``gamma``, ``q`` and the CEC's lighter R
+    changed error_trans by less than 0.4 each. A ramp (``collision_ramp``) made it worse.
     """
 
     gamma: float = 0.95
@@ -88,7 +96,8 @@ class Parameters:
     q: float = 0.1
     R: tuple = ((0.02, 0.0), (0.0, 0.01))
     collision_cost: float = 20.0
-    safety_margin: float = 0.1
+    safety_margin: float = 0.05
+    collision_ramp: float = 0.0
     forbid_unsafe: bool = True
     prob_tol: float = 1e-6
 
@@ -103,6 +112,7 @@ class Parameters:
         set_(self, "q", check_number("q", self.q, 0.0))
         set_(self, "collision_cost", check_number("collision_cost", self.collision_cost, 0.0))
         set_(self, "safety_margin", check_number("safety_margin", self.safety_margin, 0.0))
+        set_(self, "collision_ramp", check_number("collision_ramp", self.collision_ramp, 0.0))
         if not isinstance(self.forbid_unsafe, (bool, np.bool_)):
             raise ValueError(f"forbid_unsafe must be a bool, got {self.forbid_unsafe!r}")
         set_(self, "forbid_unsafe", bool(self.forbid_unsafe))
@@ -283,6 +293,22 @@ class MDP:
         return cost
 
 
+def collision_penalty(clearance: NDArray, params: Parameters) -> NDArray[np.float64]:
+    """The collision part of the stage cost at positions of the given clearance.
+
+    ``collision_cost`` below ``safety_margin``, falling linearly to 0 over the next
+    ``collision_ramp`` metres, 0 beyond.
+    """
+    d = np.asarray(clearance, dtype=float)
+    if params.collision_ramp > 0:
+        fraction = np.clip(
+            (params.safety_margin + params.collision_ramp - d) / params.collision_ramp, 0.0, 1.0
+        )
+    else:
+        fraction = (d < params.safety_margin).astype(float)
+    return params.collision_cost * fraction
+
+
 def _quadratic(m: tuple, a: NDArray, b: NDArray) -> NDArray:
     return m[0][0] * a * a + (m[0][1] + m[1][0]) * a * b + m[1][1] * b * b
 
@@ -431,11 +457,12 @@ def costs(
     head_cost = params.q * (1.0 - np.cos(thn)) ** 2  # (n_th,)
     px = refs[:, 0, None, None] + ex
     py = refs[:, 1, None, None] + ey
-    unsafe = scenario.clearance(np.stack([px, py], axis=-1)) < params.safety_margin
+    node_clearance = scenario.clearance(np.stack([px, py], axis=-1))
+    unsafe = node_clearance < params.safety_margin
     state = (
         head_cost[None, :, None, None]
         + pos_cost[None, None]
-        + params.collision_cost * unsafe[:, None].astype(float)
+        + collision_penalty(node_clearance, params)[:, None]
     )
     state_cost = state.reshape(n, -1).astype(np.float32)
     vv, ww = np.meshgrid(v, w, indexing="ij")

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from gpi.exceptions import PolicyFileError, ScenarioMismatchError
 from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
-from gpi.mdp import Parameters
+from gpi.mdp import Parameters, collision_penalty
 from sim.evaluate import jsonable
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario
@@ -49,6 +49,7 @@ __all__ = [
     "DEFAULT_PRUNE",
     "DEFAULT_QUADRATURE",
     "FORMAT_VERSION",
+    "SAFETY_SIGMAS",
     "Policy",
     "interpolate",
 ]
@@ -63,6 +64,8 @@ DEFAULT_QUADRATURE = 1
 DEFAULT_HORIZON = 2
 #: One-step candidates re-scored by the two-step lookahead.
 DEFAULT_PRUNE = 12
+#: The default safety margin of the lookahead, in position-noise standard deviations.
+SAFETY_SIGMAS = 4.0
 #: The options a policy file stores and :meth:`Policy.load` accepts as overrides.
 OPTIONS = ("lookahead", "candidates", "safety_margin", "quadrature", "horizon", "prune")
 
@@ -222,8 +225,10 @@ class Policy:
         Speeds x turn rates of the lookahead's candidate controls, each >= 2; default
         :data:`DEFAULT_CANDIDATES`.
     safety_margin : float, optional
-        Clearance in metres below which a predicted position is rejected; by default the
-        MDP's ``params.safety_margin``.
+        Clearance in metres below which a predicted position is rejected; by default
+        :data:`SAFETY_SIGMAS` (4) position-noise standard deviations, or the MDP's
+        ``params.safety_margin`` if larger (0.16 m on the course: a one-sided risk of about
+        3e-5 per step spent at the margin).
     quadrature : int
         Gauss-Hermite points per position axis, 1 to 9, of the noise expectation of the
         values at the end of the lookahead; 1 uses the predicted mean only.
@@ -301,7 +306,9 @@ class Policy:
         self.lookahead: bool = opts["lookahead"]
         self.candidates: tuple[int, int] = opts["candidates"]
         margin = opts["safety_margin"]
-        self.safety_margin: float = params.safety_margin if margin is None else margin
+        if margin is None:
+            margin = max(params.safety_margin, SAFETY_SIGMAS * max(scenario.noise_std[:2]))
+        self.safety_margin: float = margin
         self.quadrature: int = opts["quadrature"]
         self.horizon: int = opts["horizon"]
         self.prune: int = opts["prune"]
@@ -361,8 +368,7 @@ class Policy:
         e = self._error(x, t)
         p = self.params
         cost = _quadratic_form(p.Q, e[..., :2]) + p.q * (1.0 - np.cos(e[..., 2])) ** 2
-        unsafe = self.scenario.clearance(x[..., :2]) < p.safety_margin
-        return cost + p.collision_cost * unsafe
+        return cost + collision_penalty(self.scenario.clearance(x[..., :2]), p)
 
     def grid_action(self, k: int, x: NDArray) -> NDArray[np.float64]:
         """The greedy grid control of the node nearest to the error of ``x`` at step ``k``."""

@@ -1,0 +1,201 @@
+"""The GPI policy against the CEC: the ablation of the gap, the scenarios, the collision check.
+
+Ablation (default): solves the course's MDP for each variant of the parameters, runs each
+variant of the policy's lookahead on the same seeds as ``mpc.CEC`` (defaults) and prints
+error_trans, its ratio to the CEC's measured in the same run, collisions, the minimum
+clearance and the policy's ms per step::
+
+    python benchmarks/bench_gpi_policy.py --seeds 20
+
+Scenarios (``--scenarios``): the default GPI policy against the CEC on the course
+(``--seeds``), and on the course with its noise doubled, the circle and the lemniscate of
+``bench_cec.py`` (``--other-seeds``)::
+
+    python benchmarks/bench_gpi_policy.py --scenarios --seeds 100 --other-seeds 20
+
+Collision check (``--collisions N``): the default course policy over seeds 0 .. N-1 with
+``sim.evaluate(workers=1)``::
+
+    python benchmarks/bench_gpi_policy.py --collisions 2000
+
+Policies are solved once and kept in the GPI cache (``--no-cache`` to solve without it).
+Results go to ``benchmarks/results/gpi_policy*.json``. Times are disturbed by other load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+import gpi
+import mpc
+import sim
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_cec import quality_scenarios
+
+RESULTS = Path(__file__).resolve().parent / "results"
+OLD_MDP = {"safety_margin": 0.1}
+OLD_POLICY = {"horizon": 1, "quadrature": 3, "safety_margin": 0.1}
+MEAN = {**OLD_POLICY, "quadrature": 1}
+
+#: (label, MDP parameter overrides, policy options): the steps from the old defaults to
+#: the new ones, then single changes of the other candidates.
+ABLATION = [
+    ("old defaults: MDP margin 0.1 m, 1 step, 3x3 noise points, margin 0.1", OLD_MDP, OLD_POLICY),
+    ("+ lookahead on the predicted mean", OLD_MDP, MEAN),
+    ("+ MDP unsafe margin 0.05 m", {}, MEAN),
+    ("+ two-step lookahead", {}, {"safety_margin": 0.1}),
+    ("+ policy margin 4 sigma = 0.16 m (new defaults)", {}, {}),
+    ("new defaults, R = diag(0.01, 0.003)", {"R": ((0.01, 0.0), (0.0, 0.003))}, {}),
+    ("new defaults, gamma 0.9", {"gamma": 0.9}, {}),
+    ("new defaults, collision_cost 5", {"collision_cost": 5.0}, {}),
+    ("new defaults, 3x3 noise points", {}, {"quadrature": 3}),
+]
+
+
+def _policy_factory(scenario, params: dict, options: dict, use_cache: bool):
+    policy, _, _ = gpi.solve_cached(
+        scenario, params=gpi.Parameters(**params), use_cache=use_cache, progress=False
+    )
+    if options:
+        policy = gpi.Policy(
+            scenario,
+            policy.grid,
+            policy.params,
+            policy.values,
+            policy.actions,
+            policy.result,
+            **options,
+        )
+    return policy
+
+
+def _row(label: str, ev: sim.Evaluation, cec: float) -> dict:
+    et = ev.values("error_trans")
+    ms = ev.step_ms.ravel() if ev.step_ms is not None else np.array([np.nan])
+    return {
+        "variant": label,
+        "runs": int(et.size),
+        "error_trans": float(et.mean()),
+        "ci95": float(1.96 * et.std(ddof=1) / np.sqrt(et.size)) if et.size > 1 else 0.0,
+        "ratio_to_cec": float(et.mean() / cec),
+        "runs_with_collision": int(np.sum(ev.values("collisions") > 0)),
+        "min_clearance": float(ev.values("min_clearance").min()),
+        "ms_median": float(np.median(ms)),
+        "ms_p99": float(np.percentile(ms, 99)),
+    }
+
+
+def _table(rows: list[dict]) -> str:
+    head = (
+        "| variant | runs | error_trans | ratio to CEC | runs with collision | min clearance m "
+        "| ms/step median | p99 |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    )
+    lines = [
+        f"| {r['variant']} | {r['runs']} | {r['error_trans']:.2f} ± {r['ci95']:.2f} | "
+        f"{r['ratio_to_cec']:.3f} | {r['runs_with_collision']} | {r['min_clearance']:.3f} | "
+        f"{r['ms_median']:.2f} | {r['ms_p99']:.2f} |"
+        for r in rows
+    ]
+    return "\n".join([head, *lines])
+
+
+def _cec(scenario, seeds) -> sim.Evaluation:
+    return sim.evaluate(partial(mpc.CEC, scenario), scenario, seeds=seeds, workers=1, name="cec")
+
+
+def ablation(seeds: range, use_cache: bool) -> list[dict]:
+    scenario = sim.course()
+    cec = _cec(scenario, seeds)
+    cec_mean = float(cec.values("error_trans").mean())
+    rows = [{**_row("CEC (mpc.CEC defaults)", cec, cec_mean)}]
+    print(_table(rows), flush=True)
+    for label, params, options in ABLATION:
+        t0 = time.perf_counter()
+        policy = _policy_factory(scenario, params, options, use_cache)
+        ev = sim.evaluate(lambda p=policy: p, scenario, seeds=seeds, workers=1, name=label)
+        rows.append(_row(label, ev, cec_mean))
+        print(
+            f"{_table(rows[-1:]).splitlines()[-1]}  ({time.perf_counter() - t0:.0f} s)", flush=True
+        )
+    return rows
+
+
+def scenarios(seeds: int, other_seeds: int, use_cache: bool) -> list[dict]:
+    rows = []
+    for name, scenario in quality_scenarios().items():
+        n = seeds if name == "course" else other_seeds
+        cec = _cec(scenario, range(n))
+        cec_mean = float(cec.values("error_trans").mean())
+        t0 = time.perf_counter()
+        policy, _, _ = gpi.solve_cached(scenario, use_cache=use_cache, progress=False)
+        solve_s = time.perf_counter() - t0
+        ev = sim.evaluate(lambda p=policy: p, scenario, seeds=range(n), workers=1, name="gpi")
+        rows.append(
+            {
+                **_row(f"{name}: CEC", cec, cec_mean),
+                "scenario": name,
+            }
+        )
+        rows.append({**_row(f"{name}: GPI", ev, cec_mean), "scenario": name, "solve_s": solve_s})
+        print(_table(rows[-2:]), flush=True)
+    return rows
+
+
+def collisions(runs: int, use_cache: bool) -> dict:
+    scenario = sim.course()
+    policy, _, _ = gpi.solve_cached(scenario, use_cache=use_cache, progress=False)
+    t0 = time.perf_counter()
+    ev = sim.evaluate(lambda: policy, scenario, seeds=range(runs), workers=1, name="gpi")
+    row = _row("GPI default, course", ev, float("nan"))
+    row["collision_steps"] = int(ev.values("collisions").sum())
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=20, help="course seeds (default 20)")
+    parser.add_argument("--other-seeds", type=int, default=20, help="seeds on other scenarios")
+    parser.add_argument("--scenarios", action="store_true", help="GPI against CEC per scenario")
+    parser.add_argument("--collisions", type=int, metavar="N", help="N-run collision check")
+    parser.add_argument("--no-cache", action="store_true", help="solve without the GPI cache")
+    parser.add_argument("--out", type=Path, help="JSON output (default in benchmarks/results)")
+    args = parser.parse_args(argv)
+    for name in ("seeds", "other_seeds"):
+        if getattr(args, name) < 2:
+            print(f"error: --{name.replace('_', '-')} must be >= 2, got {getattr(args, name)}")
+            return 2
+    if args.collisions is not None and args.collisions < 1:
+        print(f"error: --collisions must be >= 1, got {args.collisions}")
+        return 2
+    use_cache = not args.no_cache
+    if args.collisions is not None:
+        out = {"collisions": collisions(args.collisions, use_cache)}
+        print(json.dumps(out, indent=2))
+        default = RESULTS / "gpi_policy_collisions.json"
+    elif args.scenarios:
+        out = {"scenarios": scenarios(args.seeds, args.other_seeds, use_cache)}
+        default = RESULTS / "gpi_policy_scenarios.json"
+    else:
+        rows = ablation(range(args.seeds), use_cache)
+        print()
+        print(_table(rows))
+        out = {"ablation": rows}
+        default = RESULTS / "gpi_policy_ablation.json"
+    path = args.out or default
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
