@@ -220,3 +220,13 @@ def test_step_info_reports_the_chosen_control(policy, scenario):
     )
     table(0, x)
     assert set(table.step_info()) == set(info) and table.step_info()["candidates_safe"] in (0, 1)
+
+
+def test_the_default_safety_margin_scales_with_the_noise(policy, scenario):
+    args = (policy.grid, policy.params, policy.values, policy.actions)
+    assert gpi.Policy(scenario, *args).safety_margin == pytest.approx(0.16)
+    noisy = scenario.replace(noise_std=(0.08, 0.06, 0.004))
+    assert gpi.Policy(noisy, *args).safety_margin == pytest.approx(0.32)
+    quiet = scenario.replace(noise_std=(0.0, 0.0, 0.0))
+    assert gpi.Policy(quiet, *args).safety_margin == policy.params.safety_margin
+    assert gpi.Policy(scenario, *args, safety_margin=0.3).safety_margin == 0.3
