@@ -65,7 +65,12 @@ class Parameters:
     collision_cost : float
         Penalty, >= 0, in the stage cost of a node whose clearance is below ``safety_margin``.
     safety_margin : float
-        Clearance in metres, >= 0, below which a position counts as unsafe.
+        Clearance in metres, >= 0: the least margin below which a position counts as
+        unsafe.
+    safety_sigmas : float
+        The margin in position-noise standard deviations, >= 0: a position is unsafe below
+        :meth:`margin` ``= max(safety_margin, safety_sigmas * max(sigma_x, sigma_y))``
+        (0.13 m on the course).
     collision_ramp : float
         Width in metres, >= 0, of a buffer beyond ``safety_margin`` over which the
         collision penalty falls linearly from ``collision_cost`` to 0 (0: a step at the
@@ -77,26 +82,28 @@ class Parameters:
 
     Notes
     -----
-    The defaults were chosen on ``sim.course()`` by closed-loop runs (10 seeds each, the
-    default grid and the lookahead policy): ``gamma = 0.95`` (0.98 tracked no better and
-    needs more sweeps), ``Q = I`` on the position error, which is what the course scores,
-    a light heading weight ``q = 0.1`` (0.5 lowers error_rot but raises error_trans) and a
-    light ``R = diag(0.02, 0.01)`` (a heavier speed weight makes the robot lag the
-    reference). ``collision_cost = 20`` on nodes within ``safety_margin = 0.05`` m: the
-    penalty acts on grid nodes (0.09 to 0.8 m apart), so the interpolated values repel a
-    whole cell further than the margin; 0.1 m cost 1.7 in error_trans on the course (20
-    seeds, ``benchmarks/bench_gpi_policy.py``). The safety of the closed loop comes from
-    :class:`gpi.Policy`, which rejects every control whose predicted position is within 4
-    noise standard deviations of an obstacle. ``gamma``, ``q`` and the CEC's lighter R
-    changed error_trans by less than 0.4 each. A ramp (``collision_ramp``) made it worse.
+    The defaults were chosen on ``sim.course()`` by closed-loop runs of the two-step
+    lookahead policy (20 seeds each, the default grid; ``benchmarks/bench_gpi_policy.py``):
+    ``gamma = 0.95`` (0.9 and 0.98 within 0.2 in error_trans), ``Q = I`` on the position
+    error, which is what the course scores, a light heading weight ``q = 0.1`` (0 changed
+    nothing), the CEC's ``R = diag(0.01, 0.003)`` (0.3 better than diag(0.02, 0.01)). The
+    collision treatment is most of what separated the policy from the CEC: the penalty
+    acts on grid nodes (0.09 to 0.8 m apart), so the interpolated values repel a whole
+    cell further than the margin: lowering the margin from 0.1 to 0.05 m cut error_trans
+    by 1.7, the penalty from 20 to 5 by 0.6 more, but the closest approach fell with them.
+    ``collision_cost = 5`` below 3.25 noise standard deviations (0.13 m on the course) is
+    the compromise. The policy rejects controls whose predicted position is within the same
+    margin; a policy margin above the MDP's made runs stall in front of obstacles. A linear
+    ramp of the penalty (``collision_ramp``) tracked worse.
     """
 
     gamma: float = 0.95
     Q: tuple = ((1.0, 0.0), (0.0, 1.0))
     q: float = 0.1
-    R: tuple = ((0.02, 0.0), (0.0, 0.01))
-    collision_cost: float = 20.0
+    R: tuple = ((0.01, 0.0), (0.0, 0.003))
+    collision_cost: float = 5.0
     safety_margin: float = 0.05
+    safety_sigmas: float = 3.25
     collision_ramp: float = 0.0
     forbid_unsafe: bool = True
     prob_tol: float = 1e-6
@@ -112,11 +119,17 @@ class Parameters:
         set_(self, "q", check_number("q", self.q, 0.0))
         set_(self, "collision_cost", check_number("collision_cost", self.collision_cost, 0.0))
         set_(self, "safety_margin", check_number("safety_margin", self.safety_margin, 0.0))
+        set_(self, "safety_sigmas", check_number("safety_sigmas", self.safety_sigmas, 0.0))
         set_(self, "collision_ramp", check_number("collision_ramp", self.collision_ramp, 0.0))
         if not isinstance(self.forbid_unsafe, (bool, np.bool_)):
             raise ValueError(f"forbid_unsafe must be a bool, got {self.forbid_unsafe!r}")
         set_(self, "forbid_unsafe", bool(self.forbid_unsafe))
         set_(self, "prob_tol", check_number("prob_tol", self.prob_tol, 0.0, 0.01))
+
+    def margin(self, noise_std) -> float:
+        """The clearance in metres below which a position is unsafe, for this noise."""
+        sigma = max(float(noise_std[0]), float(noise_std[1]))
+        return max(self.safety_margin, self.safety_sigmas * sigma)
 
     def to_dict(self) -> dict:
         """The fields as a JSON-serialisable dict."""
@@ -293,19 +306,17 @@ class MDP:
         return cost
 
 
-def collision_penalty(clearance: NDArray, params: Parameters) -> NDArray[np.float64]:
+def collision_penalty(clearance: NDArray, params: Parameters, margin: float) -> NDArray[np.float64]:
     """The collision part of the stage cost at positions of the given clearance.
 
-    ``collision_cost`` below ``safety_margin``, falling linearly to 0 over the next
-    ``collision_ramp`` metres, 0 beyond.
+    ``collision_cost`` below ``margin`` (:meth:`Parameters.margin`), falling linearly to 0
+    over the next ``collision_ramp`` metres, 0 beyond.
     """
     d = np.asarray(clearance, dtype=float)
     if params.collision_ramp > 0:
-        fraction = np.clip(
-            (params.safety_margin + params.collision_ramp - d) / params.collision_ramp, 0.0, 1.0
-        )
+        fraction = np.clip((margin + params.collision_ramp - d) / params.collision_ramp, 0.0, 1.0)
     else:
-        fraction = (d < params.safety_margin).astype(float)
+        fraction = (d < margin).astype(float)
     return params.collision_cost * fraction
 
 
@@ -458,11 +469,12 @@ def costs(
     px = refs[:, 0, None, None] + ex
     py = refs[:, 1, None, None] + ey
     node_clearance = scenario.clearance(np.stack([px, py], axis=-1))
-    unsafe = node_clearance < params.safety_margin
+    margin = params.margin(scenario.noise_std)
+    unsafe = node_clearance < margin
     state = (
         head_cost[None, :, None, None]
         + pos_cost[None, None]
-        + collision_penalty(node_clearance, params)[:, None]
+        + collision_penalty(node_clearance, params, margin)[:, None]
     )
     state_cost = state.reshape(n, -1).astype(np.float32)
     vv, ww = np.meshgrid(v, w, indexing="ij")
@@ -475,7 +487,7 @@ def costs(
         step_y = scenario.dt * v[None, :, None] * np.sin(angle)[:, None, :]
         nx = px[:, None, None] + step_x[..., None, None]  # (n, n_v, n_th, n_x, n_y)
         ny = py[:, None, None] + step_y[..., None, None]
-        bad = scenario.clearance(np.stack([nx, ny], axis=-1)) < params.safety_margin
+        bad = scenario.clearance(np.stack([nx, ny], axis=-1)) < margin
         bad = bad.reshape(n, v.size, -1)
         bad &= ~bad.all(axis=1, keepdims=True)
         forbidden = bad

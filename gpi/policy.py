@@ -49,7 +49,6 @@ __all__ = [
     "DEFAULT_PRUNE",
     "DEFAULT_QUADRATURE",
     "FORMAT_VERSION",
-    "SAFETY_SIGMAS",
     "Policy",
     "interpolate",
 ]
@@ -64,8 +63,6 @@ DEFAULT_QUADRATURE = 1
 DEFAULT_HORIZON = 2
 #: One-step candidates re-scored by the two-step lookahead.
 DEFAULT_PRUNE = 12
-#: The default safety margin of the lookahead, in position-noise standard deviations.
-SAFETY_SIGMAS = 4.0
 #: The options a policy file stores and :meth:`Policy.load` accepts as overrides.
 OPTIONS = ("lookahead", "candidates", "safety_margin", "quadrature", "horizon", "prune")
 
@@ -225,10 +222,9 @@ class Policy:
         Speeds x turn rates of the lookahead's candidate controls, each >= 2; default
         :data:`DEFAULT_CANDIDATES`.
     safety_margin : float, optional
-        Clearance in metres below which a predicted position is rejected; by default
-        :data:`SAFETY_SIGMAS` (4) position-noise standard deviations, or the MDP's
-        ``params.safety_margin`` if larger (0.16 m on the course: a one-sided risk of about
-        3e-5 per step spent at the margin).
+        Clearance in metres below which a predicted position is rejected; by default the
+        MDP's own, ``params.margin(scenario.noise_std)`` (0.13 m on the course). A margin
+        above the MDP's lets the values lead into states the lookahead then refuses.
     quadrature : int
         Gauss-Hermite points per position axis, 1 to 9, of the noise expectation of the
         values at the end of the lookahead; 1 uses the predicted mean only.
@@ -307,7 +303,7 @@ class Policy:
         self.candidates: tuple[int, int] = opts["candidates"]
         margin = opts["safety_margin"]
         if margin is None:
-            margin = max(params.safety_margin, SAFETY_SIGMAS * max(scenario.noise_std[:2]))
+            margin = params.margin(scenario.noise_std)
         self.safety_margin: float = margin
         self.quadrature: int = opts["quadrature"]
         self.horizon: int = opts["horizon"]
@@ -368,7 +364,8 @@ class Policy:
         e = self._error(x, t)
         p = self.params
         cost = _quadratic_form(p.Q, e[..., :2]) + p.q * (1.0 - np.cos(e[..., 2])) ** 2
-        return cost + collision_penalty(self.scenario.clearance(x[..., :2]), p)
+        clearance = self.scenario.clearance(x[..., :2])
+        return cost + collision_penalty(clearance, p, p.margin(self.scenario.noise_std))
 
     def grid_action(self, k: int, x: NDArray) -> NDArray[np.float64]:
         """The greedy grid control of the node nearest to the error of ``x`` at step ``k``."""
