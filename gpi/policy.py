@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from gpi.exceptions import PolicyFileError, ScenarioMismatchError
 from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
-from gpi.mdp import Parameters
+from gpi.mdp import Parameters, collision_penalty
 from gpi.result import SolveResult
 from sim.evaluate import jsonable
 from sim.model import step, wrap_angle
@@ -224,7 +224,8 @@ class Policy:
         :data:`DEFAULT_CANDIDATES`.
     safety_margin : float, optional
         Clearance in metres below which a predicted position is rejected; by default the
-        MDP's ``params.safety_margin``.
+        MDP's own, ``params.margin(scenario.noise_std)`` (0.13 m on the course). A margin
+        above the MDP's lets the values lead into states the lookahead then refuses.
     quadrature : int
         Gauss-Hermite points per position axis, 1 to 9, of the noise expectation of the
         values at the end of the lookahead; 1 uses the predicted mean only.
@@ -302,7 +303,9 @@ class Policy:
         self.lookahead: bool = opts["lookahead"]
         self.candidates: tuple[int, int] = opts["candidates"]
         margin = opts["safety_margin"]
-        self.safety_margin: float = params.safety_margin if margin is None else margin
+        if margin is None:
+            margin = params.margin(scenario.noise_std)
+        self.safety_margin: float = margin
         self.quadrature: int = opts["quadrature"]
         self.horizon: int = opts["horizon"]
         self.prune: int = opts["prune"]
@@ -362,8 +365,8 @@ class Policy:
         e = self._error(x, t)
         p = self.params
         cost = _quadratic_form(p.Q, e[..., :2]) + p.q * (1.0 - np.cos(e[..., 2])) ** 2
-        unsafe = self.scenario.clearance(x[..., :2]) < p.safety_margin
-        return cost + p.collision_cost * unsafe
+        clearance = self.scenario.clearance(x[..., :2])
+        return cost + collision_penalty(clearance, p, p.margin(self.scenario.noise_std))
 
     def grid_action(self, k: int, x: NDArray) -> NDArray[np.float64]:
         """The greedy grid control of the node nearest to the error of ``x`` at step ``k``."""
