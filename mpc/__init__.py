@@ -11,7 +11,14 @@ from mpc.cec import CEC
 from mpc.exceptions import SolverNotFound
 from mpc.nlp import NLP, NLPPlan
 from mpc.plan import Plan
-from mpc.problem import TrackingQP, halfspaces, linearize, noise_margins, unwrap_headings
+from mpc.problem import (
+    TrackingQP,
+    halfspaces,
+    linearize,
+    noise_margins,
+    position_std,
+    unwrap_headings,
+)
 
 __all__ = [
     "CEC",
@@ -27,5 +34,6 @@ __all__ = [
     "linearize",
     "make_backend",
     "noise_margins",
+    "position_std",
     "unwrap_headings",
 ]

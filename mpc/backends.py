@@ -304,7 +304,7 @@ class CvxpyBackend(Backend):
             U[:, 1] <= qp.w_range[1],
             S >= 0,
         ]
-        m = qp.margins
+        self.margins = m = cp.Parameter(N, name="margins")
         for j in range(n_o):
             lhs = cp.sum(cp.multiply(self.normal[j], X[:, :2]), axis=1)
             cons.append(lhs + S >= self.offset[:, j] + m)
@@ -333,6 +333,7 @@ class CvxpyBackend(Backend):
             param.value = qp.normals[:, j, :]
         if self.offset is not None:
             self.offset.value = qp.offsets
+        self.margins.value = qp.margins
         try:
             self.problem.solve(solver=self.solver, **self.options)
         except Exception as exc:  # cvxpy.SolverError and friends

@@ -14,17 +14,20 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.special import ndtr, ndtri
 
 from mpc.backends import QPResult, available_solvers, make_backend
 from mpc.plan import Plan
-from mpc.problem import TrackingQP, noise_margins, unwrap_headings
-from sim.model import step, wrap_angle
+from mpc.problem import TrackingQP, position_std, unwrap_headings
+from sim.model import wrap_angle
 from sim.scenario import Scenario, course
 from sim.validation import check_int, check_number, check_weight_matrix
 
 __all__ = ["CEC"]
 
-_TWO_PI = 2.0 * math.pi
+#: Below this distance (m) from the next reference point the stop fallback turns to the
+#: reference's heading instead of towards the point.
+_NEAR_POINT = 1e-6
 
 
 class CEC:
@@ -48,15 +51,48 @@ class CEC:
     distance 2(1 − cos θ̃) = θ̃² + O(θ̃⁴), convex, and with a constant Hessian, so P never
     changes and only q, l, u and A's values are updated each step.
 
-    Safety: every predicted position keeps a back-off ``m_t = margin + backoff · σ_t`` from
-    the obstacles (tangent half-spaces) and the box, where σ_t is the open-loop standard
-    deviation of the position after t noisy steps (:func:`mpc.problem.noise_margins`,
-    from the scenario's ``noise_std``). The rows are softened by one slack per step with
-    an exact L1 penalty (``slack_penalty``), so every QP is feasible; the inputs are hard.
-    If the QP is not solved accurately, it is re-solved by ``rescue_solver``; if that
-    fails too, the previous plan shifted by one step is used if its next position is
-    safe, else a stop-and-turn; ``plan.fallback`` says which ("rescue", "shifted",
-    "stop"; None when the main solver's solution was used).
+    Safety, by a risk budget per run. Every predicted position keeps a back-off
+
+        m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²),   t = 1 ... N,
+
+    from the obstacles (tangent half-spaces) and the walls, σ_t the open-loop standard
+    deviation of the position after t noisy steps (:func:`mpc.problem.position_std`,
+    from the scenario's ``noise_std``, growing over ``backoff_steps``). ``margin`` is a
+    floor over the solver's tolerance, so that noise-free runs do not touch an obstacle.
+
+    * Per step: the next position is predicted exactly (x_k is measured, the first step
+      of the model is exact in the control), and one step's position noise must carry it
+      κ₁ σ_1 across the tangent line of an obstacle (or a wall) to hit it, so when the
+      first step's back-off is met, P(collision at k + 1 | x_k) <= Φ(−κ₁) per obstacle
+      or wall near it. The controller books the bound of the step it executes,
+      p_k = Σ_j Φ(−d_j / σ_1) over all obstacles and walls (:meth:`step_risk`), in
+      :attr:`risk_spent` (S_k).
+    * Per run: with the budget Δ = ``risk``, step k may spend δ_k = (Δ − S_k) / H,
+      H = ``risk_steps``, and κ₁ = Φ⁻¹(1 − δ_k) (capped at ``max_backoff``). Then
+      S_{k+1} − Δ <= (S_k − Δ)(1 − c/H) <= 0 for c <= H constraints at their back-off,
+      so S stays <= Δ over a run of any length, and by the union bound over the steps
+      P(any collision in the run) <= E[Σ_k p_k] <= Δ. A run that lingers near an
+      obstacle spends its budget, and its back-off grows (δ_k shrinks) for the rest of
+      the run; one that passes by spends little. The guarantee assumes the model
+      (Gaussian noise of ``noise_std``, the Euler unicycle) and holds while every
+      first-step back-off is met; when the noise has pushed the robot inside it and it
+      cannot get out in one step (v >= 0: it cannot back away, and turning in place
+      does not move it), that step spends more than δ_k, which the account records
+      (``step_info()["risk"]``) and the later steps pay for.
+    * The later steps' term backoff · √(σ_t² − σ_1²) keeps room for where the noise may
+      have moved the robot by then, so the plans made then can still meet κ₁ σ_1 (they
+      are re-made every step; they are not the risk). It is what makes a plan that must
+      stop or turn in place (the noise then random-walks it, uncorrected) do so further
+      from the obstacle: its standing positions carry the back-off of the later steps.
+
+    The rows are softened by one slack per step with an exact L1 penalty
+    (``slack_penalty``, ``first_step_penalty`` times heavier on the first step), so every
+    QP is feasible; the inputs are hard. If the QP is not solved accurately, it is
+    re-solved by ``rescue_solver``; if that fails too, the previous plan shifted by one
+    step is used if its next position keeps m_1 (or does not come closer when the robot
+    is already inside it), else a stop-and-turn that drives away from the obstacle when
+    the robot is inside m_1 and facing away; ``plan.fallback`` says which ("rescue",
+    "shifted", "stop"; None when the main solver's solution was used).
 
     Parameters
     ----------
@@ -87,18 +123,23 @@ class CEC:
         than this (max norm over positions in metres and headings in radians), >= 0.
         Default 0.2.
     margin : float
-        Extra clearance in metres added to the noise back-off, >= 0. Default 0.
+        Clearance floor in metres added to every back-off, >= 0. Default 0.002: five
+        times the largest constraint violation OSQP's tolerance (``eps_abs`` =
+        ``eps_rel`` = 1e-4) allows here (3e-4 m seen), so that without noise the robot
+        never touches an obstacle when a safe path exists.
     backoff : float
-        κ, the number of noise standard deviations kept from obstacles and the box,
-        >= 0. Default 3.75: the next position keeps 3.75 σ, a one-sided risk of about
-        1e-4 per step spent at the constraint.
+        κ, deviations of the later steps' spread √(σ_t² − σ_1²), >= 0. Default 1.5.
     backoff_steps : int or None
-        The back-off grows as the open-loop standard deviation over this many steps and
-        then stays (None: grows over the whole horizon). Default 6, about the time to
-        turn round in place (π at ω_max): a plan that would stop close to an obstacle and
-        turn there, while the noise random-walks it, sees the growing back-off and
-        turns earlier. On the course, 2 steps track slightly better but let the robot
-        get cornered on paths through an obstacle's centre.
+        σ_t grows over this many steps and then stays (None: over the whole horizon).
+        Default 6, about the time to turn round in place (π at ω_max).
+    risk : float or None
+        Δ, the budget of collision probability per run, in (0, 1). Default 1e-5. None:
+        a fixed next-step back-off κ₁ = ``backoff`` instead of the budget.
+    risk_steps : int
+        H >= 1: step k may spend 1/H of what is left of the budget. Default 20, so the
+        first step near an obstacle keeps κ₁ = Φ⁻¹(1 − 5e-7) = 4.9 standard deviations.
+    max_backoff : float
+        Cap of κ₁, >= 0 (a spent budget would make it infinite). Default 6.
     slack_penalty : float
         ρ, weight of the exact L1 penalty on the constraint slacks, > 0. Default 20,
         above the constraints' multipliers on the course (99th percentile about 7).
@@ -148,9 +189,12 @@ class CEC:
         terminal: float = 20.0,
         sqp_iters: int = 2,
         sqp_tol: float = 0.2,
-        margin: float = 0.0,
-        backoff: float = 3.75,
+        margin: float = 0.002,
+        backoff: float = 1.5,
         backoff_steps: int | None = 6,
+        risk: float | None = 1e-5,
+        risk_steps: int = 20,
+        max_backoff: float = 6.0,
         slack_penalty: float = 20.0,
         slack_quadratic: float = 1000.0,
         linearization_speed: float = 0.1,
@@ -176,6 +220,13 @@ class CEC:
         self.backoff_steps = (
             None if backoff_steps is None else check_int("backoff_steps", backoff_steps, 1)
         )
+        self.risk = (
+            None
+            if risk is None
+            else check_number("risk", risk, 0.0, 1.0, low_open=True, high_open=True)
+        )
+        self.risk_steps = check_int("risk_steps", risk_steps, 1)
+        self.max_backoff = check_number("max_backoff", max_backoff, 0.0)
         self.slack_penalty = check_number("slack_penalty", slack_penalty, 0.0, low_open=True)
         self.slack_quadratic = check_number("slack_quadratic", slack_quadratic, 0.0)
         self.first_step_penalty = check_number(
@@ -189,16 +240,14 @@ class CEC:
         sc = scenario
         N = self.horizon
         self.dt = sc.dt
-        self.margins = noise_margins(
-            N,
-            sc.noise_std,
-            sc.dt,
-            max(abs(v) for v in sc.v_range),
-            self.margin,
-            self.backoff,
-            self.backoff_steps,
+        # σ_t of the predicted positions; σ_p of one step's position noise
+        self._sigma = position_std(
+            N, sc.noise_std, sc.dt, max(abs(v) for v in sc.v_range), self.backoff_steps
         )
-        self.qp = TrackingQP(
+        self._sigma_step = max(float(sc.noise_std[0]), float(sc.noise_std[1]))
+        self._spread = np.sqrt(np.maximum(self._sigma**2 - self._sigma[0] ** 2, 0.0))
+        self.margins = self.margins_for(self.first_backoff(0.0))
+        self._qp_args = dict(
             horizon=N,
             dt=sc.dt,
             obstacles=sc.obstacles,
@@ -216,6 +265,7 @@ class CEC:
             linearization_speed=self.linearization_speed,
             first_step_penalty=self.first_step_penalty,
         )
+        self.qp = TrackingQP(**self._qp_args)
         self._u_lo = np.array([sc.v_range[0], sc.w_range[0]])
         self._u_hi = np.array([sc.v_range[1], sc.w_range[1]])
         # One period of the reference, tabulated (references are pure functions of k).
@@ -231,11 +281,14 @@ class CEC:
 
     # ---------------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget the previous plan (the next call starts from the reference).
+        """Forget the previous run: plan, warm starts and the risk account.
 
         The backends are set up afresh, so a run does not depend on the one before it
-        (OSQP's workspace carries its adapted step size from solve to solve).
+        (OSQP's workspace carries its adapted step size from solve to solve). The QP's
+        data is rebuilt too: OSQP scales the problem from the data it is set up with, so
+        setting it up from the previous run's last QP would change every iterate after.
         """
+        self.qp = TrackingQP(**self._qp_args)
         self.backend = make_backend(self.solver, self.qp, self.solver_options)
         self.rescue = (
             None if self.rescue_solver is None else make_backend(self.rescue_solver, self.qp)
@@ -247,6 +300,62 @@ class CEC:
         self._plan_controls: NDArray[np.float64] | None = None
         self._age = 0  # calls since the last accepted plan was made, minus one
         self.fallback_count = 0
+        self.risk_spent = 0.0
+        self._info: dict[str, bool | int | float | str] = {}
+
+    # ---------------------------------------------------------------------------------
+    def first_backoff(self, spent: float) -> float:
+        """κ₁, the next step's back-off in standard deviations, after ``spent`` risk.
+
+        With a run budget Δ = ``risk`` the next step may spend δ = (Δ − spent) / H,
+        H = ``risk_steps``, and κ₁ = Φ⁻¹(1 − δ), at most ``max_backoff``; with
+        ``risk=None`` it is ``backoff``.
+        """
+        if self.risk is None:
+            return self.backoff
+        allowance = max(self.risk - spent, 0.0) / self.risk_steps
+        if allowance <= 0.0:
+            return self.max_backoff
+        return float(min(-ndtri(allowance), self.max_backoff))
+
+    def margins_for(self, first_backoff: float) -> NDArray[np.float64]:
+        """The back-off m_t, t = 1 ... N, for a next-step back-off of κ₁ deviations.
+
+        ``m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²)``
+        (:func:`mpc.problem.noise_margins`).
+        """
+        return self.margin + first_backoff * self._sigma[0] + self.backoff * self._spread
+
+    def step_risk(self, position: ArrayLike) -> float:
+        """Bound on the probability that one step's noise puts ``position`` in collision.
+
+        Σ over obstacles and walls of Φ(−d / σ_p), d the distance to each (negative
+        inside), σ_p the position noise's largest standard deviation: for each obstacle
+        the noise must cross the tangent line at the nearest point, a half-plane that
+        holds the disc. Without noise, the number of obstacles and walls at d <= 0.
+        """
+        p = np.asarray(position, dtype=float)
+        sc = self.scenario
+        xmin, xmax, ymin, ymax = sc.bounds
+        d = [p[0] - xmin, xmax - p[0], p[1] - ymin, ymax - p[1]]
+        if len(sc.obstacles):
+            obs = sc.obstacles
+            d = np.concatenate([d, np.hypot(p[0] - obs[:, 0], p[1] - obs[:, 1]) - obs[:, 2]])
+        d = np.asarray(d, dtype=float)
+        if self._sigma_step == 0.0:
+            return float(np.count_nonzero(d <= 0.0))
+        return float(np.sum(ndtr(-d / self._sigma_step)))
+
+    def step_info(self) -> dict[str, bool | int | float | str]:
+        """Diagnostics of the last call, the same keys at every call.
+
+        ``status`` (the last QP's), ``fallback`` ("" when the main solver's solution was
+        used), ``rescued``, ``sqp_iterations``, ``qp_iterations``, ``solve_time`` (s),
+        ``max_slack`` (m), ``backoff`` (κ₁ of this step), ``risk`` (the executed step's
+        collision bound, :meth:`step_risk` of its predicted position) and ``risk_spent``
+        (the sum of ``risk`` over the run so far).
+        """
+        return dict(self._info)
 
     def references(self, k: int) -> NDArray[np.float64]:
         """r_{k+1} ... r_{k+N}, shape (N, 3), headings as the reference gives them."""
@@ -276,7 +385,6 @@ class CEC:
         warm starts (the old solution shifted, its states replaced by the rollout).
         """
         qp = self.qp
-        N = self.horizon
         primal, dual = qp.shift_indices(shift)
         z = self._z[primal]
         y = self._y[dual] if self._y is not None else np.zeros(qp.m)
@@ -284,16 +392,27 @@ class CEC:
         # The nominal is the shifted controls rolled out from the measured state: a
         # trajectory of the model itself, starting where the robot actually is, so the
         # first predicted position and its obstacle half-space are exact for the nominal
-        # control. Euler headings are a cumulative sum, so the rollout is vectorised.
-        dt = self.dt
-        states = np.empty((N + 1, 3))
-        states[0] = x
-        states[1:, 2] = x[2] + dt * np.cumsum(u[:, 1])
-        theta = states[:N, 2]
-        states[1:, 0] = x[0] + dt * np.cumsum(u[:, 0] * np.cos(theta))
-        states[1:, 1] = x[1] + dt * np.cumsum(u[:, 0] * np.sin(theta))
+        # control.
+        states = self._rollout(x, u)
         xs[:] = states[1:]
         return states, u.copy(), z, y
+
+    def _rollout(
+        self, x: NDArray[np.float64], controls: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """States x, x_1 ... x_N of the Euler model under ``controls``, headings unwrapped.
+
+        Euler headings are a cumulative sum, and positions then too: vectorised.
+        """
+        dt = self.dt
+        n = len(controls)
+        states = np.empty((n + 1, 3))
+        states[0] = x
+        states[1:, 2] = x[2] + dt * np.cumsum(controls[:, 1])
+        theta = states[:n, 2]
+        states[1:, 0] = x[0] + dt * np.cumsum(controls[:, 0] * np.cos(theta))
+        states[1:, 1] = x[1] + dt * np.cumsum(controls[:, 0] * np.sin(theta))
+        return states
 
     # ---------------------------------------------------------------------------------
     def __call__(self, k: int, x: ArrayLike) -> NDArray[np.float64]:
@@ -306,6 +425,9 @@ class CEC:
         qp = self.qp
         refs = self.references(k).copy()
         refs[:, 2] = unwrap_headings(x[2], refs[:, 2])
+        kappa = self.first_backoff(self.risk_spent)
+        self.margins = self.margins_for(kappa)
+        qp.set_margins(self.margins)
 
         shift = self._age + 1
         if self._z is None or shift >= N:
@@ -351,33 +473,55 @@ class CEC:
             if rescued.success:
                 best, fallback, sqp_step = rescued, "rescue", float("nan")
                 best_obj = qp.objective(rescued.z)
-        if best is not None:
-            u_plan, x_plan, slacks = qp.unpack(best.z)
-            u_plan = np.clip(u_plan, self._u_lo, self._u_hi)
-            plan_states = np.vstack([x, x_plan])
-            self._z, self._y = best.z, best.y
-            self._plan_states, self._plan_controls = plan_states, u_plan
-            self._age = 0
-            self.plan = Plan(
-                k=k,
-                states=plan_states,
-                controls=u_plan,
-                references=refs,
-                slacks=slacks.copy(),
-                solver=self.solver,
-                status=best.status,
-                success=True,
-                fallback=fallback,
-                sqp_iterations=it + 1,
-                qp_iterations=qp_iters,
-                solve_time=solve_time,
-                objective=best_obj,
-                primal_residual=best.primal_residual,
-                dual_residual=best.dual_residual,
-                sqp_step=sqp_step,
-            )
-            return u_plan[0].copy()
-        return self._fallback(k, x, refs, last, qp_iters, solve_time)
+        if best is None:
+            return self._fallback(k, x, refs, last, qp_iters, solve_time, kappa)
+        u_plan, x_plan, slacks = qp.unpack(best.z)
+        u_plan = np.clip(u_plan, self._u_lo, self._u_hi)
+        plan_states = np.vstack([x, x_plan])
+        self._z, self._y = best.z, best.y
+        self._plan_states, self._plan_controls = plan_states, u_plan
+        self._age = 0
+        self.plan = Plan(
+            k=k,
+            states=plan_states,
+            controls=u_plan,
+            references=refs,
+            slacks=slacks.copy(),
+            solver=self.solver,
+            status=best.status,
+            success=True,
+            fallback=fallback,
+            sqp_iterations=it + 1,
+            qp_iterations=qp_iters,
+            solve_time=solve_time,
+            objective=best_obj,
+            primal_residual=best.primal_residual,
+            dual_residual=best.dual_residual,
+            sqp_step=sqp_step,
+        )
+        return self._applied(x, u_plan[0].copy(), kappa)
+
+    def _applied(
+        self, x: NDArray[np.float64], u: NDArray[np.float64], kappa: float
+    ) -> NDArray[np.float64]:
+        """Book the step's risk and diagnostics; return ``u``."""
+        nxt = x[:2] + self.dt * u[0] * np.array([math.cos(x[2]), math.sin(x[2])])
+        risk = self.step_risk(nxt)
+        self.risk_spent += risk
+        plan = self.plan
+        self._info = {
+            "status": plan.status,
+            "fallback": plan.fallback or "",
+            "rescued": plan.fallback == "rescue",
+            "sqp_iterations": plan.sqp_iterations,
+            "qp_iterations": plan.qp_iterations,
+            "solve_time": plan.solve_time,
+            "max_slack": plan.max_slack,
+            "backoff": kappa,
+            "risk": risk,
+            "risk_spent": self.risk_spent,
+        }
+        return u
 
     # ---------------------------------------------------------------------------------
     def _fallback(
@@ -385,38 +529,48 @@ class CEC:
         k: int,
         x: NDArray[np.float64],
         refs: NDArray[np.float64],
-        result: QPResult,
+        result: QPResult | None,
         qp_iters: int,
         solve_time: float,
+        kappa: float,
     ) -> NDArray[np.float64]:
-        """The previous plan shifted by one step if safe, else stop and turn."""
+        """The previous plan shifted by one step if its next position is safe, else stop.
+
+        "Safe" means the shifted plan's next position keeps the first back-off m_1, or,
+        when the robot is already closer than that, does not come closer. The stop
+        turns in place towards the next reference point; when the robot is inside the
+        first back-off it also drives at the speed (of a few) that leaves it furthest
+        from the obstacles and walls, if that is further than standing still.
+        """
         N = self.horizon
         sc = self.scenario
         self.fallback_count += 1
         shift = self._age + 1
+        here = float(sc.clearance(x[:2]))
         mode = "stop"
         if self._plan_controls is not None and shift < N:
-            controls = self._plan_controls[shift:]
-            u = np.clip(controls[0], self._u_lo, self._u_hi)
-            nxt = step(x, u, self.dt)
-            here = float(sc.clearance(x[:2]))
-            there = float(sc.clearance(nxt[:2]))
+            controls = self._plan_controls[shift:]  # within the limits already
+            there = float(sc.clearance(self._rollout(x, controls[:1])[1, :2]))
             if there >= min(self.margins[0], here):
                 mode = "shifted"
                 controls = np.vstack([controls, np.repeat(controls[-1:], shift, axis=0)])
         if mode == "stop":
-            # Stay in place and turn towards the next reference point.
             d = refs[0, :2] - x[:2]
-            target = math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-6 else refs[0, 2]
-            w = wrap_angle(target - x[2]) / self.dt
-            u = np.clip(np.array([0.0, w]), self._u_lo, self._u_hi)
-            rest = np.clip(np.zeros((N - 1, 2)), self._u_lo, self._u_hi)
-            controls = np.vstack([u, rest])
-        controls = np.clip(controls, self._u_lo, self._u_hi)
-        states = np.empty((N + 1, 3))
-        states[0] = x
-        for t in range(N):  # rare path: a plain rollout
-            states[t + 1] = step(states[t], controls[t], self.dt)
+            target = math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > _NEAR_POINT else refs[0, 2]
+            w = float(np.clip(wrap_angle(target - x[2]) / self.dt, *sc.w_range))
+            v = float(np.clip(0.0, *sc.v_range))
+            if here < self.margins[0]:
+                speeds = np.linspace(sc.v_range[0], sc.v_range[1], 5)
+                heading = np.array([math.cos(x[2]), math.sin(x[2])])
+                clear = sc.clearance(x[:2] + self.dt * speeds[:, None] * heading)
+                best = int(np.argmax(clear))
+                if clear[best] > float(sc.clearance(x[:2] + self.dt * v * heading)):
+                    v = float(speeds[best])
+            controls = np.zeros((N, 2))
+            controls[:] = np.clip(0.0, *sc.v_range), 0.0
+            controls[0] = v, w
+            controls[1:, 1] = np.clip(0.0, *sc.w_range)
+        states = self._rollout(x, controls)
         self._age += 1
         self.plan = Plan(
             k=k,
@@ -435,4 +589,4 @@ class CEC:
             primal_residual=float("nan") if result is None else result.primal_residual,
             dual_residual=float("nan") if result is None else result.dual_residual,
         )
-        return controls[0].copy()
+        return self._applied(x, controls[0].copy(), kappa)

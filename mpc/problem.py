@@ -46,6 +46,7 @@ __all__ = [
     "halfspaces",
     "linearize",
     "noise_margins",
+    "position_std",
     "unwrap_headings",
 ]
 
@@ -132,29 +133,21 @@ def halfspaces(
     return normals, offsets
 
 
-def noise_margins(
+def position_std(
     horizon: int,
     noise_std: ArrayLike,
     dt: float,
     v_max: float,
-    margin: float = 0.0,
-    backoff: float = 0.0,
     backoff_steps: int | None = None,
 ) -> NDArray[np.float64]:
-    """Obstacle and box back-off m_t for the predicted positions t = 1 ... N.
+    """σ_t, the open-loop standard deviation of the position after t noisy steps.
 
-    ``m_t = margin + backoff · σ_min(t, T)``, where σ_t is the standard deviation, in the
-    worst direction, of the position after t open-loop steps of motion noise (t steps of
-    the position noise plus the heading noise carried into position at speed ``v_max``),
+    In the worst direction: t steps of the position noise plus the heading noise carried
+    into position at speed ``v_max``,
 
         σ_t² = t σ_p² + (v_max dt σ_θ)² Σ_{s=1}^{t-1} s²,  σ_p = max(σ_x, σ_y),
 
-    and T = ``backoff_steps`` caps the growth (None: no cap). The cap models the
-    feedback: the plan is re-made every step, so the uncertainty the robot actually meets
-    at a predicted point stops growing once the controller has had time to react, while
-    the first steps, whose headings are already committed (a unicycle moves along its
-    current heading), need the open-loop back-off. With ``backoff`` = κ the predicted
-    position of the next step keeps κ standard deviations of that step's noise.
+    for t = 1 ... ``horizon``, with t capped at ``backoff_steps`` (None: no cap).
 
     Returns
     -------
@@ -165,8 +158,39 @@ def noise_margins(
     if backoff_steps is not None:
         t = np.minimum(t, float(backoff_steps))
     sum_sq = (t - 1) * t * (2 * t - 1) / 6.0
-    sigma = np.sqrt(t * max(sx, sy) ** 2 + (v_max * dt * sth) ** 2 * sum_sq)
-    return margin + backoff * sigma
+    return np.sqrt(t * max(sx, sy) ** 2 + (v_max * dt * sth) ** 2 * sum_sq)
+
+
+def noise_margins(
+    horizon: int,
+    noise_std: ArrayLike,
+    dt: float,
+    v_max: float,
+    margin: float = 0.0,
+    backoff: float = 0.0,
+    backoff_steps: int | None = None,
+    first_backoff: float | None = None,
+) -> NDArray[np.float64]:
+    """Obstacle and box back-off m_t for the predicted positions t = 1 ... N.
+
+    ``m_t = margin + κ₁ σ_1 + κ √(σ_t² − σ_1²)`` with σ_t from :func:`position_std`,
+    κ = ``backoff`` and κ₁ = ``first_backoff`` (``backoff`` when None). The first term is
+    a floor (the solver's tolerance); the second is the risk of the next step, the only
+    one executed before the plan is re-made: its position is predicted exactly, so it is
+    hit with probability at most Φ(−κ₁) per obstacle or wall; the third keeps room for
+    where the noise may have moved the robot by step t, so that the next steps' κ₁ σ_1
+    can still be met (the plans made then stay feasible). ``backoff_steps`` caps the
+    growth: the plan is re-made every step, so the uncertainty the robot meets at a
+    predicted point stops growing once the controller has had time to react.
+
+    Returns
+    -------
+    ndarray, shape (horizon,)
+    """
+    sigma = position_std(horizon, noise_std, dt, v_max, backoff_steps)
+    k1 = backoff if first_backoff is None else first_backoff
+    spread = np.sqrt(np.maximum(sigma**2 - sigma[0] ** 2, 0.0))
+    return margin + k1 * sigma[0] + backoff * spread
 
 
 def unwrap_headings(heading: float, angles: ArrayLike) -> NDArray[np.float64]:
@@ -407,14 +431,14 @@ class TrackingQP:
         self.l[self.row_slk] = 0.0
         self.u[self.row_slk] = np.inf
         self.u[self.row_obs] = np.inf
-        xmin, xmax, ymin, ymax = self.bounds
-        mt = self.margins
-        inf = np.full(N, np.inf)
-        self.l[self.row_box] = np.stack([xmin + mt, -inf, ymin + mt, -inf], 1).ravel()
-        self.u[self.row_box] = np.stack([inf, xmax - mt, inf, ymax - mt], 1).ravel()
         self._l_dyn = self.l[self.row_dyn].reshape(N, 3)  # views, written by update
         self._u_dyn = self.u[self.row_dyn].reshape(N, 3)
         self._l_obs = self.l[self.row_obs].reshape(N, n_o)
+        self._l_box = self.l[self.row_box].reshape(N, 4)
+        self._u_box = self.u[self.row_box].reshape(N, 4)
+        self._l_box[:, 1::2] = -np.inf
+        self._u_box[:, 0::2] = np.inf
+        self.set_margins(self.margins)
 
         # --- warm-start shifts ------------------------------------------------------
         self._shifts: dict[int, tuple[NDArray[np.intp], NDArray[np.intp]]] = {}
@@ -455,6 +479,20 @@ class TrackingQP:
             )
             self._shifts[shift] = (primal, dual)
         return self._shifts[shift]
+
+    def set_margins(self, margins: ArrayLike) -> None:
+        """Set the back-off m_t of the obstacle and box rows, t = 1 ... N (metres).
+
+        The box rows' bounds are written here; the obstacle rows' at the next
+        :meth:`update` (their offsets depend on the nominal trajectory).
+        """
+        m = np.asarray(margins, dtype=float).reshape(self.horizon)
+        self.margins = m.copy()
+        xmin, xmax, ymin, ymax = self.bounds
+        self._l_box[:, 0] = xmin + m
+        self._u_box[:, 1] = xmax - m
+        self._l_box[:, 2] = ymin + m
+        self._u_box[:, 3] = ymax - m
 
     def update(
         self,

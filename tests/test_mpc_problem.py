@@ -7,7 +7,14 @@ import pytest
 
 import mpc
 import sim
-from mpc.problem import TrackingQP, halfspaces, linearize, noise_margins, unwrap_headings
+from mpc.problem import (
+    TrackingQP,
+    halfspaces,
+    linearize,
+    noise_margins,
+    position_std,
+    unwrap_headings,
+)
 
 DT = 0.5
 
@@ -155,16 +162,37 @@ def test_halfspace_degenerate_nominal_uses_fallback_direction():
     np.testing.assert_allclose(normals[0, 0], [1.0, 0.0])
 
 
-def test_noise_margins_grow_as_open_loop_std():
+def test_position_std_is_the_open_loop_spread_of_the_euler_unicycle():
+    """σ_t against a Monte Carlo of the noisy open-loop rollout at full speed."""
     std = (0.04, 0.03, 0.004)
-    m = noise_margins(6, std, DT, 1.0, margin=0.05, backoff=3.0)
     t = np.arange(1, 7)
     sum_sq = np.array([sum(s * s for s in range(1, k)) for k in t])
     sigma = np.sqrt(t * 0.04**2 + (DT * 0.004) ** 2 * sum_sq)
-    np.testing.assert_allclose(m, 0.05 + 3.0 * sigma)
-    capped = noise_margins(6, std, DT, 1.0, margin=0.05, backoff=3.0, backoff_steps=2)
-    np.testing.assert_allclose(capped[:2], m[:2])
-    np.testing.assert_allclose(capped[2:], m[1])
+    np.testing.assert_allclose(position_std(6, std, DT, 1.0), sigma)
+    capped = position_std(6, std, DT, 1.0, backoff_steps=2)
+    np.testing.assert_allclose(capped[:2], sigma[:2])
+    np.testing.assert_allclose(capped[2:], sigma[1])
+    # heading along y: the x spread (σ_x plus the heading noise carried) is the worst one
+    rng = np.random.default_rng(0)
+    x = np.zeros((200_000, 3))
+    x[:, 2] = np.pi / 2
+    spread = []
+    for _ in range(6):
+        u = np.column_stack([np.ones(len(x)), np.zeros(len(x))])
+        x = sim.step(x, u, DT, rng.standard_normal(x.shape) * std)
+        spread.append(x[:, 0].std())
+    np.testing.assert_allclose(spread, sigma, rtol=0.01)
+
+
+def test_noise_margins_add_floor_first_step_and_later_spread():
+    std = (0.04, 0.03, 0.004)
+    sigma = position_std(6, std, DT, 1.0)
+    m = noise_margins(6, std, DT, 1.0, margin=0.05, backoff=2.0, first_backoff=4.5)
+    np.testing.assert_allclose(m, 0.05 + 4.5 * sigma[0] + 2.0 * np.sqrt(sigma**2 - sigma[0] ** 2))
+    assert m[0] == pytest.approx(0.05 + 4.5 * 0.04)
+    assert np.all(np.diff(m) > 0)
+    same = noise_margins(6, std, DT, 1.0, margin=0.05, backoff=2.0)  # κ₁ = κ
+    assert same[0] == pytest.approx(0.05 + 2.0 * 0.04)
 
 
 def test_unwrap_headings_is_continuous_from_the_heading():

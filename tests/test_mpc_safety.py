@@ -1,0 +1,147 @@
+"""The CEC's risk budget: per-step bound, per-run account, floor, reproducibility, fallbacks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+import mpc
+import sim
+from mpc.backends import QPResult
+
+
+def _obstacle_on_path() -> sim.Scenario:
+    """A circle reference with an obstacle centred on it (the plan must go round)."""
+    ref = sim.Circle(radius=2.0, period=100)
+    obstacles = np.array([[2.0 * np.cos(np.pi / 3), 2.0 * np.sin(np.pi / 3), 0.4]])
+    return sim.course().replace(
+        reference=ref,
+        obstacles=obstacles,
+        x0=np.array([1.5, 0.0, np.pi / 2]),
+        steps=60,
+        name="circle-obstacle",
+    )
+
+
+class _Recording:
+    def __init__(self, ctrl):
+        self.ctrl = ctrl
+        self.infos: list[dict] = []
+        self.plans: list[mpc.Plan] = []
+        self.spent_before: list[float] = []
+
+    def reset(self):
+        self.ctrl.reset()
+        self.infos, self.plans, self.spent_before = [], [], []
+
+    def __call__(self, k, x):
+        self.spent_before.append(self.ctrl.risk_spent)
+        u = self.ctrl(k, x)
+        self.infos.append(self.ctrl.step_info())
+        self.plans.append(self.ctrl.plan)
+        return u
+
+
+def test_first_backoff_follows_the_budget_and_is_capped():
+    sc = sim.course()
+    ctrl = mpc.CEC(sc, risk=1e-5, risk_steps=20, max_backoff=6.0)
+    assert ctrl.first_backoff(0.0) == pytest.approx(norm.isf(1e-5 / 20))
+    spent = np.linspace(0.0, 1e-5, 11)
+    kappas = [ctrl.first_backoff(s) for s in spent]
+    assert np.all(np.diff(kappas) > 0)  # spending the budget raises the back-off
+    assert kappas[-1] == 6.0 and ctrl.first_backoff(1.0) == 6.0
+    fixed = mpc.CEC(sc, risk=None, backoff=3.0)
+    assert fixed.first_backoff(0.5) == 3.0
+    assert ctrl.margins[0] == pytest.approx(ctrl.margin + kappas[0] * 0.04)
+
+
+def test_step_risk_bounds_a_monte_carlo_of_one_noisy_step():
+    sc = sim.course()
+    ctrl = mpc.CEC(sc)
+    c, r = sc.obstacles[1, :2], sc.obstacles[1, 2]
+    rng = np.random.default_rng(1)
+    for d in (0.05, 0.08, 0.12):
+        p = c + (r + d) * np.array([np.cos(0.3), np.sin(0.3)])
+        bound = ctrl.step_risk(p)
+        assert bound == pytest.approx(norm.sf(d / 0.04), rel=1e-6)  # others are far
+        hits = sc.in_collision(p + rng.standard_normal((400_000, 2)) * 0.04).mean()
+        assert hits <= bound  # the tangent half-plane holds the disc
+        assert hits >= 0.8 * bound  # and is tight for a radius much larger than σ
+    noise_free = mpc.CEC(sc.replace(noise_std=(0.0, 0.0, 0.0)))
+    assert noise_free.step_risk(c + (r + 0.01) * np.array([1.0, 0.0])) == 0.0
+    assert noise_free.step_risk(c) == 1.0
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_each_step_spends_at_most_its_allowance_when_its_back_off_is_met(seed):
+    sc = sim.course()
+    ctrl = mpc.CEC(sc)
+    rec = _Recording(ctrl)
+    sim.simulate(rec, sc, seed=seed)
+    risks = np.array([i["risk"] for i in rec.infos])
+    assert ctrl.risk_spent == pytest.approx(risks.sum(), rel=1e-12, abs=0)
+    assert [i["risk_spent"] for i in rec.infos] == pytest.approx(np.cumsum(risks))
+    keys = {frozenset(i) for i in rec.infos}
+    assert len(keys) == 1  # the same keys at every call
+    met = 0
+    for spent, info, plan in zip(rec.spent_before, rec.infos, rec.plans):
+        allowance = max(ctrl.risk - spent, 0.0) / ctrl.risk_steps
+        assert info["backoff"] == pytest.approx(ctrl.first_backoff(spent))
+        if plan.success and plan.slacks[0] <= 1e-4:  # met, within the tolerance
+            met += 1
+            assert info["risk"] <= allowance  # one obstacle at a time on the course
+    assert met > 0.9 * len(rec.infos)
+    assert ctrl.risk_spent <= ctrl.risk
+
+
+def test_a_reused_controller_repeats_a_run_bit_for_bit():
+    sc = sim.course()
+    loud = sc.replace(noise_std=tuple(5 * s for s in sc.noise_std), steps=120)
+    for scenario in (loud, _obstacle_on_path()):
+        reused = mpc.CEC(scenario)
+        first = sim.simulate(reused, scenario, seed=7)
+        sim.simulate(reused, scenario, seed=8)  # another run in between
+        again = sim.simulate(reused, scenario, seed=7)
+        fresh = sim.simulate(mpc.CEC(scenario), scenario, seed=7)
+        assert np.array_equal(first.states, again.states)
+        assert np.array_equal(first.states, fresh.states)
+        assert np.array_equal(first.controls, fresh.controls)
+
+
+@pytest.mark.parametrize("scenario", [sim.course(), _obstacle_on_path()], ids=["course", "circle"])
+def test_noise_free_runs_keep_the_clearance_floor(scenario):
+    quiet = scenario.replace(noise_std=(0.0, 0.0, 0.0))
+    ctrl = mpc.CEC(quiet)
+    np.testing.assert_allclose(ctrl.margins, ctrl.margin)
+    res = sim.simulate(ctrl, quiet, noise=False)
+    assert res.collisions == 0
+    # the floor covers OSQP's tolerance: never closer than a fraction of it
+    assert res.min_clearance > 0.5 * ctrl.margin
+
+
+class _Failing:
+    name = "failing"
+
+    def solve(self, qp, z0=None, y0=None):
+        return QPResult(None, None, "injected failure", False, 0, 0.0)
+
+
+def test_stop_fallback_inside_the_back_off_drives_away_when_facing_away():
+    sc = sim.course()
+    c, r = sc.obstacles[1, :2], sc.obstacles[1, 2]
+    direction = np.array([np.cos(-0.4), np.sin(-0.4)])
+    p = c + (r + 0.08) * direction  # inside m_1 (about 0.2 m)
+    ctrl = mpc.CEC(sc, rescue_solver=None)
+    ctrl.backend = _Failing()
+    u = ctrl(0, np.array([*p, -0.4]))  # facing straight away from the centre
+    assert ctrl.plan.fallback == "stop"
+    assert u[0] > 0.0
+    nxt = sim.step(np.array([*p, -0.4]), u, sc.dt)
+    assert sc.clearance(nxt[:2]) > sc.clearance(p)
+    assert ctrl.step_info()["fallback"] == "stop"
+    # facing the obstacle it stands still (any forward speed would come closer)
+    ctrl.reset()
+    ctrl.backend = _Failing()
+    u = ctrl(0, np.array([*p, -0.4 + np.pi]))
+    assert u[0] == 0.0
