@@ -141,14 +141,39 @@ class OSQPBackend(Backend):
         if osqp is None:  # pragma: no cover
             raise SolverNotFound("osqp", available_solvers())
         self.settings = {**OSQP_SETTINGS, **settings}
+        self._solved = osqp.SolverStatus.OSQP_SOLVED
+        self._setup(qp)
+
+    def _setup(self, qp: TrackingQP) -> None:
         self.workspace = osqp.OSQP()
         self.workspace.setup(qp.P, qp.q, qp.A, qp.l, qp.u, **self.settings)
-        self._solved = osqp.SolverStatus.OSQP_SOLVED
+        self._broken = False
 
     def solve(self, qp, z0=None, y0=None) -> QPResult:
-        """Update q, l, u and A's values, warm-start and solve."""
+        """Update q, l, u and A's values, warm-start and solve.
+
+        Non-finite data (NaN anywhere, ±inf in q or A) is refused before it reaches OSQP,
+        whose update would fail ("KKT matrix is not quasidefinite") and leave NaN in its
+        iterates; a solve that ends with a non-finite iterate sets the workspace up
+        afresh at the next call.
+        """
         clock = time.perf_counter
         t0 = clock()
+        bad = [
+            name
+            for name, values, inf_ok in (
+                ("q", qp.q, False),
+                ("A", qp.A.data, False),
+                ("l", qp.l, True),
+                ("u", qp.u, True),
+            )
+            if not bool(np.all(~np.isnan(values) if inf_ok else np.isfinite(values)))
+        ]
+        if bad:
+            status = f"invalid data: non-finite values in {', '.join(bad)}"
+            return QPResult(None, None, status, False, 0, clock() - t0)
+        if self._broken:
+            self._setup(qp)
         ws = self.workspace
         ws.update(q=qp.q, l=qp.l, u=qp.u, Ax=qp.A.data)
         if z0 is not None:
@@ -156,7 +181,9 @@ class OSQPBackend(Backend):
         res = ws.solve(raise_error=False)
         info = res.info
         z = np.array(res.x)
-        success = info.status_val == self._solved and bool(np.all(np.isfinite(z)))
+        finite = bool(np.all(np.isfinite(z))) and bool(np.all(np.isfinite(res.y)))
+        self._broken = not finite
+        success = info.status_val == self._solved and finite
         return QPResult(
             z=z,
             y=np.array(res.y),
@@ -317,14 +344,11 @@ class CvxpyBackend(Backend):
         ]
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
-    def solve(self, qp, z0=None, y0=None) -> QPResult:
-        """Set the parameters from the QP's last update and solve."""
-        t0 = time.perf_counter()
-        N = qp.horizon
+    def _set_parameters(self, qp: TrackingQP) -> None:
         A, B, c = qp.dynamics()
         d = c.copy()
         d[0] += A[0] @ qp.x0
-        for t in range(N):
+        for t in range(qp.horizon):
             self.A_t[t].value = A[t]
             self.B_t[t].value = B[t]
         self.d_t.value = d
@@ -334,7 +358,12 @@ class CvxpyBackend(Backend):
         if self.offset is not None:
             self.offset.value = qp.offsets
         self.margins.value = qp.margins
-        try:
+
+    def solve(self, qp, z0=None, y0=None) -> QPResult:
+        """Set the parameters from the QP's last update and solve."""
+        t0 = time.perf_counter()
+        try:  # setting a parameter to NaN raises too
+            self._set_parameters(qp)
             self.problem.solve(solver=self.solver, **self.options)
         except Exception as exc:  # cvxpy.SolverError and friends
             return QPResult(None, None, f"error: {exc}", False, 0, time.perf_counter() - t0)

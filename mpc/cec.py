@@ -10,13 +10,15 @@ control is applied.
 from __future__ import annotations
 
 import math
+import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import ndtr, ndtri
 
-from mpc.backends import QPResult, available_solvers, make_backend
+from mpc.backends import Backend, QPResult, available_solvers, make_backend
 from mpc.plan import Plan
 from mpc.problem import TrackingQP, position_std, unwrap_headings
 from sim.model import wrap_angle
@@ -414,6 +416,61 @@ class CEC:
         states[1:, 1] = x[1] + dt * np.cumsum(controls[:, 0] * np.sin(theta))
         return states
 
+    def _solve(
+        self,
+        backend: Backend,
+        z0: NDArray[np.float64] | None,
+        y0: NDArray[np.float64] | None,
+    ) -> QPResult:
+        """``backend.solve`` with every way it can fail turned into a failed QPResult.
+
+        An exception, a missing, wrong-sized or non-finite primal solution all give
+        ``success=False`` with a status saying what happened; a wrong-sized or
+        non-finite dual is dropped (it only warm-starts). The caller then takes the one
+        path of a failed solve: recorded status, rescue, plan fallback.
+        """
+        qp = self.qp
+        t0 = time.perf_counter()
+        try:
+            result = backend.solve(qp, z0, y0)
+        except Exception as exc:  # a backend fault must not end the run
+            return QPResult(
+                None,
+                None,
+                f"error: {type(exc).__name__}: {exc}",
+                False,
+                0,
+                time.perf_counter() - t0,
+            )
+        if not isinstance(result, QPResult):
+            return QPResult(
+                None,
+                None,
+                f"error: the backend returned {type(result).__name__}, not a QPResult",
+                False,
+                0,
+                time.perf_counter() - t0,
+            )
+        z = result.z
+        problem = None
+        if z is None:
+            problem = "no solution"
+        else:
+            z = np.asarray(z, dtype=float)
+            if z.shape != (qp.n,):
+                problem = f"solution of shape {z.shape}, expected ({qp.n},)"
+            elif not np.all(np.isfinite(z)):
+                problem = "non-finite solution"
+        y = result.y
+        if y is not None:
+            y = np.asarray(y, dtype=float)
+            if y.shape != (qp.m,) or not np.all(np.isfinite(y)):
+                y = None
+        if problem is not None:
+            status = result.status if not result.success else "solved"
+            return replace(result, z=None, y=None, success=False, status=f"{status} ({problem})")
+        return replace(result, z=z, y=y)
+
     # ---------------------------------------------------------------------------------
     def __call__(self, k: int, x: ArrayLike) -> NDArray[np.float64]:
         """The control (v, omega) for state ``x`` at step ``k``, shape (2,)."""
@@ -445,7 +502,7 @@ class CEC:
         result: QPResult | None = None
         for it in range(self.sqp_iters):
             qp.update(x, states, controls, refs)
-            result = self.backend.solve(qp, z0, y0)
+            result = self._solve(self.backend, z0, y0)
             solve_time += result.solve_time
             qp_iters += result.iterations
             if not result.success:
@@ -468,13 +525,19 @@ class CEC:
         fallback = None
         if best is None and self.rescue is not None:
             # the same QP (still at the first iteration's linearisation), another solver
-            rescued = self.rescue.solve(qp, z0 if it == 0 else None, None)
+            rescued = self._solve(self.rescue, z0 if it == 0 else None, None)
             solve_time += rescued.solve_time
             if rescued.success:
                 best, fallback, sqp_step = rescued, "rescue", float("nan")
                 best_obj = qp.objective(rescued.z)
         if best is None:
             return self._fallback(k, x, refs, last, qp_iters, solve_time, kappa)
+        if fallback is not None:  # the main solver's failure, then the rescue's status
+            status = f"{last.status}; {self.rescue_solver}: {best.status}"
+        elif last is not best:  # a later SQP iteration failed: the earlier one is used
+            status = f"{best.status}; SQP iteration {it + 1}: {last.status}"
+        else:
+            status = best.status
         u_plan, x_plan, slacks = qp.unpack(best.z)
         u_plan = np.clip(u_plan, self._u_lo, self._u_hi)
         plan_states = np.vstack([x, x_plan])
@@ -488,7 +551,7 @@ class CEC:
             references=refs,
             slacks=slacks.copy(),
             solver=self.solver,
-            status=best.status,
+            status=status,
             success=True,
             fallback=fallback,
             sqp_iterations=it + 1,
@@ -504,7 +567,21 @@ class CEC:
     def _applied(
         self, x: NDArray[np.float64], u: NDArray[np.float64], kappa: float
     ) -> NDArray[np.float64]:
-        """Book the step's risk and diagnostics; return ``u``."""
+        """The last guard, then book the step's risk and diagnostics; return ``u``.
+
+        Whatever went before, the control returned is finite and within the limits: a
+        non-finite one (which no path should produce) is replaced by standing still,
+        and the plan's status says so.
+        """
+        if not np.all(np.isfinite(u)):
+            u = np.clip(np.zeros(2), self._u_lo, self._u_hi)
+            self.plan = replace(
+                self.plan,
+                status=f"{self.plan.status} (non-finite control replaced)",
+                success=False,
+                fallback="stop",
+            )
+        u = np.clip(u, self._u_lo, self._u_hi)
         nxt = x[:2] + self.dt * u[0] * np.array([math.cos(x[2]), math.sin(x[2])])
         risk = self.step_risk(nxt)
         self.risk_spent += risk
@@ -557,7 +634,8 @@ class CEC:
         if mode == "stop":
             d = refs[0, :2] - x[:2]
             target = math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > _NEAR_POINT else refs[0, 2]
-            w = float(np.clip(wrap_angle(target - x[2]) / self.dt, *sc.w_range))
+            turn = wrap_angle(target - x[2]) / self.dt
+            w = float(np.clip(turn if math.isfinite(turn) else 0.0, *sc.w_range))
             v = float(np.clip(0.0, *sc.v_range))
             if here < self.margins[0]:
                 speeds = np.linspace(sc.v_range[0], sc.v_range[1], 5)

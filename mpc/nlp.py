@@ -312,8 +312,8 @@ class NLP:
         return np.concatenate([controls, states], axis=1).ravel()
 
     def _safe_stop(self, k: int, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        turn = wrap_angle(self.scenario.references(k)[2] - x[2])
-        return self.scenario.clip_control(np.array([0.0, turn]))
+        turn = float(wrap_angle(self.scenario.references(k)[2] - x[2]))
+        return self.scenario.clip_control(np.array([0.0, turn if np.isfinite(turn) else 0.0]))
 
     def __call__(self, k: int, x: ArrayLike) -> NDArray[np.float64]:
         """The control for step ``k`` at state ``x``: shape (2,), finite, within limits."""
@@ -329,15 +329,25 @@ class NLP:
         lbx, ubx, lbg = self._bounds(x)
         w0 = self._initial_guess(x, refs)
         t0 = time.perf_counter()
-        sol = self._solver(
-            x0=w0, p=np.concatenate([x, refs.ravel()]), lbx=lbx, ubx=ubx, lbg=lbg, ubg=self._ubg
-        )
+        try:  # a CasADi or IPOPT exception is a failed solve, like a non-convergence
+            sol = self._solver(
+                x0=w0,
+                p=np.concatenate([x, refs.ravel()]),
+                lbx=lbx,
+                ubx=ubx,
+                lbg=lbg,
+                ubg=self._ubg,
+            )
+            st = self._solver.stats()
+            status = str(st.get("return_status", "unknown"))
+            iterations = int(st.get("iter_count", 0))
+            w = np.asarray(sol["x"], dtype=float).ravel()
+            objective = float(sol["f"])
+        except Exception as exc:
+            status, iterations = f"error: {type(exc).__name__}: {exc}", 0
+            w, objective = np.full(5 * T, np.nan), float("nan")
         solve_time = time.perf_counter() - t0
-        st = self._solver.stats()
-        status = str(st.get("return_status", "unknown"))
-        iterations = int(st.get("iter_count", 0))
-        w = np.asarray(sol["x"], dtype=float).ravel()
-        success = status in _SUCCESS and bool(np.all(np.isfinite(w)))
+        success = status in _SUCCESS and w.shape == (5 * T,) and bool(np.all(np.isfinite(w)))
         self.stats["steps"] += 1
         self.stats["iterations"] += iterations
         if success:
@@ -345,11 +355,11 @@ class NLP:
             controls = np.clip(wz[:, :2], self._u_lo, self._u_hi)  # IPOPT's bound slack only
             states = np.concatenate([x[None], wz[:, 2:]])
             plan = NLPPlan(
-                k, states, controls, status, True, iterations, solve_time, float(sol["f"]), None
+                k, states, controls, status, True, iterations, solve_time, objective, None
             )
             self._last_good, self._age = plan, 0
             self.plan = plan
-            return controls[0].copy()
+            return self._guard(controls[0].copy())
 
         self.stats["failures"] += 1
         self._age += 1
@@ -373,7 +383,14 @@ class NLP:
             float("nan"),
             fallback,
         )
-        return u
+        return self._guard(u)
+
+    def _guard(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The last guard: a finite control within the limits, whatever went before."""
+        if not np.all(np.isfinite(u)):
+            self.stats["stops"] += 1
+            u = np.zeros(2)
+        return np.clip(u, self._u_lo, self._u_hi)
 
     def __repr__(self) -> str:
         return (

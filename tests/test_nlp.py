@@ -238,3 +238,15 @@ def test_missing_casadi_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "casadi", None)  # makes `import casadi` fail
     with pytest.raises(ImportError, match=r"pip install safe-tracking\[nlp\]"):
         NLP(COURSE)
+
+
+@nlp_only
+def test_a_reused_nlp_repeats_a_run_bit_for_bit():
+    loud = COURSE.replace(noise_std=tuple(5 * s for s in COURSE.noise_std), steps=25)
+    reused = NLP(loud)
+    first = sim.simulate(reused, loud, seed=3)
+    sim.simulate(reused, loud, seed=4)
+    again = sim.simulate(reused, loud, seed=3)
+    fresh = sim.simulate(NLP(loud), loud, seed=3)
+    assert np.array_equal(first.states, again.states)
+    assert np.array_equal(first.states, fresh.states)
