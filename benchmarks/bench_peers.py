@@ -24,7 +24,6 @@ Timings on a shared CPU are noisy: quote the ratio, measured in one run.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -36,27 +35,9 @@ from pathlib import Path
 import numpy as np
 
 import sim
-from sim.cli import parse_steps
+from sim.cli import MAX_SEEDS, ArgumentParser, int_in, json_file, parse_steps, run_main
 
 RESULTS = Path(__file__).resolve().parent / "results"
-
-
-class _Parser(argparse.ArgumentParser):
-    """Argument errors as one ``error: ...`` line and exit status 2."""
-
-    def error(self, message: str):
-        print(f"error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
-def _seeds(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"--seeds must be an int >= 1, got {text!r}")
-    return value
 
 
 class DoMPCController:
@@ -313,15 +294,14 @@ def _write(args, argv, scenario, peer, build_s, t0, runs, cpu, failures, do_mpc)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=_seeds, default=100, help="seeds 0..N-1 (100)")
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--seeds", type=int_in(1, MAX_SEEDS), default=100, help="seeds 0..N-1 (100)"
+    )
     parser.add_argument("--steps", type=parse_steps, default=None, help="cut the runs short")
     parser.add_argument("--margin", type=float, default=0.15, help="do-mpc's clearance (m)")
-    parser.add_argument("--out", type=Path, default=RESULTS / "peers.json", help="JSON output")
+    parser.add_argument("--out", type=json_file, default=RESULTS / "peers.json", help="JSON output")
     args = parser.parse_args(argv)
-    if (args.out.exists() and args.out.is_dir()) or not args.out.parent.is_dir():
-        print(f"error: --out must be a file in an existing folder, got {args.out}", file=sys.stderr)
-        return 2
     if not (np.isfinite(args.margin) and args.margin >= 0):
         print(f"error: --margin must be a number >= 0, got {args.margin}", file=sys.stderr)
         return 2
@@ -369,4 +349,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))
