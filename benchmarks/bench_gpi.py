@@ -445,6 +445,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--policy-file", default=None, help="cache of the closed-loop policy")
     parser.add_argument("--json", type=Path, default=None, help="output JSON file")
     args = parser.parse_args(argv)
+    if any(n < 1 for n in args.ray):
+        parser.error(f"--ray: actor counts must be ints >= 1, got {args.ray}")
+    if args.json is not None and not args.json.parent.is_dir():
+        parser.error(f"--json: directory {str(args.json.parent)!r} does not exist")
 
     if args.child:
         kind, *rest = args.child
