@@ -36,7 +36,6 @@ from pathlib import Path
 import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
-_SCENARIO = "course"  # --scenario, passed on to the child processes
 
 GRIDS = {
     "micro": {"n_x": 5, "n_y": 5, "n_theta": 6, "n_v": 2, "n_w": 3},
@@ -99,12 +98,14 @@ def machine() -> dict:
 # ---------------------------------------------------------------- child: solve
 
 
-def child_solve(grid_name: str, eval_sweeps: int, tol: float, ray_workers: int = 0) -> dict:
+def child_solve(
+    scenario_name: str, grid_name: str, eval_sweeps: int, tol: float, ray_workers: int = 0
+) -> dict:
     """Build and solve one grid in this (fresh) process; ``ray_workers > 0`` uses Ray actors."""
     import gpi
     import sim
 
-    scenario = sim.make_scenario(_SCENARIO)
+    scenario = sim.make_scenario(scenario_name)
     grid = _grid(grid_name)
     if ray_workers:
         import os
@@ -183,12 +184,14 @@ TOOLBOX_SOLVERS = {
 }
 
 
-def child_compare(grid_name: str, tol: float, solver: str, memory_gb: float) -> dict:
+def child_compare(
+    scenario_name: str, grid_name: str, tol: float, solver: str, memory_gb: float
+) -> dict:
     """One solver on the materialised MDP of a grid, under an address-space limit."""
     import gpi
     import sim
 
-    scenario = sim.make_scenario(_SCENARIO)
+    scenario = sim.make_scenario(scenario_name)
     mdp = gpi.build(scenario, _grid(grid_name), forbid_unsafe=False)
     values, _, result = gpi.solve_mdp(mdp, tol=tol)
     v_ref = values.ravel().astype(np.float64)
@@ -280,12 +283,14 @@ def child_compare(grid_name: str, tol: float, solver: str, memory_gb: float) -> 
 # ---------------------------------------------------------------- child: closed loop
 
 
-def child_closed_loop(grid_name: str, seeds: int, workers: int, policy_file: str | None) -> dict:
+def child_closed_loop(
+    scenario_name: str, grid_name: str, seeds: int, workers: int, policy_file: str | None
+) -> dict:
     """Solve (or load) the grid's policy and run it on the course with :func:`sim.evaluate`."""
     import gpi
     import sim
 
-    scenario = sim.make_scenario(_SCENARIO)
+    scenario = sim.make_scenario(scenario_name)
     note = "solved"
     policy = None
     if policy_file and Path(policy_file).exists():
@@ -332,9 +337,9 @@ def child_closed_loop(grid_name: str, seeds: int, workers: int, policy_file: str
 # ---------------------------------------------------------------- parent
 
 
-def _spawn(args: list[str], timeout: float | None = None) -> dict:
+def _spawn(args: list[str], scenario_name: str, timeout: float | None = None) -> dict:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", *args]
-    cmd += ["--scenario", _SCENARIO]
+    cmd += ["--scenario", scenario_name]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -451,17 +456,22 @@ def main(argv: list[str] | None = None) -> int:
 
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
-    global _SCENARIO
-    _SCENARIO = args.scenario
+    if any(n < 1 for n in args.ray):
+        parser.error(f"--ray: actor counts must be ints >= 1, got {args.ray}")
+    if args.json is not None and not args.json.parent.is_dir():
+        parser.error(f"--json: directory {str(args.json.parent)!r} does not exist")
 
     if args.child:
         kind, *rest = args.child
         if kind == "solve":
-            out = child_solve(rest[0], int(rest[1]), float(rest[2]), int(rest[3]))
+            out = child_solve(args.scenario, rest[0], int(rest[1]), float(rest[2]), int(rest[3]))
         elif kind == "compare":
-            out = child_compare(rest[0], float(rest[1]), rest[2], float(rest[3]))
+            out = child_compare(args.scenario, rest[0], float(rest[1]), rest[2], float(rest[3]))
         elif kind == "closed-loop":
-            out = child_closed_loop(rest[0], int(rest[1]), int(rest[2]), rest[3] or None)
+            grid, seeds, workers, policy_file = rest
+            out = child_closed_loop(
+                args.scenario, grid, int(seeds), int(workers), policy_file or None
+            )
         else:
             raise SystemExit(f"unknown child {kind!r}")
         print(json.dumps(out))
@@ -478,7 +488,8 @@ def main(argv: list[str] | None = None) -> int:
         report["closed_loop"] = []
         for grid in args.grids:
             out = _spawn(
-                ["closed-loop", grid, str(args.seeds), str(args.workers), args.policy_file or ""]
+                ["closed-loop", grid, str(args.seeds), str(args.workers), args.policy_file or ""],
+                args.scenario,
             )
             out.setdefault("grid", grid)
             report["closed_loop"].append(out)
@@ -490,7 +501,7 @@ def main(argv: list[str] | None = None) -> int:
         for grid in args.grids:
             for ray_workers in ([] if args.ray_only and args.ray else [0]) + args.ray:
                 cmd = ["solve", grid, str(args.eval_sweeps), str(args.tol), str(ray_workers)]
-                runs = [_spawn(cmd) for _ in range(args.repeat)]
+                runs = [_spawn(cmd, args.scenario) for _ in range(args.repeat)]
                 ok = [r for r in runs if "error" not in r]
                 best = min(ok, key=lambda r: r["total_s"]) if ok else runs[0]
                 best.setdefault("grid", grid)
@@ -503,7 +514,7 @@ def main(argv: list[str] | None = None) -> int:
             for g in args.compare_grids:
                 for solver in TOOLBOX_SOLVERS:
                     cmd = ["compare", g, str(args.tol), solver, str(args.memory_gb)]
-                    entry = _spawn(cmd, timeout=args.timeout)
+                    entry = _spawn(cmd, args.scenario, timeout=args.timeout)
                     entry.setdefault("grid", g)
                     entry.setdefault("solver", TOOLBOX_SOLVERS[solver])
                     comparisons.append(entry)
