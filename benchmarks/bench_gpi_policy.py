@@ -41,22 +41,34 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_cec import quality_scenarios
 
 RESULTS = Path(__file__).resolve().parent / "results"
-OLD_MDP = {"safety_margin": 0.1}
-OLD_POLICY = {"horizon": 1, "quadrature": 3, "safety_margin": 0.1}
-MEAN = {**OLD_POLICY, "quadrature": 1}
+OLD_MDP = {
+    "safety_margin": 0.1,
+    "safety_sigmas": 0.0,
+    "collision_cost": 20.0,
+    "R": ((0.02, 0.0), (0.0, 0.01)),
+}
+NEW_R = {k: v for k, v in OLD_MDP.items() if k != "R"}
+OLD_POLICY = {"horizon": 1, "quadrature": 3}
 
 #: (label, MDP parameter overrides, policy options): the steps from the old defaults to
-#: the new ones, then single changes of the other candidates.
+#: the new ones, then single changes of the new defaults.
 ABLATION = [
-    ("old defaults: MDP margin 0.1 m, 1 step, 3x3 noise points, margin 0.1", OLD_MDP, OLD_POLICY),
-    ("+ lookahead on the predicted mean", OLD_MDP, MEAN),
-    ("+ MDP unsafe margin 0.05 m", {}, MEAN),
-    ("+ two-step lookahead", {}, {"safety_margin": 0.1}),
-    ("+ policy margin 4 sigma = 0.16 m (new defaults)", {}, {}),
-    ("new defaults, R = diag(0.01, 0.003)", {"R": ((0.01, 0.0), (0.0, 0.003))}, {}),
-    ("new defaults, gamma 0.9", {"gamma": 0.9}, {}),
-    ("new defaults, collision_cost 5", {"collision_cost": 5.0}, {}),
+    (
+        "old defaults: margin 0.1 m, penalty 20, R (0.02, 0.01), 1 step, 3x3 points",
+        OLD_MDP,
+        OLD_POLICY,
+    ),
+    ("+ lookahead on the predicted mean", OLD_MDP, {"horizon": 1}),
+    ("+ two-step lookahead", OLD_MDP, {}),
+    ("+ R = diag(0.01, 0.003)", NEW_R, {}),
+    ("+ margin 3.25 sigma = 0.13 m, penalty 5 (new defaults)", {}, {}),
     ("new defaults, 3x3 noise points", {}, {"quadrature": 3}),
+    ("new defaults, gamma 0.9", {"gamma": 0.9}, {}),
+    (
+        "new defaults, MDP margin 0.05 m (policy 0.13)",
+        {"safety_sigmas": 0.0},
+        {"safety_margin": 0.13},
+    ),
 ]
 
 
