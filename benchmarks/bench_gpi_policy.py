@@ -167,7 +167,9 @@ def collisions(runs: int, use_cache: bool) -> dict:
     t0 = time.perf_counter()
     ev = sim.evaluate(lambda: policy, scenario, seeds=range(runs), workers=1, name="gpi")
     row = _row("GPI default, course", ev, float("nan"))
-    row["collision_steps"] = int(ev.values("collisions").sum())
+    hits = ev.values("collisions")
+    row["collision_steps"] = int(hits.sum())
+    row["seeds_with_collision"] = [int(s) for s, n in zip(ev.seeds, hits, strict=True) if n > 0]
     row["wall_s"] = time.perf_counter() - t0
     return row
 
