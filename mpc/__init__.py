@@ -10,7 +10,7 @@ from mpc.backends import OSQP_SETTINGS, QPResult, available_solvers, make_backen
 from mpc.cec import CEC
 from mpc.exceptions import SolverNotFound
 from mpc.nlp import NLP, NLPPlan
-from mpc.plan import Plan
+from mpc.plan import Fallback, Plan
 from mpc.problem import (
     TrackingQP,
     halfspaces,
@@ -24,6 +24,7 @@ __all__ = [
     "CEC",
     "NLP",
     "OSQP_SETTINGS",
+    "Fallback",
     "NLPPlan",
     "Plan",
     "QPResult",

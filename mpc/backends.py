@@ -18,8 +18,11 @@ Backends are registered by try-import: :func:`available_solvers` lists what is i
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import time
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -37,10 +40,8 @@ try:  # pragma: no cover
     import qpsolvers
 except ImportError:  # pragma: no cover
     qpsolvers = None
-try:  # pragma: no cover
-    import cvxpy as cp
-except ImportError:  # pragma: no cover
-    cp = None
+# cvxpy is heavy (seconds to import) and optional: found here, imported on first use.
+_HAVE_CVXPY = importlib.util.find_spec("cvxpy") is not None
 
 __all__ = [
     "OSQP_SETTINGS",
@@ -60,18 +61,20 @@ __all__ = [
 #: time-based interval would make iterates depend on the machine's load); max_iter bounds
 #: the time of the rare degenerate QP (robot stopped, many active bounds), which the CEC
 #: hands to its rescue solver.
-OSQP_SETTINGS: dict[str, Any] = {
-    "verbose": False,
-    "polishing": False,
-    "warm_starting": True,
-    "eps_abs": 1e-4,
-    "eps_rel": 1e-4,
-    "max_iter": 200,
-    "check_termination": 5,
-    "adaptive_rho": True,
-    "adaptive_rho_interval": 25,
-    "scaling": 10,
-}
+OSQP_SETTINGS: MappingProxyType[str, Any] = MappingProxyType(
+    {
+        "verbose": False,
+        "polishing": False,
+        "warm_starting": True,
+        "eps_abs": 1e-4,
+        "eps_rel": 1e-4,
+        "max_iter": 200,
+        "check_termination": 5,
+        "adaptive_rho": True,
+        "adaptive_rho_interval": 25,
+        "scaling": 10,
+    }
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -110,9 +113,16 @@ class QPResult:
 
 
 class Backend:
-    """Interface of a QP backend; :meth:`solve` solves the QP as last updated."""
+    """Interface of a QP backend; :meth:`solve` solves the QP as last updated.
+
+    A backend object can be given to ``mpc.CEC(solver=...)`` instead of a name; the CEC
+    calls :meth:`reset` with its freshly built QP before every run.
+    """
 
     name: str = "backend"
+
+    def reset(self, qp: TrackingQP) -> None:
+        """Forget everything from previous solves and set up on ``qp`` (default: nothing)."""
 
     def solve(
         self,
@@ -142,6 +152,10 @@ class OSQPBackend(Backend):
             raise SolverNotFound("osqp", available_solvers())
         self.settings = {**OSQP_SETTINGS, **settings}
         self._solved = osqp.SolverStatus.OSQP_SOLVED
+        self._setup(qp)
+
+    def reset(self, qp: TrackingQP) -> None:
+        """A fresh OSQP workspace set up on ``qp`` (its adapted rho and scaling forgotten)."""
         self._setup(qp)
 
     def _setup(self, qp: TrackingQP) -> None:
@@ -292,8 +306,9 @@ class CvxpyBackend(Backend):
     name = "cvxpy"
 
     def __init__(self, qp: TrackingQP, solver: str | None = None, **options: Any) -> None:
-        if cp is None:  # pragma: no cover
+        if not _HAVE_CVXPY:  # pragma: no cover
             raise SolverNotFound("cvxpy", available_solvers())
+        self.cp = cp = importlib.import_module("cvxpy")
         if solver is None:
             solver = "CLARABEL" if "CLARABEL" in cp.installed_solvers() else None
         self.solver = solver
@@ -372,7 +387,7 @@ class CvxpyBackend(Backend):
         if self.U.value is None:
             return QPResult(None, None, status, False, 0, elapsed)
         z = qp.pack(self.U.value, self.X.value, self.S.value)
-        success = status == cp.OPTIMAL and bool(np.all(np.isfinite(z)))
+        success = status == self.cp.OPTIMAL and bool(np.all(np.isfinite(z)))
         stats = self.problem.solver_stats
         iters = int(stats.num_iters) if stats is not None and stats.num_iters else 0
         return QPResult(z, None, status, success, iters, elapsed)
@@ -387,7 +402,7 @@ def available_solvers() -> list[str]:
     names = set()
     if osqp is not None:
         names.add("osqp")
-    if cp is not None:
+    if _HAVE_CVXPY:
         names.add("cvxpy")
     if qpsolvers is not None:
         names.update(qpsolvers.available_solvers)

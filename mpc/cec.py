@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import ndtr, ndtri
 
 from mpc.backends import Backend, QPResult, available_solvers, make_backend
-from mpc.plan import Plan
+from mpc.plan import Fallback, Plan
 from mpc.problem import TrackingQP, position_std, unwrap_headings
 from sim.model import wrap_angle
 from sim.scenario import Scenario, course
@@ -153,9 +153,10 @@ class CEC:
         Multiplier of ρ and μ for the first predicted step, > 0. Default 10: the first
         step is the one that is executed (and predicted exactly), so its back-off must
         not be traded for tracking later in the horizon.
-    solver : str
+    solver : str or mpc.backends.Backend
         ``"osqp"`` (fast path), ``"cvxpy"``, or any installed qpsolvers name; see
-        :func:`mpc.available_solvers`.
+        :func:`mpc.available_solvers`. Or a backend object (its ``reset(qp)`` is called
+        with the controller's QP before every run).
     linearization_speed : float
         The heading's effect on the predicted positions is linearised at a speed of at
         least this (m/s), >= 0. Default 0.1. At a nominal speed of 0 the linearised
@@ -201,7 +202,7 @@ class CEC:
         slack_quadratic: float = 1000.0,
         linearization_speed: float = 0.1,
         first_step_penalty: float = 10.0,
-        solver: str = "osqp",
+        solver: str | Backend = "osqp",
         solver_options: dict[str, Any] | None = None,
         rescue_solver: str | None = "auto",
     ) -> None:
@@ -274,6 +275,15 @@ class CEC:
         period = sc.period
         self._ref_table = None if period is None else sc.references(np.arange(period))
         self._offsets = np.arange(1, N + 1)
+        if isinstance(solver, Backend):
+            self._backend_object: Backend | None = solver
+            solver = solver.name
+        elif isinstance(solver, str):
+            self._backend_object = None
+        else:
+            raise TypeError(
+                f"solver must be a backend name (str) or an mpc.backends.Backend, got {solver!r}"
+            )
         self.solver = solver
         self.solver_options = solver_options
         if rescue_solver == "auto":
@@ -291,7 +301,11 @@ class CEC:
         setting it up from the previous run's last QP would change every iterate after.
         """
         self.qp = TrackingQP(**self._qp_args)
-        self.backend = make_backend(self.solver, self.qp, self.solver_options)
+        if self._backend_object is not None:
+            self.backend = self._backend_object
+            self.backend.reset(self.qp)
+        else:
+            self.backend = make_backend(self.solver, self.qp, self.solver_options)
         self.rescue = (
             None if self.rescue_solver is None else make_backend(self.rescue_solver, self.qp)
         )
@@ -528,7 +542,7 @@ class CEC:
             rescued = self._solve(self.rescue, z0 if it == 0 else None, None)
             solve_time += rescued.solve_time
             if rescued.success:
-                best, fallback, sqp_step = rescued, "rescue", float("nan")
+                best, fallback, sqp_step = rescued, Fallback.RESCUE, float("nan")
                 best_obj = qp.objective(rescued.z)
         if best is None:
             return self._fallback(k, x, refs, last, qp_iters, solve_time, kappa)
@@ -579,7 +593,7 @@ class CEC:
                 self.plan,
                 status=f"{self.plan.status} (non-finite control replaced)",
                 success=False,
-                fallback="stop",
+                fallback=Fallback.STOP,
             )
         u = np.clip(u, self._u_lo, self._u_hi)
         nxt = x[:2] + self.dt * u[0] * np.array([math.cos(x[2]), math.sin(x[2])])
@@ -588,8 +602,8 @@ class CEC:
         plan = self.plan
         self._info = {
             "status": plan.status,
-            "fallback": plan.fallback or "",
-            "rescued": plan.fallback == "rescue",
+            "fallback": "" if plan.fallback is None else plan.fallback.value,
+            "rescued": plan.fallback is Fallback.RESCUE,
             "sqp_iterations": plan.sqp_iterations,
             "qp_iterations": plan.qp_iterations,
             "solve_time": plan.solve_time,
@@ -624,14 +638,14 @@ class CEC:
         self.fallback_count += 1
         shift = self._age + 1
         here = float(sc.clearance(x[:2]))
-        mode = "stop"
+        mode = Fallback.STOP
         if self._plan_controls is not None and shift < N:
             controls = self._plan_controls[shift:]  # within the limits already
             there = float(sc.clearance(self._rollout(x, controls[:1])[1, :2]))
             if there >= min(self.margins[0], here):
-                mode = "shifted"
+                mode = Fallback.SHIFTED
                 controls = np.vstack([controls, np.repeat(controls[-1:], shift, axis=0)])
-        if mode == "stop":
+        if mode is Fallback.STOP:
             d = refs[0, :2] - x[:2]
             target = math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > _NEAR_POINT else refs[0, 2]
             turn = wrap_angle(target - x[2]) / self.dt

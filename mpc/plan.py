@@ -3,11 +3,26 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Plan"]
+__all__ = ["Fallback", "Plan"]
+
+
+class Fallback(str, Enum):
+    """How a step's control was obtained when the main solver's solution was not used.
+
+    A ``str`` enum: ``Fallback.STOP == "stop"``.
+    """
+
+    RESCUE = "rescue"  #: the rescue solver solved the QP the main one failed on
+    SHIFTED = "shifted"  #: the previous plan, shifted by one step
+    STOP = "stop"  #: stop (or drive away when that gains clearance) and turn
+
+    def __str__(self) -> str:
+        return self.value
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,7 +76,7 @@ class Plan:
     solver: str
     status: str
     success: bool
-    fallback: str | None
+    fallback: Fallback | None
     sqp_iterations: int
     qp_iterations: int
     solve_time: float

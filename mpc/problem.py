@@ -51,6 +51,11 @@ __all__ = [
 ]
 
 
+#: A nominal position closer than this (m) to an obstacle's centre has no direction from
+#: it; :func:`halfspaces` then uses the fallback direction.
+_ON_CENTRE = 1e-9
+
+
 def linearize(
     states: ArrayLike, controls: ArrayLike, dt: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -118,13 +123,13 @@ def halfspaces(
     centers, radii = obstacles[:, :2], obstacles[:, 2]
     diff = positions[:, None, :] - centers[None, :, :]
     dist = np.hypot(diff[..., 0], diff[..., 1])
-    degenerate = dist < 1e-9
+    degenerate = dist < _ON_CENTRE
     if degenerate.any():
         direction = np.broadcast_to(np.array([1.0, 0.0]), centers.shape).copy()
         if fallback is not None:
             alt = np.asarray(fallback, dtype=float)[None, :] - centers
             alt_norm = np.linalg.norm(alt, axis=1)
-            ok = alt_norm >= 1e-9
+            ok = alt_norm >= _ON_CENTRE
             direction[ok] = alt[ok] / alt_norm[ok, None]
         diff = np.where(degenerate[..., None], direction[None, :, :], diff)
         dist = np.where(degenerate, 1.0, dist)
