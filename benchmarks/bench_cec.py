@@ -101,6 +101,9 @@ def _run(args: tuple[str, str, int, int | None]) -> dict:
     out["fallbacks"] = fallbacks
     out["rescues"] = rescues
     out["mean_sqp_iterations"] = float(np.mean(sqp))
+    # the controller's own account: Σ_k of the executed steps' collision bounds, whose
+    # mean over runs bounds the per-run collision probability (mpc.CEC's docstring)
+    out["risk_spent"] = float(controller.risk_spent)
     out["step_ms"] = (result.step_times * 1e3).tolist()
     return out
 
@@ -164,6 +167,10 @@ def quality(seeds: int, steps: int | None, workers: int, solver: str) -> dict:
             sum(r["rescues"] for r in runs) / (len(runs) * runs[0]["steps"])
         )
         row["clipped"] = int(sum(r["clipped"] for r in runs))
+        clearance = np.array([r["min_clearance"] for r in runs])
+        row["min_clearance_q001"] = float(np.quantile(clearance, 0.001))
+        row["min_clearance_q01"] = float(np.quantile(clearance, 0.01))
+        row["risk_bound_per_run"] = float(np.mean([r["risk_spent"] for r in runs]))
         row["mean_sqp_iterations"] = float(np.mean([r["mean_sqp_iterations"] for r in runs]))
         ms = np.concatenate([r["step_ms"] for r in runs])
         row["median_ms"] = float(np.median(ms))
@@ -193,14 +200,16 @@ def speed_table(rows: dict) -> str:
 def quality_table(rows: dict) -> str:
     lines = [
         "| scenario | runs | error_trans | error_rot | course_error_trans | course_error_rot "
-        "| collisions (runs) | min clearance m | rescued QPs | plan fallbacks |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| collisions (runs) | min clearance m | risk bound per run | rescued QPs "
+        "| plan fallbacks |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, r in rows.items():
         cells = " | ".join(f"{r[m]['mean']:.2f} ± {r[m]['std']:.2f}" for m in METRICS)
         lines.append(
             f"| {name} | {r['runs']} | {cells} | {r['collisions_total']} "
             f"({r['runs_with_collision']}) | {r['min_clearance']:.3f} "
+            f"| {r['risk_bound_per_run']:.1e} "
             f"| {100 * r['rescue_fraction']:.1f}% | {r['fallbacks']} |"
         )
     return "\n".join(lines)
