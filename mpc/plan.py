@@ -47,10 +47,14 @@ class Plan:
     solver : str
         The backend's name.
     status : str
-        The backend's status of the last QP solved ("solved", "max_iter_reached", ...).
+        The backend's status of the QP whose solution was used ("solved", ...); after a
+        rescue, the main solver's status, then the rescue solver's ("maximum iterations
+        reached; daqp: solved"); when a later SQP iteration failed, its status is
+        appended; a fault says what it was ("error: RuntimeError: ...", "invalid data:
+        non-finite values in q", "solved (solution of shape (53,), expected (54,))").
     success : bool
         Whether a QP solution was used (by the main solver or the rescue solver).
-    fallback : str or None
+    fallback : Fallback or None
         None when the main solver's solution was used; "rescue" when the rescue solver
         solved the QP the main one failed on; "shifted" when the previous plan, shifted
         by one step, was used; "stop" for the stop-and-turn control.
