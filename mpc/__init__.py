@@ -19,11 +19,13 @@ from mpc.problem import (
     position_std,
     unwrap_headings,
 )
+from mpc.settings import CECSettings
 
 __all__ = [
     "CEC",
     "NLP",
     "OSQP_SETTINGS",
+    "CECSettings",
     "Fallback",
     "NLPPlan",
     "Plan",

@@ -21,9 +21,9 @@ from scipy.special import ndtr, ndtri
 from mpc.backends import Backend, QPResult, available_solvers, make_backend
 from mpc.plan import Fallback, Plan
 from mpc.problem import TrackingQP, position_std, unwrap_headings
+from mpc.settings import CECSettings
 from sim.model import wrap_angle
 from sim.scenario import Scenario, course
-from sim.validation import check_int, check_number, check_weight_matrix
 
 __all__ = ["CEC"]
 
@@ -100,76 +100,12 @@ class CEC:
     ----------
     scenario : Scenario, optional
         Reference, obstacles, limits, noise; :func:`sim.course` by default.
-    horizon : int
-        N >= 1, predicted steps. Default 9 (4.5 s).
-    Q : array_like, (2, 2) or (2,)
-        Position weight, symmetric positive definite. Default diag(1, 1).
-    q : float
-        Heading weight, >= 0. Default 0.01: the tracking error is scored on position,
-        and the heading then follows the position plan; a larger q lowers ``error_rot``
-        at some cost in ``error_trans``.
-    R : array_like, (2, 2) or (2,)
-        Control weight, symmetric positive definite. Default diag(0.01, 0.003).
-    gamma : float
-        Discount in (0, 1]. Default 0.9.
-    terminal : float
-        Multiplier of the last predicted state's weight, >= 0. Default 20, which stands
-        in for the tail beyond the short horizon.
-    sqp_iters : int
-        Maximum QPs per step, >= 1. Default 2: a second QP is solved only when the first
-        solution's states moved more than ``sqp_tol`` from the nominal (about a quarter
-        of the steps on the course, mostly around obstacles, where the re-linearised
-        half-spaces are less conservative). 1 is the strict one-QP real-time mode.
-    sqp_tol : float
-        Re-linearise while the QP's predicted states differ from the nominal by more
-        than this (max norm over positions in metres and headings in radians), >= 0.
-        Default 0.2.
-    margin : float
-        Clearance floor in metres added to every back-off, >= 0. Default 0.002: five
-        times the largest constraint violation OSQP's tolerance (``eps_abs`` =
-        ``eps_rel`` = 1e-4) allows here (3e-4 m seen), so that without noise the robot
-        never touches an obstacle when a safe path exists.
-    backoff : float
-        κ, deviations of the later steps' spread √(σ_t² − σ_1²), >= 0. Default 1.5.
-    backoff_steps : int or None
-        σ_t grows over this many steps and then stays (None: over the whole horizon).
-        Default 6, about the time to turn round in place (π at ω_max).
-    risk : float or None
-        Δ, the budget of collision probability per run, in (0, 1). Default 1e-5. None:
-        a fixed next-step back-off κ₁ = ``backoff`` instead of the budget.
-    risk_steps : int
-        H >= 1: step k may spend 1/H of what is left of the budget. Default 20, so the
-        first step near an obstacle keeps κ₁ = Φ⁻¹(1 − 5e-7) = 4.9 standard deviations.
-    max_backoff : float
-        Cap of κ₁, >= 0 (a spent budget would make it infinite). Default 6.
-    slack_penalty : float
-        ρ, weight of the exact L1 penalty on the constraint slacks, > 0. Default 20,
-        above the constraints' multipliers on the course (99th percentile about 7).
-    slack_quadratic : float
-        μ, weight of an additional ½ μ s² on the slacks, >= 0. Default 1000: a violation
-        forced by the noise is met with a multiplier of ρ + μ s rather than a flat ρ,
-        which keeps the duals, and OSQP's iteration count, moderate.
-    first_step_penalty : float
-        Multiplier of ρ and μ for the first predicted step, > 0. Default 10: the first
-        step is the one that is executed (and predicted exactly), so its back-off must
-        not be traded for tracking later in the horizon.
-    solver : str or mpc.backends.Backend
-        ``"osqp"`` (fast path), ``"cvxpy"``, or any installed qpsolvers name; see
-        :func:`mpc.available_solvers`. Or a backend object (its ``reset(qp)`` is called
-        with the controller's QP before every run).
-    linearization_speed : float
-        The heading's effect on the predicted positions is linearised at a speed of at
-        least this (m/s), >= 0. Default 0.1. At a nominal speed of 0 the linearised
-        position does not depend on the heading, so a plan that has stopped in front of
-        an obstacle centred on its path cannot see that turning and then driving gets
-        it round, and deadlocks. The first predicted step is exact whatever this is.
-    solver_options : dict, optional
-        Backend settings (OSQP settings, qpsolvers keyword arguments, or cvxpy's
-        ``solver=`` and solve options).
-    rescue_solver : str or None
-        Backend that re-solves a QP the main solver failed on, before the plan
-        fallbacks; "auto" (default) is DAQP (an exact active-set solver, ~0.5 ms here)
-        with the OSQP fast path when installed, None disables it.
+    settings : CECSettings, optional
+        Weights, horizon, safety and solver settings (:class:`mpc.CECSettings`, whose
+        docstring explains every default); the defaults when None.
+    **overrides
+        Any field of :class:`mpc.CECSettings` by keyword (``horizon=12``), overriding
+        ``settings``.
 
     Raises
     ------
@@ -184,61 +120,29 @@ class CEC:
     def __init__(
         self,
         scenario: Scenario | None = None,
-        horizon: int = 9,
-        Q: ArrayLike = (1.0, 1.0),
-        q: float = 0.01,
-        R: ArrayLike = (0.01, 0.003),
-        gamma: float = 0.9,
-        terminal: float = 20.0,
-        sqp_iters: int = 2,
-        sqp_tol: float = 0.2,
-        margin: float = 0.002,
-        backoff: float = 1.5,
-        backoff_steps: int | None = 6,
-        risk: float | None = 1e-5,
-        risk_steps: int = 20,
-        max_backoff: float = 6.0,
-        slack_penalty: float = 20.0,
-        slack_quadratic: float = 1000.0,
-        linearization_speed: float = 0.1,
-        first_step_penalty: float = 10.0,
-        solver: str | Backend = "osqp",
-        solver_options: dict[str, Any] | None = None,
-        rescue_solver: str | None = "auto",
+        settings: CECSettings | None = None,
+        **overrides: Any,
     ) -> None:
         if scenario is None:
             scenario = course()
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+        if settings is None:
+            settings = CECSettings()
+        elif not isinstance(settings, CECSettings):
+            raise TypeError(f"settings must be an mpc.CECSettings, got {settings!r}")
+        if overrides:
+            settings = settings.replace(**overrides)
+        self.settings = settings
         self.scenario = scenario
-        self.horizon = check_int("horizon", horizon, 1)
-        self.Q = check_weight_matrix("Q", Q)
-        self.R = check_weight_matrix("R", R)
-        self.q = check_number("q", q, 0.0)
-        self.gamma = check_number("gamma", gamma, 0.0, 1.0, low_open=True)
-        self.terminal = check_number("terminal", terminal, 0.0)
-        self.sqp_iters = check_int("sqp_iters", sqp_iters, 1)
-        self.margin = check_number("margin", margin, 0.0)
-        self.backoff = check_number("backoff", backoff, 0.0)
-        self.backoff_steps = (
-            None if backoff_steps is None else check_int("backoff_steps", backoff_steps, 1)
-        )
-        self.risk = (
-            None
-            if risk is None
-            else check_number("risk", risk, 0.0, 1.0, low_open=True, high_open=True)
-        )
-        self.risk_steps = check_int("risk_steps", risk_steps, 1)
-        self.max_backoff = check_number("max_backoff", max_backoff, 0.0)
-        self.slack_penalty = check_number("slack_penalty", slack_penalty, 0.0, low_open=True)
-        self.slack_quadratic = check_number("slack_quadratic", slack_quadratic, 0.0)
-        self.first_step_penalty = check_number(
-            "first_step_penalty", first_step_penalty, 0.0, low_open=True
-        )
-        self.linearization_speed = check_number("linearization_speed", linearization_speed, 0.0)
-        self.sqp_tol = check_number("sqp_tol", sqp_tol, 0.0)
-        if solver_options is not None and not isinstance(solver_options, dict):
-            raise ValueError(f"solver_options must be a dict or None, got {solver_options!r}")
+        for name in (
+            "horizon", "Q", "R", "q", "gamma", "terminal", "sqp_iters", "sqp_tol", "margin",
+            "backoff", "backoff_steps", "risk", "risk_steps", "max_backoff", "slack_penalty",
+            "slack_quadratic", "first_step_penalty", "linearization_speed", "solver_options",
+        ):  # fmt: skip
+            setattr(self, name, getattr(settings, name))
+        solver = settings.solver
+        rescue_solver = settings.rescue_solver
 
         sc = scenario
         N = self.horizon
@@ -285,7 +189,6 @@ class CEC:
                 f"solver must be a backend name (str) or an mpc.backends.Backend, got {solver!r}"
             )
         self.solver = solver
-        self.solver_options = solver_options
         if rescue_solver == "auto":
             rescue_solver = "daqp" if solver == "osqp" and "daqp" in available_solvers() else None
         self.rescue_solver = rescue_solver
