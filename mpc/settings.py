@@ -51,7 +51,13 @@ class CECSettings:
         ``eps_rel`` = 1e-4) allows here (3e-4 m seen), so that without noise the robot
         never touches an obstacle when a safe path exists.
     backoff : float
-        κ, deviations of the later steps' spread √(σ_t² − σ_1²), >= 0. Default 1.5.
+        κ, deviations of the later steps' spread √(σ_t² − σ_1²), >= 0. Default 2.5,
+        chosen for safety over tracking: where the course's reference turns round C2
+        faster than ω_max allows, the plan stops and turns in place for 3-4 steps, and
+        with 1.5 it stopped 0.30 m from C2, where two 2.5-3 σ pushes while it turned
+        hit it (1 run in 1000, seeds 40000-40999, error_trans 23.0); with 2.5 it stops
+        about 0.40 m away (0 in 1000, 0.1 % quantile of min clearance 0.053 m,
+        error_trans 24.6).
     backoff_steps : int or None
         σ_t grows over this many steps and then stays (None: over the whole horizon).
         Default 6, about the time to turn round in place (π at ω_max).
@@ -107,7 +113,7 @@ class CECSettings:
     sqp_iters: int = 2
     sqp_tol: float = 0.2
     margin: float = 0.002
-    backoff: float = 1.5
+    backoff: float = 2.5
     backoff_steps: int | None = 6
     risk: float | None = 1e-5
     risk_steps: int = 20
