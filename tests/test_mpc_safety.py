@@ -145,3 +145,11 @@ def test_stop_fallback_inside_the_back_off_drives_away_when_facing_away():
     ctrl.backend = _Failing()
     u = ctrl(0, np.array([*p, -0.4 + np.pi]))
     assert u[0] == 0.0
+
+
+def test_regression_seed_40231_stop_and_turn_at_c2_keeps_clear():
+    """With the later-step back-off of 1.5 this run hit C2 (stop-and-turn at 0.30 m)."""
+    sc = sim.course()
+    res = sim.simulate(mpc.CEC(sc), sc, seed=40231)
+    assert res.collisions == 0
+    assert res.min_clearance > 0.05
