@@ -10,7 +10,7 @@ from mpc.backends import OSQP_SETTINGS, QPResult, available_solvers, make_backen
 from mpc.cec import CEC
 from mpc.exceptions import SolverNotFound
 from mpc.nlp import NLP, NLPPlan
-from mpc.plan import Plan
+from mpc.plan import Fallback, Plan
 from mpc.problem import (
     TrackingQP,
     halfspaces,
@@ -19,11 +19,14 @@ from mpc.problem import (
     position_std,
     unwrap_headings,
 )
+from mpc.settings import CECSettings
 
 __all__ = [
     "CEC",
     "NLP",
     "OSQP_SETTINGS",
+    "CECSettings",
+    "Fallback",
     "NLPPlan",
     "Plan",
     "QPResult",
