@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import ndtr, ndtri
 
 from mpc.backends import Backend, QPResult, available_solvers, make_backend
+from mpc.exceptions import SolverNotFound
 from mpc.plan import Fallback, Plan
 from mpc.problem import TrackingQP, position_std, unwrap_headings
 from mpc.settings import CECSettings
@@ -191,6 +192,8 @@ class CEC:
         self.solver = solver
         if rescue_solver == "auto":
             rescue_solver = "daqp" if solver == "osqp" and "daqp" in available_solvers() else None
+        elif rescue_solver is not None and rescue_solver not in available_solvers():
+            raise SolverNotFound(rescue_solver, available_solvers(), parameter="rescue_solver")
         self.rescue_solver = rescue_solver
         self.reset()
 

@@ -19,7 +19,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("matplotlib", "PIL", "tqdm", "cvxpy", "casadi", "ray")
-PENDING = "fixed on the other helpers' branches (issue 10.2 for mpc/gpi), not yet merged here"
 
 
 def _modules_after_import(package: str) -> list[str]:
@@ -42,8 +41,8 @@ def test_import_sim_is_light():
 @pytest.mark.parametrize(
     "package",
     [
-        pytest.param("mpc", marks=pytest.mark.xfail(strict=False, reason=PENDING)),
-        pytest.param("gpi", marks=pytest.mark.xfail(strict=False, reason=PENDING)),
+        "mpc",
+        "gpi",
     ],
 )
 def test_import_mpc_and_gpi_are_light(package):

@@ -77,11 +77,6 @@ def test_cec_on_random_valid_scenarios_is_finite_within_limits_and_repeatable(sc
     np.testing.assert_array_equal(first.controls, again.controls)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 8.1: a reused mpc.CEC keeps OSQP scaling from the previous run; "
-    "fixed on the cec helper's branch, not merged here",
-)
 @pytest.mark.parametrize(
     "scenario",
     [
@@ -227,11 +222,6 @@ def test_cec_refuses_invalid_settings_naming_them(case):
         mpc.CEC(COURSE, **{name: value})
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="mpc: CEC(rescue_solver=...) reports the wrong parameter ('solver ... is not "
-    "available'); for the cec helper",
-)
 @pytest.mark.parametrize("value", [1, "nope"])
 def test_cec_rescue_solver_error_names_it(value):
     with pytest.raises((ValueError, TypeError), match="rescue_solver"):

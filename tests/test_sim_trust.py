@@ -235,11 +235,6 @@ def test_write_csv_joins_several_evaluations(tmp_path):
     )
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 8.1: a reused mpc.CEC does not repeat a run bit for bit (in-process one "
-    "controller serves all seeds, a worker one per chunk); fixed on the cec helper's branch",
-)
 def test_cec_evaluation_is_the_same_whatever_the_workers_at_noise_5x():
     mpc = pytest.importorskip("mpc")
     scenario = COURSE.replace(noise_std=tuple(5 * np.asarray(COURSE.noise_std)), steps=80)
