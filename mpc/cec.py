@@ -450,6 +450,10 @@ class CEC:
             if rescued.success:
                 best, fallback, sqp_step = rescued, Fallback.RESCUE, float("nan")
                 best_obj = qp.objective(rescued.z)
+        if best is not None and not self._first_step_safe(x, qp.unpack(best.z)[0][0]):
+            # The QP traded the first step's clearance floor for later steps (its rows are
+            # soft): never execute that; the fallbacks keep the position or move away.
+            last, best = replace(best, status=f"{best.status}; first step unsafe"), None
         if best is None:
             return self._fallback(k, x, refs, last, qp_iters, solve_time, kappa)
         if fallback is not None:  # the main solver's failure, then the rescue's status
@@ -483,6 +487,22 @@ class CEC:
             sqp_step=sqp_step,
         )
         return self._applied(x, u_plan[0].copy(), kappa)
+
+    def _first_step_safe(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> bool:
+        """Whether control ``u`` keeps the noise-free next position out of the clearance floor.
+
+        The next position is predicted exactly; it is unsafe when it comes within
+        ``margin`` (the floor that covers the solver's tolerance) of an obstacle or wall
+        and closer than the robot is now. Standing still is always safe by this test, so
+        a noise-free run that starts in the free space never enters an obstacle.
+        """
+        u = np.clip(u, self._u_lo, self._u_hi)
+        if not np.all(np.isfinite(u)):
+            return False
+        sc = self.scenario
+        nxt = x[:2] + self.dt * u[0] * np.array([math.cos(x[2]), math.sin(x[2])])
+        there = float(sc.clearance(nxt))
+        return there >= self.margin or there >= float(sc.clearance(x[:2]))
 
     def _applied(
         self, x: NDArray[np.float64], u: NDArray[np.float64], kappa: float
