@@ -1,4 +1,5 @@
-"""Shared pytest configuration: headless plotting and skipping optional-dependency tests.
+"""Shared pytest configuration: headless plotting, no files in the working directory, and
+skipping optional-dependency tests.
 
 Tests marked ``@pytest.mark.nlp`` need casadi (extra ``nlp``) and those marked
 ``@pytest.mark.ray`` need ray (extra ``ray``); they are skipped when it is not installed.
@@ -8,8 +9,13 @@ import importlib.util
 import os
 
 import pytest
+from hypothesis import settings
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+# hypothesis keeps no example database (it would be written to ./.hypothesis)
+settings.register_profile("safe-tracking", database=None)
+settings.load_profile("safe-tracking")
 
 _OPTIONAL = {"nlp": "casadi", "ray": "ray"}
 
