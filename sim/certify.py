@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from sim.parallel import init_ray
+from sim.parallel import exit_with_parent, init_ray
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
 
@@ -572,7 +572,12 @@ class _Pool:
         self.parallel = workers
         self.args = (uuid.uuid4().hex, factory, scenario, noise, fresh)
         # 'spawn': fork is unsafe once threads exist (BLAS, CasADi, Ray)
-        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+        self.pool = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=get_context("spawn"),
+            initializer=exit_with_parent,
+            initargs=(os.getpid(),),
+        )
 
     def run(self, batch: Sequence[int]) -> Iterator[list[tuple]]:
         pending = {

@@ -10,6 +10,7 @@ seeds are split over workers does not change the numbers.
 
 from __future__ import annotations
 
+import os
 import pickle
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -20,7 +21,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.parallel import init_ray
+from sim.parallel import exit_with_parent, init_ray
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
 
@@ -111,7 +112,12 @@ def run_batches(
                 refs[id(runner)] = ray.put(runner)
             futures.append(remote.remote(refs[id(runner)], tuple(seeds)))
         return ray.get(futures)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=get_context("spawn"),
+        initializer=exit_with_parent,
+        initargs=(os.getpid(),),
+    ) as pool:
         futures = [pool.submit(_run, runner, tuple(seeds)) for runner, seeds in batches]
         return [f.result() for f in futures]
 
