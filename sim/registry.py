@@ -187,9 +187,10 @@ def _narrow_gap() -> Scenario:
     Reference: :class:`~sim.Lemniscate` (half-width 2.5 m, period 60 steps, about
     0.44 m/s), crossed twice a period at ±45°. Obstacles: discs of radius 0.5 at
     (0, ±1.05), so the passage at x = 0 is 1.1 m wide. The CEC's noise back-off with its
-    defaults on the course noise (σ = 0.04, 0.04, 0.004; :func:`mpc.problem.noise_margins`
-    with backoff 3.75 and backoff_steps 6) grows from 0.15 m for the next step to
-    m_max = 0.372 m: the passage is 1.1 / 0.372 = 2.96 back-offs wide, leaving a 0.37 m
+    defaults on the course noise (σ = 0.04, 0.04, 0.004; ``mpc.CEC(scenario).margins``)
+    grows from about 0.20 m for the next step to m_max = 0.424 m: the passage is
+    1.1 / 0.424 = 2.6 back-offs wide (2.96 with the back-off of the previous release,
+    0.372 m), leaving a 0.25 m
     band for the planned positions. The diagonal reference passes only 0.28 m from the
     discs' edges, inside the back-off, so the controller has to straighten the crossing
     through the middle of the gap. Course noise, limits and box; x0 = the path's start
