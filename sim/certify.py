@@ -44,6 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
+from sim.execution import check_workers
 from sim.parallel import exit_with_parent, init_ray
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
@@ -715,20 +716,6 @@ def _check_int(name: str, value: Any, low: int) -> int:
     return int(value)
 
 
-def _check_workers(workers: Any) -> int | str:
-    if workers is None:
-        return 1
-    if isinstance(workers, str):
-        if workers != "ray":
-            raise ValueError(f"workers must be None, an int >= 1 or 'ray', got {workers!r}")
-        return workers
-    if isinstance(workers, (bool, np.bool_)) or not isinstance(workers, (int, np.integer)):
-        raise TypeError(f"workers must be None, an int >= 1 or 'ray', got {workers!r}")
-    if workers < 1:
-        raise ValueError(f"workers must be None, an int >= 1 or 'ray', got {workers!r}")
-    return int(workers)
-
-
 def certify(
     make_controller: Factory,
     scenario: Scenario,
@@ -824,7 +811,7 @@ def certify(
         raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
     runs = _check_int("runs", runs, 1)
     seed_start = _check_int("seed_start", seed_start, 0)
-    workers = _check_workers(workers)
+    workers = check_workers(workers)
     if batch_size is not None:
         batch_size = _check_int("batch_size", batch_size, 1)
     if not isinstance(noise, (bool, np.bool_)):
