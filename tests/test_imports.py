@@ -81,13 +81,22 @@ def _public_names(module: types.ModuleType) -> set[str]:
     return names
 
 
+def _exists(module, name: str) -> bool:
+    """Whether ``module.name`` exists; a name that needs a missing optional extra (for
+    example ``sim.TrackingEnv`` without gymnasium) exists but raises ImportError."""
+    try:
+        return hasattr(module, name)
+    except ImportError:
+        return True
+
+
 @pytest.mark.parametrize("package", ["sim", "mpc", "gpi"])
 def test_all_lists_exactly_the_public_names(package):
     # the order of __all__ is ruff's (RUF022), checked by `ruff check`
     module = importlib.import_module(package)
     listed = list(module.__all__)
     assert len(set(listed)) == len(listed), "duplicates in __all__"
-    missing = [name for name in listed if not hasattr(module, name)]
+    missing = [name for name in listed if not _exists(module, name)]
     assert missing == [], f"{package}.__all__ names that do not exist: {missing}"
     lazy = set(getattr(module, "_LAZY_MODULES", ()))
     unlisted = sorted(_public_names(module) - set(listed) - lazy)
