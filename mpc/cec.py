@@ -31,6 +31,11 @@ __all__ = ["CEC"]
 #: Below this distance (m) from the next reference point the stop fallback turns to the
 #: reference's heading instead of towards the point.
 _NEAR_POINT = 1e-6
+#: A plan whose first ``escape_steps`` slacks are at most this (m) met its back-offs.
+_ESCAPE_SLACK = 1e-4
+#: How much further than the escape margins the back-offs must reach for such a plan to
+#: skip the exact escape check (m): room for the linearisation's error over a few steps.
+_ESCAPE_ALLOWANCE = 0.05
 
 
 class CEC:
@@ -97,6 +102,14 @@ class CEC:
     the robot is inside m_1 and facing away; ``plan.fallback`` says which ("rescue",
     "shifted", "stop"; None when the main solver's solution was used).
 
+    Last, the escape check (``escape_steps``, ``escape_backoff``): whatever the control
+    came from, its plan is rolled out exactly for a few steps, and if that leaves the
+    robot lingering where the noise of those steps can push it into an obstacle, the
+    best of a small set of escape sequences (turn away, drive off) is executed instead
+    ("escape"). This is what the per-step bound above cannot do on its own: a plan that
+    stops and turns in place spends little per step by the first-step test (standing
+    still does not move the robot) while the noise random-walks it in.
+
     Parameters
     ----------
     scenario : Scenario, optional
@@ -140,6 +153,7 @@ class CEC:
             "horizon", "Q", "R", "q", "gamma", "terminal", "sqp_iters", "sqp_tol", "margin",
             "backoff", "backoff_steps", "risk", "risk_steps", "max_backoff", "slack_penalty",
             "slack_quadratic", "first_step_penalty", "linearization_speed", "solver_options",
+            "escape_steps", "escape_backoff",
         ):  # fmt: skip
             setattr(self, name, getattr(settings, name))
         solver = settings.solver
@@ -155,6 +169,10 @@ class CEC:
         self._sigma_step = max(float(sc.noise_std[0]), float(sc.noise_std[1]))
         self._spread = np.sqrt(np.maximum(self._sigma**2 - self._sigma[0] ** 2, 0.0))
         self.margins = self.margins_for(self.first_backoff(0.0))
+        #: (C, H, 2) control sequences the escape check may take instead of the plan
+        self.escape_candidates = self._make_escape_candidates()
+        H = self.escape_steps or 0
+        self._escape_spread = self.escape_backoff * self._sigma_step * np.sqrt(np.arange(1, H + 1))
         self._qp_args = dict(
             horizon=N,
             dt=sc.dt,
@@ -486,7 +504,99 @@ class CEC:
             dual_residual=best.dual_residual,
             sqp_step=sqp_step,
         )
-        return self._applied(x, u_plan[0].copy(), kappa)
+        return self._applied(x, self._escaped(x, u_plan), kappa)
+
+    # ---------------------------------------------------------------------------------
+    def _make_escape_candidates(self) -> NDArray[np.float64] | None:
+        """Control sequences (C, H, 2) the escape check compares the plan with.
+
+        Constant controls on a 5 × 5 lattice of the limits, and "turn in place at the
+        largest |ω| for j steps, then drive straight at full speed", j = 1 ... H − 1.
+        """
+        H = self.escape_steps
+        if H is None:
+            return None
+        sc = self.scenario
+        v_stop = float(np.clip(0.0, *sc.v_range))
+        vs = np.linspace(sc.v_range[0], sc.v_range[1], 5)
+        ws = np.linspace(sc.w_range[0], sc.w_range[1], 5)
+        const = np.stack(np.meshgrid(vs, ws, indexing="ij"), axis=-1).reshape(-1, 1, 2)
+        cands = [np.repeat(const, H, axis=1)]
+        for w in (sc.w_range[0], sc.w_range[1]):
+            for j in range(1, H):
+                seq = np.empty((1, H, 2))
+                seq[0, :j] = v_stop, w
+                seq[0, j:] = sc.v_range[1], 0.0
+                cands.append(seq)
+        return np.concatenate(cands)
+
+    def escape_margin(self, x: ArrayLike, controls: ArrayLike) -> NDArray[np.float64]:
+        """min_t [clearance(p_t) − κ_e σ_p √t] over t = 1 ... H of noise-free rollouts.
+
+        ``controls`` is (H, 2) or (C, H, 2) (C sequences); κ_e = ``escape_backoff``,
+        σ_p one step's position noise: how far each sequence keeps the robot from the
+        obstacles and walls once the noise it meets on the way is allowed for.
+        """
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(controls, dtype=float)
+        single = u.ndim == 2
+        u = u[None] if single else u
+        dt = self.dt
+        H = u.shape[1]
+        theta = x[2] + dt * np.concatenate(
+            [np.zeros((len(u), 1)), np.cumsum(u[:, :-1, 1], axis=1)], axis=1
+        )
+        px = x[0] + dt * np.cumsum(u[:, :, 0] * np.cos(theta), axis=1)
+        py = x[1] + dt * np.cumsum(u[:, :, 0] * np.sin(theta), axis=1)
+        clear = self.scenario.clearance(np.stack([px, py], axis=-1))
+        spread = self.escape_backoff * self._sigma_step * np.sqrt(np.arange(1, H + 1))
+        margin = np.min(clear - spread, axis=1)
+        return margin[0] if single else margin
+
+    def _escaped(self, x: NDArray[np.float64], controls: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The first control of ``controls``, or of an escape when the plan lingers near danger.
+
+        The planned controls' first H = ``escape_steps`` are rolled out exactly; if the
+        rollout comes within κ_e σ_p √t of an obstacle or wall at some step t
+        (:meth:`escape_margin` < 0), the candidate sequence that keeps the largest such
+        margin is taken instead, when it does better than the plan: a plan that stops
+        and turns in place near an obstacle, where the noise alone can push the robot
+        in, is replaced by one that turns away and drives off. Recorded as the
+        ``"escape"`` fallback.
+        """
+        H = self.escape_steps
+        u = np.clip(controls[0], self._u_lo, self._u_hi)
+        if H is None:
+            return u.copy()
+        plan = self.plan
+        if (
+            plan.success
+            and H <= self.horizon
+            and float(np.max(plan.slacks[:H], initial=0.0)) <= _ESCAPE_SLACK
+            and bool(np.all(self.margins[:H] >= self._escape_spread + _ESCAPE_ALLOWANCE))
+        ):
+            # a solved plan meeting back-offs well beyond the escape margins: nothing to do
+            return u.copy()
+        seq = np.clip(controls[:H], self._u_lo, self._u_hi)
+        if len(seq) < H:
+            seq = np.vstack([seq, np.repeat(seq[-1:], H - len(seq), axis=0)])
+        own = float(self.escape_margin(x, seq))
+        if own >= 0.0:
+            return u.copy()
+        margins = self.escape_margin(x, self.escape_candidates)
+        best = int(np.argmax(margins))
+        if not margins[best] > own:
+            return u.copy()
+        escape = self.escape_candidates[best, 0].copy()
+        planned = self.plan.controls.copy()
+        planned[0] = escape
+        self.plan = replace(
+            self.plan,
+            controls=planned,
+            status=f"{self.plan.status}; escape (margin {own:.3f} -> {margins[best]:.3f} m)",
+            fallback=Fallback.ESCAPE,
+        )
+        return escape
 
     def _first_step_safe(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> bool:
         """Whether control ``u`` keeps the noise-free next position out of the clearance floor.
@@ -607,4 +717,4 @@ class CEC:
             primal_residual=float("nan") if result is None else result.primal_residual,
             dual_residual=float("nan") if result is None else result.dual_residual,
         )
-        return self._applied(x, controls[0].copy(), kappa)
+        return self._applied(x, self._escaped(x, controls), kappa)

@@ -20,6 +20,7 @@ class Fallback(str, Enum):
     RESCUE = "rescue"  #: the rescue solver solved the QP the main one failed on
     SHIFTED = "shifted"  #: the previous plan, shifted by one step
     STOP = "stop"  #: stop (or drive away when that gains clearance) and turn
+    ESCAPE = "escape"  #: the plan lingered near an obstacle; an escape sequence instead
 
     def __str__(self) -> str:
         return self.value
@@ -57,7 +58,9 @@ class Plan:
     fallback : Fallback or None
         None when the main solver's solution was used; "rescue" when the rescue solver
         solved the QP the main one failed on; "shifted" when the previous plan, shifted
-        by one step, was used; "stop" for the stop-and-turn control.
+        by one step, was used; "stop" for the stop-and-turn control; "escape" when the
+        plan (or fallback) lingered near an obstacle and the escape check's sequence
+        was executed instead (``controls[0]`` is then the escape's first control).
     sqp_iterations : int
         QPs solved at this step.
     qp_iterations : int

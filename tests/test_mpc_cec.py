@@ -99,7 +99,9 @@ def test_start_next_to_an_obstacle_stays_feasible_and_safe():
 @pytest.mark.parametrize("seed", [0, 1])
 def test_start_next_to_an_obstacle_with_noise_solves_every_qp(seed):
     sc = _near_obstacle_scenario()
-    ctrl = mpc.CEC(sc)
+    # the formulation's property: every QP solves (the escape check, which may replace
+    # a plan here, is tested on its own)
+    ctrl = mpc.CEC(sc, escape_steps=None)
     statuses = []
 
     class Recording:

@@ -153,3 +153,61 @@ def test_regression_seed_40231_stop_and_turn_at_c2_keeps_clear():
     res = sim.simulate(mpc.CEC(sc), sc, seed=40231)
     assert res.collisions == 0
     assert res.min_clearance > 0.03  # 0.053 m measured
+
+
+def test_escape_margin_matches_an_explicit_rollout():
+    sc = sim.course()
+    ctrl = mpc.CEC(sc)
+    x = np.array([0.2, 1.1, 0.3])
+    seq = np.array([[0.4, 1.0], [0.0, -1.0], [1.0, 0.5], [0.7, 0.0]])
+    state, expected = x.copy(), []
+    for t, u in enumerate(seq, start=1):
+        state = sim.step(state, u, sc.dt)
+        expected.append(sc.clearance(state[:2]) - 3.0 * 0.04 * np.sqrt(t))
+    assert ctrl.escape_margin(x, seq) == pytest.approx(min(expected), abs=1e-12)
+    # a batch of sequences gives each one's margin
+    both = ctrl.escape_margin(x, np.stack([seq, seq[::-1]]))
+    assert both[0] == pytest.approx(min(expected), abs=1e-12) and both.shape == (2,)
+
+
+def test_a_plan_lingering_next_to_an_obstacle_is_replaced_by_an_escape():
+    """Stopped 0.17 m from C1 and facing it: the plan's own controls would leave less room
+    after the noise of 4 steps than the best escape sequence, which is executed."""
+    sc = sim.course()
+    ctrl = mpc.CEC(sc)
+    centre, radius = sc.obstacles[1, :2], sc.obstacles[1, 2]
+    x = np.array([centre[0] - (radius + 0.17), centre[1], 0.2])  # facing C1, 0.2 rad off
+    u = ctrl(0, x)
+    info = ctrl.step_info()
+    assert info["fallback"] == "escape" and "escape (margin" in info["status"]
+    margins = ctrl.escape_margin(x, ctrl.escape_candidates)
+    best = int(np.argmax(margins))
+    np.testing.assert_array_equal(u, ctrl.escape_candidates[best, 0])
+    planned = float(info["status"].split("escape (margin ")[1].split(" ")[0])
+    assert margins[best] > planned
+    assert ctrl.plan.controls[0].tolist() == u.tolist()
+    # far from everything the plan is executed as it is
+    ctrl.reset()
+    ctrl(0, np.array([0.0, 0.0, 0.0]))
+    assert ctrl.step_info()["fallback"] != "escape"
+
+
+def test_escape_can_be_switched_off_and_is_validated():
+    ctrl = mpc.CEC(sim.course(), escape_steps=None)
+    x = np.array([-0.2, 2.0, 0.0])
+    assert ctrl._escaped(x, np.zeros((ctrl.horizon, 2))).tolist() == [0.0, 0.0]
+    for bad in ({"escape_steps": 0}, {"escape_steps": 2.5}, {"escape_backoff": -1.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            mpc.CECSettings(**bad)
+
+
+def test_regression_lemniscate_seed_263_turning_in_place_next_to_the_centre_obstacle():
+    """Stopped beside the lemniscate's centre obstacle, the plan turned back towards it for
+    several steps while the noise pushed the robot in (1 of 300 runs); with the escape
+    check the run keeps clear."""
+    sc = sim.make_scenario("lemniscate")
+    res = sim.simulate(mpc.CEC(sc), sc, seed=263)
+    assert res.summary()["collisions"] == 0
+    assert res.summary()["min_clearance"] > 0.03
+    off = sim.simulate(mpc.CEC(sc, escape_steps=None), sc, seed=263)
+    assert off.summary()["collisions"] > 0  # what the escape check fixes

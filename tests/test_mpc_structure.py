@@ -43,4 +43,4 @@ def test_a_backend_object_can_be_passed_and_is_reset_per_run():
 
 def test_fallback_is_a_str_enum():
     assert mpc.Fallback.STOP == "stop" and str(mpc.Fallback.RESCUE) == "rescue"
-    assert {f.value for f in mpc.Fallback} == {"rescue", "shifted", "stop"}
+    assert {f.value for f in mpc.Fallback} == {"escape", "rescue", "shifted", "stop"}
