@@ -553,7 +553,9 @@ class CEC:
         margin = np.min(clear - spread, axis=1)
         return margin[0] if single else margin
 
-    def _escaped(self, x: NDArray[np.float64], controls: NDArray[np.float64]) -> NDArray[np.float64]:
+    def _escaped(
+        self, x: NDArray[np.float64], controls: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         """The first control of ``controls``, or of an escape when the plan lingers near danger.
 
         The planned controls' first H = ``escape_steps`` are rolled out exactly; if the
