@@ -61,13 +61,14 @@ ABLATION = [
     ("+ lookahead on the predicted mean", OLD_MDP, {"horizon": 1}),
     ("+ two-step lookahead", OLD_MDP, {}),
     ("+ R = diag(0.01, 0.003)", NEW_R, {}),
-    ("+ margin 3.25 sigma = 0.13 m, penalty 5 (new defaults)", {}, {}),
+    ("+ margin 3.25 sigma = 0.13 m, penalty 5", {"safety_sigmas": 3.25}, {}),
+    ("+ margin 4.5 sigma = 0.18 m (new defaults)", {}, {}),
     ("new defaults, 3x3 noise points", {}, {"quadrature": 3}),
     ("new defaults, gamma 0.9", {"gamma": 0.9}, {}),
     (
-        "new defaults, MDP margin 0.05 m (policy 0.13)",
+        "new defaults, MDP margin 0.05 m (policy 0.18)",
         {"safety_sigmas": 0.0},
-        {"safety_margin": 0.13},
+        {"safety_margin": 0.18},
     ),
 ]
 

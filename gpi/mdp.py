@@ -89,7 +89,7 @@ class Parameters:
     safety_sigmas : float
         The margin in position-noise standard deviations, >= 0: a position is unsafe below
         :meth:`margin` ``= max(safety_margin, safety_sigmas * max(sigma_x, sigma_y))``
-        (0.13 m on the course).
+        (0.18 m on the course).
     collision_ramp : float
         Width in metres, >= 0, of a buffer beyond ``safety_margin`` over which the
         collision penalty falls linearly from ``collision_cost`` to 0 (0: a step at the
@@ -110,8 +110,11 @@ class Parameters:
     acts on grid nodes (0.09 to 0.8 m apart), so the interpolated values repel a whole
     cell further than the margin: lowering the margin from 0.1 to 0.05 m cut error_trans
     by 1.7, the penalty from 20 to 5 by 0.6 more, but the closest approach fell with them.
-    ``collision_cost = 5`` below 3.25 noise standard deviations (0.13 m on the course) is
-    the compromise. The policy rejects controls whose predicted position is within the same
+    ``collision_cost = 5`` below 4.5 noise standard deviations (0.18 m on the course) is
+    the compromise, chosen for safety: with 3.25 (0.13 m) the policy tracked best
+    (error_trans 24.4 on course seeds 0-149) but collided in 3 of 2,000 course runs; 4.0
+    gave 25.9 and a closest approach of 0.063 m in 300 runs, 4.5 gives 26.3 and 0.083 m
+    (per step, Φ(−4.5) = 3.4e-6 at the margin, the CEC's first-step back-off is 4.9). The policy rejects controls whose predicted position is within the same
     margin; a policy margin above the MDP's made runs stall in front of obstacles. A linear
     ramp of the penalty (``collision_ramp``) tracked worse.
     """
@@ -122,7 +125,7 @@ class Parameters:
     R: tuple = ((0.01, 0.0), (0.0, 0.003))
     collision_cost: float = 5.0
     safety_margin: float = 0.05
-    safety_sigmas: float = 3.25
+    safety_sigmas: float = 4.5
     collision_ramp: float = 0.0
     forbid_unsafe: bool = True
     prob_tol: float = 1e-6

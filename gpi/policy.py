@@ -224,7 +224,7 @@ class Policy:
         :data:`DEFAULT_CANDIDATES`.
     safety_margin : float, optional
         Clearance in metres below which a predicted position is rejected; by default the
-        MDP's own, ``params.margin(scenario.noise_std)`` (0.13 m on the course). A margin
+        MDP's own, ``params.margin(scenario.noise_std)`` (0.18 m on the course). A margin
         above the MDP's lets the values lead into states the lookahead then refuses.
     quadrature : int
         Gauss-Hermite points per position axis, 1 to 9, of the noise expectation of the

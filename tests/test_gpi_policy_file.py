@@ -225,10 +225,10 @@ def test_step_info_reports_the_chosen_control(policy, scenario):
 def test_the_default_safety_margin_scales_with_the_noise(policy, scenario):
     args = (policy.grid, policy.params, policy.values, policy.actions)
     params = policy.params
-    assert params.margin(scenario.noise_std) == pytest.approx(0.13)
-    assert gpi.Policy(scenario, *args).safety_margin == pytest.approx(0.13)
+    assert params.margin(scenario.noise_std) == pytest.approx(0.18)
+    assert gpi.Policy(scenario, *args).safety_margin == pytest.approx(0.18)
     noisy = scenario.replace(noise_std=(0.08, 0.06, 0.004))
-    assert gpi.Policy(noisy, *args).safety_margin == pytest.approx(0.26)
+    assert gpi.Policy(noisy, *args).safety_margin == pytest.approx(0.36)
     quiet = scenario.replace(noise_std=(0.0, 0.0, 0.0))
     assert gpi.Policy(quiet, *args).safety_margin == params.safety_margin == 0.05
     assert gpi.Policy(scenario, *args, safety_margin=0.3).safety_margin == 0.3
@@ -240,4 +240,4 @@ def test_the_default_safety_margin_scales_with_the_noise(policy, scenario):
     ex, ey = np.meshgrid(grid.x_nodes, grid.y_nodes, indexing="ij")
     r = mdp.references[3]
     clearance = scenario.clearance(np.stack([r[0] + ex, r[1] + ey], axis=-1))
-    np.testing.assert_array_equal(mdp.unsafe[3], clearance < 0.13)
+    np.testing.assert_array_equal(mdp.unsafe[3], clearance < 0.18)
