@@ -20,19 +20,29 @@ Not a test: absolute times depend on the machine and its load.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
 import sys
-import time
-from multiprocessing import Pool
+from functools import partial
+from pathlib import Path
 
 import numpy as np
 
 import mpc
 import sim
-from sim.cli import add_scenario_argument, parse_steps
+from sim.cli import (
+    ArgumentParser,
+    add_scenario_argument,
+    check_output_file,
+    int_in,
+    output_file,
+    parse_steps,
+    run_main,
+)
+from sim.evaluate import jsonable
+
+RESULTS = Path(__file__).resolve().parent / "results"
 
 METRICS = ("error_trans", "error_rot", "course_error_trans", "course_error_rot")
 
@@ -53,45 +63,48 @@ def quality_scenarios(names=QUALITY_SCENARIOS) -> dict[str, sim.Scenario]:
     return {name: sim.make_scenario(name) for name in names}
 
 
-def _run(args: tuple[str, str, int, int | None]) -> dict:
-    scenario_name, solver, seed, steps = args
-    scenario = sim.make_scenario(scenario_name)
+def _count(result: sim.Result, key: str, values: tuple[str, ...]) -> float:
+    return float(np.isin(np.asarray(result.info[key]), values).sum())
+
+
+def fallbacks(result: sim.Result) -> float:
+    """Steps of a run whose control came from a plan fallback (shifted, stop, escape)."""
+    return _count(result, "fallback", ("shifted", "stop", "escape"))
+
+
+def rescues(result: sim.Result) -> float:
+    """Steps of a run whose QP was re-solved by the rescue solver."""
+    return _count(result, "fallback", ("rescue",))
+
+
+def risk_spent(result: sim.Result) -> float:
+    """The controller's own account at the end of the run, Σ_k of the executed steps'
+    collision bounds (its mean over runs bounds the per-run collision probability)."""
+    return float(np.asarray(result.info["risk_spent"])[-1])
+
+
+#: The extra per-run metrics, from the controller's diagnostics (``sim.Result.info``).
+EXTRA_METRICS = {"fallbacks": fallbacks, "rescues": rescues, "risk_spent": risk_spent}
+
+
+def evaluate(
+    scenario: sim.Scenario,
+    solver: str,
+    seeds: int,
+    steps: int | None,
+    workers: int = 1,
+) -> sim.Evaluation:
+    """``mpc.CEC(scenario, solver=solver)`` over seeds 0 .. seeds-1 with ``sim.evaluate``."""
     if steps is not None:
         scenario = scenario.replace(steps=steps)
-    controller = mpc.CEC(scenario, solver=solver)
-    fallbacks = 0
-    rescues = 0
-    sqp = []
-
-    class Counting:
-        def reset(self) -> None:
-            controller.reset()
-
-        def __call__(self, k: int, x: np.ndarray) -> np.ndarray:
-            nonlocal fallbacks, rescues
-            u = controller(k, x)
-            rescues += controller.plan.fallback == "rescue"
-            fallbacks += controller.plan.fallback in ("shifted", "stop")
-            sqp.append(controller.plan.sqp_iterations)
-            return u
-
-    result = sim.simulate(Counting(), scenario, seed=seed)
-    out = result.summary()
-    out["fallbacks"] = fallbacks
-    out["rescues"] = rescues
-    out["mean_sqp_iterations"] = float(np.mean(sqp))
-    # the controller's own account: Σ_k of the executed steps' collision bounds, whose
-    # mean over runs bounds the per-run collision probability (mpc.CEC's docstring)
-    out["risk_spent"] = float(controller.risk_spent)
-    out["step_ms"] = (result.step_times * 1e3).tolist()
-    return out
-
-
-def _pool_map(args: list, workers: int) -> list[dict]:
-    if workers <= 1:
-        return [_run(a) for a in args]
-    with Pool(workers) as pool:
-        return pool.map(_run, args)
+    return sim.evaluate(
+        partial(mpc.CEC, scenario, solver=solver),
+        scenario,
+        seeds=range(seeds),
+        workers=workers,
+        name=solver,
+        metrics=EXTRA_METRICS,
+    )
 
 
 def _machine() -> dict:
@@ -105,24 +118,21 @@ def _machine() -> dict:
 
 
 def speed(seeds: int, steps: int | None, solvers: list[str], scenario: str = "course") -> dict:
-    """Per-backend timing and errors on ``scenario``, one process, seeds 0 .. seeds-1."""
+    """Per-backend timing and errors on ``scenario``, in this process, seeds 0 .. seeds-1."""
     rows = {}
+    sc = sim.make_scenario(scenario)
     for solver in solvers:
-        t0 = time.perf_counter()
-        runs = [_run((scenario, solver, seed, steps)) for seed in range(seeds)]
-        ms = np.concatenate([r["step_ms"] for r in runs])
+        ev = evaluate(sc, solver, seeds, steps, workers=1)
+        stats = ev.stats
         rows[solver] = {
-            "runs": len(runs),
-            "steps": int(ms.size),
-            "median_ms": float(np.median(ms)),
-            "p95_ms": float(np.percentile(ms, 95)),
-            "p99_ms": float(np.percentile(ms, 99)),
-            "max_ms": float(ms.max()),
-            **{m: float(np.mean([r[m] for r in runs])) for m in METRICS},
-            "collisions": int(sum(r["collisions"] for r in runs)),
-            "fallbacks": int(sum(r["fallbacks"] for r in runs)),
-            "rescue_fraction": float(sum(r["rescues"] for r in runs) / ms.size),
-            "wall_s": time.perf_counter() - t0,
+            "runs": ev.n_runs,
+            "steps": int(ev.step_ms.size),
+            **{k: ev.timing[k] for k in ("median_ms", "p95_ms", "p99_ms", "max_ms")},
+            **{m: stats[m].mean for m in METRICS},
+            "collisions": int(ev.values("collisions").sum()),
+            "fallbacks": int(ev.values("fallbacks").sum()),
+            "rescue_fraction": float(ev.diagnostics.get("rescued", 0.0)),
+            "wall_s": ev.wall_time_s,
         }
         print(f"  {solver}: median {rows[solver]['median_ms']:.3f} ms", file=sys.stderr)
     return rows
@@ -133,30 +143,27 @@ def quality(
 ) -> dict:
     """The 100-seed check: per scenario, mean/std of the errors and collision counts."""
     out = {}
-    for name in quality_scenarios(names):
-        t0 = time.perf_counter()
-        runs = _pool_map([(name, solver, s, steps) for s in range(seeds)], workers)
-        row: dict = {"runs": len(runs)}
+    for name, scenario in quality_scenarios(names).items():
+        ev = evaluate(scenario, solver, seeds, steps, workers=workers)
+        stats = ev.stats
+        row: dict = {"runs": ev.n_runs}
         for m in METRICS:
-            values = np.array([r[m] for r in runs])
-            row[m] = {"mean": float(values.mean()), "std": float(values.std())}
-        row["collisions_total"] = int(sum(r["collisions"] for r in runs))
-        row["runs_with_collision"] = int(sum(r["collisions"] > 0 for r in runs))
-        row["min_clearance"] = float(min(r["min_clearance"] for r in runs))
-        row["fallbacks"] = int(sum(r["fallbacks"] for r in runs))
-        row["rescue_fraction"] = float(
-            sum(r["rescues"] for r in runs) / (len(runs) * runs[0]["steps"])
-        )
-        row["clipped"] = int(sum(r["clipped"] for r in runs))
-        clearance = np.array([r["min_clearance"] for r in runs])
+            row[m] = {"mean": stats[m].mean, "std": stats[m].std}
+        collisions = ev.values("collisions")
+        clearance = ev.values("min_clearance")
+        row["collisions_total"] = int(collisions.sum())
+        row["runs_with_collision"] = int(np.count_nonzero(collisions))
+        row["min_clearance"] = float(clearance.min())
+        row["fallbacks"] = int(ev.values("fallbacks").sum())
+        row["rescue_fraction"] = float(ev.diagnostics.get("rescued", 0.0))
+        row["clipped"] = int(ev.values("clipped").sum())
         row["min_clearance_q001"] = float(np.quantile(clearance, 0.001))
         row["min_clearance_q01"] = float(np.quantile(clearance, 0.01))
-        row["risk_bound_per_run"] = float(np.mean([r["risk_spent"] for r in runs]))
-        row["mean_sqp_iterations"] = float(np.mean([r["mean_sqp_iterations"] for r in runs]))
-        ms = np.concatenate([r["step_ms"] for r in runs])
-        row["median_ms"] = float(np.median(ms))
-        row["p99_ms"] = float(np.percentile(ms, 99))
-        row["wall_s"] = time.perf_counter() - t0
+        row["risk_bound_per_run"] = float(ev.values("risk_spent").mean())
+        row["mean_sqp_iterations"] = float(ev.diagnostics.get("sqp_iterations", np.nan))
+        row["median_ms"] = ev.timing["median_ms"]
+        row["p99_ms"] = ev.timing["p99_ms"]
+        row["wall_s"] = ev.wall_time_s
         out[name] = row
         print(f"  {name}: done in {row['wall_s']:.1f} s", file=sys.stderr)
     return out
@@ -197,12 +204,14 @@ def quality_table(rows: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=3, help="noise seeds 0 .. SEEDS-1")
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--seeds", type=int_in(1), default=3, help="noise seeds 0 .. SEEDS-1 (default 3)"
+    )
     parser.add_argument(
         "--steps", type=parse_steps, default=None, help="steps per run (default all)"
     )
-    parser.add_argument("--out", default=None, help="JSON output path")
+    parser.add_argument("--out", type=output_file(["json"]), default=None, help="JSON output path")
     parser.add_argument(
         "--solvers",
         nargs="*",
@@ -210,28 +219,34 @@ def main(argv: list[str] | None = None) -> int:
         help="backends to time (default: all of mpc.available_solvers())",
     )
     parser.add_argument("--quality", action="store_true", help="run the quality check instead")
-    parser.add_argument("--workers", type=int, default=2, help="processes for --quality")
+    parser.add_argument(
+        "--workers", type=int_in(1), default=2, help="processes for --quality (default 2)"
+    )
     parser.add_argument("--solver", default="osqp", help="backend for --quality")
     add_scenario_argument(parser, default=None)
     args = parser.parse_args(argv)
-    if args.seeds < 1:
-        parser.error(f"--seeds must be >= 1, got {args.seeds}")
 
     if args.quality:
+        if args.solver not in mpc.available_solvers():
+            parser.error(
+                f"argument --solver: {args.solver!r} is not one of {mpc.available_solvers()}"
+            )
+        out = args.out or check_output_file(RESULTS / "cec_quality.json", ["json"])
         names = QUALITY_SCENARIOS if args.scenario is None else (args.scenario,)
         rows = quality(args.seeds, args.steps, args.workers, args.solver, names)
         table = quality_table(rows)
-        out = args.out or "benchmarks/results/cec_quality.json"
     else:
         solvers = args.solvers or mpc.available_solvers()
         unknown = sorted(set(solvers) - set(mpc.available_solvers()))
         if unknown:
-            parser.error(f"unknown solvers {unknown}; available: {mpc.available_solvers()}")
+            parser.error(
+                f"argument --solvers: unknown {unknown}; available: {mpc.available_solvers()}"
+            )
+        out = args.out or check_output_file(RESULTS / "cec.json", ["json"])
         # the fast path first, the cvxpy reference last
         solvers = sorted(solvers, key=lambda s: (s != "osqp", s == "cvxpy", s))
         rows = speed(args.seeds, args.steps, solvers, args.scenario or "course")
         table = speed_table(rows)
-        out = args.out or "benchmarks/results/cec.json"
     print(table)
     payload = {
         "mode": "quality" if args.quality else "speed",
@@ -242,12 +257,10 @@ def main(argv: list[str] | None = None) -> int:
         "results": rows,
         "table": table,
     }
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    with open(out, "w") as fh:
-        json.dump(payload, fh, indent=2)
+    Path(out).write_text(json.dumps(jsonable(payload), indent=2))
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))
