@@ -114,9 +114,10 @@ class Parameters:
     the compromise, chosen for safety: with 3.25 (0.13 m) the policy tracked best
     (error_trans 24.4 on course seeds 0-149) but collided in 3 of 2,000 course runs; 4.0
     gave 25.9 and a closest approach of 0.063 m in 300 runs, 4.5 gives 26.3 and 0.083 m
-    (per step, Φ(−4.5) = 3.4e-6 at the margin, the CEC's first-step back-off is 4.9). The policy rejects controls whose predicted position is within the same
-    margin; a policy margin above the MDP's made runs stall in front of obstacles. A linear
-    ramp of the penalty (``collision_ramp``) tracked worse.
+    (per step, Φ(−4.5) = 3.4e-6 at the margin; the CEC's first-step back-off is 4.9). The
+    policy rejects controls whose predicted position is within the same margin; a policy
+    margin above the MDP's made runs stall in front of obstacles. A linear ramp of the
+    penalty (``collision_ramp``) tracked worse.
     """
 
     gamma: float = 0.95

@@ -8,9 +8,10 @@ position noise by ``quadrature`` Gauss-Hermite points per axis (1: the mean only
 lookahead ``u0' R u0 + gamma [l(e1) + min_u1 (u1' R u1 + gamma E[V_{t+2}(e2)])]`` over the
 MDP's control grid for ``u1``, with the stage cost ``l`` evaluated exactly at the
 continuous predicted error. Candidates whose predicted position has clearance below
-``safety_margin`` are rejected; if every candidate is, the one with the largest predicted
-clearance is taken. ``lookahead=False`` gives the plain nearest-node lookup of the greedy
-grid policy.
+``safety_margin`` are rejected; if every candidate is, the robot escapes: the sequence
+of :func:`sim.escape.escape_sequences` (turn away, then drive off) that keeps the most
+room after the noise of the next ``ESCAPE_STEPS`` steps is started. ``lookahead=False``
+gives the plain nearest-node lookup of the greedy grid policy.
 
 A policy file binds its arrays to its metadata: the meta records each array's shape, dtype
 and SHA-256, and a checksum over the canonical meta JSON; :meth:`Policy.load` verifies all
@@ -36,6 +37,7 @@ from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
 from gpi.mdp import Parameters, collision_penalty
 from gpi.result import SolveResult
+from sim.escape import escape_margins, escape_sequences
 from sim.evaluate import jsonable
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario
@@ -49,6 +51,8 @@ __all__ = [
     "DEFAULT_HORIZON",
     "DEFAULT_PRUNE",
     "DEFAULT_QUADRATURE",
+    "ESCAPE_BACKOFF",
+    "ESCAPE_STEPS",
     "FORMAT_VERSION",
     "Policy",
     "interpolate",
@@ -64,6 +68,10 @@ DEFAULT_QUADRATURE = 1
 DEFAULT_HORIZON = 2
 #: One-step candidates re-scored by the two-step lookahead.
 DEFAULT_PRUNE = 12
+#: Steps and back-off (noise deviations per √step) of the escape taken when no candidate
+#: keeps the margin (:mod:`sim.escape`; the same as ``mpc.CEC``'s defaults).
+ESCAPE_STEPS = 4
+ESCAPE_BACKOFF = 3.0
 #: The options a policy file stores and :meth:`Policy.load` accepts as overrides.
 OPTIONS = ("lookahead", "candidates", "safety_margin", "quadrature", "horizon", "prune")
 
@@ -318,6 +326,7 @@ class Policy:
         self._grid_controls = np.stack([gv.ravel(), gw.ravel()], axis=-1)
         self._grid_control_cost = _quadratic_form(params.R, self._grid_controls)
         self._candidates = _control_product(*self.candidates, scenario)
+        self._escape = escape_sequences(scenario, ESCAPE_STEPS)
         self._control_cost = _quadratic_form(params.R, self._candidates)
         nodes, weights = hermegauss(self.quadrature)
         weights = weights / weights.sum()
@@ -425,8 +434,20 @@ class Policy:
         safe = clearance >= self.safety_margin
         n_safe = int(safe.sum())
         if n_safe == 0:
-            best = int(clearance.argmax())
-            score = float(self._scores(k, x, cand[best : best + 1], nxt[best : best + 1])[0])
+            # Every candidate's next position is inside the margin: leave by the escape
+            # sequence that keeps the most room after the noise of the next few steps
+            # (the largest next clearance alone ties all the turns in place, and the
+            # noise random-walks a robot that lingers there).
+            margins = escape_margins(self.scenario, x, self._escape, ESCAPE_BACKOFF)
+            u = self._escape[int(np.argmax(margins)), 0].copy()
+            u_next = step(x, u, self.scenario.dt)
+            self._info = {
+                "value": float(self._scores(k, x, u[None], u_next[None])[0]),
+                "candidates_safe": 0,
+                "fallback": True,
+                "clearance": float(self.scenario.clearance(u_next[:2])),
+            }
+            return u
         elif self.horizon == 1:
             cost = np.where(safe, self._one_step(k, nxt), np.inf)
             best = int(cost.argmin())
@@ -467,7 +488,7 @@ class Policy:
             ``value`` (float): the lookahead score of the returned control (lower is
             better); ``candidates_safe`` (int): candidates whose predicted clearance is at
             least the safety margin (0 or 1 for the grid lookup); ``fallback`` (bool): none
-            was, and the control of largest predicted clearance was taken; ``clearance``
+            was, and the escape sequence's first control was taken; ``clearance``
             (float): the returned control's predicted clearance in metres. NaN / 0 / False
             before the first call.
         """

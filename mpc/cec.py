@@ -23,6 +23,7 @@ from mpc.exceptions import SolverNotFound
 from mpc.plan import Fallback, Plan
 from mpc.problem import TrackingQP, position_std, unwrap_headings
 from mpc.settings import CECSettings
+from sim.escape import escape_margins, escape_sequences
 from sim.model import wrap_angle
 from sim.scenario import Scenario, course
 
@@ -170,7 +171,9 @@ class CEC:
         self._spread = np.sqrt(np.maximum(self._sigma**2 - self._sigma[0] ** 2, 0.0))
         self.margins = self.margins_for(self.first_backoff(0.0))
         #: (C, H, 2) control sequences the escape check may take instead of the plan
-        self.escape_candidates = self._make_escape_candidates()
+        self.escape_candidates = (
+            None if self.escape_steps is None else escape_sequences(sc, self.escape_steps)
+        )
         H = self.escape_steps or 0
         self._escape_spread = self.escape_backoff * self._sigma_step * np.sqrt(np.arange(1, H + 1))
         self._qp_args = dict(
@@ -507,51 +510,13 @@ class CEC:
         return self._applied(x, self._escaped(x, u_plan), kappa)
 
     # ---------------------------------------------------------------------------------
-    def _make_escape_candidates(self) -> NDArray[np.float64] | None:
-        """Control sequences (C, H, 2) the escape check compares the plan with.
+    def escape_margin(self, x: ArrayLike, controls: ArrayLike) -> NDArray[np.float64] | float:
+        """:func:`sim.escape.escape_margins` with κ_e = ``escape_backoff``.
 
-        Constant controls on a 5 × 5 lattice of the limits, and "turn in place at the
-        largest |ω| for j steps, then drive straight at full speed", j = 1 ... H − 1.
+        ``controls`` is (H, 2) or (C, H, 2) (C sequences): how far each sequence keeps the
+        robot from the obstacles and walls once the noise it meets on the way is allowed for.
         """
-        H = self.escape_steps
-        if H is None:
-            return None
-        sc = self.scenario
-        v_stop = float(np.clip(0.0, *sc.v_range))
-        vs = np.linspace(sc.v_range[0], sc.v_range[1], 5)
-        ws = np.linspace(sc.w_range[0], sc.w_range[1], 5)
-        const = np.stack(np.meshgrid(vs, ws, indexing="ij"), axis=-1).reshape(-1, 1, 2)
-        cands = [np.repeat(const, H, axis=1)]
-        for w in (sc.w_range[0], sc.w_range[1]):
-            for j in range(1, H):
-                seq = np.empty((1, H, 2))
-                seq[0, :j] = v_stop, w
-                seq[0, j:] = sc.v_range[1], 0.0
-                cands.append(seq)
-        return np.concatenate(cands)
-
-    def escape_margin(self, x: ArrayLike, controls: ArrayLike) -> NDArray[np.float64]:
-        """min_t [clearance(p_t) − κ_e σ_p √t] over t = 1 ... H of noise-free rollouts.
-
-        ``controls`` is (H, 2) or (C, H, 2) (C sequences); κ_e = ``escape_backoff``,
-        σ_p one step's position noise: how far each sequence keeps the robot from the
-        obstacles and walls once the noise it meets on the way is allowed for.
-        """
-        x = np.asarray(x, dtype=float)
-        u = np.asarray(controls, dtype=float)
-        single = u.ndim == 2
-        u = u[None] if single else u
-        dt = self.dt
-        H = u.shape[1]
-        theta = x[2] + dt * np.concatenate(
-            [np.zeros((len(u), 1)), np.cumsum(u[:, :-1, 1], axis=1)], axis=1
-        )
-        px = x[0] + dt * np.cumsum(u[:, :, 0] * np.cos(theta), axis=1)
-        py = x[1] + dt * np.cumsum(u[:, :, 0] * np.sin(theta), axis=1)
-        clear = self.scenario.clearance(np.stack([px, py], axis=-1))
-        spread = self.escape_backoff * self._sigma_step * np.sqrt(np.arange(1, H + 1))
-        margin = np.min(clear - spread, axis=1)
-        return margin[0] if single else margin
+        return escape_margins(self.scenario, x, controls, self.escape_backoff)
 
     def _escaped(
         self, x: NDArray[np.float64], controls: NDArray[np.float64]
