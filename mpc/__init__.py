@@ -12,6 +12,7 @@ from mpc.exceptions import SolverNotFound
 from mpc.nlp import NLP, NLPPlan
 from mpc.plan import Fallback, Plan
 from mpc.problem import (
+    QPLayout,
     TrackingQP,
     halfspaces,
     linearize,
@@ -29,6 +30,7 @@ __all__ = [
     "Fallback",
     "NLPPlan",
     "Plan",
+    "QPLayout",
     "QPResult",
     "SolverNotFound",
     "TrackingQP",

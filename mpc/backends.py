@@ -230,17 +230,19 @@ class QpsolversBackend(Backend):
         self.name = name
         self.options = options
         self.dense = name not in qpsolvers.sparse_solvers
-        n = qp.n
-        self.lb = np.full(n, -np.inf)
-        self.ub = np.full(n, np.inf)
-        self.lb[qp.sl_u] = qp.l[qp.row_inp]
-        self.ub[qp.sl_u] = qp.u[qp.row_inp]
-        self.lb[qp.sl_s] = 0.0
-        rows = np.arange(qp.m)
-        ineq = np.r_[rows[qp.row_obs], rows[qp.row_box]]
+        var, row = qp.layout.variables, qp.layout.rows
+        # the input and slack rows become variable bounds (the input rows are in the
+        # order of the controls), the obstacle and box rows inequalities, the dynamics
+        # rows equalities
+        self.lb = np.full(qp.layout.n_variables, -np.inf)
+        self.ub = np.full(qp.layout.n_variables, np.inf)
+        self.lb[var.controls.slice] = qp.l[row.inputs.slice]
+        self.ub[var.controls.slice] = qp.u[row.inputs.slice]
+        self.lb[var.slacks.slice] = 0.0
+        ineq = np.r_[row.obstacles.indices().ravel(), row.box.indices().ravel()]
         self._lower_rows = ineq[np.isfinite(qp.l[ineq])]  # a z >= l  ->  -a z <= -l
         self._upper_rows = ineq[np.isfinite(qp.u[ineq])]  # a z <= u
-        self._eq_rows = rows[qp.row_dyn]
+        self._eq_rows = row.dynamics.indices().ravel()
 
     def problem(self, qp: TrackingQP):
         """The QP as a ``qpsolvers.Problem`` at its current values."""

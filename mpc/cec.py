@@ -327,7 +327,7 @@ class CEC:
         qp = self.qp
         primal, dual = qp.shift_indices(shift)
         z = self._z[primal]
-        y = self._y[dual] if self._y is not None else np.zeros(qp.m)
+        y = self._y[dual] if self._y is not None else np.zeros(qp.layout.n_rows)
         u, xs, _ = qp.unpack(z)
         # The nominal is the shifted controls rolled out from the measured state: a
         # trajectory of the model itself, starting where the robot actually is, so the
@@ -395,14 +395,14 @@ class CEC:
             problem = "no solution"
         else:
             z = np.asarray(z, dtype=float)
-            if z.shape != (qp.n,):
-                problem = f"solution of shape {z.shape}, expected ({qp.n},)"
+            if z.shape != (qp.layout.n_variables,):
+                problem = f"solution of shape {z.shape}, expected ({qp.layout.n_variables},)"
             elif not np.all(np.isfinite(z)):
                 problem = "non-finite solution"
         y = result.y
         if y is not None:
             y = np.asarray(y, dtype=float)
-            if y.shape != (qp.m,) or not np.all(np.isfinite(y)):
+            if y.shape != (qp.layout.n_rows,) or not np.all(np.isfinite(y)):
                 y = None
         if problem is not None:
             status = result.status if not result.success else "solved"
@@ -428,7 +428,7 @@ class CEC:
         if self._z is None or shift >= N:
             states, controls = self._nominal_from_reference(x, refs)
             z0 = qp.pack(controls, states[1:])
-            y0 = np.zeros(qp.m)
+            y0 = np.zeros(qp.layout.n_rows)
         else:
             states, controls, z0, y0 = self._shifted(shift, x)
 

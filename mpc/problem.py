@@ -27,6 +27,14 @@ Constraints, rows in this order (each block is indexed by the prediction step):
   which contains no point of the disc, so satisfying it is safe whatever the nominal;
 * box (4N): ``xmin + m_t <= px_t + s_t``, ``px_t − s_t <= xmax − m_t``, same for y.
 
+This layout is defined once, by :class:`QPLayout` (``TrackingQP.layout``): its
+``variables`` (a :class:`VariableLayout`: ``controls``, ``states``, ``slacks``) and its
+``rows`` (a :class:`RowLayout`: ``dynamics``, ``inputs``, ``slacks``, ``obstacles``,
+``box``) are :class:`Block` s, each with its ``slice``, its per-step ``width`` and views
+and indices by step. The assembly, :meth:`TrackingQP.pack` and :meth:`TrackingQP.unpack`,
+the warm-start shift (:meth:`QPLayout.shift_indices`: every block's step t taken from step
+t + shift, the last repeated) and every backend read positions from it by name.
+
 Only the values of A change from step to step (the linearisation and the normals), on a
 pattern fixed at construction; P is constant. :class:`TrackingQP` keeps, for every stored
 entry of A's CSC data, the index of the quantity it comes from, so an update is one
@@ -35,6 +43,9 @@ vectorised gather.
 
 from __future__ import annotations
 
+import builtins
+from dataclasses import dataclass, fields
+
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
@@ -42,7 +53,11 @@ from numpy.typing import ArrayLike, NDArray
 from sim.model import jacobian_control, jacobian_state
 
 __all__ = [
+    "Block",
+    "QPLayout",
+    "RowLayout",
     "TrackingQP",
+    "VariableLayout",
     "halfspaces",
     "linearize",
     "noise_margins",
@@ -212,13 +227,200 @@ def unwrap_headings(heading: float, angles: ArrayLike) -> NDArray[np.float64]:
     return heading + np.cumsum(steps)
 
 
-def _block_shift(n_blocks: int, block: int, offset: int, shift: int) -> NDArray[np.intp]:
-    """Indices that move a stacked block vector forward by ``shift`` blocks.
+@dataclass(frozen=True)
+class Block:
+    """A stretch of a stacked vector holding one equal-width piece per prediction step.
 
-    Entry t of the result's blocks comes from block min(t + shift, n_blocks − 1).
+    Entries ``start + t * width + k``, t = 0 ... steps − 1, k = 0 ... width − 1, are
+    component k of step t.
+
+    Attributes
+    ----------
+    name : str
+        What the block holds ("controls", "dynamics", ...).
+    start : int
+        Position of the block's first entry in the stacked vector.
+    steps : int
+        Number of prediction steps (the horizon N).
+    width : int
+        Entries per step (0 for an empty block, e.g. no obstacles).
     """
-    src = np.minimum(np.arange(n_blocks) + shift, n_blocks - 1)
-    return (offset + src[:, None] * block + np.arange(block)[None, :]).ravel()
+
+    name: str
+    start: int
+    steps: int
+    width: int
+
+    @property
+    def size(self) -> int:
+        """Number of entries, ``steps * width``."""
+        return self.steps * self.width
+
+    @property
+    def stop(self) -> int:
+        """One past the block's last entry."""
+        return self.start + self.size
+
+    @property
+    def slice(self) -> builtins.slice:
+        """The block's entries, ``slice(start, stop)``."""
+        return slice(self.start, self.stop)
+
+    def indices(self) -> NDArray[np.intp]:
+        """Positions of the block's entries, shape (steps, width): row t is step t."""
+        t = np.arange(self.steps)
+        return self.start + self.width * t[:, None] + np.arange(self.width)
+
+    def view(self, vector: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The block of a stacked ``vector`` as a (steps, width) view (writes go through)."""
+        return vector[self.slice].reshape(self.steps, self.width)
+
+    def shift_indices(self, shift: int) -> NDArray[np.intp]:
+        """Positions, flat, that move the block ``shift`` steps forward in time.
+
+        Step t of ``vector[result]`` is step min(t + shift, steps − 1) of the block:
+        the block's later steps moved forward, its last step repeated.
+        """
+        src = np.minimum(np.arange(self.steps) + shift, self.steps - 1)
+        return (self.start + src[:, None] * self.width + np.arange(self.width)[None, :]).ravel()
+
+
+@dataclass(frozen=True)
+class _Stack:
+    """Blocks laid end to end, in field order, from position 0 (base of the two layouts)."""
+
+    def __post_init__(self) -> None:
+        stop = 0
+        for block in self.blocks:
+            if block.start != stop:  # pragma: no cover - a construction bug
+                raise ValueError(f"block {block.name!r} starts at {block.start}, not {stop}")
+            stop = block.stop
+
+    @property
+    def blocks(self) -> tuple[Block, ...]:
+        """The blocks in the order they are stacked."""
+        return tuple(getattr(self, f.name) for f in fields(self))
+
+    @property
+    def size(self) -> int:
+        """Length of the stacked vector."""
+        return self.blocks[-1].stop
+
+    def shift_indices(self, shift: int) -> NDArray[np.intp]:
+        """Positions that move a stacked vector ``shift`` steps forward in time.
+
+        ``vector[result]`` has, in every block, step t taken from step t + shift of the
+        same block, and the last step repeated where t + shift is past the horizon.
+        """
+        return np.concatenate([block.shift_indices(shift) for block in self.blocks])
+
+    @classmethod
+    def _stacked(cls, steps: int, widths: dict[str, int]):
+        start = 0
+        blocks = {}
+        for name, width in widths.items():
+            blocks[name] = Block(name, start, steps, width)
+            start += steps * width
+        return cls(**blocks)
+
+
+@dataclass(frozen=True)
+class VariableLayout(_Stack):
+    """The QP variable ``z = [u_0 ... u_{N-1}, x_1 ... x_N, σ_1 ... σ_N]``, by block.
+
+    Attributes
+    ----------
+    controls : Block
+        u_t = (v_t, ω_t), width 2.
+    states : Block
+        x_{t+1} = (px, py, θ), width 3.
+    slacks : Block
+        σ_{t+1} = ρ_t s_{t+1}, the scaled slack, width 1.
+    """
+
+    controls: Block
+    states: Block
+    slacks: Block
+
+
+@dataclass(frozen=True)
+class RowLayout(_Stack):
+    """The rows of the constraint matrix A (and of the dual), by block.
+
+    Attributes
+    ----------
+    dynamics : Block
+        ``x_{t+1} − A_t x_t − B_t u_t = c_t``, width 3 (equalities).
+    inputs : Block
+        ``v_t`` and ``ω_t`` in their ranges, width 2, in the order of the controls.
+    slacks : Block
+        ``σ_{t+1} >= 0``, width 1.
+    obstacles : Block
+        One tangent half-space per obstacle, width n_obs.
+    box : Block
+        ``px + s >= xmin + m``, ``px − s <= xmax − m``, the same for y: width 4.
+    """
+
+    dynamics: Block
+    inputs: Block
+    slacks: Block
+    obstacles: Block
+    box: Block
+
+
+@dataclass(frozen=True)
+class QPLayout:
+    """Where everything sits in the QP: variable blocks and row blocks, defined once.
+
+    Build it with :meth:`for_horizon`. Each block is indexed by the prediction step, so
+    one generic shift (:meth:`shift_indices`) moves a primal or a dual solution forward
+    in time for the next step's warm start.
+
+    Attributes
+    ----------
+    horizon : int
+        N, the number of predicted steps.
+    n_obstacles : int
+        Number of obstacles (the width of the obstacle rows).
+    variables : VariableLayout
+        The blocks of the primal vector z (length :attr:`n_variables`).
+    rows : RowLayout
+        The blocks of the rows of A, of the bound vectors and of the dual vector
+        (length :attr:`n_rows`).
+    """
+
+    horizon: int
+    n_obstacles: int
+    variables: VariableLayout
+    rows: RowLayout
+
+    @classmethod
+    def for_horizon(cls, horizon: int, n_obstacles: int) -> QPLayout:
+        """The layout of :class:`TrackingQP` for ``horizon`` steps and ``n_obstacles``."""
+        N, n_o = int(horizon), int(n_obstacles)
+        variables = VariableLayout._stacked(N, {"controls": 2, "states": 3, "slacks": 1})
+        rows = RowLayout._stacked(
+            N, {"dynamics": 3, "inputs": 2, "slacks": 1, "obstacles": n_o, "box": 4}
+        )
+        return cls(N, n_o, variables, rows)
+
+    @property
+    def n_variables(self) -> int:
+        """Length of the primal vector z (6 N)."""
+        return self.variables.size
+
+    @property
+    def n_rows(self) -> int:
+        """Number of constraint rows, the length of the dual vector ((10 + n_obs) N)."""
+        return self.rows.size
+
+    def shift_indices(self, shift: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """Index arrays moving a primal z and a dual y ``shift`` steps forward in time.
+
+        ``z[primal]`` and ``y[dual]`` have in every block step t taken from step
+        t + shift of the same block, the last step repeated.
+        """
+        return self.variables.shift_indices(shift), self.rows.shift_indices(shift)
 
 
 class TrackingQP:
@@ -266,6 +468,8 @@ class TrackingQP:
 
     Attributes
     ----------
+    layout : QPLayout
+        Where the variable blocks and the row blocks sit (the one definition).
     P : scipy.sparse.csc_matrix
         Upper triangle of the Hessian (OSQP's convention); ``P_full`` is the symmetric one.
     q, l, u : ndarray
@@ -318,28 +522,18 @@ class TrackingQP:
         self.slack_weights = rho
         dt = self.dt
 
-        # --- variable layout ---------------------------------------------------------
-        self.n = 6 * N
-        self.sl_u = slice(0, 2 * N)
-        self.sl_x = slice(2 * N, 5 * N)
-        self.sl_s = slice(5 * N, 6 * N)
-        t = np.arange(N)
-        iu = 2 * t[:, None] + np.arange(2)  # (N, 2): u_t
-        ix = 2 * N + 3 * t[:, None] + np.arange(3)  # (N, 3): x_{t+1}
-        js = 5 * N + t  # (N,): σ_{t+1} = ρ s_{t+1}
-
-        # --- row layout ----------------------------------------------------------------
-        self.row_dyn = slice(0, 3 * N)
-        self.row_inp = slice(3 * N, 5 * N)
-        self.row_slk = slice(5 * N, 6 * N)
-        self.row_obs = slice(6 * N, 6 * N + n_o * N)
-        self.row_box = slice(6 * N + n_o * N, 10 * N + n_o * N)
-        self.m = 10 * N + n_o * N
-        rd = 3 * t[:, None] + np.arange(3)  # (N, 3)
-        ri = 3 * N + 2 * t[:, None] + np.arange(2)  # (N, 2)
-        rs = 5 * N + t
-        ro = 6 * N + n_o * t[:, None] + np.arange(n_o)  # (N, n_o)
-        rb = 6 * N + n_o * N + 4 * t[:, None] + np.arange(4)  # (N, 4)
+        # --- layout: variable blocks and row blocks -------------------------------------
+        self.layout = layout = QPLayout.for_horizon(N, n_o)
+        var, row = layout.variables, layout.rows
+        n, m = layout.n_variables, layout.n_rows
+        iu = var.controls.indices()  # (N, 2): u_t
+        ix = var.states.indices()  # (N, 3): x_{t+1}
+        js = var.slacks.indices()[:, 0]  # (N,): σ_{t+1} = ρ s_{t+1}
+        rd = row.dynamics.indices()  # (N, 3)
+        ri = row.inputs.indices()  # (N, 2)
+        rs = row.slacks.indices()[:, 0]  # (N,)
+        ro = row.obstacles.indices()  # (N, n_o)
+        rb = row.box.indices()  # (N, 4)
 
         # --- the entries of A, with the source of their values -------------------------
         # Each update writes the varying values into ``self._src``:
@@ -394,7 +588,7 @@ class TrackingQP:
         self._src[n_var:] = consts
         # Tag each entry with its position, let scipy sort into CSC, read the order back.
         tag = sp.coo_matrix(
-            (np.arange(1, len(rows_a) + 1, dtype=float), (rows_a, cols_a)), shape=(self.m, self.n)
+            (np.arange(1, len(rows_a) + 1, dtype=float), (rows_a, cols_a)), shape=(m, n)
         ).tocsc()
         tag.sort_indices()
         if tag.nnz != len(rows_a):  # pragma: no cover - a construction bug
@@ -402,7 +596,7 @@ class TrackingQP:
         self._a_gather = srcs_a[tag.data.astype(np.intp) - 1]
         self.A = sp.csc_matrix(
             (self._src[self._a_gather], tag.indices.copy(), tag.indptr.copy()),
-            shape=(self.m, self.n),
+            shape=(m, n),
         )
 
         # --- cost ---------------------------------------------------------------------
@@ -419,35 +613,31 @@ class TrackingQP:
         blocks.append(np.diag(self.slack_quadratic * (rho / self.slack_penalty) / rho**2))
         self.P_full = sp.block_diag(blocks, format="csc")
         self.P = sp.triu(self.P_full, format="csc")
-        self.q = np.zeros(self.n)
-        self.q[self.sl_s] = 1.0  # ρ s = σ
-        self._q_pos = self.q[self.sl_x].reshape(N, 3)  # view
+        self.q = np.zeros(n)
+        self.q[var.slacks.slice] = 1.0  # ρ s = σ
+        self._q_pos = var.states.view(self.q)
         self._twoQw = 2.0 * self.Q  # r Q (Q symmetric), times w below
         self._w_col = w_x[:, None]
         self._wq = 2.0 * w_x * self.q_heading
 
         # --- bounds -------------------------------------------------------------------
-        self.l = np.zeros(self.m)
-        self.u = np.zeros(self.m)
-        lo = np.array([self.v_range[0], self.w_range[0]])
-        hi = np.array([self.v_range[1], self.w_range[1]])
-        self.l[self.row_inp] = np.tile(lo, N)
-        self.u[self.row_inp] = np.tile(hi, N)
-        self.l[self.row_slk] = 0.0
-        self.u[self.row_slk] = np.inf
-        self.u[self.row_obs] = np.inf
-        self._l_dyn = self.l[self.row_dyn].reshape(N, 3)  # views, written by update
-        self._u_dyn = self.u[self.row_dyn].reshape(N, 3)
-        self._l_obs = self.l[self.row_obs].reshape(N, n_o)
-        self._l_box = self.l[self.row_box].reshape(N, 4)
-        self._u_box = self.u[self.row_box].reshape(N, 4)
+        self.l = np.zeros(m)
+        self.u = np.zeros(m)
+        row.inputs.view(self.l)[:] = self.v_range[0], self.w_range[0]
+        row.inputs.view(self.u)[:] = self.v_range[1], self.w_range[1]
+        self.l[row.slacks.slice] = 0.0
+        self.u[row.slacks.slice] = np.inf
+        self.u[row.obstacles.slice] = np.inf
+        self._l_dyn = row.dynamics.view(self.l)  # views, written by update
+        self._u_dyn = row.dynamics.view(self.u)
+        self._l_obs = row.obstacles.view(self.l)
+        self._l_box = row.box.view(self.l)
+        self._u_box = row.box.view(self.u)
         self._l_box[:, 1::2] = -np.inf
         self._u_box[:, 0::2] = np.inf
         self.set_margins(self.margins)
 
-        # --- warm-start shifts ------------------------------------------------------
         self._shifts: dict[int, tuple[NDArray[np.intp], NDArray[np.intp]]] = {}
-        self.shift_primal, self.shift_dual = self.shift_indices(1)
 
         # The data of the last update (read by the cvxpy backend and the tests).
         self.x0 = np.zeros(3)
@@ -461,28 +651,13 @@ class TrackingQP:
     def shift_indices(self, shift: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
         """Index arrays moving a primal z and a dual y ``shift`` steps forward in time.
 
-        ``z[primal]`` is the solution ``shift`` steps later, each block t taken from block
-        t + shift and the last one repeated; ``y[dual]`` likewise for the duals.
+        ``z[primal]`` is the solution ``shift`` steps later: in every block of
+        :attr:`layout` (controls, states, slacks; for ``y[dual]`` every row block), step t
+        is taken from step t + shift and the last step repeated
+        (:meth:`QPLayout.shift_indices`, cached per shift).
         """
         if shift not in self._shifts:
-            N, n_o = self.horizon, self.n_obstacles
-            primal = np.concatenate(
-                [
-                    _block_shift(N, 2, 0, shift),
-                    _block_shift(N, 3, 2 * N, shift),
-                    _block_shift(N, 1, 5 * N, shift),
-                ]
-            )
-            dual = np.concatenate(
-                [
-                    _block_shift(N, 3, 0, shift),
-                    _block_shift(N, 2, 3 * N, shift),
-                    _block_shift(N, 1, 5 * N, shift),
-                    _block_shift(N, n_o, 6 * N, shift),
-                    _block_shift(N, 4, 6 * N + n_o * N, shift),
-                ]
-            )
-            self._shifts[shift] = (primal, dual)
+            self._shifts[shift] = self.layout.shift_indices(shift)
         return self._shifts[shift]
 
     def set_margins(self, margins: ArrayLike) -> None:
@@ -595,12 +770,8 @@ class TrackingQP:
 
         The controls and states are views into z; the slacks are unscaled (σ / ρ).
         """
-        N = self.horizon
-        return (
-            z[self.sl_u].reshape(N, 2),
-            z[self.sl_x].reshape(N, 3),
-            z[self.sl_s] / self.slack_weights,
-        )
+        var = self.layout.variables
+        return var.controls.view(z), var.states.view(z), z[var.slacks.slice] / self.slack_weights
 
     def pack(
         self,
@@ -609,10 +780,11 @@ class TrackingQP:
         slacks: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Stack controls (N, 2), states x_1 ... x_N (N, 3) and slacks s (N,) into z."""
-        z = np.empty(self.n)
-        z[self.sl_u] = np.ravel(controls)
-        z[self.sl_x] = np.ravel(states)
-        z[self.sl_s] = 0.0 if slacks is None else np.ravel(slacks) * self.slack_weights
+        var = self.layout.variables
+        z = np.empty(self.layout.n_variables)
+        z[var.controls.slice] = np.ravel(controls)
+        z[var.states.slice] = np.ravel(states)
+        z[var.slacks.slice] = 0.0 if slacks is None else np.ravel(slacks) * self.slack_weights
         return z
 
     def violation(self, z: NDArray[np.float64]) -> float:

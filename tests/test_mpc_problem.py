@@ -101,8 +101,8 @@ def test_qp_rows_equal_the_reference_linearisation():
             )
     rhs = c.copy()
     rhs[0] += A[0] @ x0
-    np.testing.assert_allclose(qp.l[qp.row_dyn], rhs.ravel(), atol=1e-12)
-    np.testing.assert_allclose(qp.u[qp.row_dyn], rhs.ravel(), atol=1e-12)
+    np.testing.assert_allclose(qp.l[qp.layout.rows.dynamics.slice], rhs.ravel(), atol=1e-12)
+    np.testing.assert_allclose(qp.u[qp.layout.rows.dynamics.slice], rhs.ravel(), atol=1e-12)
 
 
 def test_first_prediction_is_exact():
@@ -134,11 +134,13 @@ def test_halfspace_row_separates_points(point, inside):
     states = np.tile([*p, 0.0], (N + 1, 1))  # nominal on the point: normal through it
     qp.update(np.array([0.0, 0.0, 0.0]), states, np.full((N, 2), 0.5), np.zeros((N, 3)))
     z = qp.pack(np.zeros((N, 2)), np.tile([*p, 0.0], (N, 1)))
-    row = qp.A[qp.row_obs].toarray()[0]
+    row = qp.A[qp.layout.rows.obstacles.slice].toarray()[0]
     lhs = row @ z
     dist = np.linalg.norm(p - [1.0, 2.0])
-    assert (lhs < qp.l[qp.row_obs][0]) == inside
-    np.testing.assert_allclose(lhs - qp.l[qp.row_obs][0], dist - 0.5 - margin, atol=1e-12)
+    assert (lhs < qp.l[qp.layout.rows.obstacles.slice][0]) == inside
+    np.testing.assert_allclose(
+        lhs - qp.l[qp.layout.rows.obstacles.slice][0], dist - 0.5 - margin, atol=1e-12
+    )
 
 
 def test_halfspace_never_contains_the_disc():
