@@ -1,10 +1,12 @@
 """QP backends: the hand-built OSQP fast path, any qpsolvers solver, and a cvxpy reference.
 
 Every backend solves the same :class:`mpc.problem.TrackingQP` and returns a
-:class:`QPResult` in its variable layout:
+:class:`QPResult` whose ``primal`` is in the QP's variable layout (``qp.layout.variables``)
+and whose ``dual``, when given, in its row layout (``qp.layout.rows``):
 
 * ``"osqp"`` keeps one OSQP workspace for the whole run, set up once on the QP's fixed
-  sparsity pattern; each solve only updates q, l, u and A's values (which refactors the
+  sparsity pattern; each solve only updates the linear cost, the bounds and A's values
+  (OSQP's q, l, u and Ax; this refactors the
   KKT matrix numerically, not symbolically) and warm-starts from the shifted previous
   primal and dual solution;
 * any name in ``qpsolvers.available_solvers`` (``"clarabel"``, ``"daqp"``, ``"proxqp"``,
@@ -83,14 +85,16 @@ class QPResult:
 
     Attributes
     ----------
-    z : ndarray or None
-        The solution in the QP's layout (None if the backend returned nothing).
-    y : ndarray or None
-        Dual solution in OSQP's convention, when the backend gives it (for warm starts).
+    primal : ndarray or None
+        The primal solution z, in the QP's variable layout (``qp.layout.variables``);
+        None if the backend returned nothing.
+    dual : ndarray or None
+        The dual solution, one multiplier per row of A (``qp.layout.rows``), in OSQP's
+        convention (its ``y``), when the backend gives it (for warm starts).
     status : str
         The backend's status.
     success : bool
-        True when the backend reports an accurate optimum and z is finite.
+        True when the backend reports an accurate optimum and the primal is finite.
     iterations : int
         Solver iterations (0 when not reported).
     solve_time : float
@@ -98,11 +102,12 @@ class QPResult:
     primal_residual, dual_residual : float
         As reported by the backend, NaN when not.
     objective : float
-        ½ zᵀ P z + qᵀ z at z as reported by the backend, NaN when not.
+        ½ zᵀ P z + cᵀ z at the primal z (c the linear cost) as reported by the backend,
+        NaN when not.
     """
 
-    z: NDArray[np.float64] | None
-    y: NDArray[np.float64] | None
+    primal: NDArray[np.float64] | None
+    dual: NDArray[np.float64] | None
     status: str
     success: bool
     iterations: int
@@ -127,10 +132,13 @@ class Backend:
     def solve(
         self,
         qp: TrackingQP,
-        z0: NDArray[np.float64] | None = None,
-        y0: NDArray[np.float64] | None = None,
+        warm_primal: NDArray[np.float64] | None = None,
+        warm_dual: NDArray[np.float64] | None = None,
     ) -> QPResult:  # pragma: no cover - interface
-        """Solve ``qp``, warm-started from primal ``z0`` and dual ``y0`` when given."""
+        """Solve ``qp``, warm-started from ``warm_primal`` and ``warm_dual`` when given.
+
+        The CEC passes both positionally, in the layouts of :class:`QPResult`.
+        """
         raise NotImplementedError
 
 
@@ -160,13 +168,14 @@ class OSQPBackend(Backend):
 
     def _setup(self, qp: TrackingQP) -> None:
         self.workspace = osqp.OSQP()
-        self.workspace.setup(qp.P, qp.q, qp.A, qp.l, qp.u, **self.settings)
+        self.workspace.setup(qp.P, qp.linear_cost, qp.A, qp.lower, qp.upper, **self.settings)
         self._broken = False
 
-    def solve(self, qp, z0=None, y0=None) -> QPResult:
-        """Update q, l, u and A's values, warm-start and solve.
+    def solve(self, qp, warm_primal=None, warm_dual=None) -> QPResult:
+        """Update the linear cost, the bounds and A's values, warm-start and solve.
 
-        Non-finite data (NaN anywhere, ±inf in q or A) is refused before it reaches OSQP,
+        Non-finite data (NaN anywhere, ±inf in the linear cost or A) is refused before it
+        reaches OSQP,
         whose update would fail ("KKT matrix is not quasidefinite") and leave NaN in its
         iterates; a solve that ends with a non-finite iterate sets the workspace up
         afresh at the next call.
@@ -176,10 +185,10 @@ class OSQPBackend(Backend):
         bad = [
             name
             for name, values, inf_ok in (
-                ("q", qp.q, False),
+                ("linear_cost", qp.linear_cost, False),
                 ("A", qp.A.data, False),
-                ("l", qp.l, True),
-                ("u", qp.u, True),
+                ("lower", qp.lower, True),
+                ("upper", qp.upper, True),
             )
             if not bool(np.all(~np.isnan(values) if inf_ok else np.isfinite(values)))
         ]
@@ -189,18 +198,18 @@ class OSQPBackend(Backend):
         if self._broken:
             self._setup(qp)
         ws = self.workspace
-        ws.update(q=qp.q, l=qp.l, u=qp.u, Ax=qp.A.data)
-        if z0 is not None:
-            ws.warm_start(x=z0, y=y0)
+        ws.update(q=qp.linear_cost, l=qp.lower, u=qp.upper, Ax=qp.A.data)
+        if warm_primal is not None:
+            ws.warm_start(x=warm_primal, y=warm_dual)
         res = ws.solve(raise_error=False)
         info = res.info
-        z = np.array(res.x)
-        finite = bool(np.all(np.isfinite(z))) and bool(np.all(np.isfinite(res.y)))
+        primal = np.array(res.x)
+        finite = bool(np.all(np.isfinite(primal))) and bool(np.all(np.isfinite(res.y)))
         self._broken = not finite
         success = info.status_val == self._solved and finite
         return QPResult(
-            z=z,
-            y=np.array(res.y),
+            primal=primal,
+            dual=np.array(res.y),
             status=info.status,
             success=success,
             iterations=int(info.iter),
@@ -236,12 +245,12 @@ class QpsolversBackend(Backend):
         # rows equalities
         self.lb = np.full(qp.layout.n_variables, -np.inf)
         self.ub = np.full(qp.layout.n_variables, np.inf)
-        self.lb[var.controls.slice] = qp.l[row.inputs.slice]
-        self.ub[var.controls.slice] = qp.u[row.inputs.slice]
+        self.lb[var.controls.slice] = qp.lower[row.inputs.slice]
+        self.ub[var.controls.slice] = qp.upper[row.inputs.slice]
         self.lb[var.slacks.slice] = 0.0
         ineq = np.r_[row.obstacles.indices().ravel(), row.box.indices().ravel()]
-        self._lower_rows = ineq[np.isfinite(qp.l[ineq])]  # a z >= l  ->  -a z <= -l
-        self._upper_rows = ineq[np.isfinite(qp.u[ineq])]  # a z <= u
+        self._lower_rows = ineq[np.isfinite(qp.lower[ineq])]  # a z >= lo  ->  -a z <= -lo
+        self._upper_rows = ineq[np.isfinite(qp.upper[ineq])]  # a z <= up
         self._eq_rows = row.dynamics.indices().ravel()
 
     def problem(self, qp: TrackingQP):
@@ -256,25 +265,29 @@ class QpsolversBackend(Backend):
             G = sp.vstack([-A[self._lower_rows], A[self._upper_rows]], format="csc")
             Aeq = A[self._eq_rows].tocsc()
             P = qp.P_full
-        h = np.r_[-qp.l[self._lower_rows], qp.u[self._upper_rows]]
-        b = qp.l[self._eq_rows]
-        return qpsolvers.Problem(P, qp.q.copy(), G, h, Aeq, b, self.lb, self.ub)
+        h = np.r_[-qp.lower[self._lower_rows], qp.upper[self._upper_rows]]
+        b = qp.lower[self._eq_rows]
+        return qpsolvers.Problem(P, qp.linear_cost.copy(), G, h, Aeq, b, self.lb, self.ub)
 
-    def solve(self, qp, z0=None, y0=None) -> QPResult:
-        """Build the qpsolvers problem and solve it, warm-started from ``z0``."""
+    def solve(self, qp, warm_primal=None, warm_dual=None) -> QPResult:
+        """Build the qpsolvers problem and solve it, warm-started from ``warm_primal``.
+
+        qpsolvers' own duals (its ``y`` for the equalities, ``z`` for the inequalities,
+        ``z_box`` for the bounds) are in another convention and not returned.
+        """
         t0 = time.perf_counter()
         try:
             sol = qpsolvers.solve_problem(
-                self.problem(qp), solver=self.name, initvals=z0, **self.options
+                self.problem(qp), solver=self.name, initvals=warm_primal, **self.options
             )
         except Exception as exc:  # a backend crash must not crash the run
             return QPResult(None, None, f"error: {exc}", False, 0, time.perf_counter() - t0)
         elapsed = time.perf_counter() - t0
-        z = None if sol.x is None else np.asarray(sol.x, dtype=float)
-        found = bool(sol.found) and z is not None and bool(np.all(np.isfinite(z)))
+        primal = None if sol.x is None else np.asarray(sol.x, dtype=float)
+        found = bool(sol.found) and primal is not None and bool(np.all(np.isfinite(primal)))
         return QPResult(
-            z=z,
-            y=None,
+            primal=primal,
+            dual=None,
             status="solved" if found else "failed",
             success=found,
             iterations=0,
@@ -376,8 +389,8 @@ class CvxpyBackend(Backend):
             self.offset.value = qp.offsets
         self.margins.value = qp.margins
 
-    def solve(self, qp, z0=None, y0=None) -> QPResult:
-        """Set the parameters from the QP's last update and solve."""
+    def solve(self, qp, warm_primal=None, warm_dual=None) -> QPResult:
+        """Set the parameters from the QP's last update and solve (no warm start)."""
         t0 = time.perf_counter()
         try:  # setting a parameter to NaN raises too
             self._set_parameters(qp)

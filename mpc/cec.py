@@ -57,7 +57,7 @@ class CEC:
     θ̃ the heading error after unwrapping the reference along the horizon relative to the
     measured heading: the same minimiser and ordering of small errors as the chord
     distance 2(1 − cos θ̃) = θ̃² + O(θ̃⁴), convex, and with a constant Hessian, so P never
-    changes and only q, l, u and A's values are updated each step.
+    changes and only the linear cost, the bounds and A's values are updated each step.
 
     Safety, by a risk budget per run. Every predicted position keeps a back-off
 
@@ -181,7 +181,7 @@ class CEC:
             v_range=sc.v_range,
             w_range=sc.w_range,
             Q=self.Q,
-            q=self.q,
+            q_heading=self.q,
             R=self.R,
             gamma=self.gamma,
             terminal=self.terminal,
@@ -234,8 +234,9 @@ class CEC:
             None if self.rescue_solver is None else make_backend(self.rescue_solver, self.qp)
         )
         self.plan: Plan | None = None
-        self._z: NDArray[np.float64] | None = None  # last accepted QP solution
-        self._y: NDArray[np.float64] | None = None
+        # the last accepted QP solution, primal and dual (warm starts of the next step)
+        self._primal: NDArray[np.float64] | None = None
+        self._dual: NDArray[np.float64] | None = None
         self._plan_states: NDArray[np.float64] | None = None
         self._plan_controls: NDArray[np.float64] | None = None
         self._age = 0  # calls since the last accepted plan was made, minus one
@@ -326,8 +327,8 @@ class CEC:
         """
         qp = self.qp
         primal, dual = qp.shift_indices(shift)
-        z = self._z[primal]
-        y = self._y[dual] if self._y is not None else np.zeros(qp.layout.n_rows)
+        z = self._primal[primal]
+        y = self._dual[dual] if self._dual is not None else np.zeros(qp.layout.n_rows)
         u, xs, _ = qp.unpack(z)
         # The nominal is the shifted controls rolled out from the measured state: a
         # trajectory of the model itself, starting where the robot actually is, so the
@@ -357,8 +358,8 @@ class CEC:
     def _solve(
         self,
         backend: Backend,
-        z0: NDArray[np.float64] | None,
-        y0: NDArray[np.float64] | None,
+        warm_primal: NDArray[np.float64] | None,
+        warm_dual: NDArray[np.float64] | None,
     ) -> QPResult:
         """``backend.solve`` with every way it can fail turned into a failed QPResult.
 
@@ -370,7 +371,7 @@ class CEC:
         qp = self.qp
         t0 = time.perf_counter()
         try:
-            result = backend.solve(qp, z0, y0)
+            result = backend.solve(qp, warm_primal, warm_dual)
         except Exception as exc:  # a backend fault must not end the run
             return QPResult(
                 None,
@@ -389,7 +390,7 @@ class CEC:
                 0,
                 time.perf_counter() - t0,
             )
-        z = result.z
+        z = result.primal
         problem = None
         if z is None:
             problem = "no solution"
@@ -399,15 +400,17 @@ class CEC:
                 problem = f"solution of shape {z.shape}, expected ({qp.layout.n_variables},)"
             elif not np.all(np.isfinite(z)):
                 problem = "non-finite solution"
-        y = result.y
+        y = result.dual
         if y is not None:
             y = np.asarray(y, dtype=float)
             if y.shape != (qp.layout.n_rows,) or not np.all(np.isfinite(y)):
                 y = None
         if problem is not None:
             status = result.status if not result.success else "solved"
-            return replace(result, z=None, y=None, success=False, status=f"{status} ({problem})")
-        return replace(result, z=z, y=y)
+            return replace(
+                result, primal=None, dual=None, success=False, status=f"{status} ({problem})"
+            )
+        return replace(result, primal=z, dual=y)
 
     # ---------------------------------------------------------------------------------
     def __call__(self, k: int, x: ArrayLike) -> NDArray[np.float64]:
@@ -425,7 +428,7 @@ class CEC:
         qp.set_margins(self.margins)
 
         shift = self._age + 1
-        if self._z is None or shift >= N:
+        if self._primal is None or shift >= N:
             states, controls = self._nominal_from_reference(x, refs)
             z0 = qp.pack(controls, states[1:])
             y0 = np.zeros(qp.layout.n_rows)
@@ -449,16 +452,16 @@ class CEC:
             best_obj = (
                 result.objective + qp.constant_cost()
                 if math.isfinite(result.objective)
-                else qp.objective(result.z)
+                else qp.objective(result.primal)
             )
-            u_new, x_new, _ = qp.unpack(result.z)
+            u_new, x_new, _ = qp.unpack(result.primal)
             # distance of the solution from the nominal it was linearised about
             sqp_step = float(np.max(np.abs(x_new - states[1:])))
             if sqp_step <= self.sqp_tol or it + 1 == self.sqp_iters:
                 break
             states = np.vstack([x, x_new])
             controls = u_new
-            z0, y0 = result.z, result.y
+            z0, y0 = result.primal, result.dual
         last = result
         fallback = None
         if best is None and self.rescue is not None:
@@ -467,8 +470,8 @@ class CEC:
             solve_time += rescued.solve_time
             if rescued.success:
                 best, fallback, sqp_step = rescued, Fallback.RESCUE, float("nan")
-                best_obj = qp.objective(rescued.z)
-        if best is not None and not self._first_step_safe(x, qp.unpack(best.z)[0][0]):
+                best_obj = qp.objective(rescued.primal)
+        if best is not None and not self._first_step_safe(x, qp.unpack(best.primal)[0][0]):
             # The QP traded the first step's clearance floor for later steps (its rows are
             # soft): never execute that; the fallbacks keep the position or move away.
             last, best = replace(best, status=f"{best.status}; first step unsafe"), None
@@ -480,10 +483,10 @@ class CEC:
             status = f"{best.status}; SQP iteration {it + 1}: {last.status}"
         else:
             status = best.status
-        u_plan, x_plan, slacks = qp.unpack(best.z)
+        u_plan, x_plan, slacks = qp.unpack(best.primal)
         u_plan = np.clip(u_plan, self._u_lo, self._u_hi)
         plan_states = np.vstack([x, x_plan])
-        self._z, self._y = best.z, best.y
+        self._primal, self._dual = best.primal, best.dual
         self._plan_states, self._plan_controls = plan_states, u_plan
         self._age = 0
         self.plan = Plan(

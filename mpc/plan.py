@@ -52,7 +52,8 @@ class Plan:
         rescue, the main solver's status, then the rescue solver's ("maximum iterations
         reached; daqp: solved"); when a later SQP iteration failed, its status is
         appended; a fault says what it was ("error: RuntimeError: ...", "invalid data:
-        non-finite values in q", "solved (solution of shape (53,), expected (54,))").
+        non-finite values in linear_cost", "solved (solution of shape (53,), expected
+        (54,))").
     success : bool
         Whether a QP solution was used (by the main solver or the rescue solver).
     fallback : Fallback or None

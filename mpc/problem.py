@@ -3,15 +3,18 @@
 The unicycle is linearised about a nominal trajectory (x̄_t, ū_t), t = 0 ... N, and the
 receding-horizon problem becomes the convex QP, in OSQP's form,
 
-    minimise    ½ zᵀ P z + qᵀ z
-    subject to  l <= A z <= u
+    minimise    ½ zᵀ P z + cᵀ z
+    subject to  lower <= A z <= upper
 
 over ``z = [u_0 ... u_{N-1}, x_1 ... x_N, s_1 ... s_N]`` (controls, predicted states and
 one constraint slack per prediction step; x_0 is the measured state and not a variable).
+:class:`TrackingQP` stores P, A and the vectors as ``P``, ``A``, ``linear_cost`` (c, OSQP's
+``q``), ``lower`` and ``upper`` (OSQP's ``l`` and ``u``), so that q stays the heading
+weight (``q_heading``) and u a control.
 
 Cost (weights ``w_t = γ^(t-1)`` on x_t, ``terminal`` times that on x_N, ``γ^t`` on u_t)::
 
-    Σ_t w_t [(p_t − r_t)ᵀ Q (p_t − r_t) + q (θ_t − α_t)²] + Σ_t γ^t u_tᵀ R u_t
+    Σ_t w_t [(p_t − r_t)ᵀ Q (p_t − r_t) + q_heading (θ_t − α_t)²] + Σ_t γ^t u_tᵀ R u_t
         + Σ_t (ρ s_t + ½ μ s_t²)
 
 with the reference heading α_t unwrapped along the horizon, starting within π of the
@@ -424,10 +427,10 @@ class QPLayout:
 
 
 class TrackingQP:
-    """The QP of one SQP iteration, with P, A, l, u, q stored for OSQP and updated in place.
+    """The QP of one SQP iteration, its matrices and vectors stored for OSQP, updated in place.
 
     The slack of step t enters the QP scaled, as the variable ``σ_t = ρ s_t``: its linear
-    cost is then 1 instead of ρ, which keeps OSQP's cost scaling (driven by ‖q‖∞) from
+    cost is then 1 instead of ρ, which keeps OSQP's cost scaling (driven by ‖c‖∞) from
     shrinking the tracking cost by ρ — with unscaled slacks and ρ = 1000, OSQP needs
     about four times more iterations. :meth:`unpack` and :meth:`pack` convert back.
 
@@ -445,8 +448,8 @@ class TrackingQP:
         Hard input bounds.
     Q : ndarray, shape (2, 2)
         Position weight (symmetric positive definite).
-    q : float
-        Heading weight.
+    q_heading : float
+        Heading weight (``CECSettings.q``).
     R : ndarray, shape (2, 2)
         Control weight (symmetric positive definite).
     gamma : float
@@ -472,10 +475,13 @@ class TrackingQP:
         Where the variable blocks and the row blocks sit (the one definition).
     P : scipy.sparse.csc_matrix
         Upper triangle of the Hessian (OSQP's convention); ``P_full`` is the symmetric one.
-    q, l, u : ndarray
-        The vectors, updated in place by :meth:`update`.
+    linear_cost : ndarray, shape (n_variables,)
+        c, the linear cost (OSQP's ``q``), updated in place by :meth:`update`.
     A : scipy.sparse.csc_matrix
         The constraint matrix; ``A.data`` is updated in place by :meth:`update`.
+    lower, upper : ndarray, shape (n_rows,)
+        The row bounds ``lower <= A z <= upper`` (OSQP's ``l`` and ``u``; ±inf where a
+        side is open), updated in place by :meth:`update` and :meth:`set_margins`.
     """
 
     def __init__(
@@ -487,7 +493,7 @@ class TrackingQP:
         v_range: tuple[float, float],
         w_range: tuple[float, float],
         Q: NDArray[np.float64],
-        q: float,
+        q_heading: float,
         R: NDArray[np.float64],
         gamma: float,
         terminal: float,
@@ -507,7 +513,7 @@ class TrackingQP:
         self.v_range = tuple(float(b) for b in v_range)
         self.w_range = tuple(float(b) for b in w_range)
         self.Q = np.asarray(Q, dtype=float)
-        self.q_heading = float(q)
+        self.q_heading = float(q_heading)
         self.R = np.asarray(R, dtype=float)
         self.gamma = float(gamma)
         self.terminal = float(terminal)
@@ -525,7 +531,7 @@ class TrackingQP:
         # --- layout: variable blocks and row blocks -------------------------------------
         self.layout = layout = QPLayout.for_horizon(N, n_o)
         var, row = layout.variables, layout.rows
-        n, m = layout.n_variables, layout.n_rows
+        n_vars, n_rows = layout.n_variables, layout.n_rows
         iu = var.controls.indices()  # (N, 2): u_t
         ix = var.states.indices()  # (N, 3): x_{t+1}
         js = var.slacks.indices()[:, 0]  # (N,): σ_{t+1} = ρ s_{t+1}
@@ -544,12 +550,12 @@ class TrackingQP:
         n_a = 2 * (N - 1)
         n_b = 2 * N
         n_n = 2 * N * n_o
-        self._n_var = n_var = n_a + n_b + n_n
+        self._n_varying = n_varying = n_a + n_b + n_n
         consts: list[float] = []
 
         def add_const(r, c, value):
             value = np.broadcast_to(np.asarray(value, dtype=float), np.shape(r)).ravel()
-            start = n_var + len(consts)
+            start = n_varying + len(consts)
             consts.extend(value.tolist())
             rows.append(np.ravel(r))
             cols.append(np.ravel(c))
@@ -584,11 +590,11 @@ class TrackingQP:
         rows_a = np.concatenate(rows)
         cols_a = np.concatenate(cols)
         srcs_a = np.concatenate(srcs)
-        self._src = np.zeros(n_var + len(consts))
-        self._src[n_var:] = consts
+        self._src = np.zeros(n_varying + len(consts))
+        self._src[n_varying:] = consts
         # Tag each entry with its position, let scipy sort into CSC, read the order back.
         tag = sp.coo_matrix(
-            (np.arange(1, len(rows_a) + 1, dtype=float), (rows_a, cols_a)), shape=(m, n)
+            (np.arange(1, len(rows_a) + 1, dtype=float), (rows_a, cols_a)), shape=(n_rows, n_vars)
         ).tocsc()
         tag.sort_indices()
         if tag.nnz != len(rows_a):  # pragma: no cover - a construction bug
@@ -596,7 +602,7 @@ class TrackingQP:
         self._a_gather = srcs_a[tag.data.astype(np.intp) - 1]
         self.A = sp.csc_matrix(
             (self._src[self._a_gather], tag.indices.copy(), tag.indptr.copy()),
-            shape=(m, n),
+            shape=(n_rows, n_vars),
         )
 
         # --- cost ---------------------------------------------------------------------
@@ -613,28 +619,28 @@ class TrackingQP:
         blocks.append(np.diag(self.slack_quadratic * (rho / self.slack_penalty) / rho**2))
         self.P_full = sp.block_diag(blocks, format="csc")
         self.P = sp.triu(self.P_full, format="csc")
-        self.q = np.zeros(n)
-        self.q[var.slacks.slice] = 1.0  # ρ s = σ
-        self._q_pos = var.states.view(self.q)
+        self.linear_cost = np.zeros(n_vars)
+        self.linear_cost[var.slacks.slice] = 1.0  # ρ s = σ
+        self._cost_states = var.states.view(self.linear_cost)
         self._twoQw = 2.0 * self.Q  # r Q (Q symmetric), times w below
         self._w_col = w_x[:, None]
         self._wq = 2.0 * w_x * self.q_heading
 
         # --- bounds -------------------------------------------------------------------
-        self.l = np.zeros(m)
-        self.u = np.zeros(m)
-        row.inputs.view(self.l)[:] = self.v_range[0], self.w_range[0]
-        row.inputs.view(self.u)[:] = self.v_range[1], self.w_range[1]
-        self.l[row.slacks.slice] = 0.0
-        self.u[row.slacks.slice] = np.inf
-        self.u[row.obstacles.slice] = np.inf
-        self._l_dyn = row.dynamics.view(self.l)  # views, written by update
-        self._u_dyn = row.dynamics.view(self.u)
-        self._l_obs = row.obstacles.view(self.l)
-        self._l_box = row.box.view(self.l)
-        self._u_box = row.box.view(self.u)
-        self._l_box[:, 1::2] = -np.inf
-        self._u_box[:, 0::2] = np.inf
+        self.lower = np.zeros(n_rows)
+        self.upper = np.zeros(n_rows)
+        row.inputs.view(self.lower)[:] = self.v_range[0], self.w_range[0]
+        row.inputs.view(self.upper)[:] = self.v_range[1], self.w_range[1]
+        self.lower[row.slacks.slice] = 0.0
+        self.upper[row.slacks.slice] = np.inf
+        self.upper[row.obstacles.slice] = np.inf
+        self._lower_dyn = row.dynamics.view(self.lower)  # views, written by update
+        self._upper_dyn = row.dynamics.view(self.upper)
+        self._lower_obs = row.obstacles.view(self.lower)
+        self._lower_box = row.box.view(self.lower)
+        self._upper_box = row.box.view(self.upper)
+        self._lower_box[:, 1::2] = -np.inf
+        self._upper_box[:, 0::2] = np.inf
         self.set_margins(self.margins)
 
         self._shifts: dict[int, tuple[NDArray[np.intp], NDArray[np.intp]]] = {}
@@ -669,10 +675,10 @@ class TrackingQP:
         m = np.asarray(margins, dtype=float).reshape(self.horizon)
         self.margins = m.copy()
         xmin, xmax, ymin, ymax = self.bounds
-        self._l_box[:, 0] = xmin + m
-        self._u_box[:, 1] = xmax - m
-        self._l_box[:, 2] = ymin + m
-        self._u_box[:, 3] = ymax - m
+        self._lower_box[:, 0] = xmin + m
+        self._upper_box[:, 1] = xmax - m
+        self._lower_box[:, 2] = ymin + m
+        self._upper_box[:, 3] = ymax - m
 
     def update(
         self,
@@ -681,7 +687,7 @@ class TrackingQP:
         controls: NDArray[np.float64],
         references: NDArray[np.float64],
     ) -> None:
-        """Re-linearise about a nominal trajectory and refresh q, l, u and A's values.
+        """Re-linearise about a nominal trajectory; refresh the linear cost, bounds and A.
 
         The hot path: closed-form Jacobian entries (the same as :func:`linearize`, which
         uses ``sim``'s Jacobians and is what the tests compare against, when the nominal
@@ -719,21 +725,21 @@ class TrackingQP:
         b[:, 0] = -dt * cos
         b[:, 1] = -dt * sin
         # right-hand side c_t = f(x̄, ū) − A x̄ − B ū; for t = 0 it is c_0 + A_0 x_0 = x_0
-        dyn = self._l_dyn
+        dyn = self._lower_dyn
         dyn[:, 0] = dv * sin * theta
         dyn[:, 1] = -dv * cos * theta
         dyn[:, 2] = 0.0
         dyn[0] = x0
-        self._u_dyn[:] = dyn
+        self._upper_dyn[:] = dyn
         if self.n_obstacles:
             normals, offsets = halfspaces(states[1:, :2], self.obstacles, fallback=x0[:2])
             self.normals, self.offsets = normals, offsets
-            src[n_a + 2 * N : self._n_var] = normals.ravel()
-            np.add(offsets, self.margins[:, None], out=self._l_obs)
+            src[n_a + 2 * N : self._n_varying] = normals.ravel()
+            np.add(offsets, self.margins[:, None], out=self._lower_obs)
         np.take(src, self._a_gather, out=self.A.data)
-        # linear cost: −2 w Q r for the positions, −2 w q α for the headings
-        self._q_pos[:, :2] = -self._w_col * (references[:, :2] @ self._twoQw)
-        self._q_pos[:, 2] = -self._wq * references[:, 2]
+        # linear cost: −2 w Q r for the positions, −2 w q_heading α for the headings
+        self._cost_states[:, :2] = -self._w_col * (references[:, :2] @ self._twoQw)
+        self._cost_states[:, 2] = -self._wq * references[:, 2]
 
     def dynamics(
         self,
@@ -754,14 +760,14 @@ class TrackingQP:
         return A, B, c
 
     def constant_cost(self) -> float:
-        """The cost's constant term Σ w_t (r_tᵀ Q r_t + q α_t²) at the last update."""
+        """The cost's constant term Σ w_t (r_tᵀ Q r_t + q_heading α_t²) at the last update."""
         r = self.references
         quad = np.einsum("ti,ij,tj->t", r[:, :2], self.Q, r[:, :2]) + self.q_heading * r[:, 2] ** 2
         return float(self.state_weights @ quad)
 
     def objective(self, z: NDArray[np.float64]) -> float:
         """The full cost at z (in the QP's scaled layout), constant term included."""
-        return float(0.5 * z @ (self.P_full @ z) + self.q @ z + self.constant_cost())
+        return float(0.5 * z @ (self.P_full @ z) + self.linear_cost @ z + self.constant_cost())
 
     def unpack(
         self, z: NDArray[np.float64]
@@ -788,6 +794,8 @@ class TrackingQP:
         return z
 
     def violation(self, z: NDArray[np.float64]) -> float:
-        """Largest violation of l <= A z <= u at z (0 if feasible)."""
+        """Largest violation of lower <= A z <= upper at z (0 if feasible)."""
         az = self.A @ z
-        return float(max(np.max(self.l - az, initial=0.0), np.max(az - self.u, initial=0.0)))
+        return float(
+            max(np.max(self.lower - az, initial=0.0), np.max(az - self.upper, initial=0.0))
+        )

@@ -46,9 +46,9 @@ def test_sqp_converges_to_a_fixed_point_of_the_nonlinear_model():
     # and one more SQP iteration from it does not move it
     qp = ctrl.qp
     qp.update(x, plan.states, plan.controls, plan.references)
-    res = ctrl.backend.solve(qp, ctrl._z, ctrl._y)
+    res = ctrl.backend.solve(qp, ctrl._primal, ctrl._dual)
     assert res.success
-    np.testing.assert_allclose(res.z, ctrl._z, atol=1e-5)
+    np.testing.assert_allclose(res.primal, ctrl._primal, atol=1e-5)
 
 
 def test_one_sqp_iteration_differs_from_the_fixed_point_far_from_it():
@@ -124,7 +124,7 @@ class _Failing:
     def __init__(self):
         self.calls = 0
 
-    def solve(self, qp, z0=None, y0=None):
+    def solve(self, qp, warm_primal=None, warm_dual=None):
         self.calls += 1
         return QPResult(None, None, "injected failure", False, 0, 0.0)
 

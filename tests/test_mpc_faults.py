@@ -87,7 +87,7 @@ def test_osqp_refuses_non_finite_data_and_recovers():
     res = sim.simulate(rec, sc, seed=0)
     assert _in_limits(res.controls, sc)
     for info in rec.infos[10:13]:
-        assert info["status"].startswith("invalid data: non-finite values in q")
+        assert info["status"].startswith("invalid data: non-finite values in linear_cost")
         assert info["fallback"] in ("shifted", "stop")
     # and the workspace is intact afterwards: the next steps solve again
     assert all(i["fallback"] in ("", "rescue") for i in rec.infos[14:])
@@ -101,11 +101,11 @@ class _WrongSize:
     def __init__(self, inner, calls):
         self.inner, self.calls, self.n = inner, calls, 0
 
-    def solve(self, qp, z0=None, y0=None):
+    def solve(self, qp, warm_primal=None, warm_dual=None):
         self.n += 1
-        result = self.inner.solve(qp, z0, y0)
-        if self.n in self.calls and result.z is not None:
-            return QPResult(result.z[:-1], result.y, result.status, True, 1, 0.0)
+        result = self.inner.solve(qp, warm_primal, warm_dual)
+        if self.n in self.calls and result.primal is not None:
+            return QPResult(result.primal[:-1], result.dual, result.status, True, 1, 0.0)
         return result
 
 

@@ -28,7 +28,7 @@ def _qp(horizon: int = 5, obstacles=((-2.0, -2.0, 0.5), (1.0, 2.0, 0.5)), **kw) 
         v_range=(0.0, 1.0),
         w_range=(-1.0, 1.0),
         Q=np.array([[1.0, 0.2], [0.2, 0.5]]),
-        q=0.3,
+        q_heading=0.3,
         R=np.diag([0.1, 0.05]),
         gamma=0.8,
         terminal=3.0,
@@ -101,8 +101,8 @@ def test_qp_rows_equal_the_reference_linearisation():
             )
     rhs = c.copy()
     rhs[0] += A[0] @ x0
-    np.testing.assert_allclose(qp.l[qp.layout.rows.dynamics.slice], rhs.ravel(), atol=1e-12)
-    np.testing.assert_allclose(qp.u[qp.layout.rows.dynamics.slice], rhs.ravel(), atol=1e-12)
+    np.testing.assert_allclose(qp.lower[qp.layout.rows.dynamics.slice], rhs.ravel(), atol=1e-12)
+    np.testing.assert_allclose(qp.upper[qp.layout.rows.dynamics.slice], rhs.ravel(), atol=1e-12)
 
 
 def test_first_prediction_is_exact():
@@ -116,7 +116,7 @@ def test_first_prediction_is_exact():
     dense = qp.A.toarray()
     u0 = np.array([0.7, -0.4])
     # row block 0: x_1 - B_0 u_0 = l  ->  x_1 = l + B_0 u_0
-    x1 = qp.l[:3] - dense[:3, :2] @ u0
+    x1 = qp.lower[:3] - dense[:3, :2] @ u0
     expected = x0 + DT * np.array([np.cos(x0[2]) * u0[0], np.sin(x0[2]) * u0[0], u0[1]])
     np.testing.assert_allclose(x1, expected, atol=1e-12)
 
@@ -137,9 +137,9 @@ def test_halfspace_row_separates_points(point, inside):
     row = qp.A[qp.layout.rows.obstacles.slice].toarray()[0]
     lhs = row @ z
     dist = np.linalg.norm(p - [1.0, 2.0])
-    assert (lhs < qp.l[qp.layout.rows.obstacles.slice][0]) == inside
+    assert (lhs < qp.lower[qp.layout.rows.obstacles.slice][0]) == inside
     np.testing.assert_allclose(
-        lhs - qp.l[qp.layout.rows.obstacles.slice][0], dist - 0.5 - margin, atol=1e-12
+        lhs - qp.lower[qp.layout.rows.obstacles.slice][0], dist - 0.5 - margin, atol=1e-12
     )
 
 

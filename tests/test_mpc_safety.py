@@ -123,7 +123,7 @@ def test_noise_free_runs_keep_the_clearance_floor(scenario):
 class _Failing:
     name = "failing"
 
-    def solve(self, qp, z0=None, y0=None):
+    def solve(self, qp, warm_primal=None, warm_dual=None):
         return QPResult(None, None, "injected failure", False, 0, 0.0)
 
 
