@@ -43,12 +43,15 @@ def test_sqp_converges_to_a_fixed_point_of_the_nonlinear_model():
     # at the fixed point the linearisation is exact: the plan obeys the unicycle
     np.testing.assert_allclose(plan.states, _rollout(x, plan.controls, sc.dt), atol=1e-5)
     np.testing.assert_allclose(u, plan.controls[0])
-    # and one more SQP iteration from it does not move it
+    # and one more SQP iteration from it, linearised about the plan, does not move it
     qp = ctrl.qp
     qp.update(x, plan.states, plan.controls, plan.references)
-    res = ctrl.backend.solve(qp, ctrl._primal, ctrl._dual)
+    res = ctrl.backend.solve(qp)
     assert res.success
-    np.testing.assert_allclose(res.primal, ctrl._primal, atol=1e-5)
+    controls, states, slacks = qp.unpack(res.primal)
+    np.testing.assert_allclose(controls, plan.controls, atol=1e-5)
+    np.testing.assert_allclose(states, plan.states[1:], atol=1e-5)
+    np.testing.assert_allclose(slacks, plan.slacks, atol=1e-5)
 
 
 def test_one_sqp_iteration_differs_from_the_fixed_point_far_from_it():

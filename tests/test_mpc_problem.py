@@ -231,33 +231,240 @@ def test_cost_matches_explicit_formula():
     np.testing.assert_allclose(S2, S)
 
 
-def test_sparsity_pattern_is_fixed():
+# --- the documented layout, spelled out independently of mpc.QPLayout ------------------
+# z = [u_0 ... u_{N-1}, x_1 ... x_N, σ_1 ... σ_N]; rows: dynamics (3N), inputs (2N),
+# slacks (N), obstacles (N n_obs), box (4N), each block stacked by prediction step.
+
+
+def _iu(N, t, k):  # u_t, component k
+    return 2 * t + k
+
+
+def _ix(N, t, k):  # x_{t+1}, component k
+    return 2 * N + 3 * t + k
+
+
+def _js(N, t):  # σ_{t+1}
+    return 5 * N + t
+
+
+def _dense_qp(qp, x0, states, controls, references):
+    """A, lower, upper and the linear cost assembled densely, entry by entry, from
+    linearize() and halfspaces() at the documented positions."""
+    N, n_o = qp.horizon, qp.n_obstacles
+    n, m = 6 * N, (10 + n_o) * N
+    row_in, row_sl, row_ob, row_bx = 3 * N, 5 * N, 6 * N, 6 * N + n_o * N
+    nominal = states[:N].copy()
+    nominal[0] = x0
+    floored = np.column_stack([np.maximum(controls[:, 0], qp.linearization_speed), controls[:, 1]])
+    A_t, _, c_t = linearize(nominal, floored, qp.dt)  # heading column at the floored speed
+    _, B_t, _ = linearize(nominal, controls, qp.dt)
+    rho = np.full(N, qp.slack_penalty)
+    rho[0] *= qp.first_step_penalty
+    A = np.zeros((m, n))
+    lower, upper = np.zeros(m), np.zeros(m)
+    for t in range(N):
+        for k in range(3):  # x_{t+1} − A_t x_t − B_t u_t = c_t (+ A_0 x_0 at t = 0)
+            r = 3 * t + k
+            A[r, _ix(N, t, k)] = 1.0
+            for i in range(2):
+                A[r, _iu(N, t, i)] = -B_t[t, k, i]
+            if t > 0:
+                for i in range(3):
+                    A[r, _ix(N, t - 1, i)] = -A_t[t, k, i]
+            rhs = c_t[t, k] + (A_t[0, k] @ x0 if t == 0 else 0.0)
+            lower[r] = upper[r] = rhs
+        for k, (lo, hi) in enumerate([qp.v_range, qp.w_range]):
+            r = row_in + 2 * t + k
+            A[r, _iu(N, t, k)] = 1.0
+            lower[r], upper[r] = lo, hi
+        A[row_sl + t, _js(N, t)] = 1.0
+        lower[row_sl + t], upper[row_sl + t] = 0.0, np.inf
+    normals, offsets = halfspaces(states[1:, :2], qp.obstacles, fallback=x0[:2])
+    for t in range(N):
+        for j in range(n_o):
+            r = row_ob + n_o * t + j
+            A[r, _ix(N, t, 0)], A[r, _ix(N, t, 1)] = normals[t, j]
+            A[r, _js(N, t)] = 1.0 / rho[t]
+            lower[r], upper[r] = offsets[t, j] + qp.margins[t], np.inf
+        xmin, xmax, ymin, ymax = qp.bounds
+        mt = qp.margins[t]
+        for k, (coord, sign, lo, hi) in enumerate(
+            [
+                (0, 1.0, xmin + mt, np.inf),
+                (0, -1.0, -np.inf, xmax - mt),
+                (1, 1.0, ymin + mt, np.inf),
+                (1, -1.0, -np.inf, ymax - mt),
+            ]
+        ):
+            r = row_bx + 4 * t + k
+            A[r, _ix(N, t, coord)] = 1.0
+            A[r, _js(N, t)] = sign / rho[t]
+            lower[r], upper[r] = lo, hi
+    w = qp.gamma ** np.arange(N)
+    w[-1] *= qp.terminal
+    cost = np.zeros(n)
+    for t in range(N):
+        cost[_ix(N, t, 0) : _ix(N, t, 2)] = -2.0 * w[t] * (qp.Q @ references[t, :2])
+        cost[_ix(N, t, 2)] = -2.0 * w[t] * qp.q_heading * references[t, 2]
+        cost[_js(N, t)] = 1.0
+    return A, lower, upper, cost
+
+
+def _nominal_cases(rng, N, obstacles):
+    """Very different nominal trajectories: random, stopped, headings at ±π, on a centre."""
+    cases = []
+    states, controls = _random_nominal(rng, N)
+    cases.append(("random", states, controls))
+    stopped = states.copy()
+    stopped[:, :2] = stopped[0, :2]  # standing still, turning
+    still = controls.copy()
+    still[:, 0] = 0.0  # nominal speed 0
+    cases.append(("stopped", stopped, still))
+    pm_pi = states.copy()
+    pm_pi[:, 2] = np.where(np.arange(N + 1) % 2, np.pi - 1e-12, -np.pi + 1e-12)
+    pm_pi[-1, 2] = np.pi
+    cases.append(("headings at ±π", pm_pi, controls))
+    big = states.copy()
+    big[:, 2] += 6 * np.pi  # unwrapped far from [−π, π)
+    cases.append(("unwrapped headings", big, controls * [0.01, 1.0]))
+    centre = states.copy()
+    centre[2:4, :2] = obstacles[1, :2]  # on an obstacle's centre: the fallback normal
+    cases.append(("on a centre", centre, controls))
+    return cases
+
+
+@pytest.mark.parametrize("linearization_speed", [0.0, 0.3])
+def test_update_writes_every_value_in_its_slot_on_a_fixed_pattern(linearization_speed):
+    """The sparsity pattern is fixed, P is constant, and after every update A, the bounds
+    and the linear cost equal a dense assembly from linearize() and halfspaces()."""
     rng = np.random.default_rng(5)
-    qp = _qp(6)
-    indices, indptr = qp.A.indices.copy(), qp.A.indptr.copy()
-    for _ in range(3):
-        states, controls = _random_nominal(rng, 6)
-        controls[2, 0] = 0.0  # zero values stay stored
-        qp.update(states[0], states, controls, np.zeros((6, 3)))
-        assert np.array_equal(qp.A.indices, indices)
-        assert np.array_equal(qp.A.indptr, indptr)
+    N = 6
+    obstacles = np.array([(-2.0, -2.0, 0.5), (1.0, 2.0, 0.5), (0.0, 0.5, 0.3)])
+    qp = _qp(
+        N,
+        obstacles=obstacles,
+        linearization_speed=linearization_speed,
+        first_step_penalty=4.0,
+    )
+    indices, indptr, nnz = qp.A.indices.copy(), qp.A.indptr.copy(), qp.A.nnz
+    P = (qp.P.data.copy(), qp.P.indices.copy(), qp.P.indptr.copy())
+    P_full = qp.P_full.toarray()
+    margin_sets = [np.zeros(N), np.linspace(0.05, 0.6, N), np.full(N, 2.0)]
+    for i, (label, states, controls) in enumerate(_nominal_cases(rng, N, obstacles)):
+        qp.set_margins(margin_sets[i % len(margin_sets)])
+        refs = np.column_stack([rng.uniform(-40, 40, (N, 2)), rng.choice([-np.pi, np.pi, 20.0], N)])
+        x0 = states[0] + [0.1, -0.2, 0.05]  # x0 is not x̄_0: the update must use x0
+        qp.update(x0, states, controls, refs)
+        assert np.array_equal(qp.A.indices, indices), label
+        assert np.array_equal(qp.A.indptr, indptr), label
+        assert qp.A.nnz == nnz, label
+        assert np.array_equal(qp.P.data, P[0]) and np.array_equal(qp.P.indices, P[1])
+        assert np.array_equal(qp.P.indptr, P[2]) and np.array_equal(qp.P_full.toarray(), P_full)
+        A, lower, upper, cost = _dense_qp(qp, x0, states, controls, refs)
+        np.testing.assert_allclose(qp.A.toarray(), A, rtol=0, atol=1e-12, err_msg=label)
+        np.testing.assert_allclose(qp.lower, lower, rtol=0, atol=1e-12, err_msg=label)
+        np.testing.assert_allclose(qp.upper, upper, rtol=0, atol=1e-12, err_msg=label)
+        np.testing.assert_allclose(qp.linear_cost, cost, rtol=1e-14, atol=1e-12, err_msg=label)
 
 
-def test_shift_indices_move_blocks():
-    qp = _qp(4)
-    U = np.arange(8.0).reshape(4, 2)
-    X = 100 + np.arange(12.0).reshape(4, 3)
+def test_layout_names_the_documented_blocks():
+    N, n_o = 4, 3
+    layout = _qp(N, obstacles=[(-1.0, 0.0, 0.2), (1.0, 0.0, 0.2), (0.0, 1.0, 0.2)]).layout
+    assert layout == mpc.QPLayout.for_horizon(N, n_o)
+    var, row = layout.variables, layout.rows
+    expected_var = [("controls", 0, 2), ("states", 2 * N, 3), ("slacks", 5 * N, 1)]
+    expected_row = [
+        ("dynamics", 0, 3),
+        ("inputs", 3 * N, 2),
+        ("slacks", 5 * N, 1),
+        ("obstacles", 6 * N, n_o),
+        ("box", 6 * N + n_o * N, 4),
+    ]
+    for blocks, expected in ((var.blocks, expected_var), (row.blocks, expected_row)):
+        assert [(b.name, b.start, b.width) for b in blocks] == expected
+        assert all(b.steps == N for b in blocks)
+    assert layout.n_variables == 6 * N and layout.n_rows == (10 + n_o) * N
+    assert var.states.slice == slice(2 * N, 5 * N)
+    np.testing.assert_array_equal(row.box.indices()[1], 6 * N + n_o * N + 4 + np.arange(4))
+    z = np.arange(6.0 * N)
+    assert np.shares_memory(var.states.view(z), z)
+    np.testing.assert_array_equal(var.states.view(z)[2], z[2 * N + 6 : 2 * N + 9])
+
+
+@pytest.mark.parametrize("shift", [1, 2, 3, 4, 7])
+def test_primal_shift_moves_every_block_one_step_and_repeats_the_last(shift):
+    N = 4
+    qp = _qp(N, first_step_penalty=3.0)
+    U = np.arange(8.0).reshape(N, 2)
+    X = 100 + np.arange(12.0).reshape(N, 3)
     S = np.array([1.0, 2.0, 3.0, 4.0])
     z = qp.pack(U, X, S)
-    primal, _ = qp.shift_indices(1)
+    primal, _ = qp.shift_indices(shift)
+    src = np.minimum(np.arange(N) + shift, N - 1)
     U1, X1, S1 = qp.unpack(z[primal])
-    np.testing.assert_allclose(U1, U[[1, 2, 3, 3]])
-    np.testing.assert_allclose(X1, X[[1, 2, 3, 3]])
-    np.testing.assert_allclose(S1, S[[1, 2, 3, 3]])
+    np.testing.assert_array_equal(U1, U[src])
+    np.testing.assert_array_equal(X1, X[src])
+    # the slacks are stored scaled by a per-step weight (heavier first step): the shift
+    # moves the stored σ, so unpacking divides by the weight of the destination step
+    np.testing.assert_array_equal(z[primal][5 * N :], z[5 * N :][src])
+    np.testing.assert_allclose(S1 * qp.slack_weights, S[src] * qp.slack_weights[src])
+
+
+@pytest.mark.parametrize("shift", [1, 2, 5, 9])
+def test_dual_shift_moves_every_row_block_one_step_and_repeats_the_last(shift):
+    N, n_o = 5, 2
+    qp = _qp(N)
+    assert qp.n_obstacles == n_o
+    widths = {"dynamics": 3, "inputs": 2, "slacks": 1, "obstacles": n_o, "box": 4}
+    # distinct values: block b, step t, component k -> 1000 b + 10 t + k
+    blocks = {
+        name: 1000 * b + 10 * np.arange(N)[:, None] + np.arange(w)[None, :]
+        for b, (name, w) in enumerate(widths.items())
+    }
+    y = np.concatenate([blocks[name].ravel() for name in widths]).astype(float)
+    assert len(y) == (10 + n_o) * N
+    _, dual = qp.shift_indices(shift)
+    shifted = y[dual]
+    src = np.minimum(np.arange(N) + shift, N - 1)
+    start = 0
+    for name, w in widths.items():
+        got = shifted[start : start + N * w].reshape(N, w)
+        np.testing.assert_array_equal(got, blocks[name][src], err_msg=name)
+        start += N * w
+    assert start == len(shifted)
 
 
 def test_exports():
-    # the order of __all__ is ruff's (RUF022); here: no duplicates, and every name exists
-    assert len(set(mpc.__all__)) == len(mpc.__all__)
+    """Each mpc module's __all__ lists exactly the public classes and functions it defines,
+    and the package re-exports only names of its modules' __all__, the same objects."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    listed_in_modules = {}
+    for info in pkgutil.iter_modules(mpc.__path__):
+        module = importlib.import_module(f"mpc.{info.name}")
+        listed = set(module.__all__)
+        assert len(listed) == len(module.__all__), f"duplicates in {module.__name__}.__all__"
+        defined = {
+            name
+            for name, value in vars(module).items()
+            if not name.startswith("_")
+            and (inspect.isclass(value) or inspect.isfunction(value))
+            and value.__module__ == module.__name__
+        }
+        assert defined - listed == set(), f"{module.__name__}: public but not in __all__"
+        for name in listed - defined:  # constants: defined here, not imported objects
+            value = getattr(module, name)
+            assert not (inspect.isclass(value) or inspect.isfunction(value)), (module, name)
+        for name in listed:
+            listed_in_modules.setdefault(name, getattr(module, name))
     for name in mpc.__all__:
-        assert hasattr(mpc, name)
+        assert name in listed_in_modules, f"mpc.{name} is not in any mpc module's __all__"
+        assert getattr(mpc, name) is listed_in_modules[name], name
+        value = getattr(mpc, name)
+        if inspect.isclass(value) or inspect.isfunction(value):
+            assert inspect.getdoc(value), f"mpc.{name} has no docstring"
+    # the layout every backend reads is part of the public API
+    assert "QPLayout" in mpc.__all__ and "TrackingQP" in mpc.__all__
