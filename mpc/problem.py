@@ -3,15 +3,18 @@
 The unicycle is linearised about a nominal trajectory (x̄_t, ū_t), t = 0 ... N, and the
 receding-horizon problem becomes the convex QP, in OSQP's form,
 
-    minimise    ½ zᵀ P z + qᵀ z
-    subject to  l <= A z <= u
+    minimise    ½ zᵀ P z + cᵀ z
+    subject to  lower <= A z <= upper
 
 over ``z = [u_0 ... u_{N-1}, x_1 ... x_N, s_1 ... s_N]`` (controls, predicted states and
 one constraint slack per prediction step; x_0 is the measured state and not a variable).
+:class:`TrackingQP` stores P, A and the vectors as ``P``, ``A``, ``linear_cost`` (c, OSQP's
+``q``), ``lower`` and ``upper`` (OSQP's ``l`` and ``u``), so that q stays the heading
+weight (``q_heading``) and u a control.
 
 Cost (weights ``w_t = γ^(t-1)`` on x_t, ``terminal`` times that on x_N, ``γ^t`` on u_t)::
 
-    Σ_t w_t [(p_t − r_t)ᵀ Q (p_t − r_t) + q (θ_t − α_t)²] + Σ_t γ^t u_tᵀ R u_t
+    Σ_t w_t [(p_t − r_t)ᵀ Q (p_t − r_t) + q_heading (θ_t − α_t)²] + Σ_t γ^t u_tᵀ R u_t
         + Σ_t (ρ s_t + ½ μ s_t²)
 
 with the reference heading α_t unwrapped along the horizon, starting within π of the
@@ -27,6 +30,14 @@ Constraints, rows in this order (each block is indexed by the prediction step):
   which contains no point of the disc, so satisfying it is safe whatever the nominal;
 * box (4N): ``xmin + m_t <= px_t + s_t``, ``px_t − s_t <= xmax − m_t``, same for y.
 
+This layout is defined once, by :class:`QPLayout` (``TrackingQP.layout``): its
+``variables`` (a :class:`VariableLayout`: ``controls``, ``states``, ``slacks``) and its
+``rows`` (a :class:`RowLayout`: ``dynamics``, ``inputs``, ``slacks``, ``obstacles``,
+``box``) are :class:`Block` s, each with its ``slice``, its per-step ``width`` and views
+and indices by step. The assembly, :meth:`TrackingQP.pack` and :meth:`TrackingQP.unpack`,
+the warm-start shift (:meth:`QPLayout.shift_indices`: every block's step t taken from step
+t + shift, the last repeated) and every backend read positions from it by name.
+
 Only the values of A change from step to step (the linearisation and the normals), on a
 pattern fixed at construction; P is constant. :class:`TrackingQP` keeps, for every stored
 entry of A's CSC data, the index of the quantity it comes from, so an update is one
@@ -35,6 +46,9 @@ vectorised gather.
 
 from __future__ import annotations
 
+import builtins
+from dataclasses import dataclass, fields
+
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
@@ -42,7 +56,11 @@ from numpy.typing import ArrayLike, NDArray
 from sim.model import jacobian_control, jacobian_state
 
 __all__ = [
+    "Block",
+    "QPLayout",
+    "RowLayout",
     "TrackingQP",
+    "VariableLayout",
     "halfspaces",
     "linearize",
     "noise_margins",
@@ -212,20 +230,207 @@ def unwrap_headings(heading: float, angles: ArrayLike) -> NDArray[np.float64]:
     return heading + np.cumsum(steps)
 
 
-def _block_shift(n_blocks: int, block: int, offset: int, shift: int) -> NDArray[np.intp]:
-    """Indices that move a stacked block vector forward by ``shift`` blocks.
+@dataclass(frozen=True)
+class Block:
+    """A stretch of a stacked vector holding one equal-width piece per prediction step.
 
-    Entry t of the result's blocks comes from block min(t + shift, n_blocks − 1).
+    Entries ``start + t * width + k``, t = 0 ... steps − 1, k = 0 ... width − 1, are
+    component k of step t.
+
+    Attributes
+    ----------
+    name : str
+        What the block holds ("controls", "dynamics", ...).
+    start : int
+        Position of the block's first entry in the stacked vector.
+    steps : int
+        Number of prediction steps (the horizon N).
+    width : int
+        Entries per step (0 for an empty block, e.g. no obstacles).
     """
-    src = np.minimum(np.arange(n_blocks) + shift, n_blocks - 1)
-    return (offset + src[:, None] * block + np.arange(block)[None, :]).ravel()
+
+    name: str
+    start: int
+    steps: int
+    width: int
+
+    @property
+    def size(self) -> int:
+        """Number of entries, ``steps * width``."""
+        return self.steps * self.width
+
+    @property
+    def stop(self) -> int:
+        """One past the block's last entry."""
+        return self.start + self.size
+
+    @property
+    def slice(self) -> builtins.slice:
+        """The block's entries, ``slice(start, stop)``."""
+        return slice(self.start, self.stop)
+
+    def indices(self) -> NDArray[np.intp]:
+        """Positions of the block's entries, shape (steps, width): row t is step t."""
+        t = np.arange(self.steps)
+        return self.start + self.width * t[:, None] + np.arange(self.width)
+
+    def view(self, vector: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The block of a stacked ``vector`` as a (steps, width) view (writes go through)."""
+        return vector[self.slice].reshape(self.steps, self.width)
+
+    def shift_indices(self, shift: int) -> NDArray[np.intp]:
+        """Positions, flat, that move the block ``shift`` steps forward in time.
+
+        Step t of ``vector[result]`` is step min(t + shift, steps − 1) of the block:
+        the block's later steps moved forward, its last step repeated.
+        """
+        src = np.minimum(np.arange(self.steps) + shift, self.steps - 1)
+        return (self.start + src[:, None] * self.width + np.arange(self.width)[None, :]).ravel()
+
+
+@dataclass(frozen=True)
+class _Stack:
+    """Blocks laid end to end, in field order, from position 0 (base of the two layouts)."""
+
+    def __post_init__(self) -> None:
+        stop = 0
+        for block in self.blocks:
+            if block.start != stop:  # pragma: no cover - a construction bug
+                raise ValueError(f"block {block.name!r} starts at {block.start}, not {stop}")
+            stop = block.stop
+
+    @property
+    def blocks(self) -> tuple[Block, ...]:
+        """The blocks in the order they are stacked."""
+        return tuple(getattr(self, f.name) for f in fields(self))
+
+    @property
+    def size(self) -> int:
+        """Length of the stacked vector."""
+        return self.blocks[-1].stop
+
+    def shift_indices(self, shift: int) -> NDArray[np.intp]:
+        """Positions that move a stacked vector ``shift`` steps forward in time.
+
+        ``vector[result]`` has, in every block, step t taken from step t + shift of the
+        same block, and the last step repeated where t + shift is past the horizon.
+        """
+        return np.concatenate([block.shift_indices(shift) for block in self.blocks])
+
+    @classmethod
+    def _stacked(cls, steps: int, widths: dict[str, int]):
+        start = 0
+        blocks = {}
+        for name, width in widths.items():
+            blocks[name] = Block(name, start, steps, width)
+            start += steps * width
+        return cls(**blocks)
+
+
+@dataclass(frozen=True)
+class VariableLayout(_Stack):
+    """The QP variable ``z = [u_0 ... u_{N-1}, x_1 ... x_N, σ_1 ... σ_N]``, by block.
+
+    Attributes
+    ----------
+    controls : Block
+        u_t = (v_t, ω_t), width 2.
+    states : Block
+        x_{t+1} = (px, py, θ), width 3.
+    slacks : Block
+        σ_{t+1} = ρ_t s_{t+1}, the scaled slack, width 1.
+    """
+
+    controls: Block
+    states: Block
+    slacks: Block
+
+
+@dataclass(frozen=True)
+class RowLayout(_Stack):
+    """The rows of the constraint matrix A (and of the dual), by block.
+
+    Attributes
+    ----------
+    dynamics : Block
+        ``x_{t+1} − A_t x_t − B_t u_t = c_t``, width 3 (equalities).
+    inputs : Block
+        ``v_t`` and ``ω_t`` in their ranges, width 2, in the order of the controls.
+    slacks : Block
+        ``σ_{t+1} >= 0``, width 1.
+    obstacles : Block
+        One tangent half-space per obstacle, width n_obs.
+    box : Block
+        ``px + s >= xmin + m``, ``px − s <= xmax − m``, the same for y: width 4.
+    """
+
+    dynamics: Block
+    inputs: Block
+    slacks: Block
+    obstacles: Block
+    box: Block
+
+
+@dataclass(frozen=True)
+class QPLayout:
+    """Where everything sits in the QP: variable blocks and row blocks, defined once.
+
+    Build it with :meth:`for_horizon`. Each block is indexed by the prediction step, so
+    one generic shift (:meth:`shift_indices`) moves a primal or a dual solution forward
+    in time for the next step's warm start.
+
+    Attributes
+    ----------
+    horizon : int
+        N, the number of predicted steps.
+    n_obstacles : int
+        Number of obstacles (the width of the obstacle rows).
+    variables : VariableLayout
+        The blocks of the primal vector z (length :attr:`n_variables`).
+    rows : RowLayout
+        The blocks of the rows of A, of the bound vectors and of the dual vector
+        (length :attr:`n_rows`).
+    """
+
+    horizon: int
+    n_obstacles: int
+    variables: VariableLayout
+    rows: RowLayout
+
+    @classmethod
+    def for_horizon(cls, horizon: int, n_obstacles: int) -> QPLayout:
+        """The layout of :class:`TrackingQP` for ``horizon`` steps and ``n_obstacles``."""
+        N, n_o = int(horizon), int(n_obstacles)
+        variables = VariableLayout._stacked(N, {"controls": 2, "states": 3, "slacks": 1})
+        rows = RowLayout._stacked(
+            N, {"dynamics": 3, "inputs": 2, "slacks": 1, "obstacles": n_o, "box": 4}
+        )
+        return cls(N, n_o, variables, rows)
+
+    @property
+    def n_variables(self) -> int:
+        """Length of the primal vector z (6 N)."""
+        return self.variables.size
+
+    @property
+    def n_rows(self) -> int:
+        """Number of constraint rows, the length of the dual vector ((10 + n_obs) N)."""
+        return self.rows.size
+
+    def shift_indices(self, shift: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """Index arrays moving a primal z and a dual y ``shift`` steps forward in time.
+
+        ``z[primal]`` and ``y[dual]`` have in every block step t taken from step
+        t + shift of the same block, the last step repeated.
+        """
+        return self.variables.shift_indices(shift), self.rows.shift_indices(shift)
 
 
 class TrackingQP:
-    """The QP of one SQP iteration, with P, A, l, u, q stored for OSQP and updated in place.
+    """The QP of one SQP iteration, its matrices and vectors stored for OSQP, updated in place.
 
     The slack of step t enters the QP scaled, as the variable ``σ_t = ρ s_t``: its linear
-    cost is then 1 instead of ρ, which keeps OSQP's cost scaling (driven by ‖q‖∞) from
+    cost is then 1 instead of ρ, which keeps OSQP's cost scaling (driven by ‖c‖∞) from
     shrinking the tracking cost by ρ — with unscaled slacks and ρ = 1000, OSQP needs
     about four times more iterations. :meth:`unpack` and :meth:`pack` convert back.
 
@@ -243,8 +448,8 @@ class TrackingQP:
         Hard input bounds.
     Q : ndarray, shape (2, 2)
         Position weight (symmetric positive definite).
-    q : float
-        Heading weight.
+    q_heading : float
+        Heading weight (``CECSettings.q``).
     R : ndarray, shape (2, 2)
         Control weight (symmetric positive definite).
     gamma : float
@@ -266,12 +471,17 @@ class TrackingQP:
 
     Attributes
     ----------
+    layout : QPLayout
+        Where the variable blocks and the row blocks sit (the one definition).
     P : scipy.sparse.csc_matrix
         Upper triangle of the Hessian (OSQP's convention); ``P_full`` is the symmetric one.
-    q, l, u : ndarray
-        The vectors, updated in place by :meth:`update`.
+    linear_cost : ndarray, shape (n_variables,)
+        c, the linear cost (OSQP's ``q``), updated in place by :meth:`update`.
     A : scipy.sparse.csc_matrix
         The constraint matrix; ``A.data`` is updated in place by :meth:`update`.
+    lower, upper : ndarray, shape (n_rows,)
+        The row bounds ``lower <= A z <= upper`` (OSQP's ``l`` and ``u``; ±inf where a
+        side is open), updated in place by :meth:`update` and :meth:`set_margins`.
     """
 
     def __init__(
@@ -283,7 +493,7 @@ class TrackingQP:
         v_range: tuple[float, float],
         w_range: tuple[float, float],
         Q: NDArray[np.float64],
-        q: float,
+        q_heading: float,
         R: NDArray[np.float64],
         gamma: float,
         terminal: float,
@@ -303,7 +513,7 @@ class TrackingQP:
         self.v_range = tuple(float(b) for b in v_range)
         self.w_range = tuple(float(b) for b in w_range)
         self.Q = np.asarray(Q, dtype=float)
-        self.q_heading = float(q)
+        self.q_heading = float(q_heading)
         self.R = np.asarray(R, dtype=float)
         self.gamma = float(gamma)
         self.terminal = float(terminal)
@@ -318,28 +528,18 @@ class TrackingQP:
         self.slack_weights = rho
         dt = self.dt
 
-        # --- variable layout ---------------------------------------------------------
-        self.n = 6 * N
-        self.sl_u = slice(0, 2 * N)
-        self.sl_x = slice(2 * N, 5 * N)
-        self.sl_s = slice(5 * N, 6 * N)
-        t = np.arange(N)
-        iu = 2 * t[:, None] + np.arange(2)  # (N, 2): u_t
-        ix = 2 * N + 3 * t[:, None] + np.arange(3)  # (N, 3): x_{t+1}
-        js = 5 * N + t  # (N,): σ_{t+1} = ρ s_{t+1}
-
-        # --- row layout ----------------------------------------------------------------
-        self.row_dyn = slice(0, 3 * N)
-        self.row_inp = slice(3 * N, 5 * N)
-        self.row_slk = slice(5 * N, 6 * N)
-        self.row_obs = slice(6 * N, 6 * N + n_o * N)
-        self.row_box = slice(6 * N + n_o * N, 10 * N + n_o * N)
-        self.m = 10 * N + n_o * N
-        rd = 3 * t[:, None] + np.arange(3)  # (N, 3)
-        ri = 3 * N + 2 * t[:, None] + np.arange(2)  # (N, 2)
-        rs = 5 * N + t
-        ro = 6 * N + n_o * t[:, None] + np.arange(n_o)  # (N, n_o)
-        rb = 6 * N + n_o * N + 4 * t[:, None] + np.arange(4)  # (N, 4)
+        # --- layout: variable blocks and row blocks -------------------------------------
+        self.layout = layout = QPLayout.for_horizon(N, n_o)
+        var, row = layout.variables, layout.rows
+        n_vars, n_rows = layout.n_variables, layout.n_rows
+        iu = var.controls.indices()  # (N, 2): u_t
+        ix = var.states.indices()  # (N, 3): x_{t+1}
+        js = var.slacks.indices()[:, 0]  # (N,): σ_{t+1} = ρ s_{t+1}
+        rd = row.dynamics.indices()  # (N, 3)
+        ri = row.inputs.indices()  # (N, 2)
+        rs = row.slacks.indices()[:, 0]  # (N,)
+        ro = row.obstacles.indices()  # (N, n_o)
+        rb = row.box.indices()  # (N, 4)
 
         # --- the entries of A, with the source of their values -------------------------
         # Each update writes the varying values into ``self._src``:
@@ -350,12 +550,12 @@ class TrackingQP:
         n_a = 2 * (N - 1)
         n_b = 2 * N
         n_n = 2 * N * n_o
-        self._n_var = n_var = n_a + n_b + n_n
+        self._n_varying = n_varying = n_a + n_b + n_n
         consts: list[float] = []
 
         def add_const(r, c, value):
             value = np.broadcast_to(np.asarray(value, dtype=float), np.shape(r)).ravel()
-            start = n_var + len(consts)
+            start = n_varying + len(consts)
             consts.extend(value.tolist())
             rows.append(np.ravel(r))
             cols.append(np.ravel(c))
@@ -390,11 +590,11 @@ class TrackingQP:
         rows_a = np.concatenate(rows)
         cols_a = np.concatenate(cols)
         srcs_a = np.concatenate(srcs)
-        self._src = np.zeros(n_var + len(consts))
-        self._src[n_var:] = consts
+        self._src = np.zeros(n_varying + len(consts))
+        self._src[n_varying:] = consts
         # Tag each entry with its position, let scipy sort into CSC, read the order back.
         tag = sp.coo_matrix(
-            (np.arange(1, len(rows_a) + 1, dtype=float), (rows_a, cols_a)), shape=(self.m, self.n)
+            (np.arange(1, len(rows_a) + 1, dtype=float), (rows_a, cols_a)), shape=(n_rows, n_vars)
         ).tocsc()
         tag.sort_indices()
         if tag.nnz != len(rows_a):  # pragma: no cover - a construction bug
@@ -402,7 +602,7 @@ class TrackingQP:
         self._a_gather = srcs_a[tag.data.astype(np.intp) - 1]
         self.A = sp.csc_matrix(
             (self._src[self._a_gather], tag.indices.copy(), tag.indptr.copy()),
-            shape=(self.m, self.n),
+            shape=(n_rows, n_vars),
         )
 
         # --- cost ---------------------------------------------------------------------
@@ -419,35 +619,31 @@ class TrackingQP:
         blocks.append(np.diag(self.slack_quadratic * (rho / self.slack_penalty) / rho**2))
         self.P_full = sp.block_diag(blocks, format="csc")
         self.P = sp.triu(self.P_full, format="csc")
-        self.q = np.zeros(self.n)
-        self.q[self.sl_s] = 1.0  # ρ s = σ
-        self._q_pos = self.q[self.sl_x].reshape(N, 3)  # view
+        self.linear_cost = np.zeros(n_vars)
+        self.linear_cost[var.slacks.slice] = 1.0  # ρ s = σ
+        self._cost_states = var.states.view(self.linear_cost)
         self._twoQw = 2.0 * self.Q  # r Q (Q symmetric), times w below
         self._w_col = w_x[:, None]
         self._wq = 2.0 * w_x * self.q_heading
 
         # --- bounds -------------------------------------------------------------------
-        self.l = np.zeros(self.m)
-        self.u = np.zeros(self.m)
-        lo = np.array([self.v_range[0], self.w_range[0]])
-        hi = np.array([self.v_range[1], self.w_range[1]])
-        self.l[self.row_inp] = np.tile(lo, N)
-        self.u[self.row_inp] = np.tile(hi, N)
-        self.l[self.row_slk] = 0.0
-        self.u[self.row_slk] = np.inf
-        self.u[self.row_obs] = np.inf
-        self._l_dyn = self.l[self.row_dyn].reshape(N, 3)  # views, written by update
-        self._u_dyn = self.u[self.row_dyn].reshape(N, 3)
-        self._l_obs = self.l[self.row_obs].reshape(N, n_o)
-        self._l_box = self.l[self.row_box].reshape(N, 4)
-        self._u_box = self.u[self.row_box].reshape(N, 4)
-        self._l_box[:, 1::2] = -np.inf
-        self._u_box[:, 0::2] = np.inf
+        self.lower = np.zeros(n_rows)
+        self.upper = np.zeros(n_rows)
+        row.inputs.view(self.lower)[:] = self.v_range[0], self.w_range[0]
+        row.inputs.view(self.upper)[:] = self.v_range[1], self.w_range[1]
+        self.lower[row.slacks.slice] = 0.0
+        self.upper[row.slacks.slice] = np.inf
+        self.upper[row.obstacles.slice] = np.inf
+        self._lower_dyn = row.dynamics.view(self.lower)  # views, written by update
+        self._upper_dyn = row.dynamics.view(self.upper)
+        self._lower_obs = row.obstacles.view(self.lower)
+        self._lower_box = row.box.view(self.lower)
+        self._upper_box = row.box.view(self.upper)
+        self._lower_box[:, 1::2] = -np.inf
+        self._upper_box[:, 0::2] = np.inf
         self.set_margins(self.margins)
 
-        # --- warm-start shifts ------------------------------------------------------
         self._shifts: dict[int, tuple[NDArray[np.intp], NDArray[np.intp]]] = {}
-        self.shift_primal, self.shift_dual = self.shift_indices(1)
 
         # The data of the last update (read by the cvxpy backend and the tests).
         self.x0 = np.zeros(3)
@@ -461,28 +657,13 @@ class TrackingQP:
     def shift_indices(self, shift: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
         """Index arrays moving a primal z and a dual y ``shift`` steps forward in time.
 
-        ``z[primal]`` is the solution ``shift`` steps later, each block t taken from block
-        t + shift and the last one repeated; ``y[dual]`` likewise for the duals.
+        ``z[primal]`` is the solution ``shift`` steps later: in every block of
+        :attr:`layout` (controls, states, slacks; for ``y[dual]`` every row block), step t
+        is taken from step t + shift and the last step repeated
+        (:meth:`QPLayout.shift_indices`, cached per shift).
         """
         if shift not in self._shifts:
-            N, n_o = self.horizon, self.n_obstacles
-            primal = np.concatenate(
-                [
-                    _block_shift(N, 2, 0, shift),
-                    _block_shift(N, 3, 2 * N, shift),
-                    _block_shift(N, 1, 5 * N, shift),
-                ]
-            )
-            dual = np.concatenate(
-                [
-                    _block_shift(N, 3, 0, shift),
-                    _block_shift(N, 2, 3 * N, shift),
-                    _block_shift(N, 1, 5 * N, shift),
-                    _block_shift(N, n_o, 6 * N, shift),
-                    _block_shift(N, 4, 6 * N + n_o * N, shift),
-                ]
-            )
-            self._shifts[shift] = (primal, dual)
+            self._shifts[shift] = self.layout.shift_indices(shift)
         return self._shifts[shift]
 
     def set_margins(self, margins: ArrayLike) -> None:
@@ -494,10 +675,10 @@ class TrackingQP:
         m = np.asarray(margins, dtype=float).reshape(self.horizon)
         self.margins = m.copy()
         xmin, xmax, ymin, ymax = self.bounds
-        self._l_box[:, 0] = xmin + m
-        self._u_box[:, 1] = xmax - m
-        self._l_box[:, 2] = ymin + m
-        self._u_box[:, 3] = ymax - m
+        self._lower_box[:, 0] = xmin + m
+        self._upper_box[:, 1] = xmax - m
+        self._lower_box[:, 2] = ymin + m
+        self._upper_box[:, 3] = ymax - m
 
     def update(
         self,
@@ -506,7 +687,7 @@ class TrackingQP:
         controls: NDArray[np.float64],
         references: NDArray[np.float64],
     ) -> None:
-        """Re-linearise about a nominal trajectory and refresh q, l, u and A's values.
+        """Re-linearise about a nominal trajectory; refresh the linear cost, bounds and A.
 
         The hot path: closed-form Jacobian entries (the same as :func:`linearize`, which
         uses ``sim``'s Jacobians and is what the tests compare against, when the nominal
@@ -544,21 +725,21 @@ class TrackingQP:
         b[:, 0] = -dt * cos
         b[:, 1] = -dt * sin
         # right-hand side c_t = f(x̄, ū) − A x̄ − B ū; for t = 0 it is c_0 + A_0 x_0 = x_0
-        dyn = self._l_dyn
+        dyn = self._lower_dyn
         dyn[:, 0] = dv * sin * theta
         dyn[:, 1] = -dv * cos * theta
         dyn[:, 2] = 0.0
         dyn[0] = x0
-        self._u_dyn[:] = dyn
+        self._upper_dyn[:] = dyn
         if self.n_obstacles:
             normals, offsets = halfspaces(states[1:, :2], self.obstacles, fallback=x0[:2])
             self.normals, self.offsets = normals, offsets
-            src[n_a + 2 * N : self._n_var] = normals.ravel()
-            np.add(offsets, self.margins[:, None], out=self._l_obs)
+            src[n_a + 2 * N : self._n_varying] = normals.ravel()
+            np.add(offsets, self.margins[:, None], out=self._lower_obs)
         np.take(src, self._a_gather, out=self.A.data)
-        # linear cost: −2 w Q r for the positions, −2 w q α for the headings
-        self._q_pos[:, :2] = -self._w_col * (references[:, :2] @ self._twoQw)
-        self._q_pos[:, 2] = -self._wq * references[:, 2]
+        # linear cost: −2 w Q r for the positions, −2 w q_heading α for the headings
+        self._cost_states[:, :2] = -self._w_col * (references[:, :2] @ self._twoQw)
+        self._cost_states[:, 2] = -self._wq * references[:, 2]
 
     def dynamics(
         self,
@@ -579,14 +760,14 @@ class TrackingQP:
         return A, B, c
 
     def constant_cost(self) -> float:
-        """The cost's constant term Σ w_t (r_tᵀ Q r_t + q α_t²) at the last update."""
+        """The cost's constant term Σ w_t (r_tᵀ Q r_t + q_heading α_t²) at the last update."""
         r = self.references
         quad = np.einsum("ti,ij,tj->t", r[:, :2], self.Q, r[:, :2]) + self.q_heading * r[:, 2] ** 2
         return float(self.state_weights @ quad)
 
     def objective(self, z: NDArray[np.float64]) -> float:
         """The full cost at z (in the QP's scaled layout), constant term included."""
-        return float(0.5 * z @ (self.P_full @ z) + self.q @ z + self.constant_cost())
+        return float(0.5 * z @ (self.P_full @ z) + self.linear_cost @ z + self.constant_cost())
 
     def unpack(
         self, z: NDArray[np.float64]
@@ -595,12 +776,8 @@ class TrackingQP:
 
         The controls and states are views into z; the slacks are unscaled (σ / ρ).
         """
-        N = self.horizon
-        return (
-            z[self.sl_u].reshape(N, 2),
-            z[self.sl_x].reshape(N, 3),
-            z[self.sl_s] / self.slack_weights,
-        )
+        var = self.layout.variables
+        return var.controls.view(z), var.states.view(z), z[var.slacks.slice] / self.slack_weights
 
     def pack(
         self,
@@ -609,13 +786,16 @@ class TrackingQP:
         slacks: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Stack controls (N, 2), states x_1 ... x_N (N, 3) and slacks s (N,) into z."""
-        z = np.empty(self.n)
-        z[self.sl_u] = np.ravel(controls)
-        z[self.sl_x] = np.ravel(states)
-        z[self.sl_s] = 0.0 if slacks is None else np.ravel(slacks) * self.slack_weights
+        var = self.layout.variables
+        z = np.empty(self.layout.n_variables)
+        z[var.controls.slice] = np.ravel(controls)
+        z[var.states.slice] = np.ravel(states)
+        z[var.slacks.slice] = 0.0 if slacks is None else np.ravel(slacks) * self.slack_weights
         return z
 
     def violation(self, z: NDArray[np.float64]) -> float:
-        """Largest violation of l <= A z <= u at z (0 if feasible)."""
+        """Largest violation of lower <= A z <= upper at z (0 if feasible)."""
         az = self.A @ z
-        return float(max(np.max(self.l - az, initial=0.0), np.max(az - self.u, initial=0.0)))
+        return float(
+            max(np.max(self.lower - az, initial=0.0), np.max(az - self.upper, initial=0.0))
+        )

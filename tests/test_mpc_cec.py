@@ -43,12 +43,15 @@ def test_sqp_converges_to_a_fixed_point_of_the_nonlinear_model():
     # at the fixed point the linearisation is exact: the plan obeys the unicycle
     np.testing.assert_allclose(plan.states, _rollout(x, plan.controls, sc.dt), atol=1e-5)
     np.testing.assert_allclose(u, plan.controls[0])
-    # and one more SQP iteration from it does not move it
+    # and one more SQP iteration from it, linearised about the plan, does not move it
     qp = ctrl.qp
     qp.update(x, plan.states, plan.controls, plan.references)
-    res = ctrl.backend.solve(qp, ctrl._z, ctrl._y)
+    res = ctrl.backend.solve(qp)
     assert res.success
-    np.testing.assert_allclose(res.z, ctrl._z, atol=1e-5)
+    controls, states, slacks = qp.unpack(res.primal)
+    np.testing.assert_allclose(controls, plan.controls, atol=1e-5)
+    np.testing.assert_allclose(states, plan.states[1:], atol=1e-5)
+    np.testing.assert_allclose(slacks, plan.slacks, atol=1e-5)
 
 
 def test_one_sqp_iteration_differs_from_the_fixed_point_far_from_it():
@@ -124,7 +127,7 @@ class _Failing:
     def __init__(self):
         self.calls = 0
 
-    def solve(self, qp, z0=None, y0=None):
+    def solve(self, qp, warm_primal=None, warm_dual=None):
         self.calls += 1
         return QPResult(None, None, "injected failure", False, 0, 0.0)
 
