@@ -5,8 +5,9 @@ over the same noise seeds:
 
 - ``sqp``: ``mpc.CEC`` with its defaults (one QP per step on OSQP);
 - ``nlp-seed``: ``mpc.NLP`` with the seed's defaults (its cost, horizon 13);
-- ``nlp-matched``: ``mpc.NLP`` solving exactly the CEC's problem — the CEC's horizon,
-  weights, discount, terminal weight, quadratic heading term and per-step back-off — but
+- ``nlp-matched``: ``mpc.NLP(scenario, settings=cec.settings)``, solving exactly the CEC's
+  problem — the CEC's horizon, weights, discount, terminal weight, quadratic heading term
+  and per-step back-off (at the start of a run: the NLP keeps no risk account) — but
   nonlinear, with hard constraints, to IPOPT's tolerance.
 
 Reported: time per step (median, p95, p99; the whole control call), the time ratio
@@ -25,6 +26,7 @@ ratio, measured in one run, is the figure to quote.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -37,8 +39,12 @@ import numpy as np
 
 import sim
 from sim.cli import add_scenario_argument, parse_steps, scenario_from_args
+from sim.evaluation import jsonable
 
 RESULTS = Path(__file__).resolve().parent / "results"
+#: The seed document's state weights on its own indexing (x_k scored with γ^k, as
+#: ``realised_cost(heading="seed")`` does); ``mpc.NLPSettings()`` holds them times γ.
+SEED_WEIGHTS = {"Q": np.diag([0.8, 0.3]), "q": 0.7}
 
 
 def realised_cost(
@@ -91,38 +97,13 @@ def horizon_cost(cec, k: int, x: np.ndarray, controls: np.ndarray) -> tuple[floa
     return cost, violation
 
 
-def matched_nlp_kwargs(cec) -> dict:
-    """mpc.NLP keyword arguments that pose exactly ``cec``'s problem.
-
-    The CEC scores x_{t+1} with γ^t, the NLP scores x_t with γ^t, so the NLP's state
-    weights are the CEC's divided by γ; the CEC's terminal multiplier then carries over.
-    """
-    return {
-        "horizon": cec.horizon,
-        "Q": cec.Q / cec.gamma,
-        "q": max(cec.q, 1e-12) / cec.gamma,
-        "R": cec.R,
-        "gamma": cec.gamma,
-        "terminal": cec.terminal,
-        "margin": cec.margins,
-        "heading_cost": "quadratic",
-    }
-
-
-def make_matched_nlp(scenario: sim.Scenario):
-    """``mpc.NLP`` on the problem of ``mpc.CEC(scenario)`` (a picklable factory)."""
-    import mpc
-    from mpc.nlp import NLP
-
-    return NLP(scenario, **matched_nlp_kwargs(mpc.CEC(scenario)))
-
-
 def open_loop_gap(scenario: sim.Scenario, seed: int) -> dict:
     """Score SQP and matched-NLP plans made at the same states along one SQP run."""
     import mpc
+    from mpc.nlp import NLP
 
     cec = mpc.CEC(scenario)
-    nlp = make_matched_nlp(scenario)
+    nlp = NLP(scenario, settings=cec.settings)
     cec.reset()
     nlp.reset()
     rng = np.random.default_rng(seed)
@@ -171,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         import mpc
 
         cec_cls = mpc.CEC
-        from mpc.nlp import NLP
+        from mpc.nlp import NLP, NLPSettings
 
         NLP(horizon=1)
     except (ImportError, AttributeError) as exc:
@@ -180,25 +161,20 @@ def main(argv: list[str] | None = None) -> int:
 
     scenario = scenario_from_args(args)
     cec = cec_cls(scenario)
-    seed_nlp = NLP(scenario)
+    # what NLP(scenario, settings=cec.settings) is built with, for the record
+    matched_settings = NLPSettings.from_cec(cec.settings)
+    seed = dict(SEED_WEIGHTS, R=NLPSettings().R)
     costs = {
         "cost_cec_weights": partial(realised_cost, Q=cec.Q, q=cec.q, R=cec.R, heading="quadratic"),
-        "cost_seed_weights": partial(
-            realised_cost, Q=seed_nlp.Q, q=seed_nlp.q, R=seed_nlp.R, heading="seed"
-        ),
+        "cost_seed_weights": partial(realised_cost, **seed, heading="seed"),
         "discounted_cost_seed_weights": partial(
-            realised_cost,
-            Q=seed_nlp.Q,
-            q=seed_nlp.q,
-            R=seed_nlp.R,
-            heading="seed",
-            gamma=seed_nlp.gamma,
+            realised_cost, **seed, heading="seed", gamma=NLPSettings().gamma
         ),
     }
     factories = {
         "sqp": partial(cec_cls, scenario),
         "nlp-seed": partial(NLP, scenario),
-        "nlp-matched": partial(make_matched_nlp, scenario),
+        "nlp-matched": partial(NLP, scenario, settings=cec.settings),
     }
     t0 = time.perf_counter()
     evs = sim.evaluate_many(
@@ -264,8 +240,8 @@ def main(argv: list[str] | None = None) -> int:
         "workers": str(workers or 1),
         "wall_time_s": wall,
         "nlp_matched_kwargs": {
-            k: (v.tolist() if isinstance(v, np.ndarray) else v)
-            for k, v in matched_nlp_kwargs(cec).items()
+            f.name: jsonable(np.asarray(getattr(matched_settings, f.name)).tolist())
+            for f in dataclasses.fields(matched_settings)
         },
         "controllers": summary,
         "closed_loop_cost_gap_cec_weights": closed_gap,

@@ -3,13 +3,14 @@
 ``mpc.CEC(scenario)`` is a controller in the ``sim`` protocol; its QP is assembled in
 :mod:`mpc.problem` on a fixed sparsity pattern and solved by the OSQP fast path or any
 backend of :func:`available_solvers`. ``mpc.NLP(scenario)`` is the seed's full nonlinear
-CEC on CasADi + IPOPT (extra ``nlp``), the reference baseline.
+CEC on CasADi + IPOPT (extra ``nlp``), the reference baseline, configured by
+``mpc.NLPSettings`` (or by a ``CECSettings``, to pose the CEC's problem).
 """
 
 from mpc.backends import OSQP_SETTINGS, QPResult, available_solvers, make_backend
 from mpc.cec import CEC
 from mpc.exceptions import SolverNotFound
-from mpc.nlp import NLP, NLPPlan
+from mpc.nlp import NLP, NLPPlan, NLPSettings
 from mpc.plan import Fallback, Plan
 from mpc.problem import (
     TrackingQP,
@@ -28,6 +29,7 @@ __all__ = [
     "CECSettings",
     "Fallback",
     "NLPPlan",
+    "NLPSettings",
     "Plan",
     "QPResult",
     "SolverNotFound",

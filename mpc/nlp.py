@@ -1,13 +1,16 @@
 """The seed's method as a reference baseline: the full nonlinear receding-horizon CEC on IPOPT.
 
-At every step :class:`NLP` solves the deterministic finite-horizon problem of the seed
-document (§III.A) without any approximation: the unicycle model as equality constraints
-(multiple shooting), the discounted stage cost
-``Σ γ^t (p̃ᵀ Q p̃ + q (1 − cos θ̃)² + uᵀ R u)`` plus a terminal cost, hard obstacle
-constraints ``‖p_t − c‖² >= (r + margin)²``, position bounds and input bounds. The problem
-is built once with CasADi (``nlpsol`` over ``SX`` expressions, parameters for the current
-state and the reference window); each step only sets parameter values and bounds and
-warm-starts IPOPT from the shifted previous solution.
+At every step :class:`NLP` solves a deterministic finite-horizon problem without any
+approximation: the unicycle model as equality constraints (multiple shooting), the
+discounted stage cost of the seed document (§III.A) on the time indexing of
+:class:`mpc.CEC`, hard obstacle constraints ``‖p_t − c‖² >= (r + m_t)²``, position bounds
+and input bounds. The problem is built once with CasADi (``nlpsol`` over ``SX``
+expressions, parameters for the current state and the reference window); each step only
+sets parameter values and bounds and warm-starts IPOPT from the shifted previous solution.
+
+Its settings are one validated object, :class:`NLPSettings`, with the seed's defaults; the
+fields it shares with :class:`mpc.CECSettings` mean the same, so
+``NLP(scenario, settings=cec.settings)`` poses the problem of ``cec``.
 
 CasADi is the optional extra ``nlp``: ``pip install safe-tracking[nlp]``. It is imported
 when an :class:`NLP` is built, not when this module is imported.
@@ -16,22 +19,27 @@ when an :class:`NLP` is built, not when this module is imported.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.special import ndtri
 
+from mpc.problem import noise_margins, unwrap_headings
+from mpc.settings import CECSettings
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario, course
-from sim.validation import check_int, check_number, check_weight_matrix
+from sim.validation import check_int, check_number
 
-__all__ = ["NLP", "NLPPlan"]
+__all__ = ["NLP", "NLPPlan", "NLPSettings"]
 
 _INSTALL_HINT = "pip install safe-tracking[nlp]"
 _SUCCESS = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
 # How far inside its current clearance a constraint is relaxed when noise has pushed the
 # robot into the margin (so that the problem stays feasible), in metres.
 _RELAX = 1e-3
+_HEADING_COSTS = ("seed", "quadratic")
 
 
 def _import_casadi():
@@ -44,9 +52,10 @@ def _import_casadi():
     return casadi
 
 
-def _margins(value, horizon: int) -> NDArray[np.float64]:
+def _margins(value, horizon: int) -> float | NDArray[np.float64]:
+    """``margin`` validated: a number >= 0, or one per predicted step t = 1 ... horizon."""
     if np.ndim(value) == 0:
-        return np.full(horizon, check_number("margin", value, 0.0))
+        return check_number("margin", value, 0.0)
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -56,7 +65,178 @@ def _margins(value, horizon: int) -> NDArray[np.float64]:
             f"margin must be a number >= 0 or an array of shape ({horizon},) (one per "
             f"predicted step) of finite numbers >= 0, got {np.asarray(value).tolist()}"
         )
+    arr.flags.writeable = False
     return arr
+
+
+@dataclass(frozen=True, eq=False)
+class NLPSettings:
+    """Everything :class:`NLP` is configured by, except the scenario; validated once.
+
+    The defaults pose the seed's problem. The seed scores x_t with γ^t (Σ_t γ^t ℓ(x_t, u_t),
+    Q = diag(0.8, 0.3), q = 0.7); :class:`NLP` scores x_{t+1} with γ^t, like
+    :class:`mpc.CEC`, so the seed's state weights appear here multiplied by its γ = 0.6:
+    Q = diag(0.48, 0.18), q = 0.42, the same problem (the objectives differ by the constant
+    term of x_0). The seed's numbers themselves on this indexing, ``Q=(0.8, 0.3), q=0.7``,
+    weigh the states 1/γ more: on the course they track more closely (error_trans 121.5
+    against 167.5, seeds 0-4) and come closer to the obstacles.
+
+    The fields in :attr:`SHARED` are those of
+    :class:`mpc.CECSettings` with the same meaning; they are validated by the same rules
+    (by :class:`mpc.CECSettings` itself, so the two cannot drift apart), and
+    :meth:`from_cec` takes them from a CEC's settings. The others are the NLP's own.
+
+    Attributes
+    ----------
+    horizon : int
+        N >= 1, planned controls u_0 ... u_{N-1} (and predicted states x_1 ... x_N).
+        Seed: 13.
+    Q : array_like, (2, 2) or (2,)
+        Position weight, symmetric positive definite. Default diag(0.48, 0.18): the
+        seed's diag(0.8, 0.3) times γ (see above).
+    q : float
+        Heading weight, >= 0. Default 0.42: the seed's 0.7 times γ.
+    R : array_like, (2, 2) or (2,)
+        Control weight, symmetric positive definite. Seed: diag(0.4, 0.1).
+    gamma : float
+        Discount in (0, 1]. Seed: 0.6.
+    terminal : float
+        Multiplier of the last predicted state's weight, >= 0. Default 1: x_N weighs
+        like the other states (the seed leaves its terminal cost unspecified; this is
+        its sum continued one more step).
+    margin : float or array_like, shape (horizon,)
+        Clearance floor in metres, >= 0, to which the noise back-off below is added; one
+        number (as in :class:`mpc.CECSettings`) or, for the NLP only, one per predicted
+        step t = 1 ... N. Default 0.15 m (not a seed number: about 3.7 σ of the course's
+        per-step position noise); with the default ``backoff=0`` and ``risk=None`` it is
+        the whole clearance. On the course the seed's cost makes the robot lag the
+        reference, so it rarely binds (0, 0.1 and 0.15 give the same errors).
+    backoff : float
+        κ >= 0, deviations of the later steps' spread √(σ_t² − σ_1²), as in
+        :class:`mpc.CECSettings`. Default 0.
+    backoff_steps : int or None
+        σ_t grows over this many steps and then stays (None: over the whole horizon).
+        Default None.
+    risk : float or None
+        Δ in (0, 1): the first step keeps κ₁ = Φ⁻¹(1 − Δ / ``risk_steps``) deviations
+        (at most ``max_backoff``), the CEC's first back-off of a run (nothing of the
+        budget spent yet). The NLP keeps no risk account: κ₁ stays that for the whole
+        run. None (default): κ₁ = ``backoff``.
+    risk_steps : int
+        H >= 1, as in :class:`mpc.CECSettings`. Default 20.
+    max_backoff : float
+        Cap of κ₁, >= 0. Default 6.
+    heading_cost : {"seed", "quadratic"}
+        ``"seed"`` (default): q (1 − cos θ̃)², the seed's term. ``"quadratic"``: q θ̃²,
+        with the reference headings unwrapped along the horizon relative to the measured
+        heading (:func:`mpc.problem.unwrap_headings`), the term of ``mpc.CEC``.
+    max_iter : int
+        IPOPT iteration limit per step, >= 1. Default 100.
+    tol : float
+        IPOPT convergence tolerance, > 0. Default 1e-6.
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter and the value, for any invalid one.
+
+    Examples
+    --------
+    >>> import mpc
+    >>> mpc.NLPSettings().horizon
+    13
+    >>> s = mpc.NLPSettings.from_cec(mpc.CECSettings())
+    >>> s.horizon, s.gamma, s.heading_cost
+    (9, 0.9, 'quadratic')
+    """
+
+    #: The fields that :class:`mpc.CECSettings` has with the same meaning.
+    SHARED: ClassVar[tuple[str, ...]] = (
+        "horizon", "Q", "q", "R", "gamma", "terminal", "margin", "backoff",
+        "backoff_steps", "risk", "risk_steps", "max_backoff",
+    )  # fmt: skip
+
+    horizon: int = 13
+    Q: Any = (0.48, 0.18)
+    q: float = 0.42
+    R: Any = (0.4, 0.1)
+    gamma: float = 0.6
+    terminal: float = 1.0
+    margin: Any = 0.15
+    backoff: float = 0.0
+    backoff_steps: int | None = None
+    risk: float | None = None
+    risk_steps: int = 20
+    max_backoff: float = 6.0
+    heading_cost: str = "seed"
+    max_iter: int = 100
+    tol: float = 1e-6
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        # The shared fields by CECSettings' own rules (and messages); a per-step margin
+        # array is the NLP's extension, checked against the horizon below.
+        scalar_margin = np.ndim(self.margin) == 0
+        shared = {n: getattr(self, n) for n in self.SHARED if n != "margin" or scalar_margin}
+        checked = CECSettings(**shared)
+        for name in shared:
+            put(self, name, getattr(checked, name))
+        put(self, "margin", _margins(self.margin, self.horizon))
+        if self.heading_cost not in _HEADING_COSTS:
+            raise ValueError(
+                f"heading_cost must be 'seed' or 'quadratic', got {self.heading_cost!r}"
+            )
+        put(self, "max_iter", check_int("max_iter", self.max_iter, 1))
+        put(self, "tol", check_number("tol", self.tol, 0.0, low_open=True))
+
+    @classmethod
+    def from_cec(cls, settings: CECSettings, **changes: Any) -> NLPSettings:
+        """The NLP posing the CEC's problem: ``settings``' shared fields, quadratic heading.
+
+        ``changes`` (any field, e.g. ``heading_cost="seed"`` or ``tol=1e-8``) are applied
+        after; the CEC's other fields (SQP, slacks, solvers, escape check) have no
+        counterpart and are left out.
+        """
+        if not isinstance(settings, CECSettings):
+            raise TypeError(f"settings must be an mpc.CECSettings, got {settings!r}")
+        values: dict[str, Any] = {n: getattr(settings, n) for n in cls.SHARED}
+        values["heading_cost"] = "quadratic"
+        return cls(**values).replace(**changes)
+
+    def replace(self, **changes: Any) -> NLPSettings:
+        """A validated copy with ``changes``; unknown names are a TypeError naming them."""
+        known = [f.name for f in fields(self)]
+        unknown = sorted(set(changes) - set(known))
+        if unknown:
+            raise TypeError(f"unknown NLP settings {unknown}; known: {sorted(known)}")
+        if not changes:
+            return self
+        values = {name: getattr(self, name) for name in known}
+        values.update(changes)
+        return NLPSettings(**values)
+
+    def margins(self, scenario: Scenario) -> NDArray[np.float64]:
+        """m_t, t = 1 ... N: the clearance kept by the predicted positions in ``scenario``.
+
+        ``m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²)``
+        (:func:`mpc.problem.noise_margins`, σ_t from the scenario's noise), with κ₁ the
+        first back-off described under ``risk``: for the settings of a CEC, the CEC's
+        back-off at the start of a run (``mpc.CEC(scenario, s).margins``).
+        """
+        if self.risk is None:
+            kappa = self.backoff
+        else:
+            kappa = float(min(-ndtri(self.risk / self.risk_steps), self.max_backoff))
+        return noise_margins(
+            self.horizon,
+            scenario.noise_std,
+            scenario.dt,
+            max(abs(v) for v in scenario.v_range),
+            margin=np.asarray(self.margin, dtype=float),
+            backoff=self.backoff,
+            backoff_steps=self.backoff_steps,
+            first_backoff=kappa,
+        )
 
 
 @dataclass
@@ -100,16 +280,26 @@ class NLPPlan:
 class NLP:
     """The seed's CEC: full nonlinear receding-horizon control solved by IPOPT each step.
 
-    Minimises over u_0 ... u_{T-1} (t counted from the current step k)::
+    Minimises over u_0 ... u_{N-1} (t counted from the current step k, x_0 the measured
+    state; the time indexing of :class:`mpc.CEC`)::
 
-        Σ_{t=0}^{T-1} γ^t (p̃_tᵀ Q p̃_t + q (1 − cos θ̃_t)² + u_tᵀ R u_t)
-            + terminal · γ^T (p̃_Tᵀ Q p̃_T + q (1 − cos θ̃_T)²)
+        Σ_{t=0}^{N-1} γ^t [ w_t ((p_{t+1} − r_{t+1})ᵀ Q (p_{t+1} − r_{t+1}) + q h(θ̃_{t+1}))
+                            + u_tᵀ R u_t ]
 
-    with p̃_t = p_t − r_{k+t}, θ̃_t = θ_t − α_{k+t}, subject to the noise-free model
-    x_{t+1} = step(x_t, u_t), x_0 the measured state, u_t in the scenario's limits,
-    p_t (t = 1 ... T) inside the scenario's box shrunk by ``margin`` and
-    ‖p_t − c‖² >= (r + margin)² for every obstacle (c, r). ``(1 − cos θ̃)²`` is 2π-periodic,
-    so headings need no wrapping inside the problem.
+    with r_t = r_{k+t} the reference, θ̃_t = θ_t − α_{k+t}, w_t = 1 for t < N − 1 and
+    w_{N-1} = ``terminal`` (the last predicted state x_N), and h(θ̃) = (1 − cos θ̃)² (the
+    seed's term, 2π-periodic, so headings need no wrapping) or θ̃² on reference headings
+    unwrapped along the horizon (``heading_cost="quadratic"``, the CEC's term). The
+    predicted state x_{t+1} is compared with the reference of the same time and weighed
+    with γ^t, like the control u_t that leads to it. (The seed's document writes
+    Σ γ^t ℓ(x_t, u_t), which scores x_t with γ^t; the defaults of :class:`NLPSettings`
+    carry its state weights over, times γ, so they pose the seed's problem.)
+
+    Subject to the noise-free model x_{t+1} = step(x_t, u_t), u_t in the scenario's
+    limits, p_t (t = 1 ... N) inside the scenario's box shrunk by m_t and
+    ‖p_t − c‖² >= (r + m_t)² for every obstacle (c, r), with the per-step clearances
+    m_t = :meth:`NLPSettings.margins` (for a CEC's settings, the CEC's back-off at the
+    start of a run). There are no slacks: the constraints are hard.
 
     When noise has pushed the robot inside a margin, that constraint's radius (or box side)
     is relaxed to just inside the robot's current clearance — "get no closer than now" —
@@ -119,35 +309,22 @@ class NLP:
     ----------
     scenario : Scenario, optional
         Reference, obstacles, limits and time step; :func:`sim.course` by default.
-    horizon : int
-        T, the number of planned controls (>= 1). Seed: 13.
-    Q : array_like, (2, 2) or (2,)
-        Position-error weight, symmetric positive definite. Seed: diag(0.8, 0.3).
-    q : float
-        Heading-error weight, > 0. Seed: 0.7.
-    R : array_like, (2, 2) or (2,)
-        Control weight, symmetric positive definite. Seed: diag(0.4, 0.1).
-    gamma : float
-        Discount in (0, 1]. Seed: 0.6.
-    terminal : float
-        Scale of the terminal cost (>= 0); 1 continues the discounted stage cost one more
-        step (the seed leaves its terminal cost unspecified).
-    margin : float or array_like, shape (horizon,)
-        Clearance in metres kept from obstacles and the box (>= 0), one number or one per
-        predicted step t = 1 ... T. Not a seed number: 0.15 m (about 3.7 σ of the course's
-        per-step position noise). On the course the seed's cost makes the robot lag the
-        reference, so the margin rarely binds (0, 0.1 and 0.15 give the same errors).
-    heading_cost : {"seed", "quadratic"}
-        ``"seed"``: q (1 − cos θ̃)², the seed's term. ``"quadratic"``: q θ̃², with the
-        reference headings unwrapped along the horizon relative to the measured heading
-        (the treatment of ``mpc.CEC``; for comparing the two on one problem).
-    max_iter : int
-        IPOPT iteration limit per step (>= 1).
-    tol : float
-        IPOPT convergence tolerance (> 0).
+    settings : NLPSettings or mpc.CECSettings, optional
+        The weights, horizon, clearances and IPOPT options (:class:`NLPSettings`, whose
+        docstring explains every default: the seed's); the defaults when None. A
+        :class:`mpc.CECSettings` poses that CEC's problem (:meth:`NLPSettings.from_cec`:
+        its horizon, weights, discount, terminal multiplier, back-off, and the quadratic
+        heading term).
+    **overrides
+        Any field of :class:`NLPSettings` by keyword (``horizon=6``,
+        ``heading_cost="seed"``, ``max_iter=50``), overriding ``settings``.
 
     Attributes
     ----------
+    settings : NLPSettings
+        What the controller was built with.
+    margins : ndarray, shape (horizon,)
+        m_t, t = 1 ... N, the clearances of the predicted positions.
     plan : NLPPlan
         The last step's plan, status, iterations and solve time.
     stats : dict
@@ -158,47 +335,46 @@ class NLP:
     ------
     ValueError
         Naming the parameter and the value, for any invalid parameter.
+    TypeError
+        For a scenario that is not a :class:`sim.Scenario`, settings of another type, or
+        an unknown keyword (naming it).
     ImportError
         If CasADi is not installed (the message says ``pip install safe-tracking[nlp]``).
 
     Examples
     --------
-    >>> import sim
-    >>> from mpc.nlp import NLP
-    >>> result = sim.simulate(NLP(sim.course()), sim.course(), seed=0)  # doctest: +SKIP
+    >>> import mpc, sim
+    >>> seed = mpc.NLP(sim.course())  # doctest: +SKIP
+    >>> matched = mpc.NLP(sim.course(), settings=mpc.CEC(sim.course()).settings)  # doctest: +SKIP
+    >>> result = sim.simulate(seed, sim.course(), seed=0)  # doctest: +SKIP
     """
 
     def __init__(
         self,
         scenario: Scenario | None = None,
-        horizon: int = 13,
-        Q: ArrayLike = (0.8, 0.3),
-        q: float = 0.7,
-        R: ArrayLike = (0.4, 0.1),
-        gamma: float = 0.6,
-        terminal: float = 1.0,
-        margin: float | ArrayLike = 0.15,
-        heading_cost: str = "seed",
-        max_iter: int = 100,
-        tol: float = 1e-6,
+        settings: NLPSettings | CECSettings | None = None,
+        **overrides: Any,
     ) -> None:
         scenario = course() if scenario is None else scenario
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+        if settings is None:
+            settings = NLPSettings()
+        elif isinstance(settings, CECSettings):
+            settings = NLPSettings.from_cec(settings)
+        elif not isinstance(settings, NLPSettings):
+            raise TypeError(
+                f"settings must be an mpc.NLPSettings or an mpc.CECSettings, got {settings!r}"
+            )
+        settings = settings.replace(**overrides)
+        self.settings = settings
         self.scenario = scenario
-        self.horizon = check_int("horizon", horizon, 1)
-        self.Q = check_weight_matrix("Q", Q)
-        self.q = check_number("q", q, 0.0, low_open=True)
-        self.R = check_weight_matrix("R", R)
-        self.gamma = check_number("gamma", gamma, 0.0, 1.0, low_open=True)
-        self.terminal = check_number("terminal", terminal, 0.0)
-        self.margins = _margins(margin, self.horizon)
-        self.margin = float(self.margins.min())
-        if heading_cost not in ("seed", "quadratic"):
-            raise ValueError(f"heading_cost must be 'seed' or 'quadratic', got {heading_cost!r}")
-        self.heading_cost = heading_cost
-        self.max_iter = check_int("max_iter", max_iter, 1)
-        self.tol = check_number("tol", tol, 0.0, low_open=True)
+        for name in (
+            "horizon", "Q", "q", "R", "gamma", "terminal", "margin", "heading_cost",
+            "max_iter", "tol",
+        ):  # fmt: skip
+            setattr(self, name, getattr(settings, name))
+        self.margins = settings.margins(scenario)
         self._build()
         self.reset()
 
@@ -207,10 +383,10 @@ class NLP:
         ca = _import_casadi()
         T, dt = self.horizon, self.scenario.dt
         obstacles = self.scenario.obstacles
-        U = ca.SX.sym("U", 2, T)
+        U = ca.SX.sym("U", 2, T)  # u_0 ... u_{T-1}
         X = ca.SX.sym("X", 3, T)  # x_1 ... x_T
         x0 = ca.SX.sym("x0", 3)
-        ref = ca.SX.sym("ref", 3, T + 1)  # r_k ... r_{k+T}
+        ref = ca.SX.sym("ref", 3, T)  # r_{k+1} ... r_{k+T}
         Q, R = ca.DM(self.Q), ca.DM(self.R)
 
         def state_cost(x, r):
@@ -226,13 +402,14 @@ class NLP:
         prev = x0
         for t in range(T):
             u = U[:, t]
-            cost += self.gamma**t * (state_cost(prev, ref[:, t]) + ca.mtimes([u.T, R, u]))
             nxt = prev + dt * ca.vertcat(ca.cos(prev[2]) * u[0], ca.sin(prev[2]) * u[0], u[1])
             dynamics.append(X[:, t] - nxt)
             for c in obstacles:
                 clearances.append((X[0, t] - c[0]) ** 2 + (X[1, t] - c[1]) ** 2)
+            weight = self.terminal if t == T - 1 else 1.0
+            state = weight * state_cost(X[:, t], ref[:, t])  # x_{t+1} against r_{k+t+1}
+            cost += self.gamma**t * (state + ca.mtimes([u.T, R, u]))
             prev = X[:, t]
-        cost += self.terminal * self.gamma**T * state_cost(prev, ref[:, T])
 
         # Decision vector: [u_0, x_1, u_1, x_2, ...] interleaved, constraints ordered alike.
         w = ca.vec(ca.vertcat(U, X))
@@ -262,7 +439,7 @@ class NLP:
         xmin, xmax, ymin, ymax = self.scenario.bounds
         self._box_lo = np.array([xmin, ymin]) + self.margins[:, None]  # (T, 2)
         self._box_hi = np.array([xmax, ymax]) - self.margins[:, None]
-        self._offsets = np.arange(T + 1)
+        self._offsets = np.arange(1, T + 1)
 
     def reset(self) -> None:
         """Forget the previous plan (called by :func:`sim.simulate` before a run)."""
@@ -306,9 +483,8 @@ class NLP:
             states = full[1:]
         else:
             controls = np.tile(0.5 * (self._u_lo + self._u_hi), (self.horizon, 1))
-            states = refs[1:].copy()
-            heads = np.unwrap(np.concatenate([[x[2]], states[:, 2]]))
-            states[:, 2] = heads[1:]
+            states = refs.copy()
+            states[:, 2] = unwrap_headings(x[2], states[:, 2])
         return np.concatenate([controls, states], axis=1).ravel()
 
     def _safe_stop(self, k: int, x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -321,11 +497,9 @@ class NLP:
         if x.shape != (3,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x must be 3 finite numbers, got {x!r}")
         T = self.horizon
-        refs = self.scenario.references(k + self._offsets)
+        refs = self.scenario.references(k + self._offsets)  # r_{k+1} ... r_{k+T}
         if self.heading_cost == "quadratic":
-            first = x[2] + wrap_angle(refs[0, 2] - x[2])
-            steps = wrap_angle(np.diff(refs[:, 2]))
-            refs[:, 2] = first + np.concatenate([[0.0], np.cumsum(steps)])
+            refs[:, 2] = unwrap_headings(x[2], refs[:, 2])
         lbx, ubx, lbg = self._bounds(x)
         w0 = self._initial_guess(x, refs)
         t0 = time.perf_counter()
@@ -396,6 +570,6 @@ class NLP:
         return (
             f"NLP(scenario={self.scenario.name!r}, horizon={self.horizon}, "
             f"Q={np.diag(self.Q).tolist()}, q={self.q}, R={np.diag(self.R).tolist()}, "
-            f"gamma={self.gamma}, terminal={self.terminal}, margin={self.margins.tolist()}, "
+            f"gamma={self.gamma}, terminal={self.terminal}, margins={self.margins.tolist()}, "
             f"heading_cost={self.heading_cost!r})"
         )

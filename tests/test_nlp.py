@@ -8,8 +8,9 @@ from functools import partial
 import numpy as np
 import pytest
 
+import mpc
 import sim
-from mpc.nlp import NLP
+from mpc.nlp import NLP, NLPSettings
 
 COURSE = sim.course()
 nlp_only = pytest.mark.nlp
@@ -88,7 +89,7 @@ def test_warm_start_is_the_shifted_previous_plan(controller):
     controller(0, x)
     plan = controller.plan
     x1 = plan.states[1].copy()
-    guess = controller._initial_guess(x1, COURSE.references(1 + np.arange(14))).reshape(13, 5)
+    guess = controller._initial_guess(x1, COURSE.references(2 + np.arange(13))).reshape(13, 5)
     np.testing.assert_allclose(guess[:-1, :2], plan.controls[1:])
     np.testing.assert_allclose(guess[-1, :2], plan.controls[-1])
     np.testing.assert_allclose(guess[:-1, 2:], plan.states[2:])
@@ -207,7 +208,10 @@ def test_same_numbers_in_process_and_in_worker_processes():
         ({"horizon": 2.5}, r"horizon must be an int >= 1, got 2\.5"),
         ({"gamma": 0.0}, r"gamma must be a finite number in \(0, 1\], got 0\.0"),
         ({"gamma": 1.5}, r"gamma must .* got 1\.5"),
-        ({"q": -1}, r"q must be a finite number > 0, got -1"),
+        ({"q": -1}, r"q must be a finite number >= 0, got -1"),
+        ({"risk": 1.0}, r"risk must be a finite number in \(0, 1\), got 1\.0"),
+        ({"backoff": -1.0}, r"backoff must be a finite number >= 0, got -1\.0"),
+        ({"backoff_steps": 0}, r"backoff_steps must be an int >= 1, got 0"),
         ({"Q": [[1, 0], [0, -1]]}, r"Q must be positive definite"),
         ({"Q": [[1, 2], [0, 1]]}, r"Q must be symmetric"),
         ({"R": np.eye(3)}, r"R must be a \(2, 2\) matrix or \(2,\) diagonal, got shape \(3, 3\)"),
@@ -250,3 +254,144 @@ def test_a_reused_nlp_repeats_a_run_bit_for_bit():
     fresh = sim.simulate(NLP(loud), loud, seed=3)
     assert np.array_equal(first.states, again.states)
     assert np.array_equal(first.states, fresh.states)
+
+
+# --------------------------------------------------------------------- settings, indexing
+SEED_Q, SEED_QH, SEED_R, SEED_GAMMA = np.diag([0.8, 0.3]), 0.7, np.diag([0.4, 0.1]), 0.6
+
+
+def test_settings_defaults_and_from_cec():
+    s = NLPSettings()
+    assert (s.horizon, s.gamma, s.terminal, s.margin) == (13, 0.6, 1.0, 0.15)
+    assert s.heading_cost == "seed" and s.backoff == 0.0 and s.risk is None
+    # the seed's state weights, scored on x_{t+1} with γ^t: times γ
+    np.testing.assert_allclose(s.Q, SEED_GAMMA * SEED_Q)
+    assert s.q == pytest.approx(SEED_GAMMA * SEED_QH)
+    np.testing.assert_allclose(s.R, SEED_R)
+    cec = mpc.CECSettings(horizon=7, Q=(2.0, 3.0), q=0.2, gamma=0.8, terminal=5.0, margin=0.01)
+    m = NLPSettings.from_cec(cec, tol=1e-7)
+    for name in NLPSettings.SHARED:
+        np.testing.assert_array_equal(getattr(m, name), getattr(cec, name), err_msg=name)
+    assert m.heading_cost == "quadratic" and m.tol == 1e-7 and m.max_iter == 100
+    assert set(NLPSettings.SHARED) <= {f for f in mpc.CECSettings.__dataclass_fields__}
+    with pytest.raises(TypeError, match=r"unknown NLP settings \['sqp_iters'\]"):
+        s.replace(sqp_iters=3)
+    with pytest.raises(TypeError, match="settings must be an mpc.CECSettings, got 3"):
+        NLPSettings.from_cec(3)
+
+
+def test_nlp_takes_cec_settings_and_overrides():
+    scenario = COURSE.replace(steps=20)
+    cec = mpc.CEC(scenario, horizon=6, q=0.3, terminal=4.0)
+    with pytest.MonkeyPatch.context() as mp:  # the fields, without building the solver
+        mp.setattr(NLP, "_build", lambda self: None)
+        nlp = NLP(scenario, settings=cec.settings)
+        assert isinstance(nlp.settings, NLPSettings)
+        for name in ("horizon", "q", "gamma", "terminal", "margin"):
+            assert getattr(nlp, name) == getattr(cec, name), name
+        np.testing.assert_array_equal(nlp.Q, cec.Q)
+        np.testing.assert_array_equal(nlp.R, cec.R)
+        assert nlp.heading_cost == "quadratic"
+        # the CEC's back-off m_t at the start of a run (risk budget unspent)
+        np.testing.assert_allclose(nlp.margins, cec.margins, rtol=1e-12)
+        assert nlp.margins[-1] > nlp.margins[0] > cec.margin
+        over = NLP(scenario, settings=cec.settings, horizon=4, heading_cost="seed")
+        assert over.horizon == 4 and over.heading_cost == "seed" and over.q == 0.3
+        again = NLP(scenario, settings=nlp.settings)
+        assert again.settings is nlp.settings
+        seed = NLP(scenario)
+        assert seed.horizon == 13 and seed.heading_cost == "seed"
+        np.testing.assert_array_equal(seed.margins, np.full(13, 0.15))  # no noise back-off
+        risk_free = NLP(scenario, settings=cec.settings, risk=None)  # κ₁ = backoff
+        kappa = mpc.CEC(scenario, settings=cec.settings, risk=None).margins
+        np.testing.assert_allclose(risk_free.margins, kappa, rtol=1e-12)
+        with pytest.raises(TypeError, match=r"unknown NLP settings \['sqp_iters'\]"):
+            NLP(scenario, settings=cec.settings, sqp_iters=3)  # a CEC-only field
+        with pytest.raises(TypeError, match="settings must be an mpc.NLPSettings or an mpc.CEC"):
+            NLP(scenario, settings={"horizon": 3})
+
+
+def _hand_cost(nlp: NLP, k: int, states: np.ndarray, controls: np.ndarray) -> float:
+    """Σ_t γ^t [w_t ((p_{t+1} − r_{k+t+1})ᵀ Q (…) + q h(θ̃_{t+1})) + u_tᵀ R u_t], by hand."""
+    total = 0.0
+    for t in range(nlp.horizon):
+        r = COURSE.references(k + t + 1)
+        dp = states[t + 1, :2] - r[:2]
+        dth = states[t + 1, 2] - r[2]
+        if nlp.heading_cost == "seed":
+            h = (1 - np.cos(dth)) ** 2
+        else:
+            h = sim.wrap_angle(dth) ** 2  # the headings stay within π of the reference here
+        w = nlp.terminal if t == nlp.horizon - 1 else 1.0
+        u = controls[t]
+        total += nlp.gamma**t * (w * (dp @ nlp.Q @ dp + nlp.q * h) + u @ nlp.R @ u)
+    return total
+
+
+@nlp_only
+@pytest.mark.parametrize("heading_cost", ["seed", "quadratic"])
+def test_objective_is_the_cec_indexed_cost(heading_cost):
+    nlp = NLP(COURSE, horizon=5, terminal=7.0, heading_cost=heading_cost, tol=1e-10)
+    k = 20
+    x = COURSE.references(k) + np.array([0.1, -0.05, 0.2])
+    nlp(k, x)
+    plan = nlp.plan
+    assert plan.success
+    assert plan.cost == pytest.approx(_hand_cost(nlp, k, plan.states, plan.controls), rel=1e-9)
+    if heading_cost == "seed":
+        # The defaults pose the seed's problem: Σ_{t<N} γ^t ℓ(x_t, u_t) + γ^N ℓ(x_N) with
+        # the seed's weights on x_t, less the constant term of x_0.
+        seed = 0.0
+        for t in range(nlp.horizon + 1):
+            r = COURSE.references(k + t)
+            dp = plan.states[t, :2] - r[:2]
+            ell = dp @ SEED_Q @ dp + SEED_QH * (1 - np.cos(plan.states[t, 2] - r[2])) ** 2
+            w = 7.0 if t == nlp.horizon else 1.0
+            u = plan.controls[t] if t < nlp.horizon else np.zeros(2)
+            seed += SEED_GAMMA**t * (w * ell * (t > 0) + u @ SEED_R @ u)
+        assert plan.cost == pytest.approx(seed, rel=1e-9)
+
+
+@nlp_only
+@pytest.mark.parametrize("k", [14, 28, 63])
+def test_first_plan_agrees_with_a_converged_cec(k):
+    # Without noise, away from the obstacles, SQP iterated to convergence with a tight QP
+    # solves the NLP's problem: same indexing, same weights, so the same plan and cost.
+    scenario = COURSE.replace(noise_std=(0, 0, 0))
+    tight = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 100000}
+    cec = mpc.CEC(
+        scenario,
+        sqp_iters=30,
+        sqp_tol=1e-9,
+        solver_options=tight,
+        escape_steps=None,
+        linearization_speed=0.0,
+    )
+    x = scenario.references(k)
+    cec(k, x)
+    nlp = NLP(scenario, settings=cec.settings, tol=1e-10)
+    nlp(k, x)
+    assert cec.plan.success and cec.plan.fallback is None and nlp.plan.success
+    assert cec.plan.sqp_step <= 1e-9 and cec.plan.max_slack < 1e-9
+    np.testing.assert_allclose(nlp.plan.controls, cec.plan.controls, atol=1e-5)
+    np.testing.assert_allclose(nlp.plan.states, cec.plan.states, atol=1e-5)
+    assert nlp.plan.cost == pytest.approx(cec.plan.objective, rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        ({"horizon": "9"}, ValueError, r"horizon must be an int >= 1, got '9'"),
+        ({"heading_cost": None}, ValueError, r"heading_cost must be .* got None"),
+        ({"max_iter": 1.5}, ValueError, r"max_iter must be an int >= 1, got 1\.5"),
+        ({"margin": [0.1] * 12}, ValueError, r"margin must be .* shape \(13,\)"),
+        ({"max_backoff": -2}, ValueError, r"max_backoff must be a finite number >= 0, got -2"),
+        ({"risk_steps": 0}, ValueError, r"risk_steps must be an int >= 1, got 0"),
+        ({"solver": "osqp"}, TypeError, r"unexpected keyword argument 'solver'"),
+    ],
+)
+def test_bad_settings_raise_naming_the_parameter(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        NLPSettings(**kwargs)
+    with pytest.raises(ValueError if error is ValueError else TypeError):
+        NLP(COURSE, **kwargs)
