@@ -21,6 +21,7 @@ is built once before any run, so a value the controller refuses is reported at o
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import inspect
 import itertools
 import json
@@ -29,6 +30,7 @@ import sys
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +51,7 @@ from sim.evaluation import jsonable
 
 DEFAULT_GRIDS = {
     "cec": ["horizon=5,8,12,16", "q=0.05,0.1,0.3,1.0"],
-    "nlp": ["horizon=5,8,13,16", "q=0.35,0.7,1.4,2.8"],
+    "nlp": ["horizon=5,8,13,16", "q=0.21,0.42,0.84,1.68"],  # the seed's 0.35-2.8, times γ
     "p": ["k_v=0.3,0.55,0.8,1.0", "k_w=0.5,1.0,1.5,2.0"],
 }
 OUTPUTS = ("sweep.png", "sweep.json", "sweep.md")
@@ -95,23 +97,46 @@ def parse_axis(text: str) -> tuple[str, list]:
     return name, out
 
 
+def parameter_defaults(cls: type) -> dict[str, Any]:
+    """The parameters a grid may set on ``cls``, with their defaults.
+
+    Its constructor's named parameters (but the scenario), and for a controller configured
+    by a settings object (``mpc.CEC``, ``mpc.NLP``), that object's fields, which the
+    constructor takes as keywords.
+    """
+    out = {
+        name: (None if p.default is inspect.Parameter.empty else p.default)
+        for name, p in inspect.signature(cls).parameters.items()
+        if name not in ("scenario", "settings")
+        and p.kind not in (inspect.Parameter.VAR_KEYWORD, inspect.Parameter.VAR_POSITIONAL)
+    }
+    import mpc
+
+    settings_cls = {mpc.CEC: mpc.CECSettings, mpc.NLP: mpc.NLPSettings}.get(cls)
+    if settings_cls is not None:
+        defaults = settings_cls()
+        out.update({f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)})
+    return out
+
+
 def resolve_params(cls: type, params: dict) -> dict:
     """Turn ``<name>_scale`` entries into scaled copies of ``cls``'s default ``<name>``."""
-    signature = inspect.signature(cls)
+    defaults = parameter_defaults(cls)
     out = {}
     for key, value in params.items():
         if key.endswith("_scale"):
             base_name = key[: -len("_scale")]
-            if base_name not in signature.parameters:
+            if base_name not in defaults:
                 raise ValueError(f"{cls.__name__} has no parameter {base_name!r} to scale")
-            base = signature.parameters[base_name].default
-            if base is inspect.Parameter.empty or base is None:
+            base = defaults[base_name]
+            if base is None or isinstance(base, str):
                 raise ValueError(f"{cls.__name__}.{base_name} has no numeric default to scale")
             out[base_name] = value * np.asarray(base, dtype=float)
         else:
-            if key not in signature.parameters or key == "scenario":
-                names = [p for p in signature.parameters if p != "scenario"]
-                raise ValueError(f"{cls.__name__} has no parameter {key!r}; it has {names}")
+            if key not in defaults:
+                raise ValueError(
+                    f"{cls.__name__} has no parameter {key!r}; it has {sorted(defaults)}"
+                )
             out[key] = value
     return out
 

@@ -235,6 +235,24 @@ def test_sweep_example_maps_each_cell_to_its_parameters(tmp_path):
             assert data["collision_rate"][i][j] == ev.collision_rate
 
 
+def test_sweep_grid_reaches_the_settings_of_cec_and_nlp():
+    # mpc.CEC and mpc.NLP take their parameters as settings fields (keywords): a grid
+    # names those, and <name>_scale scales the settings' default.
+    import mpc
+
+    sweep = _load_example("sweep")
+    for cls, settings in ((mpc.CEC, mpc.CECSettings()), (mpc.NLP, mpc.NLPSettings())):
+        params = sweep.resolve_params(cls, {"horizon": 5, "Q_scale": 2.0, "gamma": 0.8})
+        assert params["horizon"] == 5 and params["gamma"] == 0.8
+        np.testing.assert_allclose(params["Q"], 2.0 * settings.Q)
+        with pytest.raises(ValueError, match=r"has no parameter 'bogus'"):
+            sweep.resolve_params(cls, {"bogus": 1})
+    with pytest.raises(ValueError, match=r"CEC\.solver_options has no numeric default"):
+        sweep.resolve_params(mpc.CEC, {"solver_options_scale": 2})
+    with pytest.raises(ValueError, match=r"NLP\.heading_cost has no numeric default"):
+        sweep.resolve_params(mpc.NLP, {"heading_cost_scale": 2})
+
+
 def test_compare_example_skips_missing_dependencies_and_saves_outputs(
     tmp_path, capsys, monkeypatch
 ):
