@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import math
 import time
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -182,16 +183,25 @@ class OSQPBackend(Backend):
         """
         clock = time.perf_counter
         t0 = clock()
-        bad = [
-            name
-            for name, values, inf_ok in (
-                ("linear_cost", qp.linear_cost, False),
-                ("A", qp.A.data, False),
-                ("lower", qp.lower, True),
-                ("upper", qp.upper, True),
-            )
-            if not bool(np.all(~np.isnan(values) if inf_ok else np.isfinite(values)))
-        ]
+        # cheap sums first: a sum is finite when all terms are, and not NaN when none is
+        # NaN and +inf does not meet -inf; only a failed test looks at each vector
+        if not (
+            math.isfinite(qp.linear_cost.sum() + qp.A.data.sum())
+            and not math.isnan(qp.lower.sum())
+            and not math.isnan(qp.upper.sum())
+        ):
+            bad = [
+                name
+                for name, values, inf_ok in (
+                    ("linear_cost", qp.linear_cost, False),
+                    ("A", qp.A.data, False),
+                    ("lower", qp.lower, True),
+                    ("upper", qp.upper, True),
+                )
+                if not bool(np.all(~np.isnan(values) if inf_ok else np.isfinite(values)))
+            ]
+        else:
+            bad = []
         if bad:
             status = f"invalid data: non-finite values in {', '.join(bad)}"
             return QPResult(None, None, status, False, 0, clock() - t0)
@@ -204,12 +214,13 @@ class OSQPBackend(Backend):
         res = ws.solve(raise_error=False)
         info = res.info
         primal = np.array(res.x)
-        finite = bool(np.all(np.isfinite(primal))) and bool(np.all(np.isfinite(res.y)))
+        dual = np.array(res.y)
+        finite = bool(np.isfinite(primal).all()) and bool(np.isfinite(dual).all())
         self._broken = not finite
         success = info.status_val == self._solved and finite
         return QPResult(
             primal=primal,
-            dual=np.array(res.y),
+            dual=dual,
             status=info.status,
             success=success,
             iterations=int(info.iter),

@@ -401,18 +401,20 @@ class CEC:
             z = np.asarray(z, dtype=float)
             if z.shape != (qp.layout.n_variables,):
                 problem = f"solution of shape {z.shape}, expected ({qp.layout.n_variables},)"
-            elif not np.all(np.isfinite(z)):
+            elif not np.isfinite(z).all():
                 problem = "non-finite solution"
         y = result.dual
         if y is not None:
             y = np.asarray(y, dtype=float)
-            if y.shape != (qp.layout.n_rows,) or not np.all(np.isfinite(y)):
+            if y.shape != (qp.layout.n_rows,) or not np.isfinite(y).all():
                 y = None
         if problem is not None:
             status = result.status if not result.success else "solved"
             return replace(
                 result, primal=None, dual=None, success=False, status=f"{status} ({problem})"
             )
+        if z is result.primal and y is result.dual:
+            return result
         return replace(result, primal=z, dual=y)
 
     # ---------------------------------------------------------------------------------

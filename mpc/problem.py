@@ -762,7 +762,8 @@ class TrackingQP:
     def constant_cost(self) -> float:
         """The cost's constant term Σ w_t (r_tᵀ Q r_t + q_heading α_t²) at the last update."""
         r = self.references
-        quad = np.einsum("ti,ij,tj->t", r[:, :2], self.Q, r[:, :2]) + self.q_heading * r[:, 2] ** 2
+        p = r[:, :2]
+        quad = ((p @ self.Q) * p).sum(axis=1) + self.q_heading * r[:, 2] ** 2
         return float(self.state_weights @ quad)
 
     def objective(self, z: NDArray[np.float64]) -> float:
