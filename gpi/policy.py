@@ -26,7 +26,7 @@ import math
 import os
 import zipfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.polynomial.hermite_e import hermegauss
@@ -42,9 +42,6 @@ from sim.evaluate import jsonable
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario
 from sim.validation import check_int, check_number
-
-if TYPE_CHECKING:
-    from gpi.solver import SolveResult
 
 __all__ = [
     "DEFAULT_CANDIDATES",
@@ -641,8 +638,6 @@ def _verify(path: Path, arrays: dict[str, NDArray], meta: dict) -> None:
 
 def _parse_meta(path: Path, meta: dict, arrays: dict[str, NDArray]):
     """Grid, parameters, stored options and result from a verified meta."""
-    from gpi.solver import SolveResult
-
     try:
         grid = Grid(**meta["grid"])
     except (KeyError, TypeError, ValueError) as exc:

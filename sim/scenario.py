@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.references import Lissajous
+from sim.scenario_toml import write_toml
 from sim.validation import check_array, check_int, check_number
 
 __all__ = [
@@ -333,9 +334,7 @@ class Scenario:
         :func:`sim.load_scenario` reads it back exactly. Raises ``ValueError`` if the
         reference is not a sim.Lissajous, sim.Circle, sim.Lemniscate or sim.Waypoints.
         """
-        from sim.scenario_file import save_scenario
-
-        return save_scenario(self, path)
+        return write_toml(self, path)
 
     def replace(self, **changes) -> Scenario:
         """A copy with some fields changed (validated again)."""
