@@ -101,3 +101,68 @@ def test_all_lists_exactly_the_public_names(package):
     lazy = set(getattr(module, "_LAZY_MODULES", ()))
     unlisted = sorted(_public_names(module) - set(listed) - lazy)
     assert unlisted == [], f"public names of {package} missing from __all__: {unlisted}"
+
+
+def _project_imports(path: Path, modules: set[str]) -> set[str]:
+    """The project modules ``path`` imports, at module level or in functions, except
+    under ``if TYPE_CHECKING:`` (those are for the type checker only)."""
+    import ast
+
+    found: set[str] = set()
+
+    class Visitor(ast.NodeVisitor):
+        def visit_If(self, node: ast.If) -> None:
+            test = node.test
+            name = getattr(test, "id", getattr(test, "attr", None))
+            if name == "TYPE_CHECKING":
+                for child in node.orelse:
+                    self.visit(child)
+                return
+            self.generic_visit(node)
+
+        def visit_Import(self, node: ast.Import) -> None:
+            found.update(a.name for a in node.names if a.name in modules)
+
+        def visit_ImportFrom(self, node: ast.ImportFrom) -> None:
+            if node.module is None or node.level:
+                return
+            if node.module in modules:
+                found.add(node.module)
+            found.update(
+                f"{node.module}.{a.name}"
+                for a in node.names
+                if f"{node.module}.{a.name}" in modules
+            )
+
+    Visitor().visit(ast.parse(path.read_text(encoding="utf-8")))
+    return found
+
+
+def test_no_import_cycle_between_modules():
+    """The module graph of sim, mpc and gpi (packages' __init__ re-exports left out) has
+    no cycle, counting imports inside functions too; and sim imports neither mpc nor gpi."""
+    files = {
+        f"{pkg}.{f.stem}": f
+        for pkg in ("sim", "mpc", "gpi")
+        for f in (ROOT / pkg).glob("*.py")
+        if f.stem != "__init__"
+    }
+    packages = {"sim", "mpc", "gpi"}
+    graph = {m: _project_imports(f, set(files) | packages) - {m} for m, f in files.items()}
+    for module, deps in graph.items():
+        if module.startswith("sim."):
+            assert not {d.split(".")[0] for d in deps} & {"mpc", "gpi"}, (module, deps)
+    state: dict[str, int] = {}
+
+    def visit(module: str, path: list[str]) -> None:
+        state[module] = 1
+        for dep in sorted(d for d in graph.get(module, ()) if d in files):
+            if state.get(dep) == 1:
+                raise AssertionError("import cycle: " + " -> ".join([*path, dep]))
+            if dep not in state:
+                visit(dep, [*path, dep])
+        state[module] = 2
+
+    for module in sorted(files):
+        if module not in state:
+            visit(module, [module])
