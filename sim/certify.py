@@ -42,7 +42,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
 
 from sim.execution import check_workers
 from sim.parallel import exit_with_parent, init_ray
@@ -133,6 +132,8 @@ def clopper_pearson(
         raise ValueError(f"need 0 <= successes <= trials and trials >= 1, got {k} in {n}")
     if not 0 < confidence < 1:
         raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    from scipy import stats  # 20 MB and 0.3 s to import: only when a bound is computed
+
     alpha = 1.0 - confidence
     upper = 1.0 if k == n else float(stats.beta.ppf(confidence, k + 1, n - k))
     low = 0.0 if k == 0 else float(stats.beta.ppf(alpha / 2, k, n - k + 1))
@@ -327,6 +328,8 @@ class Certification:
         x = self.rows["error_trans"]
         if len(x) < 2:
             return float(x.mean()), math.nan
+        from scipy import stats
+
         half = stats.t.ppf(0.5 + self.confidence / 2, len(x) - 1) * x.std(ddof=1)
         return float(x.mean()), float(half / math.sqrt(len(x)))
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-HEAVY = ("matplotlib", "PIL", "tqdm", "cvxpy", "casadi", "ray", "gymnasium")
+HEAVY = ("matplotlib", "PIL", "tqdm", "cvxpy", "casadi", "ray", "gymnasium", "scipy.stats")
 
 
 def _modules_after_import(package: str) -> list[str]:
