@@ -412,9 +412,9 @@ class NLP:
             prev = X[:, t]
 
         # Decision vector: [u_0, x_1, u_1, x_2, ...] interleaved, constraints ordered alike.
-        w = ca.vec(ca.vertcat(U, X))
+        decision = ca.vec(ca.vertcat(U, X))
         g = ca.vertcat(*dynamics, *clearances)
-        nlp = {"x": w, "p": ca.vertcat(x0, ca.vec(ref)), "f": cost, "g": g}
+        nlp = {"x": decision, "p": ca.vertcat(x0, ca.vec(ref)), "f": cost, "g": g}
         opts = {
             "print_time": False,
             "error_on_fail": False,
@@ -515,19 +515,23 @@ class NLP:
             st = self._solver.stats()
             status = str(st.get("return_status", "unknown"))
             iterations = int(st.get("iter_count", 0))
-            w = np.asarray(sol["x"], dtype=float).ravel()
+            decision = np.asarray(sol["x"], dtype=float).ravel()
             objective = float(sol["f"])
         except Exception as exc:
             status, iterations = f"error: {type(exc).__name__}: {exc}", 0
-            w, objective = np.full(5 * T, np.nan), float("nan")
+            decision, objective = np.full(5 * T, np.nan), float("nan")
         solve_time = time.perf_counter() - t0
-        success = status in _SUCCESS and w.shape == (5 * T,) and bool(np.all(np.isfinite(w)))
+        success = (
+            status in _SUCCESS
+            and decision.shape == (5 * T,)
+            and bool(np.all(np.isfinite(decision)))
+        )
         self.stats["steps"] += 1
         self.stats["iterations"] += iterations
         if success:
-            wz = w.reshape(T, 5)
-            controls = np.clip(wz[:, :2], self._u_lo, self._u_hi)  # IPOPT's bound slack only
-            states = np.concatenate([x[None], wz[:, 2:]])
+            blocks = decision.reshape(T, 5)
+            controls = np.clip(blocks[:, :2], self._u_lo, self._u_hi)  # IPOPT's bound slack only
+            states = np.concatenate([x[None], blocks[:, 2:]])
             plan = NLPPlan(
                 k, states, controls, status, True, iterations, solve_time, objective, None
             )

@@ -267,9 +267,11 @@ def simulate(
     k_all = np.arange(n + 1)
     refs = check_reference_values(scenario.references(k_all), k_all)
     if noise:
-        w = np.random.default_rng(seed).standard_normal((n, 3)) * np.asarray(scenario.noise_std)
+        noise_draws = np.random.default_rng(seed).standard_normal((n, 3)) * np.asarray(
+            scenario.noise_std
+        )
     else:
-        w = np.zeros((n, 3))
+        noise_draws = np.zeros((n, 3))
     reset = getattr(controller, "reset", None)
     if callable(reset):
         reset()
@@ -296,7 +298,7 @@ def simulate(
         u_clipped = np.clip(u, lo, hi)
         clipped += bool(np.any(u_clipped != u))
         controls[k] = u_clipped
-        states[k + 1] = step(states[k], u_clipped, scenario.dt, w[k])
+        states[k + 1] = step(states[k], u_clipped, scenario.dt, noise_draws[k])
     return Result(
         scenario=scenario,
         states=states,
