@@ -76,8 +76,12 @@ class HeadingBlock:
         self.x_spread = np.empty((n_t, n_k, grid.n_v, n_x, n_x), np.float32)
         self.y_spread_t = np.empty((n_t, n_k, grid.n_v, n_y, n_y), np.float32)
         self.state_cost = np.empty((n_t, n_k * n_xy), np.float32)
-        self.forbidden = (
-            np.empty((n_t, grid.n_v, n_k * n_xy), bool) if params.forbid_unsafe else None
+        # the forbidden (unsafe) controls, one bit per (state, speed): unpacked per slice
+        self._n_states = n_k * n_xy
+        self.forbidden_bits = (
+            np.empty((n_t, grid.n_v, -(-self._n_states // 8)), np.uint8)
+            if params.forbid_unsafe
+            else None
         )
         rows = slice(start, stop)
         for a, b in slice_chunks(n_t, grid):
@@ -87,8 +91,8 @@ class HeadingBlock:
             self.y_spread_t[a:b] = y.swapaxes(-1, -2)
             state, self.control_cost, bad, _ = costs(scenario, grid, params, refs[a:b], rows)
             self.state_cost[a:b] = state
-            if self.forbidden is not None:
-                self.forbidden[a:b] = bad
+            if self.forbidden_bits is not None:
+                self.forbidden_bits[a:b] = np.packbits(bad, axis=-1)
         self.values = np.zeros((n_t, n_k * n_xy), np.float32)
         self.actions = np.zeros((n_t, n_k * n_xy), np.int16)
         self.build_time = time.perf_counter() - t0
@@ -100,13 +104,16 @@ class HeadingBlock:
             y_spread_t=self.y_spread_t[t],
             state_cost=self.state_cost[t],
             control_cost=self.control_cost,
-            forbidden=None if self.forbidden is None else self.forbidden[t],
+            forbidden=None
+            if self.forbidden_bits is None
+            else np.unpackbits(self.forbidden_bits[t], axis=-1, count=self._n_states).view(bool),
         )
 
     def info(self) -> dict[str, float]:
         """Seconds to build, bytes held, and the process's peak RSS in MB so far."""
         arrays = [self.heading, self.x_spread, self.y_spread_t, self.state_cost, self.values]
-        arrays += [self.actions] + ([] if self.forbidden is None else [self.forbidden])
+        arrays += [self.actions]
+        arrays += [] if self.forbidden_bits is None else [self.forbidden_bits]
         return {
             "build_time": self.build_time,
             "nbytes": float(sum(a.nbytes for a in arrays)),
