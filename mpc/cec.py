@@ -32,11 +32,6 @@ __all__ = ["CEC"]
 #: Below this distance (m) from the next reference point the stop fallback turns to the
 #: reference's heading instead of towards the point.
 _NEAR_POINT = 1e-6
-#: A plan whose first ``escape_steps`` slacks are at most this (m) met its back-offs.
-_ESCAPE_SLACK = 1e-4
-#: How much further than the escape margins the back-offs must reach for such a plan to
-#: skip the exact escape check (m): room for the linearisation's error over a few steps.
-_ESCAPE_ALLOWANCE = 0.05
 
 
 class CEC:
@@ -103,13 +98,14 @@ class CEC:
     the robot is inside m_1 and facing away; ``plan.fallback`` says which ("rescue",
     "shifted", "stop"; None when the main solver's solution was used).
 
-    Last, the escape check (``escape_steps``, ``escape_backoff``): whatever the control
-    came from, its plan is rolled out exactly for a few steps, and if that leaves the
-    robot lingering where the noise of those steps can push it into an obstacle, the
-    best of a small set of escape sequences (turn away, drive off) is executed instead
-    ("escape"). This is what the per-step bound above cannot do on its own: a plan that
-    stops and turns in place spends little per step by the first-step test (standing
-    still does not move the robot) while the noise random-walks it in.
+    Last, the escape check (``escape_steps``, ``escape_backoff``): when the noise has
+    pushed the robot inside m_1, whatever the control came from, its plan is rolled out
+    exactly for a few steps, and if that leaves the robot lingering where the noise of
+    those steps can push it into an obstacle, the best of a small set of escape
+    sequences (turn away, drive off) is executed instead ("escape"). This is what the
+    per-step bound above cannot do on its own: a plan that stops and turns in place
+    spends little per step by the first-step test (standing still does not move the
+    robot) while the noise random-walks it in.
 
     Parameters
     ----------
@@ -174,8 +170,6 @@ class CEC:
         self.escape_candidates = (
             None if self.escape_steps is None else escape_sequences(sc, self.escape_steps)
         )
-        H = self.escape_steps or 0
-        self._escape_spread = self.escape_backoff * self._sigma_step * np.sqrt(np.arange(1, H + 1))
         self._qp_args = dict(
             horizon=N,
             dt=sc.dt,
@@ -528,26 +522,23 @@ class CEC:
     ) -> NDArray[np.float64]:
         """The first control of ``controls``, or of an escape when the plan lingers near danger.
 
-        The planned controls' first H = ``escape_steps`` are rolled out exactly; if the
-        rollout comes within κ_e σ_p √t of an obstacle or wall at some step t
-        (:meth:`escape_margin` < 0), the candidate sequence that keeps the largest such
-        margin is taken instead, when it does better than the plan: a plan that stops
-        and turns in place near an obstacle, where the noise alone can push the robot
-        in, is replaced by one that turns away and drives off. Recorded as the
-        ``"escape"`` fallback.
+        Only when the noise has already pushed the robot inside its first-step back-off
+        m_1 (where the per-step bound no longer holds): the planned controls' first
+        H = ``escape_steps`` are rolled out exactly; if the rollout comes within
+        κ_e σ_p √t of an obstacle or wall at some step t (:meth:`escape_margin` < 0),
+        the candidate sequence that keeps the largest such margin is taken instead, when
+        it does better than the plan: a plan that stops and turns in place beside an
+        obstacle, where the noise alone can push the robot in, is replaced by one that
+        turns away and drives off. Recorded as the ``"escape"`` fallback. (Outside m_1 the
+        check would fight the plan: with the course's noise doubled, open-loop margins
+        of 3 σ √4 = 0.48 m are negative half a metre from a wall.)
         """
         H = self.escape_steps
         u = np.clip(controls[0], self._u_lo, self._u_hi)
         if H is None:
             return u.copy()
-        plan = self.plan
-        if (
-            plan.success
-            and H <= self.horizon
-            and float(np.max(plan.slacks[:H], initial=0.0)) <= _ESCAPE_SLACK
-            and bool(np.all(self.margins[:H] >= self._escape_spread + _ESCAPE_ALLOWANCE))
-        ):
-            # a solved plan meeting back-offs well beyond the escape margins: nothing to do
+        if float(self.scenario.clearance(x[:2])) >= self.margins[0]:
+            # outside the first-step back-off the per-step bound holds: nothing to do
             return u.copy()
         seq = np.clip(controls[:H], self._u_lo, self._u_hi)
         if len(seq) < H:

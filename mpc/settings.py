@@ -99,16 +99,20 @@ class CECSettings:
         with the OSQP fast path when installed, None disables it.
 
     escape_steps : int or None
-        H >= 1, steps of the escape check. Default 4. Before a control is executed, the
-        first H planned controls are rolled out exactly; if the rollout comes within
+        H >= 1, steps of the escape check. Default 4. When the noise has pushed the robot
+        inside its first-step back-off m_1, the first H controls about to be executed
+        (the plan's, or a fallback's) are rolled out exactly; if the rollout comes within
         κ_e σ_p √t of an obstacle or wall at a step t (σ_p one step's position noise),
-        the sequence of a small set (constant controls on a 5 × 5 lattice of the
-        limits; turn in place for j steps, then drive straight) that keeps the largest
-        such margin is executed instead, when it does better: the plan that has
-        stopped and turns in place beside an obstacle, where the noise alone pushes the
-        robot in, turns away and drives off. None disables it. With it, lemniscate
-        seed 263 (a plan turning back towards the centre obstacle for four steps at
-        0.26-0.06 m) keeps 0.087 m, and the course is unchanged (no escape in 200 runs).
+        the sequence of a small set (:func:`sim.escape.escape_sequences`: constant
+        controls on a 5 × 5 lattice of the limits; turn in place for j steps, then drive
+        straight) that keeps the largest such margin is executed instead, when it does
+        better: the plan that has stopped and turns in place beside an obstacle, where
+        the noise alone pushes the robot in, turns away and drives off. None disables
+        it. With it, lemniscate seed 263 (a plan turning back towards the centre
+        obstacle for four steps at 0.26-0.06 m) keeps 0.087 m. Checked only inside m_1:
+        everywhere, it fought the plan with the course's noise doubled (open-loop
+        margins 3 σ √4 = 0.48 m are negative half a metre from a wall; one run of 2,000
+        dithered in a corner and came within 7 mm of it).
     escape_backoff : float
         κ_e >= 0, deviations of the escape check's margin. Default 3.
 

@@ -211,3 +211,15 @@ def test_regression_lemniscate_seed_263_turning_in_place_next_to_the_centre_obst
     assert res.summary()["min_clearance"] > 0.03
     off = sim.simulate(mpc.CEC(sc, escape_steps=None), sc, seed=263)
     assert off.summary()["collisions"] > 0  # what the escape check fixes
+
+
+def test_regression_noise2x_seed_100155_the_escape_does_not_fight_the_plan():
+    """With the course's noise doubled the open-loop escape margins (3 σ √4 = 0.48 m) are
+    negative half a metre from a wall; checked everywhere, the escape fought the plan in
+    the top-right corner for 40 steps and came within 7 mm of the wall. It is checked only
+    inside the first-step back-off, and this run is the same as without it."""
+    sc = sim.make_scenario("course-noise2x")
+    with_escape = sim.simulate(mpc.CEC(sc), sc, seed=100155)
+    without = sim.simulate(mpc.CEC(sc, escape_steps=None), sc, seed=100155)
+    assert with_escape.summary()["min_clearance"] > 0.3
+    np.testing.assert_array_equal(with_escape.states, without.states)
