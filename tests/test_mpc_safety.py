@@ -193,9 +193,12 @@ def test_a_plan_lingering_next_to_an_obstacle_is_replaced_by_an_escape():
 
 
 def test_escape_can_be_switched_off_and_is_validated():
-    ctrl = mpc.CEC(sim.course(), escape_steps=None)
-    x = np.array([-0.2, 2.0, 0.0])
-    assert ctrl._escaped(x, np.zeros((ctrl.horizon, 2))).tolist() == [0.0, 0.0]
+    sc = sim.course()
+    centre, radius = sc.obstacles[1, :2], sc.obstacles[1, 2]
+    x = np.array([centre[0] - (radius + 0.17), centre[1], 0.2])  # where the default escapes
+    ctrl = mpc.CEC(sc, escape_steps=None)
+    ctrl(0, x)
+    assert ctrl.step_info()["fallback"] != "escape" and ctrl.escape_candidates is None
     for bad in ({"escape_steps": 0}, {"escape_steps": 2.5}, {"escape_backoff": -1.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             mpc.CECSettings(**bad)
