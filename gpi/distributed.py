@@ -51,6 +51,24 @@ def split_headings(n_theta: int, workers: int) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in itertools.pairwise(edges)]
 
 
+def _to_band(dense: NDArray[np.float32]) -> tuple[NDArray[np.uint16], NDArray[np.float32]]:
+    """The rows of ``dense`` (..., n, n) as their ``w`` largest entries, ``w`` the most
+    non-zeros of any row: (column indices, values), each (..., n, w); exact — every
+    non-zero is kept, and the indices of a row are distinct (padding columns hold 0)."""
+    width = max(int((dense != 0).sum(axis=-1).max()), 1)
+    order = np.argsort(-dense, axis=-1, kind="stable")[..., :width]
+    return order.astype(np.uint16), np.take_along_axis(dense, order, axis=-1)
+
+
+def _from_band(
+    index: NDArray[np.uint16], values: NDArray[np.float32], n: int
+) -> NDArray[np.float32]:
+    """The dense (..., n, n) rows of a :func:`_to_band` pair, bit for bit."""
+    dense = np.zeros((*index.shape[:-1], n), np.float32)
+    np.put_along_axis(dense, index.astype(np.intp), values, axis=-1)
+    return dense
+
+
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
 
@@ -73,8 +91,11 @@ class HeadingBlock:
         self.gamma = params.gamma
         self.start, self.stop = start, stop
         self.heading = np.empty((n_t, grid.n_w, n_k, n_th), np.float32)
-        self.x_spread = np.empty((n_t, n_k, grid.n_v, n_x, n_x), np.float32)
-        self.y_spread_t = np.empty((n_t, n_k, grid.n_v, n_y, n_y), np.float32)
+        # the 1-D position spreads, banded per slice (about 10 of 41 entries a row are
+        # non-zero on `fine`): (column indices, probabilities), made dense per backup
+        self.x_band: list[tuple[NDArray[np.uint16], NDArray[np.float32]]] = []
+        self.y_band_t: list[tuple[NDArray[np.uint16], NDArray[np.float32]]] = []
+        self._n_x, self._n_y = n_x, n_y
         self.state_cost = np.empty((n_t, n_k * n_xy), np.float32)
         # the forbidden (unsafe) controls, one bit per (state, speed): unpacked per slice
         self._n_states = n_k * n_xy
@@ -85,10 +106,9 @@ class HeadingBlock:
         )
         rows = slice(start, stop)
         for a, b in slice_chunks(n_t, grid):
-            self.heading[a:b], self.x_spread[a:b], y = spreads(
-                scenario, grid, params, refs[a : b + 1], rows
-            )
-            self.y_spread_t[a:b] = y.swapaxes(-1, -2)
+            self.heading[a:b], x, y = spreads(scenario, grid, params, refs[a : b + 1], rows)
+            self.x_band += [_to_band(x[i]) for i in range(b - a)]
+            self.y_band_t += [_to_band(y[i].swapaxes(-1, -2)) for i in range(b - a)]
             state, self.control_cost, bad, _ = costs(scenario, grid, params, refs[a:b], rows)
             self.state_cost[a:b] = state
             if self.forbidden_bits is not None:
@@ -100,8 +120,8 @@ class HeadingBlock:
     def _data(self, t: int) -> SliceData:
         return SliceData(
             heading=self.heading[t],
-            x_spread=self.x_spread[t],
-            y_spread_t=self.y_spread_t[t],
+            x_spread=_from_band(*self.x_band[t], self._n_x),
+            y_spread_t=_from_band(*self.y_band_t[t], self._n_y),
             state_cost=self.state_cost[t],
             control_cost=self.control_cost,
             forbidden=None
@@ -111,7 +131,8 @@ class HeadingBlock:
 
     def info(self) -> dict[str, float]:
         """Seconds to build, bytes held, and the process's peak RSS in MB so far."""
-        arrays = [self.heading, self.x_spread, self.y_spread_t, self.state_cost, self.values]
+        arrays = [self.heading, self.state_cost, self.values]
+        arrays += [a for band in (*self.x_band, *self.y_band_t) for a in band]
         arrays += [self.actions]
         arrays += [] if self.forbidden_bits is None else [self.forbidden_bits]
         return {

@@ -427,3 +427,15 @@ def test_bad_parameters_raise_value_error(make, match):
 def test_unknown_keyword_is_a_type_error():
     with pytest.raises(TypeError, match="bogus"):
         gpi.build(sim.course(), gpi.Grid.small(), bogus=1)
+
+
+def test_banded_spreads_of_the_ray_blocks_rebuild_the_dense_ones_bit_for_bit():
+    from gpi.distributed import _from_band, _to_band
+
+    rng = np.random.default_rng(7)
+    dense = rng.random((2, 3, 17, 17)).astype(np.float32)
+    dense[dense < 0.7] = 0.0
+    dense[0, 0, 4] = 0.0  # an all-zero row
+    index, values = _to_band(dense)
+    assert index.shape[-1] == int((dense != 0).sum(axis=-1).max()) < 17
+    np.testing.assert_array_equal(_from_band(index, values, 17), dense)
