@@ -11,6 +11,7 @@ import importlib
 from types import ModuleType
 from typing import TYPE_CHECKING
 
+from sim import escape
 from sim.certify import Certification, certify
 from sim.controllers import PController
 from sim.evaluate import (
@@ -48,6 +49,7 @@ __all__ = [
     "Waypoints",
     "certify",
     "course",
+    "escape",
     "evaluate",
     "evaluate_many",
     "jacobian_control",

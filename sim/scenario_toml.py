@@ -1,4 +1,4 @@
-"""Writing a scenario as TOML: what :meth:`sim.Scenario.save` and :func:`sim.save_scenario` call.
+"""Writing a scenario as TOML, for `Scenario.save` and `sim.scenario_file.save_scenario`.
 
 Kept apart from :mod:`sim.scenario_file` (the reader, which builds ``Scenario`` objects) so
 that :mod:`sim.scenario` can use it without an import cycle: this module needs only the
