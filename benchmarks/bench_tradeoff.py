@@ -38,6 +38,9 @@ from sim.cli import (
 )
 from sim.evaluate import jsonable
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_cec import risk_spent
+
 #: (label, CECSettings overrides): the run budgets, then the fixed back-offs.
 SETTINGS = [
     ("risk 1e-2", {"risk": 1e-2}),
@@ -48,11 +51,6 @@ SETTINGS = [
     ("fixed 3.75 sigma, no budget", {"risk": None, "backoff": 3.75}),
     ("risk 1e-5, no escape check", {"escape_steps": None}),
 ]
-
-
-def risk_spent(result: sim.Result) -> float:
-    """The controller's per-run risk account at the end of the run."""
-    return float(np.asarray(result.info["risk_spent"])[-1])
 
 
 def row(label: str, overrides: dict, ev: sim.Evaluation) -> dict:

@@ -37,6 +37,7 @@ from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
 from gpi.mdp import Parameters, collision_penalty
 from gpi.result import SolveResult
+from sim import escape
 from sim.escape import escape_margins, escape_sequences
 from sim.evaluate import jsonable
 from sim.model import step, wrap_angle
@@ -66,9 +67,9 @@ DEFAULT_HORIZON = 2
 #: One-step candidates re-scored by the two-step lookahead.
 DEFAULT_PRUNE = 12
 #: Steps and back-off (noise deviations per √step) of the escape taken when no candidate
-#: keeps the margin (:mod:`sim.escape`; the same as ``mpc.CEC``'s defaults).
-ESCAPE_STEPS = 4
-ESCAPE_BACKOFF = 3.0
+#: keeps the margin: :mod:`sim.escape`'s defaults, which ``mpc.CEC`` uses too.
+ESCAPE_STEPS = escape.DEFAULT_STEPS
+ESCAPE_BACKOFF = escape.DEFAULT_BACKOFF
 #: The options a policy file stores and :meth:`Policy.load` accepts as overrides.
 OPTIONS = ("lookahead", "candidates", "safety_margin", "quadrature", "horizon", "prune")
 

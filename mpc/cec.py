@@ -16,12 +16,12 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import ndtr, ndtri
+from scipy.special import ndtr
 
 from mpc.backends import Backend, QPResult, available_solvers, make_backend
 from mpc.exceptions import SolverNotFound
 from mpc.plan import Fallback, Plan
-from mpc.problem import TrackingQP, position_std, unwrap_headings
+from mpc.problem import TrackingQP, first_backoff, position_std, unwrap_headings
 from mpc.settings import CECSettings
 from sim.escape import escape_margins, escape_sequences
 from sim.model import wrap_angle
@@ -245,16 +245,12 @@ class CEC:
     def first_backoff(self, spent: float) -> float:
         """κ₁, the next step's back-off in standard deviations, after ``spent`` risk.
 
-        With a run budget Δ = ``risk`` the next step may spend δ = (Δ − spent) / H,
-        H = ``risk_steps``, and κ₁ = Φ⁻¹(1 − δ), at most ``max_backoff``; with
-        ``risk=None`` it is ``backoff``.
+        :func:`mpc.problem.first_backoff` with this controller's ``risk``,
+        ``risk_steps``, ``max_backoff`` and ``backoff``.
         """
-        if self.risk is None:
-            return self.backoff
-        allowance = max(self.risk - spent, 0.0) / self.risk_steps
-        if allowance <= 0.0:
-            return self.max_backoff
-        return float(min(-ndtri(allowance), self.max_backoff))
+        return first_backoff(
+            self.risk, self.risk_steps, self.max_backoff, self.backoff, spent=spent
+        )
 
     def margins_for(self, first_backoff: float) -> NDArray[np.float64]:
         """The back-off m_t, t = 1 ... N, for a next-step back-off of κ₁ deviations.

@@ -24,9 +24,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import ndtri
 
-from mpc.problem import noise_margins, unwrap_headings
+from mpc.problem import first_backoff, noise_margins, unwrap_headings
 from mpc.settings import CECSettings
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario, course
@@ -223,10 +222,7 @@ class NLPSettings:
         first back-off described under ``risk``: for the settings of a CEC, the CEC's
         back-off at the start of a run (``mpc.CEC(scenario, s).margins``).
         """
-        if self.risk is None:
-            kappa = self.backoff
-        else:
-            kappa = float(min(-ndtri(self.risk / self.risk_steps), self.max_backoff))
+        kappa = first_backoff(self.risk, self.risk_steps, self.max_backoff, self.backoff)
         return noise_margins(
             self.horizon,
             scenario.noise_std,

@@ -52,6 +52,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
+from scipy.special import ndtri
 
 from sim.model import jacobian_control, jacobian_state
 
@@ -61,6 +62,7 @@ __all__ = [
     "RowLayout",
     "TrackingQP",
     "VariableLayout",
+    "first_backoff",
     "halfspaces",
     "linearize",
     "noise_margins",
@@ -182,6 +184,28 @@ def position_std(
         t = np.minimum(t, float(backoff_steps))
     sum_sq = (t - 1) * t * (2 * t - 1) / 6.0
     return np.sqrt(t * max(sx, sy) ** 2 + (v_max * dt * sth) ** 2 * sum_sq)
+
+
+def first_backoff(
+    risk: float | None,
+    risk_steps: int,
+    max_backoff: float,
+    backoff: float,
+    spent: float = 0.0,
+) -> float:
+    """κ₁, the next step's back-off in standard deviations, after ``spent`` of the budget.
+
+    With a run budget Δ = ``risk`` the next step may spend δ = (Δ − spent) / H,
+    H = ``risk_steps``, and κ₁ = Φ⁻¹(1 − δ), at most ``max_backoff`` (also when the
+    budget is spent); with ``risk=None`` it is ``backoff``. What :class:`mpc.CEC` uses at
+    every step and :class:`mpc.NLPSettings` at the start of a run.
+    """
+    if risk is None:
+        return backoff
+    allowance = max(risk - spent, 0.0) / risk_steps
+    if allowance <= 0.0:
+        return max_backoff
+    return float(min(-ndtri(allowance), max_backoff))
 
 
 def noise_margins(

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 from mpc.backends import Backend
+from sim import escape
 from sim.validation import check_int, check_number, check_weight_matrix
 
 __all__ = ["CECSettings"]
@@ -143,8 +144,8 @@ class CECSettings:
     solver: str | Backend = "osqp"
     solver_options: dict[str, Any] | None = field(default=None)
     rescue_solver: str | None = "auto"
-    escape_steps: int | None = 4
-    escape_backoff: float = 3.0
+    escape_steps: int | None = escape.DEFAULT_STEPS
+    escape_backoff: float = escape.DEFAULT_BACKOFF
 
     def __post_init__(self) -> None:
         put = object.__setattr__

@@ -21,10 +21,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim.scenario import Scenario
 
-__all__ = ["escape_margins", "escape_sequences"]
+__all__ = ["DEFAULT_BACKOFF", "DEFAULT_STEPS", "LATTICE", "escape_margins", "escape_sequences"]
 
 #: Speeds and turn rates of the constant-control escape sequences (spread over the limits).
 LATTICE = (5, 5)
+#: Steps of the rollout and its back-off κ (noise deviations per √step) that both
+#: controllers use by default (``mpc.CECSettings.escape_steps`` / ``escape_backoff``, the
+#: GPI policy's escape).
+DEFAULT_STEPS = 4
+DEFAULT_BACKOFF = 3.0
 
 
 def escape_sequences(scenario: Scenario, steps: int) -> NDArray[np.float64]:
