@@ -132,6 +132,7 @@ def speed(seeds: int, steps: int | None, solvers: list[str], scenario: str = "co
             "collisions": int(ev.values("collisions").sum()),
             "fallbacks": int(ev.values("fallbacks").sum()),
             "rescue_fraction": float(ev.diagnostics.get("rescued", 0.0)),
+            "inaccurate_fraction": float(ev.diagnostics.get("inaccurate", 0.0)),
             "wall_s": ev.wall_time_s,
         }
         print(f"  {solver}: median {rows[solver]['median_ms']:.3f} ms", file=sys.stderr)
@@ -156,6 +157,7 @@ def quality(
         row["min_clearance"] = float(clearance.min())
         row["fallbacks"] = int(ev.values("fallbacks").sum())
         row["rescue_fraction"] = float(ev.diagnostics.get("rescued", 0.0))
+        row["inaccurate_fraction"] = float(ev.diagnostics.get("inaccurate", 0.0))
         row["clipped"] = int(ev.values("clipped").sum())
         row["min_clearance_q001"] = float(np.quantile(clearance, 0.001))
         row["min_clearance_q01"] = float(np.quantile(clearance, 0.01))
@@ -172,15 +174,17 @@ def quality(
 def speed_table(rows: dict) -> str:
     lines = [
         "| backend | median ms | p95 ms | p99 ms | max ms | error_trans | error_rot "
-        "| course_error_trans | course_error_rot | collisions | rescued | fallbacks |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| course_error_trans | course_error_rot | collisions | rescued | inaccurate used "
+        "| fallbacks |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, r in rows.items():
         lines.append(
             f"| {name} | {r['median_ms']:.3f} | {r['p95_ms']:.3f} | {r['p99_ms']:.3f} "
             f"| {r['max_ms']:.2f} | {r['error_trans']:.2f} | {r['error_rot']:.2f} "
             f"| {r['course_error_trans']:.2f} | {r['course_error_rot']:.2f} "
-            f"| {r['collisions']} | {100 * r['rescue_fraction']:.1f}% | {r['fallbacks']} |"
+            f"| {r['collisions']} | {100 * r['rescue_fraction']:.1f}% "
+            f"| {100 * r['inaccurate_fraction']:.1f}% | {r['fallbacks']} |"
         )
     return "\n".join(lines)
 
@@ -188,17 +192,18 @@ def speed_table(rows: dict) -> str:
 def quality_table(rows: dict) -> str:
     lines = [
         "| scenario | runs | error_trans | error_rot | course_error_trans | course_error_rot "
-        "| collisions (runs) | min clearance m | risk bound per run | rescued QPs "
-        "| plan fallbacks |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| collisions (runs) | min clearance m | risk bound per run | median ms | p99 ms "
+        "| rescued | inaccurate used | plan fallbacks |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, r in rows.items():
         cells = " | ".join(f"{r[m]['mean']:.2f} ± {r[m]['std']:.2f}" for m in METRICS)
         lines.append(
             f"| {name} | {r['runs']} | {cells} | {r['collisions_total']} "
             f"({r['runs_with_collision']}) | {r['min_clearance']:.3f} "
-            f"| {r['risk_bound_per_run']:.1e} "
-            f"| {100 * r['rescue_fraction']:.1f}% | {r['fallbacks']} |"
+            f"| {r['risk_bound_per_run']:.1e} | {r['median_ms']:.3f} | {r['p99_ms']:.3f} "
+            f"| {100 * r['rescue_fraction']:.1f}% | {100 * r['inaccurate_fraction']:.1f}% "
+            f"| {r['fallbacks']} |"
         )
     return "\n".join(lines)
 

@@ -80,6 +80,11 @@ OSQP_SETTINGS: MappingProxyType[str, Any] = MappingProxyType(
 )
 
 
+#: What the OSQP backend calls on the compiled solver under ``osqp.OSQP`` (its
+#: ``_solver``); without all of them it goes through the public wrapper.
+_OSQP_DIRECT = ("update_data_vec", "update_data_mat", "warm_start", "solve", "info", "solution")
+
+
 @dataclass(frozen=True, eq=False)
 class QPResult:
     """One QP solve.
@@ -95,7 +100,7 @@ class QPResult:
     status : str
         The backend's status.
     success : bool
-        True when the backend reports an accurate optimum and the primal is finite.
+        True when the backend reports an optimum and the primal is finite.
     iterations : int
         Solver iterations (0 when not reported).
     solve_time : float
@@ -105,6 +110,12 @@ class QPResult:
     objective : float
         ½ zᵀ P z + cᵀ z at the primal z (c the linear cost) as reported by the backend,
         NaN when not.
+    accurate : bool
+        False when the backend stopped short of its tolerances but within the looser ones
+        it reports as a solution (OSQP's "solved inaccurate": at its iteration cap, the
+        residuals within 10 times ``eps_abs``/``eps_rel``); ``success`` is True then. The
+        CEC decides what an inaccurate solution may be used for
+        (``CECSettings.accept_inaccurate``).
     """
 
     primal: NDArray[np.float64] | None
@@ -116,6 +127,7 @@ class QPResult:
     primal_residual: float = float("nan")
     dual_residual: float = float("nan")
     objective: float = float("nan")
+    accurate: bool = True
 
 
 class Backend:
@@ -129,6 +141,13 @@ class Backend:
 
     def reset(self, qp: TrackingQP) -> None:
         """Forget everything from previous solves and set up on ``qp`` (default: nothing)."""
+
+    def limit_iterations(self, limit: int | None) -> None:
+        """Cap the iterations of the following solves at ``limit`` (None: the backend's own).
+
+        The CEC shares its iteration budget per step between the SQP iterations with
+        this. Default: ignored (a backend without an iteration count).
+        """
 
     def solve(
         self,
@@ -160,7 +179,10 @@ class OSQPBackend(Backend):
         if osqp is None:  # pragma: no cover
             raise SolverNotFound("osqp", available_solvers())
         self.settings = {**OSQP_SETTINGS, **settings}
-        self._solved = osqp.SolverStatus.OSQP_SOLVED
+        self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
+        self._inaccurate = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+        # OSQP's bound for "infinite", which its Python wrapper clips l and u to
+        self._infinity = float(osqp.constant("OSQP_INFTY"))
         self._setup(qp)
 
     def reset(self, qp: TrackingQP) -> None:
@@ -171,6 +193,23 @@ class OSQPBackend(Backend):
         self.workspace = osqp.OSQP()
         self.workspace.setup(qp.P, qp.linear_cost, qp.A, qp.lower, qp.upper, **self.settings)
         self._broken = False
+        # The compiled solver under the wrapper: its update, warm start and solve take the
+        # same arrays, without the wrapper's per-call bookkeeping (derivative caches, an
+        # info namespace built attribute by attribute), about 0.05 ms a step here. The
+        # public calls are the path when an OSQP release does not have it.
+        solver = getattr(self.workspace, "_solver", None)
+        self._direct = solver if all(hasattr(solver, n) for n in _OSQP_DIRECT) else None
+        self._lower = np.empty(qp.layout.n_rows)
+        self._upper = np.empty(qp.layout.n_rows)
+        self._max_iter = int(self.settings["max_iter"])
+
+    def limit_iterations(self, limit: int | None) -> None:
+        """OSQP's ``max_iter`` for the following solves: ``limit``, at most the setting's."""
+        own = int(self.settings["max_iter"])
+        cap = own if limit is None else max(1, min(int(limit), own))
+        if cap != self._max_iter:
+            self.workspace.update_settings(max_iter=cap)
+            self._max_iter = cap
 
     def solve(self, qp, warm_primal=None, warm_dual=None) -> QPResult:
         """Update the linear cost, the bounds and A's values, warm-start and solve.
@@ -207,27 +246,41 @@ class OSQPBackend(Backend):
             return QPResult(None, None, status, False, 0, clock() - t0)
         if self._broken:
             self._setup(qp)
-        ws = self.workspace
-        ws.update(q=qp.linear_cost, l=qp.lower, u=qp.upper, Ax=qp.A.data)
-        if warm_primal is not None:
-            ws.warm_start(x=warm_primal, y=warm_dual)
-        res = ws.solve(raise_error=False)
-        info = res.info
-        primal = np.array(res.x)
-        dual = np.array(res.y)
+        direct = self._direct
+        if direct is not None:
+            lower = np.maximum(qp.lower, -self._infinity, out=self._lower)
+            upper = np.minimum(qp.upper, self._infinity, out=self._upper)
+            direct.update_data_vec(q=qp.linear_cost, l=lower, u=upper)
+            direct.update_data_mat(P_x=None, P_i=None, A_x=qp.A.data, A_i=None)
+            if warm_primal is not None:
+                direct.warm_start(warm_primal, warm_dual)
+            direct.solve()
+            info = direct.info
+            primal = np.array(direct.solution.x)
+            dual = np.array(direct.solution.y)
+        else:
+            ws = self.workspace
+            ws.update(q=qp.linear_cost, l=qp.lower, u=qp.upper, Ax=qp.A.data)
+            if warm_primal is not None:
+                ws.warm_start(x=warm_primal, y=warm_dual)
+            res = ws.solve(raise_error=False)
+            info = res.info
+            primal = np.array(res.x)
+            dual = np.array(res.y)
         finite = bool(np.isfinite(primal).all()) and bool(np.isfinite(dual).all())
         self._broken = not finite
-        success = info.status_val == self._solved and finite
+        status = int(info.status_val)
         return QPResult(
             primal=primal,
             dual=dual,
-            status=info.status,
-            success=success,
+            status=str(info.status),
+            success=finite and (status == self._solved or status == self._inaccurate),
             iterations=int(info.iter),
             solve_time=clock() - t0,
             primal_residual=float(info.prim_res),
             dual_residual=float(info.dual_res),
             objective=float(info.obj_val),
+            accurate=status == self._solved,
         )
 
 

@@ -29,6 +29,11 @@ from sim.scenario import Scenario, course
 
 __all__ = ["CEC"]
 
+#: A later SQP iteration is not started with fewer solver iterations left in the step's
+#: ``iteration_budget`` (OSQP checks termination every 5; warm-started QPs mostly converge
+#: in 15-30).
+_MIN_QP_ITERATIONS = 25
+
 #: Below this distance (m) from the next reference point the stop fallback turns to the
 #: reference's heading instead of towards the point.
 _NEAR_POINT = 1e-6
@@ -91,8 +96,16 @@ class CEC:
 
     The rows are softened by one slack per step with an exact L1 penalty
     (``slack_penalty``, ``first_step_penalty`` times heavier on the first step), so every
-    QP is feasible; the inputs are hard. If the QP is not solved accurately, it is
-    re-solved by ``rescue_solver``; if that fails too, the previous plan shifted by one
+    QP is feasible; the inputs are hard.
+
+    Time per step, bounded: the QPs of a step share ``iteration_budget`` solver
+    iterations (a second SQP iteration gets what the first left). A QP that stops at
+    the solver's cap within 10 times its tolerances (OSQP's "solved inaccurate") is used
+    when its first step, the one executed, keeps m_1 exactly (``accept_inaccurate``;
+    its later steps are re-planned at the next step), and ends the step's SQP
+    iterations. A first QP that stops short of that continues from its iterate with
+    the rest of the budget. If the QP is still not solved, it is re-solved by
+    ``rescue_solver``; if that fails too, the previous plan shifted by one
     step is used if its next position keeps m_1 (or does not come closer when the robot
     is already inside it), else a stop-and-turn that drives away from the obstacle when
     the robot is inside m_1 and facing away; ``plan.fallback`` says which ("rescue",
@@ -150,7 +163,7 @@ class CEC:
             "horizon", "Q", "R", "q", "gamma", "terminal", "sqp_iters", "sqp_tol", "margin",
             "backoff", "backoff_steps", "risk", "risk_steps", "max_backoff", "slack_penalty",
             "slack_quadratic", "first_step_penalty", "linearization_speed", "solver_options",
-            "escape_steps", "escape_backoff",
+            "escape_steps", "escape_backoff", "accept_inaccurate", "iteration_budget",
         ):  # fmt: skip
             setattr(self, name, getattr(settings, name))
         solver = settings.solver
@@ -191,6 +204,11 @@ class CEC:
         self.qp = TrackingQP(**self._qp_args)
         self._u_lo = np.array([sc.v_range[0], sc.w_range[0]])
         self._u_hi = np.array([sc.v_range[1], sc.w_range[1]])
+        self._bounds = tuple(float(b) for b in sc.bounds)
+        self._obstacle_x = np.ascontiguousarray(sc.obstacles[:, 0], dtype=float)
+        self._obstacle_y = np.ascontiguousarray(sc.obstacles[:, 1], dtype=float)
+        self._radii = np.ascontiguousarray(sc.obstacles[:, 2], dtype=float)
+        self._distance_buffer = np.empty(4 + len(sc.obstacles))
         # One period of the reference, tabulated (references are pure functions of k).
         period = sc.period
         self._ref_table = None if period is None else sc.references(np.arange(period))
@@ -269,22 +287,42 @@ class CEC:
         holds the disc. Without noise, the number of obstacles and walls at d <= 0.
         """
         p = np.asarray(position, dtype=float)
-        sc = self.scenario
-        xmin, xmax, ymin, ymax = sc.bounds
-        d = [p[0] - xmin, xmax - p[0], p[1] - ymin, ymax - p[1]]
-        if len(sc.obstacles):
-            obs = sc.obstacles
-            d = np.concatenate([d, np.hypot(p[0] - obs[:, 0], p[1] - obs[:, 1]) - obs[:, 2]])
-        d = np.asarray(d, dtype=float)
+        d = self._distances(float(p[0]), float(p[1]))
         if self._sigma_step == 0.0:
             return float(np.count_nonzero(d <= 0.0))
         return float(np.sum(ndtr(-d / self._sigma_step)))
+
+    def _distances(self, px: float, py: float) -> NDArray[np.float64]:
+        """Signed distances of the point (px, py) to the four walls, then each obstacle.
+
+        ``scenario.clearance`` is their minimum; written out for one point, as every
+        step asks for a few (about 2 µs instead of 9).
+        """
+        xmin, xmax, ymin, ymax = self._bounds
+        d = self._distance_buffer
+        d[0], d[1], d[2], d[3] = px - xmin, xmax - px, py - ymin, ymax - py
+        if len(d) > 4:
+            np.subtract(
+                np.hypot(px - self._obstacle_x, py - self._obstacle_y), self._radii, out=d[4:]
+            )
+        return d.copy()
+
+    def _clearance(self, px: float, py: float) -> float:
+        """``scenario.clearance`` of the point (px, py), as a float."""
+        return float(self._distances(px, py).min())
+
+    def _next_position(self, x: NDArray[np.float64], speed: float) -> tuple[float, float]:
+        """The exact noise-free next position from state ``x`` at ``speed`` (clipped)."""
+        v = min(max(float(speed), self._u_lo[0]), self._u_hi[0]) * self.dt
+        theta = float(x[2])
+        return float(x[0]) + v * math.cos(theta), float(x[1]) + v * math.sin(theta)
 
     def step_info(self) -> dict[str, bool | int | float | str]:
         """Diagnostics of the last call, the same keys at every call.
 
         ``status`` (the last QP's), ``fallback`` ("" when the main solver's solution was
-        used), ``rescued``, ``sqp_iterations``, ``qp_iterations``, ``solve_time`` (s),
+        used), ``rescued``, ``inaccurate`` (an inaccurate QP solution was used, see
+        ``accept_inaccurate``), ``sqp_iterations``, ``qp_iterations``, ``solve_time`` (s),
         ``max_slack`` (m), ``backoff`` (κ₁ of this step), ``risk`` (the executed step's
         collision bound, :meth:`step_risk` of its predicted position) and ``risk_spent``
         (the sum of ``risk`` over the run so far).
@@ -353,8 +391,12 @@ class CEC:
         backend: Backend,
         warm_primal: NDArray[np.float64] | None,
         warm_dual: NDArray[np.float64] | None,
+        limit: int | None = None,
     ) -> QPResult:
         """``backend.solve`` with every way it can fail turned into a failed QPResult.
+
+        ``limit`` caps the backend's iterations (``Backend.limit_iterations``, when the
+        backend has it; None restores its own cap).
 
         An exception, a missing, wrong-sized or non-finite primal solution all give
         ``success=False`` with a status saying what happened; a wrong-sized or
@@ -364,6 +406,9 @@ class CEC:
         qp = self.qp
         t0 = time.perf_counter()
         try:
+            limit_iterations = getattr(backend, "limit_iterations", None)
+            if limit_iterations is not None:
+                limit_iterations(limit)
             result = backend.solve(qp, warm_primal, warm_dual)
         except Exception as exc:  # a backend fault must not end the run
             return QPResult(
@@ -407,6 +452,21 @@ class CEC:
             return result
         return replace(result, primal=z, dual=y)
 
+    def _checked(self, x: NDArray[np.float64], result: QPResult) -> QPResult:
+        """``result``, failed unless it is accurate or may be used inaccurate.
+
+        An inaccurate solution is used (``accept_inaccurate``) only when its first
+        control keeps the exact next position at the first back-off m_1 or further.
+        """
+        if not result.success or result.accurate:
+            return result
+        if not self.accept_inaccurate:
+            return replace(result, success=False)
+        u = self.qp.layout.variables.controls.view(result.primal)[0]
+        if self._clearance(*self._next_position(x, u[0])) >= self.margins[0]:
+            return result
+        return replace(result, success=False, status=f"{result.status} (first step inside m_1)")
+
     # ---------------------------------------------------------------------------------
     def __call__(self, k: int, x: ArrayLike) -> NDArray[np.float64]:
         """The control (v, omega) for state ``x`` at step ``k``, shape (2,)."""
@@ -436,11 +496,27 @@ class CEC:
         best_obj = float("nan")
         sqp_step = float("nan")
         result: QPResult | None = None
+        budget = self.iteration_budget
         for it in range(self.sqp_iters):
             qp.update(x, states, controls, refs)
-            result = self._solve(self.backend, z0, y0)
+            limit = None if budget is None or it == 0 else budget - qp_iters
+            result = self._checked(x, self._solve(self.backend, z0, y0, limit))
             solve_time += result.solve_time
             qp_iters += result.iterations
+            left = None if budget is None else budget - qp_iters
+            if (
+                it == 0
+                and not result.success
+                and result.primal is not None
+                and left is not None
+                and left >= _MIN_QP_ITERATIONS
+            ):
+                # stopped short of a usable solution: the rest of the budget on the same
+                # solver, from where it stopped, before the rescue solver
+                more = self._checked(x, self._solve(self.backend, result.primal, result.dual, left))
+                solve_time += more.solve_time
+                qp_iters += more.iterations
+                result = replace(more, status=f"{result.status}, continued: {more.status}")
             if not result.success:
                 break
             best = result
@@ -452,7 +528,12 @@ class CEC:
             u_new, x_new, _ = qp.unpack(result.primal)
             # distance of the solution from the nominal it was linearised about
             sqp_step = float(np.max(np.abs(x_new - states[1:])))
-            if sqp_step <= self.sqp_tol or it + 1 == self.sqp_iters:
+            if (
+                sqp_step <= self.sqp_tol
+                or it + 1 == self.sqp_iters
+                or not result.accurate  # it stopped at the cap: no more QPs this step
+                or (budget is not None and budget - qp_iters < _MIN_QP_ITERATIONS)
+            ):
                 break
             states = np.vstack([x, x_new])
             controls = u_new
@@ -501,6 +582,7 @@ class CEC:
             primal_residual=best.primal_residual,
             dual_residual=best.dual_residual,
             sqp_step=sqp_step,
+            accurate=best.accurate,
         )
         return self._applied(x, self._escaped(x, u_plan), kappa)
 
@@ -533,7 +615,7 @@ class CEC:
         u = np.clip(controls[0], self._u_lo, self._u_hi)
         if H is None:
             return u.copy()
-        if float(self.scenario.clearance(x[:2])) >= self.margins[0]:
+        if self._clearance(float(x[0]), float(x[1])) >= self.margins[0]:
             # outside the first-step back-off the per-step bound holds: nothing to do
             return u.copy()
         seq = np.clip(controls[:H], self._u_lo, self._u_hi)
@@ -568,10 +650,8 @@ class CEC:
         u = np.clip(u, self._u_lo, self._u_hi)
         if not np.all(np.isfinite(u)):
             return False
-        sc = self.scenario
-        nxt = x[:2] + self.dt * u[0] * np.array([math.cos(x[2]), math.sin(x[2])])
-        there = float(sc.clearance(nxt))
-        return there >= self.margin or there >= float(sc.clearance(x[:2]))
+        there = self._clearance(*self._next_position(x, u[0]))
+        return there >= self.margin or there >= self._clearance(float(x[0]), float(x[1]))
 
     def _applied(
         self, x: NDArray[np.float64], u: NDArray[np.float64], kappa: float
@@ -591,14 +671,14 @@ class CEC:
                 fallback=Fallback.STOP,
             )
         u = np.clip(u, self._u_lo, self._u_hi)
-        nxt = x[:2] + self.dt * u[0] * np.array([math.cos(x[2]), math.sin(x[2])])
-        risk = self.step_risk(nxt)
+        risk = self.step_risk(self._next_position(x, u[0]))
         self.risk_spent += risk
         plan = self.plan
         self._info = {
             "status": plan.status,
             "fallback": "" if plan.fallback is None else plan.fallback.value,
             "rescued": plan.fallback is Fallback.RESCUE,
+            "inaccurate": not plan.accurate,
             "sqp_iterations": plan.sqp_iterations,
             "qp_iterations": plan.qp_iterations,
             "solve_time": plan.solve_time,

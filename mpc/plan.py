@@ -74,6 +74,9 @@ class Plan:
         The backend's residuals for the last QP (NaN when not reported).
     sqp_step : float
         Max-norm change of the decision vector in the last SQP iteration (NaN for one).
+    accurate : bool
+        False when the QP solution used is one the solver reported as inaccurate (see
+        ``CECSettings.accept_inaccurate``); True otherwise, fallbacks included.
     """
 
     k: int
@@ -92,6 +95,7 @@ class Plan:
     primal_residual: float
     dual_residual: float
     sqp_step: float = float("nan")
+    accurate: bool = True
 
     @property
     def horizon(self) -> int:

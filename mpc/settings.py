@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+import numpy as np
+
 from mpc.backends import Backend
 from sim import escape
 from sim.validation import check_int, check_number, check_weight_matrix
@@ -42,6 +44,14 @@ class CECSettings:
         solution's states moved more than ``sqp_tol`` from the nominal (about a quarter
         of the steps on the course, mostly around obstacles, where the re-linearised
         half-spaces are less conservative). 1 is the strict one-QP real-time mode.
+    iteration_budget : int or None
+        Solver iterations per step, shared by its QPs, >= 1. Default 250: the first QP
+        may use the solver's own cap (OSQP's ``max_iter``, 200), a second one what the
+        first left, and none is started with fewer than 25 left. None: each QP has the
+        solver's cap (set it so, or higher, when raising ``max_iter`` in
+        ``solver_options`` for tight solves). It bounds the step's time (OSQP: about
+        2 µs an iteration here) where two QPs that both stopped at the cap made the
+        slowest 1 % of the steps.
     sqp_tol : float
         Re-linearise while the QP's predicted states differ from the nominal by more
         than this (max norm over positions in metres and headings in radians), >= 0.
@@ -94,6 +104,16 @@ class CECSettings:
     solver_options : dict, optional
         Backend settings (OSQP settings, qpsolvers keyword arguments, or cvxpy's
         ``solver=`` and solve options).
+    accept_inaccurate : bool
+        Use a solution the solver reports as inaccurate (OSQP's "solved inaccurate": it
+        stopped at its iteration cap with the residuals within 10 times its tolerances)
+        when the first step it plans, the only one executed before the next solve, keeps
+        the first back-off m_1 exactly (the next position is predicted exactly). Default
+        True. Such a QP (about 5 % on the course: a plan sliding along the back-off of an
+        obstacle, where ADMM needs 300-3,000 iterations to settle the active set) is
+        then not handed to ``rescue_solver``; its later, re-planned steps may miss their
+        back-offs by a few millimetres. False, or a first step inside m_1: it is
+        rescued.
     rescue_solver : str or None
         Backend that re-solves a QP the main solver failed on, before the plan
         fallbacks; "auto" (default) is DAQP (an exact active-set solver, ~0.5 ms here)
@@ -131,6 +151,7 @@ class CECSettings:
     terminal: float = 20.0
     sqp_iters: int = 2
     sqp_tol: float = 0.2
+    iteration_budget: int | None = 250
     margin: float = 0.002
     backoff: float = 2.5
     backoff_steps: int | None = 6
@@ -143,6 +164,7 @@ class CECSettings:
     first_step_penalty: float = 10.0
     solver: str | Backend = "osqp"
     solver_options: dict[str, Any] | None = field(default=None)
+    accept_inaccurate: bool = True
     rescue_solver: str | None = "auto"
     escape_steps: int | None = escape.DEFAULT_STEPS
     escape_backoff: float = escape.DEFAULT_BACKOFF
@@ -157,6 +179,8 @@ class CECSettings:
         put(self, "terminal", check_number("terminal", self.terminal, 0.0))
         put(self, "sqp_iters", check_int("sqp_iters", self.sqp_iters, 1))
         put(self, "sqp_tol", check_number("sqp_tol", self.sqp_tol, 0.0))
+        if self.iteration_budget is not None:
+            put(self, "iteration_budget", check_int("iteration_budget", self.iteration_budget, 1))
         put(self, "margin", check_number("margin", self.margin, 0.0))
         put(self, "backoff", check_number("backoff", self.backoff, 0.0))
         if self.backoff_steps is not None:
@@ -192,6 +216,11 @@ class CECSettings:
             )
         if self.solver_options is not None and not isinstance(self.solver_options, dict):
             raise ValueError(f"solver_options must be a dict or None, got {self.solver_options!r}")
+        if not isinstance(self.accept_inaccurate, (bool, np.bool_)):
+            raise TypeError(
+                f"accept_inaccurate must be True or False, got {self.accept_inaccurate!r}"
+            )
+        put(self, "accept_inaccurate", bool(self.accept_inaccurate))
         if self.rescue_solver is not None and not isinstance(self.rescue_solver, str):
             raise ValueError(
                 f"rescue_solver must be a backend name, 'auto' or None, got {self.rescue_solver!r}"

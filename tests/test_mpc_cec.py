@@ -30,6 +30,7 @@ def test_sqp_converges_to_a_fixed_point_of_the_nonlinear_model():
         sc,
         sqp_iters=60,
         sqp_tol=1e-6,
+        iteration_budget=None,
         linearization_speed=0.0,
         solver_options=TIGHT,
         rescue_solver=None,
@@ -59,7 +60,14 @@ def test_one_sqp_iteration_differs_from_the_fixed_point_far_from_it():
     sc = sim.course()
     x = np.array([1.6, 0.3, 1.2])
     one = mpc.CEC(sc, sqp_iters=1, linearization_speed=0.0, solver_options=TIGHT)
-    many = mpc.CEC(sc, sqp_iters=40, sqp_tol=1e-7, linearization_speed=0.0, solver_options=TIGHT)
+    many = mpc.CEC(
+        sc,
+        sqp_iters=40,
+        sqp_tol=1e-7,
+        iteration_budget=None,
+        linearization_speed=0.0,
+        solver_options=TIGHT,
+    )
     one(3, x)
     many(3, x)
     assert np.max(np.abs(one.plan.states - many.plan.states)) > 1e-3

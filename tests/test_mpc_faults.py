@@ -55,11 +55,14 @@ def _raise_on(calls: set[int], original):
     return patched
 
 
-@pytest.mark.parametrize("method", ["solve", "update"])
+@pytest.mark.parametrize("method", ["solve", "update_data_vec", "update_data_mat"])
 def test_osqp_exception_mid_run_is_a_failed_solve(monkeypatch, method):
     sc = COURSE.replace(steps=80)
     ctrl = mpc.CEC(sc)
-    monkeypatch.setattr(osqp.OSQP, method, _raise_on({50, 51}, getattr(osqp.OSQP, method)))
+    # the backend calls OSQP's compiled solver directly (osqp.OSQP's wrapper is the
+    # fallback path, checked below): the fault is injected there
+    compiled = type(ctrl.backend.workspace._solver)
+    monkeypatch.setattr(compiled, method, _raise_on({50, 51}, getattr(compiled, method)))
     rec = _Recording(ctrl)
     res = sim.simulate(rec, sc, seed=0)
     assert _in_limits(res.controls, sc)
@@ -68,6 +71,25 @@ def test_osqp_exception_mid_run_is_a_failed_solve(monkeypatch, method):
     # the failed QP went to the rescue solver (DAQP) or a plan fallback
     assert all(i["fallback"] in ("rescue", "shifted", "stop") for i in failed)
     assert res.collisions == 0
+
+
+@pytest.mark.parametrize("method", ["solve", "update"])
+def test_osqp_wrapper_path_contains_faults_and_matches_the_direct_path(monkeypatch, method):
+    """Without the compiled solver's calls (another OSQP release) the wrapper is used:
+    same runs, and a fault there is contained the same way."""
+    sc = COURSE.replace(steps=80)
+    direct = sim.simulate(mpc.CEC(sc), sc, seed=3)
+    monkeypatch.setattr(mpc.backends, "_OSQP_DIRECT", ("no_such_method",))
+    ctrl = mpc.CEC(sc)
+    assert ctrl.backend._direct is None
+    wrapped = sim.simulate(ctrl, sc, seed=3)
+    np.testing.assert_array_equal(wrapped.states, direct.states)
+    monkeypatch.setattr(osqp.OSQP, method, _raise_on({50, 51}, getattr(osqp.OSQP, method)))
+    rec = _Recording(mpc.CEC(sc))
+    res = sim.simulate(rec, sc, seed=0)
+    assert _in_limits(res.controls, sc)
+    failed = [i for i in rec.infos if "injected fault" in i["status"]]
+    assert failed and all(i["fallback"] in ("rescue", "shifted", "stop") for i in failed)
 
 
 def test_osqp_refuses_non_finite_data_and_recovers():

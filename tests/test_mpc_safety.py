@@ -212,8 +212,13 @@ def test_regression_lemniscate_seed_263_turning_in_place_next_to_the_centre_obst
     res = sim.simulate(mpc.CEC(sc), sc, seed=263)
     assert res.summary()["collisions"] == 0
     assert res.summary()["min_clearance"] > 0.03
-    off = sim.simulate(mpc.CEC(sc, escape_steps=None), sc, seed=263)
-    assert off.summary()["collisions"] > 0  # what the escape check fixes
+    # what the escape check fixes, with the solver settings of the run that collided
+    # (every QP solved to OSQP's tolerance or rescued, no iteration budget)
+    solver_then = dict(accept_inaccurate=False, iteration_budget=None)
+    off = sim.simulate(mpc.CEC(sc, escape_steps=None, **solver_then), sc, seed=263)
+    assert off.summary()["collisions"] > 0
+    fixed = sim.simulate(mpc.CEC(sc, **solver_then), sc, seed=263)
+    assert fixed.summary()["collisions"] == 0
 
 
 def test_regression_noise2x_seed_100155_the_escape_does_not_fight_the_plan():

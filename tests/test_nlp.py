@@ -363,6 +363,7 @@ def test_first_plan_agrees_with_a_converged_cec(k):
         scenario,
         sqp_iters=30,
         sqp_tol=1e-9,
+        iteration_budget=None,
         solver_options=tight,
         escape_steps=None,
         linearization_speed=0.0,
