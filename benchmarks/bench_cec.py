@@ -68,13 +68,14 @@ def _count(result: sim.Result, key: str, values: tuple[str, ...]) -> float:
 
 
 def fallbacks(result: sim.Result) -> float:
-    """Steps of a run whose control came from a plan fallback (shifted, stop, escape)."""
-    return _count(result, "fallback", ("shifted", "stop", "escape"))
+    """Steps of a run whose control came from a plan fallback (shifted, stop, escape,
+    slowed)."""
+    return _count(result, "fallback", ("shifted", "stop", "escape", "slowed"))
 
 
 def rescues(result: sim.Result) -> float:
     """Steps of a run whose QP was re-solved by the rescue solver."""
-    return _count(result, "fallback", ("rescue",))
+    return float(np.count_nonzero(np.asarray(result.info["rescued"])))
 
 
 def risk_spent(result: sim.Result) -> float:

@@ -82,7 +82,15 @@ OSQP_SETTINGS: MappingProxyType[str, Any] = MappingProxyType(
 
 #: What the OSQP backend calls on the compiled solver under ``osqp.OSQP`` (its
 #: ``_solver``); without all of them it goes through the public wrapper.
-_OSQP_DIRECT = ("update_data_vec", "update_data_mat", "warm_start", "solve", "info", "solution")
+_OSQP_DIRECT = (
+    "update_data_vec",
+    "update_data_mat",
+    "update_settings",
+    "warm_start",
+    "solve",
+    "info",
+    "solution",
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,7 +216,12 @@ class OSQPBackend(Backend):
         own = int(self.settings["max_iter"])
         cap = own if limit is None else max(1, min(int(limit), own))
         if cap != self._max_iter:
-            self.workspace.update_settings(max_iter=cap)
+            ws = self.workspace
+            if self._direct is not None:  # what the wrapper's update_settings ends in
+                ws.settings.max_iter = cap
+                self._direct.update_settings(ws.settings)
+            else:
+                ws.update_settings(max_iter=cap)
             self._max_iter = cap
 
     def solve(self, qp, warm_primal=None, warm_dual=None) -> QPResult:

@@ -84,7 +84,11 @@ class CEC:
       obstacle spends its budget, and its back-off grows (δ_k shrinks) for the rest of
       the run; one that passes by spends little. The guarantee assumes the model
       (Gaussian noise of ``noise_std``, the Euler unicycle) and holds while every
-      first-step back-off is met; when the noise has pushed the robot inside it and it
+      first-step back-off is met. The executed step meets it whenever the robot starts
+      the step outside it: a QP solution whose first step would enter it (the rows are
+      soft, and a tracking error grown large, e.g. after turning in place, can outbid
+      the slack penalty) has its speed cut to the fastest that keeps it, turning as
+      planned (``plan.fallback`` "slowed"). When the noise has pushed the robot inside it and it
       cannot get out in one step (v >= 0: it cannot back away, and turning in place
       does not move it), that step spends more than δ_k, which the account records
       (``step_info()["risk"]``) and the later steps pay for.
@@ -307,6 +311,31 @@ class CEC:
             )
         return d.copy()
 
+    def _first_keep(self) -> float:
+        """m_1 − ``margin``: the clearance the executed step keeps (κ₁ σ_1 + the floor's
+        share left after the solver's tolerance)."""
+        return float(self.margins[0]) - self.margin
+
+    def _slowed(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> float | None:
+        """A speed for control ``u`` whose next position keeps m_1, when ``u``'s does not.
+
+        Only when the robot starts the step outside m_1 (less the floor) and ``u`` would
+        take it inside: the fastest of 8 speeds from ``u``'s towards standing still that
+        keeps it (standing still does; if the speed limits exclude it, the one that
+        keeps the most clearance). None when ``u`` may stand.
+        """
+        keep = self._first_keep()
+        if self._clearance(float(x[0]), float(x[1])) < keep:
+            return None  # inside already: the escape check's domain
+        if self._clearance(*self._next_position(x, u[0])) >= keep:
+            return None
+        stand = min(max(0.0, self._u_lo[0]), self._u_hi[0])
+        speeds = np.linspace(float(u[0]), stand, 9)[1:]
+        heading = np.array([math.cos(x[2]), math.sin(x[2])])
+        clear = self.scenario.clearance(x[:2] + self.dt * speeds[:, None] * heading)
+        ok = clear >= keep
+        return float(speeds[int(np.argmax(ok))] if ok.any() else speeds[int(np.argmax(clear))])
+
     def _clearance(self, px: float, py: float) -> float:
         """``scenario.clearance`` of the point (px, py), as a float."""
         return float(self._distances(px, py).min())
@@ -456,14 +485,15 @@ class CEC:
         """``result``, failed unless it is accurate or may be used inaccurate.
 
         An inaccurate solution is used (``accept_inaccurate``) only when its first
-        control keeps the exact next position at the first back-off m_1 or further.
+        control keeps the exact next position at the first back-off m_1 or further
+        (less the ``margin`` floor that covers the solver's tolerance).
         """
         if not result.success or result.accurate:
             return result
         if not self.accept_inaccurate:
             return replace(result, success=False)
         u = self.qp.layout.variables.controls.view(result.primal)[0]
-        if self._clearance(*self._next_position(x, u[0])) >= self.margins[0]:
+        if self._clearance(*self._next_position(x, u[0])) >= self._first_keep():
             return result
         return replace(result, success=False, status=f"{result.status} (first step inside m_1)")
 
@@ -547,10 +577,15 @@ class CEC:
             if rescued.success:
                 best, fallback, sqp_step = rescued, Fallback.RESCUE, float("nan")
                 best_obj = qp.objective(rescued.primal)
-        if best is not None and not self._first_step_safe(x, qp.unpack(best.primal)[0][0]):
-            # The QP traded the first step's clearance floor for later steps (its rows are
-            # soft): never execute that; the fallbacks keep the position or move away.
-            last, best = replace(best, status=f"{best.status}; first step unsafe"), None
+        speed = None
+        if best is not None:
+            u_first = np.clip(qp.unpack(best.primal)[0][0], self._u_lo, self._u_hi)
+            speed = self._slowed(x, u_first)
+            if speed is None and not self._first_step_safe(x, u_first):
+                # Inside m_1 already, the QP traded the first step's clearance floor for
+                # later steps (its rows are soft): never execute that; the fallbacks keep
+                # the position or move away.
+                last, best = replace(best, status=f"{best.status}; first step unsafe"), None
         if best is None:
             return self._fallback(k, x, refs, last, qp_iters, solve_time, kappa)
         if fallback is not None:  # the main solver's failure, then the rescue's status
@@ -561,6 +596,13 @@ class CEC:
             status = best.status
         u_plan, x_plan, slacks = qp.unpack(best.primal)
         u_plan = np.clip(u_plan, self._u_lo, self._u_hi)
+        rescued = fallback is Fallback.RESCUE
+        if speed is not None:
+            # The QP paid the first step's slack to enter the back-off (a large tracking
+            # error can outbid its penalty): the executed step keeps it, turning as planned.
+            status = f"{status}; first step slowed ({u_plan[0, 0]:.3f} -> {speed:.3f} m/s)"
+            u_plan[0, 0] = speed
+            fallback = Fallback.SLOWED
         plan_states = np.vstack([x, x_plan])
         self._primal, self._dual = best.primal, best.dual
         self._plan_states, self._plan_controls = plan_states, u_plan
@@ -583,6 +625,7 @@ class CEC:
             dual_residual=best.dual_residual,
             sqp_step=sqp_step,
             accurate=best.accurate,
+            rescued=rescued,
         )
         return self._applied(x, self._escaped(x, u_plan), kappa)
 
@@ -677,7 +720,7 @@ class CEC:
         self._info = {
             "status": plan.status,
             "fallback": "" if plan.fallback is None else plan.fallback.value,
-            "rescued": plan.fallback is Fallback.RESCUE,
+            "rescued": plan.rescued,
             "inaccurate": not plan.accurate,
             "sqp_iterations": plan.sqp_iterations,
             "qp_iterations": plan.qp_iterations,

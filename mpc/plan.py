@@ -21,6 +21,7 @@ class Fallback(str, Enum):
     SHIFTED = "shifted"  #: the previous plan, shifted by one step
     STOP = "stop"  #: stop (or drive away when that gains clearance) and turn
     ESCAPE = "escape"  #: the plan lingered near an obstacle; an escape sequence instead
+    SLOWED = "slowed"  #: the plan's first step entered the first back-off; its speed cut
 
     def __str__(self) -> str:
         return self.value
@@ -56,12 +57,18 @@ class Plan:
         (54,))").
     success : bool
         Whether a QP solution was used (by the main solver or the rescue solver).
+    rescued : bool
+        Whether it was the rescue solver's (``fallback`` is then "rescue", or "slowed"
+        or "escape" when that came after).
     fallback : Fallback or None
         None when the main solver's solution was used; "rescue" when the rescue solver
         solved the QP the main one failed on; "shifted" when the previous plan, shifted
         by one step, was used; "stop" for the stop-and-turn control; "escape" when the
         plan (or fallback) lingered near an obstacle and the escape check's sequence
-        was executed instead (``controls[0]`` is then the escape's first control).
+        was executed instead (``controls[0]`` is then the escape's first control);
+        "slowed" when the QP solution's first step would have entered the first
+        back-off from outside it and its speed was cut to the fastest that keeps it
+        (``controls[0]`` is the slowed control, ``states`` the QP's prediction).
     sqp_iterations : int
         QPs solved at this step.
     qp_iterations : int
@@ -96,6 +103,7 @@ class Plan:
     dual_residual: float
     sqp_step: float = float("nan")
     accurate: bool = True
+    rescued: bool = False
 
     @property
     def horizon(self) -> int:

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import builtins
 from dataclasses import dataclass, fields
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -278,17 +279,17 @@ class Block:
     steps: int
     width: int
 
-    @property
+    @cached_property
     def size(self) -> int:
         """Number of entries, ``steps * width``."""
         return self.steps * self.width
 
-    @property
+    @cached_property
     def stop(self) -> int:
         """One past the block's last entry."""
         return self.start + self.size
 
-    @property
+    @cached_property
     def slice(self) -> builtins.slice:
         """The block's entries, ``slice(start, stop)``."""
         return slice(self.start, self.stop)
@@ -323,12 +324,12 @@ class _Stack:
                 raise ValueError(f"block {block.name!r} starts at {block.start}, not {stop}")
             stop = block.stop
 
-    @property
+    @cached_property
     def blocks(self) -> tuple[Block, ...]:
         """The blocks in the order they are stacked."""
         return tuple(getattr(self, f.name) for f in fields(self))
 
-    @property
+    @cached_property
     def size(self) -> int:
         """Length of the stacked vector."""
         return self.blocks[-1].stop
@@ -431,12 +432,12 @@ class QPLayout:
         )
         return cls(N, n_o, variables, rows)
 
-    @property
+    @cached_property
     def n_variables(self) -> int:
         """Length of the primal vector z (6 N)."""
         return self.variables.size
 
-    @property
+    @cached_property
     def n_rows(self) -> int:
         """Number of constraint rows, the length of the dual vector ((10 + n_obs) N)."""
         return self.rows.size

@@ -173,3 +173,58 @@ def test_osqp_accurate_means_solved():
 def test_bad_budget_settings(kwargs, error, match):
     with pytest.raises(error, match=match):
         mpc.CECSettings(**kwargs)
+
+
+def _facing_c2(gap: float) -> sim.Scenario:
+    """The course started ``gap`` m outside C2's first back-off, facing C2's centre."""
+    c = np.array([1.0, 2.0])
+    d = np.array([np.cos(-0.6), np.sin(-0.6)])
+    m1 = mpc.CEC(COURSE).margins[0]
+    p = c + (0.5 + m1 + gap) * d
+    return COURSE.replace(x0=np.array([*p, np.arctan2(*(c - p)[::-1])]))
+
+
+def _full_speed_ahead(result: QPResult) -> QPResult:
+    z = result.primal.copy()
+    z[0], z[1] = 1.0, 0.3  # v_max straight at the obstacle, a small turn
+    return replace(result, primal=z, success=True, accurate=True, status="solved")
+
+
+def test_a_first_step_into_the_backoff_is_slowed_to_keep_it():
+    sc = _facing_c2(0.05)
+    backend = _Scripted({1: _full_speed_ahead})
+    ctrl = mpc.CEC(sc, solver=backend, sqp_iters=1, escape_steps=None)
+    x = sc.x0.copy()
+    keep = ctrl.margins[0] - ctrl.margin
+    assert sc.clearance(x[:2]) > keep
+    u = ctrl(0, x)
+    plan = ctrl.plan
+    assert plan.fallback == "slowed" and "first step slowed (1.000 -> " in plan.status
+    assert 0.0 <= u[0] < 1.0 and u[1] == pytest.approx(0.3)
+    nxt = x[:2] + sc.dt * u[0] * np.array([np.cos(x[2]), np.sin(x[2])])
+    assert sc.clearance(nxt) >= keep
+    # the fastest of the 8 speeds that keeps it: one step faster would not
+    faster = u[0] + 1.0 / 8
+    assert sc.clearance(x[:2] + sc.dt * faster * np.array([np.cos(x[2]), np.sin(x[2])])) < keep
+    assert not ctrl.step_info()["rescued"]
+
+
+def test_a_first_step_that_keeps_the_backoff_is_not_slowed():
+    sc = _facing_c2(0.6)  # 0.5 m of driving still leaves 0.1 m over the back-off
+    ctrl = mpc.CEC(sc, solver=_Scripted({1: _full_speed_ahead}), sqp_iters=1)
+    u = ctrl(0, sc.x0.copy())
+    assert ctrl.plan.fallback is None and u[0] == pytest.approx(1.0)
+
+
+def test_a_rescued_plan_that_is_slowed_still_counts_as_rescued():
+    sc = _facing_c2(0.05)
+    script = {1: _stopped, 2: _stopped}
+    ctrl = mpc.CEC(sc, solver=_Scripted(script), sqp_iters=1, escape_steps=None)
+    real = ctrl.rescue
+    ctrl.rescue = _Scripted({1: _full_speed_ahead})
+    ctrl.rescue.reset(ctrl.qp)
+    ctrl(0, sc.x0.copy())
+    assert real is not None
+    assert ctrl.plan.fallback == "slowed" and ctrl.plan.rescued
+    assert "; daqp: solved; first step slowed" in ctrl.plan.status
+    assert ctrl.step_info()["rescued"]

@@ -113,4 +113,4 @@ def test_each_step_is_warm_started_from_the_last_solution_shifted_one_step():
 
 def test_fallback_is_a_str_enum():
     assert mpc.Fallback.STOP == "stop" and str(mpc.Fallback.RESCUE) == "rescue"
-    assert {f.value for f in mpc.Fallback} == {"escape", "rescue", "shifted", "stop"}
+    assert {f.value for f in mpc.Fallback} == {"escape", "rescue", "shifted", "slowed", "stop"}
