@@ -62,8 +62,10 @@ __all__ = [
 #: iterations (cheap for a QP of ~50 variables, and warm starts mostly converge in 15-30);
 #: adaptive rho is updated on a fixed iteration interval, so a run is reproducible (a
 #: time-based interval would make iterates depend on the machine's load); max_iter bounds
-#: the time of the rare degenerate QP (robot stopped, many active bounds), which the CEC
-#: hands to its rescue solver.
+#: the time of the QPs ADMM settles slowly (a plan sliding along a back-off, saturated
+#: controls): one stopped there within 10 times the tolerances is "solved inaccurate",
+#: which the CEC may use (``CECSettings.accept_inaccurate``); one short of that gets the
+#: rest of the step's ``iteration_budget``, then the CEC's rescue solver.
 OSQP_SETTINGS: MappingProxyType[str, Any] = MappingProxyType(
     {
         "verbose": False,

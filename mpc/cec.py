@@ -316,18 +316,21 @@ class CEC:
         share left after the solver's tolerance)."""
         return float(self.margins[0]) - self.margin
 
-    def _slowed(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> float | None:
+    def _slowed(
+        self, x: NDArray[np.float64], u: NDArray[np.float64], here: float, there: float
+    ) -> float | None:
         """A speed for control ``u`` whose next position keeps m_1, when ``u``'s does not.
 
         Only when the robot starts the step outside m_1 (less the floor) and ``u`` would
         take it inside: the fastest of 8 speeds from ``u``'s towards standing still that
         keeps it (standing still does; if the speed limits exclude it, the one that
-        keeps the most clearance). None when ``u`` may stand.
+        keeps the most clearance). None when ``u`` may stand. ``here`` and ``there`` are
+        the clearances of the robot and of ``u``'s next position.
         """
         keep = self._first_keep()
-        if self._clearance(float(x[0]), float(x[1])) < keep:
+        if here < keep:
             return None  # inside already: the escape check's domain
-        if self._clearance(*self._next_position(x, u[0])) >= keep:
+        if there >= keep:
             return None
         stand = min(max(0.0, self._u_lo[0]), self._u_hi[0])
         speeds = np.linspace(float(u[0]), stand, 9)[1:]
@@ -509,6 +512,7 @@ class CEC:
         refs = self.references(k).copy()
         refs[:, 2] = unwrap_headings(x[2], refs[:, 2])
         kappa = self.first_backoff(self.risk_spent)
+        here = self._clearance(float(x[0]), float(x[1]))  # of the measured position
         self.margins = self.margins_for(kappa)
         qp.set_margins(self.margins)
 
@@ -550,11 +554,6 @@ class CEC:
             if not result.success:
                 break
             best = result
-            best_obj = (
-                result.objective + qp.constant_cost()
-                if math.isfinite(result.objective)
-                else qp.objective(result.primal)
-            )
             u_new, x_new, _ = qp.unpack(result.primal)
             # distance of the solution from the nominal it was linearised about
             sqp_step = float(np.max(np.abs(x_new - states[1:])))
@@ -570,6 +569,12 @@ class CEC:
             z0, y0 = result.primal, result.dual
         last = result
         fallback = None
+        if best is not None:  # (the cost's constant term is the same for every iteration)
+            best_obj = (
+                best.objective + qp.constant_cost()
+                if math.isfinite(best.objective)
+                else qp.objective(best.primal)
+            )
         if best is None and self.rescue is not None:
             # the same QP (still at the first iteration's linearisation), another solver
             rescued = self._solve(self.rescue, z0 if it == 0 else None, None)
@@ -580,8 +585,9 @@ class CEC:
         speed = None
         if best is not None:
             u_first = np.clip(qp.unpack(best.primal)[0][0], self._u_lo, self._u_hi)
-            speed = self._slowed(x, u_first)
-            if speed is None and not self._first_step_safe(x, u_first):
+            there = self._clearance(*self._next_position(x, u_first[0]))
+            speed = self._slowed(x, u_first, here, there)
+            if speed is None and not self._first_step_safe(u_first, here, there):
                 # Inside m_1 already, the QP traded the first step's clearance floor for
                 # later steps (its rows are soft): never execute that; the fallbacks keep
                 # the position or move away.
@@ -627,7 +633,7 @@ class CEC:
             accurate=best.accurate,
             rescued=rescued,
         )
-        return self._applied(x, self._escaped(x, u_plan), kappa)
+        return self._applied(x, self._escaped(x, u_plan, here), kappa)
 
     # ---------------------------------------------------------------------------------
     def escape_margin(self, x: ArrayLike, controls: ArrayLike) -> NDArray[np.float64] | float:
@@ -639,9 +645,11 @@ class CEC:
         return escape_margins(self.scenario, x, controls, self.escape_backoff)
 
     def _escaped(
-        self, x: NDArray[np.float64], controls: NDArray[np.float64]
+        self, x: NDArray[np.float64], controls: NDArray[np.float64], here: float
     ) -> NDArray[np.float64]:
         """The first control of ``controls``, or of an escape when the plan lingers near danger.
+
+        ``here`` is the clearance of the robot's position.
 
         Only when the noise has already pushed the robot inside its first-step back-off
         m_1 (where the per-step bound no longer holds): the planned controls' first
@@ -658,7 +666,7 @@ class CEC:
         u = np.clip(controls[0], self._u_lo, self._u_hi)
         if H is None:
             return u.copy()
-        if self._clearance(float(x[0]), float(x[1])) >= self.margins[0]:
+        if here >= self.margins[0]:
             # outside the first-step back-off the per-step bound holds: nothing to do
             return u.copy()
         seq = np.clip(controls[:H], self._u_lo, self._u_hi)
@@ -682,19 +690,19 @@ class CEC:
         )
         return escape
 
-    def _first_step_safe(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> bool:
+    def _first_step_safe(self, u: NDArray[np.float64], here: float, there: float) -> bool:
         """Whether control ``u`` keeps the noise-free next position out of the clearance floor.
+
+        ``here`` and ``there`` are the clearances of the robot and of ``u``'s next position.
 
         The next position is predicted exactly; it is unsafe when it comes within
         ``margin`` (the floor that covers the solver's tolerance) of an obstacle or wall
         and closer than the robot is now. Standing still is always safe by this test, so
         a noise-free run that starts in the free space never enters an obstacle.
         """
-        u = np.clip(u, self._u_lo, self._u_hi)
         if not np.all(np.isfinite(u)):
             return False
-        there = self._clearance(*self._next_position(x, u[0]))
-        return there >= self.margin or there >= self._clearance(float(x[0]), float(x[1]))
+        return there >= self.margin or there >= here
 
     def _applied(
         self, x: NDArray[np.float64], u: NDArray[np.float64], kappa: float
@@ -799,4 +807,5 @@ class CEC:
             primal_residual=float("nan") if result is None else result.primal_residual,
             dual_residual=float("nan") if result is None else result.dual_residual,
         )
-        return self._applied(x, self._escaped(x, controls), kappa)
+        here = self._clearance(float(x[0]), float(x[1]))
+        return self._applied(x, self._escaped(x, controls, here), kappa)
