@@ -108,12 +108,12 @@ class CECSettings:
         Use a solution the solver reports as inaccurate (OSQP's "solved inaccurate": it
         stopped at its iteration cap with the residuals within 10 times its tolerances)
         when the first step it plans, the only one executed before the next solve, keeps
-        the first back-off m_1 exactly (the next position is predicted exactly). Default
-        True. Such a QP (about 5 % on the course: a plan sliding along the back-off of an
-        obstacle, where ADMM needs 300-3,000 iterations to settle the active set) is
-        then not handed to ``rescue_solver``; its later, re-planned steps may miss their
-        back-offs by a few millimetres. False, or a first step inside m_1: it is
-        rescued.
+        the first back-off m_1, less ``margin``, exactly (the next position is predicted
+        exactly). Default True. Such a QP (about 9 % on the course: a plan sliding along
+        the back-off of an obstacle, where ADMM needs 300-3,000 iterations to settle the
+        active set) is then not handed to ``rescue_solver``; its later, re-planned steps
+        may miss their back-offs by a few millimetres. False, or a first step inside
+        m_1: it is rescued.
     rescue_solver : str or None
         Backend that re-solves a QP the main solver failed on, before the plan
         fallbacks; "auto" (default) is DAQP (an exact active-set solver, ~0.5 ms here)
