@@ -116,7 +116,7 @@ class CECSettings:
         m_1: it is rescued.
     rescue_solver : str or None
         Backend that re-solves a QP the main solver failed on, before the plan
-        fallbacks; "auto" (default) is DAQP (an exact active-set solver, ~0.5 ms here)
+        fallbacks; "auto" (default) is DAQP (an exact active-set solver, 0.15-0.3 ms here)
         with the OSQP fast path when installed, None disables it.
 
     escape_steps : int or None
