@@ -593,7 +593,7 @@ class CEC:
                 # the position or move away.
                 last, best = replace(best, status=f"{best.status}; first step unsafe"), None
         if best is None:
-            return self._fallback(k, x, refs, last, qp_iters, solve_time, kappa)
+            return self._fallback(k, x, refs, last, qp_iters, solve_time, kappa, here)
         if fallback is not None:  # the main solver's failure, then the rescue's status
             status = f"{last.status}; {self.rescue_solver}: {best.status}"
         elif last is not best:  # a later SQP iteration failed: the earlier one is used
@@ -750,8 +750,11 @@ class CEC:
         qp_iters: int,
         solve_time: float,
         kappa: float,
+        here: float,
     ) -> NDArray[np.float64]:
         """The previous plan shifted by one step if its next position is safe, else stop.
+
+        ``here`` is the clearance of the robot's position.
 
         "Safe" means the shifted plan's next position keeps the first back-off m_1, or,
         when the robot is already closer than that, does not come closer. The stop
@@ -763,7 +766,6 @@ class CEC:
         sc = self.scenario
         self.fallback_count += 1
         shift = self._age + 1
-        here = float(sc.clearance(x[:2]))
         mode = Fallback.STOP
         if self._plan_controls is not None and shift < N:
             controls = self._plan_controls[shift:]  # within the limits already
@@ -807,5 +809,4 @@ class CEC:
             primal_residual=float("nan") if result is None else result.primal_residual,
             dual_residual=float("nan") if result is None else result.dual_residual,
         )
-        here = self._clearance(float(x[0]), float(x[1]))
         return self._applied(x, self._escaped(x, controls, here), kappa)
