@@ -2,8 +2,11 @@
 
 A GPI policy is valid for every scenario that poses the same MDP: the same reference over
 one period, obstacles, box, time step, noise and control limits. The start state, the run
-length ``steps`` and the name do not enter the MDP, so they do not enter the fingerprint
-either (a policy solved for the 240-step course also drives ``course().replace(steps=100)``).
+length ``steps`` and the name do not enter a periodic MDP, so they do not enter the
+fingerprint either (a policy solved for the 240-step course also drives
+``course().replace(steps=100)``). A reference that is not periodic is solved over the run
+itself (:mod:`gpi.backward`), so there ``steps`` and the reference over ``steps + 1``
+steps are covered.
 """
 
 from __future__ import annotations
@@ -24,25 +27,29 @@ REFERENCE_DECIMALS = 12
 def mdp_fingerprint(scenario: Scenario) -> str:
     """A hex digest (16 characters) of every number the scenario's error MDP depends on.
 
-    Covered: the reference's period and its values over one period, the obstacles, the
+    Covered: the reference's period and its values over one period (not periodic: the
+    run length ``steps`` and the reference over ``steps + 1`` steps), the obstacles, the
     bounds, ``dt``, ``noise_std``, ``v_range`` and ``w_range``. Not covered: ``x0``,
-    ``steps`` and ``name``.
+    ``name``, and ``steps`` of a periodic reference.
 
     Raises
     ------
     TypeError
         If ``scenario`` is not a :class:`sim.Scenario`.
-    ValueError
-        If its reference is not periodic (gpi needs a period).
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
     if scenario.period is None:
-        raise ValueError("scenario.reference must be periodic (period not None) for gpi")
-    digest = hashlib.sha256(b"gpi.mdp/1")
+        digest = hashlib.sha256(b"gpi.mdp.finite/1")
+        time_part = {"steps": np.array([scenario.steps], dtype=np.float64)}
+        n_refs = scenario.steps + 1
+    else:
+        digest = hashlib.sha256(b"gpi.mdp/1")
+        time_part = {"period": np.array([scenario.period], dtype=np.float64)}
+        n_refs = scenario.period
     parts = {
-        "period": np.array([scenario.period], dtype=np.float64),
-        "reference": np.round(scenario.references(np.arange(scenario.period)), REFERENCE_DECIMALS),
+        **time_part,
+        "reference": np.round(scenario.references(np.arange(n_refs)), REFERENCE_DECIMALS),
         "obstacles": scenario.obstacles,
         "bounds": np.array(scenario.bounds),
         "dt": np.array([scenario.dt]),

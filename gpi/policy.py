@@ -270,7 +270,10 @@ class Policy:
         self.scenario = scenario
         self.grid = grid
         self.params = params
-        self.n_t = scenario.period
+        #: Whether the slices cycle (a periodic reference) or are the run's steps 0 .. T
+        #: (finite-horizon backward induction, :mod:`gpi.backward`).
+        self.periodic = scenario.period is not None
+        self.n_t = scenario.period if self.periodic else scenario.steps + 1
         shape = (self.n_t, *grid.slice_shape)
         values = np.asarray(values)
         actions = np.asarray(actions)
@@ -318,7 +321,7 @@ class Policy:
 
         self._interp = _Interpolator(grid)
         self._padded = _Interpolator.pad(self.values)
-        self._refs = scenario.references(np.arange(self.n_t + 1))
+        self._refs = scenario.references(np.arange(self.n_t + int(self.periodic)))
         v, w = grid.control_values(scenario.v_range, scenario.w_range)
         gv, gw = np.meshgrid(v, w, indexing="ij")
         self._grid_controls = np.stack([gv.ravel(), gw.ravel()], axis=-1)
@@ -342,9 +345,15 @@ class Policy:
 
     # ---------------------------------------------------------------- evaluation
 
+    def slice_index(self, k: int) -> int:
+        """The time slice of step ``k``: ``k mod n_t`` for a periodic reference, else
+        ``min(k, T)`` (past the run's last step the terminal slice, whose reference is
+        held at its last point)."""
+        return k % self.n_t if self.periodic else min(k, self.n_t - 1)
+
     def error(self, k: int, x: NDArray) -> NDArray[np.float64]:
         """The error state ``(p - r_t, wrap(theta - alpha_t))`` at step ``k``."""
-        return self._error(np.asarray(x, dtype=float), (k % self.n_t))
+        return self._error(np.asarray(x, dtype=float), self.slice_index(k))
 
     def _error(self, x: NDArray, t: int) -> NDArray[np.float64]:
         r = self._refs[t]
@@ -356,7 +365,7 @@ class Policy:
 
     def value(self, k: int, x: NDArray) -> float:
         """The interpolated value of state ``x`` at step ``k``."""
-        t = k % self.n_t
+        t = self.slice_index(k)
         return float(self._interp(self._padded[t], self.error(k, x)))
 
     def _expected_value(self, t: int, x_next: NDArray) -> NDArray[np.float64]:
@@ -381,7 +390,7 @@ class Policy:
         i = int(np.abs(self.grid.x_nodes - e[0]).argmin())
         j = int(np.abs(self.grid.y_nodes - e[1]).argmin())
         d = np.abs(wrap_angle(self.grid.theta_nodes - e[2]))
-        a = self.actions[k % self.n_t, int(d.argmin()), i, j]
+        a = self.actions[self.slice_index(k), int(d.argmin()), i, j]
         return self._grid_controls[a].copy()
 
     def lookahead_values(self, k: int, x: NDArray, controls: NDArray) -> NDArray[np.float64]:
@@ -395,11 +404,11 @@ class Policy:
 
     def _scores(self, k: int, x: NDArray, controls: NDArray, x_next: NDArray) -> NDArray:
         gamma = self.params.gamma
-        t1 = (k + 1) % self.n_t
+        t1 = self.slice_index(k + 1)
         cost = _quadratic_form(self.params.R, controls)
         if self.horizon == 1:
             return cost + gamma * self._expected_value(t1, x_next)
-        t2 = (k + 2) % self.n_t
+        t2 = self.slice_index(k + 2)
         m, n = len(x_next), len(self._grid_controls)
         x2 = step(
             np.broadcast_to(x_next[:, None, :], (m, n, 3)),
@@ -466,7 +475,7 @@ class Policy:
         return cand[best].copy()
 
     def _one_step(self, k: int, x_next: NDArray) -> NDArray[np.float64]:
-        t1 = (k + 1) % self.n_t
+        t1 = self.slice_index(k + 1)
         return self._control_cost + self.params.gamma * self._expected_value(t1, x_next)
 
     @staticmethod

@@ -20,6 +20,7 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
+from gpi.backward import backward_induction
 from gpi.distributed import solve_ray
 from gpi.grid import Grid
 from gpi.mdp import MDP, Parameters, build
@@ -110,7 +111,9 @@ def solve(
     Parameters
     ----------
     scenario : Scenario
-        With a periodic reference.
+        A periodic reference is solved as the infinite-horizon cyclic MDP by GPI; any
+        other by finite-horizon backward induction over the run's ``steps``
+        (:mod:`gpi.backward`: one backward sweep, exact), numpy backend only.
     grid : Grid, optional
         :meth:`Grid.default` (1 M states, 66 controls on the course) if omitted.
     params : Parameters, optional
@@ -140,6 +143,8 @@ def solve(
         Naming the parameter and the value, for a bad ``tol``, ``max_iters``,
         ``eval_sweeps``, ``backend``, ``workers`` or cost parameter.
     """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
     tol, max_iters, eval_sweeps = check_options(tol, max_iters, eval_sweeps)
     if backend not in BACKENDS:
         raise ValueError(f"backend must be 'numpy' or 'ray', got {backend!r}")
@@ -148,6 +153,16 @@ def solve(
         params = Parameters(**kwargs)
     elif kwargs:
         raise ValueError(f"give either params or keyword parameters, got both: {sorted(kwargs)}")
+    if scenario.period is None:
+        if backend == "ray":
+            raise ValueError(
+                "backend='ray' solves periodic references only; a reference that is not "
+                "periodic is one backward sweep (gpi.backward), use backend='numpy'"
+            )
+        values, actions, result = backward_induction(
+            scenario, grid, params, tol=tol, max_iters=max_iters, progress=progress
+        )
+        return Policy(scenario, grid, params, values, actions, result=result)
     if backend == "ray":
         return solve_ray(
             scenario,
