@@ -171,8 +171,15 @@ class HeadingBlock:
 class RayEngine:
     """The :class:`gpi.sweeps.Engine` over Ray actors holding :class:`HeadingBlock` s.
 
-    Works as well on plain :class:`HeadingBlock` objects through :class:`_Direct`
-    (for tests without Ray).
+    Parameters
+    ----------
+    actors : list
+        Handles whose methods are called as ``actor.method.remote(*args)``.
+    n_t : int
+        Time slices.
+    get : callable
+        Resolves what ``remote`` returned (``ray.get``; the identity for objects called
+        directly, which is how the tests run the schedule without Ray).
     """
 
     def __init__(self, actors: list[Any], n_t: int, get: Any) -> None:
@@ -204,29 +211,6 @@ class RayEngine:
         values = np.concatenate([v.reshape(n_t, -1) for v, _ in parts], axis=1)
         actions = np.concatenate([a.reshape(n_t, -1) for _, a in parts], axis=1)
         return values, actions
-
-
-class _Method:
-    def __init__(self, fn: Any) -> None:
-        self._fn = fn
-
-    def remote(self, *args: Any) -> Any:
-        return self._fn(*args)
-
-
-class _Direct:
-    """A :class:`HeadingBlock` called like a Ray actor handle (``block.greedy.remote``)."""
-
-    def __init__(self, block: HeadingBlock) -> None:
-        self.block = block
-
-    def __getattr__(self, name: str) -> _Method:
-        return _Method(getattr(self.block, name))
-
-
-def local_engine(blocks: list[HeadingBlock], n_t: int) -> RayEngine:
-    """The Ray engine's exact schedule on in-process blocks (no Ray): for tests."""
-    return RayEngine([_Direct(b) for b in blocks], n_t, get=lambda x: x)
 
 
 def solve_ray(

@@ -14,7 +14,9 @@ TINY = gpi.Grid(n_x=5, n_y=4, n_theta=6, n_v=2, n_w=3, extent=1.5, concentration
 
 
 def open_scenario(steps: int = 6) -> sim.Scenario:
-    path = sim.Waypoints([(-1.0, -0.5), (0.0, 0.4), (1.0, -0.2), (1.8, 0.6)], speed=0.4, closed=False)
+    path = sim.Waypoints(
+        [(-1.0, -0.5), (0.0, 0.4), (1.0, -0.2), (1.8, 0.6)], speed=0.4, closed=False
+    )
     return sim.Scenario(
         reference=path,
         obstacles=np.array([[0.6, 0.6, 0.25]]),
