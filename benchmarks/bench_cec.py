@@ -31,7 +31,7 @@ import numpy as np
 
 import mpc
 import sim
-from sim.cli import (
+from sim.lab.cli import (
     ArgumentParser,
     add_scenario_argument,
     check_output_file,
@@ -40,7 +40,7 @@ from sim.cli import (
     parse_steps,
     run_main,
 )
-from sim.evaluate import jsonable
+from sim.lab.evaluate import jsonable
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

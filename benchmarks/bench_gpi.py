@@ -452,7 +452,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--policy-file", default=None, help="cache of the closed-loop policy")
     parser.add_argument("--json", type=Path, default=None, help="output JSON file")
-    from sim.cli import add_scenario_argument, periodic_reference_error, print_error
+    from sim.lab.cli import add_scenario_argument, periodic_reference_error, print_error
 
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
@@ -477,7 +477,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(out))
         return 0
 
-    from sim.registry import make_scenario
+    from sim.scenarios.registry import make_scenario
 
     if message := periodic_reference_error(make_scenario(args.scenario), "bench_gpi.py"):
         return print_error(message)

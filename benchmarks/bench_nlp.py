@@ -38,8 +38,8 @@ from pathlib import Path
 import numpy as np
 
 import sim
-from sim.cli import add_scenario_argument, parse_steps, scenario_from_args
-from sim.evaluation import jsonable
+from sim.lab.cli import add_scenario_argument, parse_steps, scenario_from_args
+from sim.lab.evaluation import jsonable
 
 RESULTS = Path(__file__).resolve().parent / "results"
 #: The seed document's state weights on its own indexing (x_k scored with γ^k, as

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import sim
-from sim.cli import MAX_SEEDS, ArgumentParser, int_in, json_file, parse_steps, run_main
+from sim.lab.cli import MAX_SEEDS, ArgumentParser, int_in, json_file, parse_steps, run_main
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -26,8 +26,8 @@ import numpy as np
 
 import mpc
 import sim
-from sim.certify import clopper_pearson
-from sim.cli import (
+from sim.lab.certify import clopper_pearson
+from sim.lab.cli import (
     ArgumentParser,
     add_scenario_argument,
     int_in,
@@ -36,7 +36,7 @@ from sim.cli import (
     run_main,
     scenario_from_args,
 )
-from sim.evaluate import jsonable
+from sim.lab.evaluate import jsonable
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_cec import risk_spent

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 import sim
-from sim.cli import (
+from sim.lab.cli import (
     ArgumentParser,
     UsageError,
     add_scenario_argument,

@@ -28,7 +28,7 @@ from functools import partial
 from pathlib import Path
 
 import sim
-from sim.cli import (
+from sim.lab.cli import (
     MAX_SEEDS,
     ArgumentParser,
     add_scenario_argument,

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 import sim
-from sim.cli import (
+from sim.lab.cli import (
     MAX_SEEDS,
     ArgumentParser,
     add_scenario_argument,
@@ -47,7 +47,7 @@ from sim.cli import (
     run_main,
     scenario_from_args,
 )
-from sim.evaluation import jsonable
+from sim.lab.evaluation import jsonable
 
 DEFAULT_GRIDS = {
     "cec": ["horizon=5,8,12,16", "q=0.05,0.1,0.3,1.0"],

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 import sim
-from sim.cli import (
+from sim.lab.cli import (
     ArgumentParser,
     UsageError,
     add_scenario_argument,
@@ -31,7 +31,7 @@ from sim.cli import (
     run_main,
     scenario_from_args,
 )
-from sim.evaluation import diagnostics_text, jsonable
+from sim.lab.evaluation import diagnostics_text, jsonable
 
 SOLVERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 

@@ -37,7 +37,7 @@ from gpi.mdp import Parameters, check_scenario, costs, slice_chunks, spreads
 from gpi.policy import Policy
 from gpi.result import SolveResult
 from gpi.sweeps import SliceData, greedy_backup, iterate, policy_backup
-from sim.parallel import init_ray
+from sim.lab.parallel import init_ray
 from sim.scenario import Scenario
 from sim.validation import check_int
 

@@ -9,7 +9,7 @@ lookahead ``u0' R u0 + gamma [l(e1) + min_u1 (u1' R u1 + gamma E[V_{t+2}(e2)])]`
 MDP's control grid for ``u1``, with the stage cost ``l`` evaluated exactly at the
 continuous predicted error. Candidates whose predicted position has clearance below
 ``safety_margin`` are rejected; if every candidate is, the robot escapes: the sequence
-of :func:`sim.escape.escape_sequences` (turn away, then drive off) that keeps the most
+of :func:`sim.safety.escape.escape_sequences` (turn away, then drive off) that keeps the most
 room after the noise of the next ``ESCAPE_STEPS`` steps is started. ``lookahead=False``
 gives the plain nearest-node lookup of the greedy grid policy.
 
@@ -37,10 +37,10 @@ from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
 from gpi.mdp import Parameters, collision_penalty
 from gpi.result import SolveResult
-from sim import escape
-from sim.escape import escape_margins, escape_sequences
-from sim.evaluate import jsonable
+from sim.lab.evaluate import jsonable
 from sim.model import step, wrap_angle
+from sim.safety import escape
+from sim.safety.escape import escape_margins, escape_sequences
 from sim.scenario import Scenario
 from sim.validation import check_int, check_number
 
@@ -67,7 +67,7 @@ DEFAULT_HORIZON = 2
 #: One-step candidates re-scored by the two-step lookahead.
 DEFAULT_PRUNE = 12
 #: Steps and back-off (noise deviations per √step) of the escape taken when no candidate
-#: keeps the margin: :mod:`sim.escape`'s defaults, which ``mpc.CEC`` uses too.
+#: keeps the margin: :mod:`sim.safety.escape`'s defaults, which ``mpc.CEC`` uses too.
 ESCAPE_STEPS = escape.DEFAULT_STEPS
 ESCAPE_BACKOFF = escape.DEFAULT_BACKOFF
 #: The options a policy file stores and :meth:`Policy.load` accepts as overrides.

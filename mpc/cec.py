@@ -23,8 +23,8 @@ from mpc.exceptions import SolverNotFound
 from mpc.plan import Fallback, Plan
 from mpc.problem import TrackingQP, first_backoff, position_std, unwrap_headings
 from mpc.settings import CECSettings
-from sim.escape import escape_margins, escape_sequences
 from sim.model import wrap_angle
+from sim.safety.escape import escape_margins, escape_sequences
 from sim.scenario import Scenario, course
 
 __all__ = ["CEC"]
@@ -637,7 +637,7 @@ class CEC:
 
     # ---------------------------------------------------------------------------------
     def escape_margin(self, x: ArrayLike, controls: ArrayLike) -> NDArray[np.float64] | float:
-        """:func:`sim.escape.escape_margins` with κ_e = ``escape_backoff``.
+        """:func:`sim.safety.escape.escape_margins` with κ_e = ``escape_backoff``.
 
         ``controls`` is (H, 2) or (C, H, 2) (C sequences): how far each sequence keeps the
         robot from the obstacles and walls once the noise it meets on the way is allowed for.

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from mpc.backends import Backend
-from sim import escape
+from sim.safety import escape
 from sim.validation import check_int, check_number, check_weight_matrix
 
 __all__ = ["CECSettings"]
@@ -124,7 +124,7 @@ class CECSettings:
         inside its first-step back-off m_1, the first H controls about to be executed
         (the plan's, or a fallback's) are rolled out exactly; if the rollout comes within
         κ_e σ_p √t of an obstacle or wall at a step t (σ_p one step's position noise),
-        the sequence of a small set (:func:`sim.escape.escape_sequences`: constant
+        the sequence of a small set (:func:`sim.safety.escape.escape_sequences`: constant
         controls on a 5 × 5 lattice of the limits; turn in place for j steps, then drive
         straight) that keeps the largest such margin is executed instead, when it does
         better: the plan that has stopped and turns in place beside an obstacle, where

@@ -31,8 +31,8 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
     ) from exc
 
 from sim.model import step, wrap_angle
-from sim.registry import make_scenario
 from sim.scenario import Scenario
+from sim.scenarios.registry import make_scenario
 from sim.validation import check_int, check_number, check_weight_matrix
 
 __all__ = ["ENV_ID", "TrackingEnv"]

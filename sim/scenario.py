@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.references import Lissajous
-from sim.scenario_toml import write_toml
+from sim.scenarios.toml_writer import write_toml
 from sim.validation import check_array, check_int, check_number
 
 __all__ = [
@@ -329,7 +329,7 @@ class Scenario:
         return digest.hexdigest()[:16]
 
     def save(self, path) -> Path:
-        """Write this scenario as a TOML scenario file (see :mod:`sim.scenario_file`).
+        """Write this scenario as a TOML scenario file (see :mod:`sim.scenarios.files`).
 
         :func:`sim.load_scenario` reads it back exactly. Raises ``ValueError`` if the
         reference is not a sim.Lissajous, sim.Circle, sim.Lemniscate or sim.Waypoints.

@@ -17,9 +17,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.lab.statistics import info_summary
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario, check_reference_values
-from sim.statistics import info_summary
 from sim.validation import check_bool, check_seed
 
 __all__ = ["Controller", "Result", "simulate"]

@@ -1,4 +1,4 @@
-"""sim.certify: rows equal direct runs, whatever the workers and across interruptions and
+"""sim.lab.certify: rows equal direct runs, whatever the workers and across interruptions and
 resumes; files of other arguments are refused; the bounds are exact Clopper–Pearson."""
 
 from __future__ import annotations
@@ -19,14 +19,14 @@ from scipy import stats
 
 import mpc
 import sim
-from sim.certify import (
+from sim.lab.certify import (
     COLUMNS,
     TIMING_COLUMNS,
     CertificationFileError,
     clopper_pearson,
     metadata_path,
 )
-from sim.cli import run_main
+from sim.lab.cli import run_main
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = sim.course().replace(steps=20)

@@ -149,7 +149,7 @@ def test_scripts_run_and_write_what_they_say(tmp_path):
 
 
 def test_run_main_turns_library_errors_into_one_line(capsys):
-    from sim.cli import UsageError, blame, run_main
+    from sim.lab.cli import UsageError, blame, run_main
 
     def main(argv):
         with blame("--solver", "x"):
@@ -173,7 +173,7 @@ def test_run_main_turns_library_errors_into_one_line(capsys):
 
 
 def test_output_checks_accept_what_the_writers_write(tmp_path):
-    from sim.cli import check_output_dir, check_output_file
+    from sim.lab.cli import check_output_dir, check_output_file
 
     for ext in ("png", "pdf", "svg", "jpg"):
         assert check_output_file(tmp_path / f"a.{ext}", ["png", "pdf", "svg", "jpg"])

@@ -13,7 +13,7 @@ import pytest
 from scipy import stats
 
 import sim
-from sim.evaluate import METRICS, Evaluation, MetricStats
+from sim.lab.evaluate import METRICS, Evaluation, MetricStats
 
 SCENARIO = sim.course().replace(steps=60)
 SEEDS = (3, 0, 7, 11, 5)

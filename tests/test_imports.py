@@ -54,7 +54,7 @@ def test_sim_plot_loads_on_first_use():
         "import sys, sim\n"
         "assert 'matplotlib' not in sys.modules\n"
         "assert callable(sim.plot.plot_trajectory)\n"
-        "assert 'matplotlib' in sys.modules and 'sim.plot' in sys.modules\n"
+        "assert 'matplotlib' in sys.modules and 'sim.lab.plot' in sys.modules\n"
         "try:\n    sim.nope\nexcept AttributeError as e:\n    print(e)\n"
     )
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

@@ -1,4 +1,4 @@
-"""The escape check (sim.escape) and its use by both controllers."""
+"""The escape check (sim.safety.escape) and its use by both controllers."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 import gpi
 import mpc
 import sim
-from sim.escape import escape_margins, escape_sequences
+from sim.safety.escape import escape_margins, escape_sequences
 
 
 def test_sequences_stay_within_the_limits_and_include_turn_then_drive():

@@ -14,7 +14,7 @@ PARENT = textwrap.dedent(
     import os, sys, time
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
-    from sim.parallel import exit_with_parent
+    from sim.lab.parallel import exit_with_parent
 
     def busy(_):
         print(os.getpid(), flush=True)

@@ -9,7 +9,8 @@ import pytest
 
 import mpc
 import sim
-from sim import cli, registry
+from sim.lab import cli
+from sim.scenarios import registry
 
 BUILT_INS = [
     "circle",

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import mpc
 import sim
-from sim.cli import parse_workers
+from sim.lab.cli import parse_workers
 
 
 def measure(names: list[str], seeds: int, workers) -> dict[str, sim.Evaluation]:

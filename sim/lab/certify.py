@@ -43,8 +43,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.execution import check_workers
-from sim.parallel import exit_with_parent, init_ray
+from sim.lab.parallel import exit_with_parent, init_ray
+from sim.lab.runner import check_workers
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from sim.references import Circle, Lemniscate, Lissajous, Waypoints
 from sim.scenario import Scenario
-from sim.scenario_toml import write_toml
+from sim.scenarios.toml_writer import write_toml
 
 if sys.version_info >= (3, 11):
     import tomllib

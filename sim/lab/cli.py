@@ -304,7 +304,7 @@ def parse_scenario(text: str) -> str:
     The scenario is built once here, so that an unknown name or a bad file is reported by
     argparse (naming the option, the file, the key and the value) before any work starts.
     """
-    from sim.registry import make_scenario
+    from sim.scenarios.registry import make_scenario
 
     try:
         make_scenario(text)
@@ -315,7 +315,7 @@ def parse_scenario(text: str) -> str:
 
 def scenario_listing() -> str:
     """One line per registered scenario: name, period, obstacles and a description."""
-    from sim.registry import _REGISTRY, list_scenarios, make_scenario
+    from sim.scenarios.registry import _REGISTRY, list_scenarios, make_scenario
 
     lines = []
     for name in list_scenarios():
@@ -362,7 +362,7 @@ def add_scenario_argument(parser: argparse.ArgumentParser, default: str | None =
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     """The scenario of ``--scenario``, cut to ``--steps`` when the script has that option."""
-    from sim.registry import make_scenario
+    from sim.scenarios.registry import make_scenario
 
     scenario = make_scenario(args.scenario)
     steps = getattr(args, "steps", None)

@@ -94,7 +94,7 @@ def make_scenario(name: str | os.PathLike, /, **overrides) -> Scenario:
             f"unknown scenario field(s) {unknown} in the overrides; known: {list(_FIELDS)}"
         )
     if _is_file_name(name):
-        from sim.scenario_file import load_scenario
+        from sim.scenarios.files import load_scenario
 
         scenario = load_scenario(name)
     else:

@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 from PIL import Image
 
-from sim.evaluation import Evaluation
+from sim.lab.evaluation import Evaluation
 from sim.simulate import Result
 from sim.validation import check_int
 

@@ -1,9 +1,9 @@
 """Writing a scenario as TOML, for `Scenario.save` and `sim.scenario_file.save_scenario`.
 
-Kept apart from :mod:`sim.scenario_file` (the reader, which builds ``Scenario`` objects) so
+Kept apart from :mod:`sim.scenarios.files` (the reader, which builds ``Scenario`` objects) so
 that :mod:`sim.scenario` can use it without an import cycle: this module needs only the
 scenario's fields and the reference classes. The format is described in
-:mod:`sim.scenario_file`.
+:mod:`sim.scenarios.files`.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Evaluations: the runs of a controller over many seeds, and their output formats.
 
 An :class:`Evaluation` holds the per-seed summaries and their statistics
-(:mod:`sim.statistics`); it writes and reads JSON, writes CSV (:func:`write_csv` for several
+(:mod:`sim.lab.statistics`); it writes and reads JSON, writes CSV (:func:`write_csv` for several
 at once) and markdown (:func:`markdown_table` compares several side by side).
 """
 
@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.statistics import METRICS, MetricStats
+from sim.lab.statistics import METRICS, MetricStats
 
 __all__ = ["Evaluation", "diagnostics_text", "jsonable", "markdown_table", "write_csv"]
 

@@ -1,9 +1,9 @@
 """Monte Carlo evaluation: many closed-loop runs over noise seeds, aggregated.
 
 :func:`evaluate` runs a controller on a scenario once per noise seed — in this process, in a
-pool of processes or as Ray tasks (:mod:`sim.execution`) — and returns an
+pool of processes or as Ray tasks (:mod:`sim.lab.runner`) — and returns an
 :class:`~sim.evaluation.Evaluation`: the per-seed summaries, the mean, standard deviation and
-confidence interval of every metric (:mod:`sim.statistics`), the collision rate,
+confidence interval of every metric (:mod:`sim.lab.statistics`), the collision rate,
 percentiles of the time per control step and the controller's pooled diagnostics.
 :func:`evaluate_many` does the same for several controllers (for example a parameter grid)
 in one batch, and :func:`markdown_table` compares Evaluations side by side.
@@ -21,8 +21,9 @@ from collections.abc import Callable, Iterable, Mapping
 
 import numpy as np
 
-from sim.evaluation import Evaluation, diagnostics_text, jsonable, markdown_table, write_csv
-from sim.execution import (
+from sim.lab.evaluation import Evaluation, diagnostics_text, jsonable, markdown_table, write_csv
+from sim.lab.parallel import init_ray
+from sim.lab.runner import (
     RunRecord,
     SeedRunner,
     check_picklable,
@@ -31,10 +32,9 @@ from sim.execution import (
     chunk_seeds,
     run_batches,
 )
-from sim.parallel import init_ray
+from sim.lab.statistics import METRICS, MetricStats, info_summary, timing_stats
 from sim.scenario import Scenario
 from sim.simulate import Result
-from sim.statistics import METRICS, MetricStats, info_summary, timing_stats
 from sim.validation import check_bool
 
 __all__ = [
