@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim.validation import check_number
 
-__all__ = ["jacobian_control", "jacobian_state", "step", "wrap_angle"]
+__all__ = ["jacobian_control", "jacobian_state", "rollout", "step", "wrap_angle"]
 
 
 def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
@@ -154,3 +154,37 @@ def jacobian_control(x: ArrayLike, u: ArrayLike, dt: float) -> NDArray[np.float6
     jac[..., 1, 0] = dt * np.sin(theta)
     jac[..., 2, 1] = dt
     return jac
+
+
+def rollout(x: ArrayLike, controls: ArrayLike, dt: float) -> NDArray[np.float64]:
+    """The noise-free states after each control of a sequence: the one rollout of the toolkit.
+
+    Parameters
+    ----------
+    x : array_like, shape (3,) or (..., 3)
+        The start state(s), broadcast against the leading axes of ``controls``.
+    controls : array_like, shape (..., H, 2)
+        Control sequences of H >= 1 steps.
+    dt : float
+        Time step in seconds, > 0.
+
+    Returns
+    -------
+    ndarray, shape (..., H, 3)
+        ``x_1 .. x_H`` of the Euler model (headings not wrapped). Computed with cumulative
+        sums (the heading before step t is ``theta_0 + dt * sum_{s<t} omega_s``), which is
+        :func:`step` applied H times up to rounding and the heading's wrapping.
+    """
+    dt = check_number("dt", dt, 0.0, low_open=True)
+    x = _finite("x", x, 3)
+    u = _finite("controls", controls, 2)
+    if u.ndim < 2 or u.shape[-2] < 1:
+        raise ValueError(f"controls must have shape (..., H, 2) with H >= 1, got {u.shape}")
+    cum_w = np.cumsum(u[..., 1], axis=-1)
+    lead = np.zeros((*cum_w.shape[:-1], 1))
+    before = x[..., 2, None] + dt * np.concatenate([lead, cum_w[..., :-1]], axis=-1)
+    out = np.empty(np.broadcast_shapes((*u.shape[:-1], 3), (*x.shape[:-1], 1, 3)))
+    out[..., 0] = x[..., 0, None] + dt * np.cumsum(u[..., 0] * np.cos(before), axis=-1)
+    out[..., 1] = x[..., 1, None] + dt * np.cumsum(u[..., 0] * np.sin(before), axis=-1)
+    out[..., 2] = x[..., 2, None] + dt * cum_w
+    return out

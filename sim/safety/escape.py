@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sim.model import rollout
 from sim.scenario import Scenario
 
 __all__ = ["DEFAULT_BACKOFF", "DEFAULT_STEPS", "LATTICE", "escape_margins", "escape_sequences"]
@@ -89,14 +90,8 @@ def escape_margins(
             f"need x of shape (3,) and controls of shape (H, 2) or (C, H, 2), got "
             f"{x.shape} and {np.shape(controls)}"
         )
-    dt = scenario.dt
     steps = u.shape[1]
-    theta = x[2] + dt * np.concatenate(
-        [np.zeros((len(u), 1)), np.cumsum(u[:, :-1, 1], axis=1)], axis=1
-    )
-    px = x[0] + dt * np.cumsum(u[:, :, 0] * np.cos(theta), axis=1)
-    py = x[1] + dt * np.cumsum(u[:, :, 0] * np.sin(theta), axis=1)
-    clearance = scenario.clearance(np.stack([px, py], axis=-1))
+    clearance = scenario.clearance(rollout(x, u, scenario.dt)[..., :2])
     sigma = max(float(scenario.noise_std[0]), float(scenario.noise_std[1]))
     spread = float(backoff) * sigma * np.sqrt(np.arange(1, steps + 1))
     margin = np.min(clearance - spread, axis=1)
