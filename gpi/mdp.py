@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 
 from gpi.grid import Grid
 from gpi.spreading import hat_weights, periodic_hat_weights, truncate
+from sim.geometry import grid_clearance
 from sim.model import wrap_angle
 from sim.scenario import Scenario
 from sim.validation import check_number, check_weight_matrix
@@ -54,7 +55,6 @@ __all__ = [
     "check_scenario",
     "collision_penalty",
     "costs",
-    "grid_clearance",
     "slice_chunks",
     "spreads",
 ]
@@ -350,29 +350,6 @@ def _quadratic(m: tuple, a: NDArray, b: NDArray) -> NDArray:
     return m[0][0] * a * a + (m[0][1] + m[1][0]) * a * b + m[1][1] * b * b
 
 
-def grid_clearance(
-    scenario: Scenario, x: NDArray[np.float64], y: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """``scenario.clearance`` of the product grids of ``x`` (..., n_x) and ``y`` (..., n_y).
-
-    Returns shape (..., n_x, n_y), equal bit for bit to ``scenario.clearance`` of the
-    stacked positions ``(x[..., i], y[..., j])`` (the same float operations: box edges,
-    then ``sqrt(dx^2 + dy^2) - r`` per obstacle), but computed per axis where it
-    separates, so many times faster on large grids.
-    """
-    xmin, xmax, ymin, ymax = scenario.bounds
-    box_x = np.minimum(x - xmin, xmax - x)[..., :, None]
-    box_y = np.minimum(y - ymin, ymax - y)[..., None, :]
-    out = np.minimum(box_x, box_y)
-    for cx, cy, r in scenario.obstacles:
-        dx = x - cx
-        dy = y - cy
-        dist = np.sqrt((dx * dx)[..., :, None] + (dy * dy)[..., None, :])
-        dist -= r
-        np.minimum(out, dist, out=out)
-    return out
-
-
 def check_scenario(scenario: Scenario) -> int:
     """The period of ``scenario``'s reference, checking that gpi can discretise it.
 
@@ -571,7 +548,7 @@ def costs(
         step_y = scenario.dt * v[None, :, None] * np.sin(angle)[:, None, :]
         nx = refs[:, 0, None, None, None] + xn + step_x[..., None]  # (n, n_v, n_th, n_x)
         ny = refs[:, 1, None, None, None] + yn + step_y[..., None]
-        bad = grid_clearance(scenario, nx, ny) < margin
+        bad = grid_clearance(nx, ny, scenario.bounds, scenario.obstacles) < margin
         bad = bad.reshape(n, v.size, -1)
         bad &= ~bad.all(axis=1, keepdims=True)
         forbidden = bad

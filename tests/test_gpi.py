@@ -289,7 +289,7 @@ def test_costs_penalise_and_forbid_unsafe_nodes(course_small):
 
 
 def test_grid_clearance_equals_the_scenario_clearance():
-    from gpi.mdp import grid_clearance
+    from sim.geometry import grid_clearance
 
     scenario = sim.course()
     rng = np.random.default_rng(5)
@@ -297,7 +297,9 @@ def test_grid_clearance_equals_the_scenario_clearance():
     y = rng.uniform(-4, 4, (3, 2, 13))
     px, py = np.broadcast_arrays(x[..., :, None], y[..., None, :])
     expected = scenario.clearance(np.stack([px, py], axis=-1))
-    np.testing.assert_array_equal(grid_clearance(scenario, x, y), expected)
+    np.testing.assert_array_equal(
+        grid_clearance(x, y, scenario.bounds, scenario.obstacles), expected
+    )
 
 
 def _exact_policy_iteration(mdp):

@@ -1,0 +1,67 @@
+"""The geometry of the free space: signed clearance of positions, the one implementation.
+
+The free space is a box ``(xmin, xmax, ymin, ymax)`` minus discs ``(cx, cy, r)``. The
+clearance of a position is its signed distance to the free space's edge: positive inside,
+negative inside a disc or outside the box. Every clearance in the toolkit — the simulator's
+collisions and metrics (:meth:`sim.Scenario.clearance`), the escape check, the CEC's safety
+checks, the GPI's unsafe nodes — is computed here, for points or batches
+(:func:`clearance`) or for the product grids of the GPI (:func:`grid_clearance`, equal bit
+for bit to :func:`clearance` of the stacked grid).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["clearance", "grid_clearance"]
+
+
+def clearance(
+    p: NDArray[np.float64], bounds: tuple[float, float, float, float], obstacles: NDArray
+) -> NDArray[np.float64]:
+    """Signed distance of positions ``p`` (..., 2) to the edge of the free space, (...,).
+
+    Parameters
+    ----------
+    p : ndarray, shape (..., 2)
+        Positions in metres (validated by the caller).
+    bounds : (xmin, xmax, ymin, ymax)
+    obstacles : ndarray, shape (n, 3)
+        Discs ``(cx, cy, r)``; may be empty.
+    """
+    xmin, xmax, ymin, ymax = bounds
+    box = np.minimum.reduce(
+        [p[..., 0] - xmin, xmax - p[..., 0], p[..., 1] - ymin, ymax - p[..., 1]]
+    )
+    if len(obstacles) == 0:
+        return box
+    centers, radii = obstacles[:, :2], obstacles[:, 2]
+    dist = np.linalg.norm(p[..., None, :] - centers, axis=-1) - radii
+    return np.minimum(box, dist.min(axis=-1))
+
+
+def grid_clearance(
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    bounds: tuple[float, float, float, float],
+    obstacles: NDArray,
+) -> NDArray[np.float64]:
+    """:func:`clearance` of the product grids of ``x`` (..., n_x) and ``y`` (..., n_y).
+
+    Returns shape (..., n_x, n_y), equal bit for bit to :func:`clearance` of the stacked
+    positions ``(x[..., i], y[..., j])`` (the same float operations: box edges, then
+    ``sqrt(dx^2 + dy^2) - r`` per obstacle), but computed per axis where it separates, so
+    many times faster on large grids.
+    """
+    xmin, xmax, ymin, ymax = bounds
+    box_x = np.minimum(x - xmin, xmax - x)[..., :, None]
+    box_y = np.minimum(y - ymin, ymax - y)[..., None, :]
+    out = np.minimum(box_x, box_y)
+    for cx, cy, r in obstacles:
+        dx = x - cx
+        dy = y - cy
+        dist = np.sqrt((dx * dx)[..., :, None] + (dy * dy)[..., None, :])
+        dist -= r
+        np.minimum(out, dist, out=out)
+    return out
