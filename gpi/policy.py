@@ -208,6 +208,33 @@ def _index_dtype(n_controls: int) -> np.dtype:
     return np.dtype(np.int16 if n_controls <= np.iinfo(np.int16).max + 1 else np.int32)
 
 
+def _checked_arrays(
+    values: NDArray, actions: NDArray, shape: tuple[int, ...], n_controls: int
+) -> tuple[NDArray, NDArray]:
+    """``values`` and ``actions`` as arrays, checked to fit ``shape`` and the controls."""
+    values = np.asarray(values)
+    actions = np.asarray(actions)
+    if values.size != math.prod(shape) or actions.size != math.prod(shape):
+        raise ValueError(
+            f"values and actions must have {math.prod(shape)} entries {shape}, got shapes "
+            f"{values.shape} and {actions.shape}"
+        )
+    if not np.issubdtype(values.dtype, np.floating):
+        raise TypeError(f"values must be a float array, got dtype {values.dtype}")
+    if not np.issubdtype(actions.dtype, np.integer):
+        raise TypeError(
+            f"actions must be an integer array of control indices, got dtype {actions.dtype}"
+        )
+    if not np.all(np.isfinite(values)):
+        raise ValueError("values must be finite")
+    low, high = int(actions.min()), int(actions.max())
+    if low < 0 or high >= n_controls:
+        raise ValueError(
+            f"actions must be control indices in [0, {n_controls}), got values in [{low}, {high}]"
+        )
+    return values, actions
+
+
 class Policy:
     """A solved GPI policy in the ``sim`` controller protocol.
 
@@ -275,27 +302,7 @@ class Policy:
         self.periodic = scenario.period is not None
         self.n_t = scenario.period if self.periodic else scenario.steps + 1
         shape = (self.n_t, *grid.slice_shape)
-        values = np.asarray(values)
-        actions = np.asarray(actions)
-        if values.size != math.prod(shape) or actions.size != math.prod(shape):
-            raise ValueError(
-                f"values and actions must have {math.prod(shape)} entries {shape}, got shapes "
-                f"{values.shape} and {actions.shape}"
-            )
-        if not np.issubdtype(values.dtype, np.floating):
-            raise TypeError(f"values must be a float array, got dtype {values.dtype}")
-        if not np.issubdtype(actions.dtype, np.integer):
-            raise TypeError(
-                f"actions must be an integer array of control indices, got dtype {actions.dtype}"
-            )
-        if not np.all(np.isfinite(values)):
-            raise ValueError("values must be finite")
-        low, high = int(actions.min()), int(actions.max())
-        if low < 0 or high >= grid.n_controls:
-            raise ValueError(
-                f"actions must be control indices in [0, {grid.n_controls}), got values in "
-                f"[{low}, {high}]"
-            )
+        values, actions = _checked_arrays(values, actions, shape, grid.n_controls)
         self.values = values.astype(_VALUES_DTYPE).reshape(shape)
         self.actions = actions.astype(_index_dtype(grid.n_controls)).reshape(shape)
         self.result = result
@@ -319,23 +326,27 @@ class Policy:
         self.horizon: int = opts["horizon"]
         self.prune: int = opts["prune"]
 
-        self._interp = _Interpolator(grid)
+        self._prepare_lookahead()
+        self._info = self._empty_info()
+
+    def _prepare_lookahead(self) -> None:
+        """The interpolator, padded values, references and candidate sets of the lookahead."""
+        self._interp = _Interpolator(self.grid)
         self._padded = _Interpolator.pad(self.values)
-        self._refs = scenario.references(np.arange(self.n_t + int(self.periodic)))
-        v, w = grid.control_values(scenario.v_range, scenario.w_range)
+        self._refs = self.scenario.references(np.arange(self.n_t + int(self.periodic)))
+        v, w = self.grid.control_values(self.scenario.v_range, self.scenario.w_range)
         gv, gw = np.meshgrid(v, w, indexing="ij")
         self._grid_controls = np.stack([gv.ravel(), gw.ravel()], axis=-1)
-        self._grid_control_cost = _quadratic_form(params.R, self._grid_controls)
-        self._candidates = _control_product(*self.candidates, scenario)
-        self._escape = escape_sequences(scenario, ESCAPE_STEPS)
-        self._control_cost = _quadratic_form(params.R, self._candidates)
+        self._grid_control_cost = _quadratic_form(self.params.R, self._grid_controls)
+        self._candidates = _control_product(*self.candidates, self.scenario)
+        self._escape = escape_sequences(self.scenario, ESCAPE_STEPS)
+        self._control_cost = _quadratic_form(self.params.R, self._candidates)
         nodes, weights = hermegauss(self.quadrature)
         weights = weights / weights.sum()
-        sx, sy, _ = scenario.noise_std
+        sx, sy, _ = self.scenario.noise_std
         ox, oy = np.meshgrid(sx * nodes, sy * nodes, indexing="ij")
         self._noise_offsets = np.stack([ox.ravel(), oy.ravel(), np.zeros(ox.size)], axis=-1)
         self._noise_weights = np.outer(weights, weights).ravel()
-        self._info = self._empty_info()
 
     def __repr__(self) -> str:
         return (
