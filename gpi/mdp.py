@@ -74,50 +74,36 @@ class Parameters:
     Parameters
     ----------
     gamma : float
-        Discount factor in (0, 1).
+        Discount factor in (0, 1); default 0.95 (0.9 and 0.98 track alike).
     Q : 2 numbers (diagonal) or 2 x 2 matrix
-        Position-error weight, symmetric PSD.
+        Position-error weight per m², symmetric PSD; default I (what the metrics score).
     q : float
-        Heading-error weight, >= 0.
+        Heading-error weight, >= 0; default 0.1 (light: the position is what is scored).
     R : 2 numbers (diagonal) or 2 x 2 matrix
-        Control weight on (v, w), symmetric PSD.
+        Control weight on (v, w), symmetric PSD; default diag(0.01, 0.003), the CEC's.
     collision_cost : float
-        Penalty, >= 0, in the stage cost of a node whose clearance is below ``safety_margin``.
+        Penalty, >= 0, in the stage cost of a node whose clearance is below :meth:`margin`;
+        default 5 (higher repels the values a whole grid cell further).
     safety_margin : float
         Clearance in metres, >= 0: the least margin below which a position counts as
-        unsafe.
+        unsafe; default 0.05 m (a floor for noise-free scenarios).
     safety_sigmas : float
         The margin in position-noise standard deviations, >= 0: a position is unsafe below
-        :meth:`margin` ``= max(safety_margin, safety_sigmas * max(sigma_x, sigma_y))``
-        (0.18 m on the course).
+        :meth:`margin` ``= max(safety_margin, safety_sigmas * max(sigma_x, sigma_y))``;
+        default 4.5 (0.18 m on the course: 3.25 collided in 3 of 2,000 course runs).
     collision_ramp : float
         Width in metres, >= 0, of a buffer beyond ``safety_margin`` over which the
-        collision penalty falls linearly from ``collision_cost`` to 0 (0: a step at the
-        margin). See :func:`collision_penalty`.
+        collision penalty falls linearly from ``collision_cost`` to 0; default 0 (a step
+        at the margin; a ramp tracked worse). See :func:`collision_penalty`.
     forbid_unsafe : bool
-        Disallow the controls whose noise-free next position is unsafe.
+        Disallow the controls whose noise-free next position is unsafe; default True.
     prob_tol : float
-        Per-axis probabilities below this are dropped (each row renormalised), in [0, 0.01].
+        Per-axis probabilities below this are dropped (each row renormalised), in
+        [0, 0.01]; default 1e-6 (keeps the spreads sparse, values change below 1e-5).
 
     Notes
     -----
-    The defaults were chosen on ``sim.course()`` by closed-loop runs of the two-step
-    lookahead policy (20 seeds each, the default grid; ``benchmarks/bench_gpi_policy.py``):
-    ``gamma = 0.95`` (0.9 and 0.98 within 0.2 in error_trans), ``Q = I`` on the position
-    error, which is what the course scores, a light heading weight ``q = 0.1`` (0 changed
-    nothing), the CEC's ``R = diag(0.01, 0.003)`` (0.3 better than diag(0.02, 0.01)). The
-    collision treatment is most of what separated the policy from the CEC: the penalty
-    acts on grid nodes (0.09 to 0.8 m apart), so the interpolated values repel a whole
-    cell further than the margin: lowering the margin from 0.1 to 0.05 m cut error_trans
-    by 1.7, the penalty from 20 to 5 by 0.6 more, but the closest approach fell with them.
-    ``collision_cost = 5`` below 4.5 noise standard deviations (0.18 m on the course) is
-    the compromise, chosen for safety: with 3.25 (0.13 m) the policy tracked best
-    (error_trans 24.4 on course seeds 0-149) but collided in 3 of 2,000 course runs; 4.0
-    gave 25.9 and a closest approach of 0.063 m in 300 runs, 4.5 gives 26.3 and 0.083 m
-    (per step, Φ(−4.5) = 3.4e-6 at the margin; the CEC's first-step back-off is 4.9). The
-    policy rejects controls whose predicted position is within the same margin; a policy
-    margin above the MDP's made runs stall in front of obstacles. A linear ramp of the
-    penalty (``collision_ramp``) tracked worse.
+    How the defaults were chosen, and why the margin is 4.5 σ: ``docs/design/gpi-margins.md``.
     """
 
     gamma: float = 0.95
