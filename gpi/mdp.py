@@ -99,7 +99,7 @@ class Parameters:
         Disallow the controls whose noise-free next position is unsafe; default True.
     prob_tol : float
         Per-axis probabilities below this are dropped (each row renormalised), in
-        [0, 0.01]; default 1e-6 (keeps the spreads sparse, values change below 1e-5).
+        [0, 0.01]; default 1e-6 (keeps the spreads banded and sparse).
 
     Notes
     -----
