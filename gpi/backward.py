@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpi.grid import Grid
-from gpi.mdp import Parameters, costs, slice_chunks, spreads
+from gpi.mdp import Parameters, SliceChunk, build_chunks, slice_chunks
 from gpi.result import SolveResult
 from gpi.sweeps import LocalEngine, SliceData, greedy_backup, iterate
 from sim.scenario import Scenario
@@ -31,23 +31,19 @@ from sim.scenario import Scenario
 __all__ = ["backward_induction", "held_reference_slice"]
 
 
-def _slices(
-    scenario: Scenario, grid: Grid, params: Parameters, refs: NDArray[np.float64]
-) -> list[SliceData]:
-    """The backup data of the slices from ``refs[:-1]`` to ``refs[1:]`` (all headings)."""
-    heading, x, y = spreads(scenario, grid, params, refs)
-    state_cost, control_cost, forbidden, _ = costs(scenario, grid, params, refs[:-1])
-    y_t = np.ascontiguousarray(y.swapaxes(-1, -2))
+def _slices(chunk: SliceChunk) -> list[SliceData]:
+    """The backup data of each slice of ``chunk`` (all headings)."""
+    y_t = np.ascontiguousarray(chunk.y_spread_t)
     return [
         SliceData(
-            heading=heading[i],
-            x_spread=x[i],
+            heading=chunk.heading_spread[i],
+            x_spread=chunk.x_spread[i],
             y_spread_t=y_t[i],
-            state_cost=state_cost[i],
-            control_cost=control_cost,
-            forbidden=None if forbidden is None else forbidden[i],
+            state_cost=chunk.state_cost[i],
+            control_cost=chunk.control_cost,
+            forbidden=None if chunk.forbidden is None else chunk.forbidden[i],
         )
-        for i in range(len(refs) - 1)
+        for i in range(chunk.stop - chunk.start)
     ]
 
 
@@ -56,7 +52,7 @@ def held_reference_slice(
 ) -> SliceData:
     """The one-slice MDP of a reference that stays at ``reference`` (x, y, theta)."""
     refs = np.stack([np.asarray(reference, dtype=float)] * 2)
-    return _slices(scenario, grid, params, refs)[0]
+    return _slices(next(build_chunks(scenario, grid, params, refs)))[0]
 
 
 def backward_induction(
@@ -103,12 +99,19 @@ def backward_induction(
     values[-1], actions[-1] = (a[0] for a in terminal.solution())
     build_time = 0.0
     t_sweep = time.perf_counter()
-    for a, b in reversed(slice_chunks(n_steps, grid)):
+    last_first = slice_chunks(n_steps, grid)[::-1]
+    chunks = build_chunks(scenario, grid, params, refs, chunks=last_first)
+    while True:
         tb = time.perf_counter()
-        chunk = _slices(scenario, grid, params, refs[a : b + 1])
+        chunk = next(chunks, None)
+        if chunk is None:
+            break
+        data = _slices(chunk)
         build_time += time.perf_counter() - tb
-        for t in range(b - 1, a - 1, -1):
-            values[t], actions[t] = greedy_backup(chunk[t - a], values[t + 1], params.gamma)
+        for t in range(chunk.stop - 1, chunk.start - 1, -1):
+            values[t], actions[t] = greedy_backup(
+                data[t - chunk.start], values[t + 1], params.gamma
+            )
     info["nsweeps"] += 1
     info["sweep_times"].append(time.perf_counter() - t_sweep - build_time)
     total = time.perf_counter() - t0

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpi.grid import Grid
-from gpi.mdp import Parameters, check_scenario, costs, slice_chunks, spreads
+from gpi.mdp import Parameters, build_chunks, check_scenario
 from gpi.policy import Policy
 from gpi.result import SolveResult
 from gpi.sweeps import SliceData, greedy_backup, iterate, policy_backup
@@ -104,15 +104,15 @@ class HeadingBlock:
             if params.forbid_unsafe
             else None
         )
-        rows = slice(start, stop)
-        for a, b in slice_chunks(n_t, grid):
-            self.heading[a:b], x, y = spreads(scenario, grid, params, refs[a : b + 1], rows)
-            self.x_band += [_to_band(x[i]) for i in range(b - a)]
-            self.y_band_t += [_to_band(y[i].swapaxes(-1, -2)) for i in range(b - a)]
-            state, self.control_cost, bad, _ = costs(scenario, grid, params, refs[a:b], rows)
-            self.state_cost[a:b] = state
+        for chunk in build_chunks(scenario, grid, params, refs, slice(start, stop)):
+            a, b = chunk.start, chunk.stop
+            self.heading[a:b] = chunk.heading_spread
+            self.x_band += [_to_band(chunk.x_spread[i]) for i in range(b - a)]
+            self.y_band_t += [_to_band(chunk.y_spread_t[i]) for i in range(b - a)]
+            self.state_cost[a:b] = chunk.state_cost
+            self.control_cost = chunk.control_cost
             if self.forbidden_bits is not None:
-                self.forbidden_bits[a:b] = np.packbits(bad, axis=-1)
+                self.forbidden_bits[a:b] = np.packbits(chunk.forbidden, axis=-1)
         self.values = np.zeros((n_t, n_k * n_xy), np.float32)
         self.actions = np.zeros((n_t, n_k * n_xy), np.int16)
         self.build_time = time.perf_counter() - t0

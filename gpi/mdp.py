@@ -51,7 +51,9 @@ __all__ = [
     "BUILD_CHUNK_BYTES",
     "MDP",
     "Parameters",
+    "SliceChunk",
     "build",
+    "build_chunks",
     "check_scenario",
     "collision_penalty",
     "costs",
@@ -408,6 +410,48 @@ def slice_chunks(n_t: int, grid: Grid) -> list[tuple[int, int]]:
     return [(a, min(a + size, n_t)) for a in range(0, n_t, size)]
 
 
+@dataclass(eq=False)
+class SliceChunk:
+    """The spreads and costs of the consecutive slices ``start .. stop - 1`` (see :class:`MDP`
+    for the arrays' meaning; ``n = stop - start``, ``n_k`` the headings asked for).
+
+    ``y_spread_t`` is a transposed view of the y spreads (not contiguous).
+    """
+
+    start: int
+    stop: int
+    heading_spread: NDArray[np.float32]  # (n, n_w, n_k, n_theta)
+    x_spread: NDArray[np.float32]  # (n, n_k, n_v, n_x, n_x)
+    y_spread_t: NDArray[np.float32]  # (n, n_k, n_v, n_y, n_y)
+    state_cost: NDArray[np.float32]  # (n, n_k * n_x * n_y)
+    control_cost: NDArray[np.float32]  # (n_v, n_w)
+    forbidden: NDArray[np.bool_] | None  # (n, n_v, n_k * n_x * n_y)
+    unsafe: NDArray[np.bool_]  # (n, n_x, n_y)
+
+
+def build_chunks(
+    scenario: Scenario,
+    grid: Grid,
+    params: Parameters,
+    refs: NDArray[np.float64],
+    headings: slice = slice(None),
+    chunks: list[tuple[int, int]] | None = None,
+):
+    """The one build path: yield the :class:`SliceChunk` s of the slices from ``refs[:-1]``
+    to ``refs[1:]``, chunk by chunk (:func:`slice_chunks`, or the given ``chunks`` in their
+    order), so a caller holds one chunk's spreads at a time. Used by :func:`build`, the Ray
+    actors (:mod:`gpi.distributed`) and the finite-horizon solve (:mod:`gpi.backward`).
+    """
+    for a, b in slice_chunks(len(refs) - 1, grid) if chunks is None else chunks:
+        heading, x, y = spreads(scenario, grid, params, refs[a : b + 1], headings)
+        state_cost, control_cost, forbidden, unsafe = costs(
+            scenario, grid, params, refs[a:b], headings
+        )
+        yield SliceChunk(
+            a, b, heading, x, y.swapaxes(-1, -2), state_cost, control_cost, forbidden, unsafe
+        )
+
+
 def build(
     scenario: Scenario,
     grid: Grid | None = None,
@@ -458,12 +502,13 @@ def build(
     unsafe = np.empty((n_t, n_x, n_y), bool)
     forbidden = np.empty((n_t, grid.n_v, n), bool) if params.forbid_unsafe else None
     control_cost = None
-    for a, b in slice_chunks(n_t, grid):
-        heading[a:b], x[a:b], y = spreads(scenario, grid, params, refs[a : b + 1])
-        y_t[a:b] = y.swapaxes(-1, -2)
-        state_cost[a:b], control_cost, bad, unsafe[a:b] = costs(scenario, grid, params, refs[a:b])
+    for chunk in build_chunks(scenario, grid, params, refs):
+        a, b = chunk.start, chunk.stop
+        heading[a:b], x[a:b], y_t[a:b] = chunk.heading_spread, chunk.x_spread, chunk.y_spread_t
+        state_cost[a:b], unsafe[a:b] = chunk.state_cost, chunk.unsafe
+        control_cost = chunk.control_cost
         if forbidden is not None:
-            forbidden[a:b] = bad
+            forbidden[a:b] = chunk.forbidden
     v, w = grid.control_values(scenario.v_range, scenario.w_range)
     return MDP(
         grid=grid,
