@@ -42,6 +42,7 @@ from sim.escape import escape_margins, escape_sequences
 from sim.evaluate import jsonable
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario
+from sim.simulate import check_step
 from sim.validation import check_int, check_number
 
 __all__ = [
@@ -241,7 +242,12 @@ class Policy:
         With ``horizon=2``, how many of the best one-step candidates get the two-step score.
 
     Calling ``policy(k, x)`` returns a control (v, w) of shape (2,) within the scenario's
-    limits; :meth:`step_info` describes the last call.
+    limits; :meth:`step_info` describes the last call. The step ``k`` (here and in
+    :meth:`error`, :meth:`value`, :meth:`grid_action`, :meth:`lookahead_values`) must be
+    an int >= 0, Python or numpy (:func:`sim.simulate.check_step`: a bool, float or str
+    is a ``TypeError``). ``scenario`` is public, so :func:`sim.simulate` refuses to run
+    the policy on a scenario posing another problem
+    (:func:`sim.simulate.check_controller_scenario`).
     """
 
     def __init__(
@@ -344,6 +350,7 @@ class Policy:
 
     def error(self, k: int, x: NDArray) -> NDArray[np.float64]:
         """The error state ``(p - r_t, wrap(theta - alpha_t))`` at step ``k``."""
+        k = check_step(k)
         return self._error(np.asarray(x, dtype=float), (k % self.n_t))
 
     def _error(self, x: NDArray, t: int) -> NDArray[np.float64]:
@@ -356,6 +363,7 @@ class Policy:
 
     def value(self, k: int, x: NDArray) -> float:
         """The interpolated value of state ``x`` at step ``k``."""
+        k = check_step(k)
         t = k % self.n_t
         return float(self._interp(self._padded[t], self.error(k, x)))
 
@@ -377,6 +385,7 @@ class Policy:
 
     def grid_action(self, k: int, x: NDArray) -> NDArray[np.float64]:
         """The greedy grid control of the node nearest to the error of ``x`` at step ``k``."""
+        k = check_step(k)
         e = self.error(k, x)
         i = int(np.abs(self.grid.x_nodes - e[0]).argmin())
         j = int(np.abs(self.grid.y_nodes - e[1]).argmin())
@@ -389,6 +398,7 @@ class Policy:
 
         The score of :attr:`horizon` steps (lower is better); safety is not applied.
         """
+        k = check_step(k)
         x = np.asarray(x, dtype=float)
         controls = np.atleast_2d(np.asarray(controls, dtype=float))
         return self._scores(k, x, controls, step(x, controls, self.scenario.dt))
@@ -412,6 +422,7 @@ class Policy:
         return cost + gamma * (self._state_cost(t1, x_next) + second.min(axis=1))
 
     def __call__(self, k: int, x: NDArray) -> NDArray[np.float64]:
+        k = check_step(k)
         x = np.asarray(x, dtype=float)
         if x.shape != (3,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x must be 3 finite numbers, got {x!r}")

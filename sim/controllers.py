@@ -6,6 +6,7 @@ import numpy as np
 
 from sim.model import wrap_angle
 from sim.scenario import Scenario, course
+from sim.simulate import check_step
 from sim.validation import check_number
 
 __all__ = ["PController"]
@@ -30,6 +31,13 @@ class PController:
         If ``scenario`` is not a :class:`sim.Scenario`.
     ValueError
         If a gain is not a finite number >= 0.
+
+    Notes
+    -----
+    Calling ``controller(k, x)`` raises ``TypeError`` if ``k`` is not an int (Python or
+    numpy; bools, floats and strings are refused, :func:`sim.simulate.check_step`),
+    ``ValueError`` if ``k`` < 0, if ``x`` is not 3 finite numbers, or if the reference is
+    not finite at step ``k``.
     """
 
     def __init__(self, scenario: Scenario | None = None, k_v: float = 0.55, k_w: float = 1.0):
@@ -40,7 +48,22 @@ class PController:
         self.scenario = course() if scenario is None else scenario
 
     def __call__(self, k: int, x: np.ndarray) -> np.ndarray:
+        k = check_step(k)
+        try:
+            raw = np.asarray(x)
+            if raw.dtype.kind not in "iuf":
+                raise TypeError
+            x = raw.astype(float)
+        except (TypeError, ValueError):
+            raise ValueError(f"x must be 3 finite numbers (px, py, theta), got {x!r}") from None
+        if x.shape != (3,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"x must be 3 finite numbers (px, py, theta), got {x.tolist()!r}")
         ref = self.scenario.references(k)
+        if not np.all(np.isfinite(ref)):
+            raise ValueError(
+                f"reference(k) must be finite, got {ref.tolist()} at step k={k} of scenario "
+                f"{self.scenario.name!r}"
+            )
         v = self.k_v * np.hypot(x[0] - ref[0], x[1] - ref[1])
         w = self.k_w * wrap_angle(ref[2] - x[2])
         return self.scenario.clip_control(np.array([v, w]))

@@ -5,10 +5,18 @@ optionally with a ``reset()`` method that :func:`simulate` calls before the run 
 ``step_info()`` method returning diagnostics of its most recent call (a dict of bool, int,
 float or str, the same keys at every call), which :func:`simulate` collects into
 :attr:`Result.info`.
+
+A controller built for a scenario exposes it as a public ``scenario`` attribute (``mpc.CEC``,
+``mpc.NLP``, ``gpi.Policy``, :class:`sim.PController`), and a receding-horizon controller its
+``horizon`` (the number of reference steps past ``k`` it reads at step ``k``):
+:func:`simulate` then refuses to run it on a scenario that poses another problem
+(:func:`check_controller_scenario`) and validates the reference at every step it reads
+(:func:`check_reference_horizon`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -18,11 +26,23 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.model import step, wrap_angle
-from sim.scenario import Scenario, check_reference_values
+from sim.scenario import (
+    MAX_STEPS,
+    REFERENCE_HORIZON_ALLOWANCE,
+    Scenario,
+    check_reference_values,
+)
 from sim.statistics import info_summary
-from sim.validation import check_bool, check_seed
+from sim.validation import check_bool, check_int, check_seed
 
-__all__ = ["Controller", "Result", "simulate"]
+__all__ = [
+    "Controller",
+    "Result",
+    "check_controller_scenario",
+    "check_reference_horizon",
+    "check_step",
+    "simulate",
+]
 
 
 @runtime_checkable
@@ -217,6 +237,209 @@ class _InfoRecorder:
         return {key: np.asarray(values) for key, values in self.columns.items()}
 
 
+def check_step(k: Any) -> int:
+    """The step index ``k`` a controller is called with, as an int >= 0.
+
+    Python and numpy integers are accepted; bools, floats (``1.7`` is not silently
+    truncated to step 1), strings and arrays are refused.
+
+    Raises
+    ------
+    TypeError
+        If ``k`` is not an int (a bool is refused).
+    ValueError
+        If ``k`` < 0.
+    """
+    if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)):
+        raise TypeError(f"k must be an int (the step index), got {type(k).__name__} {k!r}")
+    if k < 0:
+        raise ValueError(f"k must be an int >= 0 (the step index), got {k!r}")
+    return int(k)
+
+
+def _horizon_of(controller: Any) -> int:
+    """The number of reference steps past ``k`` the controller declares it reads (0 if none)."""
+    horizon = getattr(controller, "horizon", None)
+    if (
+        isinstance(horizon, (bool, np.bool_))
+        or not isinstance(horizon, (int, np.integer))
+        or horizon < 0
+    ):
+        return 0
+    return int(horizon)
+
+
+def _reference_table(scenario: Scenario, n: int, context: str) -> NDArray[np.float64]:
+    """``scenario.references(0 ... n - 1)``, checked finite; errors end with ``context``."""
+    k = np.arange(n)
+    try:
+        values = scenario.references(k)
+    except Exception as exc:
+        raise ValueError(
+            f"reference(k) of scenario {scenario.name!r} failed for k = 0..{n - 1}: "
+            f"{type(exc).__name__}: {exc}; {context}"
+        ) from exc
+    try:
+        return check_reference_values(values, k)
+    except ValueError as exc:
+        raise ValueError(f"{exc} in scenario {scenario.name!r}; {context}") from None
+
+
+def check_reference_horizon(
+    scenario: Scenario, horizon: int, steps: int | None = None
+) -> NDArray[np.float64]:
+    """Validate the reference at every step a receding-horizon controller reads in a run.
+
+    A controller with a horizon of ``H`` steps called at k = 0 ... ``steps`` − 1 reads
+    r_{k+1} ... r_{k+H}, and the run's metrics read r_0 ... r_steps: the steps
+    k = 0 ... ``steps`` + max(H, 1) − 1. :class:`sim.Scenario` validates a non-periodic
+    reference over ``steps`` + 1 + :data:`sim.scenario.REFERENCE_HORIZON_ALLOWANCE` steps
+    when it is built, so a horizon of more than that allowance + 1 (65) steps reads steps
+    nobody validated; this function validates them. A periodic reference is validated over
+    one period when the scenario is built and needs nothing more.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    horizon : int
+        Reference steps read past ``k``, in [0, :data:`sim.scenario.MAX_STEPS`].
+    steps : int, optional
+        The run's length, in [1, :data:`sim.scenario.MAX_STEPS`]; ``scenario.steps`` by
+        default.
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        The reference at k = 0 ... n − 1: one period for a periodic reference, else
+        n = ``steps`` + max(``horizon``, 1).
+
+    Raises
+    ------
+    TypeError
+        If ``scenario`` is not a :class:`sim.Scenario`.
+    ValueError
+        If ``horizon`` or ``steps`` is not an int in its range, or if the reference fails
+        or is not finite at a step read (naming the step, the value and the horizon).
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    horizon = check_int("horizon", horizon, 0, MAX_STEPS)
+    steps = scenario.steps if steps is None else check_int("steps", steps, 1, MAX_STEPS)
+    if scenario.period is not None:
+        return scenario.references(np.arange(scenario.period))
+    n = steps + max(horizon, 1)
+    context = (
+        f"a controller with a horizon of {horizon} steps on a run of {steps} steps reads "
+        f"the reference at k = 0..{n - 1}: shorten the horizon or the run, or give a "
+        "reference that is finite there"
+    )
+    return _reference_table(scenario, n, context)
+
+
+#: Decimals the reference is rounded to before it is compared or hashed (as in
+#: :meth:`sim.Scenario.fingerprint` and :func:`gpi.mdp_fingerprint`).
+_REFERENCE_DECIMALS = 12
+
+
+def _problem_parts(scenario: Scenario, table: NDArray[np.float64]) -> dict[str, NDArray]:
+    """What a controller built for ``scenario`` depends on, by name (see
+    :func:`check_controller_scenario`)."""
+    period = -1.0 if scenario.period is None else float(scenario.period)
+    parts = {
+        "reference": np.concatenate([[period], np.round(table, _REFERENCE_DECIMALS).ravel()]),
+        "obstacles": scenario.obstacles,
+        "bounds": np.array(scenario.bounds),
+        "dt": np.array([scenario.dt]),
+        "noise_std": np.array(scenario.noise_std),
+        "limits (v_range and w_range)": np.array([*scenario.v_range, *scenario.w_range]),
+    }
+    return {
+        name: np.ascontiguousarray(part, dtype=np.float64) + 0.0 for name, part in parts.items()
+    }
+
+
+def _problem_digest(parts: dict[str, NDArray]) -> str:
+    digest = hashlib.sha256(b"sim.controller-problem/1")
+    for name, part in parts.items():
+        digest.update(f"{name}{part.shape}".encode())
+        digest.update(part.tobytes())
+    return digest.hexdigest()[:12]
+
+
+def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
+    """Refuse to run a controller built for one scenario on a scenario posing another problem.
+
+    A controller that knows its scenario exposes it as a public ``scenario`` attribute
+    (``mpc.CEC``, ``mpc.NLP``, ``gpi.Policy``, :class:`sim.PController`); a controller
+    without one (a plain function) is not checked. The two scenarios must pose the same
+    problem: the same reference — its period and its values at every step the run
+    measures and the controller reads (one period for a periodic reference; else
+    k = 0 ... ``scenario.steps`` + max(H, 1) − 1, H the controller's ``horizon``
+    attribute, 0 without one) — and the same obstacles, bounds, ``dt``, ``noise_std``
+    (the controllers' safety back-offs depend on it), ``v_range`` and ``w_range``. What
+    a feedback controller does not depend on may differ: the start ``x0``, the run length
+    ``steps`` (``course().replace(steps=100)`` runs a controller built for the 240-step
+    course) and the ``name``. The controller's own reference is also validated at every
+    step its horizon reads (:func:`check_reference_horizon`).
+
+    Called by :func:`simulate` before the first step, and so by every run of
+    :func:`sim.evaluate` and :func:`sim.certify`.
+
+    Parameters
+    ----------
+    controller : object
+        The controller.
+    scenario : Scenario
+        The scenario it is to run on.
+
+    Raises
+    ------
+    TypeError
+        If ``scenario`` is not a :class:`sim.Scenario`.
+    ValueError
+        If the problems differ: the message names both scenarios, a fingerprint of each
+        problem (12 hex digits), what differs and how to fix it; or if a reference is not
+        finite at a step the controller reads.
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    own = getattr(controller, "scenario", None)
+    if not isinstance(own, Scenario):
+        return
+    horizon = _horizon_of(controller)
+    if own is scenario:
+        if scenario.period is None and horizon > 1 + REFERENCE_HORIZON_ALLOWANCE:
+            check_reference_horizon(scenario, horizon)
+        return
+    if own.period is not None and own.period == scenario.period:
+        k = np.arange(own.period)  # both validated over one period when they were built
+        mine, theirs = own.references(k), scenario.references(k)
+    else:
+        n = scenario.steps + max(horizon, 1)
+        context = (
+            f"a controller with a horizon of {horizon} steps on a run of {scenario.steps} "
+            f"steps reads the reference at k = 0..{n - 1}"
+        )
+        mine = _reference_table(own, n, context + " (the controller's scenario)")
+        theirs = _reference_table(scenario, n, context + " (the run's scenario)")
+    ours, others = _problem_parts(own, mine), _problem_parts(scenario, theirs)
+    differ = [
+        name
+        for name in ours
+        if ours[name].shape != others[name].shape or not np.array_equal(ours[name], others[name])
+    ]
+    if not differ:
+        return
+    raise ValueError(
+        f"controller was built for scenario {own.name!r} (problem fingerprint "
+        f"{_problem_digest(ours)}) but is run on scenario {scenario.name!r} "
+        f"({_problem_digest(others)}): their {', '.join(differ)} differ. Build the "
+        "controller for the scenario it runs on (e.g. mpc.CEC(scenario), "
+        "gpi.solve_cached(scenario), sim.PController(scenario)) or run it on "
+        "controller.scenario; only x0, steps and name may differ"
+    )
+
+
 def simulate(
     controller: Controller,
     scenario: Scenario,
@@ -255,7 +478,10 @@ def simulate(
         If ``seed`` < 0; if the controller returns a control that is not 2 finite numbers
         (the message names the step and the value; finite controls outside the limits are
         clipped and counted); if ``step_info()`` changes its keys; or if the reference is
-        not finite at a step of the run (naming ``reference``, the step and the value).
+        not finite at a step of the run (naming ``reference``, the step and the value);
+        if the controller was built for a scenario posing another problem, or its
+        reference is not finite at a step its horizon reads
+        (:func:`check_controller_scenario`).
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
@@ -266,6 +492,7 @@ def simulate(
     n = scenario.steps
     k_all = np.arange(n + 1)
     refs = check_reference_values(scenario.references(k_all), k_all)
+    check_controller_scenario(controller, scenario)
     if noise:
         noise_draws = np.random.default_rng(seed).standard_normal((n, 3)) * np.asarray(
             scenario.noise_std
