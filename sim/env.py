@@ -17,6 +17,7 @@ episode is drawn up front from the generator that ``reset(seed=s)`` seeds, exact
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -32,12 +33,26 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
 
 from sim.model import step, wrap_angle
 from sim.registry import make_scenario
-from sim.scenario import Scenario
-from sim.validation import check_int, check_number, check_weight_matrix
+from sim.scenario import Scenario, check_reference_values
+from sim.simulate import check_controller_scenario
+from sim.validation import check_bool, check_int, check_number, check_seed, check_weight_matrix
 
-__all__ = ["ENV_ID", "TrackingEnv"]
+__all__ = ["ENV_ID", "MAX_LOOKAHEAD", "NOISE_ALLOWANCE", "RESET_OPTIONS", "TrackingEnv"]
 
 ENV_ID = "SafeTracking-v0"
+
+#: Largest ``lookahead``: the observation has 6 + 3 ``lookahead`` entries.
+MAX_LOOKAHEAD = 10_000
+
+#: Noise standard deviations by which the position bounds of the observation extend the
+#: box, on top of the largest move of one step. NumPy's generator (the ziggurat of
+#: ``Generator.standard_normal``, which both ``reset`` and :func:`sim.simulate` use) never
+#: draws a value beyond 13.8 in magnitude: its tail sample is ``r - log(1 - U) / r`` with
+#: r = 3.654 and 1 - U >= 2^-53, at most 3.654 + 36.74 / 3.654 = 13.71.
+NOISE_ALLOWANCE = 20.0
+
+#: The keys ``reset(options=...)`` accepts.
+RESET_OPTIONS = ("noise",)
 
 
 def _as_scenario(scenario: str | os.PathLike | Scenario) -> Scenario:
@@ -74,14 +89,32 @@ class TrackingEnv(gym.Env):
     ``info`` carries the metrics so far, with :class:`sim.Result`'s conventions:
     ``step``, ``error_trans``, ``error_rot``, ``course_error_trans``,
     ``course_error_rot``, ``collisions``, ``min_clearance`` (inf before the first step),
-    ``clearance``, ``clipped``, and the exact ``state`` and ``reference``.
+    ``clearance``, ``clipped``, and the exact ``state`` and ``reference``; and ``cost``,
+    the Safety-Gymnasium convention: 1.0 if the step ended in a collision (the new
+    position outside the free space), else 0.0 (0.0 after ``reset``).
+
+    Observation bounds: every observation an episode can produce lies in
+    ``observation_space``. An episode ends at the first step that leaves the free space,
+    so every position observed is the box's or at most one step outside it: the box
+    padded by ``max |v| dt`` plus :data:`NOISE_ALLOWANCE` times the largest noise
+    standard deviation (at least 1 m), a bound NumPy's normal generator cannot exceed.
+    Headings lie in [−π, π]. A relative reference position is at most the largest
+    distance from a reference point of the episode (k = 0 … ``steps`` + ``lookahead``,
+    wherever the reference lies, inside the box or far from it) to that padded box; a
+    bound that is not a finite float (a box or reference near 1e308) is ±inf.
+
+    The environment has no controller to check: an agent that is a controller built for
+    a scenario (``mpc.CEC``, ``gpi.Policy``, ...) can be checked against the
+    environment's with :meth:`check_controller`.
 
     Parameters
     ----------
     scenario : Scenario, str or path
         A scenario, a registered name (:func:`sim.list_scenarios`) or a ``.toml`` file.
     lookahead : int
-        Number of future reference points observed, >= 0. Default 5.
+        Number of future reference points observed, in [0, :data:`MAX_LOOKAHEAD`].
+        Default 5. The reference must be finite at every step observed, up to
+        ``steps + lookahead``.
     Q : array_like, (2, 2) or (2,)
         Position error weight, symmetric positive semi-definite. Default diag(1, 1).
     q : float
@@ -92,6 +125,16 @@ class TrackingEnv(gym.Env):
         Subtracted from the reward of a step that ends in a collision, >= 0. Default 100.
     render_mode : None or "rgb_array"
         "rgb_array": :meth:`render` returns an image of the scene and the path so far.
+
+    Raises
+    ------
+    TypeError
+        If ``scenario`` is not a Scenario, str or path.
+    ValueError
+        Naming the parameter and the value: an unknown scenario, ``lookahead`` not an int
+        in range, ``Q`` or ``R`` not a symmetric positive semi-definite (2, 2) matrix or
+        (2,) diagonal, ``q`` or ``collision_penalty`` not a finite number >= 0, an unknown
+        ``render_mode``, or a reference that is not finite at a step observed.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 2}
@@ -108,11 +151,18 @@ class TrackingEnv(gym.Env):
     ) -> None:
         self.scenario = _as_scenario(scenario)
         self.lookahead = check_int("lookahead", lookahead, 0)
+        if self.lookahead > MAX_LOOKAHEAD:
+            raise ValueError(
+                f"lookahead must be an int >= 0 and <= MAX_LOOKAHEAD = {MAX_LOOKAHEAD}, "
+                f"got {lookahead!r}"
+            )
         self.Q = check_weight_matrix("Q", Q, definite=False)
         self.q = check_number("q", q, 0.0)
         self.R = check_weight_matrix("R", R, definite=False)
         self.collision_penalty = check_number("collision_penalty", collision_penalty, 0.0)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+        if render_mode is not None and (
+            not isinstance(render_mode, str) or render_mode not in self.metadata["render_modes"]
+        ):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
 
@@ -120,21 +170,12 @@ class TrackingEnv(gym.Env):
         lo = np.array([sc.v_range[0], sc.w_range[0]])
         hi = np.array([sc.v_range[1], sc.w_range[1]])
         self.action_space = spaces.Box(lo, hi, dtype=np.float64)
-        # Positions stay within the box until the step that leaves it ends the episode,
-        # which moves at most v_max dt plus the noise: 20 standard deviations pad it.
-        pad = max(abs(sc.v_range[0]), abs(sc.v_range[1])) * sc.dt + 20.0 * max(sc.noise_std)
-        pad = max(pad, 1.0)
-        xmin, xmax, ymin, ymax = sc.bounds
-        reach = np.hypot(xmax - xmin, ymax - ymin) + 2.0 * pad  # any two points of the pad
-        low = np.tile([-reach, -reach, -np.pi], 2 + self.lookahead)
-        high = -low
-        low[:3] = xmin - pad, ymin - pad, -np.pi
-        high[:3] = xmax + pad, ymax + pad, np.pi
-        self.observation_space = spaces.Box(low, high, dtype=np.float64)
+        k_all = np.arange(sc.steps + 1 + self.lookahead)
+        self._refs = check_reference_values(sc.references(k_all), k_all)
+        self.observation_space = spaces.Box(*self._observation_bounds(), dtype=np.float64)
         self._noise = np.zeros((sc.steps, 3))
         self._k = 0
         self._states = np.empty((sc.steps + 1, 3))
-        self._refs = sc.references(np.arange(sc.steps + 1 + self.lookahead))
         self._clipped = 0
         self._done = True
 
@@ -149,10 +190,32 @@ class TrackingEnv(gym.Env):
         noise_std`` from the generator, exactly as ``sim.simulate(..., seed=seed)`` draws
         it (Gymnasium's generator for a seed is ``np.random.default_rng(seed)``'s).
         ``options={"noise": False}`` runs the noise-free model.
+
+        Raises
+        ------
+        TypeError
+            If ``seed`` is not None or an int, ``options`` is not None or a dict, or
+            ``options["noise"]`` is not a bool.
+        ValueError
+            If ``seed`` < 0, or ``options`` has a key other than :data:`RESET_OPTIONS`
+            (the message lists them).
         """
+        seed = check_seed("seed", seed)
+        noise = True
+        if options is not None:
+            if not isinstance(options, Mapping):
+                raise TypeError(
+                    f"options must be None or a dict with keys {list(RESET_OPTIONS)}, "
+                    f"got {type(options).__name__} {options!r}"
+                )
+            unknown = [key for key in options if key not in RESET_OPTIONS]
+            if unknown:
+                raise ValueError(
+                    f"unknown reset option(s) {unknown!r}; the options are {list(RESET_OPTIONS)}"
+                )
+            noise = check_bool("options['noise']", options.get("noise", True))
         super().reset(seed=seed)
         sc = self.scenario
-        noise = True if options is None else options.get("noise", True)
         if noise:
             self._noise = self.np_random.standard_normal((sc.steps, 3)) * np.asarray(sc.noise_std)
         else:
@@ -165,11 +228,23 @@ class TrackingEnv(gym.Env):
         return self._observation(), self._info()
 
     def step(self, action) -> tuple[NDArray[np.float64], float, bool, bool, dict[str, Any]]:
-        """Apply (v, ω) for one time step."""
+        """Apply (v, ω) for one time step.
+
+        Raises
+        ------
+        RuntimeError
+            If the episode is over (or was never started): call :meth:`reset`.
+        ValueError
+            If ``action`` is not 2 finite numbers (strings and bools are refused; finite
+            actions outside the limits are clipped and counted).
+        """
         if self._done:
             raise RuntimeError("the episode is over: call reset() before step()")
         try:
-            u = np.asarray(action, dtype=float)
+            raw = np.asarray(action)
+            if raw.dtype.kind not in "iuf":
+                raise TypeError
+            u = raw.astype(float)
         except (TypeError, ValueError):
             raise ValueError(f"action must be 2 numbers (v, omega), got {action!r}") from None
         if u.shape != (2,) or not np.all(np.isfinite(u)):
@@ -190,7 +265,22 @@ class TrackingEnv(gym.Env):
         terminated = collided
         truncated = not terminated and self._k >= sc.steps
         self._done = terminated or truncated
-        return self._observation(), reward, terminated, truncated, self._info()
+        info = self._info()
+        info["cost"] = 1.0 if collided else 0.0
+        return self._observation(), reward, terminated, truncated, info
+
+    def check_controller(self, controller: Any) -> None:
+        """Refuse a controller built for a scenario posing another problem than this one's.
+
+        :func:`sim.simulate.check_controller_scenario` against :attr:`scenario`: nothing
+        for a controller without a ``scenario`` attribute.
+
+        Raises
+        ------
+        ValueError
+            Naming both scenarios and what differs.
+        """
+        check_controller_scenario(controller, self.scenario)
 
     def render(self) -> NDArray[np.uint8] | None:
         """With ``render_mode="rgb_array"``: an image of the scene and the path so far."""
@@ -224,6 +314,30 @@ class TrackingEnv(gym.Env):
 
     # ------------------------------------------------------------------ helpers
 
+    def _observation_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Bounds containing every observation an episode can produce (class docstring)."""
+        sc = self.scenario
+        with np.errstate(over="ignore", invalid="ignore"):
+            pad = max(abs(sc.v_range[0]), abs(sc.v_range[1])) * sc.dt
+            pad = max(pad + NOISE_ALLOWANCE * max(sc.noise_std), 1.0)
+            xmin, xmax, ymin, ymax = sc.bounds
+            corners_x = np.array([xmin - pad, xmax + pad])
+            corners_y = np.array([ymin - pad, ymax + pad])
+            # The farthest point of a rectangle from r is one of its corners, in each axis.
+            dx = np.abs(self._refs[:, 0, None] - corners_x).max(axis=1)
+            dy = np.abs(self._refs[:, 1, None] - corners_y).max(axis=1)
+            reach = float(np.hypot(dx, dy).max())
+            reach = reach * (1.0 + 1e-9) + 1e-9  # the rounding of the rotation
+        if not np.isfinite(reach):
+            reach = np.inf
+        low = np.tile([-reach, -reach, -np.pi], 2 + self.lookahead)
+        high = -low
+        low[:3] = corners_x[0], corners_y[0], -np.pi
+        high[:3] = corners_x[1], corners_y[1], np.pi
+        low[~np.isfinite(low)] = -np.inf
+        high[~np.isfinite(high)] = np.inf
+        return low, high
+
     def _observation(self) -> NDArray[np.float64]:
         x = self._states[self._k]
         k = self._k
@@ -256,6 +370,7 @@ class TrackingEnv(gym.Env):
             "clipped": int(self._clipped),
             "state": states[-1].copy(),
             "reference": refs[-1].copy(),
+            "cost": 0.0,
         }
 
 
