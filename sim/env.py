@@ -288,26 +288,18 @@ class TrackingEnv(gym.Env):
             return None
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
-        from matplotlib.patches import Circle, Rectangle
+
+        from sim.lab.plot import draw_scene
 
         sc = self.scenario
         fig = Figure(figsize=(4.0, 4.0), dpi=80)
         canvas = FigureCanvasAgg(fig)
         ax = fig.add_subplot()
-        xmin, xmax, ymin, ymax = sc.bounds
-        ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, ec="0.3"))
-        for cx, cy, r in sc.obstacles:
-            ax.add_patch(Circle((cx, cy), r, color="tab:red", alpha=0.4, lw=0))
-        n = sc.period or sc.steps
-        ref = sc.references(np.arange(n + 1))
-        ax.plot(ref[:, 0], ref[:, 1], "--", color="0.55", lw=1.0)
+        draw_scene(ax, sc, labels=False)
         path = self._states[: self._k + 1]
         ax.plot(path[:, 0], path[:, 1], "-", color="tab:blue", lw=1.2)
         ax.plot(*self._refs[self._k, :2], "o", color="0.4", ms=4)
         ax.plot(*path[-1, :2], "o", color="tab:blue", ms=5)
-        ax.set_xlim(xmin, xmax)
-        ax.set_ylim(ymin, ymax)
-        ax.set_aspect("equal")
         ax.set_title(f"{sc.name}: step {self._k}", fontsize=9)
         canvas.draw()
         return np.asarray(canvas.buffer_rgba())[..., :3].copy()

@@ -20,10 +20,12 @@ from matplotlib.patches import Circle, Rectangle
 from PIL import Image
 
 from sim.lab.evaluation import Evaluation
+from sim.scenario import Scenario
 from sim.simulate import Result
 from sim.validation import check_int
 
 __all__ = [
+    "draw_scene",
     "plot_error_boxes",
     "plot_errors",
     "plot_grid",
@@ -61,21 +63,27 @@ def _new_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Ax
     return fig, fig.add_subplot()
 
 
-def _draw_scene(ax: Axes, result: Result) -> None:
-    scenario = result.scenario
+def draw_scene(ax: Axes, scenario: Scenario, steps: int | None = None, labels: bool = True) -> None:
+    """Draw ``scenario``'s free space into ``ax``: the one scene drawer of the toolkit.
+
+    The box, the obstacles, the reference (one period, or ``steps`` steps — the scenario's by
+    default — when it is not periodic) dashed, equal axes with a 5 % margin. Used by every
+    plot, the GIF, :meth:`sim.TrackingEnv.render` and ``docs/scenarios/draw.py``.
+    """
     xmin, xmax, ymin, ymax = scenario.bounds
     ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, ec="0.3", lw=1.0))
     for cx, cy, r in scenario.obstacles:
         ax.add_patch(Circle((cx, cy), r, color="tab:red", alpha=0.35, lw=0))
-    period = scenario.period or len(result.refs)
-    ref = scenario.references(np.arange(period + 1))
+    n = scenario.period or (scenario.steps if steps is None else steps)
+    ref = scenario.references(np.arange(n + 1))
     ax.plot(ref[:, 0], ref[:, 1], "--", color="0.55", lw=1.0, label="reference")
     pad = 0.05 * max(xmax - xmin, ymax - ymin)
     ax.set_xlim(xmin - pad, xmax + pad)
     ax.set_ylim(ymin - pad, ymax + pad)
     ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    if labels:
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
 
 
 def plot_trajectory(
@@ -104,7 +112,7 @@ def plot_trajectory(
     _check_result(result)
     arrow_every = check_int("arrow_every", arrow_every, 1)
     fig, ax = _new_axes(ax, (6.0, 6.0))
-    _draw_scene(ax, result)
+    draw_scene(ax, result.scenario, len(result.refs))
     s = result.states
     ax.plot(s[:, 0], s[:, 1], "-", color="tab:blue", lw=1.4, label="robot")
     a = s[::arrow_every]
@@ -197,7 +205,7 @@ def save_gif(
     if path.suffix.lower() != ".gif":
         raise ValueError(f"path must end in .gif (the animation is a GIF), got {str(path)!r}")
     fig, ax = _new_axes(None, (5.0, 5.0))
-    _draw_scene(ax, result)
+    draw_scene(ax, result.scenario, len(result.refs))
     s, refs = result.states, result.refs
     (trail,) = ax.plot([], [], "-", color="tab:blue", lw=1.4)
     (ref_dot,) = ax.plot([], [], "o", color="0.4", ms=5)
