@@ -2,19 +2,28 @@
 
 The cache lives in the user cache directory, ``platformdirs.user_cache_dir("safe-tracking")``
 / ``gpi``, or in the folder named by the environment variable ``SAFE_TRACKING_CACHE_DIR``,
-or in ``cache_dir=``; never in the working directory. A file's name is a SHA-256 of
-everything the policy depends on: the scenario's MDP fingerprint
-(:func:`gpi.mdp_fingerprint`), the grid, the parameters, the solver options, the package
-version and the policy file format version, so a policy solved for other settings or by
-another version of the code is never reused.
+or in ``cache_dir=``; never in the working directory. The folder is checked before anything
+is solved (:func:`check_cache_dir`): a file, a folder that cannot be written or a path under
+a file is a ``ValueError`` naming where the folder came from and the path.
+
+A file's name is a SHA-256 of everything the policy depends on: the scenario's MDP
+fingerprint (:func:`gpi.mdp_fingerprint`), the grid, the parameters, the solver options,
+the code that computes it (:func:`source_hash`, a SHA-256 of the ``gpi`` package's source
+files) and the policy file format version, so a policy solved for other settings or by
+other code is never reused. The package version is not part of the key: it does not change
+with the code.
 """
 
 from __future__ import annotations
 
+import copy
+import functools
 import hashlib
 import json
 import os
+import tempfile
 import warnings
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -27,7 +36,19 @@ from gpi.policy import FORMAT_VERSION, Policy
 from gpi.solver import solve
 from sim.scenario import Scenario
 
-__all__ = ["CACHE_DIR_ENV", "cache_dir", "cache_key", "cache_path", "solve_cached"]
+__all__ = [
+    "CACHE_DIR_ENV",
+    "cache_dir",
+    "cache_key",
+    "cache_path",
+    "cached_policy",
+    "check_cache_dir",
+    "policy_factory",
+    "policy_path",
+    "solve_cached",
+    "source_files",
+    "source_hash",
+]
 
 #: The environment variable that overrides the default cache folder.
 CACHE_DIR_ENV = "SAFE_TRACKING_CACHE_DIR"
@@ -35,15 +56,20 @@ CACHE_DIR_ENV = "SAFE_TRACKING_CACHE_DIR"
 DISTRIBUTION = "safe-tracking"
 #: Solver options that change how a policy is computed, not what it is.
 _NOT_IN_KEY = ("progress", "workers", "backend")
+#: The folder of the ``gpi`` package, whose sources :func:`source_hash` covers.
+PACKAGE_DIR = Path(__file__).resolve().parent
 
 
 def package_version() -> str:
-    """The installed version of ``safe-tracking``, else the one in the source tree's pyproject."""
+    """The installed version of ``safe-tracking``, else the one in the source tree's pyproject.
+
+    For information only: the cache key uses :func:`source_hash`, not this.
+    """
     try:
         return metadata.version(DISTRIBUTION)
     except metadata.PackageNotFoundError:
         pass
-    pyproject = Path(__file__).resolve().parent.parent / "pyproject.toml"
+    pyproject = PACKAGE_DIR.parent / "pyproject.toml"
     try:
         try:
             import tomllib
@@ -55,11 +81,32 @@ def package_version() -> str:
         return "unknown"
 
 
+def source_files() -> list[Path]:
+    """The ``gpi`` package's source files (``*.py``), sorted by name."""
+    return sorted(PACKAGE_DIR.glob("*.py"), key=lambda p: p.name)
+
+
+def source_hash(files: list[Path] | None = None) -> str:
+    """A SHA-256 hex digest of the code that determines a policy.
+
+    Over the names and bytes of ``files`` (by default :func:`source_files`), read now: any
+    change to the ``gpi`` sources gives another digest, and so another cache key. About
+    0.2 MB read per call.
+    """
+    digest = hashlib.sha256()
+    for path in source_files() if files is None else files:
+        data = Path(path).read_bytes()
+        digest.update(f"{Path(path).name}\0{len(data)}\0".encode())
+        digest.update(data)
+    return digest.hexdigest()
+
+
 def cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
     """The folder of the cached policies.
 
     ``cache_dir`` if given, else ``$SAFE_TRACKING_CACHE_DIR`` if set and not empty, else
-    ``platformdirs.user_cache_dir("safe-tracking") / "gpi"``.
+    ``platformdirs.user_cache_dir("safe-tracking") / "gpi"``. Nothing is checked or created
+    here (see :func:`check_cache_dir`).
     """
     if cache_dir is not None:
         if not isinstance(cache_dir, (str, os.PathLike)) or str(cache_dir) == "":
@@ -73,6 +120,51 @@ def cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
     return Path(platformdirs.user_cache_dir(DISTRIBUTION)) / "gpi"
 
 
+def _origin(cache_dir: str | os.PathLike | None) -> str:
+    """Where the cache folder comes from, for error messages."""
+    if cache_dir is not None:
+        return "cache_dir"
+    if os.environ.get(CACHE_DIR_ENV, ""):
+        return CACHE_DIR_ENV
+    return f"the user cache folder (platformdirs; set {CACHE_DIR_ENV} to choose another)"
+
+
+def _check_writable_folder(folder: Path, what: str) -> None:
+    """Raise ValueError unless ``folder`` is, or can be created as, a writable folder."""
+    shown = f"{what} {str(folder)!r}"
+    if folder.exists():
+        if not folder.is_dir():
+            raise ValueError(f"{shown} is not a folder")
+        probe = folder
+    else:
+        probe = folder.parent
+        while not probe.exists() and probe != probe.parent:
+            probe = probe.parent
+        if not probe.is_dir():
+            raise ValueError(f"{shown}: {str(probe)!r} is a file, the folder cannot be created")
+    try:  # a real probe: os.access says yes to root even on read-only file systems
+        with tempfile.TemporaryFile(dir=probe):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ValueError(f"{shown}: {str(probe)!r} is not writable ({reason})") from None
+
+
+def check_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
+    """The cache folder (:func:`cache_dir`), checked to be usable; nothing is created.
+
+    Raises
+    ------
+    ValueError
+        If the folder is a file, cannot be written, or cannot be created (a path under a
+        file, an unwritable parent); the message names ``cache_dir``,
+        ``SAFE_TRACKING_CACHE_DIR`` or the user cache folder, and the path.
+    """
+    folder = _cache_dir(cache_dir)
+    _check_writable_folder(folder, _origin(cache_dir))
+    return folder
+
+
 def cache_key(
     scenario: Scenario,
     grid: Grid | None = None,
@@ -83,8 +175,8 @@ def cache_key(
 
     Over the canonical JSON of the MDP fingerprint, ``grid.to_dict()``,
     ``params.to_dict()``, the solver options (without ``progress``, ``workers`` and
-    ``backend``, which change how the policy is computed, not what it is), the package
-    version and :data:`gpi.policy.FORMAT_VERSION`.
+    ``backend``, which change how the policy is computed, not what it is),
+    :func:`source_hash` (the ``gpi`` sources) and :data:`gpi.policy.FORMAT_VERSION`.
     """
     grid = Grid.default() if grid is None else grid
     if not isinstance(grid, Grid):
@@ -103,7 +195,7 @@ def cache_key(
         "grid": grid.to_dict(),
         "params": params.to_dict(),
         "solve": options_json,
-        "package": package_version(),
+        "code": source_hash(),
         "format": FORMAT_VERSION,
     }
     text = json.dumps(record, sort_keys=True, separators=(",", ":"))
@@ -129,6 +221,19 @@ def cache_path(
 _cache_dir = cache_dir
 
 
+def policy_path(path: str | os.PathLike) -> Path:
+    """The file a policy given as ``path`` is read from and saved to.
+
+    The rule of :meth:`gpi.Policy.save`: ``path`` itself if its name ends in ``.npz``,
+    else ``path`` with ``.npz`` appended (``"x"`` is ``x.npz``, ``"x.txt"`` is
+    ``x.txt.npz``).
+    """
+    if not isinstance(path, (str, os.PathLike)) or os.fspath(path) == "":
+        raise TypeError(f"path must be a non-empty path, got {path!r}")
+    path = Path(path)
+    return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+
+
 def solve_cached(
     scenario: Scenario,
     grid: Grid | None = None,
@@ -146,17 +251,25 @@ def solve_cached(
     scenario, grid, params, **solve_options
         As for :func:`gpi.solve`.
     path : path-like, optional
-        The policy file to use; by default :func:`cache_path` in the cache folder. A file
-        given here is checked against the scenario only, not against the settings, and is
-        never overwritten: if it exists but cannot be loaded, the error is raised.
+        The policy file to use; by default :func:`cache_path` in the cache folder. ``.npz``
+        is appended to a name that does not end in it (:func:`policy_path`, the rule of
+        :meth:`gpi.Policy.save`), and that file is the one read, written and returned, so a
+        second call with the same ``path`` loads it. A file given here is checked against
+        the scenario only, not against the settings, and is never overwritten: if it
+        exists but cannot be loaded, the error is raised.
     cache_dir : path-like, optional
         Folder of the default cache files (see :func:`gpi.cache.cache_dir`).
     use_cache : bool
-        False solves without reading or writing any file (``path`` and ``cache_dir`` are
-        then ignored) and returns ``path=None``.
+        False solves without reading or writing any file and returns ``path=None``;
+        ``cache_dir`` is then ignored, and giving ``path`` too is an error.
 
     Raises
     ------
+    ValueError
+        Before solving, if the cache folder (or the folder of ``path``) is a file, cannot
+        be written or cannot be created (:func:`check_cache_dir`; the message names
+        ``SAFE_TRACKING_CACHE_DIR``, ``cache_dir`` or ``path`` and the path), or if
+        ``path`` is given with ``use_cache=False``.
     PolicyFileError
         If an explicitly given ``path`` exists but is corrupt, altered or for another
         scenario.
@@ -169,14 +282,24 @@ def solve_cached(
     loaded : bool
         True if it came from the file, False if it was solved now.
     """
-    if not isinstance(use_cache, (bool,)):
+    if not isinstance(use_cache, bool):
         raise TypeError(f"use_cache must be a bool, got {use_cache!r}")
     if not use_cache:
+        if path is not None:
+            raise ValueError(
+                f"path={os.fspath(path)!r} and use_cache=False exclude each other: a policy "
+                "file is read or written only with the cache"
+            )
         return solve(scenario, grid, params, **solve_options), None, False
     given = path is not None
     if given:
-        path = Path(path)
+        path = policy_path(path)
+        if not path.exists():
+            _check_writable_folder(path.parent, f"the folder of path {str(path)!r},")
+        elif path.is_dir():
+            raise ValueError(f"path {str(path)!r} is a folder, not a policy file")
     else:
+        check_cache_dir(cache_dir)
         path = cache_path(scenario, grid, params, cache_dir, **solve_options)
     if path.exists():
         try:
@@ -188,6 +311,58 @@ def solve_cached(
                 f"cached policy {path} is not usable ({exc}); solving again", stacklevel=2
             )
     policy = solve(scenario, grid, params, **solve_options)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    policy.save(path)
-    return policy, path, False
+    return policy, policy.save(path), False
+
+
+def _note(policy: Policy, path: Path | None, loaded: bool) -> str:
+    """One line saying where the policy came from."""
+    if loaded:
+        return f"GPI policy loaded from {path}"
+    res = policy.result
+    return (
+        f"GPI policy solved in {res.build_time + res.solve_time:.1f} s "
+        f"({res.nit} iterations, converged={res.success}); "
+        + ("not cached" if path is None else f"saved to {path}")
+    )
+
+
+def cached_policy(
+    scenario: Scenario,
+    grid: Grid | None = None,
+    params: Parameters | None = None,
+    *,
+    report: Callable[[str], Any] | None = None,
+    **options: Any,
+) -> Policy:
+    """The policy of :func:`solve_cached` (the controller ``sim.catalogue`` calls "gpi").
+
+    ``report``, if given, is called with one line saying whether the policy was loaded
+    (and from where) or solved (in how long, and where it was saved). The other keywords
+    are :func:`solve_cached`'s.
+    """
+    policy, path, loaded = solve_cached(scenario, grid, params, **options)
+    if report is not None:
+        report(_note(policy, path, loaded))
+    return policy
+
+
+def policy_factory(
+    scenario: Scenario,
+    grid: Grid | None = None,
+    params: Parameters | None = None,
+    *,
+    report: Callable[[str], Any] | None = None,
+    **options: Any,
+) -> Callable[[], Policy]:
+    """Solve or load the policy now; a picklable factory of it for worker processes.
+
+    The factory loads the policy file (:meth:`gpi.Policy.load`) when there is one, else
+    (``use_cache=False``) returns a copy of the policy solved here. Keywords as for
+    :func:`cached_policy`.
+    """
+    policy, path, loaded = solve_cached(scenario, grid, params, **options)
+    if report is not None:
+        report(_note(policy, path, loaded))
+    if path is None:
+        return functools.partial(copy.deepcopy, policy)
+    return functools.partial(Policy.load, path, scenario)

@@ -78,7 +78,7 @@ def test_the_key_is_a_sha256_of_what_the_policy_depends_on(scenario, monkeypatch
         gpi.cache_key(scenario, small, tol=1e-5),
         gpi.cache_key(scenario, small, eval_sweeps=3),
     }
-    monkeypatch.setattr(gpi.cache, "package_version", lambda: "999.0")
+    monkeypatch.setattr(gpi.cache, "source_hash", lambda: "0" * 64)
     different.add(gpi.cache_key(scenario, small))
     monkeypatch.undo()
     monkeypatch.setattr(gpi.cache, "FORMAT_VERSION", 99)
@@ -86,10 +86,10 @@ def test_the_key_is_a_sha256_of_what_the_policy_depends_on(scenario, monkeypatch
     assert len(different) == 8 and key not in different
 
 
-def test_another_package_version_does_not_reuse_a_policy(scenario, tmp_path, monkeypatch):
+def test_other_gpi_code_does_not_reuse_a_policy(scenario, tmp_path, monkeypatch):
     small = gpi.Grid.small()
     _, path, _ = gpi.solve_cached(scenario, small, cache_dir=tmp_path, progress=False)
-    monkeypatch.setattr(gpi.cache, "package_version", lambda: "999.0")
+    monkeypatch.setattr(gpi.cache, "source_hash", lambda: "f" * 64)
     _, path2, loaded = gpi.solve_cached(scenario, small, cache_dir=tmp_path, progress=False)
     assert not loaded and path2 != path
 
