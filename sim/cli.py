@@ -5,8 +5,9 @@ options, and ends with ``sys.exit(run_main(main))``. Then every user error ends 
 way: one line ``error: ...`` on stderr naming the option and the value, exit status 2
 (argparse's convention), no traceback:
 
-- a malformed option (``--seed -1``, ``--steps 10**12``, ``--plot x.xyz``) is refused by
-  its type while the arguments are parsed, before anything is computed;
+- a malformed option (``--seed -1``, ``--steps 10**12``, ``--plot x.xyz``, ``--tol -1``,
+  ``--solver nope``) is refused by its type while the arguments are parsed, before
+  anything is computed (:func:`int_in`, :func:`float_in`, :func:`controller_name`, ...);
 - output paths (``--plot``, ``--gif``, ``--json FILE``, ``--out``, ``--policy-file``) are
   checked at the same time: the folder exists and is writable, the path is not a folder,
   and the extension is a format the writer (matplotlib, Pillow, numpy) can produce;
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import sys
 import tempfile
@@ -39,7 +41,10 @@ __all__ = [
     "blame",
     "check_output_dir",
     "check_output_file",
+    "controller_name",
+    "controller_names",
     "course_scenario",
+    "float_in",
     "gif_file",
     "int_in",
     "json_file",
@@ -57,6 +62,7 @@ __all__ = [
     "run_main",
     "scenario_from_args",
     "scenario_listing",
+    "scenario_name",
 ]
 
 #: Exit status of a usage error (argparse's).
@@ -140,6 +146,40 @@ def int_in(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
         return value
 
     parse.__name__ = f"int {bounded}"
+    return parse
+
+
+def float_in(
+    minimum: float | None = None,
+    maximum: float | None = None,
+    *,
+    open_min: bool = False,
+    open_max: bool = False,
+) -> Callable[[str], float]:
+    """An argparse type: a finite float in [minimum, maximum] (``open_*``: bound excluded).
+
+    ``nan``, ``inf`` and text that is not a number are refused, as are values outside the
+    bounds (None: unbounded on that side).
+    """
+    parts = []
+    if minimum is not None:
+        parts.append(f"{'>' if open_min else '>='} {minimum:g}")
+    if maximum is not None:
+        parts.append(f"{'<' if open_max else '<='} {maximum:g}")
+    bounded = "a finite number" + (" " + " and ".join(parts) if parts else "")
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {bounded}, got {text!r}") from None
+        low_ok = minimum is None or (value > minimum if open_min else value >= minimum)
+        high_ok = maximum is None or (value < maximum if open_max else value <= maximum)
+        if not (math.isfinite(value) and low_ok and high_ok):
+            raise argparse.ArgumentTypeError(f"must be {bounded}, got {text!r}")
+        return value
+
+    parse.__name__ = bounded
     return parse
 
 
@@ -313,6 +353,18 @@ def parse_scenario(text: str) -> str:
     return text
 
 
+def scenario_name(text: str) -> str:
+    """A registered scenario name (not a file), for scripts that name outputs after it."""
+    from sim.registry import list_scenarios
+
+    names = list_scenarios()
+    if text not in names:
+        raise argparse.ArgumentTypeError(
+            f"must be a registered scenario ({', '.join(names)}), got {text!r}"
+        )
+    return text
+
+
 def scenario_listing() -> str:
     """One line per registered scenario: name, period, obstacles and a description."""
     from sim.registry import _REGISTRY, list_scenarios, make_scenario
@@ -367,6 +419,47 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
     scenario = make_scenario(args.scenario)
     steps = getattr(args, "steps", None)
     return scenario if steps is None else scenario.replace(steps=steps)
+
+
+# ------------------------------------------------------------------------ controllers
+def controller_name(exclude: Iterable[str] = (), why: str = "") -> Callable[[str], str]:
+    """An argparse type: a name of :func:`sim.catalogue.list_controllers` not in ``exclude``.
+
+    ``why`` says in the error why an excluded name is refused.
+    """
+    excluded = frozenset(exclude)
+
+    def parse(text: str) -> str:
+        from sim.catalogue import list_controllers
+
+        name = text.strip()
+        allowed = [n for n in list_controllers() if n not in excluded]
+        if name in excluded:
+            raise argparse.ArgumentTypeError(f"{name!r} cannot be used here{why and ': '}{why}")
+        if name not in allowed:
+            raise argparse.ArgumentTypeError(
+                f"must be one of {', '.join(allowed)} (sim.catalogue), got {text!r}"
+            )
+        return name
+
+    parse.__name__ = "controller"
+    return parse
+
+
+def controller_names(text: str) -> list[str]:
+    """An argparse type: distinct comma-separated names from :mod:`sim.catalogue`."""
+    from sim.catalogue import list_controllers
+
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    known = list_controllers()
+    unknown = [n for n in names if n not in known]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f"must be comma-separated names of {','.join(known)} (sim.catalogue), got {text!r}"
+        )
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"names must be distinct, got {text!r}")
+    return names
 
 
 def periodic_reference_error(scenario: Scenario, option: str = "--solver gpi") -> str | None:

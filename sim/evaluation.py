@@ -2,7 +2,8 @@
 
 An :class:`Evaluation` holds the per-seed summaries and their statistics
 (:mod:`sim.statistics`); it writes and reads JSON, writes CSV (:func:`write_csv` for several
-at once) and markdown (:func:`markdown_table` compares several side by side).
+at once) and markdown (:func:`markdown_table` compares several side by side). :func:`table`
+is the one markdown table writer of the toolkit: every script's table goes through it.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import csv
 import json
 import math
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,74 @@ from numpy.typing import NDArray
 
 from sim.statistics import METRICS, MetricStats
 
-__all__ = ["Evaluation", "diagnostics_text", "jsonable", "markdown_table", "write_csv"]
+__all__ = ["Evaluation", "diagnostics_text", "jsonable", "markdown_table", "table", "write_csv"]
+
+_ALIGN = {"l": "---", "r": "---:", "c": ":---:"}
+
+
+def _cell(value: Any) -> str:
+    text = value if isinstance(value, str) else str(value)
+    return " ".join(text.replace("|", "\\|").split())
+
+
+def table(
+    rows: Iterable[Sequence[Any]],
+    columns: Sequence[str],
+    align: str | Sequence[str] | None = None,
+) -> str:
+    """A markdown table: the header ``columns``, the separator, one line per row.
+
+    Cells are written as given (``str()`` of anything that is not a str; format numbers
+    before): ``|`` is escaped and line breaks become spaces, so a cell cannot break the
+    table. A row shorter than ``columns`` is padded with empty cells (e.g. an error row).
+
+    Parameters
+    ----------
+    rows : iterable of sequences
+        The cells of each row.
+    columns : sequence of str
+        The header cells.
+    align : str or sequence of str, optional
+        Per column ``"l"`` (``---``), ``"r"`` (``---:``) or ``"c"`` (``:---:``), as a
+        string (``"lrr"``) or a sequence; one letter applies to every column. Default: left.
+
+    Returns
+    -------
+    str
+        The lines joined by newlines, without a trailing newline.
+
+    Raises
+    ------
+    TypeError
+        If ``columns`` or a row is not a sequence (a str is not one).
+    ValueError
+        If there are no columns, ``align`` has another length or letter, or a row has
+        more cells than ``columns``.
+    """
+    if isinstance(columns, (str, bytes)) or not isinstance(columns, Sequence):
+        raise TypeError(f"columns must be a sequence of str, got {columns!r}")
+    n = len(columns)
+    if n == 0:
+        raise ValueError("columns must name at least one column, got none")
+    if align is None:
+        align = "l"
+    letters = list(align)
+    if len(letters) == 1:
+        letters *= n
+    if len(letters) != n or any(a not in _ALIGN for a in letters):
+        raise ValueError(f"align must be one of l, r, c per column ({n} columns), got {align!r}")
+    lines = [
+        "| " + " | ".join(_cell(c) for c in columns) + " |",
+        "| " + " | ".join(_ALIGN[a] for a in letters) + " |",
+    ]
+    for i, row in enumerate(rows):
+        if isinstance(row, (str, bytes)) or not isinstance(row, Sequence):
+            raise TypeError(f"rows must be sequences of cells, got {row!r} as row {i}")
+        if len(row) > n:
+            raise ValueError(f"row {i} has {len(row)} cells for {n} columns: {list(row)!r}")
+        cells = [_cell(c) for c in row] + [""] * (n - len(row))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def jsonable(obj: Any) -> Any:
@@ -233,23 +301,31 @@ def markdown_table(evaluations: Iterable[Evaluation] | Mapping[str, Evaluation])
             raise TypeError(f"evaluations must hold sim.Evaluation objects, got {ev!r}")
     level = {round(ev.confidence * 100) for _, ev in rows}
     ci = "/".join(f"{p}%" for p in sorted(level))
-    header = (
-        "| controller | runs | error_trans | error_rot | course_error_trans | course_error_rot "
-        "| min clearance [m] | collision rate | ms/step median | p95 | p99 |\n"
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
-    )
-    lines = []
+    columns = (
+        "controller", "runs", "error_trans", "error_rot", "course_error_trans",
+        "course_error_rot", "min clearance [m]", "collision rate", "ms/step median", "p95",
+        "p99",
+    )  # fmt: skip
+    cells = []
     for label, ev in rows:
         if not ev.runs:
             raise ValueError(f"evaluations must have runs, got none in {label!r}")
         s = ev.stats
         hits = int(np.count_nonzero(ev.values("collisions") > 0))
-        lines.append(
-            f"| {label} | {ev.n_runs} | {_mean_ci(s['error_trans'])} | {_mean_ci(s['error_rot'])} "
-            f"| {_mean_ci(s['course_error_trans'])} | {_mean_ci(s['course_error_rot'])} "
-            f"| {_fmt(s['min_clearance'].min, 3)} | {hits}/{ev.n_runs} ({ev.collision_rate:.0%}) "
-            f"| {_fmt(ev.timing['median_ms'], 2)} | {_fmt(ev.timing['p95_ms'], 2)} "
-            f"| {_fmt(ev.timing['p99_ms'], 2)} |"
+        cells.append(
+            [
+                label,
+                ev.n_runs,
+                _mean_ci(s["error_trans"]),
+                _mean_ci(s["error_rot"]),
+                _mean_ci(s["course_error_trans"]),
+                _mean_ci(s["course_error_rot"]),
+                _fmt(s["min_clearance"].min, 3),
+                f"{hits}/{ev.n_runs} ({ev.collision_rate:.0%})",
+                _fmt(ev.timing["median_ms"], 2),
+                _fmt(ev.timing["p95_ms"], 2),
+                _fmt(ev.timing["p99_ms"], 2),
+            ]
         )
     note = (
         f"\nErrors: mean ± {ci} confidence half-width over the runs (t-distribution); "
@@ -261,7 +337,7 @@ def markdown_table(evaluations: Iterable[Evaluation] | Mapping[str, Evaluation])
     if diagnostics:
         note += "\nController diagnostics (share or mean over all steps):\n"
         note += "\n".join(diagnostics) + "\n"
-    return header + "\n".join(lines) + "\n" + note
+    return table(cells, columns, "l" + "r" * (len(columns) - 1)) + "\n" + note
 
 
 def diagnostics_text(diagnostics: Mapping[str, Any]) -> str:
