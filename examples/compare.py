@@ -1,9 +1,10 @@
 """Compare the controllers on a scenario (default: the course) over many noise seeds.
 
-Runs each chosen controller — p (the starter's P controller), sqp (``mpc.CEC``), cvxpy
-(``mpc.CEC(solver="cvxpy")``), gpi (``gpi.solve``) and nlp (``mpc.NLP``, CasADi + IPOPT) —
-on the same noise seeds through :func:`sim.evaluate_many`, prints a markdown table, and saves
-a box plot of the errors, a bar chart of the time per control step, the table, JSON and the
+Runs each chosen controller of :mod:`sim.catalogue` — by default p (the starter's P
+controller), sqp (``mpc.CEC``), cvxpy (``mpc.CEC(solver="cvxpy")``), gpi (``gpi.solve``)
+and nlp (``mpc.NLP``, CasADi + IPOPT), or any CEC backend name (``daqp``, ...) — on the
+same noise seeds through :func:`sim.evaluate_many`, prints a markdown table, and saves a box
+plot of the errors, a bar chart of the time per control step, the table, JSON and the
 per-seed CSV in ``--out``. A controller whose optional dependency is not installed is
 skipped with the install hint.
 
@@ -17,21 +18,20 @@ Examples
 
 from __future__ import annotations
 
-import argparse
-import copy
 import json
 import os
 import platform
 import sys
 from collections.abc import Callable
-from functools import partial
 from pathlib import Path
 
 import sim
+import sim.catalogue as catalogue
 from sim.cli import (
     MAX_SEEDS,
     ArgumentParser,
     add_scenario_argument,
+    controller_names,
     int_in,
     one_line,
     output_dir,
@@ -43,6 +43,7 @@ from sim.cli import (
     scenario_from_args,
 )
 
+#: The default --controllers; any name of sim.catalogue works.
 CONTROLLERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 OUTPUTS = ("compare.md", "compare.json", "compare.csv", "errors.png", "ms_per_step.png")
 
@@ -50,49 +51,39 @@ OUTPUTS = ("compare.md", "compare.json", "compare.csv", "errors.png", "ms_per_st
 def make_factory(
     name: str, scenario: sim.Scenario, policy_path: Path | None, no_cache: bool = False
 ) -> Callable:
-    """A picklable factory (a functools.partial) of the controller ``name``.
+    """A picklable factory of the controller ``name`` of :mod:`sim.catalogue`.
+
+    The controller is built once here, so that a bad option or a missing dependency shows
+    before the runs; a GPI policy is solved or loaded once here and each worker loads the
+    file (or gets a copy with ``no_cache``).
 
     Raises
     ------
     ImportError
-        If the controller's optional dependency is not installed (the message says which).
+        If the controller's optional dependency or QP backend is not installed (the
+        message says which).
     """
-    if name == "p":
-        return partial(sim.PController, scenario)
     if name == "gpi":
-        import gpi
+        return catalogue.controller_factory(
+            name,
+            scenario,
+            path=policy_path,
+            use_cache=not no_cache,
+            report=lambda line: print(f"gpi: {line}", file=sys.stderr),
+        )
+    from mpc import SolverNotFound
 
-        policy, path, loaded = gpi.solve_cached(scenario, path=policy_path, use_cache=not no_cache)
-        if path is None:  # --no-cache: each worker gets a copy of the solved policy
-            print("gpi: solved the policy (not cached)", file=sys.stderr)
-            return partial(copy.deepcopy, policy)
-        how = "using the cached policy" if loaded else "solved and saved the policy to"
-        print(f"gpi: {how} {path}", file=sys.stderr)
-        return partial(gpi.Policy.load, path, scenario)
-    import mpc
-
-    if name == "nlp":
-        mpc.NLP(scenario, horizon=1)  # raises ImportError naming the extra without CasADi
-        return partial(mpc.NLP, scenario)
-    kwargs = {"solver": "cvxpy"} if name == "cvxpy" else {}
+    factory = catalogue.controller_factory(name, scenario)
     try:
-        mpc.CEC(scenario, **kwargs)
-    except mpc.SolverNotFound as exc:  # the backend's package is not installed
+        factory()
+    except SolverNotFound as exc:  # the backend's package is not installed
         raise ImportError(str(exc)) from None
-    return partial(mpc.CEC, scenario, **kwargs)
+    return factory
 
 
 def parse_controllers(text: str) -> list[str]:
-    """``--controllers``: a comma-separated subset of :data:`CONTROLLERS`."""
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    unknown = [n for n in names if n not in CONTROLLERS]
-    if unknown or not names:
-        raise argparse.ArgumentTypeError(
-            f"must be a comma-separated subset of {','.join(CONTROLLERS)}, got {text!r}"
-        )
-    if len(set(names)) != len(names):
-        raise argparse.ArgumentTypeError(f"names must be distinct, got {text!r}")
-    return names
+    """``--controllers``: distinct comma-separated names of :mod:`sim.catalogue`."""
+    return controller_names(text)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         "--controllers",
         type=parse_controllers,
         default=list(CONTROLLERS),
-        help=f"comma-separated subset of {','.join(CONTROLLERS)} (default: all)",
+        help="comma-separated controllers of sim.catalogue (any CEC backend name too; "
+        f"default: {','.join(CONTROLLERS)})",
     )
     parser.add_argument(
         "--seeds", type=int_in(1, MAX_SEEDS), default=20, help="noise seeds 0..N-1 (default 20)"
@@ -113,9 +105,16 @@ def main(argv: list[str] | None = None) -> int:
         "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
     )
     parser.add_argument("--out", type=output_dir, default=Path("compare_out"), help="output folder")
-    parser.add_argument("--policy-file", type=policy_file, help="GPI policy cache (.npz)")
-    parser.add_argument(
-        "--no-cache", action="store_true", help="solve the GPI policy without the file cache"
+    policy = parser.add_mutually_exclusive_group()
+    policy.add_argument(
+        "--policy-file",
+        type=policy_file,
+        help="the GPI policy file: loaded if it exists, else solved and saved there",
+    )
+    policy.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="solve the GPI policy without reading or writing any file (not with --policy-file)",
     )
     parser.add_argument(
         "--cvxpy-seeds",
@@ -133,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     factories: dict[str, Callable] = {}
     skipped: dict[str, str] = {}
     for name in args.controllers:
-        if name == "gpi" and (message := periodic_reference_error(scenario, "gpi")):
+        needs_period = catalogue.controller_spec(name).needs_period
+        if needs_period and (message := periodic_reference_error(scenario, name)):
             skipped[name] = message
             print(f"skipped {name}: {message}", file=sys.stderr)
             continue

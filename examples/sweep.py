@@ -35,11 +35,13 @@ from typing import Any
 import numpy as np
 
 import sim
+import sim.catalogue as catalogue
 from sim.cli import (
     MAX_SEEDS,
     ArgumentParser,
     add_scenario_argument,
     blame,
+    controller_name,
     int_in,
     output_dir,
     parse_steps,
@@ -57,17 +59,40 @@ DEFAULT_GRIDS = {
 OUTPUTS = ("sweep.png", "sweep.json", "sweep.md")
 
 
-def controller_class(name: str) -> type:
-    """The controller class for ``name`` ("cec", "nlp" or "p")."""
-    if name == "p":
-        return sim.PController
-    import mpc
+def _not_sweepable() -> list[str]:
+    """Catalogue names without constructor parameters to sweep (built by a factory: gpi)."""
+    return [
+        n for n in catalogue.list_controllers()
+        if catalogue.controller_spec(n).factory_entry_point is not None
+    ]  # fmt: skip
 
-    if name == "nlp":
-        return mpc.NLP
-    if name == "cec":
-        return mpc.CEC
-    raise ValueError(f"controller must be 'cec', 'nlp' or 'p', got {name!r}")
+
+def controller_class(name: str) -> type:
+    """The class (entry point) of the controller ``name`` of :mod:`sim.catalogue`.
+
+    ``"cec"`` and ``"sqp"`` are :class:`mpc.CEC`, a backend name (``"daqp"``) too (see
+    :func:`controller_defaults` for its ``solver``), ``"nlp"`` :class:`mpc.NLP` and ``"p"``
+    :class:`sim.PController`.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name or one without parameters to sweep (``gpi``).
+    """
+    if name in _not_sweepable():
+        raise ValueError(f"controller {name!r} has no constructor parameters to sweep")
+    return catalogue.controller_spec(name).load()
+
+
+def controller_defaults(name: str) -> dict[str, Any]:
+    """The keyword options the catalogue gives controller ``name`` (e.g. ``solver``)."""
+    return dict(catalogue.controller_spec(name).kwargs)
+
+
+def default_grid(cls: type) -> list[str] | None:
+    """The default ``--grid`` axes of a controller class, or None for an unknown class."""
+    key = {"CEC": "cec", "NLP": "nlp", "PController": "p"}.get(cls.__name__)
+    return None if key is None else DEFAULT_GRIDS[key]
 
 
 def parse_axis(text: str) -> tuple[str, list]:
@@ -142,12 +167,17 @@ def resolve_params(cls: type, params: dict) -> dict:
 
 
 def grid_factories(
-    cls: type, scenario: sim.Scenario, axes: list[tuple[str, list]]
+    cls: type,
+    scenario: sim.Scenario,
+    axes: list[tuple[str, list]],
+    defaults: dict[str, Any] | None = None,
 ) -> dict[str, tuple[dict, Callable]]:
     """Label to (grid point, picklable factory) for every point of the two-axis grid.
 
-    Each factory is called once here, so that a value the controller refuses raises now
-    (a ValueError naming ``--grid``, the point and the controller's message).
+    ``defaults`` are keyword options of every point (the catalogue's, e.g. ``solver``),
+    overridden by the grid. Each factory is called once here, so that a value the
+    controller refuses raises now (a ValueError naming ``--grid``, the point and the
+    controller's message).
     """
     (n1, v1), (n2, v2) = axes
     out = {}
@@ -155,7 +185,7 @@ def grid_factories(
         point = {n1: a, n2: b}
         label = f"{n1}={a}, {n2}={b}"
         with blame("--grid", label):
-            make = partial(cls, scenario, **resolve_params(cls, point))
+            make = partial(cls, scenario, **{**(defaults or {}), **resolve_params(cls, point)})
             make()
         out[label] = (point, make)
     return out
@@ -163,7 +193,12 @@ def grid_factories(
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--controller", choices=sorted(DEFAULT_GRIDS), default="cec")
+    parser.add_argument(
+        "--controller",
+        type=controller_name(_not_sweepable(), "it has no constructor parameters to sweep"),
+        default="cec",
+        help="a controller of sim.catalogue: cec (default), nlp, p, or a CEC backend name",
+    )
     parser.add_argument(
         "--grid",
         type=parse_axis,
@@ -180,14 +215,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=output_dir, default=Path("sweep_out"), help="output folder")
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
-    axes = args.grid or [parse_axis(t) for t in DEFAULT_GRIDS[args.controller]]
+    cls = controller_class(args.controller)
+    if args.grid is None and default_grid(cls) is None:
+        parser.error(f"argument --grid: give two axes for --controller {args.controller}")
+    axes = args.grid or [parse_axis(t) for t in default_grid(cls)]
     if len(axes) != 2:
         parser.error(f"argument --grid: give exactly two axes, got {len(axes)}")
     if axes[0][0] == axes[1][0]:
         parser.error(f"argument --grid: the two axes must differ, got {axes[0][0]!r} twice")
     scenario = scenario_from_args(args)
-    cls = controller_class(args.controller)
-    grid = grid_factories(cls, scenario, axes)
+    grid = grid_factories(cls, scenario, axes, controller_defaults(args.controller))
 
     evs = sim.evaluate_many(
         {label: make for label, (_, make) in grid.items()},

@@ -17,11 +17,13 @@ import sys
 from pathlib import Path
 
 import sim
+import sim.catalogue as catalogue
 from sim.cli import (
     ArgumentParser,
     UsageError,
     add_scenario_argument,
     blame,
+    controller_name,
     gif_file,
     parse_seed,
     parse_steps,
@@ -33,45 +35,35 @@ from sim.cli import (
 )
 from sim.evaluation import diagnostics_text, jsonable
 
+#: The controllers listed first in --help; every name of sim.catalogue works.
 SOLVERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 
 
 def make_controller(
     solver: str, scenario: sim.Scenario, policy_path: Path | None, no_cache: bool = False
 ):
-    """Build the controller named ``solver``; returns (controller, a note for the user)."""
-    if solver == "p":
-        return sim.PController(scenario), "starter P controller"
+    """Build the controller ``solver`` of :mod:`sim.catalogue`; returns (controller, a note).
+
+    For ``gpi`` the policy comes from ``policy_path`` (loaded, or solved and saved there),
+    else from the cache (``no_cache``: solved, no file read or written).
+    """
     if solver == "gpi":
-        import gpi
-
-        policy, path, loaded = gpi.solve_cached(scenario, path=policy_path, use_cache=not no_cache)
-        if loaded:
-            return policy, f"GPI policy loaded from {path}"
-        res = policy.result
-        note = (
-            f"GPI policy solved in {res.build_time + res.solve_time:.1f} s "
-            f"({res.nit} iterations, converged={res.success}); "
-            + ("not cached" if path is None else f"saved to {path}")
-        )
-        return policy, note
-    import mpc
-
-    if solver == "nlp":
-        return mpc.NLP(scenario), "NLP CEC (CasADi + IPOPT)"
-    backend = "osqp" if solver == "sqp" else solver
+        notes: list[str] = []
+        options = {"path": policy_path, "use_cache": not no_cache, "report": notes.append}
+        return catalogue.make_controller(solver, scenario, **options), notes[-1]
     with blame("--solver", solver):
-        controller = mpc.CEC(scenario, solver=backend)
-    return controller, f"sequential-QP CEC on {backend}"
+        controller = catalogue.make_controller(solver, scenario)
+    return controller, catalogue.controller_spec(solver).description
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--solver",
+        type=controller_name(),
         default="sqp",
-        help=f"one of {', '.join(SOLVERS)}, or any installed qpsolvers backend name "
-        "(daqp, proxqp, piqp, clarabel, ...) for the CEC's QPs (default: sqp)",
+        help=f"a controller of sim.catalogue: {', '.join(SOLVERS)}, or any qpsolvers backend "
+        "name (daqp, proxqp, piqp, clarabel, ...) for the CEC's QPs (default: sqp)",
     )
     parser.add_argument("--seed", type=parse_seed, default=0, help="noise seed >= 0 (default 0)")
     parser.add_argument(
@@ -83,13 +75,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--gif", type=gif_file, metavar="FILE.gif", help="save an animation")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    parser.add_argument(
-        "--policy-file", type=policy_file, metavar="FILE.npz", help="GPI policy cache (.npz)"
+    policy = parser.add_mutually_exclusive_group()
+    policy.add_argument(
+        "--policy-file",
+        type=policy_file,
+        metavar="FILE.npz",
+        help="the GPI policy file: loaded if it exists, else solved and saved there",
+    )
+    policy.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="solve the GPI policy without reading or writing any file (not with --policy-file)",
     )
     add_scenario_argument(parser)
-    parser.add_argument(
-        "--no-cache", action="store_true", help="solve the GPI policy without the file cache"
-    )
     args = parser.parse_args(argv)
     if args.policy_file is not None and args.solver != "gpi":
         parser.error(
@@ -99,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"argument --gif: the same file as --plot: {str(args.gif)!r}")
 
     scenario = scenario_from_args(args)
-    if args.solver == "gpi" and (message := periodic_reference_error(scenario)):
+    needs_period = catalogue.controller_spec(args.solver).needs_period
+    if needs_period and (message := periodic_reference_error(scenario, f"--solver {args.solver}")):
         raise UsageError(message)
     controller, note = make_controller(args.solver, scenario, args.policy_file, args.no_cache)
     result = sim.simulate(controller, scenario, seed=args.seed, noise=not args.no_noise)
