@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-import mpc
 import sim
 from sim.cli import (
+    MAX_SEEDS,
     ArgumentParser,
     add_scenario_argument,
     check_output_file,
@@ -41,6 +41,7 @@ from sim.cli import (
     run_main,
 )
 from sim.evaluate import jsonable
+from sim.evaluation import table
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -96,6 +97,8 @@ def evaluate(
     workers: int = 1,
 ) -> sim.Evaluation:
     """``mpc.CEC(scenario, solver=solver)`` over seeds 0 .. seeds-1 with ``sim.evaluate``."""
+    import mpc
+
     if steps is not None:
         scenario = scenario.replace(steps=steps)
     return sim.evaluate(
@@ -172,47 +175,66 @@ def quality(
     return out
 
 
+SPEED_COLUMNS = (
+    "backend", "median ms", "p95 ms", "p99 ms", "max ms", "error_trans", "error_rot",
+    "course_error_trans", "course_error_rot", "collisions", "rescued", "inaccurate used",
+    "fallbacks",
+)  # fmt: skip
+
+
 def speed_table(rows: dict) -> str:
-    lines = [
-        "| backend | median ms | p95 ms | p99 ms | max ms | error_trans | error_rot "
-        "| course_error_trans | course_error_rot | collisions | rescued | inaccurate used "
-        "| fallbacks |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    cells = [
+        [
+            name,
+            f"{r['median_ms']:.3f}",
+            f"{r['p95_ms']:.3f}",
+            f"{r['p99_ms']:.3f}",
+            f"{r['max_ms']:.2f}",
+            f"{r['error_trans']:.2f}",
+            f"{r['error_rot']:.2f}",
+            f"{r['course_error_trans']:.2f}",
+            f"{r['course_error_rot']:.2f}",
+            r["collisions"],
+            f"{100 * r['rescue_fraction']:.1f}%",
+            f"{100 * r['inaccurate_fraction']:.1f}%",
+            r["fallbacks"],
+        ]
+        for name, r in rows.items()
     ]
-    for name, r in rows.items():
-        lines.append(
-            f"| {name} | {r['median_ms']:.3f} | {r['p95_ms']:.3f} | {r['p99_ms']:.3f} "
-            f"| {r['max_ms']:.2f} | {r['error_trans']:.2f} | {r['error_rot']:.2f} "
-            f"| {r['course_error_trans']:.2f} | {r['course_error_rot']:.2f} "
-            f"| {r['collisions']} | {100 * r['rescue_fraction']:.1f}% "
-            f"| {100 * r['inaccurate_fraction']:.1f}% | {r['fallbacks']} |"
-        )
-    return "\n".join(lines)
+    return table(cells, SPEED_COLUMNS)
+
+
+QUALITY_COLUMNS = (
+    "scenario", "runs", *(f"{m} (mean ± std)" for m in METRICS), "collisions (runs)",
+    "min clearance m", "risk bound per run", "median ms", "p99 ms", "rescued",
+    "inaccurate used", "plan fallbacks",
+)  # fmt: skip
 
 
 def quality_table(rows: dict) -> str:
-    lines = [
-        "| scenario | runs | error_trans | error_rot | course_error_trans | course_error_rot "
-        "| collisions (runs) | min clearance m | risk bound per run | median ms | p99 ms "
-        "| rescued | inaccurate used | plan fallbacks |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    cells = [
+        [
+            name,
+            r["runs"],
+            *(f"{r[m]['mean']:.2f} ± {r[m]['std']:.2f}" for m in METRICS),
+            f"{r['collisions_total']} ({r['runs_with_collision']})",
+            f"{r['min_clearance']:.3f}",
+            f"{r['risk_bound_per_run']:.1e}",
+            f"{r['median_ms']:.3f}",
+            f"{r['p99_ms']:.3f}",
+            f"{100 * r['rescue_fraction']:.1f}%",
+            f"{100 * r['inaccurate_fraction']:.1f}%",
+            r["fallbacks"],
+        ]
+        for name, r in rows.items()
     ]
-    for name, r in rows.items():
-        cells = " | ".join(f"{r[m]['mean']:.2f} ± {r[m]['std']:.2f}" for m in METRICS)
-        lines.append(
-            f"| {name} | {r['runs']} | {cells} | {r['collisions_total']} "
-            f"({r['runs_with_collision']}) | {r['min_clearance']:.3f} "
-            f"| {r['risk_bound_per_run']:.1e} | {r['median_ms']:.3f} | {r['p99_ms']:.3f} "
-            f"| {100 * r['rescue_fraction']:.1f}% | {100 * r['inaccurate_fraction']:.1f}% "
-            f"| {r['fallbacks']} |"
-        )
-    return "\n".join(lines)
+    return table(cells, QUALITY_COLUMNS)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--seeds", type=int_in(1), default=3, help="noise seeds 0 .. SEEDS-1 (default 3)"
+        "--seeds", type=int_in(1, MAX_SEEDS), default=3, help="noise seeds 0 .. SEEDS-1 (default 3)"
     )
     parser.add_argument(
         "--steps", type=parse_steps, default=None, help="steps per run (default all)"
@@ -226,11 +248,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--quality", action="store_true", help="run the quality check instead")
     parser.add_argument(
-        "--workers", type=int_in(1), default=2, help="processes for --quality (default 2)"
+        "--workers", type=int_in(1, 1024), default=None, help="processes for --quality (default 2)"
     )
-    parser.add_argument("--solver", default="osqp", help="backend for --quality")
+    parser.add_argument("--solver", default=None, help="backend for --quality (default osqp)")
     add_scenario_argument(parser, default=None)
     args = parser.parse_args(argv)
+    if args.quality and args.solvers is not None:
+        parser.error("argument --solvers: not used with --quality (use --solver)")
+    for option in ("solver", "workers"):
+        if not args.quality and getattr(args, option) is not None:
+            parser.error(f"argument --{option}: only used with --quality")
+    args.solver = args.solver or "osqp"
+    args.workers = args.workers or 2
+    import mpc
 
     if args.quality:
         if args.solver not in mpc.available_solvers():
@@ -240,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out or check_output_file(RESULTS / "cec_quality.json", ["json"])
         names = QUALITY_SCENARIOS if args.scenario is None else (args.scenario,)
         rows = quality(args.seeds, args.steps, args.workers, args.solver, names)
-        table = quality_table(rows)
+        text = quality_table(rows)
     else:
         solvers = args.solvers or mpc.available_solvers()
         unknown = sorted(set(solvers) - set(mpc.available_solvers()))
@@ -252,8 +282,8 @@ def main(argv: list[str] | None = None) -> int:
         # the fast path first, the cvxpy reference last
         solvers = sorted(solvers, key=lambda s: (s != "osqp", s == "cvxpy", s))
         rows = speed(args.seeds, args.steps, solvers, args.scenario or "course")
-        table = speed_table(rows)
-    print(table)
+        text = speed_table(rows)
+    print(text)
     payload = {
         "mode": "quality" if args.quality else "speed",
         "scenario": args.scenario,
@@ -261,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
         "steps": args.steps,
         "machine": _machine(),
         "results": rows,
-        "table": table,
+        "table": text,
     }
     Path(out).write_text(json.dumps(jsonable(payload), indent=2))
     print(f"wrote {out}", file=sys.stderr)

@@ -35,6 +35,21 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.cli import (
+    MAX_SEEDS,
+    ArgumentParser,
+    UsageError,
+    add_scenario_argument,
+    check_output_file,
+    float_in,
+    int_in,
+    json_file,
+    periodic_reference_error,
+    policy_file,
+    run_main,
+)
+from sim.evaluation import table
+
 RESULTS = Path(__file__).resolve().parent / "results"
 
 GRIDS = {
@@ -377,33 +392,51 @@ def check_targets(row: dict) -> str:
     return "ok" if not missed else "missed: " + ", ".join(missed)
 
 
+SOLVE_COLUMNS = (
+    "grid", "backend", "states", "controls", "build s", "solve s", "total s", "cpu s",
+    "sweeps", "s / greedy sweep", "pairs / s", "residual", "peak RSS MB", "per-actor peak MB",
+    "targets",
+)  # fmt: skip
+
+
 def print_solve_table(rows: list[dict]) -> None:
-    print(
-        "| grid | backend | states | controls | build s | solve s | total s | cpu s | sweeps "
-        "| s / greedy sweep | pairs / s | residual | peak RSS MB | per-actor peak MB | targets |"
-    )
-    print("|" + " --- |" * 15)
+    cells = []
     for r in rows:
         if "error" in r:
-            print(f"| {r.get('grid')} | error: {r['error']} |")
+            cells.append([r.get("grid"), f"error: {r['error']}"])
             continue
         backend = r["backend"] if r["backend"] == "numpy" else f"ray x {r['workers']}"
         actors = " / ".join(f"{m:.0f}" for m in r["worker_peak_rss_mb"]) or "-"
-        print(
-            f"| {r['grid']} {'x'.join(map(str, r['shape']))} | {backend} | {r['states']:,} "
-            f"| {r['controls']} | {r['build_s']:.2f} | {r['solve_s']:.2f} | {r['total_s']:.2f} "
-            f"| {_fmt(r['cpu_s'])} | {r['sweeps']} | {r['greedy_sweep_s']:.3f} "
-            f"| {r['pairs_per_s']:.2e} | {r['residual']:.1e} | {r['peak_rss_mb']:.0f} "
-            f"| {actors} | {check_targets(r)} |"
+        cells.append(
+            [
+                f"{r['grid']} {'x'.join(map(str, r['shape']))}",
+                backend,
+                f"{r['states']:,}",
+                r["controls"],
+                f"{r['build_s']:.2f}",
+                f"{r['solve_s']:.2f}",
+                f"{r['total_s']:.2f}",
+                _fmt(r["cpu_s"]),
+                r["sweeps"],
+                f"{r['greedy_sweep_s']:.3f}",
+                f"{r['pairs_per_s']:.2e}",
+                f"{r['residual']:.1e}",
+                f"{r['peak_rss_mb']:.0f}",
+                actors,
+                check_targets(r),
+            ]
         )
+    print(table(cells, SOLVE_COLUMNS))
+
+
+COMPARE_COLUMNS = (
+    "grid", "states x controls", "solver", "setup s", "solve s", "iterations", "residual",
+    "max rel. diff to gpi", "note",
+)  # fmt: skip
 
 
 def print_compare_table(rows: list[dict]) -> None:
-    print(
-        "| grid | states x controls | solver | setup s | solve s | iterations | residual "
-        "| max rel. diff to gpi | note |"
-    )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    cells = []
     for r in rows:
         size = f"{r['states']:,} x {r['controls']}" if "states" in r else "-"
         note = r.get("error", "")
@@ -413,31 +446,46 @@ def print_compare_table(rows: list[dict]) -> None:
             note = f"constructor {r['init_s']:.1f} s"
         if "error" in r:
             note = r["error"]
-        print(
-            f"| {r.get('grid')} | {size} | {r.get('solver')} | {_fmt(r.get('setup_s'))} "
-            f"| {_fmt(r.get('time_s'))} | {_fmt(r.get('iterations'))} "
-            f"| {_fmt(r.get('residual'))} | {_fmt(r.get('max_rel_diff'))} | {note} |"
+        cells.append(
+            [
+                r.get("grid"),
+                size,
+                r.get("solver"),
+                _fmt(r.get("setup_s")),
+                _fmt(r.get("time_s")),
+                _fmt(r.get("iterations")),
+                _fmt(r.get("residual")),
+                _fmt(r.get("max_rel_diff")),
+                note,
+            ]
         )
+    print(table(cells, COMPARE_COLUMNS))
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     parser.add_argument("--grids", nargs="+", default=["small", "default"], choices=list(GRIDS))
-    parser.add_argument("--repeat", type=int, default=1, help="solve runs per grid (best kept)")
+    parser.add_argument(
+        "--repeat", type=int_in(1, 100), default=1, help="solve runs per grid, 1-100 (best kept)"
+    )
     parser.add_argument(
         "--ray",
-        type=int,
+        type=int_in(1, 1024),
         nargs="+",
         default=[],
         metavar="N",
-        help="also solve each grid with backend='ray' and N actors (e.g. --ray 1 2)",
+        help="also solve each grid with backend='ray' and N actors, 1-1024 (e.g. --ray 1 2)",
     )
     parser.add_argument(
         "--ray-only", action="store_true", help="with --ray: skip the single-process solves"
     )
-    parser.add_argument("--eval-sweeps", type=int, default=1)
-    parser.add_argument("--tol", type=float, default=1e-4)
+    parser.add_argument(
+        "--eval-sweeps", type=int_in(1, 1000), default=1, help="sweeps per iteration, 1-1000"
+    )
+    parser.add_argument(
+        "--tol", type=float_in(0, 1, open_min=True), default=1e-4, help="residual, in (0, 1]"
+    )
     parser.add_argument("--no-compare", action="store_true", help="skip the toolbox comparison")
     parser.add_argument(
         "--compare-grids",
@@ -445,21 +493,31 @@ def main(argv: list[str] | None = None) -> int:
         default=["micro", "tiny", "small", "default"],
         choices=list(GRIDS),
     )
-    parser.add_argument("--timeout", type=float, default=300, help="seconds per toolbox run")
-    parser.add_argument("--memory-gb", type=float, default=6, help="address-space cap per run")
+    parser.add_argument(
+        "--timeout",
+        type=float_in(0, open_min=True),
+        default=300,
+        help="seconds per toolbox run, > 0",
+    )
+    parser.add_argument(
+        "--memory-gb",
+        type=float_in(0, open_min=True),
+        default=6,
+        help="address-space cap per run, > 0",
+    )
     parser.add_argument("--closed-loop", action="store_true", help="run the closed-loop check")
-    parser.add_argument("--seeds", type=int, default=100)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--policy-file", default=None, help="cache of the closed-loop policy")
-    parser.add_argument("--json", type=Path, default=None, help="output JSON file")
-    from sim.cli import add_scenario_argument, periodic_reference_error, print_error
-
+    parser.add_argument("--seeds", type=int_in(1, MAX_SEEDS), default=100, help="closed-loop seeds")
+    parser.add_argument("--workers", type=int_in(1, 1024), default=2, help="closed-loop processes")
+    parser.add_argument(
+        "--policy-file", type=policy_file, default=None, help="cache of the closed-loop policy"
+    )
+    parser.add_argument("--json", type=json_file, default=None, help="output JSON file")
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
-    if any(n < 1 for n in args.ray):
-        parser.error(f"--ray: actor counts must be ints >= 1, got {args.ray}")
-    if args.json is not None and not args.json.parent.is_dir():
-        parser.error(f"--json: directory {str(args.json.parent)!r} does not exist")
+    if args.ray_only and not args.ray:
+        parser.error("argument --ray-only: only used with --ray N")
+    if args.policy_file is not None and not args.closed_loop:
+        parser.error("argument --policy-file: only used with --closed-loop")
 
     if args.child:
         kind, *rest = args.child
@@ -468,34 +526,32 @@ def main(argv: list[str] | None = None) -> int:
         elif kind == "compare":
             out = child_compare(args.scenario, rest[0], float(rest[1]), rest[2], float(rest[3]))
         elif kind == "closed-loop":
-            grid, seeds, workers, policy_file = rest
-            out = child_closed_loop(
-                args.scenario, grid, int(seeds), int(workers), policy_file or None
-            )
+            grid, seeds, workers, policy = rest
+            out = child_closed_loop(args.scenario, grid, int(seeds), int(workers), policy or None)
         else:
-            raise SystemExit(f"unknown child {kind!r}")
+            raise UsageError(f"--child: unknown child {kind!r}")
         print(json.dumps(out))
         return 0
 
     from sim.registry import make_scenario
 
     if message := periodic_reference_error(make_scenario(args.scenario), "bench_gpi.py"):
-        return print_error(message)
-    RESULTS.mkdir(parents=True, exist_ok=True)
+        raise UsageError(message)
+    default = "gpi_closed_loop.json" if args.closed_loop else "gpi.json"
+    path = args.json or check_output_file(RESULTS / default, ["json"], "the JSON output")
     report: dict = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M")}
     report["scenario"] = args.scenario
     if args.closed_loop:
         report["closed_loop"] = []
         for grid in args.grids:
+            policy = "" if args.policy_file is None else str(args.policy_file)
             out = _spawn(
-                ["closed-loop", grid, str(args.seeds), str(args.workers), args.policy_file or ""],
-                args.scenario,
+                ["closed-loop", grid, str(args.seeds), str(args.workers), policy], args.scenario
             )
             out.setdefault("grid", grid)
             report["closed_loop"].append(out)
             summary = {k: v for k, v in out.items() if k != "evaluation"}
             print(json.dumps(summary, indent=2))
-        path = args.json or RESULTS / "gpi_closed_loop.json"
     else:
         solves = []
         for grid in args.grids:
@@ -521,11 +577,10 @@ def main(argv: list[str] | None = None) -> int:
             report["compare"] = comparisons
             print()
             print_compare_table(comparisons)
-        path = args.json or RESULTS / "gpi.json"
     path.write_text(json.dumps(report, indent=2))
     print(f"\nmachine: {report['machine']}\nwrote {path}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))

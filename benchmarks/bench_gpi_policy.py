@@ -24,7 +24,6 @@ Results go to ``benchmarks/results/gpi_policy*.json``. Times are disturbed by ot
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -33,9 +32,17 @@ from pathlib import Path
 
 import numpy as np
 
-import gpi
-import mpc
 import sim
+from sim.cli import (
+    MAX_SEEDS,
+    ArgumentParser,
+    check_output_file,
+    int_in,
+    json_file,
+    run_main,
+)
+from sim.evaluation import table
+from sim.statistics import MetricStats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_cec import quality_scenarios
@@ -74,6 +81,8 @@ ABLATION = [
 
 
 def _policy_factory(scenario, params: dict, options: dict, use_cache: bool):
+    import gpi
+
     policy, _, _ = gpi.solve_cached(
         scenario, params=gpi.Parameters(**params), use_cache=use_cache, progress=False
     )
@@ -90,6 +99,13 @@ def _policy_factory(scenario, params: dict, options: dict, use_cache: bool):
     return policy
 
 
+def _default_policy(scenario, use_cache: bool):
+    import gpi
+
+    policy, _, _ = gpi.solve_cached(scenario, use_cache=use_cache, progress=False)
+    return policy
+
+
 def _row(label: str, ev: sim.Evaluation, cec: float) -> dict:
     et = ev.values("error_trans")
     ms = ev.step_ms.ravel() if ev.step_ms is not None else np.array([np.nan])
@@ -97,7 +113,8 @@ def _row(label: str, ev: sim.Evaluation, cec: float) -> dict:
         "variant": label,
         "runs": int(et.size),
         "error_trans": float(et.mean()),
-        "ci95": float(1.96 * et.std(ddof=1) / np.sqrt(et.size)) if et.size > 1 else 0.0,
+        # Student's t, as every table of the toolkit (sim.MetricStats), not 1.96 sigma
+        "ci95": MetricStats.of(et, 0.95).half_width if et.size > 1 else 0.0,
         "ratio_to_cec": float(et.mean() / cec),
         "runs_with_collision": int(np.sum(ev.values("collisions") > 0)),
         "min_clearance": float(ev.values("min_clearance").min()),
@@ -106,21 +123,32 @@ def _row(label: str, ev: sim.Evaluation, cec: float) -> dict:
     }
 
 
+COLUMNS = (
+    "variant", "runs", "error_trans", "ratio to CEC", "runs with collision", "min clearance m",
+    "ms/step median", "p99",
+)  # fmt: skip
+
+
 def _table(rows: list[dict]) -> str:
-    head = (
-        "| variant | runs | error_trans | ratio to CEC | runs with collision | min clearance m "
-        "| ms/step median | p99 |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
-    )
-    lines = [
-        f"| {r['variant']} | {r['runs']} | {r['error_trans']:.2f} ± {r['ci95']:.2f} | "
-        f"{r['ratio_to_cec']:.3f} | {r['runs_with_collision']} | {r['min_clearance']:.3f} | "
-        f"{r['ms_median']:.2f} | {r['ms_p99']:.2f} |"
+    cells = [
+        [
+            r["variant"],
+            r["runs"],
+            f"{r['error_trans']:.2f} ± {r['ci95']:.2f}",
+            f"{r['ratio_to_cec']:.3f}",
+            r["runs_with_collision"],
+            f"{r['min_clearance']:.3f}",
+            f"{r['ms_median']:.2f}",
+            f"{r['ms_p99']:.2f}",
+        ]
         for r in rows
     ]
-    return "\n".join([head, *lines])
+    return table(cells, COLUMNS, "lrrrrrrr")
 
 
 def _cec(scenario, seeds) -> sim.Evaluation:
+    import mpc
+
     return sim.evaluate(partial(mpc.CEC, scenario), scenario, seeds=seeds, workers=1, name="cec")
 
 
@@ -148,7 +176,7 @@ def scenarios(seeds: int, other_seeds: int, use_cache: bool) -> list[dict]:
         cec = _cec(scenario, range(n))
         cec_mean = float(cec.values("error_trans").mean())
         t0 = time.perf_counter()
-        policy, _, _ = gpi.solve_cached(scenario, use_cache=use_cache, progress=False)
+        policy = _default_policy(scenario, use_cache)
         solve_s = time.perf_counter() - t0
         ev = sim.evaluate(lambda p=policy: p, scenario, seeds=range(n), workers=1, name="gpi")
         rows.append(
@@ -164,7 +192,7 @@ def scenarios(seeds: int, other_seeds: int, use_cache: bool) -> list[dict]:
 
 def collisions(runs: int, use_cache: bool) -> dict:
     scenario = sim.course()
-    policy, _, _ = gpi.solve_cached(scenario, use_cache=use_cache, progress=False)
+    policy = _default_policy(scenario, use_cache)
     t0 = time.perf_counter()
     ev = sim.evaluate(lambda: policy, scenario, seeds=range(runs), workers=1, name="gpi")
     row = _row("GPI default, course", ev, float("nan"))
@@ -176,41 +204,46 @@ def collisions(runs: int, use_cache: bool) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=20, help="course seeds (default 20)")
-    parser.add_argument("--other-seeds", type=int, default=20, help="seeds on other scenarios")
-    parser.add_argument("--scenarios", action="store_true", help="GPI against CEC per scenario")
-    parser.add_argument("--collisions", type=int, metavar="N", help="N-run collision check")
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--seeds", type=int_in(2, MAX_SEEDS), default=20, help="course seeds, >= 2 (default 20)"
+    )
+    parser.add_argument(
+        "--other-seeds",
+        type=int_in(2, MAX_SEEDS),
+        default=20,
+        help="seeds on the other scenarios (with --scenarios), >= 2 (default 20)",
+    )
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--scenarios", action="store_true", help="GPI against CEC per scenario")
+    mode.add_argument(
+        "--collisions", type=int_in(1, MAX_SEEDS), metavar="N", help="N-run collision check"
+    )
     parser.add_argument("--no-cache", action="store_true", help="solve without the GPI cache")
-    parser.add_argument("--out", type=Path, help="JSON output (default in benchmarks/results)")
+    parser.add_argument("--out", type=json_file, help="JSON output (default in benchmarks/results)")
     args = parser.parse_args(argv)
-    for name in ("seeds", "other_seeds"):
-        if getattr(args, name) < 2:
-            print(f"error: --{name.replace('_', '-')} must be >= 2, got {getattr(args, name)}")
-            return 2
-    if args.collisions is not None and args.collisions < 1:
-        print(f"error: --collisions must be >= 1, got {args.collisions}")
-        return 2
+    if args.collisions is not None:
+        default = RESULTS / "gpi_policy_collisions.json"
+    elif args.scenarios:
+        default = RESULTS / "gpi_policy_scenarios.json"
+    else:
+        default = RESULTS / "gpi_policy_ablation.json"
+    path = args.out or check_output_file(default, ["json"], "the JSON output")
     use_cache = not args.no_cache
     if args.collisions is not None:
         out = {"collisions": collisions(args.collisions, use_cache)}
         print(json.dumps(out, indent=2))
-        default = RESULTS / "gpi_policy_collisions.json"
     elif args.scenarios:
         out = {"scenarios": scenarios(args.seeds, args.other_seeds, use_cache)}
-        default = RESULTS / "gpi_policy_scenarios.json"
     else:
         rows = ablation(range(args.seeds), use_cache)
         print()
         print(_table(rows))
         out = {"ablation": rows}
-        default = RESULTS / "gpi_policy_ablation.json"
-    path = args.out or default
-    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=2))
     print(f"wrote {path}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))

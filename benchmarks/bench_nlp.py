@@ -25,7 +25,6 @@ ratio, measured in one run, is the figure to quote.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -38,8 +37,19 @@ from pathlib import Path
 import numpy as np
 
 import sim
-from sim.cli import add_scenario_argument, parse_steps, scenario_from_args
-from sim.evaluation import jsonable
+from sim.cli import (
+    MAX_SEEDS,
+    ArgumentParser,
+    UsageError,
+    add_scenario_argument,
+    int_in,
+    json_file,
+    parse_steps,
+    parse_workers,
+    run_main,
+    scenario_from_args,
+)
+from sim.evaluation import jsonable, table
 
 RESULTS = Path(__file__).resolve().parent / "results"
 #: The seed document's state weights on its own indexing (x_k scored with γ^k, as
@@ -135,18 +145,22 @@ def open_loop_gap(scenario: sim.Scenario, seed: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=10, help="noise seeds 0..N-1 (default 10)")
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--seeds", type=int_in(1, MAX_SEEDS), default=10, help="noise seeds 0..N-1 (default 10)"
+    )
     parser.add_argument(
         "--steps", type=parse_steps, default=None, help="control steps (default 240)"
     )
-    parser.add_argument("--workers", default=None, help="None/1 (default), an int, or 'ray'")
-    parser.add_argument("--out", type=Path, default=RESULTS / "nlp.json", help="JSON output")
+    parser.add_argument(
+        "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
+    )
+    parser.add_argument(
+        "--out", type=json_file, default=str(RESULTS / "nlp.json"), help="JSON output"
+    )
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
     workers = args.workers
-    if workers not in (None, "ray"):
-        workers = int(workers)
 
     try:
         import mpc
@@ -156,8 +170,7 @@ def main(argv: list[str] | None = None) -> int:
 
         NLP(horizon=1)
     except (ImportError, AttributeError) as exc:
-        print(f"cannot run: {exc}", file=sys.stderr)
-        return 2
+        raise UsageError(f"cannot run: {exc}") from None
 
     scenario = scenario_from_args(args)
     cec = cec_cls(scenario)
@@ -189,22 +202,29 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(sim.markdown_table(evs))
     sqp = evs["sqp"]
-    header = (
-        "| controller | ms/step median | p95 | p99 | ratio to sqp (median) | ratio (p95) "
-        "| cost, CEC weights | cost, seed weights | discounted, seed | error_trans |\n"
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
-    )
-    print(header)
+    columns = (
+        "controller", "ms/step median", "p95", "p99", "ratio to sqp (median)", "ratio (p95)",
+        "cost, CEC weights", "cost, seed weights", "discounted, seed", "error_trans",
+    )  # fmt: skip
+    cells = []
     summary = {}
     for name, ev in evs.items():
         s = ev.stats
         ratio_med = ev.timing["median_ms"] / sqp.timing["median_ms"]
         ratio_p95 = ev.timing["p95_ms"] / sqp.timing["p95_ms"]
-        print(
-            f"| {name} | {ev.timing['median_ms']:.3f} | {ev.timing['p95_ms']:.3f} "
-            f"| {ev.timing['p99_ms']:.3f} | {ratio_med:.1f} | {ratio_p95:.1f} "
-            f"| {s['cost_cec_weights'].mean:.2f} | {s['cost_seed_weights'].mean:.2f} "
-            f"| {s['discounted_cost_seed_weights'].mean:.3f} | {s['error_trans'].mean:.1f} |"
+        cells.append(
+            [
+                name,
+                f"{ev.timing['median_ms']:.3f}",
+                f"{ev.timing['p95_ms']:.3f}",
+                f"{ev.timing['p99_ms']:.3f}",
+                f"{ratio_med:.1f}",
+                f"{ratio_p95:.1f}",
+                f"{s['cost_cec_weights'].mean:.2f}",
+                f"{s['cost_seed_weights'].mean:.2f}",
+                f"{s['discounted_cost_seed_weights'].mean:.3f}",
+                f"{s['error_trans'].mean:.1f}",
+            ]
         )
         summary[name] = {
             "timing": ev.timing,
@@ -214,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
             "ci95_half_width": {m: st.half_width for m, st in s.items()},
             "collision_rate": ev.collision_rate,
         }
+    print(table(cells, columns, "l" + "r" * (len(columns) - 1)))
     matched = evs["nlp-matched"].stats["cost_cec_weights"].mean
     closed_gap = (sqp.stats["cost_cec_weights"].mean - matched) / matched
     print(
@@ -248,11 +269,10 @@ def main(argv: list[str] | None = None) -> int:
         "open_loop_gap": gap,
         "evaluations": {name: ev.to_dict() for name, ev in evs.items()},
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(payload, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))

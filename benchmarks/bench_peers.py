@@ -35,7 +35,17 @@ from pathlib import Path
 import numpy as np
 
 import sim
-from sim.cli import MAX_SEEDS, ArgumentParser, int_in, json_file, parse_steps, run_main
+from sim.cli import (
+    MAX_SEEDS,
+    ArgumentParser,
+    UsageError,
+    float_in,
+    int_in,
+    json_file,
+    parse_steps,
+    run_main,
+)
+from sim.evaluation import table
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -232,31 +242,40 @@ def ratios(cec: dict, peer: dict) -> dict[str, float]:
     }
 
 
+COLUMNS = (
+    "controller", "ms/step median", "p95", "p99", "CPU ms/step median",
+    "time ratio (median; mean; CPU median; CPU mean)", "error_trans (mean ± std)",
+    "runs with collision", "min clearance [m]", "IPOPT steps not successful",
+)  # fmt: skip
+
+
 def _table(cec: dict, peer: dict, seeds: int) -> str:
     r = ratios(cec, peer)
 
-    def row(label: str, s: dict, ratio: str, fails: str) -> str:
+    def row(label: str, s: dict, ratio: str, fails: str) -> list[str]:
         std = "–" if s["error_trans_std"] is None else f"{s['error_trans_std']:.2f}"
-        return (
-            f"| {label} | {s['median_ms']:.2f} | {s['p95_ms']:.2f} | {s['p99_ms']:.2f} "
-            f"| {s['cpu_median_ms']:.2f} | {ratio} | {s['error_trans_mean']:.2f} ± {std} "
-            f"| {s['runs_with_collision']}/{seeds} | {s['min_clearance']:.3f} | {fails} |"
-        )
+        return [
+            label,
+            f"{s['median_ms']:.2f}",
+            f"{s['p95_ms']:.2f}",
+            f"{s['p99_ms']:.2f}",
+            f"{s['cpu_median_ms']:.2f}",
+            ratio,
+            f"{s['error_trans_mean']:.2f} ± {std}",
+            f"{s['runs_with_collision']}/{seeds}",
+            f"{s['min_clearance']:.3f}",
+            fails,
+        ]
 
     ratio = (
         f"{r['median_ms']:.1f} ; {r['mean_ms']:.1f} ; {r['cpu_median_ms']:.1f} ; "
         f"{r['cpu_mean_ms']:.1f}"
     )
-    return "\n".join(
-        [
-            "| controller | ms/step median | p95 | p99 | CPU ms/step median "
-            "| time ratio (median; mean; CPU median; CPU mean) | error_trans (mean ± std) "
-            "| runs with collision | min clearance [m] | IPOPT steps not successful |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
-            row("mpc.CEC (SQP on OSQP)", cec, "1", "–"),
-            row("do-mpc (IPOPT, soft constraints)", peer, ratio, str(peer["ipopt_failed_steps"])),
-        ]
-    )
+    cells = [
+        row("mpc.CEC (SQP on OSQP)", cec, "1", "–"),
+        row("do-mpc (IPOPT, soft constraints)", peer, ratio, str(peer["ipopt_failed_steps"])),
+    ]
+    return table(cells, COLUMNS, "l" + "r" * (len(COLUMNS) - 1))
 
 
 def _write(args, argv, scenario, peer, build_s, t0, runs, cpu, failures, do_mpc) -> str:
@@ -299,19 +318,19 @@ def main(argv: list[str] | None = None) -> int:
         "--seeds", type=int_in(1, MAX_SEEDS), default=100, help="seeds 0..N-1 (100)"
     )
     parser.add_argument("--steps", type=parse_steps, default=None, help="cut the runs short")
-    parser.add_argument("--margin", type=float, default=0.15, help="do-mpc's clearance (m)")
-    parser.add_argument("--out", type=json_file, default=RESULTS / "peers.json", help="JSON output")
+    parser.add_argument(
+        "--margin", type=float_in(0), default=0.15, help="do-mpc's clearance (m), >= 0"
+    )
+    parser.add_argument(
+        "--out", type=json_file, default=str(RESULTS / "peers.json"), help="JSON output"
+    )
     args = parser.parse_args(argv)
-    if not (np.isfinite(args.margin) and args.margin >= 0):
-        print(f"error: --margin must be a number >= 0, got {args.margin}", file=sys.stderr)
-        return 2
     try:
         with warnings.catch_warnings():  # do-mpc warns about its optional features
             warnings.simplefilter("ignore")
             import do_mpc
     except ImportError:
-        print('error: do-mpc is not installed: pip install -e ".[bench]"', file=sys.stderr)
-        return 2
+        raise UsageError('do-mpc is not installed: pip install -e ".[bench]"') from None
 
     import mpc
 

@@ -24,22 +24,27 @@ from pathlib import Path
 
 import numpy as np
 
-import mpc
 import sim
 from sim.certify import clopper_pearson
 from sim.cli import (
+    MAX_SEEDS,
     ArgumentParser,
     add_scenario_argument,
     int_in,
+    json_file,
     output_file,
+    parse_seed,
     parse_workers,
     run_main,
     scenario_from_args,
 )
 from sim.evaluate import jsonable
+from sim.evaluation import table as markdown
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_cec import risk_spent
+
+RESULTS = Path(__file__).resolve().parent / "results"
 
 #: (label, CECSettings overrides): the run budgets, then the fixed back-offs.
 SETTINGS = [
@@ -76,21 +81,29 @@ def row(label: str, overrides: dict, ev: sim.Evaluation) -> dict:
     }
 
 
+COLUMNS = (
+    "setting", "runs", "error_trans", "runs with collision", "per-run 95 % upper",
+    "clearance q0.1 % m", "q1 % m", "worst m", "risk account per run", "escapes",
+)  # fmt: skip
+
+
 def table(rows: list[dict]) -> str:
-    lines = [
-        "| setting | runs | error_trans | runs with collision | per-run 95 % upper "
-        "| clearance q0.1 % m | q1 % m | worst m | risk account per run | escapes |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    cells = [
+        [
+            r["label"],
+            r["runs"],
+            f"{r['error_trans']:.2f} ± {r['error_trans_ci95']:.2f}",
+            r["runs_with_collision"],
+            f"{r['collision_upper95']:.1e}",
+            f"{r['min_clearance_q001']:.3f}",
+            f"{r['min_clearance_q01']:.3f}",
+            f"{r['worst_clearance']:.3f}",
+            f"{r['risk_account']:.1e}",
+            f"{100 * r['escaped']:.2f} %",
+        ]
+        for r in rows
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['label']} | {r['runs']} | {r['error_trans']:.2f} ± {r['error_trans_ci95']:.2f} "
-            f"| {r['runs_with_collision']} | {r['collision_upper95']:.1e} "
-            f"| {r['min_clearance_q001']:.3f} | {r['min_clearance_q01']:.3f} "
-            f"| {r['worst_clearance']:.3f} | {r['risk_account']:.1e} "
-            f"| {100 * r['escaped']:.2f} % |"
-        )
-    return "\n".join(lines)
+    return markdown(cells, COLUMNS, "l" + "r" * (len(COLUMNS) - 1))
 
 
 def figure(rows: list[dict], path: Path) -> None:
@@ -145,15 +158,28 @@ def figure(rows: list[dict], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int_in(2), default=1000, help="seeds per setting")
-    parser.add_argument("--seed-start", type=int_in(0), default=200000, help="first seed")
+    parser.add_argument(
+        "--runs", type=int_in(2, MAX_SEEDS), default=1000, help="seeds per setting, >= 2"
+    )
+    parser.add_argument("--seed-start", type=parse_seed, default=200000, help="first seed")
     parser.add_argument("--workers", type=parse_workers, default=2, help="processes or 'ray'")
     parser.add_argument(
-        "--out", type=output_file(["json"]), default=Path("benchmarks/results/tradeoff.json")
+        "--out",
+        type=json_file,
+        default=str(RESULTS / "tradeoff.json"),
+        help="JSON output (default benchmarks/results/tradeoff.json), checked before the runs",
     )
-    parser.add_argument("--figure", type=output_file(["png", "pdf", "svg"]), default=None)
+    parser.add_argument(
+        "--figure", type=output_file(["png", "pdf", "svg"]), default=None, help="the figure"
+    )
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
+    if args.seed_start + args.runs > 2**63:
+        parser.error(f"argument --runs: seeds beyond 2**63 - 1 from --seed-start {args.seed_start}")
+    if args.figure is not None and args.figure.resolve() == args.out.resolve():
+        parser.error(f"argument --figure: the same file as --out: {str(args.figure)!r}")
+    import mpc
+
     scenario = scenario_from_args(args)
     seeds = range(args.seed_start, args.seed_start + args.runs)
     rows = []

@@ -5,20 +5,25 @@ python docs/scenarios/draw.py [--out docs/scenarios] [NAME ...]
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-from matplotlib.patches import Circle, Rectangle
 
 import sim
+from sim.cli import ArgumentParser, output_dir, run_main, scenario_name
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 def draw(scenario: sim.Scenario) -> Figure:
     """A figure of ``scenario``: box, obstacles, one period of the reference, x0."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle, Rectangle
+
     fig = Figure(figsize=(5.0, 5.0))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -67,13 +72,18 @@ def draw(scenario: sim.Scenario) -> Figure:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("names", nargs="*", help="scenarios (default: all registered)")
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent)
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "names", nargs="*", type=scenario_name, help="registered scenarios (default: all)"
+    )
+    parser.add_argument(
+        "--out",
+        type=output_dir,
+        default=str(Path(__file__).parent),
+        help="output folder (created if missing; default: this script's folder)",
+    )
     args = parser.parse_args(argv)
-    if not args.out.is_dir():
-        print(f"error: --out {str(args.out)!r} is not a directory", file=sys.stderr)
-        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
     for name in args.names or sim.list_scenarios():
         path = args.out / f"{name}.png"
         draw(sim.make_scenario(name)).savefig(path, dpi=100)
@@ -82,4 +92,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))

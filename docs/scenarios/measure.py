@@ -10,19 +10,28 @@ runs and the time per control step (median, p99 over all steps of all runs), mea
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import sys
 from functools import partial
 from pathlib import Path
 
-import mpc
 import sim
-from sim.cli import parse_workers
+from sim.cli import (
+    MAX_SEEDS,
+    ArgumentParser,
+    int_in,
+    output_dir,
+    parse_scenario,
+    parse_workers,
+    run_main,
+)
+from sim.evaluation import table as markdown
 
 
 def measure(names: list[str], seeds: int, workers) -> dict[str, sim.Evaluation]:
+    import mpc
+
     out = {}
     for name in names:
         scenario = sim.make_scenario(name)
@@ -39,36 +48,51 @@ def measure(names: list[str], seeds: int, workers) -> dict[str, sim.Evaluation]:
     return out
 
 
+COLUMNS = (
+    "scenario", "runs", "runs with collision", "error_trans", "error_rot", "min clearance m",
+    "ms/step median", "p99",
+)  # fmt: skip
+
+
 def table(evaluations: dict[str, sim.Evaluation]) -> str:
-    lines = [
-        "| scenario | runs | runs with collision | error_trans | error_rot | min clearance m "
-        "| ms/step median | p99 |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
-    ]
+    cells = []
     for name, ev in evaluations.items():
         st = ev.stats
-        lines.append(
-            f"| {name} | {ev.n_runs} | {int((ev.values('collisions') > 0).sum())} "
-            f"| {st['error_trans'].mean:.2f} ± {st['error_trans'].half_width:.2f} "
-            f"| {st['error_rot'].mean:.2f} ± {st['error_rot'].half_width:.2f} "
-            f"| {st['min_clearance'].min:.3f} | {ev.timing['median_ms']:.2f} "
-            f"| {ev.timing['p99_ms']:.2f} |"
+        cells.append(
+            [
+                name,
+                ev.n_runs,
+                int((ev.values("collisions") > 0).sum()),
+                f"{st['error_trans'].mean:.2f} ± {st['error_trans'].half_width:.2f}",
+                f"{st['error_rot'].mean:.2f} ± {st['error_rot'].half_width:.2f}",
+                f"{st['min_clearance'].min:.3f}",
+                f"{ev.timing['median_ms']:.2f}",
+                f"{ev.timing['p99_ms']:.2f}",
+            ]
         )
-    return "\n".join(lines)
+    return markdown(cells, COLUMNS, "l" + "r" * (len(COLUMNS) - 1))
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("names", nargs="*", help="scenarios (default: every registered one)")
-    parser.add_argument("--seeds", type=int, default=100, help="noise seeds 0..N-1")
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "names",
+        nargs="*",
+        type=parse_scenario,
+        help="scenarios, registered names or .toml files (default: every registered one)",
+    )
+    parser.add_argument(
+        "--seeds", type=int_in(1, MAX_SEEDS), default=100, help="noise seeds 0..N-1"
+    )
     parser.add_argument("--workers", type=parse_workers, default=None, help="1, an int, 'ray'")
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent)
+    parser.add_argument(
+        "--out",
+        type=output_dir,
+        default=str(Path(__file__).parent),
+        help="output folder (created if missing; default: this script's folder)",
+    )
     args = parser.parse_args(argv)
-    if args.seeds < 1:
-        parser.error(f"--seeds must be >= 1, got {args.seeds}")
-    if not args.out.is_dir():
-        print(f"error: --out {str(args.out)!r} is not a directory", file=sys.stderr)
-        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
     evaluations = measure(args.names or sim.list_scenarios(), args.seeds, args.workers)
     text = table(evaluations)
     machine = f"{platform.node()}, Python {platform.python_version()}, workers={args.workers or 1}"
@@ -82,4 +106,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))
