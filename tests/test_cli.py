@@ -182,3 +182,12 @@ def test_output_checks_accept_what_the_writers_write(tmp_path):
     with pytest.raises(ValueError, match="is a folder"):
         check_output_file(tmp_path, ["png"])
     assert np.all([p.name != "a.png" for p in tmp_path.iterdir()])
+
+
+@pytest.mark.parametrize("name", ["cec", "osqp", "daqp"])
+def test_catalogue_names_run_in_track(tmp_path, name):
+    if name == "daqp":
+        pytest.importorskip("daqp")
+    proc = run("track", "--solver", name, "--steps", "2", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert '"solver": "' + name + '"' in proc.stdout

@@ -184,3 +184,22 @@ def test_the_catalogue_entry_points_report_where_the_policy_came_from(scenario, 
     make = gpi.cache.policy_factory(scenario, SMALL, path=tmp_path / "p", report=notes.append)
     assert notes[-1] == f"GPI policy loaded from {tmp_path / 'p.npz'}"
     assert (make().values == policy.values).all()
+
+
+def test_track_reports_an_unusable_cache_folder_before_solving(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("a file\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), gpi.cache.CACHE_DIR_ENV: str(afile / "gpi")}
+    env.pop("SAFE_TRACKING_TRACEBACK", None)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "track.py"), "--solver", "gpi", "--steps", "3"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    lines = proc.stderr.splitlines()
+    assert proc.returncode == 2 and proc.stdout == "" and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("error: ") and gpi.cache.CACHE_DIR_ENV in lines[0]
+    assert str(afile) in lines[0] and "gpi:" not in proc.stderr  # nothing was solved
