@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.lab.cli import ArgumentParser, int_in, output_file, run_main
+from sim.lab.cli import ArgumentParser, int_in, output_file, run_main, scenario_name
 
 SEEDS = (0, 1, 2)
 
@@ -80,7 +80,9 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=output_file(["npz"]), help="save the runs (.npz)")
     parser.add_argument("--compare", type=_existing_npz, help="a .npz saved before")
     parser.add_argument("--seeds", type=int_in(1, 100), default=len(SEEDS), help="seeds 0..N-1")
-    parser.add_argument("--scenario", action="append", help="only this built-in (repeatable)")
+    parser.add_argument(
+        "--scenario", type=scenario_name, action="append", help="only this built-in (repeatable)"
+    )
     args = parser.parse_args(argv)
     if args.out is None and args.compare is None:
         parser.error("give --out, --compare or both")

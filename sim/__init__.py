@@ -19,8 +19,8 @@ from types import ModuleType
 from typing import TYPE_CHECKING
 
 from sim import safety
+from sim.lab.baseline import PController
 from sim.lab.certify import Certification, certify
-from sim.lab.controllers import PController
 from sim.lab.evaluate import (
     Evaluation,
     MetricStats,

@@ -189,17 +189,20 @@ def test_scenario_argument_default_listing_and_errors(capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
-def test_track_runs_a_hand_written_file_and_refuses_gpi_on_an_open_path(capsys):
+def test_track_runs_a_hand_written_file_and_gpi_on_an_open_path(capsys, tmp_path, monkeypatch):
     track = _load_script("examples/track.py")
     hand = str(ROOT / "examples" / "scenarios" / "my-circle.toml")
     assert track.main(["--scenario", hand, "--solver", "sqp", "--steps", "30"]) == 0
     out = capsys.readouterr().out
     assert "Scenario: my-circle (30 steps" in out and "Final error_trans" in out
     assert "Collisions: 0" in out
+    # an open path: the GPI is solved by finite-horizon backward induction
+    monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
     open_path = str(ROOT / "examples" / "scenarios" / "corridor-open.toml")
-    assert cli.run_main(track.main, ["--scenario", open_path, "--solver", "gpi"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: --solver gpi needs a scenario with a")
+    args = ["--scenario", open_path, "--solver", "gpi", "--steps", "30"]
+    assert cli.run_main(track.main, args) == 0
+    out = capsys.readouterr().out
+    assert "Collisions: 0" in out and "Final error_trans" in out
 
 
 def test_bench_gpi_refuses_an_open_path(capsys):
