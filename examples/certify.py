@@ -21,6 +21,7 @@ Examples
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import shlex
@@ -32,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 import sim
+from sim.certify import MAX_RUNS, MAX_SEED, Terminated
 from sim.cli import (
     ArgumentParser,
     UsageError,
@@ -89,6 +91,21 @@ def replay_command(args: argparse.Namespace, seed: int) -> str:
     return shlex.join(cmd)
 
 
+def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse options the chosen solver does not use and a seed range beyond :data:`MAX_SEED`,
+    so that every call that runs can print replay commands that work."""
+    if args.policy_file is not None and args.solver != "gpi":
+        parser.error(
+            f"argument --policy-file: only used with --solver gpi, got --solver {args.solver}"
+        )
+    last = args.seed_start + args.runs - 1
+    if last > MAX_SEED:
+        parser.error(
+            f"argument --seed-start: the last seed {args.seed_start} + {args.runs} - 1 = {last} "
+            f"exceeds {MAX_SEED}"
+        )
+
+
 def _worst_plots(cert: sim.Certification, factory: Callable, args, out: Path) -> list[str]:
     lines = [
         "| rank | seed | min clearance [m] | at step | steps in collision | error_trans | replay |",
@@ -126,7 +143,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--solver", default="sqp", choices=SOLVERS, help="the controller, as in examples/track.py"
     )
-    parser.add_argument("--runs", type=int_in(1, 10**8), default=1000, help="seeds (default 1000)")
+    parser.add_argument(
+        "--runs",
+        type=int_in(1, MAX_RUNS),
+        default=1000,
+        help=f"seeds, <= {MAX_RUNS} (default 1000)",
+    )
     parser.add_argument(
         "--seed-start",
         type=parse_seed,
@@ -141,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--batch-size",
-        type=int_in(1, 10**6),
+        type=int_in(1, MAX_RUNS),
         default=None,
         help="seeds per batch (rows saved after each; default 25 per worker)",
     )
@@ -151,13 +173,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--policy-file", type=policy_file, help="GPI policy file (.npz)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
+    check_options(parser, args)
 
     scenario = scenario_from_args(args)
     if args.solver == "gpi" and (message := periodic_reference_error(scenario)):
         raise UsageError(message)
-    args.out.mkdir(parents=True, exist_ok=True)
     factory = make_factory(args.solver, scenario, args.policy_file)
     csv_path = args.out / "runs.csv"
+    created = not args.out.exists()
+    args.out.mkdir(parents=True, exist_ok=True)
     try:
         cert = sim.certify(
             factory,
@@ -171,16 +195,21 @@ def main(argv: list[str] | None = None) -> int:
             fresh=args.solver != "gpi",  # a GPI policy is stateless and large to load
             progress=not args.no_progress,
         )
+    except (ValueError, TypeError):  # refused: leave no folder behind
+        if created:
+            with contextlib.suppress(OSError):
+                args.out.rmdir()
+        raise
     except RuntimeError as exc:  # a killed worker: the finished batches are saved
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(
-            f"\ninterrupted: the finished batches are in {csv_path}; "
-            "run the same command again to continue",
+            f"\ninterrupted{' by SIGTERM' if isinstance(exc, Terminated) else ''}: the finished "
+            f"batches are in {csv_path}; run the same command again to continue",
             file=sys.stderr,
         )
-        return 130
+        return 143 if isinstance(exc, Terminated) else 130
 
     if cert.new_runs < cert.n_runs:
         print(

@@ -23,12 +23,14 @@ from the previous run (a worker reuses one controller for its seeds).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import json
 import math
 import os
-import pickle
+import signal
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
@@ -43,21 +45,32 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.execution import check_workers
+from sim.execution import check_picklable, check_workers
 from sim.parallel import exit_with_parent, init_ray
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
+from sim.validation import check_bool
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: certify takes no lock
+    fcntl = None
 
 __all__ = [
     "COLUMNS",
     "FORMAT",
+    "MAX_RUNS",
+    "MAX_SEED",
     "QUANTILES",
     "TIMING_COLUMNS",
     "Certification",
     "CertificationFileError",
+    "CertificationLockedError",
+    "Terminated",
     "certify",
     "clopper_pearson",
     "controller_settings",
+    "lock_path",
     "metadata_path",
     "sessions_path",
 ]
@@ -92,16 +105,23 @@ TIMING_COLUMNS: tuple[str, ...] = ("mean_ms", "max_ms")
 #: The quantiles of the minimum clearance that are reported.
 QUANTILES: tuple[float, ...] = (0.001, 0.01, 0.5)
 
-_PICKLE_HINT = (
-    "use a top-level function or a functools.partial of a class or top-level function; "
-    "lambdas and functions defined inside other functions cannot be sent to processes"
-)
+#: Largest ``runs`` of one :func:`certify` call (and ``examples/certify.py --runs``): the
+#: rows are kept in memory, about 0.5 kB each, and a million runs of the course take days.
+MAX_RUNS = 1_000_000
+
+#: Largest seed of a certification, ``seed_start + runs − 1``: the seeds the CSV and
+#: ``examples/track.py --seed`` (the replay commands) take are 63-bit ints.
+MAX_SEED = 2**63 - 1
 
 Factory = Callable[[], Callable]
 
 
 class CertificationFileError(ValueError):
     """The results file cannot be resumed: other arguments, or not a certify file."""
+
+
+class CertificationLockedError(CertificationFileError):
+    """Another :func:`certify` call holds the results file (its message names its pid)."""
 
 
 # --------------------------------------------------------------------------- statistics
@@ -710,13 +730,314 @@ def _append(fh, rows: list[tuple]) -> None:
     os.fsync(fh.fileno())
 
 
+# --------------------------------------------------------------------------- lock
+def lock_path(path: str | os.PathLike) -> Path:
+    """The lock file of the results file ``path``: ``runs.csv`` → ``runs.lock``.
+
+    :func:`certify` holds an exclusive ``flock`` on it for the whole call and removes it
+    when it ends; a lock file left by a killed process does not block (the kernel
+    released its lock with the process).
+    """
+    path = Path(path)
+    return path.with_name(path.stem + ".lock")
+
+
+def _acquire_lock(path: Path) -> int | None:
+    """An fd holding the exclusive lock of ``path``'s folder entry; raise if another has it."""
+    if fcntl is None:  # not POSIX: no lock
+        return None
+    lock = lock_path(path)
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip()
+            os.close(fd)
+            who = f"pid {holder}" if holder.isdigit() else "pid unknown"
+            raise CertificationLockedError(
+                f"{path.parent} is in use: another certification ({who}) is writing {path.name} "
+                f"and holds {lock.name}; wait until it ends, or use another path"
+            ) from None
+        except BaseException:
+            os.close(fd)
+            raise
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(lock))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder removed the file as we opened it: lock the new one
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    return fd
+
+
+def _release_lock(path: Path, fd: int | None) -> None:
+    if fd is None:
+        return
+    try:
+        os.unlink(lock_path(path))  # while still holding it: no one locks a removed file
+    except FileNotFoundError:
+        pass
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------- signals
+class Terminated(KeyboardInterrupt):
+    """Raised by :func:`certify` when the process receives SIGTERM during the call.
+
+    A :class:`KeyboardInterrupt`, so ``except KeyboardInterrupt`` handles both; the
+    finished batches are saved, the call is logged as ``"interrupted"`` and the lock is
+    released before it propagates.
+    """
+
+
+class _Interrupts:
+    """SIGTERM (and Ctrl-C) as exceptions in the main thread, held back while rows are written.
+
+    Installed only in the main thread and only over the default handlers, so a program's
+    own handlers (or an ignored SIGINT) are left alone.
+    """
+
+    def __init__(self) -> None:
+        self.holding = False
+        self.pending: int | None = None
+        self.previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _Interrupts:
+        if threading.current_thread() is threading.main_thread():
+            defaults = {signal.SIGTERM: signal.SIG_DFL, signal.SIGINT: signal.default_int_handler}
+            for sig, default in defaults.items():
+                if signal.getsignal(sig) is default:
+                    self.previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.holding:
+            self.pending = signum
+        else:
+            self._raise(signum)
+
+    @staticmethod
+    def _raise(signum: int) -> None:
+        if signum == signal.SIGTERM:
+            raise Terminated("SIGTERM")
+        raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def held(self) -> Iterator[None]:
+        """Signals arriving in the block are raised when it ends."""
+        self.holding = True
+        try:
+            yield
+        finally:
+            self.holding = False
+            if self.pending is not None:
+                signum, self.pending = self.pending, None
+                self._raise(signum)
+
+
+# --------------------------------------------------------------------------- store
+def _has_rows(path: Path) -> bool:
+    """Whether ``path`` holds a complete line after its header (a row, maybe corrupt)."""
+    if not path.exists():
+        return False
+    with path.open("rb") as fh:
+        return fh.read(1 << 16).count(b"\n") >= 2
+
+
+class _Store:
+    """The results file of one call: its rows, metadata, sessions log and lock.
+
+    With ``path`` None nothing is read or written. :meth:`open` takes the lock, then checks
+    the metadata (or writes it for a file without rows) and reads the rows; any error
+    there releases the lock and leaves the files as they were.
+    """
+
+    def __init__(self, path: Path | None, meta: dict[str, Any]) -> None:
+        self.path, self.meta = path, meta
+        self._fh = None
+        self._lock: int | None = None
+
+    def open(self, seeds: range) -> dict[int, tuple]:
+        """Lock the file and return the rows already in it (by seed)."""
+        if self.path is None:
+            return {}
+        self._lock = _acquire_lock(self.path)
+        try:
+            done = self._read(seeds)
+            self._fh = self.path.open("a", newline="")
+            if self._fh.tell() == 0:
+                csv.writer(self._fh, lineterminator="\n").writerow(COLUMNS)
+                self._fh.flush()
+                os.fsync(self._fh.fileno())
+        except BaseException:
+            self.close()
+            raise
+        return done
+
+    def _read(self, seeds: range) -> dict[int, tuple]:
+        path, meta_file = self.path, metadata_path(self.path)
+        if not meta_file.exists() and path.exists() and path.stat().st_size > 0:
+            raise CertificationFileError(
+                f"{path} exists without its metadata file {meta_file}: cannot tell what its "
+                "rows are of; use another path"
+            )
+        if _has_rows(path):
+            _check_metadata(meta_file, self.meta, path)
+            return _parse_rows(path, seeds)
+        # no complete row to keep: (re)start the file for these arguments
+        tmp = meta_file.with_name(meta_file.name + ".tmp")
+        tmp.write_text(json.dumps(self.meta, indent=1) + "\n")
+        os.replace(tmp, meta_file)
+        if path.exists():
+            os.truncate(path, 0)
+        return {}
+
+    def append(self, rows: list[tuple]) -> None:
+        """Append ``rows``, flushed and fsynced."""
+        if self._fh is not None:
+            _append(self._fh, rows)
+
+    def log(self, session: dict[str, Any]) -> list[dict[str, Any]]:
+        """Append ``session`` to the sessions log; returns every session logged."""
+        if self.path is None:
+            return [session]
+        log = sessions_path(self.path)
+        with log.open("a") as fh:
+            fh.write(json.dumps(session) + "\n")
+        return _read_sessions(log)
+
+    def close(self) -> None:
+        """Close the file and release the lock."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+        if self.path is not None:
+            _release_lock(self.path, self._lock)
+        self._lock = None
+
+    def sessions(self) -> list[dict[str, Any]]:
+        """The sessions logged so far."""
+        return [] if self.path is None else _read_sessions(sessions_path(self.path))
+
+
 # --------------------------------------------------------------------------- certify
-def _check_int(name: str, value: Any, low: int) -> int:
+def _check_int(name: str, value: Any, low: int, high: int) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int >= {low}, got {value!r}")
-    if value < low:
-        raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+        raise TypeError(f"{name} must be an int in [{low}, {high}], got {value!r}")
+    if not low <= value <= high:
+        raise ValueError(f"{name} must be an int in [{low}, {high}], got {value!r}")
     return int(value)
+
+
+@dataclass(frozen=True)
+class _Call:
+    """The checked arguments of one :func:`certify` call."""
+
+    make_controller: Factory
+    scenario: Scenario
+    seeds: range
+    workers: int | str
+    batch_size: int | None
+    path: Path | None
+    label: str
+    settings: dict[str, Any]
+    noise: bool
+    fresh: bool
+    confidence: float
+    progress: bool
+
+    def metadata(self) -> dict[str, Any]:
+        """What the rows are of, as written to :func:`metadata_path`."""
+        return {
+            "format": FORMAT,
+            "columns": list(COLUMNS),
+            "scenario": self.scenario.name,
+            "scenario_fingerprint": self.scenario.fingerprint(),
+            "controller": self.label,
+            "settings_digest": _digest(self.settings),
+            "settings": self.settings,
+            "seed_start": self.seeds.start,
+            "runs": len(self.seeds),
+            "noise": self.noise,
+            "fresh": self.fresh,
+            "steps": self.scenario.steps,
+        }
+
+
+def _checked_path(path: Any) -> Path | None:
+    if path is None:
+        return None
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a path or None, got {path!r}")
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"path must be a file (the CSV of rows), got the folder {path}")
+    if not path.parent.is_dir():
+        raise ValueError(f"path's folder does not exist: {path.parent}")
+    return path
+
+
+def _checked_call(
+    make_controller: Any,
+    scenario: Any,
+    runs: Any,
+    workers: Any,
+    seed_start: Any,
+    batch_size: Any,
+    path: Any,
+    name: Any,
+    settings: Any,
+    noise: Any,
+    fresh: Any,
+    confidence: Any,
+    progress: bool,
+) -> _Call:
+    """The arguments of :func:`certify`, checked before anything is built or written."""
+    if not callable(make_controller):
+        raise TypeError(f"make_controller must be callable, got {make_controller!r}")
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    runs = _check_int("runs", runs, 1, MAX_RUNS)
+    seed_start = _check_int("seed_start", seed_start, 0, MAX_SEED - runs + 1)
+    workers = check_workers(workers)
+    if batch_size is not None:
+        batch_size = _check_int("batch_size", batch_size, 1, MAX_RUNS)
+    noise, fresh = check_bool("noise", noise), check_bool("fresh", fresh)
+    if isinstance(confidence, (bool, np.bool_)) or not (
+        isinstance(confidence, (int, float)) and 0 < confidence < 1
+    ):
+        raise ValueError(f"confidence must be a number in (0, 1), got {confidence!r}")
+    if settings is not None and not isinstance(settings, dict):
+        raise TypeError(f"settings must be a dict or None, got {settings!r}")
+    path = _checked_path(path)
+    if workers != 1:
+        check_picklable("make_controller", make_controller, workers)
+        check_picklable("scenario", scenario, workers)
+
+    probe = make_controller()
+    if not callable(probe):
+        raise TypeError(f"make_controller() must return a callable controller, got {probe!r}")
+    if settings is None:
+        settings = controller_settings(probe)
+    try:
+        _digest(settings)
+    except TypeError as exc:
+        raise TypeError(f"settings must be JSON-serialisable, got {settings!r}: {exc}") from None
+    label = _default_name(make_controller) if name is None else str(name)
+    seeds = range(seed_start, seed_start + runs)
+    return _Call(
+        make_controller, scenario, seeds, workers, batch_size, path, label, settings,
+        noise, fresh, float(confidence), bool(progress),
+    )  # fmt: skip
 
 
 def certify(
@@ -742,28 +1063,31 @@ def certify(
     make_controller : callable
         ``make_controller()`` returns a fresh controller. It is called once here (its
         :func:`controller_settings` identify the rows) and then once per run (or per
-        worker, see ``fresh``). For processes and Ray it is pickled: a top-level function
+        task, see ``fresh``). For processes and Ray it is pickled: a top-level function
         or a ``functools.partial`` such as ``partial(mpc.CEC, scenario)``.
     scenario : Scenario
         What to run.
     runs : int
-        Number of seeds, >= 1. Default 1000.
+        Number of seeds, in [1, :data:`MAX_RUNS`] (checked before anything is written).
+        Default 1000.
     workers : None, int or "ray"
         ``None`` or 1: in this process; an int > 1: a pool of that many processes
         ('spawn'; a script needs an ``if __name__ == "__main__":`` guard); ``"ray"``: Ray
         tasks on the cluster at ``RAY_ADDRESS`` when set, else on a local Ray
         (:func:`sim.parallel.init_ray`); a task whose worker dies is retried by Ray.
     seed_start : int
-        The first seed, >= 0.
+        The first seed, >= 0, with ``seed_start + runs − 1 <=`` :data:`MAX_SEED`.
     batch_size : int, optional
-        Seeds per batch, >= 1: the rows are written after each batch, so an interruption
-        loses at most this many runs. Default 25 per parallel worker (at most ``runs``).
+        Seeds per batch, in [1, :data:`MAX_RUNS`]: the rows are written after each batch,
+        so an interruption loses at most this many runs. Default 25 per parallel worker.
     path : path-like, optional
         The CSV file the rows are appended to (its folder must exist), with the metadata
-        sidecar :func:`metadata_path`. If it exists, its rows are kept and only the
-        missing seeds are run; it must be of the same scenario (fingerprint), controller
-        (name and settings), seeds, ``noise`` and ``fresh``. None: nothing is written,
-        nothing resumed.
+        sidecar :func:`metadata_path` and the log :func:`sessions_path`. If it holds rows,
+        they are kept and only the missing seeds are run; it must be of the same scenario
+        (fingerprint), controller (name and settings), seeds, ``noise`` and ``fresh``. The
+        call holds an exclusive lock (:func:`lock_path`) throughout: a second call on the
+        same path meanwhile fails at once with :class:`CertificationLockedError`. None:
+        nothing is written, nothing resumed.
     name : str, optional
         The controller's label; the factory's name by default.
     settings : dict, optional
@@ -774,9 +1098,9 @@ def certify(
     fresh : bool
         Build a fresh controller for every run (default), so that a row is exactly the
         run ``sim.simulate(make_controller(), scenario, seed)`` (and ``track.py --seed``)
-        gives, whatever the controller's ``reset()`` leaves behind. False: one controller
-        per worker, reused (:func:`sim.simulate` calls ``reset()`` before each run) —
-        for controllers that are expensive to build and keep no state between runs.
+        gives, whatever the controller's ``reset()`` leaves behind. False: a controller is
+        reused (:func:`sim.simulate` calls ``reset()`` before each run) — for controllers
+        that are expensive to build and keep no state between runs.
     confidence : float
         Level of the bounds, in (0, 1).
     progress : bool
@@ -790,14 +1114,16 @@ def certify(
     Raises
     ------
     TypeError, ValueError
-        For bad arguments, naming them and the value.
+        For bad arguments, naming them and the value; nothing is written.
     CertificationFileError
-        (a ValueError) if ``path`` holds rows of other arguments or is corrupt.
+        (a ValueError) if ``path`` holds rows of other arguments or is corrupt; the files
+        are left as they were. :class:`CertificationLockedError` if another call holds it.
     RuntimeError
         If a pool worker process dies; the rows of the finished batches are in the file,
         and a rerun continues from there.
     KeyboardInterrupt
-        Passed on after the pool is shut down; the finished batches are in the file.
+        On Ctrl-C, or :class:`Terminated` on SIGTERM, after the workers are stopped: the
+        finished batches are in the file and the call is logged as ``"interrupted"``.
 
     Examples
     --------
@@ -808,172 +1134,130 @@ def certify(
     >>> cert.n_runs, cert.collision_runs  # the starter's P controller cuts through C1
     (4, 4)
     """
-    if not callable(make_controller):
-        raise TypeError(f"make_controller must be callable, got {make_controller!r}")
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-    runs = _check_int("runs", runs, 1)
-    seed_start = _check_int("seed_start", seed_start, 0)
-    workers = check_workers(workers)
-    if batch_size is not None:
-        batch_size = _check_int("batch_size", batch_size, 1)
-    if not isinstance(noise, (bool, np.bool_)):
-        raise TypeError(f"noise must be a bool, got {noise!r}")
-    if not isinstance(fresh, (bool, np.bool_)):
-        raise TypeError(f"fresh must be a bool, got {fresh!r}")
-    noise, fresh = bool(noise), bool(fresh)
-    if not (isinstance(confidence, (int, float)) and 0 < confidence < 1):
-        raise ValueError(f"confidence must be a number in (0, 1), got {confidence!r}")
-    if settings is not None and not isinstance(settings, dict):
-        raise TypeError(f"settings must be a dict or None, got {settings!r}")
-    if path is not None:
-        if not isinstance(path, (str, os.PathLike)):
-            raise TypeError(f"path must be a path or None, got {path!r}")
-        path = Path(path)
-        if path.is_dir():
-            raise ValueError(f"path must be a file (the CSV of rows), got the folder {path}")
-        if not path.parent.is_dir():
-            raise ValueError(f"path's folder does not exist: {path.parent}")
-    if workers != 1:
-        for what, obj in (("make_controller", make_controller), ("scenario", scenario)):
-            try:
-                pickle.dumps(obj)
-            except (pickle.PicklingError, AttributeError, TypeError) as exc:
-                raise TypeError(
-                    f"{what} must be picklable for workers={workers!r} ({_PICKLE_HINT}), "
-                    f"got {obj!r}: {exc}"
-                ) from None
+    call = _checked_call(
+        make_controller, scenario, runs, workers, seed_start, batch_size, path, name,
+        settings, noise, fresh, confidence, progress,
+    )  # fmt: skip
+    store = _Store(call.path, call.metadata())
+    with _Interrupts() as interrupts:
+        done = store.open(call.seeds)
+        try:
+            session, sessions = _run(call, store, done, interrupts)
+        finally:
+            store.close()
+    return _certification(call, done, session, sessions)
 
-    label = _default_name(make_controller) if name is None else str(name)
-    probe = make_controller()
-    if not callable(probe):
-        raise TypeError(f"make_controller() must return a callable controller, got {probe!r}")
-    if settings is None:
-        settings = controller_settings(probe)
+
+def _run(
+    call: _Call, store: _Store, done: dict[int, tuple], interrupts: _Interrupts
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Run the seeds missing from ``done`` into it; returns this call's session and all."""
+    todo = [s for s in call.seeds if s not in done]
+    session: dict[str, Any] = {
+        "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "new_runs": 0,
+        "wall_time_s": 0.0,
+        "workers": str(call.workers),
+        "batch_size": call.batch_size or 1,
+        "interrupted": False,
+        "status": "complete",
+    }
+    if not todo:
+        return session, store.sessions()
+    n_before, executor, t0 = len(done), None, time.perf_counter()
     try:
-        settings_digest = _digest(settings)
-    except TypeError as exc:
-        raise TypeError(f"settings must be JSON-serialisable, got {settings!r}: {exc}") from None
-    seeds = range(seed_start, seed_start + runs)
-
-    done: dict[int, tuple] = {}
-    fh = None
-    if path is not None:
-        meta = {
-            "format": FORMAT,
-            "columns": list(COLUMNS),
-            "scenario": scenario.name,
-            "scenario_fingerprint": scenario.fingerprint(),
-            "controller": label,
-            "settings_digest": settings_digest,
-            "settings": settings,
-            "seed_start": seed_start,
-            "runs": runs,
-            "noise": noise,
-            "fresh": fresh,
-            "steps": scenario.steps,
-        }
-        meta_file = metadata_path(path)
-        if meta_file.exists():
-            _check_metadata(meta_file, meta, path)
-        elif path.exists() and path.stat().st_size > 0:
-            raise CertificationFileError(
-                f"{path} exists without its metadata file {meta_file}: cannot tell what its "
-                "rows are of; use another path"
-            )
-        else:
-            tmp = meta_file.with_name(meta_file.name + ".tmp")
-            tmp.write_text(json.dumps(meta, indent=1) + "\n")
-            os.replace(tmp, meta_file)
-        if path.exists():
-            done = _parse_rows(path, seeds)
-        fh = path.open("a", newline="")
-        if fh.tell() == 0:
-            csv.writer(fh, lineterminator="\n").writerow(COLUMNS)
-            fh.flush()
-            os.fsync(fh.fileno())
-
-    todo = [s for s in seeds if s not in done]
-    executor = None
-    wall = 0.0
-    size = batch_size or 1
-    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    n_before = len(done)
-    interrupted = True
-    try:
-        if todo:
-            if workers == 1:
-                executor = _InProcess(None if fresh else probe, make_controller, scenario, noise)
-            elif workers == "ray":
-                executor = _Ray(make_controller, scenario, noise, fresh)
-            else:
-                executor = _Pool(workers, make_controller, scenario, noise, fresh)
-            size = batch_size or 25 * executor.parallel
-            bar = _progress_bar(progress, runs, len(done), label)
-            hits = sum(1 for r in done.values() if r[7] > 0)
-            t0 = time.perf_counter()
-            try:
-                for start in range(0, len(todo), size):
-                    batch_rows: list[tuple] = []
-                    try:
-                        for rows in executor.run(todo[start : start + size]):
-                            batch_rows.extend(rows)
-                            hits += sum(1 for r in rows if r[7] > 0)
-                            if bar is not None:
-                                bar.set_postfix(collisions=hits, refresh=False)
-                                bar.update(len(rows))
-                    except BrokenProcessPool as exc:
-                        raise RuntimeError(
-                            f"a worker process died ({exc}); {len(done)} of {runs} runs are "
-                            + (f"saved in {path}" if path else "done (no path: not saved)")
-                            + "; run again with the same arguments to continue"
-                        ) from exc
-                    batch_rows.sort()
-                    if fh is not None:
-                        _append(fh, batch_rows)
-                    done.update((r[0], r) for r in batch_rows)
-            finally:
-                wall = time.perf_counter() - t0
-                if bar is not None:
-                    bar.close()
-        interrupted = False
+        executor = _executor(call)
+        session["batch_size"] = call.batch_size or 25 * executor.parallel
+        t0 = time.perf_counter()
+        _run_batches(call, executor, todo, session["batch_size"], store, done, interrupts)
+    except BaseException as exc:
+        stopped = isinstance(exc, KeyboardInterrupt)
+        session["interrupted"] = True
+        session["status"] = "interrupted" if stopped else "failed"
+        session["reason"] = (
+            ("SIGTERM" if isinstance(exc, Terminated) else "KeyboardInterrupt")
+            if stopped
+            else f"{type(exc).__name__}: {exc}"
+        )
+        raise
     finally:
         if executor is not None:
-            executor.close(wait=not interrupted)
-        if fh is not None:
-            fh.close()
-        session = {
-            "started": started,
-            "new_runs": len(done) - n_before,
-            "wall_time_s": wall,
-            "workers": str(workers),
-            "batch_size": size,
-            "interrupted": interrupted,
-        }
-        if path is not None and todo:
-            with sessions_path(path).open("a") as log:
-                log.write(json.dumps(session) + "\n")
-    sessions = _read_sessions(sessions_path(path)) if path is not None else [session]
+            executor.close(wait=not session["interrupted"])
+        session["new_runs"] = len(done) - n_before
+        session["wall_time_s"] = time.perf_counter() - t0
+        session["runs_done"], session["runs"] = len(done), len(call.seeds)
+        sessions = store.log(session)
+    return session, sessions
 
-    table = [done[s] for s in seeds]
+
+def _executor(call: _Call):
+    if call.workers == 1:
+        probe = None if call.fresh else call.make_controller()
+        return _InProcess(probe, call.make_controller, call.scenario, call.noise)
+    if call.workers == "ray":
+        return _Ray(call.make_controller, call.scenario, call.noise, call.fresh)
+    return _Pool(call.workers, call.make_controller, call.scenario, call.noise, call.fresh)
+
+
+def _run_batches(
+    call: _Call,
+    executor: Any,
+    todo: list[int],
+    size: int,
+    store: _Store,
+    done: dict[int, tuple],
+    interrupts: _Interrupts,
+) -> None:
+    """Run ``todo`` in batches of ``size``, appending each batch's rows when it is complete."""
+    bar = _progress_bar(call.progress, len(call.seeds), len(done), call.label)
+    hits = sum(1 for r in done.values() if r[7] > 0)
+    try:
+        for start in range(0, len(todo), size):
+            batch_rows: list[tuple] = []
+            try:
+                for rows in executor.run(todo[start : start + size]):
+                    batch_rows.extend(rows)
+                    hits += sum(1 for r in rows if r[7] > 0)
+                    if bar is not None:
+                        bar.set_postfix(collisions=hits, refresh=False)
+                        bar.update(len(rows))
+            except BrokenProcessPool as exc:
+                saved = f"saved in {call.path}" if call.path else "done (no path: not saved)"
+                raise RuntimeError(
+                    f"a worker process died ({exc}); {len(done)} of {len(call.seeds)} runs are "
+                    f"{saved}; run again with the same arguments to continue"
+                ) from exc
+            batch_rows.sort()
+            with interrupts.held():  # a signal waits until the batch is written and counted
+                store.append(batch_rows)
+                done.update((r[0], r) for r in batch_rows)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _certification(
+    call: _Call, done: dict[int, tuple], session: dict[str, Any], sessions: list[dict[str, Any]]
+) -> Certification:
+    table = [done[s] for s in call.seeds]
     columns = {
         c: np.array([r[i] for r in table], dtype=np.int64 if c in _INT_COLUMNS else float)
         for i, c in enumerate(COLUMNS)
     }
     return Certification(
-        name=label,
-        settings=settings,
-        scenario=scenario,
-        seed_start=seed_start,
+        name=call.label,
+        settings=call.settings,
+        scenario=call.scenario,
+        seed_start=call.seeds.start,
         rows=columns,
-        noise=noise,
-        fresh=fresh,
-        workers=str(workers),
-        batch_size=size,
-        wall_time_s=wall,
-        new_runs=len(todo),
-        path=path,
-        confidence=float(confidence),
+        noise=call.noise,
+        fresh=call.fresh,
+        workers=str(call.workers),
+        batch_size=session["batch_size"],
+        wall_time_s=session["wall_time_s"],
+        new_runs=session["new_runs"],
+        path=call.path,
+        confidence=call.confidence,
         sessions=tuple(x for x in sessions if x.get("new_runs")),
     )
 

@@ -241,10 +241,10 @@ def test_a_csv_without_metadata_or_with_bad_rows_is_refused(tmp_path):
 @pytest.mark.parametrize(
     ("kwargs", "error", "message"),
     [
-        (dict(runs=0), ValueError, "runs must be an int >= 1, got 0"),
-        (dict(runs=2.5), TypeError, "runs must be an int >= 1, got 2.5"),
-        (dict(seed_start=-1), ValueError, "seed_start must be an int >= 0, got -1"),
-        (dict(batch_size=0), ValueError, "batch_size must be an int >= 1, got 0"),
+        (dict(runs=0), ValueError, r"runs must be an int in \[1, 1000000\], got 0"),
+        (dict(runs=2.5), TypeError, r"runs must be an int in \[1, 1000000\], got 2.5"),
+        (dict(seed_start=-1), ValueError, r"seed_start must be an int in \[0, \d+\], got -1"),
+        (dict(batch_size=0), ValueError, r"batch_size must be an int in \[1, 1000000\], got 0"),
         (dict(workers="dask"), ValueError, "workers must be None, an int >= 1 or 'ray'"),
         (dict(workers=0), ValueError, "workers must be None, an int >= 1 or 'ray', got 0"),
         (dict(confidence=1.0), ValueError, "confidence must be a number in"),
@@ -318,7 +318,7 @@ def _run(script, args: list[str], capsys) -> tuple[int, str, str]:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--runs", "0"], "argument --runs: must be an int in [1, 100000000], got '0'"),
+        (["--runs", "0"], "argument --runs: must be an int in [1, 1000000], got '0'"),
         (["--workers", "x"], "argument --workers: must be an int in [1, 1024] or 'ray', got 'x'"),
         (["--solver", "lqr"], "argument --solver: invalid choice: 'lqr'"),
         (["--scenario", "moon"], "argument --scenario: unknown scenario 'moon'; registered:"),
