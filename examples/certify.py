@@ -137,6 +137,36 @@ def _worst_plots(cert: sim.Certification, factory: Callable, args, out: Path) ->
     return lines
 
 
+def write_report(
+    cert: sim.Certification, factory: Callable, args: argparse.Namespace, argv: list[str] | None
+) -> None:
+    """Write report.md, summary.json, the histogram and the worst runs' plots to ``--out``."""
+    table = cert.to_markdown()
+    worst = _worst_plots(cert, factory, args, args.out)
+    fig = cert.plot_histogram(worst=args.worst)
+    fig.savefig(args.out / "min_clearance.png", dpi=120)
+    cert.to_json(args.out / "summary.json")
+    machine = f"{platform.node()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
+    command = shlex.join(["python", "examples/certify.py", *(argv or sys.argv[1:])])
+    report = [
+        f"# Certification: {args.solver} on {cert.scenario.name}",
+        "",
+        f"`{command}` — {machine}; the {cert.n_runs} runs took "
+        f"{sum(x['wall_time_s'] for x in cert.sessions):.0f} s over {len(cert.sessions)} "
+        f"call(s) (workers {', '.join(sorted({x['workers'] for x in cert.sessions}))}); "
+        "timings on a shared machine are rough.",
+        "",
+        table,
+        f"## The {len(worst) - 2} runs closest to an obstacle",
+        "",
+        *worst,
+        "",
+    ]
+    (args.out / "report.md").write_text("\n".join(report))
+    print(table)
+    print(f"Saved {args.out / 'report.md'}, summary.json, min_clearance.png and the worst runs")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     add_scenario_argument(parser)
@@ -217,30 +247,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{cert.new_runs} run now",
             file=sys.stderr,
         )
-    table = cert.to_markdown()
-    worst = _worst_plots(cert, factory, args, args.out)
-    fig = cert.plot_histogram(worst=args.worst)
-    fig.savefig(args.out / "min_clearance.png", dpi=120)
-    cert.to_json(args.out / "summary.json")
-    machine = f"{platform.node()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
-    command = shlex.join(["python", "examples/certify.py", *(argv or sys.argv[1:])])
-    report = [
-        f"# Certification: {args.solver} on {cert.scenario.name}",
-        "",
-        f"`{command}` — {machine}; the {cert.n_runs} runs took "
-        f"{sum(x['wall_time_s'] for x in cert.sessions):.0f} s over {len(cert.sessions)} "
-        f"call(s) (workers {', '.join(sorted({x['workers'] for x in cert.sessions}))}); "
-        "timings on a shared machine are rough.",
-        "",
-        table,
-        f"## The {len(worst) - 2} runs closest to an obstacle",
-        "",
-        *worst,
-        "",
-    ]
-    (args.out / "report.md").write_text("\n".join(report))
-    print(table)
-    print(f"Saved {args.out / 'report.md'}, summary.json, min_clearance.png and the worst runs")
+    write_report(cert, factory, args, argv)
     return 0
 
 

@@ -1,13 +1,18 @@
 """Safety certification: tens of thousands of closed-loop runs, resumable, with exact bounds.
 
 :func:`certify` runs a controller once per noise seed ``seed_start, seed_start + 1, ...`` in
-batches — in this process, in a pool of processes or as Ray tasks — and appends one row
-per seed to a CSV file (flushed and fsynced after every batch). A rerun with the same
-arguments reads the file and runs only the seeds it lacks, so an interrupted certification
-(Ctrl-C, a killed worker) loses at most the batch in flight and never repeats or loses a
+batches — in this process, in a pool of processes or as Ray tasks, through the executor
+:func:`sim.evaluate` uses (:class:`sim.execution.Executor`) — and appends one row per seed
+to a CSV file (flushed and fsynced after every batch). A rerun with the same arguments
+reads the file and runs only the seeds it lacks, so an interrupted certification (Ctrl-C,
+SIGTERM, a killed worker) loses at most the batch in flight and never repeats or loses a
 seed. A sidecar ``<name>.meta.json`` records what the rows are of (the scenario's
 fingerprint, the controller's name and settings, the seed range); a file of other
-arguments is refused.
+arguments is refused. One call at a time holds a results file (``<name>.lock``), and
+every call that ran seeds is logged in ``<name>.sessions.jsonl``.
+
+The code is in three parts: the store (:class:`_Store`: lock, metadata, rows, sessions),
+the run (:func:`_run`, :func:`_run_batches`) and the report (:class:`Certification`).
 
 The :class:`Certification` it returns reports the collision count with the exact
 Clopper–Pearson upper bound on the per-run collision probability (and the same per step),
@@ -18,7 +23,7 @@ a histogram (:meth:`Certification.plot_histogram`) and a markdown table.
 The rows of a seed depend only on the seed, the scenario and the controller, so the same
 seeds give the same rows whatever ``workers`` or the batches are — except the timing
 columns :data:`TIMING_COLUMNS` — provided the controller's ``reset()`` forgets everything
-from the previous run (a worker reuses one controller for its seeds).
+from the previous run (with ``fresh=False`` a task reuses one controller for its seeds).
 """
 
 from __future__ import annotations
@@ -32,23 +37,27 @@ import os
 import signal
 import threading
 import time
-import uuid
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections.abc import Callable, Iterator
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from datetime import datetime, timezone
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.execution import check_picklable, check_workers
-from sim.parallel import exit_with_parent, init_ray
+from sim.execution import (
+    Executor,
+    SeedRunner,
+    check_count,
+    check_picklable,
+    check_workers,
+    chunk_seeds,
+)
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
+from sim.statistics import MetricStats
 from sim.validation import check_bool
 
 try:
@@ -344,14 +353,9 @@ class Certification:
 
     @property
     def error_trans(self) -> tuple[float, float]:
-        """(mean, half-width of the t confidence interval) of ``error_trans`` over the runs."""
-        x = self.rows["error_trans"]
-        if len(x) < 2:
-            return float(x.mean()), math.nan
-        from scipy import stats
-
-        half = stats.t.ppf(0.5 + self.confidence / 2, len(x) - 1) * x.std(ddof=1)
-        return float(x.mean()), float(half / math.sqrt(len(x)))
+        """(mean, half-width of the t interval) of ``error_trans``, by :class:`MetricStats`."""
+        stats = MetricStats.of(self.rows["error_trans"], self.confidence)
+        return stats.mean, stats.half_width
 
     @property
     def runs_per_second(self) -> float:
@@ -511,11 +515,9 @@ class Certification:
         return fig
 
 
-# --------------------------------------------------------------------------- workers
-_WORKER_CONTROLLER: dict[str, Callable] = {}
-
-
+# --------------------------------------------------------------------------- rows
 def _row(result: Result, seed: int) -> tuple:
+    """The CSV row of ``seed``'s run (the :class:`~sim.execution.SeedRunner` record)."""
     clearances = result.clearances[1:]
     hits = np.flatnonzero(result.scenario.in_collision(result.states[1:, :2]))
     ms = result.step_times * 1e3
@@ -533,115 +535,6 @@ def _row(result: Result, seed: int) -> tuple:
         float(ms.mean()),
         float(ms.max()),
     )
-
-
-def _run_seeds(
-    controller: Callable | None,
-    make_controller: Factory,
-    scenario: Scenario,
-    noise: bool,
-    seeds: Sequence[int],
-) -> list[tuple]:
-    """Rows of ``seeds``: with ``controller`` reused, or (None) a fresh one per run."""
-    rows = []
-    for s in seeds:
-        run_controller = make_controller() if controller is None else controller
-        rows.append(_row(simulate(run_controller, scenario, seed=s, noise=noise), s))
-    return rows
-
-
-def _run_chunk(
-    token: str,
-    make_controller: Factory,
-    scenario: Scenario,
-    noise: bool,
-    fresh: bool,
-    seeds: Sequence[int],
-) -> list[tuple]:
-    """Worker entry point: unless ``fresh``, the controller is built once per worker and call."""
-    controller = None
-    if not fresh:
-        controller = _WORKER_CONTROLLER.get(token)
-        if controller is None:
-            _WORKER_CONTROLLER.clear()
-            controller = _WORKER_CONTROLLER[token] = make_controller()
-    return _run_seeds(controller, make_controller, scenario, noise, seeds)
-
-
-def _split(seeds: Sequence[int], parts: int) -> list[list[int]]:
-    parts = max(1, min(parts, len(seeds)))
-    return [c.tolist() for c in np.array_split(np.asarray(seeds, dtype=np.int64), parts)]
-
-
-class _InProcess:
-    parallel = 1
-
-    def __init__(
-        self, controller: Callable | None, factory: Factory, scenario: Scenario, noise: bool
-    ) -> None:
-        self.args = (controller, factory, scenario, noise)
-
-    def run(self, batch: Sequence[int]) -> Iterator[list[tuple]]:
-        for seed in batch:
-            yield _run_seeds(*self.args, [seed])
-
-    def close(self, wait: bool = True) -> None:
-        pass
-
-
-class _Pool:
-    def __init__(
-        self, workers: int, factory: Factory, scenario: Scenario, noise: bool, fresh: bool
-    ) -> None:
-        self.parallel = workers
-        self.args = (uuid.uuid4().hex, factory, scenario, noise, fresh)
-        # 'spawn': fork is unsafe once threads exist (BLAS, CasADi, Ray)
-        self.pool = ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=get_context("spawn"),
-            initializer=exit_with_parent,
-            initargs=(os.getpid(),),
-        )
-
-    def run(self, batch: Sequence[int]) -> Iterator[list[tuple]]:
-        pending = {
-            self.pool.submit(_run_chunk, *self.args, chunk)
-            for chunk in _split(batch, 4 * self.parallel)
-        }
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    yield future.result()
-        finally:
-            for future in pending:
-                future.cancel()
-
-    def close(self, wait: bool = True) -> None:
-        self.pool.shutdown(wait=wait, cancel_futures=True)
-
-
-class _Ray:
-    def __init__(self, factory: Factory, scenario: Scenario, noise: bool, fresh: bool) -> None:
-        self.ray = ray = init_ray("workers='ray'")
-        self.parallel = max(1, int(ray.cluster_resources().get("CPU", 1)))
-        # a task whose worker dies is run again by Ray (max_retries)
-        self.remote = ray.remote(num_cpus=1, max_retries=3)(_run_chunk)
-        self.args = (uuid.uuid4().hex, ray.put(factory), ray.put(scenario), noise, fresh)
-
-    def run(self, batch: Sequence[int]) -> Iterator[list[tuple]]:
-        ray = self.ray
-        pending = [self.remote.remote(*self.args, c) for c in _split(batch, 4 * self.parallel)]
-        try:
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                yield ray.get(done[0])
-        finally:
-            for ref in pending:
-                ray.cancel(ref)
-
-    def close(self, wait: bool = True) -> None:
-        pass
 
 
 # --------------------------------------------------------------------------- file
@@ -883,6 +776,15 @@ class _Store:
             raise
         return done
 
+    @contextlib.contextmanager
+    def opened(self, seeds: range) -> Iterator[dict[int, tuple]]:
+        """:meth:`open`, then :meth:`close` when the block ends."""
+        done = self.open(seeds)
+        try:
+            yield done
+        finally:
+            self.close()
+
     def _read(self, seeds: range) -> dict[int, tuple]:
         path, meta_file = self.path, metadata_path(self.path)
         if not meta_file.exists() and path.exists() and path.stat().st_size > 0:
@@ -930,14 +832,6 @@ class _Store:
 
 
 # --------------------------------------------------------------------------- certify
-def _check_int(name: str, value: Any, low: int, high: int) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int in [{low}, {high}], got {value!r}")
-    if not low <= value <= high:
-        raise ValueError(f"{name} must be an int in [{low}, {high}], got {value!r}")
-    return int(value)
-
-
 @dataclass(frozen=True)
 class _Call:
     """The checked arguments of one :func:`certify` call."""
@@ -1006,11 +900,11 @@ def _checked_call(
         raise TypeError(f"make_controller must be callable, got {make_controller!r}")
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-    runs = _check_int("runs", runs, 1, MAX_RUNS)
-    seed_start = _check_int("seed_start", seed_start, 0, MAX_SEED - runs + 1)
+    runs = check_count("runs", runs, 1, MAX_RUNS)
+    seed_start = check_count("seed_start", seed_start, 0, MAX_SEED - runs + 1)
     workers = check_workers(workers)
     if batch_size is not None:
-        batch_size = _check_int("batch_size", batch_size, 1, MAX_RUNS)
+        batch_size = check_count("batch_size", batch_size, 1, MAX_RUNS)
     noise, fresh = check_bool("noise", noise), check_bool("fresh", fresh)
     if isinstance(confidence, (bool, np.bool_)) or not (
         isinstance(confidence, (int, float)) and 0 < confidence < 1
@@ -1041,70 +935,50 @@ def _checked_call(
 
 
 def certify(
-    make_controller: Factory,
-    scenario: Scenario,
-    runs: int = 1000,
-    workers: int | str | None = None,
-    *,
-    seed_start: int = 0,
-    batch_size: int | None = None,
-    path: str | os.PathLike | None = None,
-    name: str | None = None,
-    settings: dict[str, Any] | None = None,
-    noise: bool = True,
-    fresh: bool = True,
-    confidence: float = 0.95,
-    progress: bool = True,
-) -> Certification:
+    make_controller: Factory, scenario: Scenario, runs: int = 1000,
+    workers: int | str | None = None, *, seed_start: int = 0, batch_size: int | None = None,
+    path: str | os.PathLike | None = None, name: str | None = None,
+    settings: dict[str, Any] | None = None, noise: bool = True, fresh: bool = True,
+    confidence: float = 0.95, progress: bool = True,
+) -> Certification:  # fmt: skip
     """Run seeds ``seed_start ... seed_start + runs − 1`` in batches, resumably, and report.
 
     Parameters
     ----------
     make_controller : callable
-        ``make_controller()`` returns a fresh controller. It is called once here (its
-        :func:`controller_settings` identify the rows) and then once per run (or per
-        task, see ``fresh``). For processes and Ray it is pickled: a top-level function
-        or a ``functools.partial`` such as ``partial(mpc.CEC, scenario)``.
+        Returns a fresh controller; called once here (its :func:`controller_settings`
+        identify the rows), then once per run (per task if not ``fresh``). Pickled for
+        processes and Ray: a top-level function or ``partial(mpc.CEC, scenario)``.
     scenario : Scenario
-        What to run.
     runs : int
-        Number of seeds, in [1, :data:`MAX_RUNS`] (checked before anything is written).
-        Default 1000.
+        Number of seeds, in [1, :data:`MAX_RUNS`]. Default 1000.
     workers : None, int or "ray"
-        ``None`` or 1: in this process; an int > 1: a pool of that many processes
-        ('spawn'; a script needs an ``if __name__ == "__main__":`` guard); ``"ray"``: Ray
-        tasks on the cluster at ``RAY_ADDRESS`` when set, else on a local Ray
-        (:func:`sim.parallel.init_ray`); a task whose worker dies is retried by Ray.
+        1 (None): in this process; an int > 1: that many processes (a script needs an
+        ``if __name__ == "__main__":`` guard); "ray": Ray tasks (:class:`sim.execution.Executor`).
     seed_start : int
         The first seed, >= 0, with ``seed_start + runs − 1 <=`` :data:`MAX_SEED`.
     batch_size : int, optional
-        Seeds per batch, in [1, :data:`MAX_RUNS`]: the rows are written after each batch,
-        so an interruption loses at most this many runs. Default 25 per parallel worker.
+        Seeds per batch, in [1, :data:`MAX_RUNS`]; rows are saved after each batch, so an
+        interruption loses at most one batch. Default 25 per parallel worker.
     path : path-like, optional
-        The CSV file the rows are appended to (its folder must exist), with the metadata
-        sidecar :func:`metadata_path` and the log :func:`sessions_path`. If it holds rows,
-        they are kept and only the missing seeds are run; it must be of the same scenario
-        (fingerprint), controller (name and settings), seeds, ``noise`` and ``fresh``. The
-        call holds an exclusive lock (:func:`lock_path`) throughout: a second call on the
-        same path meanwhile fails at once with :class:`CertificationLockedError`. None:
-        nothing is written, nothing resumed.
+        The CSV the rows are appended to (its folder must exist), with
+        :func:`metadata_path`, :func:`sessions_path` and, during the call, the exclusive
+        :func:`lock_path`. Rows already there are kept (only missing seeds run) if they
+        are of the same scenario, controller (name, settings), seeds, noise and fresh.
+        None: nothing is written or resumed.
     name : str, optional
         The controller's label; the factory's name by default.
     settings : dict, optional
-        What identifies the controller in the metadata (JSON-serialisable); by default
-        :func:`controller_settings` of a freshly built controller.
+        What identifies the controller (JSON-serialisable); :func:`controller_settings`.
     noise : bool
         Run with motion noise (default) or noise-free.
     fresh : bool
-        Build a fresh controller for every run (default), so that a row is exactly the
-        run ``sim.simulate(make_controller(), scenario, seed)`` (and ``track.py --seed``)
-        gives, whatever the controller's ``reset()`` leaves behind. False: a controller is
-        reused (:func:`sim.simulate` calls ``reset()`` before each run) — for controllers
-        that are expensive to build and keep no state between runs.
+        A fresh controller per run (default): a row is exactly ``simulate(make_controller(),
+        scenario, seed)``. False: reused, for controllers that keep no state between runs.
     confidence : float
         Level of the bounds, in (0, 1).
     progress : bool
-        Show a tqdm progress bar (runs, rate, time left, collisions so far) on stderr.
+        Show a tqdm progress bar on stderr.
 
     Returns
     -------
@@ -1114,16 +988,11 @@ def certify(
     Raises
     ------
     TypeError, ValueError
-        For bad arguments, naming them and the value; nothing is written.
-    CertificationFileError
-        (a ValueError) if ``path`` holds rows of other arguments or is corrupt; the files
-        are left as they were. :class:`CertificationLockedError` if another call holds it.
-    RuntimeError
-        If a pool worker process dies; the rows of the finished batches are in the file,
-        and a rerun continues from there.
-    KeyboardInterrupt
-        On Ctrl-C, or :class:`Terminated` on SIGTERM, after the workers are stopped: the
-        finished batches are in the file and the call is logged as ``"interrupted"``.
+        Bad arguments; :class:`CertificationFileError` (:class:`CertificationLockedError`)
+        for a file of other arguments, corrupt (held by another call): nothing is written.
+    RuntimeError, KeyboardInterrupt
+        A worker process died; Ctrl-C (:class:`Terminated`: SIGTERM). The finished batches
+        are saved and the call is logged in :func:`sessions_path`.
 
     Examples
     --------
@@ -1139,12 +1008,8 @@ def certify(
         settings, noise, fresh, confidence, progress,
     )  # fmt: skip
     store = _Store(call.path, call.metadata())
-    with _Interrupts() as interrupts:
-        done = store.open(call.seeds)
-        try:
-            session, sessions = _run(call, store, done, interrupts)
-        finally:
-            store.close()
+    with _Interrupts() as interrupts, store.opened(call.seeds) as done:
+        session, sessions = _run(call, store, done, interrupts)
     return _certification(call, done, session, sessions)
 
 
@@ -1190,32 +1055,40 @@ def _run(
     return session, sessions
 
 
-def _executor(call: _Call):
-    if call.workers == 1:
-        probe = None if call.fresh else call.make_controller()
-        return _InProcess(probe, call.make_controller, call.scenario, call.noise)
-    if call.workers == "ray":
-        return _Ray(call.make_controller, call.scenario, call.noise, call.fresh)
-    return _Pool(call.workers, call.make_controller, call.scenario, call.noise, call.fresh)
+def _executor(call: _Call) -> Executor:
+    """The executor of :mod:`sim.execution`; in this process a controller that is not fresh
+    is kept over all the seeds, as in a worker."""
+    return Executor(call.workers, keep_controllers=True)
 
 
 def _run_batches(
     call: _Call,
-    executor: Any,
+    executor: Executor,
     todo: list[int],
     size: int,
     store: _Store,
     done: dict[int, tuple],
     interrupts: _Interrupts,
 ) -> None:
-    """Run ``todo`` in batches of ``size``, appending each batch's rows when it is complete."""
+    """Run ``todo`` in batches of ``size``, appending each batch's rows when it is complete.
+
+    A batch is split into tasks: one per seed in this process (the progress bar moves per
+    run), else four per worker, or one per worker for a controller that is not fresh (one
+    controller built per task).
+    """
+    runner = SeedRunner(
+        call.make_controller, call.scenario, call.noise, fresh=call.fresh, record=_row
+    )
+    parts = None if executor.workers == 1 else (4 if call.fresh else 1) * executor.parallel
     bar = _progress_bar(call.progress, len(call.seeds), len(done), call.label)
     hits = sum(1 for r in done.values() if r[7] > 0)
     try:
         for start in range(0, len(todo), size):
+            batch = todo[start : start + size]
+            tasks = [(runner, chunk) for chunk in chunk_seeds(batch, parts or len(batch))]
             batch_rows: list[tuple] = []
             try:
-                for rows in executor.run(todo[start : start + size]):
+                for _, rows in executor.stream(tasks):
                     batch_rows.extend(rows)
                     hits += sum(1 for r in rows if r[7] > 0)
                     if bar is not None:

@@ -1,9 +1,9 @@
 """Ray, started once and the same way for every package: on the cluster at ``RAY_ADDRESS``
 when that is set, else a local one.
 
-:func:`exit_with_parent` is the initializer of the process pools of :mod:`sim.execution` and
-:mod:`sim.certify`: a pool worker whose parent is gone (killed, not shut down) exits
-instead of running on as an orphan.
+:func:`exit_with_parent` is the initializer of the process pools of :mod:`sim.execution`
+(the executor of evaluation and certification): a pool worker whose parent is gone (killed,
+not shut down) exits instead of running on as an orphan.
 
 Ray is an optional extra (``pip install -e ".[ray]"``); :func:`init_ray` imports it only
 when called, so importing :mod:`sim` never imports Ray.
