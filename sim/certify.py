@@ -290,7 +290,10 @@ class Certification:
     sessions : tuple of dict
         Every call that ran seeds into the file (:func:`sessions_path`), this one included:
         ``started`` (UTC), ``new_runs``, ``wall_time_s``, ``workers``, ``batch_size``,
-        ``interrupted``.
+        ``interrupted``, ``status`` ("complete", "interrupted" by Ctrl-C or SIGTERM, or
+        "failed"), ``reason`` (when not complete: "SIGTERM", "KeyboardInterrupt" or the
+        error), ``runs_done`` (rows in the file when it ended) and ``runs``. The log also
+        keeps the calls interrupted before their first batch (``new_runs`` 0), left out here.
     """
 
     name: str

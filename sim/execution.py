@@ -225,9 +225,18 @@ class Executor:
                 ray.cancel(ref)
 
     def close(self, wait: bool = True) -> None:
-        """Shut the pool down (``wait``: let running tasks finish; queued ones are cancelled)."""
+        """Shut the pool down; queued tasks are cancelled.
+
+        ``wait``: let running tasks finish and wait for them; else (an interrupt, an error)
+        the worker processes are terminated, so the program can exit at once.
+        """
         if self._pool is not None:
+            # the standard library has no public way to stop running tasks before 3.14
+            processes = list((getattr(self._pool, "_processes", None) or {}).values())
             self._pool.shutdown(wait=wait, cancel_futures=True)
+            if not wait:
+                for process in processes:
+                    process.terminate()
             self._pool = None
         self._kept.clear()
 

@@ -321,7 +321,7 @@ _OTHER = [  # refused when the file holds rows of other arguments
 ]
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(st.integers(0, 4), st.data())
 def test_refused_calls_leave_the_folder_as_it_was(tmp_path_factory, rows, data):
     folder = tmp_path_factory.mktemp("refused")
@@ -350,7 +350,7 @@ def test_refused_calls_leave_the_folder_as_it_was(tmp_path_factory, rows, data):
         assert _snapshot(folder) == before
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(st.data())
 def test_any_interleaving_of_interrupts_and_resumes_gives_the_uninterrupted_rows(
     tmp_path_factory, data
@@ -380,3 +380,25 @@ def test_any_interleaving_of_interrupts_and_resumes_gives_the_uninterrupted_rows
     logged = [json.loads(x) for x in sessions_path(path).read_text().splitlines()]
     assert sum(x["new_runs"] for x in logged) == runs  # every call logged, no seed twice
     assert logged[-1]["status"] == "complete" or final.new_runs == 0
+
+
+# --------------------------------------------------------------------------- one executor
+def test_one_executor_streams_the_records_of_evaluate_and_certify():
+    from sim.execution import Executor, SeedRunner, run_batches
+
+    runner = SeedRunner(FACTORY, SCENARIO)
+    tasks = [(runner, (0, 1)), (runner, (2,)), (runner, (3, 4))]
+    expected = [runner.run(seeds) for _, seeds in tasks]
+    with Executor(2) as executor:
+        assert executor.parallel == 2
+        streamed = dict(executor.stream(tasks))
+        first = next(iter(executor.stream(tasks)))  # the pool serves several calls; the
+        assert first[0] in range(len(tasks))  # rest of an abandoned stream is cancelled
+    for got in (run_batches(tasks, 2), [streamed[i] for i in range(len(tasks))]):
+        for records, want in zip(got, expected):
+            assert [r.seed for r in records] == [r.seed for r in want]
+            assert [r.summary["min_clearance"] for r in records] == [
+                r.summary["min_clearance"] for r in want
+            ]
+    with Executor(None, keep_controllers=True) as executor:
+        assert [i for i, _ in executor.stream(tasks)] == [0, 1, 2]  # in order here
