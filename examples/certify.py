@@ -8,7 +8,10 @@ worst runs with the commands that replay them), ``summary.json``, ``min_clearanc
 (histogram, worst runs marked) and ``worst_<rank>_seed<seed>.png`` (their trajectories).
 
 The default seeds start at 100000, away from the seeds 0-99 the controllers were tuned
-and compared on.
+and compared on. One call at a time per ``OUT`` (a second one fails at once naming the
+first one's pid); Ctrl-C or SIGTERM keep the finished batches (exit 130 or 143) and are
+logged in ``OUT/runs.sessions.jsonl``. ``--runs`` is at most ``sim.certify.MAX_RUNS``
+(1,000,000); ``--policy-file`` is only for ``--solver gpi``.
 
 Examples
 --------

@@ -542,13 +542,25 @@ def _row(result: Result, seed: int) -> tuple:
 
 # --------------------------------------------------------------------------- file
 def _parse_rows(path: Path, seeds: range) -> dict[int, tuple]:
-    """The complete rows in ``path`` (a torn last line, from a kill mid-write, is cut off)."""
+    """The complete rows in ``path`` (a torn last line, from a kill mid-write, is cut off
+    once the rest is known to be good: a refused file is left as it was)."""
     data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
+    complete = data.rfind(b"\n") + 1
+    try:
+        out = _rows_of(path, data[:complete], seeds)
+    except csv.Error as exc:  # a NUL byte, a huge field
+        raise CertificationFileError(f"{path} is corrupt ({exc})") from None
+    if complete < len(data):
         with path.open("r+b") as fh:
-            fh.truncate(data.rfind(b"\n") + 1)
-        data = data[: data.rfind(b"\n") + 1]
-    lines = data.decode().splitlines()
+            fh.truncate(complete)
+    return out
+
+
+def _rows_of(path: Path, data: bytes, seeds: range) -> dict[int, tuple]:
+    try:
+        lines = data.decode().splitlines()
+    except UnicodeDecodeError as exc:
+        raise CertificationFileError(f"{path} is not a text file ({exc})") from None
     if not lines:
         return {}
     reader = csv.reader(lines)
@@ -644,7 +656,12 @@ def _acquire_lock(path: Path) -> int | None:
         return None
     lock = lock_path(path)
     while True:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise CertificationFileError(
+                f"cannot lock {path}: cannot open the lock file {lock} ({exc.strerror})"
+            ) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -402,3 +402,32 @@ def test_one_executor_streams_the_records_of_evaluate_and_certify():
             ]
     with Executor(None, keep_controllers=True) as executor:
         assert [i for i, _ in executor.stream(tasks)] == [0, 1, 2]  # in order here
+
+
+def test_an_unusable_lock_file_is_a_value_error_naming_it(tmp_path):
+    path = tmp_path / "runs.csv"
+    lock_path(path).mkdir()
+    with pytest.raises(CertificationFileError, match=r"cannot lock .*runs\.csv.*runs\.lock"):
+        sim.certify(FACTORY, SCENARIO, runs=2, path=path, **COMMON)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs.lock"]
+
+
+@pytest.mark.parametrize(
+    ("tail", "message"),
+    [
+        (b"1,2\n", "line 4 is corrupt"),
+        (b"\x00\x00,1\n", "corrupt"),
+        (b"\xff\xfe\n", "not a text file"),
+    ],
+)
+def test_a_corrupt_file_with_a_torn_last_line_is_refused_and_left_as_it_was(
+    tmp_path, tail, message
+):
+    path = tmp_path / "runs.csv"
+    sim.certify(FACTORY, SCENARIO, runs=4, path=path, **COMMON)
+    lines = path.read_bytes().splitlines(keepends=True)
+    path.write_bytes(b"".join(lines[:3]) + tail + lines[3][:9])  # + a torn last line
+    before = _snapshot(tmp_path)
+    with pytest.raises(CertificationFileError, match=message):
+        sim.certify(FACTORY, SCENARIO, runs=4, path=path, **COMMON)
+    assert _snapshot(tmp_path) == before
