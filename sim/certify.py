@@ -55,6 +55,7 @@ from sim.execution import (
     check_workers,
     chunk_seeds,
 )
+from sim.parallel import init_ray
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
 from sim.statistics import MetricStats
@@ -936,6 +937,8 @@ def _checked_call(
     if workers != 1:
         check_picklable("make_controller", make_controller, workers)
         check_picklable("scenario", scenario, workers)
+    if workers == "ray":
+        init_ray("workers='ray'")  # Ray missing: an ImportError before anything is written
 
     probe = make_controller()
     if not callable(probe):

@@ -431,3 +431,10 @@ def test_a_corrupt_file_with_a_torn_last_line_is_refused_and_left_as_it_was(
     with pytest.raises(CertificationFileError, match=message):
         sim.certify(FACTORY, SCENARIO, runs=4, path=path, **COMMON)
     assert _snapshot(tmp_path) == before
+
+
+def test_ray_missing_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` raise ImportError
+    with pytest.raises(ImportError, match="needs Ray"):
+        sim.certify(FACTORY, SCENARIO, runs=2, workers="ray", path=tmp_path / "runs.csv")
+    assert list(tmp_path.iterdir()) == []
