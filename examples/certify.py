@@ -8,7 +8,10 @@ worst runs with the commands that replay them), ``summary.json``, ``min_clearanc
 (histogram, worst runs marked) and ``worst_<rank>_seed<seed>.png`` (their trajectories).
 
 The default seeds start at 100000, away from the seeds 0-99 the controllers were tuned
-and compared on.
+and compared on. One call at a time per ``OUT`` (a second one fails at once naming the
+first one's pid); Ctrl-C or SIGTERM keep the finished batches (exit 130 or 143) and are
+logged in ``OUT/runs.sessions.jsonl``. ``--runs`` is at most ``sim.certify.MAX_RUNS``
+(1,000,000); ``--policy-file`` is only for ``--solver gpi``.
 
 Examples
 --------
@@ -21,60 +24,51 @@ Examples
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import shlex
 import sys
 from collections.abc import Callable
-from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 import sim
+import sim.lab.controllers as catalogue
+from sim.lab.certify import MAX_RUNS, MAX_SEED, Terminated
 from sim.lab.cli import (
     ArgumentParser,
-    UsageError,
     add_scenario_argument,
+    blame,
+    controller_name,
     int_in,
     output_dir,
     parse_seed,
     parse_steps,
     parse_workers,
-    periodic_reference_error,
     policy_file,
     run_main,
     scenario_from_args,
 )
+from sim.lab.evaluation import table
 
-SOLVERS = ("sqp", "gpi", "p", "nlp")
 COURSE_STEPS = 240
 
 
 def make_factory(solver: str, scenario: sim.Scenario, policy_file: Path | None) -> Callable:
-    """A picklable factory of the controller ``solver`` (as in examples/track.py)."""
-    if solver == "p":
-        return partial(sim.PController, scenario)
+    """A picklable factory of the controller ``solver`` of :mod:`sim.lab.controllers`."""
     if solver == "gpi":
-        try:
-            import gpi
-        except ImportError as exc:
-            raise UsageError(f"--solver gpi: the gpi package cannot be imported ({exc})") from None
-        _, path, loaded = gpi.solve_cached(scenario, path=policy_file)
-        how = "loaded the cached policy" if loaded else "solved and saved the policy to"
-        print(f"gpi: {how} {path}", file=sys.stderr)
-        return partial(gpi.Policy.load, path, scenario)
-    try:
-        import mpc
-    except ImportError as exc:
-        raise UsageError(f"--solver {solver}: the mpc package cannot be imported ({exc})") from None
-    if solver == "nlp":
-        try:
-            mpc.NLP(scenario, horizon=1)
-        except ImportError as exc:
-            raise UsageError(f"--solver nlp: {exc}") from None
-        return partial(mpc.NLP, scenario)
-    return partial(mpc.CEC, scenario)
+        return catalogue.controller_factory(
+            "gpi",
+            scenario,
+            path=policy_file,
+            report=lambda line: print(f"gpi: {line}", file=sys.stderr),
+        )
+    with blame("--solver", solver):
+        factory = catalogue.controller_factory(solver, scenario)
+        factory()  # a bad backend or a missing dependency shows now, not in a worker
+    return factory
 
 
 def replay_command(args: argparse.Namespace, seed: int) -> str:
@@ -89,11 +83,23 @@ def replay_command(args: argparse.Namespace, seed: int) -> str:
     return shlex.join(cmd)
 
 
+def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse options the chosen solver does not use and a seed range beyond :data:`MAX_SEED`,
+    so that every call that runs can print replay commands that work."""
+    if args.policy_file is not None and args.solver != "gpi":
+        parser.error(
+            f"argument --policy-file: only used with --solver gpi, got --solver {args.solver}"
+        )
+    last = args.seed_start + args.runs - 1
+    if last > MAX_SEED:
+        parser.error(
+            f"argument --seed-start: the last seed {args.seed_start} + {args.runs} - 1 = {last} "
+            f"exceeds {MAX_SEED}"
+        )
+
+
 def _worst_plots(cert: sim.Certification, factory: Callable, args, out: Path) -> list[str]:
-    lines = [
-        "| rank | seed | min clearance [m] | at step | steps in collision | error_trans | replay |",
-        "| ---: | ---: | ---: | ---: | ---: | ---: | --- |",
-    ]
+    cells = []
     for rank, row in enumerate(cert.worst(args.worst), start=1):
         seed, step = row["seed"], row["min_clearance_step"]
         result = cert.replay(factory, seed)
@@ -112,82 +118,27 @@ def _worst_plots(cert: sim.Certification, factory: Callable, args, out: Path) ->
         ax.plot(*result.states[step, :2], "o", ms=12, mfc="none", mec="tab:red", mew=2)
         fig.savefig(out / f"worst_{rank}_seed{seed}.png", dpi=110)
         command = replay_command(args, seed)
-        lines.append(
-            f"| {rank} | {seed} | {row['min_clearance']:.4f} | {step} | {row['collisions']} "
-            f"| {row['error_trans']:.2f} | `{command}` |"
+        cells.append(
+            [
+                rank,
+                seed,
+                f"{row['min_clearance']:.4f}",
+                step,
+                row["collisions"],
+                f"{row['error_trans']:.2f}",
+                f"`{command}`",
+            ]
         )
         print(f"worst #{rank}: seed {seed}, min clearance {row['min_clearance']:.4f} m: {command}")
-    return lines
+    columns = ("rank", "seed", "min clearance [m]", "at step", "steps in collision")
+    columns += ("error_trans", "replay")
+    return table(cells, columns, "rrrrrrl").splitlines()
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(description=__doc__.splitlines()[0])
-    add_scenario_argument(parser)
-    parser.add_argument(
-        "--solver", default="sqp", choices=SOLVERS, help="the controller, as in examples/track.py"
-    )
-    parser.add_argument("--runs", type=int_in(1, 10**8), default=1000, help="seeds (default 1000)")
-    parser.add_argument(
-        "--seed-start",
-        type=parse_seed,
-        default=100000,
-        help="the first seed (default 100000)",
-    )
-    parser.add_argument(
-        "--workers",
-        type=parse_workers,
-        default=None,
-        help="1 (in-process, default), N processes, or 'ray' (RAY_ADDRESS or a local Ray)",
-    )
-    parser.add_argument(
-        "--batch-size",
-        type=int_in(1, 10**6),
-        default=None,
-        help="seeds per batch (rows saved after each; default 25 per worker)",
-    )
-    parser.add_argument("--out", type=output_dir, required=True, help="output folder")
-    parser.add_argument("--steps", type=parse_steps, default=None, help="cut the runs short")
-    parser.add_argument("--worst", type=int_in(0, 1000), default=5, help="worst runs kept (5)")
-    parser.add_argument("--policy-file", type=policy_file, help="GPI policy file (.npz)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = parser.parse_args(argv)
-
-    scenario = scenario_from_args(args)
-    if args.solver == "gpi" and (message := periodic_reference_error(scenario)):
-        raise UsageError(message)
-    args.out.mkdir(parents=True, exist_ok=True)
-    factory = make_factory(args.solver, scenario, args.policy_file)
-    csv_path = args.out / "runs.csv"
-    try:
-        cert = sim.certify(
-            factory,
-            scenario,
-            runs=args.runs,
-            workers=args.workers,
-            seed_start=args.seed_start,
-            batch_size=args.batch_size,
-            path=csv_path,
-            name=args.solver,
-            fresh=args.solver != "gpi",  # a GPI policy is stateless and large to load
-            progress=not args.no_progress,
-        )
-    except RuntimeError as exc:  # a killed worker: the finished batches are saved
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(
-            f"\ninterrupted: the finished batches are in {csv_path}; "
-            "run the same command again to continue",
-            file=sys.stderr,
-        )
-        return 130
-
-    if cert.new_runs < cert.n_runs:
-        print(
-            f"resumed: {cert.n_runs - cert.new_runs} runs read from {csv_path}, "
-            f"{cert.new_runs} run now",
-            file=sys.stderr,
-        )
+def write_report(
+    cert: sim.Certification, factory: Callable, args: argparse.Namespace, argv: list[str] | None
+) -> None:
+    """Write report.md, summary.json, the histogram and the worst runs' plots to ``--out``."""
     table = cert.to_markdown()
     worst = _worst_plots(cert, factory, args, args.out)
     fig = cert.plot_histogram(worst=args.worst)
@@ -212,6 +163,90 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "report.md").write_text("\n".join(report))
     print(table)
     print(f"Saved {args.out / 'report.md'}, summary.json, min_clearance.png and the worst runs")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    add_scenario_argument(parser)
+    parser.add_argument(
+        "--solver",
+        type=controller_name(),
+        default="sqp",
+        help="a controller of sim.lab.controllers, as in examples/track.py (default sqp)",
+    )
+    parser.add_argument(
+        "--runs",
+        type=int_in(1, MAX_RUNS),
+        default=1000,
+        help=f"seeds, <= {MAX_RUNS} (default 1000)",
+    )
+    parser.add_argument(
+        "--seed-start",
+        type=parse_seed,
+        default=100000,
+        help="the first seed (default 100000)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=parse_workers,
+        default=None,
+        help="1 (in-process, default), N processes, or 'ray' (RAY_ADDRESS or a local Ray)",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=int_in(1, MAX_RUNS),
+        default=None,
+        help="seeds per batch (rows saved after each; default 25 per worker)",
+    )
+    parser.add_argument("--out", type=output_dir, required=True, help="output folder")
+    parser.add_argument("--steps", type=parse_steps, default=None, help="cut the runs short")
+    parser.add_argument("--worst", type=int_in(0, 1000), default=5, help="worst runs kept (5)")
+    parser.add_argument("--policy-file", type=policy_file, help="GPI policy file (.npz)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    check_options(parser, args)
+
+    scenario = scenario_from_args(args)
+    factory = make_factory(args.solver, scenario, args.policy_file)
+    csv_path = args.out / "runs.csv"
+    created = not args.out.exists()
+    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        cert = sim.certify(
+            factory,
+            scenario,
+            runs=args.runs,
+            workers=args.workers,
+            seed_start=args.seed_start,
+            batch_size=args.batch_size,
+            path=csv_path,
+            name=args.solver,
+            fresh=args.solver != "gpi",  # a GPI policy is stateless and large to load
+            progress=not args.no_progress,
+        )
+    except (ValueError, TypeError):  # refused: leave no folder behind
+        if created:
+            with contextlib.suppress(OSError):
+                args.out.rmdir()
+        raise
+    except RuntimeError as exc:  # a killed worker: the finished batches are saved
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt as exc:
+        print(
+            f"\ninterrupted{' by SIGTERM' if isinstance(exc, Terminated) else ''}: the finished "
+            f"batches are in {csv_path}; run the same command again to continue",
+            file=sys.stderr,
+        )
+        return 143 if isinstance(exc, Terminated) else 130
+
+    if cert.new_runs < cert.n_runs:
+        print(
+            f"resumed: {cert.n_runs - cert.new_runs} runs read from {csv_path}, "
+            f"{cert.new_runs} run now",
+            file=sys.stderr,
+        )
+    write_report(cert, factory, args, argv)
     return 0
 
 

@@ -1,13 +1,18 @@
 """Safety certification: tens of thousands of closed-loop runs, resumable, with exact bounds.
 
 :func:`certify` runs a controller once per noise seed ``seed_start, seed_start + 1, ...`` in
-batches — in this process, in a pool of processes or as Ray tasks — and appends one row
-per seed to a CSV file (flushed and fsynced after every batch). A rerun with the same
-arguments reads the file and runs only the seeds it lacks, so an interrupted certification
-(Ctrl-C, a killed worker) loses at most the batch in flight and never repeats or loses a
+batches — in this process, in a pool of processes or as Ray tasks, through the executor
+:func:`sim.evaluate` uses (:class:`sim.execution.Executor`) — and appends one row per seed
+to a CSV file (flushed and fsynced after every batch). A rerun with the same arguments
+reads the file and runs only the seeds it lacks, so an interrupted certification (Ctrl-C,
+SIGTERM, a killed worker) loses at most the batch in flight and never repeats or loses a
 seed. A sidecar ``<name>.meta.json`` records what the rows are of (the scenario's
 fingerprint, the controller's name and settings, the seed range); a file of other
-arguments is refused.
+arguments is refused. One call at a time holds a results file (``<name>.lock``), and
+every call that ran seeds is logged in ``<name>.sessions.jsonl``.
+
+The code is in three parts: the store (:class:`_Store`: lock, metadata, rows, sessions),
+the run (:func:`_run`, :func:`_run_batches`) and the report (:class:`Certification`).
 
 The :class:`Certification` it returns reports the collision count with the exact
 Clopper–Pearson upper bound on the per-run collision probability (and the same per step),
@@ -18,46 +23,64 @@ a histogram (:meth:`Certification.plot_histogram`) and a markdown table.
 The rows of a seed depend only on the seed, the scenario and the controller, so the same
 seeds give the same rows whatever ``workers`` or the batches are — except the timing
 columns :data:`TIMING_COLUMNS` — provided the controller's ``reset()`` forgets everything
-from the previous run (a worker reuses one controller for its seeds).
+from the previous run (with ``fresh=False`` a task reuses one controller for its seeds).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import json
 import math
 import os
-import pickle
+import signal
+import threading
 import time
-import uuid
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections.abc import Callable, Iterator
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from datetime import datetime, timezone
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.lab.parallel import exit_with_parent, init_ray
-from sim.lab.runner import check_workers
+from sim.lab.parallel import init_ray
+from sim.lab.runner import (
+    Executor,
+    SeedRunner,
+    check_count,
+    check_picklable,
+    check_workers,
+    chunk_seeds,
+)
+from sim.lab.statistics import MetricStats
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
+from sim.validation import check_bool
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: certify takes no lock
+    fcntl = None
 
 __all__ = [
     "COLUMNS",
     "FORMAT",
+    "MAX_RUNS",
+    "MAX_SEED",
     "QUANTILES",
     "TIMING_COLUMNS",
     "Certification",
     "CertificationFileError",
+    "CertificationLockedError",
+    "Terminated",
     "certify",
     "clopper_pearson",
     "controller_settings",
+    "lock_path",
     "metadata_path",
     "sessions_path",
 ]
@@ -92,16 +115,23 @@ TIMING_COLUMNS: tuple[str, ...] = ("mean_ms", "max_ms")
 #: The quantiles of the minimum clearance that are reported.
 QUANTILES: tuple[float, ...] = (0.001, 0.01, 0.5)
 
-_PICKLE_HINT = (
-    "use a top-level function or a functools.partial of a class or top-level function; "
-    "lambdas and functions defined inside other functions cannot be sent to processes"
-)
+#: Largest ``runs`` of one :func:`certify` call (and ``examples/certify.py --runs``): the
+#: rows are kept in memory, about 0.5 kB each, and a million runs of the course take days.
+MAX_RUNS = 1_000_000
+
+#: Largest seed of a certification, ``seed_start + runs − 1``: the seeds the CSV and
+#: ``examples/track.py --seed`` (the replay commands) take are 63-bit ints.
+MAX_SEED = 2**63 - 1
 
 Factory = Callable[[], Callable]
 
 
 class CertificationFileError(ValueError):
     """The results file cannot be resumed: other arguments, or not a certify file."""
+
+
+class CertificationLockedError(CertificationFileError):
+    """Another :func:`certify` call holds the results file (its message names its pid)."""
 
 
 # --------------------------------------------------------------------------- statistics
@@ -261,7 +291,10 @@ class Certification:
     sessions : tuple of dict
         Every call that ran seeds into the file (:func:`sessions_path`), this one included:
         ``started`` (UTC), ``new_runs``, ``wall_time_s``, ``workers``, ``batch_size``,
-        ``interrupted``.
+        ``interrupted``, ``status`` ("complete", "interrupted" by Ctrl-C or SIGTERM, or
+        "failed"), ``reason`` (when not complete: "SIGTERM", "KeyboardInterrupt" or the
+        error), ``runs_done`` (rows in the file when it ended) and ``runs``. The log also
+        keeps the calls interrupted before their first batch (``new_runs`` 0), left out here.
     """
 
     name: str
@@ -324,14 +357,9 @@ class Certification:
 
     @property
     def error_trans(self) -> tuple[float, float]:
-        """(mean, half-width of the t confidence interval) of ``error_trans`` over the runs."""
-        x = self.rows["error_trans"]
-        if len(x) < 2:
-            return float(x.mean()), math.nan
-        from scipy import stats
-
-        half = stats.t.ppf(0.5 + self.confidence / 2, len(x) - 1) * x.std(ddof=1)
-        return float(x.mean()), float(half / math.sqrt(len(x)))
+        """(mean, half-width of the t interval) of ``error_trans``, by :class:`MetricStats`."""
+        stats = MetricStats.of(self.rows["error_trans"], self.confidence)
+        return stats.mean, stats.half_width
 
     @property
     def runs_per_second(self) -> float:
@@ -491,11 +519,9 @@ class Certification:
         return fig
 
 
-# --------------------------------------------------------------------------- workers
-_WORKER_CONTROLLER: dict[str, Callable] = {}
-
-
+# --------------------------------------------------------------------------- rows
 def _row(result: Result, seed: int) -> tuple:
+    """The CSV row of ``seed``'s run (the :class:`~sim.execution.SeedRunner` record)."""
     clearances = result.clearances[1:]
     hits = np.flatnonzero(result.scenario.in_collision(result.states[1:, :2]))
     ms = result.step_times * 1e3
@@ -515,124 +541,27 @@ def _row(result: Result, seed: int) -> tuple:
     )
 
 
-def _run_seeds(
-    controller: Callable | None,
-    make_controller: Factory,
-    scenario: Scenario,
-    noise: bool,
-    seeds: Sequence[int],
-) -> list[tuple]:
-    """Rows of ``seeds``: with ``controller`` reused, or (None) a fresh one per run."""
-    rows = []
-    for s in seeds:
-        run_controller = make_controller() if controller is None else controller
-        rows.append(_row(simulate(run_controller, scenario, seed=s, noise=noise), s))
-    return rows
-
-
-def _run_chunk(
-    token: str,
-    make_controller: Factory,
-    scenario: Scenario,
-    noise: bool,
-    fresh: bool,
-    seeds: Sequence[int],
-) -> list[tuple]:
-    """Worker entry point: unless ``fresh``, the controller is built once per worker and call."""
-    controller = None
-    if not fresh:
-        controller = _WORKER_CONTROLLER.get(token)
-        if controller is None:
-            _WORKER_CONTROLLER.clear()
-            controller = _WORKER_CONTROLLER[token] = make_controller()
-    return _run_seeds(controller, make_controller, scenario, noise, seeds)
-
-
-def _split(seeds: Sequence[int], parts: int) -> list[list[int]]:
-    parts = max(1, min(parts, len(seeds)))
-    return [c.tolist() for c in np.array_split(np.asarray(seeds, dtype=np.int64), parts)]
-
-
-class _InProcess:
-    parallel = 1
-
-    def __init__(
-        self, controller: Callable | None, factory: Factory, scenario: Scenario, noise: bool
-    ) -> None:
-        self.args = (controller, factory, scenario, noise)
-
-    def run(self, batch: Sequence[int]) -> Iterator[list[tuple]]:
-        for seed in batch:
-            yield _run_seeds(*self.args, [seed])
-
-    def close(self, wait: bool = True) -> None:
-        pass
-
-
-class _Pool:
-    def __init__(
-        self, workers: int, factory: Factory, scenario: Scenario, noise: bool, fresh: bool
-    ) -> None:
-        self.parallel = workers
-        self.args = (uuid.uuid4().hex, factory, scenario, noise, fresh)
-        # 'spawn': fork is unsafe once threads exist (BLAS, CasADi, Ray)
-        self.pool = ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=get_context("spawn"),
-            initializer=exit_with_parent,
-            initargs=(os.getpid(),),
-        )
-
-    def run(self, batch: Sequence[int]) -> Iterator[list[tuple]]:
-        pending = {
-            self.pool.submit(_run_chunk, *self.args, chunk)
-            for chunk in _split(batch, 4 * self.parallel)
-        }
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    yield future.result()
-        finally:
-            for future in pending:
-                future.cancel()
-
-    def close(self, wait: bool = True) -> None:
-        self.pool.shutdown(wait=wait, cancel_futures=True)
-
-
-class _Ray:
-    def __init__(self, factory: Factory, scenario: Scenario, noise: bool, fresh: bool) -> None:
-        self.ray = ray = init_ray("workers='ray'")
-        self.parallel = max(1, int(ray.cluster_resources().get("CPU", 1)))
-        # a task whose worker dies is run again by Ray (max_retries)
-        self.remote = ray.remote(num_cpus=1, max_retries=3)(_run_chunk)
-        self.args = (uuid.uuid4().hex, ray.put(factory), ray.put(scenario), noise, fresh)
-
-    def run(self, batch: Sequence[int]) -> Iterator[list[tuple]]:
-        ray = self.ray
-        pending = [self.remote.remote(*self.args, c) for c in _split(batch, 4 * self.parallel)]
-        try:
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                yield ray.get(done[0])
-        finally:
-            for ref in pending:
-                ray.cancel(ref)
-
-    def close(self, wait: bool = True) -> None:
-        pass
-
-
 # --------------------------------------------------------------------------- file
 def _parse_rows(path: Path, seeds: range) -> dict[int, tuple]:
-    """The complete rows in ``path`` (a torn last line, from a kill mid-write, is cut off)."""
+    """The complete rows in ``path`` (a torn last line, from a kill mid-write, is cut off
+    once the rest is known to be good: a refused file is left as it was)."""
     data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
+    complete = data.rfind(b"\n") + 1
+    try:
+        out = _rows_of(path, data[:complete], seeds)
+    except csv.Error as exc:  # a NUL byte, a huge field
+        raise CertificationFileError(f"{path} is corrupt ({exc})") from None
+    if complete < len(data):
         with path.open("r+b") as fh:
-            fh.truncate(data.rfind(b"\n") + 1)
-        data = data[: data.rfind(b"\n") + 1]
-    lines = data.decode().splitlines()
+            fh.truncate(complete)
+    return out
+
+
+def _rows_of(path: Path, data: bytes, seeds: range) -> dict[int, tuple]:
+    try:
+        lines = data.decode().splitlines()
+    except UnicodeDecodeError as exc:
+        raise CertificationFileError(f"{path} is not a text file ({exc})") from None
     if not lines:
         return {}
     reader = csv.reader(lines)
@@ -710,77 +639,369 @@ def _append(fh, rows: list[tuple]) -> None:
     os.fsync(fh.fileno())
 
 
+# --------------------------------------------------------------------------- lock
+def lock_path(path: str | os.PathLike) -> Path:
+    """The lock file of the results file ``path``: ``runs.csv`` → ``runs.lock``.
+
+    :func:`certify` holds an exclusive ``flock`` on it for the whole call and removes it
+    when it ends; a lock file left by a killed process does not block (the kernel
+    released its lock with the process).
+    """
+    path = Path(path)
+    return path.with_name(path.stem + ".lock")
+
+
+def _acquire_lock(path: Path) -> int | None:
+    """An fd holding the exclusive lock of ``path``'s folder entry; raise if another has it."""
+    if fcntl is None:  # not POSIX: no lock
+        return None
+    lock = lock_path(path)
+    while True:
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise CertificationFileError(
+                f"cannot lock {path}: cannot open the lock file {lock} ({exc.strerror})"
+            ) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip()
+            os.close(fd)
+            who = f"pid {holder}" if holder.isdigit() else "pid unknown"
+            raise CertificationLockedError(
+                f"{path.parent} is in use: another certification ({who}) is writing {path.name} "
+                f"and holds {lock.name}; wait until it ends, or use another path"
+            ) from None
+        except BaseException:
+            os.close(fd)
+            raise
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(lock))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder removed the file as we opened it: lock the new one
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    return fd
+
+
+def _release_lock(path: Path, fd: int | None) -> None:
+    if fd is None:
+        return
+    try:
+        os.unlink(lock_path(path))  # while still holding it: no one locks a removed file
+    except FileNotFoundError:
+        pass
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------- signals
+class Terminated(KeyboardInterrupt):
+    """Raised by :func:`certify` when the process receives SIGTERM during the call.
+
+    A :class:`KeyboardInterrupt`, so ``except KeyboardInterrupt`` handles both; the
+    finished batches are saved, the call is logged as ``"interrupted"`` and the lock is
+    released before it propagates.
+    """
+
+
+class _Interrupts:
+    """SIGTERM (and Ctrl-C) as exceptions in the main thread, held back while rows are written.
+
+    Installed only in the main thread and only over the default handlers, so a program's
+    own handlers (or an ignored SIGINT) are left alone.
+    """
+
+    def __init__(self) -> None:
+        self.holding = False
+        self.pending: int | None = None
+        self.previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _Interrupts:
+        if threading.current_thread() is threading.main_thread():
+            defaults = {signal.SIGTERM: signal.SIG_DFL, signal.SIGINT: signal.default_int_handler}
+            for sig, default in defaults.items():
+                if signal.getsignal(sig) is default:
+                    self.previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.holding:
+            self.pending = signum
+        else:
+            self._raise(signum)
+
+    @staticmethod
+    def _raise(signum: int) -> None:
+        if signum == signal.SIGTERM:
+            raise Terminated("SIGTERM")
+        raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def held(self) -> Iterator[None]:
+        """Signals arriving in the block are raised when it ends."""
+        self.holding = True
+        try:
+            yield
+        finally:
+            self.holding = False
+            if self.pending is not None:
+                signum, self.pending = self.pending, None
+                self._raise(signum)
+
+
+# --------------------------------------------------------------------------- store
+def _has_rows(path: Path) -> bool:
+    """Whether ``path`` holds a complete line after its header (a row, maybe corrupt)."""
+    if not path.exists():
+        return False
+    with path.open("rb") as fh:
+        return fh.read(1 << 16).count(b"\n") >= 2
+
+
+class _Store:
+    """The results file of one call: its rows, metadata, sessions log and lock.
+
+    With ``path`` None nothing is read or written. :meth:`open` takes the lock, then checks
+    the metadata (or writes it for a file without rows) and reads the rows; any error
+    there releases the lock and leaves the files as they were.
+    """
+
+    def __init__(self, path: Path | None, meta: dict[str, Any]) -> None:
+        self.path, self.meta = path, meta
+        self._fh = None
+        self._lock: int | None = None
+
+    def open(self, seeds: range) -> dict[int, tuple]:
+        """Lock the file and return the rows already in it (by seed)."""
+        if self.path is None:
+            return {}
+        self._lock = _acquire_lock(self.path)
+        try:
+            done = self._read(seeds)
+            self._fh = self.path.open("a", newline="")
+            if self._fh.tell() == 0:
+                csv.writer(self._fh, lineterminator="\n").writerow(COLUMNS)
+                self._fh.flush()
+                os.fsync(self._fh.fileno())
+        except BaseException:
+            self.close()
+            raise
+        return done
+
+    @contextlib.contextmanager
+    def opened(self, seeds: range) -> Iterator[dict[int, tuple]]:
+        """:meth:`open`, then :meth:`close` when the block ends."""
+        done = self.open(seeds)
+        try:
+            yield done
+        finally:
+            self.close()
+
+    def _read(self, seeds: range) -> dict[int, tuple]:
+        path, meta_file = self.path, metadata_path(self.path)
+        if not meta_file.exists() and path.exists() and path.stat().st_size > 0:
+            raise CertificationFileError(
+                f"{path} exists without its metadata file {meta_file}: cannot tell what its "
+                "rows are of; use another path"
+            )
+        if _has_rows(path):
+            _check_metadata(meta_file, self.meta, path)
+            return _parse_rows(path, seeds)
+        # no complete row to keep: (re)start the file for these arguments
+        tmp = meta_file.with_name(meta_file.name + ".tmp")
+        tmp.write_text(json.dumps(self.meta, indent=1) + "\n")
+        os.replace(tmp, meta_file)
+        if path.exists():
+            os.truncate(path, 0)
+        return {}
+
+    def append(self, rows: list[tuple]) -> None:
+        """Append ``rows``, flushed and fsynced."""
+        if self._fh is not None:
+            _append(self._fh, rows)
+
+    def log(self, session: dict[str, Any]) -> list[dict[str, Any]]:
+        """Append ``session`` to the sessions log; returns every session logged."""
+        if self.path is None:
+            return [session]
+        log = sessions_path(self.path)
+        with log.open("a") as fh:
+            fh.write(json.dumps(session) + "\n")
+        return _read_sessions(log)
+
+    def close(self) -> None:
+        """Close the file and release the lock."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+        if self.path is not None:
+            _release_lock(self.path, self._lock)
+        self._lock = None
+
+    def sessions(self) -> list[dict[str, Any]]:
+        """The sessions logged so far."""
+        return [] if self.path is None else _read_sessions(sessions_path(self.path))
+
+
 # --------------------------------------------------------------------------- certify
-def _check_int(name: str, value: Any, low: int) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int >= {low}, got {value!r}")
-    if value < low:
-        raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
-    return int(value)
+@dataclass(frozen=True)
+class _Call:
+    """The checked arguments of one :func:`certify` call."""
+
+    make_controller: Factory
+    scenario: Scenario
+    seeds: range
+    workers: int | str
+    batch_size: int | None
+    path: Path | None
+    label: str
+    settings: dict[str, Any]
+    noise: bool
+    fresh: bool
+    confidence: float
+    progress: bool
+
+    def metadata(self) -> dict[str, Any]:
+        """What the rows are of, as written to :func:`metadata_path`."""
+        return {
+            "format": FORMAT,
+            "columns": list(COLUMNS),
+            "scenario": self.scenario.name,
+            "scenario_fingerprint": self.scenario.fingerprint(),
+            "controller": self.label,
+            "settings_digest": _digest(self.settings),
+            "settings": self.settings,
+            "seed_start": self.seeds.start,
+            "runs": len(self.seeds),
+            "noise": self.noise,
+            "fresh": self.fresh,
+            "steps": self.scenario.steps,
+        }
+
+
+def _checked_path(path: Any) -> Path | None:
+    if path is None:
+        return None
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a path or None, got {path!r}")
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"path must be a file (the CSV of rows), got the folder {path}")
+    if not path.parent.is_dir():
+        raise ValueError(f"path's folder does not exist: {path.parent}")
+    return path
+
+
+def _checked_call(
+    make_controller: Any,
+    scenario: Any,
+    runs: Any,
+    workers: Any,
+    seed_start: Any,
+    batch_size: Any,
+    path: Any,
+    name: Any,
+    settings: Any,
+    noise: Any,
+    fresh: Any,
+    confidence: Any,
+    progress: bool,
+) -> _Call:
+    """The arguments of :func:`certify`, checked before anything is built or written."""
+    if not callable(make_controller):
+        raise TypeError(f"make_controller must be callable, got {make_controller!r}")
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    runs = check_count("runs", runs, 1, MAX_RUNS)
+    seed_start = check_count("seed_start", seed_start, 0, MAX_SEED - runs + 1)
+    workers = check_workers(workers)
+    if batch_size is not None:
+        batch_size = check_count("batch_size", batch_size, 1, MAX_RUNS)
+    noise, fresh = check_bool("noise", noise), check_bool("fresh", fresh)
+    if isinstance(confidence, (bool, np.bool_)) or not (
+        isinstance(confidence, (int, float)) and 0 < confidence < 1
+    ):
+        raise ValueError(f"confidence must be a number in (0, 1), got {confidence!r}")
+    if settings is not None and not isinstance(settings, dict):
+        raise TypeError(f"settings must be a dict or None, got {settings!r}")
+    path = _checked_path(path)
+    if workers != 1:
+        check_picklable("make_controller", make_controller, workers)
+        check_picklable("scenario", scenario, workers)
+    if workers == "ray":
+        init_ray("workers='ray'")  # Ray missing: an ImportError before anything is written
+
+    probe = make_controller()
+    if not callable(probe):
+        raise TypeError(f"make_controller() must return a callable controller, got {probe!r}")
+    if settings is None:
+        settings = controller_settings(probe)
+    try:
+        _digest(settings)
+    except TypeError as exc:
+        raise TypeError(f"settings must be JSON-serialisable, got {settings!r}: {exc}") from None
+    label = _default_name(make_controller) if name is None else str(name)
+    seeds = range(seed_start, seed_start + runs)
+    return _Call(
+        make_controller, scenario, seeds, workers, batch_size, path, label, settings,
+        noise, fresh, float(confidence), bool(progress),
+    )  # fmt: skip
 
 
 def certify(
-    make_controller: Factory,
-    scenario: Scenario,
-    runs: int = 1000,
-    workers: int | str | None = None,
-    *,
-    seed_start: int = 0,
-    batch_size: int | None = None,
-    path: str | os.PathLike | None = None,
-    name: str | None = None,
-    settings: dict[str, Any] | None = None,
-    noise: bool = True,
-    fresh: bool = True,
-    confidence: float = 0.95,
-    progress: bool = True,
-) -> Certification:
+    make_controller: Factory, scenario: Scenario, runs: int = 1000,
+    workers: int | str | None = None, *, seed_start: int = 0, batch_size: int | None = None,
+    path: str | os.PathLike | None = None, name: str | None = None,
+    settings: dict[str, Any] | None = None, noise: bool = True, fresh: bool = True,
+    confidence: float = 0.95, progress: bool = True,
+) -> Certification:  # fmt: skip
     """Run seeds ``seed_start ... seed_start + runs − 1`` in batches, resumably, and report.
 
     Parameters
     ----------
     make_controller : callable
-        ``make_controller()`` returns a fresh controller. It is called once here (its
-        :func:`controller_settings` identify the rows) and then once per run (or per
-        worker, see ``fresh``). For processes and Ray it is pickled: a top-level function
-        or a ``functools.partial`` such as ``partial(mpc.CEC, scenario)``.
+        Returns a fresh controller; called once here (its :func:`controller_settings`
+        identify the rows), then once per run (per task if not ``fresh``). Pickled for
+        processes and Ray: a top-level function or ``partial(mpc.CEC, scenario)``.
     scenario : Scenario
-        What to run.
     runs : int
-        Number of seeds, >= 1. Default 1000.
+        Number of seeds, in [1, :data:`MAX_RUNS`]. Default 1000.
     workers : None, int or "ray"
-        ``None`` or 1: in this process; an int > 1: a pool of that many processes
-        ('spawn'; a script needs an ``if __name__ == "__main__":`` guard); ``"ray"``: Ray
-        tasks on the cluster at ``RAY_ADDRESS`` when set, else on a local Ray
-        (:func:`sim.parallel.init_ray`); a task whose worker dies is retried by Ray.
+        1 (None): in this process; an int > 1: that many processes (a script needs an
+        ``if __name__ == "__main__":`` guard); "ray": Ray tasks (:class:`sim.execution.Executor`).
     seed_start : int
-        The first seed, >= 0.
+        The first seed, >= 0, with ``seed_start + runs − 1 <=`` :data:`MAX_SEED`.
     batch_size : int, optional
-        Seeds per batch, >= 1: the rows are written after each batch, so an interruption
-        loses at most this many runs. Default 25 per parallel worker (at most ``runs``).
+        Seeds per batch, in [1, :data:`MAX_RUNS`]; rows are saved after each batch, so an
+        interruption loses at most one batch. Default 25 per parallel worker.
     path : path-like, optional
-        The CSV file the rows are appended to (its folder must exist), with the metadata
-        sidecar :func:`metadata_path`. If it exists, its rows are kept and only the
-        missing seeds are run; it must be of the same scenario (fingerprint), controller
-        (name and settings), seeds, ``noise`` and ``fresh``. None: nothing is written,
-        nothing resumed.
+        The CSV the rows are appended to (its folder must exist), with
+        :func:`metadata_path`, :func:`sessions_path` and, during the call, the exclusive
+        :func:`lock_path`. Rows already there are kept (only missing seeds run) if they
+        are of the same scenario, controller (name, settings), seeds, noise and fresh.
+        None: nothing is written or resumed.
     name : str, optional
         The controller's label; the factory's name by default.
     settings : dict, optional
-        What identifies the controller in the metadata (JSON-serialisable); by default
-        :func:`controller_settings` of a freshly built controller.
+        What identifies the controller (JSON-serialisable); :func:`controller_settings`.
     noise : bool
         Run with motion noise (default) or noise-free.
     fresh : bool
-        Build a fresh controller for every run (default), so that a row is exactly the
-        run ``sim.simulate(make_controller(), scenario, seed)`` (and ``track.py --seed``)
-        gives, whatever the controller's ``reset()`` leaves behind. False: one controller
-        per worker, reused (:func:`sim.simulate` calls ``reset()`` before each run) —
-        for controllers that are expensive to build and keep no state between runs.
+        A fresh controller per run (default): a row is exactly ``simulate(make_controller(),
+        scenario, seed)``. False: reused, for controllers that keep no state between runs.
     confidence : float
         Level of the bounds, in (0, 1).
     progress : bool
-        Show a tqdm progress bar (runs, rate, time left, collisions so far) on stderr.
+        Show a tqdm progress bar on stderr.
 
     Returns
     -------
@@ -790,14 +1011,11 @@ def certify(
     Raises
     ------
     TypeError, ValueError
-        For bad arguments, naming them and the value.
-    CertificationFileError
-        (a ValueError) if ``path`` holds rows of other arguments or is corrupt.
-    RuntimeError
-        If a pool worker process dies; the rows of the finished batches are in the file,
-        and a rerun continues from there.
-    KeyboardInterrupt
-        Passed on after the pool is shut down; the finished batches are in the file.
+        Bad arguments; :class:`CertificationFileError` (:class:`CertificationLockedError`)
+        for a file of other arguments, corrupt (held by another call): nothing is written.
+    RuntimeError, KeyboardInterrupt
+        A worker process died; Ctrl-C (:class:`Terminated`: SIGTERM). The finished batches
+        are saved and the call is logged in :func:`sessions_path`.
 
     Examples
     --------
@@ -808,172 +1026,134 @@ def certify(
     >>> cert.n_runs, cert.collision_runs  # the starter's P controller cuts through C1
     (4, 4)
     """
-    if not callable(make_controller):
-        raise TypeError(f"make_controller must be callable, got {make_controller!r}")
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-    runs = _check_int("runs", runs, 1)
-    seed_start = _check_int("seed_start", seed_start, 0)
-    workers = check_workers(workers)
-    if batch_size is not None:
-        batch_size = _check_int("batch_size", batch_size, 1)
-    if not isinstance(noise, (bool, np.bool_)):
-        raise TypeError(f"noise must be a bool, got {noise!r}")
-    if not isinstance(fresh, (bool, np.bool_)):
-        raise TypeError(f"fresh must be a bool, got {fresh!r}")
-    noise, fresh = bool(noise), bool(fresh)
-    if not (isinstance(confidence, (int, float)) and 0 < confidence < 1):
-        raise ValueError(f"confidence must be a number in (0, 1), got {confidence!r}")
-    if settings is not None and not isinstance(settings, dict):
-        raise TypeError(f"settings must be a dict or None, got {settings!r}")
-    if path is not None:
-        if not isinstance(path, (str, os.PathLike)):
-            raise TypeError(f"path must be a path or None, got {path!r}")
-        path = Path(path)
-        if path.is_dir():
-            raise ValueError(f"path must be a file (the CSV of rows), got the folder {path}")
-        if not path.parent.is_dir():
-            raise ValueError(f"path's folder does not exist: {path.parent}")
-    if workers != 1:
-        for what, obj in (("make_controller", make_controller), ("scenario", scenario)):
-            try:
-                pickle.dumps(obj)
-            except (pickle.PicklingError, AttributeError, TypeError) as exc:
-                raise TypeError(
-                    f"{what} must be picklable for workers={workers!r} ({_PICKLE_HINT}), "
-                    f"got {obj!r}: {exc}"
-                ) from None
+    call = _checked_call(
+        make_controller, scenario, runs, workers, seed_start, batch_size, path, name,
+        settings, noise, fresh, confidence, progress,
+    )  # fmt: skip
+    store = _Store(call.path, call.metadata())
+    with _Interrupts() as interrupts, store.opened(call.seeds) as done:
+        session, sessions = _run(call, store, done, interrupts)
+    return _certification(call, done, session, sessions)
 
-    label = _default_name(make_controller) if name is None else str(name)
-    probe = make_controller()
-    if not callable(probe):
-        raise TypeError(f"make_controller() must return a callable controller, got {probe!r}")
-    if settings is None:
-        settings = controller_settings(probe)
+
+def _run(
+    call: _Call, store: _Store, done: dict[int, tuple], interrupts: _Interrupts
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Run the seeds missing from ``done`` into it; returns this call's session and all."""
+    todo = [s for s in call.seeds if s not in done]
+    session: dict[str, Any] = {
+        "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "new_runs": 0,
+        "wall_time_s": 0.0,
+        "workers": str(call.workers),
+        "batch_size": call.batch_size or 1,
+        "interrupted": False,
+        "status": "complete",
+    }
+    if not todo:
+        return session, store.sessions()
+    n_before, executor, t0 = len(done), None, time.perf_counter()
     try:
-        settings_digest = _digest(settings)
-    except TypeError as exc:
-        raise TypeError(f"settings must be JSON-serialisable, got {settings!r}: {exc}") from None
-    seeds = range(seed_start, seed_start + runs)
-
-    done: dict[int, tuple] = {}
-    fh = None
-    if path is not None:
-        meta = {
-            "format": FORMAT,
-            "columns": list(COLUMNS),
-            "scenario": scenario.name,
-            "scenario_fingerprint": scenario.fingerprint(),
-            "controller": label,
-            "settings_digest": settings_digest,
-            "settings": settings,
-            "seed_start": seed_start,
-            "runs": runs,
-            "noise": noise,
-            "fresh": fresh,
-            "steps": scenario.steps,
-        }
-        meta_file = metadata_path(path)
-        if meta_file.exists():
-            _check_metadata(meta_file, meta, path)
-        elif path.exists() and path.stat().st_size > 0:
-            raise CertificationFileError(
-                f"{path} exists without its metadata file {meta_file}: cannot tell what its "
-                "rows are of; use another path"
-            )
-        else:
-            tmp = meta_file.with_name(meta_file.name + ".tmp")
-            tmp.write_text(json.dumps(meta, indent=1) + "\n")
-            os.replace(tmp, meta_file)
-        if path.exists():
-            done = _parse_rows(path, seeds)
-        fh = path.open("a", newline="")
-        if fh.tell() == 0:
-            csv.writer(fh, lineterminator="\n").writerow(COLUMNS)
-            fh.flush()
-            os.fsync(fh.fileno())
-
-    todo = [s for s in seeds if s not in done]
-    executor = None
-    wall = 0.0
-    size = batch_size or 1
-    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    n_before = len(done)
-    interrupted = True
-    try:
-        if todo:
-            if workers == 1:
-                executor = _InProcess(None if fresh else probe, make_controller, scenario, noise)
-            elif workers == "ray":
-                executor = _Ray(make_controller, scenario, noise, fresh)
-            else:
-                executor = _Pool(workers, make_controller, scenario, noise, fresh)
-            size = batch_size or 25 * executor.parallel
-            bar = _progress_bar(progress, runs, len(done), label)
-            hits = sum(1 for r in done.values() if r[7] > 0)
-            t0 = time.perf_counter()
-            try:
-                for start in range(0, len(todo), size):
-                    batch_rows: list[tuple] = []
-                    try:
-                        for rows in executor.run(todo[start : start + size]):
-                            batch_rows.extend(rows)
-                            hits += sum(1 for r in rows if r[7] > 0)
-                            if bar is not None:
-                                bar.set_postfix(collisions=hits, refresh=False)
-                                bar.update(len(rows))
-                    except BrokenProcessPool as exc:
-                        raise RuntimeError(
-                            f"a worker process died ({exc}); {len(done)} of {runs} runs are "
-                            + (f"saved in {path}" if path else "done (no path: not saved)")
-                            + "; run again with the same arguments to continue"
-                        ) from exc
-                    batch_rows.sort()
-                    if fh is not None:
-                        _append(fh, batch_rows)
-                    done.update((r[0], r) for r in batch_rows)
-            finally:
-                wall = time.perf_counter() - t0
-                if bar is not None:
-                    bar.close()
-        interrupted = False
+        executor = _executor(call)
+        session["batch_size"] = call.batch_size or 25 * executor.parallel
+        t0 = time.perf_counter()
+        _run_batches(call, executor, todo, session["batch_size"], store, done, interrupts)
+    except BaseException as exc:
+        stopped = isinstance(exc, KeyboardInterrupt)
+        session["interrupted"] = True
+        session["status"] = "interrupted" if stopped else "failed"
+        session["reason"] = (
+            ("SIGTERM" if isinstance(exc, Terminated) else "KeyboardInterrupt")
+            if stopped
+            else f"{type(exc).__name__}: {exc}"
+        )
+        raise
     finally:
         if executor is not None:
-            executor.close(wait=not interrupted)
-        if fh is not None:
-            fh.close()
-        session = {
-            "started": started,
-            "new_runs": len(done) - n_before,
-            "wall_time_s": wall,
-            "workers": str(workers),
-            "batch_size": size,
-            "interrupted": interrupted,
-        }
-        if path is not None and todo:
-            with sessions_path(path).open("a") as log:
-                log.write(json.dumps(session) + "\n")
-    sessions = _read_sessions(sessions_path(path)) if path is not None else [session]
+            executor.close(wait=not session["interrupted"])
+        session["new_runs"] = len(done) - n_before
+        session["wall_time_s"] = time.perf_counter() - t0
+        session["runs_done"], session["runs"] = len(done), len(call.seeds)
+        sessions = store.log(session)
+    return session, sessions
 
-    table = [done[s] for s in seeds]
+
+def _executor(call: _Call) -> Executor:
+    """The executor of :mod:`sim.lab.runner`; in this process a controller that is not fresh
+    is kept over all the seeds, as in a worker."""
+    return Executor(call.workers, keep_controllers=True)
+
+
+def _run_batches(
+    call: _Call,
+    executor: Executor,
+    todo: list[int],
+    size: int,
+    store: _Store,
+    done: dict[int, tuple],
+    interrupts: _Interrupts,
+) -> None:
+    """Run ``todo`` in batches of ``size``, appending each batch's rows when it is complete.
+
+    A batch is split into tasks: one per seed in this process (the progress bar moves per
+    run), else four per worker, or one per worker for a controller that is not fresh (one
+    controller built per task).
+    """
+    runner = SeedRunner(
+        call.make_controller, call.scenario, call.noise, fresh=call.fresh, record=_row
+    )
+    parts = None if executor.workers == 1 else (4 if call.fresh else 1) * executor.parallel
+    bar = _progress_bar(call.progress, len(call.seeds), len(done), call.label)
+    hits = sum(1 for r in done.values() if r[7] > 0)
+    try:
+        for start in range(0, len(todo), size):
+            batch = todo[start : start + size]
+            tasks = [(runner, chunk) for chunk in chunk_seeds(batch, parts or len(batch))]
+            batch_rows: list[tuple] = []
+            try:
+                for _, rows in executor.stream(tasks):
+                    batch_rows.extend(rows)
+                    hits += sum(1 for r in rows if r[7] > 0)
+                    if bar is not None:
+                        bar.set_postfix(collisions=hits, refresh=False)
+                        bar.update(len(rows))
+            except BrokenProcessPool as exc:
+                saved = f"saved in {call.path}" if call.path else "done (no path: not saved)"
+                raise RuntimeError(
+                    f"a worker process died ({exc}); {len(done)} of {len(call.seeds)} runs are "
+                    f"{saved}; run again with the same arguments to continue"
+                ) from exc
+            batch_rows.sort()
+            with interrupts.held():  # a signal waits until the batch is written and counted
+                store.append(batch_rows)
+                done.update((r[0], r) for r in batch_rows)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _certification(
+    call: _Call, done: dict[int, tuple], session: dict[str, Any], sessions: list[dict[str, Any]]
+) -> Certification:
+    table = [done[s] for s in call.seeds]
     columns = {
         c: np.array([r[i] for r in table], dtype=np.int64 if c in _INT_COLUMNS else float)
         for i, c in enumerate(COLUMNS)
     }
     return Certification(
-        name=label,
-        settings=settings,
-        scenario=scenario,
-        seed_start=seed_start,
+        name=call.label,
+        settings=call.settings,
+        scenario=call.scenario,
+        seed_start=call.seeds.start,
         rows=columns,
-        noise=noise,
-        fresh=fresh,
-        workers=str(workers),
-        batch_size=size,
-        wall_time_s=wall,
-        new_runs=len(todo),
-        path=path,
-        confidence=float(confidence),
+        noise=call.noise,
+        fresh=call.fresh,
+        workers=str(call.workers),
+        batch_size=session["batch_size"],
+        wall_time_s=session["wall_time_s"],
+        new_runs=session["new_runs"],
+        path=call.path,
+        confidence=call.confidence,
         sessions=tuple(x for x in sessions if x.get("new_runs")),
     )
 
