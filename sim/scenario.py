@@ -14,11 +14,14 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.references import Lissajous
+from sim.references import MAX_PERIOD, Lissajous
 from sim.scenario_toml import write_toml
-from sim.validation import check_array, check_int, check_number
+from sim.validation import COORDINATE_LIMIT, check_array, check_int, check_number
 
 __all__ = [
+    "COORDINATE_LIMIT",
+    "MAX_OBSTACLES",
+    "MAX_PERIOD",
     "MAX_STEPS",
     "REFERENCE_HORIZON_ALLOWANCE",
     "Scenario",
@@ -67,7 +70,8 @@ def check_reference_values(values, steps, what: str = "reference") -> NDArray[np
     ------
     ValueError
         Naming ``reference``, the first bad step and its value, if the output has the wrong
-        shape, is not numeric or is not finite.
+        shape, is not numeric, is not finite or has a position (x, y) beyond
+        ±:data:`~sim.validation.COORDINATE_LIMIT`.
     """
     steps = np.asarray(steps)
     try:
@@ -92,6 +96,13 @@ def check_reference_values(values, steps, what: str = "reference") -> NDArray[np
             f"{what}(k) must be finite, got {arr[i].tolist()} at step k={int(steps[i])} "
             f"({bad.size} non-finite steps in {int(steps[0])}..{int(steps[-1])})"
         )
+    far = np.flatnonzero(np.max(np.abs(arr[:, :2]), axis=1, initial=0.0) > COORDINATE_LIMIT)
+    if far.size:
+        i = far[0]
+        raise ValueError(
+            f"{what}(k) positions must lie within +-COORDINATE_LIMIT = {COORDINATE_LIMIT:g} m "
+            f"(sim.validation.COORDINATE_LIMIT), got {arr[i].tolist()} at step k={int(steps[i])}"
+        )
     return arr
 
 
@@ -112,8 +123,14 @@ def _short(value) -> str:
 
 
 #: Largest ``steps`` accepted: a run keeps all of its states, so a bound keeps a typo from
-#: becoming a MemoryError (10^6 steps are 40 MB of states, controls and references).
+#: becoming a MemoryError (10^6 steps are 40 MB of states, controls and references). A
+#: reference's period is bounded alike (:data:`MAX_PERIOD`, the same number).
 MAX_STEPS = 1_000_000
+
+#: Largest number of obstacles: a run computes the clearance of every state to every
+#: obstacle, so 10^4 obstacles keep a run of 240 steps at 20 MB (checked before the
+#: obstacles are converted).
+MAX_OBSTACLES = 10_000
 
 
 def _is_array_like(value) -> bool:
@@ -159,8 +176,12 @@ class Scenario:
     ValueError
         Naming the field and the value, for wrong shapes, non-numeric or non-finite numbers,
         radius <= 0, dt <= 0, negative noise, empty or reversed ranges, steps outside
-        [1, :data:`MAX_STEPS`], x0 inside an obstacle or outside the bounds, or a reference
-        that fails, has the wrong shape or is not finite at some step a run can ask for: one
+        [1, :data:`MAX_STEPS`], more than :data:`MAX_OBSTACLES` obstacles, bounds or
+        obstacles (centre or radius) beyond ±:data:`COORDINATE_LIMIT` (10^9 m, so that no
+        distance overflows), a reference
+        period above :data:`MAX_PERIOD`, x0 inside an obstacle or outside the bounds, or a
+        reference that fails, has the wrong shape, is not finite or lies beyond the
+        coordinate limit at some step a run can ask for: one
         period when ``reference.period`` is set, else ``steps`` + 1 +
         :data:`REFERENCE_HORIZON_ALLOWANCE` steps (the message names the step and value).
     TypeError
@@ -184,6 +205,15 @@ class Scenario:
             raise TypeError(f"name must be a str, got {self.name!r}")
         if not callable(self.reference):
             raise ValueError(f"reference must be callable, got {self.reference!r}")
+        try:
+            count = len(self.obstacles)
+        except TypeError:
+            count = None
+        if count is not None and count > MAX_OBSTACLES:
+            raise ValueError(
+                f"obstacles must hold at most MAX_OBSTACLES = {MAX_OBSTACLES} rows "
+                f"(sim.scenario.MAX_OBSTACLES), got {count}"
+            )
         obstacles = np.asarray(self.obstacles) if _is_array_like(self.obstacles) else None
         if obstacles is not None and obstacles.shape in ((0,), (0, 3)):
             obstacles = np.zeros((0, 3))  # no obstacles: [] or an empty (0, 3) array
@@ -193,6 +223,13 @@ class Scenario:
             )
         if np.any(obstacles[:, 2] <= 0):
             raise ValueError(f"obstacles radius must be > 0, got radii {obstacles[:, 2].tolist()}")
+        far = np.flatnonzero(np.max(np.abs(obstacles), axis=1, initial=0.0) > COORDINATE_LIMIT)
+        if far.size:
+            raise ValueError(
+                f"obstacles (x, y, radius) must lie within +-COORDINATE_LIMIT = "
+                f"{COORDINATE_LIMIT:g} m (sim.validation.COORDINATE_LIMIT), got obstacles"
+                f"[{far[0]}] = {obstacles[far[0]].tolist()}"
+            )
         obstacles.setflags(write=False)
         set_(self, "obstacles", obstacles)
 
@@ -211,6 +248,11 @@ class Scenario:
                 f"bounds must be (xmin, xmax, ymin, ymax) with xmin < xmax and ymin < ymax, "
                 f"got {bounds!r}"
             )
+        if max(map(abs, bounds)) > COORDINATE_LIMIT:
+            raise ValueError(
+                f"bounds must lie within +-COORDINATE_LIMIT = {COORDINATE_LIMIT:g} m "
+                f"(sim.validation.COORDINATE_LIMIT), got {bounds!r}"
+            )
         set_(self, "bounds", bounds)
 
         x0 = np.array(_float_tuple("x0", self.x0, 3))
@@ -227,6 +269,11 @@ class Scenario:
         period = getattr(self.reference, "period", None)
         if period is not None:
             check_int("reference.period", period, 1)
+            if period > MAX_PERIOD:
+                raise ValueError(
+                    f"reference.period must be <= MAX_PERIOD = {MAX_PERIOD} "
+                    f"(sim.references.MAX_PERIOD), got {period!r}"
+                )
             n = int(period)
         else:
             n = self.steps + 1 + REFERENCE_HORIZON_ALLOWANCE

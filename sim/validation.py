@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "COORDINATE_LIMIT",
     "check_array",
     "check_bool",
     "check_int",
@@ -22,6 +23,14 @@ __all__ = [
     "check_seed",
     "check_weight_matrix",
 ]
+
+
+#: Largest absolute coordinate (or radius), in metres, of a scenario: the box, the obstacles,
+#: the reference's positions and a :class:`~sim.Waypoints` path's points. 10^9 m keeps every
+#: distance and its square far from overflow (so that a point inside an obstacle is never
+#: taken for one outside because ``hypot`` overflowed) and a position at sub-micrometre
+#: resolution.
+COORDINATE_LIMIT = 1e9
 
 
 def check_int(name: str, value: Any, minimum: int, maximum: int | None = None) -> int:
