@@ -70,7 +70,8 @@ def make_scenario(name: str | os.PathLike, /, **overrides) -> Scenario:
     ----------
     name : str or path
         A registered name (see :func:`list_scenarios`) or the path of a scenario file
-        (ending in ``.toml``; see :func:`sim.load_scenario`).
+        (a path-like object, or a str ending in ``.toml`` in any case: ``LAB.TOML`` is the
+        scenario ``LAB``; see :func:`sim.load_scenario`).
     **overrides
         Scenario fields to change (``steps=100``, ``noise_std=(...)``, ...), validated.
 
@@ -84,7 +85,10 @@ def make_scenario(name: str | os.PathLike, /, **overrides) -> Scenario:
     ------
     ValueError
         For an unknown name (the message lists the known ones), an unknown override field,
-        or a bad override value or file.
+        or a bad override value or file (one that is not a readable regular file, or is
+        too large, deep or wrong; the message names the file).
+    FileNotFoundError
+        For a missing file (also a ``ValueError``).
     TypeError
         If a factory does not return a Scenario.
     """

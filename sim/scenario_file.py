@@ -20,12 +20,19 @@ The format (every key but ``[reference].type`` may be omitted)::
 Omitted scenario keys take the :class:`~sim.Scenario` defaults and omitted reference keys
 the class's. Floats are written with ``repr`` precision, so a saved scenario loads back
 exactly. Every problem with a file (TOML syntax, an unknown key, a wrong type, a bad
-value) is a ``ValueError`` naming the file, the key and the value.
+value) is a ``ValueError`` naming the file, the key and the value: so is a path that is
+not a regular file (a directory, a FIFO, a device: refused before it is opened, so that
+nothing blocks), a path under a file, an unreadable file, a file larger than
+:data:`MAX_FILE_BYTES` (1 MiB), a file that is not UTF-8 (a UTF-8 byte-order mark is
+allowed) and TOML nested too deeply to parse. A missing file is a ``FileNotFoundError``
+that is also a ``ValueError``. The suffix ``.toml`` is matched in any case: ``LAB.TOML``
+is the scenario ``LAB``, as for :func:`sim.make_scenario`.
 """
 
 from __future__ import annotations
 
 import os
+import stat
 import sys
 from pathlib import Path
 from typing import Any
@@ -34,14 +41,19 @@ import numpy as np
 
 from sim.references import Circle, Lemniscate, Lissajous, Waypoints
 from sim.scenario import Scenario
-from sim.scenario_toml import write_toml
+from sim.scenario_toml import MAX_FILE_BYTES, write_toml
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["load_scenario", "save_scenario"]
+__all__ = ["MAX_FILE_BYTES", "load_scenario", "save_scenario"]
+
+
+class _MissingScenarioFile(FileNotFoundError, ValueError):
+    """A scenario file that does not exist: a FileNotFoundError and a ValueError."""
+
 
 # key -> kind; kinds: "float", "int", "bool", "str", ("floats", n), ("rows", n)
 _TOP: dict[str, Any] = {
@@ -96,6 +108,15 @@ def _kind_text(kind) -> str:
     ]
 
 
+def _short(value) -> str:
+    """``repr(value)``, cut to 200 characters (a value of a file can be huge or deep)."""
+    try:
+        text = repr(value)
+    except (RecursionError, ValueError):
+        text = f"<a {type(value).__name__} nested too deeply to show>"
+    return text if len(text) <= 200 else text[:200] + "..."
+
+
 def _is_number(value) -> bool:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return False
@@ -133,7 +154,7 @@ def _convert(path: Path, key: str, value, kind):
             )
             out = np.array(value, dtype=float).reshape(-1, n) if ok else None
     if not ok:
-        raise ValueError(f"{path}: {key} must be {_kind_text(kind)}, got {value!r}")
+        raise ValueError(f"{path}: {key} must be {_kind_text(kind)}, got {_short(value)}")
     return out
 
 
@@ -141,9 +162,72 @@ def _check_keys(path: Path, table: dict, allowed, where: str) -> None:
     unknown = [k for k in table if k not in allowed]
     if unknown:
         raise ValueError(
-            f"{path}: unknown key {where}{unknown[0]!r} = {table[unknown[0]]!r}; "
+            f"{path}: unknown key {where}{unknown[0]!r} = {_short(table[unknown[0]])}; "
             f"known keys: {', '.join(allowed)}"
         )
+
+
+def _file_kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def _read_text(path: Path) -> str:
+    """The text of the scenario file ``path``; every failure names the file.
+
+    The path is checked with ``stat`` before it is opened (a FIFO or a device is refused
+    without opening it, so nothing blocks), opened non-blocking and checked again on the
+    open descriptor (in case it was replaced in between), and read up to
+    :data:`MAX_FILE_BYTES`.
+    """
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise _MissingScenarioFile(f"scenario file {str(path)!r} does not exist") from None
+    except (OSError, ValueError) as exc:  # a path under a file, a loop, a NUL byte, ...
+        reason = getattr(exc, "strerror", None) or str(exc)
+        raise ValueError(f"{path}: cannot read the scenario file: {reason}") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise ValueError(
+            f"{path}: a scenario file must be a regular file, got {_file_kind(info.st_mode)}"
+        )
+    if info.st_size > MAX_FILE_BYTES:
+        raise ValueError(
+            f"{path}: a scenario file must be at most MAX_FILE_BYTES = {MAX_FILE_BYTES} "
+            f"bytes, got {info.st_size} bytes"
+        )
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+    flags |= getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(path, flags)
+        with os.fdopen(fd, "rb") as file:
+            mode = os.fstat(file.fileno()).st_mode
+            if not stat.S_ISREG(mode):
+                raise ValueError(
+                    f"{path}: a scenario file must be a regular file, got {_file_kind(mode)}"
+                )
+            data = file.read(MAX_FILE_BYTES + 1)
+    except FileNotFoundError:
+        raise _MissingScenarioFile(f"scenario file {str(path)!r} does not exist") from None
+    except OSError as exc:  # unreadable (permissions), an I/O error
+        reason = exc.strerror or str(exc)
+        raise ValueError(f"{path}: cannot read the scenario file: {reason}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ValueError(
+            f"{path}: a scenario file must be at most MAX_FILE_BYTES = {MAX_FILE_BYTES} "
+            f"bytes, got more"
+        )
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a UTF-8 text file ({exc.reason})") from None
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:
@@ -152,48 +236,63 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     Parameters
     ----------
     path : str or path-like
-        The ``.toml`` file.
+        The ``.toml`` file (the suffix in any case), a regular file of at most
+        :data:`MAX_FILE_BYTES` bytes of UTF-8.
 
     Returns
     -------
     Scenario
-        Validated; named by its ``name`` key, else by the file's name without ``.toml``.
+        Validated; named by its ``name`` key, else by the file's name without its
+        ``.toml`` suffix (matched in any case: ``LAB.TOML`` gives ``LAB``).
 
     Raises
     ------
     FileNotFoundError
-        If there is no such file.
+        If there is no such file (the exception is also a ``ValueError``).
     ValueError
-        For a file that is not TOML, an unknown key, a value of the wrong type or a bad
-        value; the message names the file, the key and the value.
+        For a path that is not a readable regular file (a directory, a FIFO, a device, a
+        path under a file, no read permission), a file larger than :data:`MAX_FILE_BYTES`,
+        a file that is not UTF-8 TOML or is nested too deeply, an unknown key, a value of
+        the wrong type or a bad value; the message names the file (and the key and the
+        value).
+    TypeError
+        If ``path`` is not a str or a path-like object.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a str or a path-like object, got {_short(path)}")
     path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise FileNotFoundError(f"scenario file {str(path)!r} does not exist") from None
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"{path}: not a UTF-8 text file ({exc.reason})") from None
+    text = _read_text(path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: not a usable TOML file: nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        return _scenario_of(path, data)
+    except RecursionError:
+        raise ValueError(f"{path}: not a usable scenario file: nested too deeply") from None
 
+
+def _scenario_of(path: Path, data: dict) -> Scenario:
+    """The scenario of the parsed file ``data`` (every error names ``path``)."""
     _check_keys(path, data, [*_TOP, "reference"], "")
     if "reference" not in data:
         raise ValueError(f"{path}: missing the [reference] table (with at least type = ...)")
     table = data["reference"]
     if not isinstance(table, dict):
-        raise ValueError(f"{path}: reference must be a table [reference], got {table!r}")
+        raise ValueError(f"{path}: reference must be a table [reference], got {_short(table)}")
     if "type" not in table:
         raise ValueError(
             f"{path}: [reference] needs a type, one of {', '.join(map(repr, _REFERENCES))}"
         )
     ref_type = table["type"]
-    if ref_type not in _REFERENCES:
+    if not isinstance(ref_type, str) or ref_type not in _REFERENCES:
         raise ValueError(
             f"{path}: reference.type must be one of {', '.join(map(repr, _REFERENCES))}, "
-            f"got {ref_type!r}"
+            f"got {_short(ref_type)}"
         )
     cls, schema = _REFERENCES[ref_type]
     ref_keys = {k: v for k, v in table.items() if k != "type"}
@@ -208,15 +307,15 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         kwargs["center"] = tuple(kwargs["center"])
     try:
         reference = cls(**kwargs)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, ArithmeticError) as exc:
         raise ValueError(f"{path}: [reference] (type {ref_type!r}): {exc}") from None
-    fields.setdefault("name", path.name[: -len(".toml")] if path.suffix == ".toml" else path.name)
+    fields.setdefault("name", path.stem if path.suffix.lower() == ".toml" else path.name)
     fields.setdefault("obstacles", np.zeros((0, 3)))
-    if "x0" not in fields:
-        fields["x0"] = np.asarray(reference(0), dtype=float)
     try:
+        if "x0" not in fields:
+            fields["x0"] = np.asarray(reference(0), dtype=float)
         return Scenario(reference=reference, **fields)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, ArithmeticError) as exc:
         raise ValueError(f"{path}: {exc}") from None
 
 
@@ -239,7 +338,10 @@ def save_scenario(scenario: Scenario, path: str | os.PathLike) -> Path:
     Raises
     ------
     ValueError
-        If the reference is of a kind the format cannot express (nothing is written).
+        If the reference is of a kind the format cannot express, if the file would exceed
+        :data:`MAX_FILE_BYTES`, or if ``path`` is not a regular file (a directory, a FIFO:
+        refused without blocking) or cannot be written (nothing is written; the message
+        names the file).
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,7 +21,12 @@ from sim.references import Circle, Lemniscate, Lissajous, Waypoints
 if TYPE_CHECKING:
     from sim.scenario import Scenario
 
-__all__ = ["write_toml"]
+__all__ = ["MAX_FILE_BYTES", "write_toml"]
+
+#: Largest scenario file read or written, in bytes (1 MiB: a path of
+#: :data:`~sim.references.MAX_WAYPOINTS` points takes about 0.5 MB), checked before the
+#: file is read, or before it is written.
+MAX_FILE_BYTES = 1 << 20
 
 
 def _toml_string(text: str) -> str:
@@ -97,7 +103,11 @@ def write_toml(scenario: Scenario, path: str | os.PathLike) -> Path:
     Raises
     ------
     ValueError
-        If the reference is of a kind the format cannot express (nothing is written).
+        If the reference is of a kind the format cannot express, if the text would exceed
+        :data:`MAX_FILE_BYTES` (a name of a million characters), or if ``path`` is not a
+        regular file (a directory, a FIFO: refused without blocking), lies under a file,
+        in a missing directory or cannot be written; nothing is written then, and the
+        message names the file.
     """
     path = Path(path)
     reference = _reference_table(scenario)
@@ -116,5 +126,36 @@ def write_toml(scenario: Scenario, path: str | os.PathLike) -> Path:
     lines += [_toml_line(key, value) for key, value in top.items()]
     lines += ["", "[reference]"]
     lines += [_toml_line(key, value) for key, value in reference.items()]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    data = ("\n".join(lines) + "\n").encode("utf-8")
+    if len(data) > MAX_FILE_BYTES:
+        raise ValueError(
+            f"{path}: a scenario file must be at most MAX_FILE_BYTES = {MAX_FILE_BYTES} "
+            f"bytes, this one would take {len(data)} (the name is {len(scenario.name)} "
+            "characters long)"
+        )
+    _write_bytes(path, data)
     return path
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to the regular file ``path`` without blocking; errors name the file."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        mode = None
+    except (OSError, ValueError) as exc:
+        reason = getattr(exc, "strerror", None) or str(exc)
+        raise ValueError(f"{path}: cannot write the scenario file: {reason}") from None
+    if mode is not None and not stat.S_ISREG(mode):
+        raise ValueError(f"{path}: cannot write the scenario file: not a regular file")
+    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_NONBLOCK", 0)
+    flags |= getattr(os, "O_NOCTTY", 0) | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(path, flags, 0o666)
+        with os.fdopen(fd, "wb") as file:
+            if not stat.S_ISREG(os.fstat(file.fileno()).st_mode):
+                raise ValueError(f"{path}: cannot write the scenario file: not a regular file")
+            file.write(data)
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise ValueError(f"{path}: cannot write the scenario file: {reason}") from None
