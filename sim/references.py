@@ -287,8 +287,8 @@ class Waypoints:
     lies at arc length ``k · length / period`` (closed) or ``min(k · speed · dt,
     length)`` (open). The heading is the direction of the spline's tangent.
 
-    Every step therefore covers the arc length ``step_speed · dt`` to about 1e-10
-    relative (an open path's last step, which ends at the last point, is shorter). The
+    Every step therefore covers the arc length ``step_speed · dt``, to about 1e-12 of the
+    path's length (an open path's last step, which ends at the last point, is shorter). The
     straight-line distance between two consecutive steps is shorter than the arc on a
     bend, by the fraction ``(step_speed · dt · κ)² / 24`` for a curvature ``κ``.
 
