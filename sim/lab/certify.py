@@ -2,7 +2,7 @@
 
 :func:`certify` runs a controller once per noise seed ``seed_start, seed_start + 1, ...`` in
 batches — in this process, in a pool of processes or as Ray tasks, through the executor
-:func:`sim.evaluate` uses (:class:`sim.execution.Executor`) — and appends one row per seed
+:func:`sim.evaluate` uses (:class:`sim.lab.runner.Executor`) — and appends one row per seed
 to a CSV file (flushed and fsynced after every batch). A rerun with the same arguments
 reads the file and runs only the seeds it lacks, so an interrupted certification (Ctrl-C,
 SIGTERM, a killed worker) loses at most the batch in flight and never repeats or loses a
@@ -521,7 +521,7 @@ class Certification:
 
 # --------------------------------------------------------------------------- rows
 def _row(result: Result, seed: int) -> tuple:
-    """The CSV row of ``seed``'s run (the :class:`~sim.execution.SeedRunner` record)."""
+    """The CSV row of ``seed``'s run (the :class:`~sim.lab.runner.SeedRunner` record)."""
     clearances = result.clearances[1:]
     hits = np.flatnonzero(result.scenario.in_collision(result.states[1:, :2]))
     ms = result.step_times * 1e3
@@ -977,7 +977,7 @@ def certify(
         Number of seeds, in [1, :data:`MAX_RUNS`]. Default 1000.
     workers : None, int or "ray"
         1 (None): in this process; an int > 1: that many processes (a script needs an
-        ``if __name__ == "__main__":`` guard); "ray": Ray tasks (:class:`sim.execution.Executor`).
+        ``if __name__ == "__main__":`` guard); "ray": Ray tasks (:class:`sim.lab.runner.Executor`).
     seed_start : int
         The first seed, >= 0, with ``seed_start + runs − 1 <=`` :data:`MAX_SEED`.
     batch_size : int, optional
