@@ -47,6 +47,7 @@ except ImportError:  # pragma: no cover
 _HAVE_CVXPY = importlib.util.find_spec("cvxpy") is not None
 
 __all__ = [
+    "OSQP_OPTIONS",
     "OSQP_SETTINGS",
     "Backend",
     "CvxpyBackend",
@@ -54,8 +55,12 @@ __all__ = [
     "QPResult",
     "QpsolversBackend",
     "available_solvers",
+    "check_solver_options",
     "make_backend",
 ]
+
+#: Largest integer OSQP settings take (its OSQPInt may be 32 bits).
+_INT_MAX = 2**31 - 1
 
 #: Settings of the OSQP fast path (overridable through ``solver_options``). Polishing is
 #: off (an extra factorisation that rarely pays here); termination is checked every 5
@@ -80,6 +85,151 @@ OSQP_SETTINGS: MappingProxyType[str, Any] = MappingProxyType(
         "scaling": 10,
     }
 )
+
+
+#: The OSQP settings ``solver_options`` may set for the ``"osqp"`` backend, each as
+#: (kind, low, high, low_open, high_open): kind "bool" (True/False or 0/1), "int" or
+#: "float" (finite), within the bounds (None: unbounded), as OSQP 1.x validates them on
+#: set-up (where a bad value would print C-level errors and raise OSQPException).
+OSQP_OPTIONS: MappingProxyType[str, tuple[str, float | None, float | None, bool, bool]] = (
+    MappingProxyType(
+        {
+            "verbose": ("bool", None, None, False, False),
+            "warm_starting": ("bool", None, None, False, False),
+            "warm_start": ("bool", None, None, False, False),  # OSQP's old name
+            "polishing": ("bool", None, None, False, False),
+            "polish": ("bool", None, None, False, False),  # OSQP's old name
+            "scaled_termination": ("bool", None, None, False, False),
+            "check_dualgap": ("bool", None, None, False, False),
+            "rho_is_vec": ("bool", None, None, False, False),
+            "max_iter": ("int", 1, _INT_MAX, False, False),
+            "scaling": ("int", 0, _INT_MAX, False, False),
+            "polish_refine_iter": ("int", 0, _INT_MAX, False, False),
+            "check_termination": ("int", 0, _INT_MAX, False, False),
+            "adaptive_rho": ("int", 0, 3, False, False),  # 0 off, 1 iterations, 2 time, 3 KKT
+            "adaptive_rho_interval": ("int", 0, _INT_MAX, False, False),
+            "cg_max_iter": ("int", 1, _INT_MAX, False, False),
+            "cg_tol_reduction": ("int", 1, _INT_MAX, False, False),
+            "device": ("int", 0, _INT_MAX, False, False),
+            "rho": ("float", 0.0, None, True, False),
+            "sigma": ("float", 0.0, None, True, False),
+            "alpha": ("float", 0.0, 2.0, True, True),
+            "eps_abs": ("float", 0.0, None, False, False),
+            "eps_rel": ("float", 0.0, None, False, False),
+            "eps_prim_inf": ("float", 0.0, None, True, False),
+            "eps_dual_inf": ("float", 0.0, None, True, False),
+            "time_limit": ("float", 0.0, None, True, False),
+            "delta": ("float", 0.0, None, True, False),
+            "adaptive_rho_tolerance": ("float", 1.0, None, False, False),
+            "adaptive_rho_fraction": ("float", 0.0, None, True, False),
+            "cg_tol_fraction": ("float", 0.0, 1.0, True, False),
+        }
+    )
+)
+
+#: Keywords the CEC passes to a qpsolvers or cvxpy solve itself.
+_RESERVED = {"initvals", "problem"}
+
+
+def _option_value(solver: str, key: str, value: Any) -> Any:
+    """A generic option value: a bool, a str, None or a finite real number."""
+    if value is None or isinstance(value, (bool, np.bool_, str)):
+        return value
+    if isinstance(value, (int, np.integer, float, np.floating)):
+        if not math.isfinite(float(value)):
+            raise ValueError(
+                f"solver_options[{key!r}] for {solver!r} must be finite, got {value!r}"
+            )
+        return value
+    raise TypeError(
+        f"solver_options[{key!r}] for {solver!r} must be a bool, a str, None or a real "
+        f"number, got {value!r} ({type(value).__name__})"
+    )
+
+
+def _osqp_value(key: str, value: Any) -> Any:
+    kind, low, high, low_open, high_open = OSQP_OPTIONS[key]
+    name = f"solver_options[{key!r}] for 'osqp'"
+    if kind == "bool":
+        if isinstance(value, (bool, np.bool_)) or (
+            isinstance(value, (int, np.integer)) and value in (0, 1)
+        ):
+            return value
+        raise TypeError(f"{name} must be True or False (or 0/1), got {value!r}")
+    if key == "adaptive_rho" and isinstance(value, (bool, np.bool_)):
+        return value  # True: OSQP's 1, adapted on an iteration interval
+    integral = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    if kind == "int" and not integral:
+        raise TypeError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
+    if kind == "float" and not (integral or isinstance(value, (float, np.floating))):
+        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    number = float(value)
+    ok = math.isfinite(number)
+    if ok and low is not None:
+        ok = number > low if low_open else number >= low
+    if ok and high is not None:
+        ok = number < high if high_open else number <= high
+    if not ok:
+        text = str if kind == "int" else "{:g}".format
+        lo = "" if low is None else f"{'>' if low_open else '>='} {text(low)}"
+        hi = "" if high is None else f"{'<' if high_open else '<='} {text(high)}"
+        bounds = " and ".join(b for b in (lo, hi) if b)
+        raise ValueError(f"{name} must be a finite number {bounds}, got {value!r}")
+    return value
+
+
+def check_solver_options(solver: str, options: Any) -> dict[str, Any] | None:
+    """``options`` for the backend ``solver``, validated; a new dict (or None).
+
+    For ``"osqp"`` every key must be one of :data:`OSQP_OPTIONS`, of its kind and within
+    its range (``eps_abs`` and ``eps_rel`` not both 0); for the other backends (whose
+    keywords are solver-specific and forwarded as they are) the keys must be str and the
+    values bools, strs, None or finite real numbers, and cvxpy's ``solver`` an installed
+    cvxpy solver.
+
+    Raises
+    ------
+    TypeError
+        If ``options`` is not a dict or None, or a value has the wrong type (naming the
+        key and the value).
+    ValueError
+        For an unknown key (listing the known ones) or a value out of range.
+    """
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise TypeError(f"solver_options must be a dict or None, got {options!r}")
+    out: dict[str, Any] = {}
+    for key, value in options.items():
+        if not isinstance(key, str):
+            raise TypeError(f"solver_options keys must be str, got {key!r}")
+        if solver == "osqp":
+            if key not in OSQP_OPTIONS:
+                raise ValueError(
+                    f"solver_options has an unknown OSQP setting {key!r} (value {value!r}); "
+                    f"known: {', '.join(sorted(OSQP_OPTIONS))}"
+                )
+            out[key] = _osqp_value(key, value)
+            continue
+        if key in _RESERVED:
+            raise ValueError(f"solver_options[{key!r}] is set by the CEC itself, got {value!r}")
+        out[key] = _option_value(solver, key, value)
+    if solver == "osqp":
+        merged = {**OSQP_SETTINGS, **out}
+        if float(merged["eps_abs"]) == 0.0 and float(merged["eps_rel"]) == 0.0:
+            raise ValueError(
+                "solver_options for 'osqp': eps_abs and eps_rel must not both be 0, got "
+                f"eps_abs={merged['eps_abs']!r}, eps_rel={merged['eps_rel']!r}"
+            )
+    if solver == "cvxpy" and "solver" in out:
+        name = out["solver"]
+        installed = importlib.import_module("cvxpy").installed_solvers()
+        if not isinstance(name, str) or name.upper() not in installed:
+            raise ValueError(
+                f"solver_options['solver'] for 'cvxpy' must be an installed cvxpy solver "
+                f"({', '.join(installed)}), got {name!r}"
+            )
+    return out
 
 
 #: What the OSQP backend calls on the compiled solver under ``osqp.OSQP`` (its

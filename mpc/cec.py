@@ -23,6 +23,7 @@ from mpc.exceptions import SolverNotFound
 from mpc.plan import Fallback, Plan
 from mpc.problem import TrackingQP, first_backoff, position_std, unwrap_headings
 from mpc.settings import CECSettings
+from mpc.window import ReferenceWindow
 from sim.escape import escape_margins, escape_sequences
 from sim.model import wrap_angle
 from sim.scenario import Scenario, course
@@ -217,6 +218,8 @@ class CEC:
         period = sc.period
         self._ref_table = None if period is None else sc.references(np.arange(period))
         self._offsets = np.arange(1, N + 1)
+        #: the steps k the controller may be called at (the reference it reads validated)
+        self.window = ReferenceWindow(sc, N)
         if isinstance(solver, Backend):
             self._backend_object: Backend | None = solver
             solver = solver.name
@@ -506,7 +509,7 @@ class CEC:
         x = np.asarray(x, dtype=float)
         if x.shape != (3,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x must be 3 finite numbers (px, py, theta), got {x.tolist()!r}")
-        k = int(k)
+        k = self.window.check_step(k)
         N = self.horizon
         qp = self.qp
         refs = self.references(k).copy()

@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc.problem import first_backoff, noise_margins, unwrap_headings
 from mpc.settings import CECSettings
+from mpc.window import ReferenceWindow
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario, course
 from sim.validation import check_int, check_number
@@ -371,6 +372,8 @@ class NLP:
         ):  # fmt: skip
             setattr(self, name, getattr(settings, name))
         self.margins = settings.margins(scenario)
+        #: the steps k the controller may be called at (the reference it reads validated)
+        self.window = ReferenceWindow(scenario, self.horizon)
         self._build()
         self.reset()
 
@@ -492,6 +495,7 @@ class NLP:
         x = np.asarray(x, dtype=float)
         if x.shape != (3,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x must be 3 finite numbers, got {x!r}")
+        k = self.window.check_step(k)
         T = self.horizon
         refs = self.scenario.references(k + self._offsets)  # r_{k+1} ... r_{k+T}
         if self.heading_cost == "quadratic":

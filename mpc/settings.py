@@ -7,7 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from mpc.backends import Backend
+from mpc.backends import Backend, available_solvers, check_solver_options
+from mpc.exceptions import SolverNotFound
 from sim import escape
 from sim.validation import check_int, check_number, check_weight_matrix
 
@@ -214,17 +215,28 @@ class CECSettings:
                 f"solver must be a backend name (str) or an mpc.backends.Backend, "
                 f"got {self.solver!r}"
             )
-        if self.solver_options is not None and not isinstance(self.solver_options, dict):
-            raise ValueError(f"solver_options must be a dict or None, got {self.solver_options!r}")
+        if isinstance(self.solver, str):
+            if self.solver not in available_solvers():
+                raise SolverNotFound(self.solver, available_solvers())
+            put(self, "solver_options", check_solver_options(self.solver, self.solver_options))
+        elif self.solver_options is not None:
+            raise ValueError(
+                f"solver_options are for a backend given by name; a backend object "
+                f"({self.solver!r}) is configured when it is built, got {self.solver_options!r}"
+            )
         if not isinstance(self.accept_inaccurate, (bool, np.bool_)):
             raise TypeError(
                 f"accept_inaccurate must be True or False, got {self.accept_inaccurate!r}"
             )
         put(self, "accept_inaccurate", bool(self.accept_inaccurate))
         if self.rescue_solver is not None and not isinstance(self.rescue_solver, str):
-            raise ValueError(
+            raise TypeError(
                 f"rescue_solver must be a backend name, 'auto' or None, got {self.rescue_solver!r}"
             )
+        if self.rescue_solver not in (None, "auto") and self.rescue_solver not in (
+            available_solvers()
+        ):
+            raise SolverNotFound(self.rescue_solver, available_solvers(), "rescue_solver")
 
     def replace(self, **changes: Any) -> CECSettings:
         """A validated copy with ``changes``; unknown names are a TypeError naming them."""
