@@ -21,19 +21,31 @@ from mpc.problem import (
     position_std,
     unwrap_headings,
 )
-from mpc.settings import CECSettings
+from mpc.settings import (
+    CECSettings,
+    CostSettings,
+    EscapeSettings,
+    SafetySettings,
+    SlackSettings,
+    SQPSettings,
+)
 
 __all__ = [
     "CEC",
     "NLP",
     "OSQP_SETTINGS",
     "CECSettings",
+    "CostSettings",
+    "EscapeSettings",
     "Fallback",
     "NLPPlan",
     "NLPSettings",
     "Plan",
     "QPLayout",
     "QPResult",
+    "SQPSettings",
+    "SafetySettings",
+    "SlackSettings",
     "SolverNotFound",
     "TrackingQP",
     "available_solvers",

@@ -164,29 +164,24 @@ class CEC:
             settings = settings.replace(**overrides)
         self.settings = settings
         self.scenario = scenario
-        for name in (
-            "horizon", "Q", "R", "q", "gamma", "terminal", "sqp_iters", "sqp_tol", "margin",
-            "backoff", "backoff_steps", "risk", "risk_steps", "max_backoff", "slack_penalty",
-            "slack_quadratic", "first_step_penalty", "linearization_speed", "solver_options",
-            "escape_steps", "escape_backoff", "accept_inaccurate", "iteration_budget",
-        ):  # fmt: skip
-            setattr(self, name, getattr(settings, name))
         solver = settings.solver
         rescue_solver = settings.rescue_solver
+        cost, safety, slacks = settings.cost, settings.safety, settings.slacks
 
         sc = scenario
-        N = self.horizon
+        N = cost.horizon
         self.dt = sc.dt
         # σ_t of the predicted positions; σ_p of one step's position noise
         self._sigma = position_std(
-            N, sc.noise_std, sc.dt, max(abs(v) for v in sc.v_range), self.backoff_steps
+            N, sc.noise_std, sc.dt, max(abs(v) for v in sc.v_range), safety.backoff_steps
         )
         self._sigma_step = max(float(sc.noise_std[0]), float(sc.noise_std[1]))
         self._spread = np.sqrt(np.maximum(self._sigma**2 - self._sigma[0] ** 2, 0.0))
         self.margins = self.margins_for(self.first_backoff(0.0))
         #: (C, H, 2) control sequences the escape check may take instead of the plan
+        escape_steps = settings.escape.escape_steps
         self.escape_candidates = (
-            None if self.escape_steps is None else escape_sequences(sc, self.escape_steps)
+            None if escape_steps is None else escape_sequences(sc, escape_steps)
         )
         self._qp_args = dict(
             horizon=N,
@@ -195,16 +190,16 @@ class CEC:
             bounds=sc.bounds,
             v_range=sc.v_range,
             w_range=sc.w_range,
-            Q=self.Q,
-            q_heading=self.q,
-            R=self.R,
-            gamma=self.gamma,
-            terminal=self.terminal,
+            Q=cost.Q,
+            q_heading=cost.q,
+            R=cost.R,
+            gamma=cost.gamma,
+            terminal=cost.terminal,
             margins=self.margins,
-            slack_penalty=self.slack_penalty,
-            slack_quadratic=self.slack_quadratic,
-            linearization_speed=self.linearization_speed,
-            first_step_penalty=self.first_step_penalty,
+            slack_penalty=slacks.slack_penalty,
+            slack_quadratic=slacks.slack_quadratic,
+            linearization_speed=settings.sqp.linearization_speed,
+            first_step_penalty=slacks.first_step_penalty,
         )
         self.qp = TrackingQP(**self._qp_args)
         self._u_lo = np.array([sc.v_range[0], sc.w_range[0]])
@@ -238,6 +233,30 @@ class CEC:
         self.reset()
 
     # ---------------------------------------------------------------------------------
+    def identity(self) -> dict[str, Any]:
+        """What identifies this controller's behaviour, for certification records.
+
+        Every settings field flat (:meth:`CECSettings.as_dict`), with ``solver`` and
+        ``rescue_solver`` resolved to the backends' names, the time step ``dt``, the
+        start-of-run back-offs ``margins``, the ``escape_candidates`` and the fresh
+        controller's ``plan`` (None), ``fallback_count`` (0) and ``risk_spent`` (0.0):
+        the same keys and values :func:`sim.certify.controller_settings` read from the
+        CEC's attributes before the settings were grouped, so a certification recorded
+        then resumes. Depends on the settings and the scenario only, not on the runs.
+        """
+        out = {k: v for k, v in self.settings.as_dict().items() if k not in ("solver",)}
+        out.update(
+            solver=self.solver,
+            rescue_solver=self.rescue_solver,
+            dt=self.dt,
+            margins=self.margins_for(self.first_backoff(0.0)),
+            escape_candidates=self.escape_candidates,
+            plan=None,
+            fallback_count=0,
+            risk_spent=0.0,
+        )
+        return out
+
     def reset(self) -> None:
         """Forget the previous run: plan, warm starts and the risk account.
 
@@ -251,7 +270,7 @@ class CEC:
             self.backend = self._backend_object
             self.backend.reset(self.qp)
         else:
-            self.backend = make_backend(self.solver, self.qp, self.solver_options)
+            self.backend = make_backend(self.solver, self.qp, self.settings.sqp.solver_options)
         self.rescue = (
             None if self.rescue_solver is None else make_backend(self.rescue_solver, self.qp)
         )
@@ -273,9 +292,8 @@ class CEC:
         :func:`mpc.problem.first_backoff` with this controller's ``risk``,
         ``risk_steps``, ``max_backoff`` and ``backoff``.
         """
-        return first_backoff(
-            self.risk, self.risk_steps, self.max_backoff, self.backoff, spent=spent
-        )
+        s = self.settings.safety
+        return first_backoff(s.risk, s.risk_steps, s.max_backoff, s.backoff, spent=spent)
 
     def margins_for(self, first_backoff: float) -> NDArray[np.float64]:
         """The back-off m_t, t = 1 ... N, for a next-step back-off of κ₁ deviations.
@@ -283,7 +301,8 @@ class CEC:
         ``m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²)``
         (:func:`mpc.problem.noise_margins`).
         """
-        return self.margin + first_backoff * self._sigma[0] + self.backoff * self._spread
+        s = self.settings.safety
+        return s.margin + first_backoff * self._sigma[0] + s.backoff * self._spread
 
     def step_risk(self, position: ArrayLike) -> float:
         """Bound on the probability that one step's noise puts ``position`` in collision.
@@ -317,7 +336,7 @@ class CEC:
     def _first_keep(self) -> float:
         """m_1 − ``margin``: the clearance the executed step keeps (κ₁ σ_1 + the floor's
         share left after the solver's tolerance)."""
-        return float(self.margins[0]) - self.margin
+        return float(self.margins[0]) - self.settings.safety.margin
 
     def _slowed(
         self, x: NDArray[np.float64], u: NDArray[np.float64], here: float, there: float
@@ -496,7 +515,7 @@ class CEC:
         """
         if not result.success or result.accurate:
             return result
-        if not self.accept_inaccurate:
+        if not self.settings.sqp.accept_inaccurate:
             return replace(result, success=False)
         u = self.qp.layout.variables.controls.view(result.primal)[0]
         if self._clearance(*self._next_position(x, u[0])) >= self._first_keep():
@@ -510,7 +529,7 @@ class CEC:
         if x.shape != (3,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x must be 3 finite numbers (px, py, theta), got {x.tolist()!r}")
         k = self.window.check_step(k)
-        N = self.horizon
+        N = self.settings.cost.horizon
         qp = self.qp
         refs = self.references(k).copy()
         refs[:, 2] = unwrap_headings(x[2], refs[:, 2])
@@ -533,8 +552,9 @@ class CEC:
         best_obj = float("nan")
         sqp_step = float("nan")
         result: QPResult | None = None
-        budget = self.iteration_budget
-        for it in range(self.sqp_iters):
+        sqp = self.settings.sqp
+        budget = sqp.iteration_budget
+        for it in range(sqp.sqp_iters):
             qp.update(x, states, controls, refs)
             limit = None if budget is None or it == 0 else budget - qp_iters
             result = self._checked(x, self._solve(self.backend, z0, y0, limit))
@@ -561,8 +581,8 @@ class CEC:
             # distance of the solution from the nominal it was linearised about
             sqp_step = float(np.max(np.abs(x_new - states[1:])))
             if (
-                sqp_step <= self.sqp_tol
-                or it + 1 == self.sqp_iters
+                sqp_step <= sqp.sqp_tol
+                or it + 1 == sqp.sqp_iters
                 or not result.accurate  # it stopped at the cap: no more QPs this step
                 or (budget is not None and budget - qp_iters < _MIN_QP_ITERATIONS)
             ):
@@ -645,7 +665,7 @@ class CEC:
         ``controls`` is (H, 2) or (C, H, 2) (C sequences): how far each sequence keeps the
         robot from the obstacles and walls once the noise it meets on the way is allowed for.
         """
-        return escape_margins(self.scenario, x, controls, self.escape_backoff)
+        return escape_margins(self.scenario, x, controls, self.settings.escape.escape_backoff)
 
     def _escaped(
         self, x: NDArray[np.float64], controls: NDArray[np.float64], here: float
@@ -665,7 +685,7 @@ class CEC:
         check would fight the plan: with the course's noise doubled, open-loop margins
         of 3 σ √4 = 0.48 m are negative half a metre from a wall.)
         """
-        H = self.escape_steps
+        H = self.settings.escape.escape_steps
         u = np.clip(controls[0], self._u_lo, self._u_hi)
         if H is None:
             return u.copy()
@@ -705,7 +725,7 @@ class CEC:
         """
         if not np.all(np.isfinite(u)):
             return False
-        return there >= self.margin or there >= here
+        return there >= self.settings.safety.margin or there >= here
 
     def _applied(
         self, x: NDArray[np.float64], u: NDArray[np.float64], kappa: float
@@ -765,7 +785,7 @@ class CEC:
         first back-off it also drives at the speed (of a few) that leaves it furthest
         from the obstacles and walls, if that is further than standing still.
         """
-        N = self.horizon
+        N = self.settings.cost.horizon
         sc = self.scenario
         self.fallback_count += 1
         shift = self._age + 1
@@ -813,3 +833,18 @@ class CEC:
             dual_residual=float("nan") if result is None else result.dual_residual,
         )
         return self._applied(x, self._escaped(x, controls, here), kappa)
+
+
+def _settings_property(group: str, name: str) -> property:
+    def get(self: CEC) -> Any:
+        return getattr(getattr(self.settings, group), name)
+
+    return property(get, doc=f"``settings.{group}.{name}`` (read-only; see CECSettings).")
+
+
+# The settings fields as read-only attributes (``cec.horizon``), from ``cec.settings``;
+# ``solver`` and ``rescue_solver`` are the resolved backends' names, set in __init__.
+for _name, _group in CECSettings.FLAT.items():
+    if _name not in ("solver", "rescue_solver"):
+        setattr(CEC, _name, _settings_property(_group, _name))
+del _name, _group

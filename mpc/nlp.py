@@ -19,14 +19,14 @@ when an :class:`NLP` is built, not when this module is imported.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mpc.problem import first_backoff, noise_margins, unwrap_headings
-from mpc.settings import CECSettings
+from mpc.settings import CECSettings, CostSettings, Grouped, SafetySettings
 from mpc.window import ReferenceWindow
 from sim.model import step, wrap_angle
 from sim.scenario import Scenario, course
@@ -52,25 +52,8 @@ def _import_casadi():
     return casadi
 
 
-def _margins(value, horizon: int) -> float | NDArray[np.float64]:
-    """``margin`` validated: a number >= 0, or one per predicted step t = 1 ... horizon."""
-    if np.ndim(value) == 0:
-        return check_number("margin", value, 0.0)
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"margin must be a number or {horizon} numbers, got {value!r}") from None
-    if arr.shape != (horizon,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ValueError(
-            f"margin must be a number >= 0 or an array of shape ({horizon},) (one per "
-            f"predicted step) of finite numbers >= 0, got {np.asarray(value).tolist()}"
-        )
-    arr.flags.writeable = False
-    return arr
-
-
-@dataclass(frozen=True, eq=False)
-class NLPSettings:
+@dataclass(frozen=True, eq=False, init=False)
+class NLPSettings(Grouped):
     """Everything :class:`NLP` is configured by, except the scenario; validated once.
 
     The defaults pose the seed's problem. The seed scores x_t with γ^t (Σ_t γ^t ℓ(x_t, u_t),
@@ -81,10 +64,11 @@ class NLPSettings:
     weigh the states 1/γ more: on the course they track more closely (error_trans 121.5
     against 167.5, seeds 0-4) and come closer to the obstacles.
 
-    The fields in :attr:`SHARED` are those of
-    :class:`mpc.CECSettings` with the same meaning; they are validated by the same rules
-    (by :class:`mpc.CECSettings` itself, so the two cannot drift apart), and
-    :meth:`from_cec` takes them from a CEC's settings. The others are the NLP's own.
+    The groups ``cost`` (:class:`mpc.settings.CostSettings`) and ``safety``
+    (:class:`mpc.settings.SafetySettings`) are :class:`mpc.CECSettings`' own, with the
+    NLP's defaults below (the fields in :attr:`SHARED`); :meth:`from_cec` takes them from
+    a CEC's settings. The others are the NLP's own. Every field is also a flat keyword
+    and attribute (``NLPSettings(horizon=6)``, ``s.horizon``), as for the CEC.
 
     Attributes
     ----------
@@ -150,42 +134,50 @@ class NLPSettings:
     (9, 0.9, 'quadratic')
     """
 
-    #: The fields that :class:`mpc.CECSettings` has with the same meaning.
+    GROUPS: ClassVar[dict[str, type]] = {"cost": CostSettings, "safety": SafetySettings}
+    DEFAULTS: ClassVar[dict[str, dict[str, Any]]] = {
+        "cost": {
+            "horizon": 13,
+            "Q": (0.48, 0.18),
+            "q": 0.42,
+            "R": (0.4, 0.1),
+            "gamma": 0.6,
+            "terminal": 1.0,
+        },
+        "safety": {
+            "margin": 0.15,
+            "backoff": 0.0,
+            "backoff_steps": None,
+            "risk": None,
+            "risk_steps": 20,
+            "max_backoff": 6.0,
+        },
+    }
+    #: The fields that :class:`mpc.CECSettings` has with the same meaning (its groups
+    #: ``cost`` and ``safety``).
     SHARED: ClassVar[tuple[str, ...]] = (
         "horizon", "Q", "q", "R", "gamma", "terminal", "margin", "backoff",
         "backoff_steps", "risk", "risk_steps", "max_backoff",
     )  # fmt: skip
 
-    horizon: int = 13
-    Q: Any = (0.48, 0.18)
-    q: float = 0.42
-    R: Any = (0.4, 0.1)
-    gamma: float = 0.6
-    terminal: float = 1.0
-    margin: Any = 0.15
-    backoff: float = 0.0
-    backoff_steps: int | None = None
-    risk: float | None = None
-    risk_steps: int = 20
-    max_backoff: float = 6.0
+    cost: CostSettings
+    safety: SafetySettings
     heading_cost: str = "seed"
     max_iter: int = 100
     tol: float = 1e-6
 
     def __post_init__(self) -> None:
-        put = object.__setattr__
-        # The shared fields by CECSettings' own rules (and messages); a per-step margin
-        # array is the NLP's extension, checked against the horizon below.
-        scalar_margin = np.ndim(self.margin) == 0
-        shared = {n: getattr(self, n) for n in self.SHARED if n != "margin" or scalar_margin}
-        checked = CECSettings(**shared)
-        for name in shared:
-            put(self, name, getattr(checked, name))
-        put(self, "margin", _margins(self.margin, self.horizon))
+        margin, horizon = self.safety.margin, self.cost.horizon
+        if np.ndim(margin) != 0 and np.shape(margin) != (horizon,):
+            raise ValueError(
+                f"margin must be a number >= 0 or an array of shape ({horizon},) (one per "
+                f"predicted step) of finite numbers >= 0, got {np.asarray(margin).tolist()}"
+            )
         if self.heading_cost not in _HEADING_COSTS:
             raise ValueError(
                 f"heading_cost must be 'seed' or 'quadratic', got {self.heading_cost!r}"
             )
+        put = object.__setattr__
         put(self, "max_iter", check_int("max_iter", self.max_iter, 1))
         put(self, "tol", check_number("tol", self.tol, 0.0, low_open=True))
 
@@ -199,21 +191,8 @@ class NLPSettings:
         """
         if not isinstance(settings, CECSettings):
             raise TypeError(f"settings must be an mpc.CECSettings, got {settings!r}")
-        values: dict[str, Any] = {n: getattr(settings, n) for n in cls.SHARED}
-        values["heading_cost"] = "quadratic"
-        return cls(**values).replace(**changes)
-
-    def replace(self, **changes: Any) -> NLPSettings:
-        """A validated copy with ``changes``; unknown names are a TypeError naming them."""
-        known = [f.name for f in fields(self)]
-        unknown = sorted(set(changes) - set(known))
-        if unknown:
-            raise TypeError(f"unknown NLP settings {unknown}; known: {sorted(known)}")
-        if not changes:
-            return self
-        values = {name: getattr(self, name) for name in known}
-        values.update(changes)
-        return NLPSettings(**values)
+        shared = cls(cost=settings.cost, safety=settings.safety, heading_cost="quadratic")
+        return shared.replace(**changes)
 
     def margins(self, scenario: Scenario) -> NDArray[np.float64]:
         """m_t, t = 1 ... N: the clearance kept by the predicted positions in ``scenario``.
@@ -366,16 +345,25 @@ class NLP:
         settings = settings.replace(**overrides)
         self.settings = settings
         self.scenario = scenario
-        for name in (
-            "horizon", "Q", "q", "R", "gamma", "terminal", "margin", "heading_cost",
-            "max_iter", "tol",
-        ):  # fmt: skip
-            setattr(self, name, getattr(settings, name))
         self.margins = settings.margins(scenario)
         #: the steps k the controller may be called at (the reference it reads validated)
         self.window = ReferenceWindow(scenario, self.horizon)
         self._build()
         self.reset()
+
+    def identity(self) -> dict[str, Any]:
+        """What identifies this controller's behaviour, for certification records.
+
+        The cost and the NLP's own settings flat, ``margin``, the clearances ``margins``
+        and the fresh controller's ``stats`` (all 0): the keys and values
+        :func:`sim.certify.controller_settings` read from the NLP's attributes before the
+        settings were grouped. Depends on the settings and the scenario only.
+        """
+        s = self.settings
+        out: dict[str, Any] = {n: getattr(s, n) for n in _IDENTITY}
+        out["margins"] = self.margins
+        out["stats"] = {"steps": 0, "failures": 0, "shifted": 0, "stops": 0, "iterations": 0}
+        return out
 
     # ------------------------------------------------------------------ set-up (once)
     def _build(self) -> None:
@@ -577,3 +565,22 @@ class NLP:
             f"gamma={self.gamma}, terminal={self.terminal}, margins={self.margins.tolist()}, "
             f"heading_cost={self.heading_cost!r})"
         )
+
+
+#: The settings the NLP was identified by before they were grouped (see NLP.identity).
+_IDENTITY = (
+    "horizon", "Q", "q", "R", "gamma", "terminal", "margin", "heading_cost", "max_iter", "tol",
+)  # fmt: skip
+
+
+def _settings_property(name: str) -> property:
+    def get(self: NLP) -> Any:
+        return getattr(self.settings, name)
+
+    return property(get, doc=f"``settings.{name}`` (read-only; see NLPSettings).")
+
+
+# The settings fields as read-only attributes (``nlp.horizon``), from ``nlp.settings``.
+for _name in NLPSettings.names():
+    setattr(NLP, _name, _settings_property(_name))
+del _name

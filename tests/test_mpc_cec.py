@@ -232,8 +232,8 @@ def test_controls_are_finite_and_in_range(state, table, k, solver_fails):
 
 
 BAD = [
-    ({"horizon": 0}, r"horizon must be an int >= 1, got 0"),
-    ({"horizon": 2.5}, r"horizon must be an int >= 1, got 2\.5"),
+    ({"horizon": 0}, r"horizon must be an int in \[1, 1000\], got 0"),
+    ({"horizon": 2.5}, r"horizon must be an int in \[1, 1000\], got 2\.5"),
     ({"gamma": 0.0}, r"gamma must be a finite number in \(0, 1\], got 0\.0"),
     ({"gamma": 1.5}, r"gamma must be a finite number in \(0, 1\], got 1\.5"),
     ({"gamma": float("nan")}, r"gamma must be a finite number in \(0, 1\], got nan"),

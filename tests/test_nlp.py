@@ -204,8 +204,8 @@ def test_same_numbers_in_process_and_in_worker_processes():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"horizon": 0}, r"horizon must be an int >= 1, got 0"),
-        ({"horizon": 2.5}, r"horizon must be an int >= 1, got 2\.5"),
+        ({"horizon": 0}, r"horizon must be an int in \[1, 1000\], got 0"),
+        ({"horizon": 2.5}, r"horizon must be an int in \[1, 1000\], got 2\.5"),
         ({"gamma": 0.0}, r"gamma must be a finite number in \(0, 1\], got 0\.0"),
         ({"gamma": 1.5}, r"gamma must .* got 1\.5"),
         ({"q": -1}, r"q must be a finite number >= 0, got -1"),
@@ -273,7 +273,8 @@ def test_settings_defaults_and_from_cec():
     for name in NLPSettings.SHARED:
         np.testing.assert_array_equal(getattr(m, name), getattr(cec, name), err_msg=name)
     assert m.heading_cost == "quadratic" and m.tol == 1e-7 and m.max_iter == 100
-    assert set(NLPSettings.SHARED) <= {f for f in mpc.CECSettings.__dataclass_fields__}
+    assert set(NLPSettings.SHARED) <= set(mpc.CECSettings.names())
+    assert m.cost is cec.cost and m.safety is cec.safety  # the CEC's groups themselves
     with pytest.raises(TypeError, match=r"unknown NLP settings \['sqp_iters'\]"):
         s.replace(sqp_iters=3)
     with pytest.raises(TypeError, match="settings must be an mpc.CECSettings, got 3"):
@@ -382,13 +383,13 @@ def test_first_plan_agrees_with_a_converged_cec(k):
 @pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
-        ({"horizon": "9"}, ValueError, r"horizon must be an int >= 1, got '9'"),
+        ({"horizon": "9"}, ValueError, r"horizon must be an int in \[1, 1000\], got '9'"),
         ({"heading_cost": None}, ValueError, r"heading_cost must be .* got None"),
         ({"max_iter": 1.5}, ValueError, r"max_iter must be an int >= 1, got 1\.5"),
         ({"margin": [0.1] * 12}, ValueError, r"margin must be .* shape \(13,\)"),
         ({"max_backoff": -2}, ValueError, r"max_backoff must be a finite number >= 0, got -2"),
         ({"risk_steps": 0}, ValueError, r"risk_steps must be an int >= 1, got 0"),
-        ({"solver": "osqp"}, TypeError, r"unexpected keyword argument 'solver'"),
+        ({"solver": "osqp"}, TypeError, r"unknown NLPSettings fields \['solver'\]"),
     ],
 )
 def test_bad_settings_raise_naming_the_parameter(kwargs, error, match):

@@ -241,3 +241,55 @@ def test_property_a_cec_is_built_only_when_every_step_it_can_read_is_finite(hori
         ctrl = mpc.CEC(sc, horizon=horizon)
         last = ctrl.window.last_step
         assert last >= 39 and last + horizon < bad
+
+
+# --- settings by concern ----------------------------------------------------------------
+def test_flat_keywords_and_groups_are_the_same_settings():
+    flat = mpc.CECSettings(horizon=13, risk=None, escape_steps=None)
+    grouped = mpc.CECSettings(
+        cost=mpc.CostSettings(horizon=13),
+        safety=mpc.SafetySettings(risk=None),
+        escape=mpc.EscapeSettings(escape_steps=None),
+    )
+    assert flat.as_dict().keys() == grouped.as_dict().keys()
+    for name, value in flat.as_dict().items():
+        np.testing.assert_array_equal(value, getattr(grouped, name), err_msg=name)
+    assert flat.horizon == flat.cost.horizon == 13
+    assert flat.replace(horizon=5).cost.horizon == 5 and flat.cost.horizon == 13
+    with pytest.raises(TypeError, match=r"unknown CEC settings \['horizn'\]"):
+        flat.replace(horizn=5)
+    with pytest.raises(TypeError, match="cost must be an mpc.CostSettings"):
+        mpc.CECSettings(cost={"horizon": 3})
+    with pytest.raises(ValueError, match="margin must be one number >= 0 for the CEC"):
+        mpc.CECSettings(margin=[0.1] * 9)
+    ctrl = mpc.CEC(COURSE, settings=flat, q=0.3)
+    assert ctrl.horizon == 13 and ctrl.q == 0.3 and ctrl.settings.cost.q == 0.3
+    assert "horizon" not in vars(ctrl)  # read from the settings, not copied
+
+
+def _json(value):
+    if isinstance(value, np.ndarray):
+        return _json(value.tolist())
+    if isinstance(value, (list, tuple)):
+        return [_json(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _json(v) for k, v in value.items()}
+    return value
+
+
+def test_the_identity_of_a_default_cec_is_the_one_its_certification_recorded():
+    """The course's stored certification identified the CEC by its attributes; the
+    grouped settings give the same identity, so it resumes."""
+    import json
+    from pathlib import Path
+
+    meta = Path(__file__).resolve().parents[1] / "docs/certify/course/runs.meta.json"
+    if not meta.exists():
+        pytest.skip("no stored certification")
+    recorded = json.loads(meta.read_text())["settings"]["attributes"]
+    assert _json(mpc.CEC(COURSE).identity()) == recorded
+    # the identity of a controller after a run is that of a fresh one
+    ctrl = mpc.CEC(COURSE.replace(steps=5))
+    before = _json(ctrl.identity())
+    sim.simulate(ctrl, COURSE.replace(steps=5), seed=0)
+    assert _json(ctrl.identity()) == before
