@@ -1,6 +1,6 @@
 """QP backends: the hand-built OSQP fast path, any qpsolvers solver, and a cvxpy reference.
 
-Every backend solves the same :class:`mpc.problem.TrackingQP` and returns a
+Every backend solves the same :class:`mpc.qp.TrackingQP` and returns a
 :class:`QPResult` whose ``primal`` is in the QP's variable layout (``qp.layout.variables``)
 and whose ``dual``, when given, in its row layout (``qp.layout.rows``):
 
@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from mpc.exceptions import SolverNotFound
-from mpc.problem import TrackingQP
+from mpc.qp import TrackingQP
 
 try:  # pragma: no cover - import guards
     import osqp

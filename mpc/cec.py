@@ -2,7 +2,7 @@
 
 At each step the noise is set to its mean (zero), the unicycle is linearised about a
 nominal trajectory — the reference on the first step, then the previous plan shifted by
-one step — and the QP of :mod:`mpc.problem` is solved; with ``sqp_iters > 1`` the model is
+one step — and the QP of :mod:`mpc.qp` is solved; with ``sqp_iters > 1`` the model is
 re-linearised about the QP's solution and solved again (sequential QPs). The first planned
 control is applied.
 """
@@ -19,9 +19,11 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import ndtr
 
 from mpc.backends import Backend, QPResult, available_solvers, make_backend
+from mpc.backoff import first_backoff, position_std
 from mpc.exceptions import SolverNotFound
+from mpc.linearize import unwrap_headings
 from mpc.plan import Fallback, Plan
-from mpc.problem import TrackingQP, first_backoff, position_std, unwrap_headings
+from mpc.qp import TrackingQP
 from mpc.settings import CECSettings
 from mpc.window import ReferenceWindow
 from sim.escape import escape_margins, escape_sequences
@@ -66,7 +68,7 @@ class CEC:
         m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²),   t = 1 ... N,
 
     from the obstacles (tangent half-spaces) and the walls, σ_t the open-loop standard
-    deviation of the position after t noisy steps (:func:`mpc.problem.position_std`,
+    deviation of the position after t noisy steps (:func:`mpc.backoff.position_std`,
     from the scenario's ``noise_std``, growing over ``backoff_steps``). ``margin`` is a
     floor over the solver's tolerance, so that noise-free runs do not touch an obstacle.
 
@@ -289,7 +291,7 @@ class CEC:
     def first_backoff(self, spent: float) -> float:
         """κ₁, the next step's back-off in standard deviations, after ``spent`` risk.
 
-        :func:`mpc.problem.first_backoff` with this controller's ``risk``,
+        :func:`mpc.backoff.first_backoff` with this controller's ``risk``,
         ``risk_steps``, ``max_backoff`` and ``backoff``.
         """
         s = self.settings.safety
@@ -299,7 +301,7 @@ class CEC:
         """The back-off m_t, t = 1 ... N, for a next-step back-off of κ₁ deviations.
 
         ``m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²)``
-        (:func:`mpc.problem.noise_margins`).
+        (:func:`mpc.backoff.noise_margins`).
         """
         s = self.settings.safety
         return s.margin + first_backoff * self._sigma[0] + s.backoff * self._spread

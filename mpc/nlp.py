@@ -25,7 +25,8 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc.problem import first_backoff, noise_margins, unwrap_headings
+from mpc.backoff import first_backoff, noise_margins
+from mpc.linearize import unwrap_headings
 from mpc.settings import CECSettings, CostSettings, Grouped, SafetySettings
 from mpc.window import ReferenceWindow
 from sim.model import step, wrap_angle
@@ -113,7 +114,7 @@ class NLPSettings(Grouped):
     heading_cost : {"seed", "quadratic"}
         ``"seed"`` (default): q (1 − cos θ̃)², the seed's term. ``"quadratic"``: q θ̃²,
         with the reference headings unwrapped along the horizon relative to the measured
-        heading (:func:`mpc.problem.unwrap_headings`), the term of ``mpc.CEC``.
+        heading (:func:`mpc.linearize.unwrap_headings`), the term of ``mpc.CEC``.
     max_iter : int
         IPOPT iteration limit per step, >= 1. Default 100.
     tol : float
@@ -198,7 +199,7 @@ class NLPSettings(Grouped):
         """m_t, t = 1 ... N: the clearance kept by the predicted positions in ``scenario``.
 
         ``m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²)``
-        (:func:`mpc.problem.noise_margins`, σ_t from the scenario's noise), with κ₁ the
+        (:func:`mpc.backoff.noise_margins`, σ_t from the scenario's noise), with κ₁ the
         first back-off described under ``risk``: for the settings of a CEC, the CEC's
         back-off at the start of a run (``mpc.CEC(scenario, s).margins``).
         """

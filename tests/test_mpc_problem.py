@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
 
 import mpc
 import sim
-from mpc.problem import (
-    TrackingQP,
-    halfspaces,
-    linearize,
-    noise_margins,
-    position_std,
-    unwrap_headings,
-)
+from mpc.backoff import noise_margins, position_std
+from mpc.linearize import halfspaces, linearize, unwrap_headings
+from mpc.qp import TrackingQP
 
 DT = 0.5
 
@@ -435,6 +432,19 @@ def test_dual_shift_moves_every_row_block_one_step_and_repeats_the_last(shift):
     assert start == len(shifted)
 
 
+#: Modules kept only to re-export names from their new homes.
+COMPATIBILITY = {"problem"}
+
+
+def test_the_compatibility_module_re_exports_the_same_objects():
+    import mpc.problem as problem
+
+    for name in problem.__all__:
+        value = getattr(problem, name)
+        home = importlib.import_module(value.__module__)
+        assert getattr(home, name) is value and name in home.__all__, name
+
+
 def test_exports():
     """Each mpc module's __all__ lists exactly the public classes and functions it defines,
     and the package re-exports only names of its modules' __all__, the same objects."""
@@ -444,6 +454,8 @@ def test_exports():
 
     listed_in_modules = {}
     for info in pkgutil.iter_modules(mpc.__path__):
+        if info.name in COMPATIBILITY:
+            continue
         module = importlib.import_module(f"mpc.{info.name}")
         listed = set(module.__all__)
         assert len(listed) == len(module.__all__), f"duplicates in {module.__name__}.__all__"
