@@ -304,6 +304,10 @@ class NLP:
         m_t, t = 1 ... N, the clearances of the predicted positions.
     plan : NLPPlan
         The last step's plan, status, iterations and solve time.
+    nlpsol : casadi.Function
+        The CasADi solver called at every step with ``x0``, ``p``, ``lbx``, ``ubx``,
+        ``lbg``, ``ubg`` (and its ``stats()`` read after); any callable with those
+        keywords and a ``stats()`` method may replace it (a testing seam: faults).
     stats : dict
         Counters since the last :meth:`reset`: ``steps``, ``failures`` (IPOPT did not
         converge), ``shifted`` and ``stops`` (fallbacks used), ``iterations`` (total).
@@ -414,7 +418,7 @@ class NLP:
                 "acceptable_tol": max(self.tol, 1e-4),
             },
         }
-        self._solver = ca.nlpsol("seed_cec", "ipopt", nlp, opts)
+        self.nlpsol = ca.nlpsol("seed_cec", "ipopt", nlp, opts)
 
         n_obs = len(obstacles)
         self._n_dyn = 3 * T
@@ -453,7 +457,12 @@ class NLP:
             lbg[self._n_dyn :] = (radius**2).ravel()
         return lbx, ubx, lbg
 
-    def _initial_guess(self, x: NDArray[np.float64], refs: NDArray[np.float64]) -> NDArray:
+    def initial_guess(self, x: NDArray[np.float64], refs: NDArray[np.float64]) -> NDArray:
+        """IPOPT's start at state ``x``: the last good plan shifted to now, else ``refs``.
+
+        The decision vector [u_0, x_1, u_1, x_2, ...] (5 N numbers); ``refs`` are
+        r_{k+1} ... r_{k+N}, used only when there is no previous plan to shift.
+        """
         prev = self._last_good
         if prev is not None and self._age < self.horizon:
             a = self._age + 1  # shift by the steps elapsed since that plan
@@ -490,10 +499,10 @@ class NLP:
         if self.heading_cost == "quadratic":
             refs[:, 2] = unwrap_headings(x[2], refs[:, 2])
         lbx, ubx, lbg = self._bounds(x)
-        w0 = self._initial_guess(x, refs)
+        w0 = self.initial_guess(x, refs)
         t0 = time.perf_counter()
         try:  # a CasADi or IPOPT exception is a failed solve, like a non-convergence
-            sol = self._solver(
+            sol = self.nlpsol(
                 x0=w0,
                 p=np.concatenate([x, refs.ravel()]),
                 lbx=lbx,
@@ -501,7 +510,7 @@ class NLP:
                 lbg=lbg,
                 ubg=self._ubg,
             )
-            st = self._solver.stats()
+            st = self.nlpsol.stats()
             status = str(st.get("return_status", "unknown"))
             iterations = int(st.get("iter_count", 0))
             decision = np.asarray(sol["x"], dtype=float).ravel()

@@ -61,7 +61,7 @@ def test_osqp_exception_mid_run_is_a_failed_solve(monkeypatch, method):
     ctrl = mpc.CEC(sc)
     # the backend calls OSQP's compiled solver directly (osqp.OSQP's wrapper is the
     # fallback path, checked below): the fault is injected there
-    compiled = type(ctrl.backend.workspace._solver)
+    compiled = type(ctrl.backend.compiled)
     monkeypatch.setattr(compiled, method, _raise_on({50, 51}, getattr(compiled, method)))
     rec = _Recording(ctrl)
     res = sim.simulate(rec, sc, seed=0)
@@ -79,9 +79,9 @@ def test_osqp_wrapper_path_contains_faults_and_matches_the_direct_path(monkeypat
     same runs, and a fault there is contained the same way."""
     sc = COURSE.replace(steps=80)
     direct = sim.simulate(mpc.CEC(sc), sc, seed=3)
-    monkeypatch.setattr(mpc.backends, "_OSQP_DIRECT", ("no_such_method",))
+    monkeypatch.setattr(mpc.backends.OSQPBackend, "DIRECT_CALLS", ("no_such_method",))
     ctrl = mpc.CEC(sc)
-    assert ctrl.backend._direct is None
+    assert ctrl.backend.compiled is None
     wrapped = sim.simulate(ctrl, sc, seed=3)
     np.testing.assert_array_equal(wrapped.states, direct.states)
     monkeypatch.setattr(osqp.OSQP, method, _raise_on({50, 51}, getattr(osqp.OSQP, method)))
@@ -198,7 +198,7 @@ def test_nlp_casadi_exception_is_a_failed_solve():
 
     sc = COURSE.replace(steps=12)
     ctrl = NLP(sc)
-    solver = ctrl._solver
+    solver = ctrl.nlpsol
 
     class Faulty:
         n = 0
@@ -212,7 +212,7 @@ def test_nlp_casadi_exception_is_a_failed_solve():
         def stats(self):
             return solver.stats()
 
-    ctrl._solver = Faulty()
+    ctrl.nlpsol = Faulty()
     statuses = []
 
     class Recording:

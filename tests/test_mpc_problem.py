@@ -469,6 +469,8 @@ def test_exports():
         assert defined - listed == set(), f"{module.__name__}: public but not in __all__"
         for name in listed - defined:  # constants: defined here, not imported objects
             value = getattr(module, name)
+            if info.ispkg and getattr(value, "__module__", "").startswith(module.__name__ + "."):
+                continue  # a package re-exports its modules' names
             assert not (inspect.isclass(value) or inspect.isfunction(value)), (module, name)
         for name in listed:
             listed_in_modules.setdefault(name, getattr(module, name))

@@ -89,7 +89,7 @@ def test_warm_start_is_the_shifted_previous_plan(controller):
     controller(0, x)
     plan = controller.plan
     x1 = plan.states[1].copy()
-    guess = controller._initial_guess(x1, COURSE.references(2 + np.arange(13))).reshape(13, 5)
+    guess = controller.initial_guess(x1, COURSE.references(2 + np.arange(13))).reshape(13, 5)
     np.testing.assert_allclose(guess[:-1, :2], plan.controls[1:])
     np.testing.assert_allclose(guess[-1, :2], plan.controls[-1])
     np.testing.assert_allclose(guess[:-1, 2:], plan.states[2:])
@@ -141,7 +141,7 @@ def test_solver_failure_uses_shifted_plan_then_stop(status, monkeypatch):
     x = COURSE.x0.copy()
     ctrl(0, x)
     good = ctrl.plan
-    monkeypatch.setattr(ctrl, "_solver", _FailingSolver(status))  # NaN even if "succeeded"
+    monkeypatch.setattr(ctrl, "nlpsol", _FailingSolver(status))  # NaN even if "succeeded"
     for i in range(1, 4):
         u = ctrl(i, good.states[i])
         assert ctrl.plan.fallback == "shifted"
