@@ -14,7 +14,7 @@ from mpc.exceptions import SolverNotFound
 from mpc.layout import QPLayout
 from mpc.linearize import halfspaces, linearize, unwrap_headings
 from mpc.nlp import NLP, NLPPlan, NLPSettings
-from mpc.plan import Fallback, Plan
+from mpc.plan import Fallback, Plan, StepInfo
 from mpc.qp import TrackingQP
 from mpc.settings import (
     CECSettings,
@@ -42,6 +42,7 @@ __all__ = [
     "SafetySettings",
     "SlackSettings",
     "SolverNotFound",
+    "StepInfo",
     "TrackingQP",
     "available_solvers",
     "halfspaces",

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
+from typing import TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Fallback", "Plan"]
+__all__ = ["Fallback", "Plan", "StepInfo"]
 
 
 class Fallback(str, Enum):
@@ -25,6 +26,56 @@ class Fallback(str, Enum):
 
     def __str__(self) -> str:
         return self.value
+
+
+class StepInfo(TypedDict):
+    """What a controller's ``step_info()`` returns after each call: the same keys every call.
+
+    :func:`sim.simulate` collects them, one array per key, in ``Result.info``. The
+    :class:`mpc.CEC` fills every key; a controller without a QP (the GPI policy) fills
+    those that apply and gives the neutral value for the others ("" , False, 0, 0.0).
+
+    Keys
+    ----
+    status : str
+        What the step's solver said, and what the guard did after ("solved", "maximum
+        iterations reached; daqp: solved", "...; escape (margin -0.021 -> 0.034 m)").
+    fallback : str
+        The :class:`Fallback` value of how the control was obtained (``"rescue"``,
+        ``"shifted"``, ``"stop"``, ``"escape"``, ``"slowed"``); ``""`` when the main
+        solver's solution was used as it was.
+    rescued : bool
+        Whether the QP solution used is the rescue solver's.
+    inaccurate : bool
+        Whether the QP solution used is one the solver reported inaccurate
+        (``SQPSettings.accept_inaccurate``).
+    sqp_iterations : int
+        QPs solved at this step.
+    qp_iterations : int
+        Solver iterations summed over them.
+    solve_time : float
+        Seconds spent in the backends at this step (wall clock: differs between runs).
+    max_slack : float
+        Largest constraint slack of the plan, metres (0 when every back-off is met).
+    backoff : float
+        κ₁, the first step's back-off in standard deviations at this step.
+    risk : float
+        The executed step's collision bound (``CEC.step_risk`` of its next position).
+    risk_spent : float
+        The sum of ``risk`` over the run so far.
+    """
+
+    status: str
+    fallback: str
+    rescued: bool
+    inaccurate: bool
+    sqp_iterations: int
+    qp_iterations: int
+    solve_time: float
+    max_slack: float
+    backoff: float
+    risk: float
+    risk_spent: float
 
 
 @dataclass(frozen=True, eq=False)

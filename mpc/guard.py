@@ -1,0 +1,347 @@
+"""The CEC's guard: the ordered fallback chain of a step, in one place.
+
+After the step's SQP iterations (:mod:`mpc.sqp`), :meth:`Guard.choose` decides what is
+executed, in this order (each a :class:`mpc.Fallback`):
+
+1. the main solver's solution, when there is one;
+2. else the rescue solver's solution of the same QP (``"rescue"``);
+3. a solution whose first step would enter the first back-off m_1 from outside has its
+   speed cut to the fastest that keeps it (``"slowed"``); one whose first step comes
+   within ``margin`` of an obstacle and closer than the robot is now is dropped;
+4. without a solution, the previous plan shifted by one step when its next position
+   keeps m_1, or does not come closer when the robot is inside it (``"shifted"``);
+5. else stop and turn, driving away when the robot is inside m_1 and that gains
+   clearance (``"stop"``);
+6. inside m_1, the controls about to be executed are rolled out; if they linger where the
+   noise can push the robot into an obstacle, the best escape sequence
+   (:mod:`sim.escape`) is executed instead, when it does better (``"escape"``);
+7. last, a non-finite control (which no path should produce) is replaced by standing
+   still (``"stop"``).
+
+:class:`Guard` also holds the safety geometry those tests use: the signed distances of a
+point to the walls and obstacles (written out for one point: about 2 µs, where the
+general :meth:`sim.Scenario.clearance` takes 9 and rounds differently), the exact
+noise-free next position, a step's collision bound.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.special import ndtr
+
+from mpc.backends import QPResult
+from mpc.plan import Fallback
+from sim.escape import escape_margins
+from sim.model import wrap_angle
+from sim.scenario import Scenario
+
+__all__ = ["Choice", "Escape", "Guard", "rollout"]
+
+#: Below this distance (m) from the next reference point the stop fallback turns to the
+#: reference's heading instead of towards the point.
+_NEAR_POINT = 1e-6
+
+
+def rollout(
+    x: NDArray[np.float64], controls: NDArray[np.float64], dt: float
+) -> NDArray[np.float64]:
+    """States x, x_1 ... x_N of the Euler model under ``controls``, headings unwrapped.
+
+    Euler headings are a cumulative sum, and positions then too: vectorised. (The same
+    arithmetic as the rollout inside :func:`sim.escape.escape_margins`, which returns
+    margins, not states.)
+    """
+    n = len(controls)
+    states = np.empty((n + 1, 3))
+    states[0] = x
+    states[1:, 2] = x[2] + dt * np.cumsum(controls[:, 1])
+    theta = states[:n, 2]
+    states[1:, 0] = x[0] + dt * np.cumsum(controls[:, 0] * np.cos(theta))
+    states[1:, 1] = x[1] + dt * np.cumsum(controls[:, 0] * np.sin(theta))
+    return states
+
+
+@dataclass(frozen=True, eq=False)
+class Escape:
+    """An escape taken (step 6): the plan's margin, the escape's, and its first control."""
+
+    own: float
+    margin: float
+    control: NDArray[np.float64]
+
+
+@dataclass(eq=False)
+class Choice:
+    """What the guard decided for one step (steps 1-5; 6 and 7 are applied after).
+
+    Attributes
+    ----------
+    fallback : Fallback or None
+        RESCUE, SLOWED, SHIFTED or STOP; None for the main solver's solution.
+    result : QPResult or None
+        The QP solution executed (None for a plan fallback).
+    last : QPResult or None
+        The last QP's result as reported (with "first step unsafe" when step 3 dropped
+        it); the rescue's main-solver failure when rescued.
+    rescued : bool
+        Whether ``result`` is the rescue solver's.
+    speed : float or None
+        The slowed first speed (step 3).
+    controls : ndarray or None
+        The fallback's controls (steps 4-5), shape (N, 2).
+    solve_time : float
+        Seconds spent in the backends, the rescue included.
+    """
+
+    fallback: Fallback | None
+    result: QPResult | None
+    last: QPResult | None
+    rescued: bool = False
+    speed: float | None = None
+    controls: NDArray[np.float64] | None = None
+    solve_time: float = 0.0
+
+
+class Guard:
+    """The ordered fallback chain of :class:`mpc.CEC` and the geometry it decides by.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Walls, obstacles, limits, time step and noise.
+    margin : float
+        The clearance floor (``SafetySettings.margin``).
+    escape_steps : int or None
+        H of the escape check (None: no check).
+    escape_backoff : float
+        κ_e of the escape check.
+    escape_candidates : ndarray or None
+        (C, H, 2) sequences the escape check may take (:func:`sim.escape.escape_sequences`).
+
+    Attributes
+    ----------
+    first_margin : float
+        m_1 of the current step, set by the CEC before :meth:`choose`.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        margin: float,
+        escape_steps: int | None,
+        escape_backoff: float,
+        escape_candidates: NDArray[np.float64] | None,
+    ) -> None:
+        sc = scenario
+        self.scenario = sc
+        self.dt = sc.dt
+        self.margin = margin
+        self.escape_steps = escape_steps
+        self.escape_backoff = escape_backoff
+        self.escape_candidates = escape_candidates
+        self.first_margin = math.inf
+        self.u_lo = np.array([sc.v_range[0], sc.w_range[0]])
+        self.u_hi = np.array([sc.v_range[1], sc.w_range[1]])
+        self._bounds = tuple(float(b) for b in sc.bounds)
+        self._obstacle_x = np.ascontiguousarray(sc.obstacles[:, 0], dtype=float)
+        self._obstacle_y = np.ascontiguousarray(sc.obstacles[:, 1], dtype=float)
+        self._radii = np.ascontiguousarray(sc.obstacles[:, 2], dtype=float)
+        self._distance_buffer = np.empty(4 + len(sc.obstacles))
+        self._sigma_step = max(float(sc.noise_std[0]), float(sc.noise_std[1]))
+
+    # --- geometry ------------------------------------------------------------------------
+    def distances(self, px: float, py: float) -> NDArray[np.float64]:
+        """Signed distances of the point (px, py) to the four walls, then each obstacle."""
+        xmin, xmax, ymin, ymax = self._bounds
+        d = self._distance_buffer
+        d[0], d[1], d[2], d[3] = px - xmin, xmax - px, py - ymin, ymax - py
+        if len(d) > 4:
+            np.subtract(
+                np.hypot(px - self._obstacle_x, py - self._obstacle_y), self._radii, out=d[4:]
+            )
+        return d.copy()
+
+    def clearance(self, px: float, py: float) -> float:
+        """The clearance of the point (px, py): the least of :meth:`distances`."""
+        return float(self.distances(px, py).min())
+
+    def next_position(self, x: NDArray[np.float64], speed: float) -> tuple[float, float]:
+        """The exact noise-free next position from state ``x`` at ``speed`` (clipped)."""
+        v = min(max(float(speed), self.u_lo[0]), self.u_hi[0]) * self.dt
+        theta = float(x[2])
+        return float(x[0]) + v * math.cos(theta), float(x[1]) + v * math.sin(theta)
+
+    def step_risk(self, position: ArrayLike) -> float:
+        """Σ over walls and obstacles of Φ(−d / σ_p) at ``position`` (see ``CEC.step_risk``)."""
+        p = np.asarray(position, dtype=float)
+        d = self.distances(float(p[0]), float(p[1]))
+        if self._sigma_step == 0.0:
+            return float(np.count_nonzero(d <= 0.0))
+        return float(np.sum(ndtr(-d / self._sigma_step)))
+
+    def first_keep(self) -> float:
+        """m_1 − margin: the clearance the executed step keeps."""
+        return float(self.first_margin) - self.margin
+
+    def keeps_first_step(self, x: NDArray[np.float64], speed: float) -> bool:
+        """Whether the next position at ``speed`` keeps m_1 − margin (an inaccurate QP's test)."""
+        return self.clearance(*self.next_position(x, speed)) >= self.first_keep()
+
+    # --- the chain -----------------------------------------------------------------------
+    def choose(
+        self,
+        x: NDArray[np.float64],
+        here: float,
+        best: QPResult | None,
+        last: QPResult | None,
+        first_control: Callable[[QPResult], NDArray[np.float64]],
+        rescue: Callable[[], QPResult] | None,
+        previous: NDArray[np.float64] | None,
+        shift: int,
+        refs: NDArray[np.float64],
+    ) -> Choice:
+        """Steps 1-5 of the chain for state ``x`` (clearance ``here``).
+
+        ``best`` and ``last`` are the SQP's usable and last results; ``first_control``
+        reads a solution's first control; ``rescue()`` solves the QP with the rescue
+        solver; ``previous`` the last accepted plan's controls, ``shift`` the steps since.
+        """
+        choice = Choice(None, best, last)
+        if best is None and rescue is not None:
+            rescued = rescue()
+            choice.solve_time = rescued.solve_time
+            if rescued.success:
+                choice.fallback, choice.result, choice.rescued = Fallback.RESCUE, rescued, True
+        if choice.result is not None:
+            u_first = np.clip(first_control(choice.result), self.u_lo, self.u_hi)
+            there = self.clearance(*self.next_position(x, u_first[0]))
+            choice.speed = self.slowed(x, u_first, here, there)
+            if choice.speed is None and not self.first_step_safe(u_first, here, there):
+                # Inside m_1 already, the QP traded the first step's clearance floor for
+                # later steps (its rows are soft): never execute that; the fallbacks keep
+                # the position or move away.
+                status = f"{choice.result.status}; first step unsafe"
+                choice.last = replace(choice.result, status=status)
+                choice.result, choice.rescued = None, False
+        if choice.result is None:
+            choice.fallback, choice.controls = self.plan_fallback(x, here, previous, shift, refs)
+        elif choice.speed is not None:
+            choice.fallback = Fallback.SLOWED
+        return choice
+
+    def slowed(
+        self, x: NDArray[np.float64], u: NDArray[np.float64], here: float, there: float
+    ) -> float | None:
+        """Step 3: a speed for control ``u`` whose next position keeps m_1, when ``u``'s does not.
+
+        Only when the robot starts the step outside m_1 (less the floor) and ``u`` would
+        take it inside: the fastest of 8 speeds from ``u``'s towards standing still that
+        keeps it (standing still does; if the speed limits exclude it, the one that keeps
+        the most clearance). None when ``u`` may stand. ``here`` and ``there`` are the
+        clearances of the robot and of ``u``'s next position.
+        """
+        keep = self.first_keep()
+        if here < keep:
+            return None  # inside already: the escape check's domain
+        if there >= keep:
+            return None
+        stand = min(max(0.0, self.u_lo[0]), self.u_hi[0])
+        speeds = np.linspace(float(u[0]), stand, 9)[1:]
+        heading = np.array([math.cos(x[2]), math.sin(x[2])])
+        clear = self.scenario.clearance(x[:2] + self.dt * speeds[:, None] * heading)
+        ok = clear >= keep
+        return float(speeds[int(np.argmax(ok))] if ok.any() else speeds[int(np.argmax(clear))])
+
+    def first_step_safe(self, u: NDArray[np.float64], here: float, there: float) -> bool:
+        """Step 3: whether ``u``'s noise-free next position keeps out of the floor.
+
+        Unsafe when it comes within ``margin`` of an obstacle or wall and closer than
+        the robot is now; standing still is always safe by this test, so a noise-free
+        run that starts in the free space never enters an obstacle.
+        """
+        if not np.all(np.isfinite(u)):
+            return False
+        return there >= self.margin or there >= here
+
+    def plan_fallback(
+        self,
+        x: NDArray[np.float64],
+        here: float,
+        previous: NDArray[np.float64] | None,
+        shift: int,
+        refs: NDArray[np.float64],
+    ) -> tuple[Fallback, NDArray[np.float64]]:
+        """Steps 4-5: the previous plan shifted by ``shift`` steps if safe, else stop.
+
+        "Safe": its next position keeps m_1, or, when the robot is already closer than
+        that, does not come closer. The stop turns in place towards the next reference
+        point; inside m_1 it also drives at the speed (of a few) that leaves it furthest
+        from the obstacles and walls, if that is further than standing still.
+        """
+        sc = self.scenario
+        N = len(refs)
+        if previous is not None and shift < N:
+            controls = previous[shift:]  # within the limits already
+            there = float(sc.clearance(rollout(x, controls[:1], self.dt)[1, :2]))
+            if there >= min(self.first_margin, here):
+                return Fallback.SHIFTED, np.vstack(
+                    [controls, np.repeat(controls[-1:], shift, axis=0)]
+                )
+        d = refs[0, :2] - x[:2]
+        target = math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > _NEAR_POINT else refs[0, 2]
+        turn = wrap_angle(target - x[2]) / self.dt
+        w = float(np.clip(turn if math.isfinite(turn) else 0.0, *sc.w_range))
+        v = float(np.clip(0.0, *sc.v_range))
+        if here < self.first_margin:
+            speeds = np.linspace(sc.v_range[0], sc.v_range[1], 5)
+            heading = np.array([math.cos(x[2]), math.sin(x[2])])
+            clear = sc.clearance(x[:2] + self.dt * speeds[:, None] * heading)
+            best = int(np.argmax(clear))
+            if clear[best] > float(sc.clearance(x[:2] + self.dt * v * heading)):
+                v = float(speeds[best])
+        controls = np.zeros((N, 2))
+        controls[:] = np.clip(0.0, *sc.v_range), 0.0
+        controls[0] = v, w
+        controls[1:, 1] = np.clip(0.0, *sc.w_range)
+        return Fallback.STOP, controls
+
+    def escape_margin(self, x: ArrayLike, controls: ArrayLike) -> NDArray[np.float64] | float:
+        """:func:`sim.escape.escape_margins` with κ_e = ``escape_backoff``."""
+        return escape_margins(self.scenario, x, controls, self.escape_backoff)
+
+    def escape(
+        self, x: NDArray[np.float64], controls: NDArray[np.float64], here: float
+    ) -> Escape | None:
+        """Step 6: the escape to take instead of ``controls``, or None.
+
+        Only inside m_1 (where the per-step bound no longer holds): the first H =
+        ``escape_steps`` controls are rolled out exactly; if the rollout comes within
+        κ_e σ_p √t of an obstacle or wall at some step t (:meth:`escape_margin` < 0),
+        the candidate that keeps the largest such margin is taken, when it does better.
+        (Outside m_1 the check would fight the plan: see docs/design/escape.md.)
+        """
+        H = self.escape_steps
+        if H is None or here >= self.first_margin:
+            return None
+        seq = np.clip(controls[:H], self.u_lo, self.u_hi)
+        if len(seq) < H:
+            seq = np.vstack([seq, np.repeat(seq[-1:], H - len(seq), axis=0)])
+        own = float(self.escape_margin(x, seq))
+        if own >= 0.0:
+            return None
+        margins = self.escape_margin(x, self.escape_candidates)
+        best = int(np.argmax(margins))
+        if not margins[best] > own:
+            return None
+        return Escape(own, float(margins[best]), self.escape_candidates[best, 0].copy())
+
+    def finite(self, u: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """Step 7: standing still (within the limits) when ``u`` is not finite, else None."""
+        if np.all(np.isfinite(u)):
+            return None
+        return np.clip(np.zeros(2), self.u_lo, self.u_hi)
