@@ -14,7 +14,7 @@ from mpc.exceptions import SolverNotFound
 from mpc.layout import QPLayout
 from mpc.linearize import halfspaces, linearize, unwrap_headings
 from mpc.nlp import NLP, NLPPlan, NLPSettings
-from mpc.plan import Fallback, Plan, StepInfo
+from mpc.plan import Event, Fallback, Plan, Status, StepInfo
 from mpc.qp import TrackingQP
 from mpc.settings import (
     CECSettings,
@@ -32,6 +32,7 @@ __all__ = [
     "CECSettings",
     "CostSettings",
     "EscapeSettings",
+    "Event",
     "Fallback",
     "NLPPlan",
     "NLPSettings",
@@ -42,6 +43,7 @@ __all__ = [
     "SafetySettings",
     "SlackSettings",
     "SolverNotFound",
+    "Status",
     "StepInfo",
     "TrackingQP",
     "available_solvers",

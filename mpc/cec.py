@@ -21,7 +21,7 @@ from mpc.backends import Backend, available_solvers, make_backend
 from mpc.backoff import first_backoff, position_std
 from mpc.guard import Choice, Guard, rollout
 from mpc.linearize import unwrap_headings
-from mpc.plan import Fallback, Plan, StepInfo
+from mpc.plan import Fallback, Plan, Status, StepInfo
 from mpc.qp import TrackingQP
 from mpc.settings import CECSettings
 from mpc.window import ReferenceWindow
@@ -405,20 +405,20 @@ class CEC:
         best, last = choice.result, choice.last
         qp = self.qp
         if choice.rescued:  # the main solver's failure, then the rescue's status
-            status = f"{last.status}; {self.rescue_solver}: {best.status}"
+            status = Status(best.status, failed=last.status, rescue_solver=self.rescue_solver)
             objective, sqp_step = qp.objective(best.primal), float("nan")
         else:
             if last is not best:  # a later SQP iteration failed: the earlier one is used
-                status = f"{best.status}; SQP iteration {outcome.iterations}: {last.status}"
+                status = Status(best.status, last.status, failed_iteration=outcome.iterations)
             else:
-                status = best.status
+                status = Status(best.status)
             objective, sqp_step = outcome.objective, outcome.sqp_step
         u_plan, x_plan, slacks = qp.unpack(best.primal)
         u_plan = np.clip(u_plan, self.guard.u_lo, self.guard.u_hi)
         if choice.speed is not None:
             # The QP paid the first step's slack to enter the back-off (a large tracking
             # error can outbid its penalty): the executed step keeps it, turning as planned.
-            status = f"{status}; first step slowed ({u_plan[0, 0]:.3f} -> {choice.speed:.3f} m/s)"
+            status = replace(status, slowed=(float(u_plan[0, 0]), choice.speed))
             u_plan[0, 0] = choice.speed
         plan_states = np.vstack([x, x_plan])
         self._primal, self._dual = best.primal, best.dual
@@ -466,7 +466,10 @@ class CEC:
             references=refs,
             slacks=np.zeros(N),
             solver=self.solver,
-            status=result.status if result is not None else "not solved",
+            status=Status(
+                result.status if result is not None else "not solved",
+                first_step_unsafe=choice.first_step_unsafe,
+            ),
             success=False,
             fallback=choice.fallback,
             sqp_iterations=1,
@@ -490,7 +493,7 @@ class CEC:
             plan = replace(
                 plan,
                 controls=planned,
-                status=f"{plan.status}; escape (margin {escape.own:.3f} -> {escape.margin:.3f} m)",
+                status=replace(plan.status, escape=(escape.own, escape.margin)),
                 fallback=Fallback.ESCAPE,
             )
             u = escape.control
@@ -501,7 +504,7 @@ class CEC:
             u = still
             plan = replace(
                 plan,
-                status=f"{plan.status} (non-finite control replaced)",
+                status=replace(plan.status, non_finite=True),
                 success=False,
                 fallback=Fallback.STOP,
             )
@@ -510,7 +513,7 @@ class CEC:
         risk = guard.step_risk(guard.next_position(x, u[0]))
         self.risk_spent += risk
         self._info = {
-            "status": plan.status,
+            "status": str(plan.status),
             "fallback": "" if plan.fallback is None else plan.fallback.value,
             "rescued": plan.rescued,
             "inaccurate": not plan.accurate,

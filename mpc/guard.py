@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -75,7 +75,7 @@ class Escape:
     control: NDArray[np.float64]
 
 
-@dataclass(eq=False)
+@dataclass(eq=False, slots=True)
 class Choice:
     """What the guard decided for one step (steps 1-5; 6 and 7 are applied after).
 
@@ -86,8 +86,8 @@ class Choice:
     result : QPResult or None
         The QP solution executed (None for a plan fallback).
     last : QPResult or None
-        The last QP's result as reported (with "first step unsafe" when step 3 dropped
-        it); the rescue's main-solver failure when rescued.
+        The last QP's result as reported (the solution step 3 dropped, when it did); the
+        main solver's failure when rescued.
     rescued : bool
         Whether ``result`` is the rescue solver's.
     speed : float or None
@@ -95,7 +95,9 @@ class Choice:
     controls : ndarray or None
         The fallback's controls (steps 4-5), shape (N, 2).
     solve_time : float
-        Seconds spent in the backends, the rescue included.
+        Seconds spent in the rescue solver.
+    first_step_unsafe : bool
+        Whether step 3 dropped the solution (its first step came within ``margin``).
     """
 
     fallback: Fallback | None
@@ -105,6 +107,7 @@ class Choice:
     speed: float | None = None
     controls: NDArray[np.float64] | None = None
     solve_time: float = 0.0
+    first_step_unsafe: bool = False
 
 
 class Guard:
@@ -225,8 +228,7 @@ class Guard:
                 # Inside m_1 already, the QP traded the first step's clearance floor for
                 # later steps (its rows are soft): never execute that; the fallbacks keep
                 # the position or move away.
-                status = f"{choice.result.status}; first step unsafe"
-                choice.last = replace(choice.result, status=status)
+                choice.last, choice.first_step_unsafe = choice.result, True
                 choice.result, choice.rescued = None, False
         if choice.result is None:
             choice.fallback, choice.controls = self.plan_fallback(x, here, previous, shift, refs)

@@ -9,7 +9,7 @@ from typing import TypedDict
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Fallback", "Plan", "StepInfo"]
+__all__ = ["Event", "Fallback", "Plan", "Status", "StepInfo"]
 
 
 class Fallback(str, Enum):
@@ -26,6 +26,89 @@ class Fallback(str, Enum):
 
     def __str__(self) -> str:
         return self.value
+
+
+class Event(str, Enum):
+    """Something that happened at a step beyond the QP's own status (:attr:`Status.events`)."""
+
+    RESCUED = "rescued"  #: the main solver failed; the rescue solver's solution is used
+    SQP_FAILED = "sqp failed"  #: a later SQP iteration failed; the earlier solution is used
+    FIRST_STEP_UNSAFE = "first step unsafe"  #: the solution's first step was dropped
+    SLOWED = "slowed"  #: the first step's speed was cut to keep m_1
+    ESCAPE = "escape"  #: an escape sequence replaced the controls
+    NON_FINITE = "non-finite control replaced"  #: the last guard stood still
+
+    def __str__(self) -> str:
+        return self.value
+
+
+@dataclass(frozen=True, eq=False)
+class Status:
+    """How a plan was obtained, as fields; ``str(status)`` is the one-line report.
+
+    Attributes
+    ----------
+    qp : str
+        The backend's status of the QP whose solution was used, or, for a plan fallback,
+        of the last QP tried ("not solved" when none was).
+    failed : str or None
+        The status of the QP that failed before the one used: the main solver's, before a
+        rescue (:attr:`rescue_solver` set), or a later SQP iteration's
+        (:attr:`failed_iteration` set).
+    failed_iteration : int or None
+        The SQP iteration (1-based) whose QP failed after an earlier one was solved.
+    rescue_solver : str or None
+        The rescue solver whose solution was used.
+    first_step_unsafe : bool
+        The solution's first step came within ``margin`` and closer: it was dropped.
+    slowed : (float, float) or None
+        The first step's speed (m/s) before and after it was cut to keep m_1.
+    escape : (float, float) or None
+        The escape check's margin (m) of the plan and of the escape taken instead.
+    non_finite : bool
+        A non-finite control was replaced by standing still.
+    """
+
+    qp: str = "not solved"
+    failed: str | None = None
+    failed_iteration: int | None = None
+    rescue_solver: str | None = None
+    first_step_unsafe: bool = False
+    slowed: tuple[float, float] | None = None
+    escape: tuple[float, float] | None = None
+    non_finite: bool = False
+
+    @property
+    def events(self) -> tuple[Event, ...]:
+        """The :class:`Event` s of the step, in the order they happened."""
+        flags = (
+            (Event.RESCUED, self.rescue_solver is not None),
+            (Event.SQP_FAILED, self.failed_iteration is not None),
+            (Event.FIRST_STEP_UNSAFE, self.first_step_unsafe),
+            (Event.SLOWED, self.slowed is not None),
+            (Event.ESCAPE, self.escape is not None),
+            (Event.NON_FINITE, self.non_finite),
+        )
+        return tuple(event for event, happened in flags if happened)
+
+    def __str__(self) -> str:
+        """The report, e.g. "maximum iterations reached; daqp: solved; escape (margin
+        -0.021 -> 0.034 m)" (the text of ``step_info()["status"]``)."""
+        if self.rescue_solver is not None:
+            text = f"{self.failed}; {self.rescue_solver}: {self.qp}"
+        elif self.failed_iteration is not None:
+            text = f"{self.qp}; SQP iteration {self.failed_iteration}: {self.failed}"
+        else:
+            text = self.qp
+        if self.first_step_unsafe:
+            text = f"{text}; first step unsafe"
+        if self.slowed is not None:
+            text = f"{text}; first step slowed ({self.slowed[0]:.3f} -> {self.slowed[1]:.3f} m/s)"
+        if self.escape is not None:
+            text = f"{text}; escape (margin {self.escape[0]:.3f} -> {self.escape[1]:.3f} m)"
+        if self.non_finite:
+            text = f"{text} (non-finite control replaced)"
+        return text
 
 
 class StepInfo(TypedDict):
@@ -99,13 +182,9 @@ class Plan:
         that step could not be met.
     solver : str
         The backend's name.
-    status : str
-        The backend's status of the QP whose solution was used ("solved", ...); after a
-        rescue, the main solver's status, then the rescue solver's ("maximum iterations
-        reached; daqp: solved"); when a later SQP iteration failed, its status is
-        appended; a fault says what it was ("error: RuntimeError: ...", "invalid data:
-        non-finite values in linear_cost", "solved (solution of shape (53,), expected
-        (54,))").
+    status : Status
+        How the plan was obtained, as fields (the QP's status, the rescue, the guard's
+        events); ``str(plan.status)`` is the one-line report of ``step_info()["status"]``.
     success : bool
         Whether a QP solution was used (by the main solver or the rescue solver).
     rescued : bool
@@ -143,7 +222,7 @@ class Plan:
     references: NDArray[np.float64]
     slacks: NDArray[np.float64]
     solver: str
-    status: str
+    status: Status
     success: bool
     fallback: Fallback | None
     sqp_iterations: int

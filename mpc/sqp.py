@@ -34,7 +34,7 @@ __all__ = ["MIN_QP_ITERATIONS", "SQPOutcome", "checked", "run", "solve_contained
 MIN_QP_ITERATIONS = 25
 
 
-@dataclass(eq=False)
+@dataclass(eq=False, slots=True)
 class SQPOutcome:
     """What one step's SQP iterations gave.
 

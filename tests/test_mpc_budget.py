@@ -67,7 +67,7 @@ def test_inaccurate_solution_with_a_safe_first_step_is_used():
     plan, info = ctrl.plan, ctrl.step_info()
     assert plan.success and plan.fallback is None and not plan.accurate
     assert info["inaccurate"] and not info["rescued"]
-    assert plan.status == "solved inaccurate"
+    assert str(plan.status) == "solved inaccurate"
     np.testing.assert_allclose(u, plan.controls[0])
 
 
@@ -76,7 +76,7 @@ def test_inaccurate_solution_is_rescued_when_not_accepted():
     plan, info = ctrl.plan, ctrl.step_info()
     assert plan.fallback == "rescue" and info["rescued"] and not info["inaccurate"]
     assert plan.accurate  # the rescue solver's solution
-    assert plan.status.startswith("solved inaccurate; daqp: ")
+    assert str(plan.status).startswith("solved inaccurate; daqp: ")
 
 
 def test_inaccurate_solution_whose_first_step_enters_the_backoff_is_rescued():
@@ -91,7 +91,7 @@ def test_inaccurate_solution_whose_first_step_enters_the_backoff_is_rescued():
     assert float(sc.clearance(p)) < ctrl.margins[0]
     ctrl(0, sc.x0.copy())
     assert ctrl.plan.fallback == "rescue" and ctrl.step_info()["rescued"]
-    assert "solved inaccurate (first step inside m_1)" in ctrl.plan.status
+    assert "solved inaccurate (first step inside m_1)" in str(ctrl.plan.status)
 
 
 def test_a_qp_stopped_short_continues_from_its_iterate_with_the_rest_of_the_budget():
@@ -100,7 +100,7 @@ def test_a_qp_stopped_short_continues_from_its_iterate_with_the_rest_of_the_budg
     plan = ctrl.plan
     assert backend.calls == 2 and plan.fallback is None and plan.success
     assert backend.limits == [None, 50]  # the first at the solver's cap, then 250 - 200
-    assert plan.status.startswith("maximum iterations reached, continued: ")
+    assert str(plan.status).startswith("maximum iterations reached, continued: ")
     assert plan.qp_iterations >= 200
     # warm-started from where it stopped (the scripted result kept OSQP's iterate)
     assert backend.warm[1] is not None
@@ -199,7 +199,8 @@ def test_a_first_step_into_the_backoff_is_slowed_to_keep_it():
     assert sc.clearance(x[:2]) > keep
     u = ctrl(0, x)
     plan = ctrl.plan
-    assert plan.fallback == "slowed" and "first step slowed (1.000 -> " in plan.status
+    assert plan.fallback == "slowed" and "first step slowed (1.000 -> " in str(plan.status)
+    assert plan.status.events == (mpc.Event.SLOWED,) and plan.status.slowed[0] == 1.0
     assert 0.0 <= u[0] < 1.0 and u[1] == pytest.approx(0.3)
     nxt = x[:2] + sc.dt * u[0] * np.array([np.cos(x[2]), np.sin(x[2])])
     assert sc.clearance(nxt) >= keep
@@ -226,5 +227,7 @@ def test_a_rescued_plan_that_is_slowed_still_counts_as_rescued():
     ctrl(0, sc.x0.copy())
     assert real is not None
     assert ctrl.plan.fallback == "slowed" and ctrl.plan.rescued
-    assert "; daqp: solved; first step slowed" in ctrl.plan.status
+    assert "; daqp: solved; first step slowed" in str(ctrl.plan.status)
+    assert ctrl.plan.status.events == (mpc.Event.RESCUED, mpc.Event.SLOWED)
+    assert ctrl.plan.status.rescue_solver == "daqp" and ctrl.plan.status.qp == "solved"
     assert ctrl.step_info()["rescued"]

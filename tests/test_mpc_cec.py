@@ -314,7 +314,8 @@ def test_plan_attributes():
     assert p.states.shape == (8, 3) and p.controls.shape == (7, 2)
     assert p.references.shape == (7, 3) and p.slacks.shape == (7,)
     assert p.horizon == 7 and p.k == 0 and p.solver == "osqp"
-    assert p.status == "solved" and p.success and p.fallback is None
+    assert str(p.status) == "solved" and p.success and p.fallback is None
+    assert p.status.qp == "solved" and p.status.events == ()
     assert p.qp_iterations > 0 and p.solve_time > 0 and np.isfinite(p.objective)
     np.testing.assert_array_equal(p.states[0], [1.5, 0.0, np.pi / 2])
     np.testing.assert_allclose(u, p.controls[0])

@@ -7,6 +7,7 @@ key and the value; valid solver options are accepted by the solver itself.
 from __future__ import annotations
 
 import math
+import typing
 
 import numpy as np
 import pytest
@@ -293,3 +294,29 @@ def test_the_identity_of_a_default_cec_is_the_one_its_certification_recorded():
     before = _json(ctrl.identity())
     sim.simulate(ctrl, COURSE.replace(steps=5), seed=0)
     assert _json(ctrl.identity()) == before
+
+
+# --- the step-info schema and the plan's status -------------------------------------------
+def test_step_info_follows_the_documented_schema_at_every_step():
+    sc = COURSE.replace(steps=30)
+    ctrl = mpc.CEC(sc)
+    res = sim.simulate(ctrl, sc, seed=0)
+    schema = typing.get_type_hints(mpc.StepInfo)
+    assert set(res.info) == set(schema)
+    info = ctrl.step_info()
+    for key, kind in schema.items():
+        assert isinstance(info[key], kind), (key, info[key])
+    values = {f.value for f in mpc.Fallback} | {""}
+    assert set(res.info["fallback"].tolist()) <= values
+
+
+def test_the_status_is_fields_and_one_rendering():
+    s = mpc.Status("solved", failed="maximum iterations reached", rescue_solver="daqp")
+    s = type(s)(**{**vars(s), "escape": (-0.0214, 0.0339)})
+    assert s.events == (mpc.Event.RESCUED, mpc.Event.ESCAPE)
+    assert str(s) == "maximum iterations reached; daqp: solved; escape (margin -0.021 -> 0.034 m)"
+    later = mpc.Status("solved", "error: RuntimeError: x", failed_iteration=2)
+    assert str(later) == "solved; SQP iteration 2: error: RuntimeError: x"
+    assert later.events == (mpc.Event.SQP_FAILED,)
+    stop = mpc.Status("failed", first_step_unsafe=True, non_finite=True)
+    assert str(stop) == "failed; first step unsafe (non-finite control replaced)"
