@@ -281,35 +281,34 @@ def test_settings_defaults_and_from_cec():
         NLPSettings.from_cec(3)
 
 
+@nlp_only
 def test_nlp_takes_cec_settings_and_overrides():
     scenario = COURSE.replace(steps=20)
     cec = mpc.CEC(scenario, horizon=6, q=0.3, terminal=4.0)
-    with pytest.MonkeyPatch.context() as mp:  # the fields, without building the solver
-        mp.setattr(NLP, "_build", lambda self: None)
-        nlp = NLP(scenario, settings=cec.settings)
-        assert isinstance(nlp.settings, NLPSettings)
-        for name in ("horizon", "q", "gamma", "terminal", "margin"):
-            assert getattr(nlp, name) == getattr(cec, name), name
-        np.testing.assert_array_equal(nlp.Q, cec.Q)
-        np.testing.assert_array_equal(nlp.R, cec.R)
-        assert nlp.heading_cost == "quadratic"
-        # the CEC's back-off m_t at the start of a run (risk budget unspent)
-        np.testing.assert_allclose(nlp.margins, cec.margins, rtol=1e-12)
-        assert nlp.margins[-1] > nlp.margins[0] > cec.margin
-        over = NLP(scenario, settings=cec.settings, horizon=4, heading_cost="seed")
-        assert over.horizon == 4 and over.heading_cost == "seed" and over.q == 0.3
-        again = NLP(scenario, settings=nlp.settings)
-        assert again.settings is nlp.settings
-        seed = NLP(scenario)
-        assert seed.horizon == 13 and seed.heading_cost == "seed"
-        np.testing.assert_array_equal(seed.margins, np.full(13, 0.15))  # no noise back-off
-        risk_free = NLP(scenario, settings=cec.settings, risk=None)  # κ₁ = backoff
-        kappa = mpc.CEC(scenario, settings=cec.settings, risk=None).margins
-        np.testing.assert_allclose(risk_free.margins, kappa, rtol=1e-12)
-        with pytest.raises(TypeError, match=r"unknown NLP settings \['sqp_iters'\]"):
-            NLP(scenario, settings=cec.settings, sqp_iters=3)  # a CEC-only field
-        with pytest.raises(TypeError, match="settings must be an mpc.NLPSettings or an mpc.CEC"):
-            NLP(scenario, settings={"horizon": 3})
+    nlp = NLP(scenario, settings=cec.settings)
+    assert isinstance(nlp.settings, NLPSettings)
+    for name in ("horizon", "q", "gamma", "terminal", "margin"):
+        assert getattr(nlp, name) == getattr(cec, name), name
+    np.testing.assert_array_equal(nlp.Q, cec.Q)
+    np.testing.assert_array_equal(nlp.R, cec.R)
+    assert nlp.heading_cost == "quadratic"
+    # the CEC's back-off m_t at the start of a run (risk budget unspent)
+    np.testing.assert_allclose(nlp.margins, cec.margins, rtol=1e-12)
+    assert nlp.margins[-1] > nlp.margins[0] > cec.margin
+    over = NLP(scenario, settings=cec.settings, horizon=4, heading_cost="seed")
+    assert over.horizon == 4 and over.heading_cost == "seed" and over.q == 0.3
+    again = NLP(scenario, settings=nlp.settings)
+    assert again.settings is nlp.settings
+    seed = NLP(scenario)
+    assert seed.horizon == 13 and seed.heading_cost == "seed"
+    np.testing.assert_array_equal(seed.margins, np.full(13, 0.15))  # no noise back-off
+    risk_free = NLP(scenario, settings=cec.settings, risk=None)  # κ₁ = backoff
+    kappa = mpc.CEC(scenario, settings=cec.settings, risk=None).margins
+    np.testing.assert_allclose(risk_free.margins, kappa, rtol=1e-12)
+    with pytest.raises(TypeError, match=r"unknown NLP settings \['sqp_iters'\]"):
+        NLP(scenario, settings=cec.settings, sqp_iters=3)  # a CEC-only field
+    with pytest.raises(TypeError, match="settings must be an mpc.NLPSettings or an mpc.CEC"):
+        NLP(scenario, settings={"horizon": 3})
 
 
 def _hand_cost(nlp: NLP, k: int, states: np.ndarray, controls: np.ndarray) -> float:
