@@ -1,10 +1,24 @@
 """Receding-horizon certainty-equivalent control of the unicycle as sequential QPs.
 
-``mpc.CEC(scenario)`` is a controller in the ``sim`` protocol; its QP is assembled in
-:mod:`mpc.qp` on a fixed sparsity pattern and solved by the OSQP fast path or any
-backend of :func:`available_solvers`. ``mpc.NLP(scenario)`` is the seed's full nonlinear
-CEC on CasADi + IPOPT (extra ``nlp``), the reference baseline, configured by
-``mpc.NLPSettings`` (or by a ``CECSettings``, to pose the CEC's problem).
+``mpc.CEC(scenario)`` is a controller in the ``sim`` protocol; ``mpc.NLP(scenario)`` is the
+seed's full nonlinear CEC on CasADi + IPOPT (extra ``nlp``), the reference baseline.
+
+Modules, one concept each:
+
+* :mod:`mpc.settings`: the settings by concern (cost, safety, SQP and solver, slacks,
+  escape), shared by CEC and NLP;
+* :mod:`mpc.backoff`: σ_t of the predicted positions, κ₁ from the risk budget, m_t;
+* :mod:`mpc.linearize`: the unicycle's linearisation, the obstacles' half-spaces, headings;
+* :mod:`mpc.layout`: where the variables and rows sit in the QP;
+* :mod:`mpc.qp`: :class:`TrackingQP`, assembled once, updated in place each step;
+* :mod:`mpc.backends`: the QP solvers, one module each (OSQP fast path, qpsolvers, cvxpy);
+* :mod:`mpc.sqp`: one step's budgeted SQP iterations;
+* :mod:`mpc.guard`: the ordered fallback chain of a step, in one place;
+* :mod:`mpc.window`: the reference steps a horizon reads, validated;
+* :mod:`mpc.plan`: :class:`Plan`, its :class:`Status`, :class:`Fallback` and the
+  :class:`StepInfo` schema;
+* :mod:`mpc.cec`, :mod:`mpc.nlp`: the controllers; :mod:`mpc.problem` re-exports the
+  names it had before the split.
 """
 
 from mpc.backends import OSQP_SETTINGS, QPResult, available_solvers, make_backend

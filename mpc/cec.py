@@ -105,7 +105,9 @@ class CEC:
     step is used if its next position keeps m_1 (or does not come closer when the robot
     is already inside it), else a stop-and-turn that drives away from the obstacle when
     the robot is inside m_1 and facing away; ``plan.fallback`` says which ("rescue",
-    "shifted", "stop"; None when the main solver's solution was used).
+    "shifted", "stop"; None when the main solver's solution was used). The iterations are
+    :func:`mpc.sqp.run`; every fallback after them is decided, in order, by
+    :meth:`mpc.guard.Guard.choose` and the guard's escape and finite checks.
 
     Last, the escape check (``escape_steps``, ``escape_backoff``): when the noise has
     pushed the robot inside m_1, whatever the control came from, its plan is rolled out

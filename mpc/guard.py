@@ -19,9 +19,12 @@ executed, in this order (each a :class:`mpc.Fallback`):
    still (``"stop"``).
 
 :class:`Guard` also holds the safety geometry those tests use: the signed distances of a
-point to the walls and obstacles (written out for one point: about 2 µs, where the
-general :meth:`sim.Scenario.clearance` takes 9 and rounds differently), the exact
-noise-free next position, a step's collision bound.
+point to the walls and obstacles, the exact noise-free next position, a step's collision
+bound. The distances are written out for one point rather than calling
+:meth:`sim.Scenario.clearance`: about three times faster (6.5 µs against 19 µs a point,
+measured on the course, slalom and narrow-gap) and not bit-identical to it (``np.hypot``
+against ``np.linalg.norm``: up to 4e-16 m apart), so using sim's would change runs in
+the last bit; kept here until sim offers a one-point clearance with the same rounding.
 """
 
 from __future__ import annotations

@@ -320,3 +320,33 @@ def test_the_status_is_fields_and_one_rendering():
     assert later.events == (mpc.Event.SQP_FAILED,)
     stop = mpc.Status("failed", first_step_unsafe=True, non_finite=True)
     assert str(stop) == "failed; first step unsafe (non-finite control replaced)"
+
+
+_NUMERIC = {
+    mpc.CostSettings: ("horizon", "q", "gamma", "terminal"),
+    mpc.SafetySettings: ("margin", "backoff", "backoff_steps", "risk", "risk_steps"),
+    mpc.SQPSettings: ("sqp_iters", "sqp_tol", "iteration_budget", "linearization_speed"),
+    mpc.SlackSettings: ("slack_penalty", "slack_quadratic", "first_step_penalty"),
+    mpc.EscapeSettings: ("escape_steps", "escape_backoff"),
+}
+_FIELDS = [(group, name) for group, names in _NUMERIC.items() for name in names]
+
+
+@PROPS
+@given(
+    where=st.sampled_from(_FIELDS),
+    value=st.one_of(
+        st.just(math.nan),
+        st.just(math.inf),
+        st.just(-math.inf),
+        st.text(max_size=3),
+        st.floats(-1e9, -1e-9),
+        st.just(True),
+    ),
+)
+def test_property_every_group_refuses_bad_numbers_naming_the_field_flat_or_grouped(where, value):
+    group, name = where
+    for make in (lambda: group(**{name: value}), lambda: mpc.CECSettings(**{name: value})):
+        with pytest.raises((TypeError, ValueError)) as info:
+            make()
+        assert name in str(info.value)
