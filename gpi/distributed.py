@@ -16,7 +16,7 @@ The iterates are exactly those of the single-process Gauss-Seidel solve (the sam
 split by rows), and the loop is the same :func:`gpi.sweeps.iterate`.
 
 Ray connects to the cluster named by ``RAY_ADDRESS`` when it is set and starts a local one
-otherwise (:func:`sim.parallel.init_ray`). Per backup of a slice each actor sends its part
+otherwise (:func:`sim.lab.parallel.init_ray`). Per backup of a slice each actor sends its part
 (``4 N / workers`` bytes) to every other actor; per sweep that is
 ``n_t * 4 N * (workers - 1)`` bytes in all (32 MB per sweep for 8 M states and 2 actors),
 plus two floats per actor for the residual.

@@ -142,7 +142,7 @@ class Result:
         return float(self.step_times.sum())
 
     def info_summary(self) -> dict[str, Any]:
-        """:attr:`info` aggregated over the steps (see :func:`sim.statistics.info_summary`):
+        """:attr:`info` aggregated over the steps (see :func:`sim.lab.statistics.info_summary`):
         the share of steps for bool keys, the mean for numbers, the share of each value
         for str keys."""
         return info_summary(self.info)

@@ -94,7 +94,7 @@ def test_two_node_cluster_solve_equals_single_process(monkeypatch):
     try:
         cluster.add_node(num_cpus=1)
         cluster.wait_for_nodes()
-        # gpi starts Ray only through sim.parallel.init_ray, which reads RAY_ADDRESS
+        # gpi starts Ray only through sim.lab.parallel.init_ray, which reads RAY_ADDRESS
         monkeypatch.setenv("RAY_ADDRESS", cluster.address)
         scenario = sim.course()
         grid = gpi.Grid.small()

@@ -89,7 +89,7 @@ def test_warm_start_is_the_shifted_previous_plan(controller):
     controller(0, x)
     plan = controller.plan
     x1 = plan.states[1].copy()
-    guess = controller._initial_guess(x1, COURSE.references(2 + np.arange(13))).reshape(13, 5)
+    guess = controller.initial_guess(x1, COURSE.references(2 + np.arange(13))).reshape(13, 5)
     np.testing.assert_allclose(guess[:-1, :2], plan.controls[1:])
     np.testing.assert_allclose(guess[-1, :2], plan.controls[-1])
     np.testing.assert_allclose(guess[:-1, 2:], plan.states[2:])
@@ -141,7 +141,7 @@ def test_solver_failure_uses_shifted_plan_then_stop(status, monkeypatch):
     x = COURSE.x0.copy()
     ctrl(0, x)
     good = ctrl.plan
-    monkeypatch.setattr(ctrl, "_solver", _FailingSolver(status))  # NaN even if "succeeded"
+    monkeypatch.setattr(ctrl, "nlpsol", _FailingSolver(status))  # NaN even if "succeeded"
     for i in range(1, 4):
         u = ctrl(i, good.states[i])
         assert ctrl.plan.fallback == "shifted"
@@ -204,8 +204,8 @@ def test_same_numbers_in_process_and_in_worker_processes():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"horizon": 0}, r"horizon must be an int >= 1, got 0"),
-        ({"horizon": 2.5}, r"horizon must be an int >= 1, got 2\.5"),
+        ({"horizon": 0}, r"horizon must be an int in \[1, 1000\], got 0"),
+        ({"horizon": 2.5}, r"horizon must be an int in \[1, 1000\], got 2\.5"),
         ({"gamma": 0.0}, r"gamma must be a finite number in \(0, 1\], got 0\.0"),
         ({"gamma": 1.5}, r"gamma must .* got 1\.5"),
         ({"q": -1}, r"q must be a finite number >= 0, got -1"),
@@ -273,42 +273,42 @@ def test_settings_defaults_and_from_cec():
     for name in NLPSettings.SHARED:
         np.testing.assert_array_equal(getattr(m, name), getattr(cec, name), err_msg=name)
     assert m.heading_cost == "quadratic" and m.tol == 1e-7 and m.max_iter == 100
-    assert set(NLPSettings.SHARED) <= {f for f in mpc.CECSettings.__dataclass_fields__}
+    assert set(NLPSettings.SHARED) <= set(mpc.CECSettings.names())
+    assert m.cost is cec.cost and m.safety is cec.safety  # the CEC's groups themselves
     with pytest.raises(TypeError, match=r"unknown NLP settings \['sqp_iters'\]"):
         s.replace(sqp_iters=3)
     with pytest.raises(TypeError, match="settings must be an mpc.CECSettings, got 3"):
         NLPSettings.from_cec(3)
 
 
+@nlp_only
 def test_nlp_takes_cec_settings_and_overrides():
     scenario = COURSE.replace(steps=20)
     cec = mpc.CEC(scenario, horizon=6, q=0.3, terminal=4.0)
-    with pytest.MonkeyPatch.context() as mp:  # the fields, without building the solver
-        mp.setattr(NLP, "_build", lambda self: None)
-        nlp = NLP(scenario, settings=cec.settings)
-        assert isinstance(nlp.settings, NLPSettings)
-        for name in ("horizon", "q", "gamma", "terminal", "margin"):
-            assert getattr(nlp, name) == getattr(cec, name), name
-        np.testing.assert_array_equal(nlp.Q, cec.Q)
-        np.testing.assert_array_equal(nlp.R, cec.R)
-        assert nlp.heading_cost == "quadratic"
-        # the CEC's back-off m_t at the start of a run (risk budget unspent)
-        np.testing.assert_allclose(nlp.margins, cec.margins, rtol=1e-12)
-        assert nlp.margins[-1] > nlp.margins[0] > cec.margin
-        over = NLP(scenario, settings=cec.settings, horizon=4, heading_cost="seed")
-        assert over.horizon == 4 and over.heading_cost == "seed" and over.q == 0.3
-        again = NLP(scenario, settings=nlp.settings)
-        assert again.settings is nlp.settings
-        seed = NLP(scenario)
-        assert seed.horizon == 13 and seed.heading_cost == "seed"
-        np.testing.assert_array_equal(seed.margins, np.full(13, 0.15))  # no noise back-off
-        risk_free = NLP(scenario, settings=cec.settings, risk=None)  # κ₁ = backoff
-        kappa = mpc.CEC(scenario, settings=cec.settings, risk=None).margins
-        np.testing.assert_allclose(risk_free.margins, kappa, rtol=1e-12)
-        with pytest.raises(TypeError, match=r"unknown NLP settings \['sqp_iters'\]"):
-            NLP(scenario, settings=cec.settings, sqp_iters=3)  # a CEC-only field
-        with pytest.raises(TypeError, match="settings must be an mpc.NLPSettings or an mpc.CEC"):
-            NLP(scenario, settings={"horizon": 3})
+    nlp = NLP(scenario, settings=cec.settings)
+    assert isinstance(nlp.settings, NLPSettings)
+    for name in ("horizon", "q", "gamma", "terminal", "margin"):
+        assert getattr(nlp, name) == getattr(cec, name), name
+    np.testing.assert_array_equal(nlp.Q, cec.Q)
+    np.testing.assert_array_equal(nlp.R, cec.R)
+    assert nlp.heading_cost == "quadratic"
+    # the CEC's back-off m_t at the start of a run (risk budget unspent)
+    np.testing.assert_allclose(nlp.margins, cec.margins, rtol=1e-12)
+    assert nlp.margins[-1] > nlp.margins[0] > cec.margin
+    over = NLP(scenario, settings=cec.settings, horizon=4, heading_cost="seed")
+    assert over.horizon == 4 and over.heading_cost == "seed" and over.q == 0.3
+    again = NLP(scenario, settings=nlp.settings)
+    assert again.settings is nlp.settings
+    seed = NLP(scenario)
+    assert seed.horizon == 13 and seed.heading_cost == "seed"
+    np.testing.assert_array_equal(seed.margins, np.full(13, 0.15))  # no noise back-off
+    risk_free = NLP(scenario, settings=cec.settings, risk=None)  # κ₁ = backoff
+    kappa = mpc.CEC(scenario, settings=cec.settings, risk=None).margins
+    np.testing.assert_allclose(risk_free.margins, kappa, rtol=1e-12)
+    with pytest.raises(TypeError, match=r"unknown NLP settings \['sqp_iters'\]"):
+        NLP(scenario, settings=cec.settings, sqp_iters=3)  # a CEC-only field
+    with pytest.raises(TypeError, match="settings must be an mpc.NLPSettings or an mpc.CEC"):
+        NLP(scenario, settings={"horizon": 3})
 
 
 def _hand_cost(nlp: NLP, k: int, states: np.ndarray, controls: np.ndarray) -> float:
@@ -382,13 +382,13 @@ def test_first_plan_agrees_with_a_converged_cec(k):
 @pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
-        ({"horizon": "9"}, ValueError, r"horizon must be an int >= 1, got '9'"),
+        ({"horizon": "9"}, ValueError, r"horizon must be an int in \[1, 1000\], got '9'"),
         ({"heading_cost": None}, ValueError, r"heading_cost must be .* got None"),
         ({"max_iter": 1.5}, ValueError, r"max_iter must be an int >= 1, got 1\.5"),
         ({"margin": [0.1] * 12}, ValueError, r"margin must be .* shape \(13,\)"),
         ({"max_backoff": -2}, ValueError, r"max_backoff must be a finite number >= 0, got -2"),
         ({"risk_steps": 0}, ValueError, r"risk_steps must be an int >= 1, got 0"),
-        ({"solver": "osqp"}, TypeError, r"unexpected keyword argument 'solver'"),
+        ({"solver": "osqp"}, TypeError, r"unknown NLPSettings fields \['solver'\]"),
     ],
 )
 def test_bad_settings_raise_naming_the_parameter(kwargs, error, match):

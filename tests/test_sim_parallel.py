@@ -1,4 +1,4 @@
-"""Pool workers do not outlive a killed parent (sim.parallel.exit_with_parent)."""
+"""Pool workers do not outlive a killed parent (sim.lab.parallel.exit_with_parent)."""
 
 import os
 import signal

@@ -2,7 +2,7 @@
 
 :func:`evaluate` runs a controller on a scenario once per noise seed — in this process, in a
 pool of processes or as Ray tasks (:mod:`sim.lab.runner`) — and returns an
-:class:`~sim.evaluation.Evaluation`: the per-seed summaries, the mean, standard deviation and
+:class:`~sim.lab.evaluation.Evaluation`: the per-seed summaries, the mean, standard deviation and
 confidence interval of every metric (:mod:`sim.lab.statistics`), the collision rate,
 percentiles of the time per control step and the controller's pooled diagnostics.
 :func:`evaluate_many` does the same for several controllers (for example a parameter grid)

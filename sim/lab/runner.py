@@ -131,8 +131,8 @@ class Executor:
     workers : None, int or "ray"
         1 (or None): in this process; an int > 1: a process pool of that size ('spawn'
         start method, safe with threads; a worker whose parent dies exits,
-        :func:`sim.parallel.exit_with_parent`); "ray": Ray tasks
-        (:func:`sim.parallel.init_ray`), a task whose worker dies retried up to 3 times.
+        :func:`sim.lab.parallel.exit_with_parent`); "ray": Ray tasks
+        (:func:`sim.lab.parallel.init_ray`), a task whose worker dies retried up to 3 times.
     keep_controllers : bool
         In this process only: a runner that is not ``fresh`` keeps one controller over all
         its tasks (processes and Ray build one per task). Default False.
