@@ -23,6 +23,7 @@ from sim.evaluate import (
     write_csv,
 )
 from sim.model import jacobian_control, jacobian_state, step, wrap_angle
+from sim.random_scenario import random_scenario
 from sim.references import Circle, Lemniscate, Lissajous, PeriodicReference, Waypoints
 from sim.registry import list_scenarios, make_scenario, register_scenario
 from sim.scenario import Scenario, course
@@ -59,6 +60,7 @@ __all__ = [
     "make_scenario",
     "markdown_table",
     "plot",
+    "random_scenario",
     "register_scenario",
     "simulate",
     "step",

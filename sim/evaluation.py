@@ -122,6 +122,17 @@ class Evaluation:
         """Fraction of runs with at least one collision."""
         return float(np.mean(self.values("collisions") > 0))
 
+    @property
+    def stalled_runs(self) -> int:
+        """Number of runs with at least one stalled step (:attr:`sim.Result.stalled_steps`).
+
+        Raises
+        ------
+        KeyError
+            If the runs have no ``stalled_steps`` (an Evaluation read from an older JSON).
+        """
+        return int(np.count_nonzero(self.values("stalled_steps") > 0))
+
     def to_dict(self, step_times: bool = False) -> dict:
         """Everything as a JSON-serialisable dict (nan becomes None).
 

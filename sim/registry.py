@@ -2,7 +2,9 @@
 
 ``make_scenario("slalom")`` builds a registered scenario (or loads a ``.toml`` scenario
 file), ``list_scenarios()`` names them, ``register_scenario(name, factory)`` adds one. The
-built-ins are documented with pictures in ``docs/scenarios/``.
+built-ins are documented with pictures in ``docs/scenarios/``. The names
+``random-SEED[-open|-closed][-noise1x|-noise2x]`` are procedural scenarios
+(:func:`sim.random_scenario`), built on demand and not listed.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from sim.random_scenario import parse_random_name, random_scenario
 from sim.references import Circle, Lemniscate, Waypoints
 from sim.scenario import Scenario, course
 
@@ -49,6 +52,8 @@ def register_scenario(name: str, factory: Callable[[], Scenario]) -> None:
         )
     if name in _REGISTRY:
         raise ValueError(f"scenario {name!r} is already registered")
+    if parse_random_name(name) is not None:
+        raise ValueError(f"scenario name {name!r} is reserved for sim.random_scenario")
     if not callable(factory):
         raise TypeError(f"factory must be callable (returning a sim.Scenario), got {factory!r}")
     _REGISTRY[name] = factory
@@ -69,8 +74,10 @@ def make_scenario(name: str | os.PathLike, /, **overrides) -> Scenario:
     Parameters
     ----------
     name : str or path
-        A registered name (see :func:`list_scenarios`) or the path of a scenario file
-        (ending in ``.toml``; see :func:`sim.load_scenario`).
+        A registered name (see :func:`list_scenarios`), ``random-SEED`` optionally
+        followed by ``-open`` or ``-closed`` and then ``-noise1x`` or ``-noise2x``
+        (:func:`sim.random_scenario` with that seed and options), or the path of a
+        scenario file (ending in ``.toml``; see :func:`sim.load_scenario`).
     **overrides
         Scenario fields to change (``steps=100``, ``noise_std=(...)``, ...), validated.
 
@@ -101,10 +108,14 @@ def make_scenario(name: str | os.PathLike, /, **overrides) -> Scenario:
         if not isinstance(name, str):
             raise TypeError(f"scenario name must be a str or a path, got {name!r}")
         factory = _REGISTRY.get(name)
+        random_options = parse_random_name(name) if factory is None else None
+        if random_options is not None:
+            factory = lambda: random_scenario(**random_options)  # noqa: E731
         if factory is None:
             raise ValueError(
                 f"unknown scenario {name!r}; registered: {', '.join(list_scenarios())} "
-                "(or give the path of a .toml scenario file)"
+                "(or random-SEED[-open|-closed][-noise1x|-noise2x], or give the path of a "
+                ".toml scenario file)"
             )
         scenario = factory()
         if not isinstance(scenario, Scenario):

@@ -117,6 +117,29 @@ class Result:
         return float(self.clearances[1:].min())
 
     @property
+    def stalled(self) -> NDArray[np.bool_]:
+        """Whether each step k = 0 ... N is stalled (:func:`sim.stall.stalled_mask`).
+
+        Step k is stalled if, over the last 20 steps, the reference advanced at least
+        1 m along its path and the robot's progress along it was less than a quarter of
+        that; the robot's progress is the farthest arc length of the reference point it
+        is at, followed step by step (see :mod:`sim.stall` for the exact definition).
+        """
+        from sim.stall import stalled_mask
+
+        return stalled_mask(
+            self.states,
+            self.refs,
+            max(abs(v) for v in self.scenario.v_range),
+            self.scenario.dt,
+        )
+
+    @property
+    def stalled_steps(self) -> int:
+        """Number of stalled steps k = 1 ... N (see :attr:`stalled`); 0 on a run that tracks."""
+        return int(np.count_nonzero(self.stalled[1:]))
+
+    @property
     def total_time(self) -> float:
         """Seconds spent in the controller over the run."""
         return float(self.step_times.sum())
@@ -141,6 +164,7 @@ class Result:
             "collisions": self.collisions,
             "min_clearance": self.min_clearance,
             "clipped": int(self.clipped),
+            "stalled_steps": self.stalled_steps,
             "total_time_s": self.total_time,
             "mean_ms": float(ms.mean()),
             "median_ms": float(np.median(ms)),

@@ -25,6 +25,7 @@ METRICS: tuple[str, ...] = (
     "min_clearance",
     "collisions",
     "clipped",
+    "stalled_steps",
     "mean_ms",
 )
 
