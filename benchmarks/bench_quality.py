@@ -1,0 +1,406 @@
+"""Benchmark: tracking quality of the controllers over the built-ins and random scenarios.
+
+On every scenario of the suite — the 7 built-ins and ``--random N`` procedural scenarios
+``random-S`` (:func:`sim.random_scenario`, S = ``--random-start`` ...) — every controller
+runs on the same noise seeds 0 ... ``--seeds`` − 1 through :func:`sim.evaluate_many`:
+
+- ``default``: ``mpc.CEC(scenario)``, the defaults;
+- ``cec-h9``, ``cec-h15``, ``cec-h25``, ``cec-h35``: ``mpc.CEC(scenario, horizon=H)``
+  (``cec-h9`` reuses the default's runs while the default horizon is 9 and the settings
+  are otherwise equal);
+- ``gpi``: the GPI default policy (``gpi.solve_cached``: solved once per scenario and
+  cached), on scenarios with a periodic reference only;
+- ``fatrop``: the CEC's problem with exact nonlinear obstacle constraints solved by
+  CasADi's fatrop (:class:`fatrop_cec.FatropCEC`), on the first ``--fatrop-seeds`` seeds.
+
+It prints one table, scenario × controller: error_trans mean ± 95 % confidence
+half-width (:class:`sim.MetricStats`), runs with a collision, runs with a stalled step
+(:attr:`sim.Result.stalled_steps`), ms per control step (median, p99 over all steps);
+then, per scenario, the ratio of the default's mean error_trans to the best mean of all
+the other controllers, and how many scenarios are within 1.10 ×. ``--json`` writes
+everything (with the per-seed values), ``--markdown`` the tables, ``--figure`` a heat map
+of each controller's mean error_trans relative to the best on each scenario.
+
+    python benchmarks/bench_quality.py --random 3 --seeds 2 --builtins course,circle
+    python benchmarks/bench_quality.py --workers 2 --json benchmarks/results/quality.json \\
+        --markdown benchmarks/results/quality.md --figure benchmarks/results/quality.png
+
+With ``--workers`` > 1 the runs of one scenario share the cores: times are then those of
+a loaded machine (errors and counts do not depend on it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+import sim
+from sim.cli import (
+    MAX_SEEDS,
+    ArgumentParser,
+    int_in,
+    json_file,
+    one_line,
+    output_file,
+    parse_workers,
+    plot_file,
+    run_main,
+)
+from sim.evaluation import jsonable
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from fatrop_cec import FatropCEC, fatrop_available
+
+HORIZONS = (9, 15, 25, 35)
+CONTROLLERS = ("default", *(f"cec-h{h}" for h in HORIZONS), "gpi", "fatrop")
+BUILTINS = (
+    "course",
+    "course-noise2x",
+    "circle",
+    "lemniscate",
+    "slalom",
+    "narrow-gap",
+    "waypoints-lab",
+)
+#: A scenario counts as tracked well by the default within this factor of the best other.
+TARGET = 1.10
+markdown_file = output_file(("md",), "markdown file")
+
+
+def parse_builtins(text: str) -> list[str]:
+    """``--builtins``: ``all``, ``none`` or a comma-separated list of registered names."""
+    if text.strip() == "all":
+        return list(BUILTINS)
+    if text.strip() == "none":
+        return []
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    known = sim.list_scenarios()
+    unknown = [n for n in names if n not in known]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f"must be 'all', 'none' or a comma-separated list of {','.join(known)}, got {text!r}"
+        )
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"names must be distinct, got {text!r}")
+    return names
+
+
+def parse_controllers(text: str) -> list[str]:
+    """``--controllers``: a comma-separated subset of :data:`CONTROLLERS`."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in CONTROLLERS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f"must be a comma-separated subset of {','.join(CONTROLLERS)}, got {text!r}"
+        )
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"names must be distinct, got {text!r}")
+    return [c for c in CONTROLLERS if c in names]
+
+
+def _same_settings(scenario: sim.Scenario, horizon: int) -> bool:
+    import mpc
+
+    return repr(mpc.CEC(scenario).settings) == repr(mpc.CEC(scenario, horizon=horizon).settings)
+
+
+def factories(
+    scenario: sim.Scenario, controllers: list[str], log: Callable[[str], None]
+) -> tuple[dict[str, Callable], dict[str, str], dict[str, str]]:
+    """The picklable controller factories for ``scenario``, the controllers skipped (with the
+    reason) and those that reuse another's runs (label -> label)."""
+    import mpc
+
+    out: dict[str, Callable] = {}
+    skipped: dict[str, str] = {}
+    alias: dict[str, str] = {}
+    for name in controllers:
+        if name == "default":
+            out[name] = partial(mpc.CEC, scenario)
+        elif name.startswith("cec-h"):
+            horizon = int(name[len("cec-h") :])
+            if "default" in controllers and _same_settings(scenario, horizon):
+                alias[name] = "default"
+            else:
+                out[name] = partial(mpc.CEC, scenario, horizon=horizon)
+        elif name == "gpi":
+            if scenario.period is None:
+                skipped[name] = "the reference is not periodic"
+                continue
+            import gpi
+
+            t0 = time.perf_counter()
+            _, path, loaded = gpi.solve_cached(scenario, progress=False)
+            how = "loaded" if loaded else f"solved in {time.perf_counter() - t0:.1f} s"
+            log(f"  gpi policy {how}: {path}")
+            out[name] = partial(gpi.Policy.load, path, scenario)
+        elif name == "fatrop":
+            reason = fatrop_available()
+            if reason is not None:
+                skipped[name] = reason
+                continue
+            out[name] = partial(FatropCEC, scenario)
+    return out, skipped, alias
+
+
+def summarise(ev: sim.Evaluation) -> dict:
+    """The benchmark's numbers of one Evaluation (with the per-seed values)."""
+    err = ev.stats["error_trans"]
+    return {
+        "runs": ev.n_runs,
+        "seeds": list(ev.seeds),
+        "error_trans": vars(err),
+        "error_trans_half_width": err.half_width,
+        "collision_runs": int(np.count_nonzero(ev.values("collisions") > 0)),
+        "stalled_runs": ev.stalled_runs,
+        "stalled_steps_max": int(ev.values("stalled_steps").max()),
+        "min_clearance": float(ev.values("min_clearance").min()),
+        "median_ms": ev.timing["median_ms"],
+        "p99_ms": ev.timing["p99_ms"],
+        "per_seed": {
+            m: ev.values(m).tolist()
+            for m in ("error_trans", "collisions", "stalled_steps", "min_clearance")
+        },
+        "diagnostics": ev.diagnostics,
+    }
+
+
+def _fmt(x: float, digits: int = 1) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def tables(results: dict, controllers: list[str]) -> tuple[str, str, dict]:
+    """The scenario × controller table, the ratio table and the ratio summary."""
+    lines = [
+        "| scenario | controller | runs | error_trans | collision runs | stalled runs "
+        "| ms/step median | p99 |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    ratio_lines = [
+        "| scenario | default | best other | by | ratio |",
+        "| --- | ---: | ---: | --- | ---: |",
+    ]
+    ratios = {}
+    for scenario, entry in results.items():
+        rows = entry["controllers"]
+        for name in controllers:
+            if name in entry["skipped"]:
+                continue
+            row = rows[name]
+            same = f" (= {row['same_as']})" if "same_as" in row else ""
+            err = row["error_trans"]
+            lines.append(
+                f"| {scenario} | {name}{same} | {row['runs']} "
+                f"| {_fmt(err['mean'])} ± {_fmt(row['error_trans_half_width'])} "
+                f"| {row['collision_runs']}/{row['runs']} | {row['stalled_runs']}/{row['runs']} "
+                f"| {_fmt(row['median_ms'], 2)} | {_fmt(row['p99_ms'], 2)} |"
+            )
+        if "default" not in rows:
+            continue
+        others = {
+            n: r["error_trans"]["mean"]
+            for n, r in rows.items()
+            if n != "default" and "same_as" not in r
+        }
+        aliases = [n for n, r in rows.items() if r.get("same_as") == "default"]
+        default = rows["default"]["error_trans"]["mean"]
+        if aliases:  # a controller identical to the default is one of the others too
+            others.update(dict.fromkeys(aliases, default))
+        if not others:
+            continue
+        best = min(others, key=others.get)
+        ratio = default / others[best]
+        ratios[scenario] = {"ratio": ratio, "best_other": best, "best_error": others[best]}
+        ratio_lines.append(
+            f"| {scenario} | {_fmt(default)} | {_fmt(others[best])} | {best} | {ratio:.2f} |"
+        )
+    values = np.array([r["ratio"] for r in ratios.values()])
+    summary = {
+        "scenarios": len(values),
+        "within_target": int(np.count_nonzero(values <= TARGET)),
+        "target": TARGET,
+        "max_ratio": float(values.max()) if values.size else math.nan,
+        "median_ratio": float(np.median(values)) if values.size else math.nan,
+    }
+    if values.size:
+        ratio_lines.append(
+            f"\nDefault within {TARGET:.2f} × the best other controller on "
+            f"{summary['within_target']}/{summary['scenarios']} scenarios; ratio median "
+            f"{summary['median_ratio']:.2f}, max {summary['max_ratio']:.2f}."
+        )
+    return (
+        "\n".join(lines) + "\n",
+        "\n".join(ratio_lines) + "\n",
+        {"per_scenario": ratios, **summary},
+    )
+
+
+def figure(results: dict, controllers: list[str], path: Path) -> None:
+    """A heat map: each controller's mean error_trans / the best mean on the scenario."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    names = list(results)
+    data = np.full((len(names), len(controllers)), np.nan)
+    for i, scenario in enumerate(names):
+        rows = results[scenario]["controllers"]
+        means = {c: rows[c]["error_trans"]["mean"] for c in controllers if c in rows}
+        best = min(means.values())
+        for j, c in enumerate(controllers):
+            if c in means:
+                data[i, j] = means[c] / best
+    fig = Figure(
+        figsize=(1.3 * len(controllers) + 2.5, 0.28 * len(names) + 1.6), layout="constrained"
+    )
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    shown = np.clip(data, 1.0, 3.0)
+    image = ax.imshow(shown, cmap="viridis_r", vmin=1.0, vmax=3.0, aspect="auto")
+    for i in range(len(names)):
+        for j in range(len(controllers)):
+            if math.isfinite(data[i, j]):
+                ax.text(j, i, f"{data[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                        color="white" if shown[i, j] > 2.0 else "black")  # fmt: skip
+    ax.set_xticks(range(len(controllers)), controllers, rotation=30, ha="right")
+    ax.set_yticks(range(len(names)), names, fontsize=7)
+    ax.set_title("mean error_trans / best on the scenario (blank: not run)")
+    fig.colorbar(image, ax=ax, label="ratio to the best (clipped at 3)")
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--builtins",
+        type=parse_builtins,
+        default=list(BUILTINS),
+        help="'all' (default), 'none' or a comma-separated list of registered scenarios",
+    )
+    parser.add_argument(
+        "--random", type=int_in(0, 10_000), default=30, help="random scenarios (default 30)"
+    )
+    parser.add_argument(
+        "--random-start", type=int_in(0, 2**62), default=0, help="first random seed (default 0)"
+    )
+    parser.add_argument(
+        "--seeds", type=int_in(1, MAX_SEEDS), default=5, help="noise seeds 0..N-1 (default 5)"
+    )
+    parser.add_argument(
+        "--fatrop-seeds",
+        type=int_in(1, MAX_SEEDS),
+        default=None,
+        help="fatrop runs on the first N seeds only (default: all of --seeds)",
+    )
+    parser.add_argument(
+        "--controllers",
+        type=parse_controllers,
+        default=list(CONTROLLERS),
+        help=f"comma-separated subset of {','.join(CONTROLLERS)} (default: all)",
+    )
+    parser.add_argument(
+        "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
+    )
+    parser.add_argument("--json", type=json_file, help="write the results as JSON")
+    parser.add_argument("--markdown", type=markdown_file, help="write the tables (.md)")
+    parser.add_argument("--figure", type=plot_file, help="write the heat map (.png, .pdf, ...)")
+    args = parser.parse_args(argv)
+    if not args.builtins and args.random == 0:
+        parser.error("argument --random: no scenario to run (--builtins none and --random 0)")
+    if args.fatrop_seeds is not None and args.fatrop_seeds > args.seeds:
+        parser.error(
+            f"argument --fatrop-seeds: must be <= --seeds {args.seeds}, got {args.fatrop_seeds}"
+        )
+    fatrop_seeds = args.seeds if args.fatrop_seeds is None else args.fatrop_seeds
+    names = args.builtins + [f"random-{args.random_start + i}" for i in range(args.random)]
+
+    def log(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
+    results: dict[str, dict] = {}
+    t_start = time.perf_counter()
+    for index, name in enumerate(names):
+        t0 = time.perf_counter()
+        scenario = sim.make_scenario(name)
+        log(f"[{index + 1}/{len(names)}] {name}: {scenario.steps} steps")
+        made, skipped, alias = factories(scenario, args.controllers, log)
+        slow = {n: f for n, f in made.items() if n == "fatrop"}
+        fast = {n: f for n, f in made.items() if n not in slow}
+        evaluations: dict[str, sim.Evaluation] = {}
+        if fast:
+            evaluations.update(
+                sim.evaluate_many(fast, scenario, range(args.seeds), workers=args.workers)
+            )
+        if slow:
+            try:
+                evaluations.update(
+                    sim.evaluate_many(slow, scenario, range(fatrop_seeds), workers=args.workers)
+                )
+            except Exception as exc:  # fatrop or CasADi failing to build is a result here
+                skipped["fatrop"] = f"failed: {one_line(exc)}"
+                log(f"  fatrop failed: {one_line(exc)}")
+        rows = {n: summarise(ev) for n, ev in evaluations.items()}
+        for n, target in alias.items():
+            rows[n] = {**rows[target], "same_as": target}
+        results[name] = {
+            "fingerprint": scenario.fingerprint(),
+            "steps": scenario.steps,
+            "period": scenario.period,
+            "obstacles": len(scenario.obstacles),
+            "controllers": {c: rows[c] for c in args.controllers if c in rows},
+            "skipped": skipped,
+            "wall_time_s": time.perf_counter() - t0,
+        }
+        log(f"  done in {time.perf_counter() - t0:.1f} s")
+    wall = time.perf_counter() - t_start
+
+    table, ratio_table, ratio_summary = tables(results, args.controllers)
+    machine = (
+        f"{platform.node()} ({platform.machine()}, {platform.processor() or 'cpu'}, "
+        f"{os.cpu_count()} CPUs, Python {platform.python_version()}, numpy {np.__version__}); "
+        f"workers={args.workers or 1}; seeds 0..{args.seeds - 1} (fatrop 0..{fatrop_seeds - 1}); "
+        f"{len(names)} scenarios; {wall:.0f} s; load average "
+        f"{', '.join(f'{x:.1f}' for x in os.getloadavg())} at the end"
+    )
+    skipped_lines = "".join(
+        f"- {name}: skipped {c} ({why})\n"
+        for name, entry in results.items()
+        for c, why in entry["skipped"].items()
+        if not (c == "gpi" and why == "the reference is not periodic")
+    )
+    text = table + "\n" + ratio_table + "\n" + machine + "\n" + skipped_lines
+    print(text, end="")
+    if args.markdown:
+        args.markdown.write_text(text)
+    if args.json:
+        payload = {
+            "machine": machine,
+            "argv": sys.argv[1:] if argv is None else list(argv),
+            "controllers": args.controllers,
+            "seeds": args.seeds,
+            "fatrop_seeds": fatrop_seeds,
+            "target": TARGET,
+            "ratio": ratio_summary,
+            "scenarios": results,
+        }
+        args.json.write_text(json.dumps(jsonable(payload), indent=1) + "\n")
+    if args.figure:
+        figure(results, args.controllers, args.figure)
+    saved = [str(p) for p in (args.json, args.markdown, args.figure) if p]
+    if saved:
+        print(f"saved {', '.join(saved)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_main(main))
