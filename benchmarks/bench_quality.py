@@ -279,6 +279,17 @@ def figure(results: dict, controllers: list[str], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def cpu_name() -> str:
+    """The CPU's model name (from /proc/cpuinfo on Linux), else what platform says."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -366,8 +377,8 @@ def main(argv: list[str] | None = None) -> int:
 
     table, ratio_table, ratio_summary = tables(results, args.controllers)
     machine = (
-        f"{platform.node()} ({platform.machine()}, {platform.processor() or 'cpu'}, "
-        f"{os.cpu_count()} CPUs, Python {platform.python_version()}, numpy {np.__version__}); "
+        f"{platform.node()} ({cpu_name()}, {os.cpu_count()} CPUs, "
+        f"Python {platform.python_version()}, numpy {np.__version__}); "
         f"workers={args.workers or 1}; seeds 0..{args.seeds - 1} (fatrop 0..{fatrop_seeds - 1}); "
         f"{len(names)} scenarios; {wall:.0f} s; load average "
         f"{', '.join(f'{x:.1f}' for x in os.getloadavg())} at the end"
@@ -378,7 +389,19 @@ def main(argv: list[str] | None = None) -> int:
         for c, why in entry["skipped"].items()
         if not (c == "gpi" and why == "the reference is not periodic")
     )
-    text = table + "\n" + ratio_table + "\n" + machine + "\n" + skipped_lines
+    command = "python benchmarks/bench_quality.py " + " ".join(
+        sys.argv[1:] if argv is None else list(argv)
+    )
+    text = (
+        f"# Tracking quality: {len(names)} scenarios\n\n`{command.strip()}`\n\n"
+        + table
+        + "\n"
+        + ratio_table
+        + "\n"
+        + machine
+        + "\n"
+        + skipped_lines
+    )
     print(text, end="")
     if args.markdown:
         args.markdown.write_text(text)
