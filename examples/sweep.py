@@ -21,7 +21,6 @@ is built once before any run, so a value the controller refuses is reported at o
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import inspect
 import itertools
 import json
@@ -139,8 +138,7 @@ def parameter_defaults(cls: type) -> dict[str, Any]:
 
     settings_cls = {mpc.CEC: mpc.CECSettings, mpc.NLP: mpc.NLPSettings}.get(cls)
     if settings_cls is not None:
-        defaults = settings_cls()
-        out.update({f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)})
+        out.update(settings_cls().as_dict())  # every field flat, as the constructor takes them
     return out
 
 

@@ -33,6 +33,7 @@ from sim.model import jacobian_control, jacobian_state, step, wrap_angle
 from sim.references import Circle, Lemniscate, Lissajous, PeriodicReference, Waypoints
 from sim.scenario import Scenario, course
 from sim.scenarios.files import load_scenario
+from sim.scenarios.random import random_scenario
 from sim.scenarios.registry import list_scenarios, make_scenario, register_scenario
 from sim.simulate import Controller, Result, simulate
 
@@ -65,6 +66,7 @@ __all__ = [
     "make_scenario",
     "markdown_table",
     "plot",
+    "random_scenario",
     "register_scenario",
     "safety",
     "simulate",

@@ -38,6 +38,7 @@ SCRIPTS = sorted(
     p
     for folder in ("examples", "benchmarks", "docs/scenarios")
     for p in (ROOT / folder).glob("*.py")
+    if not p.name.startswith("_")  # a helper module of the scripts, not a script
 )
 IDS = [str(p.relative_to(ROOT)) for p in SCRIPTS]
 LIMIT_S = 3.0
@@ -78,6 +79,10 @@ BAD: dict[str, list[str]] = {
     "--policy-file": ["adir", "x.txt"],
     "--random": ["-1", "abc"],
     "--compare": ["nope.npz", "x.txt"],
+    "--builtins": ["nope-scenario"],
+    "--fatrop-seeds": ["-1", "abc"],
+    "--random-start": ["-1", "abc"],
+    "--markdown": ["nodir/x.md", "afile/x.md"],
     "names": ["nope-scenario"],  # positional scenario names
 }
 #: Options whose absence of a value is their meaning.

@@ -197,9 +197,10 @@ def _plain(value: Any, depth: int = 0) -> Any:
 def controller_settings(controller: Any) -> dict[str, Any]:
     """What identifies a controller: its class and its public numeric and string settings.
 
-    Public attributes that are numbers, strings, None, or small arrays, tuples and dicts
-    of them are kept (so a changed default changes the settings); objects (solvers,
-    plans, the scenario) and large arrays are left out.
+    A controller with an ``identity()`` method (:meth:`mpc.CEC.identity`) is identified by
+    what it returns; any other by its public attributes. Values that are numbers, strings,
+    None, or small arrays, tuples and dicts of them are kept (so a changed default changes
+    the settings); objects (solvers, plans, the scenario) and large arrays are left out.
 
     Parameters
     ----------
@@ -213,7 +214,9 @@ def controller_settings(controller: Any) -> dict[str, Any]:
     """
     cls = type(controller)
     attributes = {}
-    for key, value in sorted(getattr(controller, "__dict__", {}).items()):
+    identity = getattr(controller, "identity", None)
+    items = identity() if callable(identity) else getattr(controller, "__dict__", {})
+    for key, value in sorted(items.items()):
         if key.startswith("_") or isinstance(value, Scenario):
             continue
         plain = _plain(value)
