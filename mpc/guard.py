@@ -20,11 +20,7 @@ executed, in this order (each a :class:`mpc.Fallback`):
 
 :class:`Guard` also holds the safety geometry those tests use: the signed distances of a
 point to the walls and obstacles, the exact noise-free next position, a step's collision
-bound. The distances are written out for one point rather than calling
-:meth:`sim.Scenario.clearance`: about three times faster (6.5 µs against 19 µs a point,
-measured on the course, slalom and narrow-gap) and not bit-identical to it (``np.hypot``
-against ``np.linalg.norm``: up to 4e-16 m apart), so using sim's would change runs in
-the last bit; kept here until sim offers a one-point clearance with the same rounding.
+bound; the distances of one point are :func:`sim.geometry.point_distances`.
 """
 
 from __future__ import annotations
@@ -39,6 +35,7 @@ from scipy.special import ndtr
 
 from mpc.backends import QPResult
 from mpc.plan import Fallback
+from sim.geometry import point_distances
 from sim.model import wrap_angle
 from sim.safety.escape import escape_margins
 from sim.scenario import Scenario
@@ -154,23 +151,14 @@ class Guard:
         self.u_lo = np.array([sc.v_range[0], sc.w_range[0]])
         self.u_hi = np.array([sc.v_range[1], sc.w_range[1]])
         self._bounds = tuple(float(b) for b in sc.bounds)
-        self._obstacle_x = np.ascontiguousarray(sc.obstacles[:, 0], dtype=float)
-        self._obstacle_y = np.ascontiguousarray(sc.obstacles[:, 1], dtype=float)
-        self._radii = np.ascontiguousarray(sc.obstacles[:, 2], dtype=float)
+        self._discs = np.ascontiguousarray(sc.obstacles.T, dtype=float)
         self._distance_buffer = np.empty(4 + len(sc.obstacles))
         self._sigma_step = max(float(sc.noise_std[0]), float(sc.noise_std[1]))
 
     # --- geometry ------------------------------------------------------------------------
     def distances(self, px: float, py: float) -> NDArray[np.float64]:
         """Signed distances of the point (px, py) to the four walls, then each obstacle."""
-        xmin, xmax, ymin, ymax = self._bounds
-        d = self._distance_buffer
-        d[0], d[1], d[2], d[3] = px - xmin, xmax - px, py - ymin, ymax - py
-        if len(d) > 4:
-            np.subtract(
-                np.hypot(px - self._obstacle_x, py - self._obstacle_y), self._radii, out=d[4:]
-            )
-        return d.copy()
+        return point_distances(px, py, self._bounds, self._discs, self._distance_buffer).copy()
 
     def clearance(self, px: float, py: float) -> float:
         """The clearance of the point (px, py): the least of :meth:`distances`."""

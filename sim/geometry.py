@@ -5,8 +5,10 @@ clearance of a position is its signed distance to the free space's edge: positiv
 negative inside a disc or outside the box. Every clearance in the toolkit — the simulator's
 collisions and metrics (:meth:`sim.Scenario.clearance`), the escape check, the CEC's safety
 checks, the GPI's unsafe nodes — is computed here, for points or batches
-(:func:`clearance`) or for the product grids of the GPI (:func:`grid_clearance`, equal bit
-for bit to :func:`clearance` of the stacked grid).
+(:func:`clearance`), for one point at a time in a controller's step
+(:func:`point_distances`, the distances to each wall and disc, about three times faster
+than :func:`clearance` on one point) or for the product grids of the GPI
+(:func:`grid_clearance`, equal bit for bit to :func:`clearance` of the stacked grid).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["clearance", "grid_clearance"]
+__all__ = ["clearance", "grid_clearance", "point_distances"]
 
 
 def clearance(
@@ -65,3 +67,34 @@ def grid_clearance(
         dist -= r
         np.minimum(out, dist, out=out)
     return out
+
+
+def point_distances(
+    px: float,
+    py: float,
+    bounds: tuple[float, float, float, float],
+    obstacles: NDArray[np.float64],
+    out: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """Signed distances of the point (px, py) to the four walls, then to each disc.
+
+    Its least entry is the point's clearance; it may differ from :func:`clearance` in the
+    last bit (``np.hypot`` against ``np.linalg.norm``, up to 4e-16 m).
+
+    Parameters
+    ----------
+    px, py : float
+        The position in metres.
+    bounds : (xmin, xmax, ymin, ymax)
+    obstacles : ndarray, shape (3, n)
+        The discs as rows of centre x, centre y and radius (the transpose of a scenario's
+        ``obstacles``, contiguous, so that a step reads each column without a copy).
+    out : ndarray, shape (4 + n,), optional
+        Written in place and returned (no allocation in a controller's step).
+    """
+    xmin, xmax, ymin, ymax = bounds
+    d = np.empty(4 + obstacles.shape[1]) if out is None else out
+    d[0], d[1], d[2], d[3] = px - xmin, xmax - px, py - ymin, ymax - py
+    if len(d) > 4:
+        np.subtract(np.hypot(px - obstacles[0], py - obstacles[1]), obstacles[2], out=d[4:])
+    return d

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.geometry import clearance
 from sim.references import MAX_PERIOD, Lissajous
 from sim.scenarios.toml_writer import write_toml
 from sim.validation import COORDINATE_LIMIT, check_array, check_int, check_number
@@ -319,16 +320,7 @@ class Scenario:
 
         Positive inside the free space, negative inside an obstacle or outside the box.
         """
-        p = _last_axis("p", p, 2)
-        xmin, xmax, ymin, ymax = self.bounds
-        box = np.minimum.reduce(
-            [p[..., 0] - xmin, xmax - p[..., 0], p[..., 1] - ymin, ymax - p[..., 1]]
-        )
-        if len(self.obstacles) == 0:
-            return box
-        centers, radii = self.obstacles[:, :2], self.obstacles[:, 2]
-        dist = np.linalg.norm(p[..., None, :] - centers, axis=-1) - radii
-        return np.minimum(box, dist.min(axis=-1))
+        return clearance(_last_axis("p", p, 2), self.bounds, self.obstacles)
 
     def in_bounds(self, p) -> NDArray[np.bool_]:
         """Whether positions ``p`` (..., 2) lie inside the box (edges included)."""
