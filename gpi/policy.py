@@ -41,6 +41,7 @@ from sim.lab.evaluate import jsonable
 from sim.model import step, wrap_angle
 from sim.safety import escape
 from sim.safety.escape import escape_margins, escape_sequences
+from sim.safety.fallback import Fallback
 from sim.scenario import Scenario
 from sim.simulate import check_step
 from sim.validation import check_int, check_number
@@ -453,7 +454,7 @@ class Policy:
             self._info = {
                 "value": float(self.lookahead_values(k, x, u)[0]),
                 "candidates_safe": int(safe),
-                "fallback": not safe,
+                "fallback": "",  # the grid's action is returned either way
                 "clearance": clearance,
             }
             return u
@@ -473,7 +474,7 @@ class Policy:
             self._info = {
                 "value": float(self._scores(k, x, u[None], u_next[None])[0]),
                 "candidates_safe": 0,
-                "fallback": True,
+                "fallback": Fallback.ESCAPE.value,
                 "clearance": float(self.scenario.clearance(u_next[:2])),
             }
             return u
@@ -491,7 +492,7 @@ class Policy:
         self._info = {
             "value": score,
             "candidates_safe": n_safe,
-            "fallback": n_safe == 0,
+            "fallback": "",
             "clearance": float(clearance[best]),
         }
         return cand[best].copy()
@@ -501,14 +502,14 @@ class Policy:
         return self._control_cost + self.params.gamma * self._expected_value(t1, x_next)
 
     @staticmethod
-    def _empty_info() -> dict[str, bool | int | float]:
-        return {"value": math.nan, "candidates_safe": 0, "fallback": False, "clearance": math.nan}
+    def _empty_info() -> dict[str, int | float | str]:
+        return {"value": math.nan, "candidates_safe": 0, "fallback": "", "clearance": math.nan}
 
     def reset(self) -> None:
         """Forget the diagnostics of the previous call (the policy itself has no state)."""
         self._info = self._empty_info()
 
-    def step_info(self) -> dict[str, bool | int | float]:
+    def step_info(self) -> dict[str, int | float | str]:
         """Diagnostics of the most recent call (the same keys at every call).
 
         Returns
@@ -516,9 +517,10 @@ class Policy:
         dict
             ``value`` (float): the lookahead score of the returned control (lower is
             better); ``candidates_safe`` (int): candidates whose predicted clearance is at
-            least the safety margin (0 or 1 for the grid lookup); ``fallback`` (bool): none
-            was, and the escape sequence's first control was taken; ``clearance``
-            (float): the returned control's predicted clearance in metres. NaN / 0 / False
+            least the safety margin (0 or 1 for the grid lookup); ``fallback`` (str):
+            ``"escape"`` (:class:`sim.safety.Fallback`) when none was and the escape
+            sequence's first control was taken, else ``""``; ``clearance``
+            (float): the returned control's predicted clearance in metres. NaN / 0 / ""
             before the first call.
         """
         return dict(self._info)

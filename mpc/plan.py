@@ -9,23 +9,9 @@ from typing import TypedDict
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.safety.fallback import Fallback
+
 __all__ = ["Event", "Fallback", "Plan", "Status", "StepInfo"]
-
-
-class Fallback(str, Enum):
-    """How a step's control was obtained when the main solver's solution was not used.
-
-    A ``str`` enum: ``Fallback.STOP == "stop"``.
-    """
-
-    RESCUE = "rescue"  #: the rescue solver solved the QP the main one failed on
-    SHIFTED = "shifted"  #: the previous plan, shifted by one step
-    STOP = "stop"  #: stop (or drive away when that gains clearance) and turn
-    ESCAPE = "escape"  #: the plan lingered near an obstacle; an escape sequence instead
-    SLOWED = "slowed"  #: the plan's first step entered the first back-off; its speed cut
-
-    def __str__(self) -> str:
-        return self.value
 
 
 class Event(str, Enum):
@@ -124,7 +110,7 @@ class StepInfo(TypedDict):
         What the step's solver said, and what the guard did after ("solved", "maximum
         iterations reached; daqp: solved", "...; escape (margin -0.021 -> 0.034 m)").
     fallback : str
-        The :class:`Fallback` value of how the control was obtained (``"rescue"``,
+        The :class:`sim.safety.Fallback` value of how the control was obtained (``"rescue"``,
         ``"shifted"``, ``"stop"``, ``"escape"``, ``"slowed"``); ``""`` when the main
         solver's solution was used as it was.
     rescued : bool

@@ -68,7 +68,7 @@ def test_gpi_policy_with_no_safe_candidate_escapes_instead_of_turning_towards_th
     x = np.array([centre[0] + d, centre[1], sim.wrap_angle(np.pi + 1.1)])  # centre at π
     u = policy(0, x)
     info = policy.step_info()
-    assert info["fallback"] and info["candidates_safe"] == 0
+    assert info["fallback"] == "escape" and info["candidates_safe"] == 0
     seqs = escape_sequences(sc, gpi.policy.ESCAPE_STEPS)
     margins = escape_margins(sc, x, seqs, gpi.policy.ESCAPE_BACKOFF)
     np.testing.assert_array_equal(u, seqs[int(np.argmax(margins)), 0])

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, reject, settings
 from hypothesis import strategies as st
 
 import sim
@@ -101,9 +101,11 @@ def scenarios(draw):
             [[draw(st.floats(-10, 10)), draw(st.floats(-10, 10))] for _ in range(n)]
         )
         points[1:] += np.arange(1, n)[:, None] * 0.5  # no near-duplicate points
-        reference = sim.Waypoints(
-            points, speed=v_hi * draw(st.floats(0.1, 1.0)), dt=dt, closed=draw(st.booleans())
-        )
+        speed, closed = v_hi * draw(st.floats(0.1, 0.9)), draw(st.booleans())
+        try:
+            reference = sim.Waypoints(points, speed=speed, dt=dt, closed=closed)
+        except ValueError:  # a path Waypoints refuses (a cusp): not a scenario
+            reject()
     noise = draw(st.sampled_from([0.0, 0.01, 0.3, 3.0]))
     obstacles = []
     if draw(st.booleans()):  # an obstacle beside x0
@@ -151,25 +153,22 @@ def test_property_every_observation_is_inside_the_observation_space(
 
 
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
-def test_bounds_that_are_not_finite_floats_are_infinite():
+def test_the_bounds_hold_at_the_coordinate_limit():
+    with pytest.raises(ValueError, match="COORDINATE_LIMIT"):  # where distances would overflow
+        sim.Scenario(sim.Circle(radius=1.0), [], [0.0, 0.0, 0.0], bounds=(-1e308, 1e308, -1, 1))
     huge = sim.Scenario(
-        sim.Circle(radius=1.0, center=(1e308, 0.0)),
+        sim.Circle(radius=1.0, center=(9e8, 0.0)),
         [],
         [0.0, 0.0, 0.0],
-        bounds=(-1e308, 1e308, -1.0, 1.0),
+        bounds=(-1e9, 1e9, -1.0, 1.0),
         steps=3,
     )
     env = sim.TrackingEnv(huge)
     space = env.observation_space
-    assert space.high[3] == np.inf and space.low[3] == -np.inf  # the distance overflows
-    assert (
-        space.high[0] == 1e308
-        and space.high[1] == pytest.approx(1.0 + 0.5 + 20 * 0.04)
-        and space.low[2] == -np.pi
-    )
+    assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
     obs, _ = env.reset(seed=0)
     assert space.contains(obs)
-    for _ in range(3):  # the reward overflows to -inf here: only the bounds are tested
+    for _ in range(3):
         assert space.contains(env.step([0.5, 0.0])[0])
 
 

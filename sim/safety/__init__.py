@@ -1,9 +1,12 @@
-"""Safety logic shared by every controller: the noise back-off and the escape check.
+"""Safety logic shared by every controller: the escape check and the fallback vocabulary.
 
 :mod:`sim.safety.escape` is the escape check (turn away, then drive off, scored by the exact
-rollout against a noise allowance) that ``mpc.CEC`` and ``gpi.Policy`` both use.
+rollout against a noise allowance) that ``mpc.CEC`` and ``gpi.Policy`` both use;
+:mod:`sim.safety.fallback` names how a step's control was obtained (:class:`Fallback`), the
+value of every controller's ``step_info()["fallback"]``.
 """
 
 from sim.safety import escape
+from sim.safety.fallback import Fallback
 
-__all__ = ["escape"]
+__all__ = ["Fallback", "escape"]
