@@ -352,24 +352,7 @@ class Waypoints:
                 f"speed * dt must be a positive finite distance per step, got speed "
                 f"{speed!r} m/s and dt {dt!r} s (speed * dt = {step!r} m)"
             )
-        if len(pts) < 3:
-            raise ValueError(f"points must hold at least 3 distinct points, got {pts.tolist()}")
-        if self.closed and np.array_equal(pts[0], pts[-1]):
-            pts = pts[:-1]
-        if self.closed and np.array_equal(pts[0], pts[-1]):
-            raise ValueError(
-                f"points must not repeat consecutively, got the closing point {pts[0].tolist()} "
-                "twice at the end of a closed path"
-            )
-        same = np.flatnonzero(np.all(pts[1:] == pts[:-1], axis=1))
-        if same.size:
-            i = int(same[0])
-            raise ValueError(
-                f"points must not repeat consecutively, got points[{i}] == points[{i + 1}] "
-                f"== {pts[i].tolist()}"
-            )
-        if len(np.unique(pts, axis=0)) < 3:
-            raise ValueError(f"points must hold at least 3 distinct points, got {pts.tolist()}")
+        pts = self._distinct_points(pts)
         self._check_gaps(pts)
         self.points = pts
         self.points.setflags(write=False)
@@ -393,6 +376,39 @@ class Waypoints:
                 f"{knots[-1]:.4g} m of the polygon through them; spread the points"
             )
 
+        arc = self._step_arcs()
+        t = self._invert(arc)
+        xy = self._spline(t)
+        d = self._velocity(t)
+        table = np.column_stack([xy, np.arctan2(d[:, 1], d[:, 0])])
+        table.setflags(write=False)
+        self._table = table
+
+    def _distinct_points(self, pts: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``pts`` without a closed path's repeated closing point; refuse repeats and < 3 points."""
+        if len(pts) < 3:
+            raise ValueError(f"points must hold at least 3 distinct points, got {pts.tolist()}")
+        if self.closed and np.array_equal(pts[0], pts[-1]):
+            pts = pts[:-1]
+        if self.closed and np.array_equal(pts[0], pts[-1]):
+            raise ValueError(
+                f"points must not repeat consecutively, got the closing point {pts[0].tolist()} "
+                "twice at the end of a closed path"
+            )
+        same = np.flatnonzero(np.all(pts[1:] == pts[:-1], axis=1))
+        if same.size:
+            i = int(same[0])
+            raise ValueError(
+                f"points must not repeat consecutively, got points[{i}] == points[{i + 1}] "
+                f"== {pts[i].tolist()}"
+            )
+        if len(np.unique(pts, axis=0)) < 3:
+            raise ValueError(f"points must hold at least 3 distinct points, got {pts.tolist()}")
+        return pts
+
+    def _step_arcs(self) -> NDArray[np.float64]:
+        """The arc length at each step of a lap (closed) or of the run (open); sets
+        ``period``, ``step_speed`` and an open path's ``end_step``."""
         steps_exact = self.length / (self.speed * self.dt)
         if not steps_exact < MAX_PERIOD:
             raise ValueError(
@@ -419,19 +435,14 @@ class Waypoints:
                     f"the path is driven at step_speed = {self.step_speed:.6g} m/s, "
                     f"{100 * deviation:.2g} % off the speed asked for",
                     UserWarning,
-                    stacklevel=2,
+                    stacklevel=3,
                 )
         else:
             self.period = None
             self.step_speed = self.speed
             self.end_step = int(np.ceil(steps_exact - 1e-9))
             arc = np.minimum(np.arange(self.end_step + 1) * self.speed * self.dt, self.length)
-        t = self._invert(arc)
-        xy = self._spline(t)
-        d = self._velocity(t)
-        table = np.column_stack([xy, np.arctan2(d[:, 1], d[:, 0])])
-        table.setflags(write=False)
-        self._table = table
+        return arc
 
     def _check_gaps(self, pts: NDArray[np.float64]) -> None:
         """Refuse consecutive points closer than the documented tolerance."""

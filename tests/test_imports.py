@@ -166,3 +166,29 @@ def test_no_import_cycle_between_modules():
     for module in sorted(files):
         if module not in state:
             visit(module, [module])
+
+
+#: Longest function body (lines after the docstring) in sim, mpc and gpi.
+MAX_FUNCTION_LINES = 80
+
+
+def test_no_function_is_longer_than_80_lines():
+    """Every function and method in sim, mpc and gpi fits in 80 lines after its docstring."""
+    import ast
+
+    long = []
+    for package in ("sim", "mpc", "gpi"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    continue
+                body = node.body
+                first = body[0]
+                docstring = isinstance(first, ast.Expr) and isinstance(
+                    getattr(first, "value", None), ast.Constant
+                )
+                start = body[1].lineno if docstring and len(body) > 1 else first.lineno
+                lines = node.end_lineno - start + 1
+                if lines > MAX_FUNCTION_LINES:
+                    long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({lines})")
+    assert not long, long

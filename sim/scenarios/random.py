@@ -264,6 +264,42 @@ def _place_obstacles(
     return np.array(discs).reshape(-1, 3)
 
 
+def _checked_options(
+    seed: int,
+    closed: bool | None,
+    points: int | None,
+    obstacles: int | None,
+    speed: float | None,
+    noise_scale: float | None,
+    name: str | None,
+) -> tuple:
+    """:func:`random_scenario`'s options, validated, and the scenario's name."""
+    if seed is None:
+        raise TypeError("seed must be an int >= 0, got None")
+    seed = check_seed("seed", seed)
+    if closed is not None:
+        closed = check_bool("closed", closed)
+    if points is not None:
+        points = check_int("points", points, 4, 10)
+    if obstacles is not None:
+        obstacles = check_int("obstacles", obstacles, 0, 6)
+    if speed is not None:
+        speed = check_number("speed", speed, 0.1, 1.0)
+    if noise_scale is not None:
+        noise_scale = check_number("noise_scale", noise_scale, 0.0, 4.0)
+    if name is not None and not isinstance(name, str):
+        raise TypeError(f"name must be a str, got {name!r}")
+    if name is None:
+        others = (points, obstacles, speed)
+        name = (
+            _canonical_name(seed, closed, noise_scale)
+            if all(o is None for o in others) and noise_scale in (None, 1.0, 2.0)
+            else f"random-{seed}-custom"
+        )
+
+    return seed, closed, points, obstacles, speed, noise_scale, name
+
+
 def random_scenario(
     seed: int,
     *,
@@ -345,29 +381,9 @@ def random_scenario(
     >>> s.name, s.fingerprint() == sim.make_scenario("random-17").fingerprint()
     ('random-17', True)
     """
-    if seed is None:
-        raise TypeError("seed must be an int >= 0, got None")
-    seed = check_seed("seed", seed)
-    if closed is not None:
-        closed = check_bool("closed", closed)
-    if points is not None:
-        points = check_int("points", points, 4, 10)
-    if obstacles is not None:
-        obstacles = check_int("obstacles", obstacles, 0, 6)
-    if speed is not None:
-        speed = check_number("speed", speed, 0.1, 1.0)
-    if noise_scale is not None:
-        noise_scale = check_number("noise_scale", noise_scale, 0.0, 4.0)
-    if name is not None and not isinstance(name, str):
-        raise TypeError(f"name must be a str, got {name!r}")
-    if name is None:
-        others = (points, obstacles, speed)
-        name = (
-            _canonical_name(seed, closed, noise_scale)
-            if all(o is None for o in others) and noise_scale in (None, 1.0, 2.0)
-            else f"random-{seed}-custom"
-        )
-
+    seed, closed, points, obstacles, speed, noise_scale, name = _checked_options(
+        seed, closed, points, obstacles, speed, noise_scale, name
+    )
     rng = np.random.default_rng(seed)
     half = np.array([rng.uniform(6.0, 8.0), rng.uniform(5.0, 7.0)]) / 2
     draws = (
