@@ -35,7 +35,15 @@ from sim.model import step, wrap_angle
 from sim.scenario import Scenario, check_reference_values
 from sim.scenarios.registry import make_scenario
 from sim.simulate import check_controller_scenario
-from sim.validation import check_bool, check_int, check_number, check_seed, check_weight_matrix
+from sim.validation import (
+    WrongTypeError,
+    check_bool,
+    check_int,
+    check_number,
+    check_seed,
+    check_weight_matrix,
+    float_array,
+)
 
 __all__ = ["ENV_ID", "MAX_LOOKAHEAD", "NOISE_ALLOWANCE", "RESET_OPTIONS", "TrackingEnv"]
 
@@ -240,13 +248,9 @@ class TrackingEnv(gym.Env):
         """
         if self._done:
             raise RuntimeError("the episode is over: call reset() before step()")
-        try:
-            raw = np.asarray(action)
-            if raw.dtype.kind not in "iuf":
-                raise TypeError
-            u = raw.astype(float)
-        except (TypeError, ValueError):
-            raise ValueError(f"action must be 2 numbers (v, omega), got {action!r}") from None
+        u = float_array(action)
+        if u is None:
+            raise WrongTypeError(f"action must be 2 numbers (v, omega), got {action!r}")
         if u.shape != (2,) or not np.all(np.isfinite(u)):
             raise ValueError(f"action must be 2 finite numbers (v, omega), got {action!r}")
         sc = self.scenario

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.validation import check_number
+from sim.validation import WrongTypeError, check_number, float_array
 
 __all__ = ["jacobian_control", "jacobian_state", "rollout", "step", "wrap_angle"]
 
@@ -29,25 +29,17 @@ def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
     ndarray
         ``angle`` shifted by a multiple of 2 pi into [-pi, pi).
     """
-    try:
-        raw = np.asarray(angle)
-        if raw.dtype.kind not in "iuf":
-            raise TypeError
-        a = raw.astype(float, copy=False)
-    except (TypeError, ValueError):
-        raise ValueError(f"angle must be numbers (radians), got {angle!r}") from None
+    a = float_array(angle, copy=False)
+    if a is None:
+        raise WrongTypeError(f"angle must be numbers (radians), got {angle!r}")
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def _finite(name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
-    try:
-        raw = np.asarray(value)
-        if raw.dtype.kind not in "iuf":
-            raise TypeError
-        arr = raw.astype(float, copy=False)
-    except (TypeError, ValueError):
+    arr = float_array(value, copy=False)
+    if arr is None:
         message = f"{name} must be a float array of shape (..., {size}), got {value!r}"
-        raise ValueError(message) from None
+        raise WrongTypeError(message)
     if arr.shape[-1:] != (size,):
         raise ValueError(f"{name} must have shape (..., {size}), got shape {arr.shape}")
     if not np.isfinite(arr).all():

@@ -17,7 +17,14 @@ from numpy.typing import NDArray
 from sim.geometry import clearance
 from sim.references import MAX_PERIOD, Lissajous
 from sim.scenarios.toml_writer import write_toml
-from sim.validation import COORDINATE_LIMIT, check_array, check_int, check_number
+from sim.validation import (
+    COORDINATE_LIMIT,
+    WrongTypeError,
+    check_array,
+    check_int,
+    check_number,
+    float_array,
+)
 
 __all__ = [
     "COORDINATE_LIMIT",
@@ -75,16 +82,12 @@ def check_reference_values(values, steps, what: str = "reference") -> NDArray[np
         ±:data:`~sim.validation.COORDINATE_LIMIT`.
     """
     steps = np.asarray(steps)
-    try:
-        raw = np.asarray(values)
-        if raw.dtype.kind not in "iuf":
-            raise TypeError
-        arr = raw.astype(float)
-    except (TypeError, ValueError):
-        raise ValueError(
+    arr = float_array(values)
+    if arr is None:
+        raise WrongTypeError(
             f"{what}(k) must return numbers (x, y, theta), got {_short(values)} "
             f"for k = {steps.min()}..{steps.max()}"
-        ) from None
+        )
     if arr.shape != (len(steps), 3):
         raise ValueError(
             f"{what}(k) for an array k of {len(steps)} steps must return shape "

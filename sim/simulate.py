@@ -33,7 +33,7 @@ from sim.scenario import (
     Scenario,
     check_reference_values,
 )
-from sim.validation import check_bool, check_int, check_seed
+from sim.validation import WrongTypeError, check_bool, check_int, check_seed, float_array
 
 __all__ = [
     "Controller",
@@ -195,13 +195,9 @@ class Result:
 
 
 def _check_control(k: int, u) -> NDArray[np.float64]:
-    try:
-        raw = np.asarray(u)
-        if raw.dtype.kind not in "iuf":
-            raise TypeError
-        arr = raw.astype(float)
-    except (TypeError, ValueError):
-        raise ValueError(f"controller returned a non-numeric control at step {k}: {u!r}") from None
+    arr = float_array(u)
+    if arr is None:
+        raise WrongTypeError(f"controller returned a non-numeric control at step {k}: {u!r}")
     if arr.shape != (2,):
         raise ValueError(
             f"controller must return shape (2,), got shape {arr.shape} at step {k}: {u!r}"

@@ -16,12 +16,14 @@ from numpy.typing import NDArray
 
 __all__ = [
     "COORDINATE_LIMIT",
+    "WrongTypeError",
     "check_array",
     "check_bool",
     "check_int",
     "check_number",
     "check_seed",
     "check_weight_matrix",
+    "float_array",
 ]
 
 
@@ -31,6 +33,30 @@ __all__ = [
 #: taken for one outside because ``hypot`` overflowed) and a position at sub-micrometre
 #: resolution.
 COORDINATE_LIMIT = 1e9
+
+
+class WrongTypeError(TypeError, ValueError):
+    """A value of the wrong type (a string, an object, a bool where numbers are expected).
+
+    A :class:`TypeError`, and a :class:`ValueError` too, so that code which caught the
+    ``ValueError`` these checks raised before keeps working.
+    """
+
+
+def float_array(value: Any, copy: bool = True) -> NDArray[np.float64] | None:
+    """``value`` as a float array, or None when it is not numbers (ints or floats).
+
+    Strings, objects, booleans and ragged sequences give None, so that the caller raises
+    an error that names its parameter; nothing is silently converted. ``copy=False``
+    returns a float array given as it is (the model's hot path).
+    """
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError, RecursionError, OverflowError):
+        return None
+    if raw.dtype.kind not in "iuf":
+        return None
+    return raw.astype(float, copy=copy)
 
 
 def check_int(name: str, value: Any, minimum: int, maximum: int | None = None) -> int:
@@ -154,15 +180,9 @@ def check_weight_matrix(name: str, value: Any, definite: bool = True) -> NDArray
     definite : bool
         Require positive definite (True) or only positive semi-definite (False).
     """
-    try:
-        raw = np.asarray(value)
-        if raw.dtype.kind not in "iuf":
-            raise TypeError
-        arr = raw.astype(float)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"{name} must be a (2, 2) matrix or (2,) diagonal, got {value!r}"
-        ) from None
+    arr = float_array(value)
+    if arr is None:
+        raise WrongTypeError(f"{name} must be a (2, 2) matrix or (2,) diagonal, got {value!r}")
     if arr.shape == (2,):
         arr = np.diag(arr)
     if arr.shape != (2, 2):

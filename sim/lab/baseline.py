@@ -7,7 +7,7 @@ import numpy as np
 from sim.model import wrap_angle
 from sim.scenario import Scenario, course
 from sim.simulate import check_step
-from sim.validation import check_number
+from sim.validation import WrongTypeError, check_number, float_array
 
 __all__ = ["PController"]
 
@@ -49,13 +49,9 @@ class PController:
 
     def __call__(self, k: int, x: np.ndarray) -> np.ndarray:
         k = check_step(k)
-        try:
-            raw = np.asarray(x)
-            if raw.dtype.kind not in "iuf":
-                raise TypeError
-            x = raw.astype(float)
-        except (TypeError, ValueError):
-            raise ValueError(f"x must be 3 finite numbers (px, py, theta), got {x!r}") from None
+        x = float_array(x)
+        if x is None:
+            raise WrongTypeError(f"x must be 3 finite numbers (px, py, theta), got {x!r}")
         if x.shape != (3,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x must be 3 finite numbers (px, py, theta), got {x.tolist()!r}")
         ref = self.scenario.references(k)
