@@ -48,15 +48,8 @@ RESULTS = Path(__file__).resolve().parent / "results"
 METRICS = ("error_trans", "error_rot", "course_error_trans", "course_error_rot")
 
 
-QUALITY_SCENARIOS = (
-    "course",
-    "course-noise2x",
-    "circle",
-    "lemniscate",
-    "slalom",
-    "narrow-gap",
-    "waypoints-lab",
-)
+#: Every registered built-in (:func:`sim.list_scenarios`).
+QUALITY_SCENARIOS = tuple(sim.list_scenarios())
 
 
 def quality_scenarios(names=QUALITY_SCENARIOS) -> dict[str, sim.Scenario]:

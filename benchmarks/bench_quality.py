@@ -64,15 +64,8 @@ from _fatrop_cec import FatropCEC, fatrop_available
 
 HORIZONS = (9, 15, 25, 35)
 CONTROLLERS = ("default", *(f"cec-h{h}" for h in HORIZONS), "gpi", "fatrop")
-BUILTINS = (
-    "course",
-    "course-noise2x",
-    "circle",
-    "lemniscate",
-    "slalom",
-    "narrow-gap",
-    "waypoints-lab",
-)
+#: Every registered built-in (:func:`sim.list_scenarios`).
+BUILTINS = tuple(sim.list_scenarios())
 #: A scenario counts as tracked well by the default within this factor of the best other.
 TARGET = 1.10
 markdown_file = output_file(("md",), "markdown file")

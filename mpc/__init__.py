@@ -7,7 +7,8 @@ Modules, one concept each:
 
 * :mod:`mpc.settings`: the settings by concern (cost, safety, SQP and solver, slacks,
   escape), shared by CEC and NLP;
-* :mod:`mpc.backoff`: σ_t of the predicted positions, κ₁ from the risk budget, m_t;
+* :mod:`sim.safety.backoff` (in sim, shared): σ_t of the predicted positions, κ₁ from the
+  risk budget, m_t;
 * :mod:`mpc.linearize`: the unicycle's linearisation, the obstacles' half-spaces, headings;
 * :mod:`mpc.layout`: where the variables and rows sit in the QP;
 * :mod:`mpc.qp`: :class:`TrackingQP`, assembled once, updated in place each step;
@@ -22,13 +23,12 @@ Modules, one concept each:
 """
 
 from mpc.backends import OSQP_SETTINGS, QPResult, available_solvers, make_backend
-from mpc.backoff import noise_margins, position_std
 from mpc.cec import CEC
 from mpc.exceptions import SolverNotFound
 from mpc.layout import QPLayout
 from mpc.linearize import halfspaces, linearize, unwrap_headings
 from mpc.nlp import NLP, NLPPlan, NLPSettings
-from mpc.plan import Event, Fallback, Plan, Status, StepInfo
+from mpc.plan import Event, Plan, Status, StepInfo
 from mpc.qp import TrackingQP
 from mpc.settings import (
     CECSettings,
@@ -38,6 +38,8 @@ from mpc.settings import (
     SlackSettings,
     SQPSettings,
 )
+from sim.safety.backoff import noise_margins, position_std
+from sim.safety.fallback import Fallback
 
 __all__ = [
     "CEC",

@@ -18,13 +18,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc import sqp
 from mpc.backends import Backend, available_solvers, make_backend
-from mpc.backoff import first_backoff, position_std
 from mpc.guard import Choice, Guard, rollout
 from mpc.linearize import unwrap_headings
 from mpc.plan import Fallback, Plan, Status, StepInfo
 from mpc.qp import TrackingQP
 from mpc.settings import CECSettings
 from mpc.window import ReferenceWindow
+from sim.safety.backoff import first_backoff, position_std
 from sim.safety.escape import escape_sequences
 from sim.scenario import Scenario, course
 
@@ -57,7 +57,7 @@ class CEC:
         m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²),   t = 1 ... N,
 
     from the obstacles (tangent half-spaces) and the walls, σ_t the open-loop standard
-    deviation of the position after t noisy steps (:func:`mpc.backoff.position_std`,
+    deviation of the position after t noisy steps (:func:`sim.safety.backoff.position_std`,
     from the scenario's ``noise_std``, growing over ``backoff_steps``). ``margin`` is a
     floor over the solver's tolerance, so that noise-free runs do not touch an obstacle.
 
@@ -256,7 +256,7 @@ class CEC:
     def first_backoff(self, spent: float) -> float:
         """κ₁, the next step's back-off in standard deviations, after ``spent`` risk.
 
-        :func:`mpc.backoff.first_backoff` with this controller's ``risk``,
+        :func:`sim.safety.backoff.first_backoff` with this controller's ``risk``,
         ``risk_steps``, ``max_backoff`` and ``backoff``.
         """
         s = self.settings.safety
@@ -266,7 +266,7 @@ class CEC:
         """The back-off m_t, t = 1 ... N, for a next-step back-off of κ₁ deviations.
 
         ``m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²)``
-        (:func:`mpc.backoff.noise_margins`).
+        (:func:`sim.safety.backoff.noise_margins`).
         """
         s = self.settings.safety
         return s.margin + first_backoff * self._sigma[0] + s.backoff * self._spread

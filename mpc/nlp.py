@@ -25,11 +25,11 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc.backoff import first_backoff, noise_margins
 from mpc.linearize import unwrap_headings
 from mpc.settings import CECSettings, CostSettings, Grouped, SafetySettings
 from mpc.window import ReferenceWindow
 from sim.model import step, wrap_angle
+from sim.safety.backoff import first_backoff, noise_margins
 from sim.scenario import Scenario, course
 from sim.validation import check_int, check_number
 
@@ -199,7 +199,7 @@ class NLPSettings(Grouped):
         """m_t, t = 1 ... N: the clearance kept by the predicted positions in ``scenario``.
 
         ``m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²)``
-        (:func:`mpc.backoff.noise_margins`, σ_t from the scenario's noise), with κ₁ the
+        (:func:`sim.safety.backoff.noise_margins`, σ_t from the scenario's noise), with κ₁ the
         first back-off described under ``risk``: for the settings of a CEC, the CEC's
         back-off at the start of a run (``mpc.CEC(scenario, s).margins``).
         """

@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 
 from sim.safety.fallback import Fallback
 
-__all__ = ["Event", "Fallback", "Plan", "Status", "StepInfo"]
+__all__ = ["Event", "Plan", "Status", "StepInfo"]
 
 
 class Event(str, Enum):

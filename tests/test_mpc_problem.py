@@ -9,9 +9,9 @@ import pytest
 
 import mpc
 import sim
-from mpc.backoff import noise_margins, position_std
 from mpc.linearize import halfspaces, linearize, unwrap_headings
 from mpc.qp import TrackingQP
+from sim.safety.backoff import noise_margins, position_std
 
 DT = 0.5
 
@@ -475,6 +475,8 @@ def test_exports():
         for name in listed:
             listed_in_modules.setdefault(name, getattr(module, name))
     for name in mpc.__all__:
+        if getattr(getattr(mpc, name), "__module__", "").startswith("sim.safety."):
+            continue  # the shared safety package's names, re-exported (sim.safety)
         assert name in listed_in_modules, f"mpc.{name} is not in any mpc module's __all__"
         assert getattr(mpc, name) is listed_in_modules[name], name
         value = getattr(mpc, name)

@@ -1,8 +1,8 @@
 """The noise back-off: σ_t of the predicted positions, κ₁ from the risk budget, and m_t.
 
-The one implementation (used by :class:`mpc.CEC` at every step and by
-:meth:`mpc.NLPSettings.margins`); why the defaults are what they are is in
-``docs/design/backoff-and-risk.md``.
+The one implementation, pure numpy in the shared safety package (used by :class:`mpc.CEC`
+at every step and by :meth:`mpc.NLPSettings.margins`); why the defaults are what they are is
+in ``docs/design/backoff-and-risk.md``.
 """
 
 from __future__ import annotations
