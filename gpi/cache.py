@@ -21,7 +21,6 @@ import functools
 import hashlib
 import json
 import os
-import tempfile
 import warnings
 from collections.abc import Callable
 from importlib import metadata
@@ -35,6 +34,7 @@ from gpi.mdp import Parameters
 from gpi.policy import FORMAT_VERSION, Policy
 from gpi.solver import solve
 from sim.scenario import Scenario
+from sim.validation import check_writable_folder
 
 __all__ = [
     "CACHE_DIR_ENV",
@@ -129,27 +129,6 @@ def _origin(cache_dir: str | os.PathLike | None) -> str:
     return f"the user cache folder (platformdirs; set {CACHE_DIR_ENV} to choose another)"
 
 
-def _check_writable_folder(folder: Path, what: str) -> None:
-    """Raise ValueError unless ``folder`` is, or can be created as, a writable folder."""
-    shown = f"{what} {str(folder)!r}"
-    if folder.exists():
-        if not folder.is_dir():
-            raise ValueError(f"{shown} is not a folder")
-        probe = folder
-    else:
-        probe = folder.parent
-        while not probe.exists() and probe != probe.parent:
-            probe = probe.parent
-        if not probe.is_dir():
-            raise ValueError(f"{shown}: {str(probe)!r} is a file, the folder cannot be created")
-    try:  # a real probe: os.access says yes to root even on read-only file systems
-        with tempfile.TemporaryFile(dir=probe):
-            pass
-    except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
-        raise ValueError(f"{shown}: {str(probe)!r} is not writable ({reason})") from None
-
-
 def check_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
     """The cache folder (:func:`cache_dir`), checked to be usable; nothing is created.
 
@@ -161,7 +140,7 @@ def check_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
         ``SAFE_TRACKING_CACHE_DIR`` or the user cache folder, and the path.
     """
     folder = _cache_dir(cache_dir)
-    _check_writable_folder(folder, _origin(cache_dir))
+    check_writable_folder(folder, _origin(cache_dir), create=True)
     return folder
 
 
@@ -295,7 +274,7 @@ def solve_cached(
     if given:
         path = policy_path(path)
         if not path.exists():
-            _check_writable_folder(path.parent, f"the folder of path {str(path)!r},")
+            check_writable_folder(path.parent, f"the folder of path {str(path)!r},", create=True)
         elif path.is_dir():
             raise ValueError(f"path {str(path)!r} is a folder, not a policy file")
     else:

@@ -9,6 +9,8 @@ Strings are never taken for numbers: ``"2.5"`` is refused like ``"abc"``.
 from __future__ import annotations
 
 import math
+import tempfile
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,6 +25,7 @@ __all__ = [
     "check_number",
     "check_seed",
     "check_weight_matrix",
+    "check_writable_folder",
     "float_array",
 ]
 
@@ -200,3 +203,32 @@ def check_weight_matrix(name: str, value: Any, definite: bool = True) -> NDArray
     if not definite and smallest < -1e-12:
         raise ValueError(f"{name} must be positive semi-definite, got {arr.tolist()}")
     return arr
+
+
+def check_writable_folder(folder: Path, what: str, create: bool = False) -> None:
+    """Raise ValueError unless ``folder`` is a writable folder (or, with ``create``, can be
+    created as one: its nearest existing ancestor is a writable folder).
+
+    The check writes and deletes a temporary file there (``os.access`` says yes to root
+    even on a read-only file system); nothing else is created. ``what`` names the
+    parameter or option in the message.
+    """
+    shown = f"{what} {str(folder)!r}"
+    if folder.exists():
+        if not folder.is_dir():
+            raise ValueError(f"{shown} is not a folder")
+        probe = folder
+    elif not create:
+        raise ValueError(f"{shown}: the folder does not exist")
+    else:
+        probe = folder.parent
+        while not probe.exists() and probe != probe.parent:
+            probe = probe.parent
+        if not probe.is_dir():
+            raise ValueError(f"{shown}: {str(probe)!r} is a file, the folder cannot be created")
+    try:
+        with tempfile.TemporaryFile(dir=probe):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ValueError(f"{shown}: {str(probe)!r} is not writable ({reason})") from None

@@ -25,12 +25,12 @@ import contextlib
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
 from sim.scenario import MAX_STEPS, Scenario, course
+from sim.validation import check_writable_folder
 
 __all__ = [
     "EXIT_USAGE",
@@ -204,19 +204,6 @@ def parse_workers(text: str) -> int | str | None:
 
 
 # ------------------------------------------------------------------------ output paths
-def _writable_folder(folder: Path, what: str) -> None:
-    if not folder.exists():
-        raise ValueError(f"{what}: folder {str(folder)!r} does not exist")
-    if not folder.is_dir():
-        raise ValueError(f"{what}: {str(folder)!r} is not a folder")
-    try:  # a real probe: os.access says yes to root even on read-only file systems
-        with tempfile.TemporaryFile(dir=folder):
-            pass
-    except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
-        raise ValueError(f"{what}: folder {str(folder)!r} is not writable ({reason})") from None
-
-
 def check_output_file(path: str | os.PathLike, formats: Iterable[str], what: str = "") -> Path:
     """Check that a file of one of ``formats`` (extensions without the dot) can be written.
 
@@ -243,7 +230,7 @@ def check_output_file(path: str | os.PathLike, formats: Iterable[str], what: str
         raise ValueError(
             f"{what}: .{suffix} is not a format that can be written; use one of {choices}"
         )
-    _writable_folder(path.parent, what)
+    check_writable_folder(path.parent, what)
     if path.exists() and not os.access(path, os.W_OK):
         raise ValueError(f"{what}: file exists and is not writable")
     return path
@@ -259,14 +246,14 @@ def check_output_dir(path: str | os.PathLike, what: str = "") -> Path:
     if path.exists():
         if not path.is_dir():
             raise ValueError(f"{what} exists and is not a folder")
-        _writable_folder(path, what)
+        check_writable_folder(path, what)
         return path
     ancestor = path.parent
     while not ancestor.exists() and ancestor != ancestor.parent:
         ancestor = ancestor.parent
     if not ancestor.is_dir():
         raise ValueError(f"{what}: {str(ancestor)!r} is not a folder, cannot create {text!r} in it")
-    _writable_folder(ancestor, what)
+    check_writable_folder(ancestor, what)
     return path
 
 
@@ -323,7 +310,7 @@ def _check_policy_file(text: str) -> Path:
         if not os.access(path, os.R_OK):
             raise ValueError(f"{text!r} is not readable")
         return path
-    _writable_folder(path.parent, repr(text))  # it will be solved and saved there
+    check_writable_folder(path.parent, repr(text))  # it will be solved and saved there
     return path
 
 
