@@ -414,6 +414,16 @@ class Policy:
         a = self.actions[self.slice_index(k), int(d.argmin()), i, j]
         return self._grid_controls[a].copy()
 
+    @property
+    def candidate_controls(self) -> NDArray[np.float64]:
+        """The (m, 2) candidate controls (v, ω) the lookahead scores, a read-only array.
+
+        The product of ``candidates`` speeds and turn rates over the scenario's limits.
+        """
+        view = self._candidates.view()
+        view.setflags(write=False)
+        return view
+
     def lookahead_values(self, k: int, x: NDArray, controls: NDArray) -> NDArray[np.float64]:
         """The lookahead score of each of ``controls`` (m, 2) from state ``x`` at step ``k``.
 

@@ -235,8 +235,8 @@ def test_the_two_step_lookahead_picks_the_best_pruned_candidate(policy, scenario
     full = gpi.Policy(*args, horizon=2, prune=10_000)  # every safe candidate re-scored
     x, k = np.array([-0.5, 1.5, -2.0]), 17
     u = full(k, x)
-    scores = full.lookahead_values(k, x, full._candidates)
-    nxt = sim.step(x, full._candidates, scenario.dt)
+    scores = full.lookahead_values(k, x, full.candidate_controls)
+    nxt = sim.step(x, full.candidate_controls, scenario.dt)
     scores[scenario.clearance(nxt[:, :2]) < full.safety_margin] = np.inf
-    np.testing.assert_array_equal(u, full._candidates[scores.argmin()])
+    np.testing.assert_array_equal(u, full.candidate_controls[scores.argmin()])
     assert full.step_info()["value"] == pytest.approx(scores.min())

@@ -212,9 +212,9 @@ def test_step_info_reports_the_chosen_control(policy, scenario):
     # no other candidate has a lower score among the safe ones (horizon 1 is exhaustive)
     one = gpi.Policy(scenario, policy.grid, policy.params, policy.values, policy.actions, horizon=1)
     u1 = one(0, x)
-    scores = one.lookahead_values(0, x, one._candidates)
+    scores = one.lookahead_values(0, x, one.candidate_controls)
     assert one.step_info()["value"] == pytest.approx(scores.min())
-    np.testing.assert_array_equal(u1, one._candidates[scores.argmin()])
+    np.testing.assert_array_equal(u1, one.candidate_controls[scores.argmin()])
     table = gpi.Policy(
         scenario, policy.grid, policy.params, policy.values, policy.actions, lookahead=False
     )
