@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import warnings
 from abc import ABC, abstractmethod
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -20,6 +21,7 @@ from sim.validation import COORDINATE_LIMIT, check_array, check_bool, check_int,
 __all__ = [
     "MAX_PERIOD",
     "MAX_WAYPOINTS",
+    "REFERENCE_TYPES",
     "WAYPOINT_MAX_LENGTH_RATIO",
     "WAYPOINT_MIN_GAP",
     "WAYPOINT_MIN_GAP_M",
@@ -85,6 +87,21 @@ class PeriodicReference(ABC):
     def _params(self) -> dict:
         return {"period": self.period, "center": tuple(self.center.tolist())}
 
+    def to_dict(self) -> dict[str, Any]:
+        """The reference as plain data, ``{"type": KIND, **keyword arguments}``.
+
+        ``from_dict(to_dict())`` builds an equal reference; a scenario file's
+        ``[reference]`` table holds exactly this (:meth:`sim.Scenario.save`).
+        """
+        params = self._params()
+        params["center"] = list(params["center"])
+        return {"type": self.KIND, **params}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PeriodicReference:
+        """The reference of :meth:`to_dict`'s data (its ``type`` must be this class's)."""
+        return _from_dict(cls, data)
+
 
 class Lissajous(PeriodicReference):
     """The course's Lissajous curve.
@@ -93,6 +110,8 @@ class Lissajous(PeriodicReference):
     ``s = 2 pi (k mod period) / period``. The defaults are the course's: A = B = 2,
     period 100 steps (50 s at the course's dt of 0.5 s), ratio 3, delta = pi/2.
     """
+
+    KIND: ClassVar[str] = "lissajous"  #: its ``type`` in :meth:`to_dict` and scenario files
 
     def __init__(
         self,
@@ -123,6 +142,8 @@ class Lissajous(PeriodicReference):
 
 class Circle(PeriodicReference):
     """A circle of ``radius`` traversed counter-clockwise (or clockwise) once per period."""
+
+    KIND: ClassVar[str] = "circle"  #: its ``type`` in :meth:`to_dict` and scenario files
 
     def __init__(
         self,
@@ -155,6 +176,8 @@ class Lemniscate(PeriodicReference):
 
     ``x = A cos s / (1 + sin^2 s)``, ``y = A sin s cos s / (1 + sin^2 s)``.
     """
+
+    KIND: ClassVar[str] = "lemniscate"  #: its ``type`` in :meth:`to_dict` and scenario files
 
     def __init__(
         self,
@@ -330,6 +353,27 @@ class Waypoints:
         overflows, a closed path shorter than 3 steps, or a path of more than
         :data:`MAX_PERIOD` steps (checked before the table is allocated).
     """
+
+    KIND: ClassVar[str] = "waypoints"  #: its ``type`` in :meth:`to_dict` and scenario files
+
+    def to_dict(self) -> dict[str, Any]:
+        """The path as plain data, ``{"type": "waypoints", "points", "speed", "closed", "dt"}``.
+
+        ``from_dict(to_dict())`` builds the same path (the points as given, without a
+        closed path's repeated closing point).
+        """
+        return {
+            "type": self.KIND,
+            "points": self.points.tolist(),
+            "speed": self.speed,
+            "closed": self.closed,
+            "dt": self.dt,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Waypoints:
+        """The path of :meth:`to_dict`'s data (its ``type`` must be ``"waypoints"``)."""
+        return _from_dict(cls, data)
 
     def __init__(
         self,
@@ -642,3 +686,18 @@ class Waypoints:
             f"Waypoints(points={self.points.tolist()!r}, speed={self.speed!r}, "
             f"dt={self.dt!r}, closed={self.closed!r})"
         )
+
+
+#: The reference kinds plain data and scenario files can state, by ``type``.
+REFERENCE_TYPES: dict[str, type] = {
+    cls.KIND: cls for cls in (Lissajous, Circle, Lemniscate, Waypoints)
+}
+
+
+def _from_dict(cls: type, data: dict[str, Any]):
+    if not isinstance(data, dict):
+        raise TypeError(f"data must be a dict, got {type(data).__name__}")
+    kind = data.get("type", cls.KIND)
+    if kind != cls.KIND:
+        raise ValueError(f"data['type'] must be {cls.KIND!r} for {cls.__name__}, got {kind!r}")
+    return cls(**{k: v for k, v in data.items() if k != "type"})

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.references import Circle, Lemniscate, Lissajous, Waypoints
+from sim.references import REFERENCE_TYPES
 from sim.scenario import Scenario
 from sim.scenarios.toml_writer import MAX_FILE_BYTES, write_toml
 
@@ -69,7 +69,7 @@ _TOP: dict[str, Any] = {
 }
 _REFERENCES: dict[str, tuple[type, dict[str, Any]]] = {
     "lissajous": (
-        Lissajous,
+        REFERENCE_TYPES["lissajous"],
         {
             "A": "float",
             "B": "float",
@@ -80,7 +80,7 @@ _REFERENCES: dict[str, tuple[type, dict[str, Any]]] = {
         },
     ),
     "circle": (
-        Circle,
+        REFERENCE_TYPES["circle"],
         {
             "radius": "float",
             "period": "int",
@@ -89,11 +89,11 @@ _REFERENCES: dict[str, tuple[type, dict[str, Any]]] = {
         },
     ),
     "lemniscate": (
-        Lemniscate,
+        REFERENCE_TYPES["lemniscate"],
         {"A": "float", "period": "int", "center": ("floats", 2)},
     ),
     "waypoints": (
-        Waypoints,
+        REFERENCE_TYPES["waypoints"],
         {"points": ("rows", 2), "speed": "float", "closed": "bool", "dt": "float"},
     ),
 }

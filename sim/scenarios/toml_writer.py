@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sim.references import Circle, Lemniscate, Lissajous, Waypoints
+from sim.references import REFERENCE_TYPES
 
 if TYPE_CHECKING:
     from sim.scenario import Scenario
@@ -74,24 +74,16 @@ def _toml_line(key: str, value) -> str:
 
 def _reference_table(scenario: Scenario) -> dict[str, Any]:
     ref = scenario.reference
-    kind = {Lissajous: "lissajous", Circle: "circle", Lemniscate: "lemniscate"}.get(type(ref))
-    if type(ref) is Waypoints:
-        params: dict[str, Any] = {
-            "points": ref.points,
-            "speed": ref.speed,
-            "closed": ref.closed,
-            "dt": ref.dt,
-        }
-        kind = "waypoints"
-    elif kind is not None:
-        params = ref._params()
-        params["center"] = list(params["center"])
-    else:
+    if type(ref) not in REFERENCE_TYPES.values():
         raise ValueError(
             f"a scenario file cannot express the reference {ref!r} (type "
             f"{type(ref).__name__}); the format holds sim.Lissajous, sim.Circle, "
             "sim.Lemniscate and sim.Waypoints references"
         )
+    params = ref.to_dict()
+    kind = params.pop("type")
+    if kind == "waypoints":
+        params["points"] = ref.points  # an array: written one row per line
     if "dt" in params and float(params["dt"]) == scenario.dt:
         del params["dt"]  # the scenario's, the default
     return {"type": kind, **params}
