@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+import sim
 from sim.lab.cli import (
     MAX_SEEDS,
     ArgumentParser,
@@ -44,7 +45,6 @@ from sim.lab.cli import (
     float_in,
     int_in,
     json_file,
-    periodic_reference_error,
     policy_file,
     run_main,
 )
@@ -460,6 +460,20 @@ def print_compare_table(rows: list[dict]) -> None:
             ]
         )
     print(table(cells, COMPARE_COLUMNS))
+
+
+def periodic_reference_error(scenario: sim.Scenario, option: str) -> str | None:
+    """The message for ``option`` on a scenario whose reference is not periodic, else None.
+
+    GPI solves the error-state MDP over one period of the reference, so it needs one.
+    """
+    if scenario.period is not None:
+        return None
+    return (
+        f"{option} needs a scenario with a periodic reference; {scenario.name!r} has none "
+        "(reference.period is None, e.g. an open sim.Waypoints path); GPI solves over one "
+        "period of the reference: use the CEC (mpc.CEC) or a closed path"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -55,7 +55,6 @@ __all__ = [
     "parse_seed",
     "parse_steps",
     "parse_workers",
-    "periodic_reference_error",
     "plot_file",
     "policy_file",
     "print_error",
@@ -354,16 +353,15 @@ def scenario_name(text: str) -> str:
 
 def scenario_listing() -> str:
     """One line per registered scenario: name, period, obstacles and a description."""
-    from sim.scenarios.registry import _REGISTRY, list_scenarios, make_scenario
+    from sim.scenarios.registry import describe_scenario, list_scenarios, make_scenario
 
     lines = []
     for name in list_scenarios():
         scenario = make_scenario(name)
         period = "open" if scenario.period is None else f"period {scenario.period}"
-        doc = (_REGISTRY[name].__doc__ or "").strip().splitlines()
         lines.append(
             f"{name:16s} {type(scenario.reference).__name__:10s} {period:11s} "
-            f"{len(scenario.obstacles)} obstacles  {doc[0] if doc else ''}"
+            f"{len(scenario.obstacles)} obstacles  {describe_scenario(name)}"
         )
     return "\n".join(lines)
 
@@ -448,20 +446,6 @@ def controller_names(text: str) -> list[str]:
     if len(set(names)) != len(names):
         raise argparse.ArgumentTypeError(f"names must be distinct, got {text!r}")
     return names
-
-
-def periodic_reference_error(scenario: Scenario, option: str = "--solver gpi") -> str | None:
-    """The message for ``option`` on a scenario whose reference is not periodic, else None.
-
-    GPI solves the error-state MDP over one period of the reference, so it needs one.
-    """
-    if scenario.period is not None:
-        return None
-    return (
-        f"{option} needs a scenario with a periodic reference; {scenario.name!r} has none "
-        "(reference.period is None, e.g. an open sim.Waypoints path); GPI solves over one "
-        "period of the reference: use the CEC (mpc.CEC) or a closed path"
-    )
 
 
 def print_error(message: str) -> int:

@@ -20,7 +20,7 @@ from sim.references import Circle, Lemniscate, Waypoints
 from sim.scenario import Scenario, course
 from sim.scenarios.random import parse_random_name, random_scenario
 
-__all__ = ["list_scenarios", "make_scenario", "register_scenario"]
+__all__ = ["describe_scenario", "list_scenarios", "make_scenario", "register_scenario"]
 
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*\Z")
 _REGISTRY: dict[str, Callable[[], Scenario]] = {}
@@ -62,6 +62,22 @@ def register_scenario(name: str, factory: Callable[[], Scenario]) -> None:
 def list_scenarios() -> list[str]:
     """The registered scenario names, sorted."""
     return sorted(_REGISTRY)
+
+
+def describe_scenario(name: str) -> str:
+    """The first line of the docstring of the registered scenario ``name``'s factory ("" if none).
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not registered.
+    """
+    if name not in _REGISTRY:
+        raise ValueError(
+            f"name must be a registered scenario ({', '.join(list_scenarios())}), got {name!r}"
+        )
+    doc = (_REGISTRY[name].__doc__ or "").strip().splitlines()
+    return doc[0] if doc else ""
 
 
 def _is_file_name(name: str | os.PathLike) -> bool:
