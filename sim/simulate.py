@@ -23,9 +23,8 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from sim.lab.statistics import info_summary
 from sim.model import step, wrap_angle
 from sim.scenario import (
     MAX_STEPS,
@@ -41,6 +40,7 @@ __all__ = [
     "check_controller_scenario",
     "check_reference_horizon",
     "check_step",
+    "info_summary",
     "simulate",
 ]
 
@@ -165,7 +165,7 @@ class Result:
         return float(self.step_times.sum())
 
     def info_summary(self) -> dict[str, Any]:
-        """:attr:`info` aggregated over the steps (see :func:`sim.lab.statistics.info_summary`):
+        """:attr:`info` aggregated over the steps (see :func:`sim.simulate.info_summary`):
         the share of steps for bool keys, the mean for numbers, the share of each value
         for str keys."""
         return info_summary(self.info)
@@ -255,6 +255,31 @@ class _InfoRecorder:
 
     def arrays(self) -> dict[str, NDArray]:
         return {key: np.asarray(values) for key, values in self.columns.items()}
+
+
+def info_summary(info: Mapping[str, ArrayLike]) -> dict[str, Any]:
+    """Per-step controller diagnostics (see :attr:`sim.Result.info`) aggregated over steps.
+
+    Returns
+    -------
+    dict
+        Per key: the share of steps at which it is true for bools (e.g. ``rescued``: the
+        share of rescued QPs), the mean for numbers, and ``{value: share of steps}`` for
+        strings (e.g. ``fallback``: ``{"": 0.98, "shift": 0.02}``).
+    """
+    out: dict[str, Any] = {}
+    for key, values in info.items():
+        arr = np.asarray(values)
+        if arr.size == 0:
+            continue
+        if arr.dtype.kind == "b":
+            out[key] = float(arr.mean())
+        elif arr.dtype.kind in "iuf":
+            out[key] = float(arr.astype(float).mean())
+        else:
+            labels, counts = np.unique(arr.astype(str), return_counts=True)
+            out[key] = {str(v): float(c / arr.size) for v, c in zip(labels, counts)}
+    return out
 
 
 def check_step(k: Any) -> int:

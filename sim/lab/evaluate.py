@@ -32,9 +32,9 @@ from sim.lab.runner import (
     chunk_seeds,
     run_batches,
 )
-from sim.lab.statistics import METRICS, MetricStats, info_summary, timing_stats
+from sim.lab.statistics import METRICS, MetricStats, timing_stats
 from sim.scenario import Scenario
-from sim.simulate import Result
+from sim.simulate import Result, info_summary
 from sim.validation import check_bool
 
 __all__ = [

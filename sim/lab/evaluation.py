@@ -143,7 +143,7 @@ class Evaluation:
         Milliseconds per control step of every run (None when loaded from JSON without it).
     diagnostics : dict
         The controller's per-step diagnostics (:attr:`sim.Result.info`) pooled over all
-        steps of all runs by :func:`sim.lab.statistics.info_summary`: for example ``rescued``,
+        steps of all runs by :func:`sim.simulate.info_summary`: for example ``rescued``,
         the share of steps whose QP was rescued, or ``fallback``, the share of each
         fallback mode. Empty for controllers without ``step_info()``.
     """

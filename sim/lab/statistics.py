@@ -7,14 +7,13 @@ Sample standard deviations use ``ddof=1``; percentiles are numpy's linear interp
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["METRICS", "TIMING_KEYS", "MetricStats", "info_summary", "timing_stats"]
+__all__ = ["METRICS", "TIMING_KEYS", "MetricStats", "timing_stats"]
 
 #: The per-run metrics that are aggregated (keys of :meth:`sim.Result.summary`).
 METRICS: tuple[str, ...] = (
@@ -107,28 +106,3 @@ def timing_stats(step_ms: ArrayLike) -> dict[str, float]:
         "p99_ms": float(np.percentile(ms, 99)),
         "max_ms": float(ms.max()),
     }
-
-
-def info_summary(info: Mapping[str, ArrayLike]) -> dict[str, Any]:
-    """Per-step controller diagnostics (see :attr:`sim.Result.info`) aggregated over steps.
-
-    Returns
-    -------
-    dict
-        Per key: the share of steps at which it is true for bools (e.g. ``rescued``: the
-        share of rescued QPs), the mean for numbers, and ``{value: share of steps}`` for
-        strings (e.g. ``fallback``: ``{"": 0.98, "shift": 0.02}``).
-    """
-    out: dict[str, Any] = {}
-    for key, values in info.items():
-        arr = np.asarray(values)
-        if arr.size == 0:
-            continue
-        if arr.dtype.kind == "b":
-            out[key] = float(arr.mean())
-        elif arr.dtype.kind in "iuf":
-            out[key] = float(arr.astype(float).mean())
-        else:
-            labels, counts = np.unique(arr.astype(str), return_counts=True)
-            out[key] = {str(v): float(c / arr.size) for v, c in zip(labels, counts)}
-    return out
