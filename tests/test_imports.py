@@ -192,3 +192,24 @@ def test_no_function_is_longer_than_80_lines():
                 if lines > MAX_FUNCTION_LINES:
                     long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({lines})")
     assert not long, long
+
+
+def test_the_world_does_not_import_the_lab():
+    """sim's world (model, geometry, scenario, simulate, env, scenarios, safety) imports
+    nothing of sim.lab, but for the drawing that TrackingEnv.render loads on first use."""
+    import ast
+
+    world = [p for p in (ROOT / "sim").glob("*.py") if p.name != "__init__.py"]
+    world += [*(ROOT / "sim" / "scenarios").glob("*.py"), *(ROOT / "sim" / "safety").glob("*.py")]
+    found = []
+    for path in world:
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            for name in names:
+                if name.startswith("sim.lab") and name != "sim.lab.plot":
+                    found.append(f"{path.relative_to(ROOT)}: {name}")
+    assert not found, found
