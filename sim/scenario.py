@@ -208,7 +208,7 @@ class Scenario:
         if not isinstance(self.name, str):
             raise TypeError(f"name must be a str, got {self.name!r}")
         if not callable(self.reference):
-            raise ValueError(f"reference must be callable, got {self.reference!r}")
+            raise WrongTypeError(f"reference must be callable, got {self.reference!r}")
         try:
             count = len(self.obstacles)
         except TypeError:

@@ -65,12 +65,9 @@ def float_array(value: Any, copy: bool = True) -> NDArray[np.float64] | None:
 def check_int(name: str, value: Any, minimum: int, maximum: int | None = None) -> int:
     """``value`` as an int >= ``minimum`` (and <= ``maximum``); bools and floats are refused."""
     bounded = f" in [{minimum}, {maximum}]" if maximum is not None else f" >= {minimum}"
-    if (
-        isinstance(value, (bool, np.bool_))
-        or not isinstance(value, (int, np.integer))
-        or value < minimum
-        or (maximum is not None and value > maximum)
-    ):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise WrongTypeError(f"{name} must be an int{bounded}, got {value!r}")
+    if value < minimum or (maximum is not None and value > maximum):
         raise ValueError(f"{name} must be an int{bounded}, got {value!r}")
     return int(value)
 
@@ -78,7 +75,7 @@ def check_int(name: str, value: Any, minimum: int, maximum: int | None = None) -
 def check_bool(name: str, value: Any) -> bool:
     """``value`` as a bool; only ``True``/``False`` (Python or numpy) are accepted."""
     if not isinstance(value, (bool, np.bool_)):
-        raise TypeError(f"{name} must be a bool, got {value!r}")
+        raise WrongTypeError(f"{name} must be a bool, got {value!r}")
     return bool(value)
 
 
@@ -125,10 +122,12 @@ def check_number(
     """
     text = f"{name} must be a finite number{_range_text(low, high, low_open, high_open)}"
     if isinstance(value, (bool, np.bool_, str, bytes)):
-        raise ValueError(f"{text}, got {value!r}")
+        raise WrongTypeError(f"{text}, got {value!r}")
     try:
         out = float(value)
-    except (TypeError, ValueError, OverflowError):
+    except TypeError:
+        raise WrongTypeError(f"{text}, got {value!r}") from None
+    except (ValueError, OverflowError):
         raise ValueError(f"{text}, got {value!r}") from None
     ok = math.isfinite(out)
     if ok and low is not None:
@@ -157,7 +156,7 @@ def check_array(
     except (TypeError, ValueError):
         raise ValueError(f"{text}, got {value!r}") from None
     if raw.dtype.kind not in "iuf" and raw.size:
-        raise ValueError(f"{text} of numbers, got {_short(value)}")
+        raise WrongTypeError(f"{text} of numbers, got {_short(value)}")
     arr = raw.astype(float)
     if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
         raise ValueError(f"{text}, got shape {arr.shape}: {_short(value)}")
