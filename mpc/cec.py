@@ -552,6 +552,7 @@ def _qp_arguments(
         slack_quadratic=slacks.slack_quadratic,
         linearization_speed=settings.sqp.linearization_speed,
         first_step_penalty=slacks.first_step_penalty,
+        halfspace_guide=settings.sqp.halfspace_guide,
     )
 
 

@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim.model import jacobian_control, jacobian_state
 
-__all__ = ["halfspaces", "linearize", "unwrap_headings"]
+__all__ = ["guided_normals", "halfspaces", "linearize", "unwrap_headings"]
 
 
 #: A nominal position closer than this (m) to an obstacle's centre has no direction from
@@ -115,3 +115,70 @@ def unwrap_headings(heading: float, angles: ArrayLike) -> NDArray[np.float64]:
     np.subtract(angles[1:], angles[:-1], out=steps[1:])
     steps = (steps + np.pi) % (2.0 * np.pi) - np.pi
     return heading + np.cumsum(steps)
+
+
+def guided_normals(
+    positions: ArrayLike,
+    references: ArrayLike,
+    obstacles: ArrayLike,
+    margins: ArrayLike,
+    normals: ArrayLike,
+) -> NDArray[np.float64]:
+    """Obstacle normals that lead the plan round an obstacle on one side.
+
+    The tangent half-space of :func:`halfspaces` is linearised about the nominal
+    position p̄_t. When the nominal has stopped in front of an obstacle that the
+    reference runs through (the previous plan, shifted, stalls at the tangent line), every
+    step gets the same half-plane, and the plan that stays at the line is the QP's optimum:
+    the robot stalls there until the noise breaks the symmetry. Here, for step t >= 2 and
+    obstacle j, when the reference r_t is alongside the obstacle (its coordinate along the
+    reference's heading, a = d_tᵀ (r_t − c_j), within ρ_tj = r_j + m_t of the centre) and
+    not clear of it on the chosen side, the normal is taken at the point of the inflated
+    circle at the same along-track coordinate on side s_j instead:
+    ``n = (a d_t + s_j √(ρ² − a²) d_t⊥) / ρ``. The side s_j is the side of the nominal
+    (the sign of Σ_t d_t⊥ᵀ (p̄_t − c_j) over those steps; +1 on a tie), so it is kept
+    from step to step by the shifted plan. Every unit normal gives a half-space that holds
+    no point of the disc, so the constraint stays safe whatever the normal; the first step
+    keeps the nominal's (exact) normal.
+
+    Parameters
+    ----------
+    positions : array_like, shape (N, 2)
+        Nominal positions p̄_t.
+    references : array_like, shape (N, 3)
+        r_t with heading (the direction d_t).
+    obstacles : array_like, shape (n, 3)
+        Circles (x, y, radius).
+    margins : array_like, shape (N,)
+        Back-off m_t.
+    normals : array_like, shape (N, n, 2)
+        The nominal's normals (:func:`halfspaces`), used where no guide applies.
+
+    Returns
+    -------
+    ndarray, shape (N, n, 2)
+        Unit normals.
+    """
+    positions = np.asarray(positions, dtype=float)
+    references = np.asarray(references, dtype=float)
+    obstacles = np.asarray(obstacles, dtype=float)
+    out = np.array(normals, dtype=float, copy=True)
+    centers = obstacles[:, :2]
+    rho = obstacles[None, :, 2] + np.asarray(margins, dtype=float)[:, None]  # (N, n)
+    d = np.stack([np.cos(references[:, 2]), np.sin(references[:, 2])], axis=1)  # (N, 2)
+    perp = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    e = references[:, None, :2] - centers[None, :, :]  # (N, n, 2)
+    a = np.einsum("tk,tjk->tj", d, e)
+    b = np.einsum("tk,tjk->tj", perp, e)
+    lateral = np.einsum("tk,tjk->tj", perp, positions[:, None, :] - centers[None, :, :])
+    band = np.abs(a) < rho
+    band[0] = False  # the executed step keeps the nominal's normal
+    side = np.sign(np.where(band, lateral, 0.0).sum(axis=0))
+    side[side == 0] = 1.0
+    use = band & (b * side < rho)
+    if use.any():
+        ratio = np.clip(a / rho, -1.0, 1.0)
+        across = side[None, :] * np.sqrt(1.0 - ratio**2)
+        guide = ratio[..., None] * d[:, None, :] + across[..., None] * perp[:, None, :]
+        out[use] = guide[use]
+    return out

@@ -51,7 +51,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from mpc.layout import QPLayout
-from mpc.linearize import halfspaces, linearize
+from mpc.linearize import guided_normals, halfspaces, linearize
 
 __all__ = ["TrackingQP"]
 
@@ -132,6 +132,7 @@ class TrackingQP:
         slack_quadratic: float = 1.0,
         linearization_speed: float = 0.0,
         first_step_penalty: float = 1.0,
+        halfspace_guide: bool = False,
     ) -> None:
         N = int(horizon)
         self.horizon = N
@@ -152,6 +153,7 @@ class TrackingQP:
         self.slack_quadratic = float(slack_quadratic)
         self.linearization_speed = float(linearization_speed)
         self.first_step_penalty = float(first_step_penalty)
+        self.halfspace_guide = bool(halfspace_guide)
         # per-step penalties: the first step's (the only one not re-planned) is heavier
         rho = np.full(N, self.slack_penalty)
         rho[0] *= self.first_step_penalty
@@ -373,6 +375,16 @@ class TrackingQP:
         self._upper_dyn[:] = dyn
         if self.n_obstacles:
             normals, offsets = halfspaces(states[1:, :2], self.obstacles, fallback=x0[:2])
+            if self.halfspace_guide:
+                normals = guided_normals(
+                    states[1:, :2], references, self.obstacles, self.margins, normals
+                )
+                centers = self.obstacles[:, :2]
+                offsets = (
+                    normals[..., 0] * centers[:, 0]
+                    + normals[..., 1] * centers[:, 1]
+                    + self.obstacles[:, 2]
+                )
             self.normals, self.offsets = normals, offsets
             src[n_a + 2 * N : self._n_varying] = normals.ravel()
             np.add(offsets, self.margins[:, None], out=self._lower_obs)

@@ -169,6 +169,13 @@ class SQPSettings:
         The heading's effect on the predicted positions is linearised at a speed of at
         least this (m/s), >= 0. Default 0.1: a stopped plan still sees that turning, then
         driving, gets it round an obstacle.
+    halfspace_guide : bool
+        Lead the plan round an obstacle the reference runs through on one side
+        (:func:`mpc.linearize.guided_normals`): steps 2 ... N whose reference is alongside
+        an obstacle take the obstacle's tangent half-space at the point of the inflated
+        circle beside the reference, on the nominal's side, instead of at the nominal.
+        Default False: the half-space at the nominal (a plan stopped in front of such an
+        obstacle sees no way round it).
     solver : str or mpc.backends.Backend
         The QP backend: ``"osqp"`` (default, the fast path), ``"cvxpy"`` or any installed
         qpsolvers name (:func:`mpc.available_solvers`), or a backend object (its
@@ -188,6 +195,7 @@ class SQPSettings:
     sqp_tol: float = 0.2
     iteration_budget: int | None = 250
     linearization_speed: float = 0.1
+    halfspace_guide: bool = False
     solver: str | Backend = "osqp"
     solver_options: dict[str, Any] | None = field(default=None)
     accept_inaccurate: bool = True
@@ -201,6 +209,9 @@ class SQPSettings:
             _put(self, "iteration_budget", budget)
         speed = check_number("linearization_speed", self.linearization_speed, 0.0)
         _put(self, "linearization_speed", speed)
+        if not isinstance(self.halfspace_guide, (bool, np.bool_)):
+            raise TypeError(f"halfspace_guide must be True or False, got {self.halfspace_guide!r}")
+        _put(self, "halfspace_guide", bool(self.halfspace_guide))
         if not isinstance(self.solver, (str, Backend)):
             raise TypeError(
                 f"solver must be a backend name (str) or an mpc.backends.Backend, "
