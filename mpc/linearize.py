@@ -163,22 +163,33 @@ def guided_normals(
     references = np.asarray(references, dtype=float)
     obstacles = np.asarray(obstacles, dtype=float)
     out = np.array(normals, dtype=float, copy=True)
+    n_steps = len(references)
     centers = obstacles[:, :2]
     rho = obstacles[None, :, 2] + np.asarray(margins, dtype=float)[:, None]  # (N, n)
-    d = np.stack([np.cos(references[:, 2]), np.sin(references[:, 2])], axis=1)  # (N, 2)
-    perp = np.stack([-d[:, 1], d[:, 0]], axis=1)
     e = references[:, None, :2] - centers[None, :, :]  # (N, n, 2)
-    a = np.einsum("tk,tjk->tj", d, e)
-    b = np.einsum("tk,tjk->tj", perp, e)
-    lateral = np.einsum("tk,tjk->tj", perp, positions[:, None, :] - centers[None, :, :])
-    band = np.abs(a) < rho
-    band[0] = False  # the executed step keeps the nominal's normal
-    side = np.sign(np.where(band, lateral, 0.0).sum(axis=0))
+    inside = np.einsum("tjk,tjk->tj", e, e) < rho**2
+    inside[0] = False  # the executed step keeps the nominal's normal
+    hit = inside.any(axis=0)
+    if not hit.any():
+        return out
+    # the passage's direction: from the first to the last reference inside, per obstacle
+    first = np.argmax(inside, axis=0)
+    last = n_steps - 1 - np.argmax(inside[::-1], axis=0)
+    chord = references[last, :2] - references[first, :2]  # (n, 2)
+    heading = references[first, 2]
+    length = np.hypot(chord[:, 0], chord[:, 1])
+    short = length < 1e-9
+    chord[short] = np.stack([np.cos(heading[short]), np.sin(heading[short])], axis=1)
+    d = chord / np.hypot(chord[:, 0], chord[:, 1])[:, None]
+    perp = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    a = np.einsum("jk,tjk->tj", d, e)
+    lateral = np.einsum("jk,tjk->tj", perp, positions[:, None, :] - centers[None, :, :])
+    side = np.sign(np.where(inside, lateral, 0.0).sum(axis=0))
     side[side == 0] = 1.0
-    use = band & (b * side < rho)
-    if use.any():
-        ratio = np.clip(a / rho, -1.0, 1.0)
-        across = side[None, :] * np.sqrt(1.0 - ratio**2)
-        guide = ratio[..., None] * d[:, None, :] + across[..., None] * perp[:, None, :]
-        out[use] = guide[use]
+    ratio = np.clip(a / rho, -1.0, 1.0)
+    across = side[None, :] * np.sqrt(1.0 - ratio**2)
+    guide = ratio[..., None] * d[None, :, :] + across[..., None] * perp[None, :, :]
+    # the guide only where it is less in the reference's way than the nominal's normal
+    use = inside & (np.einsum("tjk,tjk->tj", guide, e) > np.einsum("tjk,tjk->tj", out, e))
+    out[use] = guide[use]
     return out
