@@ -4,7 +4,8 @@ On every scenario of the suite — the 7 built-ins and ``--random N`` procedural
 ``random-S`` (:func:`sim.random_scenario`, S = ``--random-start`` ...) — every controller
 runs on the same noise seeds 0 ... ``--seeds`` − 1 through :func:`sim.evaluate_many`:
 
-- ``default``: ``mpc.CEC(scenario)``, the defaults;
+- ``default``: ``mpc.CEC(scenario)``, the defaults (``--settings KEY=VALUE,...``: with
+  those fields changed, a candidate default measured against the others);
 - ``cec-h9``, ``cec-h15``, ``cec-h25``, ``cec-h35``: ``mpc.CEC(scenario, horizon=H)``
   (``cec-h9`` reuses the default's runs while the default horizon is 9 and the settings
   are otherwise equal);
@@ -102,17 +103,48 @@ def parse_controllers(text: str) -> list[str]:
     return [c for c in CONTROLLERS if c in names]
 
 
-def _same_settings(scenario: sim.Scenario, horizon: int) -> bool:
+def parse_settings(text: str) -> dict:
+    """``--settings``: comma-separated ``KEY=VALUE`` fields of :class:`mpc.CECSettings`
+    (each value JSON: ``halfspace_guide=true,guide_reach=0.25``), validated."""
     import mpc
 
-    return repr(mpc.CEC(scenario).settings) == repr(mpc.CEC(scenario, horizon=horizon).settings)
+    out = {}
+    for item in (i.strip() for i in text.split(",")):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise argparse.ArgumentTypeError(f"must be KEY=VALUE[,KEY=VALUE...], got {text!r}")
+        if key in out:
+            raise argparse.ArgumentTypeError(f"{key} is given twice in {text!r}")
+        try:
+            out[key] = json.loads(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"the value of {key} must be JSON (true, 0.25, null), got {value!r}"
+            ) from None
+    try:
+        mpc.CECSettings(**out)
+    except (TypeError, ValueError) as exc:
+        raise argparse.ArgumentTypeError(one_line(exc)) from None
+    return out
+
+
+def _same_settings(scenario: sim.Scenario, horizon: int, settings: dict | None = None) -> bool:
+    import mpc
+
+    default = mpc.CEC(scenario, **(settings or {})).settings
+    return repr(default) == repr(mpc.CEC(scenario, horizon=horizon).settings)
 
 
 def factories(
-    scenario: sim.Scenario, controllers: list[str], log: Callable[[str], None]
+    scenario: sim.Scenario,
+    controllers: list[str],
+    log: Callable[[str], None],
+    settings: dict | None = None,
 ) -> tuple[dict[str, Callable], dict[str, str], dict[str, str]]:
     """The picklable controller factories for ``scenario``, the controllers skipped (with the
-    reason) and those that reuse another's runs (label -> label)."""
+    reason) and those that reuse another's runs (label -> label); ``settings`` (flat
+    :class:`mpc.CECSettings` fields) configure the ``default`` controller only."""
     import mpc
 
     out: dict[str, Callable] = {}
@@ -120,10 +152,10 @@ def factories(
     alias: dict[str, str] = {}
     for name in controllers:
         if name == "default":
-            out[name] = partial(mpc.CEC, scenario)
+            out[name] = partial(mpc.CEC, scenario, **(settings or {}))
         elif name.startswith("cec-h"):
             horizon = int(name[len("cec-h") :])
-            if "default" in controllers and _same_settings(scenario, horizon):
+            if "default" in controllers and _same_settings(scenario, horizon, settings):
                 alias[name] = "default"
             else:
                 out[name] = partial(mpc.CEC, scenario, horizon=horizon)
@@ -313,6 +345,13 @@ def main(argv: list[str] | None = None) -> int:
         help=f"comma-separated subset of {','.join(CONTROLLERS)} (default: all)",
     )
     parser.add_argument(
+        "--settings",
+        type=parse_settings,
+        default={},
+        help="KEY=VALUE,... mpc.CECSettings fields (JSON values) of the 'default' "
+        "controller: a candidate default measured against the others (default: none)",
+    )
+    parser.add_argument(
         "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
     )
     parser.add_argument("--json", type=json_file, help="write the results as JSON")
@@ -337,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         scenario = sim.make_scenario(name)
         log(f"[{index + 1}/{len(names)}] {name}: {scenario.steps} steps")
-        made, skipped, alias = factories(scenario, args.controllers, log)
+        made, skipped, alias = factories(scenario, args.controllers, log, args.settings)
         slow = {n: f for n, f in made.items() if n == "fatrop"}
         fast = {n: f for n, f in made.items() if n not in slow}
         evaluations: dict[str, sim.Evaluation] = {}
@@ -405,6 +444,7 @@ def main(argv: list[str] | None = None) -> int:
             "controllers": args.controllers,
             "seeds": args.seeds,
             "fatrop_seeds": fatrop_seeds,
+            "settings": args.settings,
             "target": TARGET,
             "ratio": ratio_summary,
             "scenarios": results,

@@ -553,6 +553,7 @@ def _qp_arguments(
         linearization_speed=settings.sqp.linearization_speed,
         first_step_penalty=slacks.first_step_penalty,
         halfspace_guide=settings.sqp.halfspace_guide,
+        guide_reach=settings.sqp.guide_reach,
     )
 
 

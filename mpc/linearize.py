@@ -123,23 +123,32 @@ def guided_normals(
     obstacles: ArrayLike,
     margins: ArrayLike,
     normals: ArrayLike,
+    reach: float | None = None,
 ) -> NDArray[np.float64]:
     """Obstacle normals that lead the plan round an obstacle on one side.
 
     The tangent half-space of :func:`halfspaces` is linearised about the nominal
     position p̄_t. When the nominal has stopped in front of an obstacle that the
     reference runs through (the previous plan, shifted, stalls at the tangent line), every
-    step gets the same half-plane, and the plan that stays at the line is the QP's optimum:
-    the robot stalls there until the noise breaks the symmetry. Here, for step t >= 2 and
-    obstacle j, when the reference r_t is alongside the obstacle (its coordinate along the
-    reference's heading, a = d_tᵀ (r_t − c_j), within ρ_tj = r_j + m_t of the centre) and
-    not clear of it on the chosen side, the normal is taken at the point of the inflated
-    circle at the same along-track coordinate on side s_j instead:
-    ``n = (a d_t + s_j √(ρ² − a²) d_t⊥) / ρ``. The side s_j is the side of the nominal
-    (the sign of Σ_t d_t⊥ᵀ (p̄_t − c_j) over those steps; +1 on a tie), so it is kept
-    from step to step by the shifted plan. Every unit normal gives a half-space that holds
-    no point of the disc, so the constraint stays safe whatever the normal; the first step
-    keeps the nominal's (exact) normal.
+    step gets the same half-plane, and the plan that stays at the line is the QP's
+    optimum: the robot waits there until the noise breaks the symmetry. Here, for step
+    t >= 2 and obstacle j whose back-off disc (radius ρ_tj = r_j + m_t) holds the
+    reference r_t, a guide point is put on that circle beside the reference:
+
+    * the passage's direction d_j runs from the first to the last reference of the
+      horizon inside the disc (the reference's heading when there is one), d_j⊥ its left
+      normal;
+    * the side s_j is the nominal's, the sign of Σ_t d_j⊥ᵀ (p̄_t − c_j) over those steps
+      (+1 on a tie), so the shifted plan keeps it from step to step;
+    * the along-track coordinate is the reference's, a = d_jᵀ (r_t − c_j), at most the
+      nominal's plus ``reach``, and the normal ``n = (a d_j + s_j √(ρ² − a²) d_j⊥) / ρ``
+      (a clipped to [−ρ, ρ]).
+
+    The guide's normal replaces the nominal's only where it is less in the reference's
+    way (nᵀ (r_t − c_j) larger), so a plan already sliding round on the reference's side
+    keeps its own (exact) linearisation. Every unit normal gives a half-space that holds
+    no point of the disc, so the constraint stays safe whatever the normal; the first
+    step, the one executed, keeps the nominal's.
 
     Parameters
     ----------
@@ -153,6 +162,9 @@ def guided_normals(
         Back-off m_t.
     normals : array_like, shape (N, n, 2)
         The nominal's normals (:func:`halfspaces`), used where no guide applies.
+    reach : float, optional
+        The guide point's largest lead over the nominal along the passage (m): its
+        along-track coordinate is at most the nominal's plus this. None: the reference's.
 
     Returns
     -------
@@ -183,7 +195,10 @@ def guided_normals(
     d = chord / np.hypot(chord[:, 0], chord[:, 1])[:, None]
     perp = np.stack([-d[:, 1], d[:, 0]], axis=1)
     a = np.einsum("jk,tjk->tj", d, e)
-    lateral = np.einsum("jk,tjk->tj", perp, positions[:, None, :] - centers[None, :, :])
+    nominal = positions[:, None, :] - centers[None, :, :]
+    lateral = np.einsum("jk,tjk->tj", perp, nominal)
+    if reach is not None:  # no further ahead of the nominal than the robot can get
+        a = np.minimum(a, np.einsum("jk,tjk->tj", d, nominal) + reach)
     side = np.sign(np.where(inside, lateral, 0.0).sum(axis=0))
     side[side == 0] = 1.0
     ratio = np.clip(a / rho, -1.0, 1.0)

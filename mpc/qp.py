@@ -98,6 +98,11 @@ class TrackingQP:
         The heading column of A_t (t >= 1) is taken at speed max(v̄_t, this), so a plan
         that stops still sees that turning and then driving moves it sideways. The
         first step's prediction x_1 is exact whatever this is (x_0 is data).
+    halfspace_guide : bool
+        Steps 2 ... N take :func:`mpc.linearize.guided_normals` (``CECSettings``'s
+        ``halfspace_guide``); False: the nominal's normals.
+    guide_reach : float or None
+        The guide's largest lead over the nominal along the obstacle (m); None: no limit.
 
     Attributes
     ----------
@@ -133,6 +138,7 @@ class TrackingQP:
         linearization_speed: float = 0.0,
         first_step_penalty: float = 1.0,
         halfspace_guide: bool = False,
+        guide_reach: float | None = None,
     ) -> None:
         N = int(horizon)
         self.horizon = N
@@ -154,6 +160,7 @@ class TrackingQP:
         self.linearization_speed = float(linearization_speed)
         self.first_step_penalty = float(first_step_penalty)
         self.halfspace_guide = bool(halfspace_guide)
+        self.guide_reach = None if guide_reach is None else float(guide_reach)
         # per-step penalties: the first step's (the only one not re-planned) is heavier
         rho = np.full(N, self.slack_penalty)
         rho[0] *= self.first_step_penalty
@@ -377,7 +384,12 @@ class TrackingQP:
             normals, offsets = halfspaces(states[1:, :2], self.obstacles, fallback=x0[:2])
             if self.halfspace_guide:
                 normals = guided_normals(
-                    states[1:, :2], references, self.obstacles, self.margins, normals
+                    states[1:, :2],
+                    references,
+                    self.obstacles,
+                    self.margins,
+                    normals,
+                    self.guide_reach,
                 )
                 centers = self.obstacles[:, :2]
                 offsets = (

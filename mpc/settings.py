@@ -170,12 +170,17 @@ class SQPSettings:
         least this (m/s), >= 0. Default 0.1: a stopped plan still sees that turning, then
         driving, gets it round an obstacle.
     halfspace_guide : bool
-        Lead the plan round an obstacle the reference runs through on one side
-        (:func:`mpc.linearize.guided_normals`): steps 2 ... N whose reference is alongside
-        an obstacle take the obstacle's tangent half-space at the point of the inflated
-        circle beside the reference, on the nominal's side, instead of at the nominal.
-        Default False: the half-space at the nominal (a plan stopped in front of such an
-        obstacle sees no way round it).
+        Lead the plan round an obstacle that the reference runs through, on one side
+        (:func:`mpc.linearize.guided_normals`): at steps 2 ... N whose reference is inside
+        an obstacle's back-off, the tangent half-space is taken beside the reference on
+        the nominal's side when that is less in the reference's way than the nominal's.
+        Default False (the golden runs): with the nominal's half-space alone, a plan
+        stopped in front of such an obstacle sees no way round it and waits (circle,
+        lemniscate).
+    guide_reach : float
+        The guide point's largest lead over the nominal along the obstacle (m), > 0.
+        Default 0.25: half a step at 1 m/s, so the guide does not ask for a position the
+        robot cannot reach (an unlimited lead sent it the long way round on random-0).
     solver : str or mpc.backends.Backend
         The QP backend: ``"osqp"`` (default, the fast path), ``"cvxpy"`` or any installed
         qpsolvers name (:func:`mpc.available_solvers`), or a backend object (its
@@ -196,6 +201,7 @@ class SQPSettings:
     iteration_budget: int | None = 250
     linearization_speed: float = 0.1
     halfspace_guide: bool = False
+    guide_reach: float = 0.25
     solver: str | Backend = "osqp"
     solver_options: dict[str, Any] | None = field(default=None)
     accept_inaccurate: bool = True
@@ -212,6 +218,8 @@ class SQPSettings:
         if not isinstance(self.halfspace_guide, (bool, np.bool_)):
             raise TypeError(f"halfspace_guide must be True or False, got {self.halfspace_guide!r}")
         _put(self, "halfspace_guide", bool(self.halfspace_guide))
+        reach = check_number("guide_reach", self.guide_reach, 0.0, low_open=True)
+        _put(self, "guide_reach", reach)
         if not isinstance(self.solver, (str, Backend)):
             raise TypeError(
                 f"solver must be a backend name (str) or an mpc.backends.Backend, "

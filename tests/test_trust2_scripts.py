@@ -83,6 +83,7 @@ BAD: dict[str, list[str]] = {
     "--fatrop-seeds": ["-1", "abc"],
     "--random-start": ["-1", "abc"],
     "--markdown": ["nodir/x.md", "afile/x.md"],
+    "--settings": ["horizon", "no_such=1", "horizon=0", "halfspace_guide=maybe"],
     "names": ["nope-scenario"],  # positional scenario names
 }
 #: Options whose absence of a value is their meaning.
