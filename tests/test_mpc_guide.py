@@ -1,0 +1,79 @@
+"""The guided half-spaces (``halfspace_guide``, ``guide_reach``): geometry, settings, runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mpc
+import sim
+from mpc.linearize import guided_normals, halfspaces
+
+OBSTACLE = np.array([[0.0, 0.0, 0.3]])
+
+
+def _stalled_case(n_steps: int = 6):
+    """A nominal stopped on top of the obstacle while the reference runs down through it."""
+    margins = np.full(n_steps, 0.2)
+    rho = 0.3 + 0.2
+    positions = np.tile([0.001, rho], (n_steps, 1))
+    y = np.linspace(rho - 0.1, -rho - 0.3, n_steps)
+    references = np.column_stack([np.zeros(n_steps), y, np.full(n_steps, -np.pi / 2)])
+    normals, _ = halfspaces(positions, OBSTACLE)
+    return positions, references, margins, normals
+
+
+def test_guided_normals_lead_round_one_side():
+    positions, references, margins, normals = _stalled_case()
+    out = guided_normals(positions, references, OBSTACLE, margins, normals)
+    assert out.shape == normals.shape
+    np.testing.assert_allclose(np.linalg.norm(out, axis=-1), 1.0)
+    np.testing.assert_array_equal(out[0], normals[0])  # the executed step keeps its own
+    inside = np.hypot(references[:, 0], references[:, 1]) < 0.5
+    changed = np.abs(out - normals).sum(-1)[:, 0] > 1e-9
+    assert changed[1:].any() and not changed[~inside].any()
+    # every guided normal turns to the same side (here x < 0 or x > 0, not both)
+    sides = np.sign(out[changed, 0, 0])
+    assert len(set(sides.tolist())) == 1
+    # a normal's half-space holds no point of the disc: n.(p - c) >= r fails inside it
+    angles = np.linspace(0, 2 * np.pi, 64)
+    disc = 0.3 * np.column_stack([np.cos(angles), np.sin(angles)])
+    assert np.all(disc @ out[:, 0].T <= 0.3 + 1e-12)
+
+
+def test_guided_normals_reach_bounds_the_lead():
+    positions, references, margins, normals = _stalled_case()
+    free = guided_normals(positions, references, OBSTACLE, margins, normals)
+    near = guided_normals(positions, references, OBSTACLE, margins, normals, reach=0.05)
+    # the nominal sits at the top (along-track -rho along the downward passage): a short
+    # reach keeps the guide near the top, so its normal points further up
+    assert np.all(near[1:, 0, 1] >= free[1:, 0, 1] - 1e-12)
+
+
+def test_guided_normals_leave_clear_references_alone():
+    positions, references, margins, normals = _stalled_case()
+    far = references.copy()
+    far[:, 0] += 3.0
+    shifted = positions + np.array([3.0, 0.0])
+    out = guided_normals(shifted, far, OBSTACLE, margins, normals)
+    np.testing.assert_array_equal(out, normals)
+
+
+def test_settings_validated_and_default_off():
+    s = mpc.CECSettings()
+    assert s.halfspace_guide is False and s.guide_reach == 0.25
+    assert s.sqp.halfspace_guide is False
+    assert mpc.CECSettings(halfspace_guide=True, guide_reach=1.0).guide_reach == 1.0
+    with pytest.raises(TypeError, match="halfspace_guide"):
+        mpc.CECSettings(halfspace_guide="yes")
+    for bad in (0, -1, float("nan"), "a"):
+        with pytest.raises(ValueError, match="guide_reach"):
+            mpc.CECSettings(guide_reach=bad)
+
+
+def test_guide_tracks_the_circle_better_and_safely():
+    scenario = sim.make_scenario("circle")
+    default = sim.simulate(mpc.CEC(scenario), scenario, seed=0)
+    guided = sim.simulate(mpc.CEC(scenario, halfspace_guide=True), scenario, seed=0)
+    assert guided.collisions == 0 and guided.stalled_steps == 0
+    assert guided.error_trans < 0.9 * default.error_trans
