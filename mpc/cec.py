@@ -207,12 +207,16 @@ class CEC:
         Every settings field flat (:meth:`CECSettings.as_dict`), with ``solver`` and
         ``rescue_solver`` resolved to the backends' names, the time step ``dt``, the
         start-of-run back-offs ``margins``, the ``escape_candidates`` and the fresh
-        controller's ``plan`` (None), ``fallback_count`` (0) and ``risk_spent`` (0.0):
+        controller's ``plan`` (None), ``fallback_count`` (0) and ``risk_spent`` (0.0)
+        (``halfspace_guide`` and ``guide_reach`` only when the guide is on):
         the same keys and values :func:`sim.certify.controller_settings` read from the
         CEC's attributes before the settings were grouped, so a certification recorded
         then resumes. Depends on the settings and the scenario only, not on the runs.
         """
         out = {k: v for k, v in self.settings.as_dict().items() if k not in ("solver",)}
+        if not self.settings.sqp.halfspace_guide:
+            # off, they change nothing: a certification recorded before they existed resumes
+            del out["halfspace_guide"], out["guide_reach"]
         out.update(
             solver=self.solver,
             rescue_solver=self.rescue_solver,

@@ -77,3 +77,11 @@ def test_guide_tracks_the_circle_better_and_safely():
     guided = sim.simulate(mpc.CEC(scenario, halfspace_guide=True), scenario, seed=0)
     assert guided.collisions == 0 and guided.stalled_steps == 0
     assert guided.error_trans < 0.9 * default.error_trans
+
+
+def test_identity_unchanged_while_the_guide_is_off():
+    scenario = sim.make_scenario("circle")
+    off = mpc.CEC(scenario).identity()
+    assert "halfspace_guide" not in off and "guide_reach" not in off
+    on = mpc.CEC(scenario, halfspace_guide=True).identity()
+    assert on["halfspace_guide"] is True and on["guide_reach"] == 0.25
