@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim.model import jacobian_control, jacobian_state
 
-__all__ = ["halfspaces", "linearize", "unwrap_headings"]
+__all__ = ["guided_normals", "halfspaces", "linearize", "unwrap_headings"]
 
 
 #: A nominal position closer than this (m) to an obstacle's centre has no direction from
@@ -115,3 +115,96 @@ def unwrap_headings(heading: float, angles: ArrayLike) -> NDArray[np.float64]:
     np.subtract(angles[1:], angles[:-1], out=steps[1:])
     steps = (steps + np.pi) % (2.0 * np.pi) - np.pi
     return heading + np.cumsum(steps)
+
+
+def guided_normals(
+    positions: ArrayLike,
+    references: ArrayLike,
+    obstacles: ArrayLike,
+    margins: ArrayLike,
+    normals: ArrayLike,
+    reach: float | None = None,
+) -> NDArray[np.float64]:
+    """Obstacle normals that lead the plan round an obstacle on one side.
+
+    The tangent half-space of :func:`halfspaces` is linearised about the nominal
+    position p̄_t. When the nominal has stopped in front of an obstacle that the
+    reference runs through (the previous plan, shifted, stalls at the tangent line), every
+    step gets the same half-plane, and the plan that stays at the line is the QP's
+    optimum: the robot waits there until the noise breaks the symmetry. Here, for step
+    t >= 2 and obstacle j whose back-off disc (radius ρ_tj = r_j + m_t) holds the
+    reference r_t, a guide point is put on that circle beside the reference:
+
+    * the passage's direction d_j runs from the first to the last reference of the
+      horizon inside the disc (the reference's heading when there is one), d_j⊥ its left
+      normal;
+    * the side s_j is the nominal's, the sign of Σ_t d_j⊥ᵀ (p̄_t − c_j) over those steps
+      (+1 on a tie), so the shifted plan keeps it from step to step;
+    * the along-track coordinate is the reference's, a = d_jᵀ (r_t − c_j), at most the
+      nominal's plus ``reach``, and the normal ``n = (a d_j + s_j √(ρ² − a²) d_j⊥) / ρ``
+      (a clipped to [−ρ, ρ]).
+
+    The guide's normal replaces the nominal's only where it is less in the reference's
+    way (nᵀ (r_t − c_j) larger), so a plan already sliding round on the reference's side
+    keeps its own (exact) linearisation. Every unit normal gives a half-space that holds
+    no point of the disc, so the constraint stays safe whatever the normal; the first
+    step, the one executed, keeps the nominal's.
+
+    Parameters
+    ----------
+    positions : array_like, shape (N, 2)
+        Nominal positions p̄_t.
+    references : array_like, shape (N, 3)
+        r_t with heading (the direction d_t).
+    obstacles : array_like, shape (n, 3)
+        Circles (x, y, radius).
+    margins : array_like, shape (N,)
+        Back-off m_t.
+    normals : array_like, shape (N, n, 2)
+        The nominal's normals (:func:`halfspaces`), used where no guide applies.
+    reach : float, optional
+        The guide point's largest lead over the nominal along the passage (m): its
+        along-track coordinate is at most the nominal's plus this. None: the reference's.
+
+    Returns
+    -------
+    ndarray, shape (N, n, 2)
+        Unit normals.
+    """
+    positions = np.asarray(positions, dtype=float)
+    references = np.asarray(references, dtype=float)
+    obstacles = np.asarray(obstacles, dtype=float)
+    out = np.array(normals, dtype=float, copy=True)
+    n_steps = len(references)
+    centers = obstacles[:, :2]
+    rho = obstacles[None, :, 2] + np.asarray(margins, dtype=float)[:, None]  # (N, n)
+    e = references[:, None, :2] - centers[None, :, :]  # (N, n, 2)
+    inside = np.einsum("tjk,tjk->tj", e, e) < rho**2
+    inside[0] = False  # the executed step keeps the nominal's normal
+    hit = inside.any(axis=0)
+    if not hit.any():
+        return out
+    # the passage's direction: from the first to the last reference inside, per obstacle
+    first = np.argmax(inside, axis=0)
+    last = n_steps - 1 - np.argmax(inside[::-1], axis=0)
+    chord = references[last, :2] - references[first, :2]  # (n, 2)
+    heading = references[first, 2]
+    length = np.hypot(chord[:, 0], chord[:, 1])
+    short = length < 1e-9
+    chord[short] = np.stack([np.cos(heading[short]), np.sin(heading[short])], axis=1)
+    d = chord / np.hypot(chord[:, 0], chord[:, 1])[:, None]
+    perp = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    a = np.einsum("jk,tjk->tj", d, e)
+    nominal = positions[:, None, :] - centers[None, :, :]
+    lateral = np.einsum("jk,tjk->tj", perp, nominal)
+    if reach is not None:  # no further ahead of the nominal than the robot can get
+        a = np.minimum(a, np.einsum("jk,tjk->tj", d, nominal) + reach)
+    side = np.sign(np.where(inside, lateral, 0.0).sum(axis=0))
+    side[side == 0] = 1.0
+    ratio = np.clip(a / rho, -1.0, 1.0)
+    across = side[None, :] * np.sqrt(1.0 - ratio**2)
+    guide = ratio[..., None] * d[None, :, :] + across[..., None] * perp[None, :, :]
+    # the guide only where it is less in the reference's way than the nominal's normal
+    use = inside & (np.einsum("tjk,tjk->tj", guide, e) > np.einsum("tjk,tjk->tj", out, e))
+    out[use] = guide[use]
+    return out

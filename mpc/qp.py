@@ -51,7 +51,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from mpc.layout import QPLayout
-from mpc.linearize import halfspaces, linearize
+from mpc.linearize import guided_normals, halfspaces, linearize
 
 __all__ = ["TrackingQP"]
 
@@ -98,6 +98,11 @@ class TrackingQP:
         The heading column of A_t (t >= 1) is taken at speed max(v̄_t, this), so a plan
         that stops still sees that turning and then driving moves it sideways. The
         first step's prediction x_1 is exact whatever this is (x_0 is data).
+    halfspace_guide : bool
+        Steps 2 ... N take :func:`mpc.linearize.guided_normals` (``CECSettings``'s
+        ``halfspace_guide``); False: the nominal's normals.
+    guide_reach : float or None
+        The guide's largest lead over the nominal along the obstacle (m); None: no limit.
 
     Attributes
     ----------
@@ -132,6 +137,8 @@ class TrackingQP:
         slack_quadratic: float = 1.0,
         linearization_speed: float = 0.0,
         first_step_penalty: float = 1.0,
+        halfspace_guide: bool = False,
+        guide_reach: float | None = None,
     ) -> None:
         N = int(horizon)
         self.horizon = N
@@ -152,6 +159,8 @@ class TrackingQP:
         self.slack_quadratic = float(slack_quadratic)
         self.linearization_speed = float(linearization_speed)
         self.first_step_penalty = float(first_step_penalty)
+        self.halfspace_guide = bool(halfspace_guide)
+        self.guide_reach = None if guide_reach is None else float(guide_reach)
         # per-step penalties: the first step's (the only one not re-planned) is heavier
         rho = np.full(N, self.slack_penalty)
         rho[0] *= self.first_step_penalty
@@ -373,6 +382,21 @@ class TrackingQP:
         self._upper_dyn[:] = dyn
         if self.n_obstacles:
             normals, offsets = halfspaces(states[1:, :2], self.obstacles, fallback=x0[:2])
+            if self.halfspace_guide:
+                normals = guided_normals(
+                    states[1:, :2],
+                    references,
+                    self.obstacles,
+                    self.margins,
+                    normals,
+                    self.guide_reach,
+                )
+                centers = self.obstacles[:, :2]
+                offsets = (
+                    normals[..., 0] * centers[:, 0]
+                    + normals[..., 1] * centers[:, 1]
+                    + self.obstacles[:, 2]
+                )
             self.normals, self.offsets = normals, offsets
             src[n_a + 2 * N : self._n_varying] = normals.ravel()
             np.add(offsets, self.margins[:, None], out=self._lower_obs)

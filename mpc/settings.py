@@ -169,6 +169,18 @@ class SQPSettings:
         The heading's effect on the predicted positions is linearised at a speed of at
         least this (m/s), >= 0. Default 0.1: a stopped plan still sees that turning, then
         driving, gets it round an obstacle.
+    halfspace_guide : bool
+        Lead the plan round an obstacle that the reference runs through, on one side
+        (:func:`mpc.linearize.guided_normals`): at steps 2 ... N whose reference is inside
+        an obstacle's back-off, the tangent half-space is taken beside the reference on
+        the nominal's side when that is less in the reference's way than the nominal's.
+        Default False (the golden runs): with the nominal's half-space alone, a plan
+        stopped in front of such an obstacle sees no way round it and waits (circle,
+        lemniscate).
+    guide_reach : float
+        The guide point's largest lead over the nominal along the obstacle (m), > 0.
+        Default 0.25: half a step at 1 m/s, so the guide does not ask for a position the
+        robot cannot reach (an unlimited lead sent it the long way round on random-0).
     solver : str or mpc.backends.Backend
         The QP backend: ``"osqp"`` (default, the fast path), ``"cvxpy"`` or any installed
         qpsolvers name (:func:`mpc.available_solvers`), or a backend object (its
@@ -188,6 +200,8 @@ class SQPSettings:
     sqp_tol: float = 0.2
     iteration_budget: int | None = 250
     linearization_speed: float = 0.1
+    halfspace_guide: bool = False
+    guide_reach: float = 0.25
     solver: str | Backend = "osqp"
     solver_options: dict[str, Any] | None = field(default=None)
     accept_inaccurate: bool = True
@@ -201,6 +215,11 @@ class SQPSettings:
             _put(self, "iteration_budget", budget)
         speed = check_number("linearization_speed", self.linearization_speed, 0.0)
         _put(self, "linearization_speed", speed)
+        if not isinstance(self.halfspace_guide, (bool, np.bool_)):
+            raise TypeError(f"halfspace_guide must be True or False, got {self.halfspace_guide!r}")
+        _put(self, "halfspace_guide", bool(self.halfspace_guide))
+        reach = check_number("guide_reach", self.guide_reach, 0.0, low_open=True)
+        _put(self, "guide_reach", reach)
         if not isinstance(self.solver, (str, Backend)):
             raise TypeError(
                 f"solver must be a backend name (str) or an mpc.backends.Backend, "
