@@ -35,6 +35,7 @@ __all__ = [
     "Scenario",
     "check_reference_values",
     "course",
+    "reference_table",
 ]
 
 
@@ -69,6 +70,33 @@ def _check_reference_speed(reference, dt: float, v_range: tuple[float, float]) -
         raise ValueError(
             f"reference speed must be <= v_range[1] = {v_range[1]!r}, got {float(speed)!r} m/s"
         )
+
+
+def reference_table(reference, n: int, context: str = "") -> NDArray[np.float64]:
+    """``reference(k)`` for the integer array k = 0 ... ``n`` − 1, checked (the one place a
+    reference is evaluated and validated over many steps).
+
+    Raises
+    ------
+    ValueError
+        If the call fails, or its output fails :func:`check_reference_values`; the message
+        ends with ``context`` (e.g. which scenario and why these steps).
+    """
+    k = np.arange(n)
+    tail = f"; {context}" if context else ""
+    try:
+        values = reference(k)
+    except Exception as exc:
+        raise ValueError(
+            f"reference(k) failed for the integer array k = 0..{n - 1}: "
+            f"{type(exc).__name__}: {exc}{tail}"
+        ) from exc
+    try:
+        return check_reference_values(values, k)
+    except ValueError as exc:
+        if not context:
+            raise
+        raise ValueError(f"{exc}{tail}") from None
 
 
 def check_reference_values(values, steps, what: str = "reference") -> NDArray[np.float64]:
@@ -282,15 +310,7 @@ class Scenario:
         else:
             n = self.steps + 1 + REFERENCE_HORIZON_ALLOWANCE
         _check_reference_speed(self.reference, self.dt, self.v_range)
-        k = np.arange(n)
-        try:
-            values = self.reference(k)
-        except Exception as exc:
-            raise ValueError(
-                f"reference(k) failed for the integer array k = 0..{n - 1}: "
-                f"{type(exc).__name__}: {exc}"
-            ) from exc
-        table = check_reference_values(values, k)
+        table = reference_table(self.reference, n)
         try:
             first = np.asarray(self.reference(np.int64(0)), dtype=float)
         except Exception as exc:

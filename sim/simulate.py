@@ -30,7 +30,7 @@ from sim.scenario import (
     MAX_STEPS,
     REFERENCE_HORIZON_ALLOWANCE,
     Scenario,
-    check_reference_values,
+    reference_table,
 )
 from sim.validation import WrongTypeError, check_bool, check_int, check_seed, float_array
 
@@ -316,18 +316,7 @@ def _horizon_of(controller: Any) -> int:
 
 def _reference_table(scenario: Scenario, n: int, context: str) -> NDArray[np.float64]:
     """``scenario.references(0 ... n - 1)``, checked finite; errors end with ``context``."""
-    k = np.arange(n)
-    try:
-        values = scenario.references(k)
-    except Exception as exc:
-        raise ValueError(
-            f"reference(k) of scenario {scenario.name!r} failed for k = 0..{n - 1}: "
-            f"{type(exc).__name__}: {exc}; {context}"
-        ) from exc
-    try:
-        return check_reference_values(values, k)
-    except ValueError as exc:
-        raise ValueError(f"{exc} in scenario {scenario.name!r}; {context}") from None
+    return reference_table(scenario.references, n, f"in scenario {scenario.name!r}; {context}")
 
 
 def check_reference_horizon(
@@ -535,8 +524,7 @@ def simulate(
     seed = check_seed("seed", seed)
     noise = check_bool("noise", noise)
     n = scenario.steps
-    k_all = np.arange(n + 1)
-    refs = check_reference_values(scenario.references(k_all), k_all)
+    refs = reference_table(scenario.references, n + 1, f"in scenario {scenario.name!r}")
     check_controller_scenario(controller, scenario)
     if noise:
         noise_draws = np.random.default_rng(seed).standard_normal((n, 3)) * np.asarray(
