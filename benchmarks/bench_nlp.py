@@ -38,14 +38,11 @@ import numpy as np
 
 import sim
 from sim.lab.cli import (
-    MAX_SEEDS,
     ArgumentParser,
     UsageError,
+    add_run_options,
     add_scenario_argument,
-    int_in,
     json_file,
-    parse_steps,
-    parse_workers,
     run_main,
     scenario_from_args,
 )
@@ -146,15 +143,7 @@ def open_loop_gap(scenario: sim.Scenario, seed: int) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--seeds", type=int_in(1, MAX_SEEDS), default=10, help="noise seeds 0..N-1 (default 10)"
-    )
-    parser.add_argument(
-        "--steps", type=parse_steps, default=None, help="control steps (default 240)"
-    )
-    parser.add_argument(
-        "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
-    )
+    add_run_options(parser, seeds=10)
     parser.add_argument(
         "--out", type=json_file, default=str(RESULTS / "nlp.json"), help="JSON output"
     )

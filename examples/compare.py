@@ -30,13 +30,12 @@ import sim.lab.controllers as catalogue
 from sim.lab.cli import (
     MAX_SEEDS,
     ArgumentParser,
+    add_run_options,
     add_scenario_argument,
     controller_names,
     int_in,
     one_line,
     output_dir,
-    parse_steps,
-    parse_workers,
     policy_file,
     run_main,
     scenario_from_args,
@@ -94,15 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         help="comma-separated controllers of sim.lab.controllers (any CEC backend name too; "
         f"default: {','.join(CONTROLLERS)})",
     )
-    parser.add_argument(
-        "--seeds", type=int_in(1, MAX_SEEDS), default=20, help="noise seeds 0..N-1 (default 20)"
-    )
-    parser.add_argument(
-        "--steps", type=parse_steps, default=None, help="control steps (default 240)"
-    )
-    parser.add_argument(
-        "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
-    )
+    add_run_options(parser, seeds=20)
     parser.add_argument("--out", type=output_dir, default=Path("compare_out"), help="output folder")
     policy = parser.add_mutually_exclusive_group()
     policy.add_argument(

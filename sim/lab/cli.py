@@ -37,6 +37,7 @@ __all__ = [
     "MAX_SEEDS",
     "ArgumentParser",
     "UsageError",
+    "add_run_options",
     "add_scenario_argument",
     "blame",
     "check_output_dir",
@@ -446,6 +447,31 @@ def controller_names(text: str) -> list[str]:
     if len(set(names)) != len(names):
         raise argparse.ArgumentTypeError(f"names must be distinct, got {text!r}")
     return names
+
+
+def add_run_options(
+    parser: argparse.ArgumentParser,
+    seeds: int,
+    steps: bool = True,
+    workers: bool = True,
+) -> None:
+    """Add the options of a script that runs seeds: ``--seeds`` (noise seeds 0..N-1,
+    default ``seeds``), and ``--steps`` (control steps) and ``--workers`` (1, an int or
+    'ray') unless told not to, with their checks."""
+    parser.add_argument(
+        "--seeds",
+        type=int_in(1, MAX_SEEDS),
+        default=seeds,
+        help=f"noise seeds 0..N-1 (default {seeds})",
+    )
+    if steps:
+        parser.add_argument(
+            "--steps", type=parse_steps, default=None, help="control steps (default 240)"
+        )
+    if workers:
+        parser.add_argument(
+            "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
+        )
 
 
 def print_error(message: str) -> int:
