@@ -57,7 +57,7 @@ from sim.lab.cli import (
     plot_file,
     run_main,
 )
-from sim.lab.evaluation import jsonable
+from sim.lab.evaluation import jsonable, table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -205,17 +205,22 @@ def _fmt(x: float, digits: int = 1) -> str:
     return "–" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
 
 
+RESULT_COLUMNS = (
+    "scenario",
+    "controller",
+    "runs",
+    "error_trans",
+    "collision runs",
+    "stalled runs",
+    "ms/step median",
+    "p99",
+)
+RATIO_COLUMNS = ("scenario", "default", "best other", "by", "ratio")
+
+
 def tables(results: dict, controllers: list[str]) -> tuple[str, str, dict]:
     """The scenario × controller table, the ratio table and the ratio summary."""
-    lines = [
-        "| scenario | controller | runs | error_trans | collision runs | stalled runs "
-        "| ms/step median | p99 |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
-    ]
-    ratio_lines = [
-        "| scenario | default | best other | by | ratio |",
-        "| --- | ---: | ---: | --- | ---: |",
-    ]
+    cells, ratio_cells = [], []
     ratios = {}
     for scenario, entry in results.items():
         rows = entry["controllers"]
@@ -225,11 +230,17 @@ def tables(results: dict, controllers: list[str]) -> tuple[str, str, dict]:
             row = rows[name]
             same = f" (= {row['same_as']})" if "same_as" in row else ""
             err = row["error_trans"]
-            lines.append(
-                f"| {scenario} | {name}{same} | {row['runs']} "
-                f"| {_fmt(err['mean'])} ± {_fmt(row['error_trans_half_width'])} "
-                f"| {row['collision_runs']}/{row['runs']} | {row['stalled_runs']}/{row['runs']} "
-                f"| {_fmt(row['median_ms'], 2)} | {_fmt(row['p99_ms'], 2)} |"
+            cells.append(
+                [
+                    scenario,
+                    f"{name}{same}",
+                    row["runs"],
+                    f"{_fmt(err['mean'])} ± {_fmt(row['error_trans_half_width'])}",
+                    f"{row['collision_runs']}/{row['runs']}",
+                    f"{row['stalled_runs']}/{row['runs']}",
+                    _fmt(row["median_ms"], 2),
+                    _fmt(row["p99_ms"], 2),
+                ]
             )
         if "default" not in rows:
             continue
@@ -247,9 +258,7 @@ def tables(results: dict, controllers: list[str]) -> tuple[str, str, dict]:
         best = min(others, key=others.get)
         ratio = default / others[best]
         ratios[scenario] = {"ratio": ratio, "best_other": best, "best_error": others[best]}
-        ratio_lines.append(
-            f"| {scenario} | {_fmt(default)} | {_fmt(others[best])} | {best} | {ratio:.2f} |"
-        )
+        ratio_cells.append([scenario, _fmt(default), _fmt(others[best]), best, f"{ratio:.2f}"])
     values = np.array([r["ratio"] for r in ratios.values()])
     summary = {
         "scenarios": len(values),
@@ -258,6 +267,8 @@ def tables(results: dict, controllers: list[str]) -> tuple[str, str, dict]:
         "max_ratio": float(values.max()) if values.size else math.nan,
         "median_ratio": float(np.median(values)) if values.size else math.nan,
     }
+    lines = [table(cells, RESULT_COLUMNS, "llrrrrrr")]
+    ratio_lines = [table(ratio_cells, RATIO_COLUMNS, "lrrlr")]
     if values.size:
         ratio_lines.append(
             f"\nDefault within {TARGET:.2f} × the best other controller on "
