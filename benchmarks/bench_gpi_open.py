@@ -26,6 +26,7 @@ import time
 from functools import partial
 
 from sim.lab.cli import ArgumentParser, int_in, json_file, parse_workers, run_main
+from sim.lab.evaluation import table
 
 
 def open_lab():
@@ -81,15 +82,10 @@ def measure_solve(index: int, n_random: int) -> dict:
 
 
 def _table(rows: list[dict], columns: list[tuple[str, str]]) -> str:
-    head = "| " + " | ".join(title for _, title in columns) + " |"
-    rule = "| " + " | ".join("---" for _ in columns) + " |"
-    fmt = [
-        "| "
-        + " | ".join(f"{r[k]:.3f}" if isinstance(r[k], float) else str(r[k]) for k, _ in columns)
-        + " |"
-        for r in rows
+    cells = [
+        [f"{r[k]:.3f}" if isinstance(r[k], float) else str(r[k]) for k, _ in columns] for r in rows
     ]
-    return "\n".join([head, rule, *fmt])
+    return table(cells, [title for _, title in columns])
 
 
 def main(argv=None) -> int:

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.lab.evaluation import table
 from sim.lab.parallel import init_ray
 from sim.lab.runner import (
     Executor,
@@ -447,20 +448,37 @@ class Certification:
         err = f"{mean:.2f}" if not math.isfinite(half) else f"{mean:.2f} ± {half:.2f}"
         rate = self.overall_runs_per_second
         level = f"{self.confidence:.0%}"
-        header = (
-            f"| scenario | controller | runs | runs with collision | P(collision) per run, "
-            f"{level} upper | steps in collision | per step, {level} upper "
-            "| min clearance q0.1 % [m] | q1 % | q50 % | worst [m] | error_trans | runs/s |\n"
-            "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
-            "| ---: | ---: |\n"
-        )
-        row = (
-            f"| {self.scenario.name} | {self.name} | {self.n_runs:,} | {self.collision_runs} "
-            f"| {self.run_bound:.2e} | {self.collision_steps} | {self.step_bound:.2e} "
-            f"| {q[0.001]:.4f} | {q[0.01]:.4f} | {q[0.5]:.4f} "
-            f"| {self.rows['min_clearance'].min():.4f} | {err} "
-            f"| {'–' if not math.isfinite(rate) else f'{rate:.1f}'} |\n"
-        )
+        columns = [
+            "scenario",
+            "controller",
+            "runs",
+            "runs with collision",
+            f"P(collision) per run, {level} upper",
+            "steps in collision",
+            f"per step, {level} upper",
+            "min clearance q0.1 % [m]",
+            "q1 %",
+            "q50 %",
+            "worst [m]",
+            "error_trans",
+            "runs/s",
+        ]
+        row = [
+            self.scenario.name,
+            self.name,
+            f"{self.n_runs:,}",
+            self.collision_runs,
+            f"{self.run_bound:.2e}",
+            self.collision_steps,
+            f"{self.step_bound:.2e}",
+            f"{q[0.001]:.4f}",
+            f"{q[0.01]:.4f}",
+            f"{q[0.5]:.4f}",
+            f"{self.rows['min_clearance'].min():.4f}",
+            err,
+            "–" if not math.isfinite(rate) else f"{rate:.1f}",
+        ]
+        text = table([row], columns, "ll" + "r" * 11) + "\n"
         note = (
             f"\nSeeds {self.seed_start}–{self.seed_start + self.n_runs - 1}, "
             f"{self.steps} steps a run. Upper bounds: exact one-sided Clopper–Pearson at "
@@ -468,7 +486,7 @@ class Certification:
             "error_trans: mean ± t half-width. runs/s: runs over wall time, summed over the "
             f"{len(self.sessions)} call(s) that ran them (this one: workers={self.workers}).\n"
         )
-        return header + row + note
+        return text + note
 
     def plot_histogram(self, worst: int = 5, bins: int = 80):
         """Histogram of the per-run minimum clearance with the ``worst`` runs marked.
