@@ -118,6 +118,15 @@ class CEC:
     spends little per step by the first-step test (standing still does not move the
     robot) while the noise random-walks it in.
 
+    Moving obstacles (``Scenario.moving_obstacles``) are taken as known exactly (their
+    paths are deterministic; no noise of their own): the half-space of a moving disc at
+    predicted step t is taken against its centre at step k + t, with the same back-off
+    m_t as a static disc, so the per-step bound above holds for it as stated (the next
+    position is judged against the disc where it will be at k + 1). The QP has one row per
+    disc per step, static or moving, on a fixed pattern; the rows' values move with the
+    discs. The guard judges the measured position against the discs at k and every next
+    position against them at k + 1; the escape rollout's position t against them at k + t.
+
     Parameters
     ----------
     scenario : Scenario, optional
@@ -191,6 +200,8 @@ class CEC:
         period = sc.period
         self._ref_table = None if period is None else sc.references(np.arange(period))
         self._offsets = np.arange(1, N + 1)
+        #: every disc at steps 0 ... T − 1 (T, n, 3) when some move (None when static)
+        self._disc_table = None if not sc.moving_obstacles else _disc_table(sc, self.window, N)
         # a backend object is reset with each run's QP; a name is built afresh
         self._backend_object = solver if isinstance(solver, Backend) else None
         self.solver = solver.name if isinstance(solver, Backend) else solver
@@ -300,6 +311,17 @@ class CEC:
             return self._ref_table[idx % len(self._ref_table)]
         return self.scenario.references(idx)
 
+    def obstacles_at(self, k: int) -> NDArray[np.float64]:
+        """Every disc (static, then moving) at steps k ... k + N, shape (N + 1, n, 3)."""
+        return self._discs_from(self.window.check_step(k))
+
+    def _discs_from(self, k: int) -> NDArray[np.float64]:
+        table = self._disc_table
+        N = self.settings.cost.horizon
+        if table is not None and k + N < len(table):
+            return table[k : k + N + 1]
+        return self.scenario.obstacles_at(k + np.arange(N + 1))
+
     def _nominal_from_reference(
         self, x: NDArray[np.float64], refs: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -350,7 +372,11 @@ class CEC:
         refs = self.references(k).copy()
         refs[:, 2] = unwrap_headings(x[2], refs[:, 2])
         kappa = self.first_backoff(self.risk_spent)
-        here = guard.clearance(float(x[0]), float(x[1]))  # of the measured position
+        if self._disc_table is not None:  # the discs at k ... k + N
+            discs = self._discs_from(k)
+            guard.set_step(k, discs[:2])
+            qp.set_obstacles(discs[1:])
+        here = guard.here_clearance(float(x[0]), float(x[1]))  # of the measured position
         self.margins = self.margins_for(kappa)
         qp.set_margins(self.margins)
         guard.first_margin = self.margins[0]
@@ -530,6 +556,20 @@ class CEC:
         return u
 
 
+def _disc_table(scenario: Scenario, window: ReferenceWindow, horizon: int) -> NDArray[np.float64]:
+    """Every disc at the steps a run reads, 0 ... last + N (checked finite, for a horizon
+    longer than the scenario validated)."""
+    last = window.last_step if window.last_step is not None else scenario.steps - 1
+    table = scenario.obstacles_at(np.arange(last + horizon + 1))
+    bad = np.flatnonzero(~np.all(np.isfinite(table), axis=(1, 2)))
+    if bad.size:
+        raise ValueError(
+            f"the moving obstacles of scenario {scenario.name!r} must be finite at every step "
+            f"a horizon of {horizon} reads, got {table[bad[0]].tolist()} at step k={bad[0]}"
+        )
+    return table
+
+
 def _qp_arguments(
     scenario: Scenario, settings: CECSettings, margins: NDArray[np.float64]
 ) -> dict[str, Any]:
@@ -538,7 +578,7 @@ def _qp_arguments(
     return dict(
         horizon=cost.horizon,
         dt=sc.dt,
-        obstacles=sc.obstacles,
+        obstacles=sc.obstacles_at(0) if sc.moving_obstacles else sc.obstacles,
         bounds=sc.bounds,
         v_range=sc.v_range,
         w_range=sc.w_range,

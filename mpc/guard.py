@@ -21,6 +21,13 @@ executed, in this order (each a :class:`mpc.Fallback`):
 :class:`Guard` also holds the safety geometry those tests use: the signed distances of a
 point to the walls and obstacles, the exact noise-free next position, a step's collision
 bound; the distances of one point are :func:`sim.geometry.point_distances`.
+
+Moving obstacles (:mod:`sim.obstacles`, their motion known exactly): the CEC calls
+:meth:`Guard.set_step` with the step k before :meth:`Guard.choose`; the measured position
+is then judged against the obstacles where they are at k (:meth:`Guard.here_clearance`),
+every next position (the slowed speed, the shifted plan, the stop, a step's collision
+bound) against them at k + 1 (:meth:`Guard.clearance`), and the escape rollout's
+position t against them at k + t.
 """
 
 from __future__ import annotations
@@ -152,17 +159,58 @@ class Guard:
         self.u_hi = np.array([sc.v_range[1], sc.w_range[1]])
         self._bounds = tuple(float(b) for b in sc.bounds)
         self._discs = np.ascontiguousarray(sc.obstacles.T, dtype=float)
-        self._distance_buffer = np.empty(4 + len(sc.obstacles))
+        self._discs_here = self._discs
+        self._moving = bool(sc.moving_obstacles)
+        self._k: int | None = None
+        n_discs = len(sc.obstacles) + len(sc.moving_obstacles)
+        self._distance_buffer = np.empty(4 + n_discs)
         self._sigma_step = max(float(sc.noise_std[0]), float(sc.noise_std[1]))
+
+    def set_step(self, k: int, discs: NDArray[np.float64] | None = None) -> None:
+        """The step k the next decisions are made at (needed with moving obstacles).
+
+        ``discs`` (2, n, 3): every disc at steps k and k + 1 (static first, as
+        :meth:`sim.Scenario.obstacles_at`), when the caller has them tabulated; else they
+        are computed. A no-op without moving obstacles.
+        """
+        if not self._moving:
+            return
+        self._k = int(k)
+        if discs is None:
+            discs = self.scenario.obstacles_at(np.array([k, k + 1]))
+        self._discs_here = np.ascontiguousarray(discs[0].T)
+        self._discs = np.ascontiguousarray(discs[1].T)
+
+    def _positions_clearance(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The clearance of next positions ``p`` (..., 2), at step k + 1."""
+        if not self._moving:
+            return self.scenario.clearance(p)
+        return self.scenario.clearance(p, k=self._current_step() + 1)
+
+    def _current_step(self) -> int:
+        if self._k is None:
+            raise ValueError(
+                "Guard.set_step(k) must be called before the guard's decisions on a scenario "
+                "with moving obstacles"
+            )
+        return self._k
 
     # --- geometry ------------------------------------------------------------------------
     def distances(self, px: float, py: float) -> NDArray[np.float64]:
-        """Signed distances of the point (px, py) to the four walls, then each obstacle."""
+        """Signed distances of the point (px, py) to the four walls, then each obstacle
+        (a moving one where it is at step k + 1: (px, py) is a next position)."""
         return point_distances(px, py, self._bounds, self._discs, self._distance_buffer).copy()
 
     def clearance(self, px: float, py: float) -> float:
-        """The clearance of the point (px, py): the least of :meth:`distances`."""
+        """The clearance of the next position (px, py): the least of :meth:`distances`."""
         return float(self.distances(px, py).min())
+
+    def here_clearance(self, px: float, py: float) -> float:
+        """The clearance of the measured position (px, py), moving obstacles at step k."""
+        if not self._moving:
+            return self.clearance(px, py)
+        d = point_distances(px, py, self._bounds, self._discs_here, self._distance_buffer)
+        return float(d.min())
 
     def next_position(self, x: NDArray[np.float64], speed: float) -> tuple[float, float]:
         """The exact noise-free next position from state ``x`` at ``speed`` (clipped)."""
@@ -246,7 +294,7 @@ class Guard:
         stand = min(max(0.0, self.u_lo[0]), self.u_hi[0])
         speeds = np.linspace(float(u[0]), stand, 9)[1:]
         heading = np.array([math.cos(x[2]), math.sin(x[2])])
-        clear = self.scenario.clearance(x[:2] + self.dt * speeds[:, None] * heading)
+        clear = self._positions_clearance(x[:2] + self.dt * speeds[:, None] * heading)
         ok = clear >= keep
         return float(speeds[int(np.argmax(ok))] if ok.any() else speeds[int(np.argmax(clear))])
 
@@ -280,7 +328,7 @@ class Guard:
         N = len(refs)
         if previous is not None and shift < N:
             controls = previous[shift:]  # within the limits already
-            there = float(sc.clearance(rollout(x, controls[:1], self.dt)[1, :2]))
+            there = float(self._positions_clearance(rollout(x, controls[:1], self.dt)[1, :2]))
             if there >= min(self.first_margin, here):
                 return Fallback.SHIFTED, np.vstack(
                     [controls, np.repeat(controls[-1:], shift, axis=0)]
@@ -293,9 +341,9 @@ class Guard:
         if here < self.first_margin:
             speeds = np.linspace(sc.v_range[0], sc.v_range[1], 5)
             heading = np.array([math.cos(x[2]), math.sin(x[2])])
-            clear = sc.clearance(x[:2] + self.dt * speeds[:, None] * heading)
+            clear = self._positions_clearance(x[:2] + self.dt * speeds[:, None] * heading)
             best = int(np.argmax(clear))
-            if clear[best] > float(sc.clearance(x[:2] + self.dt * v * heading)):
+            if clear[best] > float(self._positions_clearance(x[:2] + self.dt * v * heading)):
                 v = float(speeds[best])
         controls = np.zeros((N, 2))
         controls[:] = np.clip(0.0, *sc.v_range), 0.0
@@ -304,8 +352,12 @@ class Guard:
         return Fallback.STOP, controls
 
     def escape_margin(self, x: ArrayLike, controls: ArrayLike) -> NDArray[np.float64] | float:
-        """:func:`sim.safety.escape.escape_margins` with κ_e = ``escape_backoff``."""
-        return escape_margins(self.scenario, x, controls, self.escape_backoff)
+        """:func:`sim.safety.escape.escape_margins` with κ_e = ``escape_backoff`` (from the
+        step k of :meth:`set_step` when the obstacles move)."""
+        if not self._moving:
+            return escape_margins(self.scenario, x, controls, self.escape_backoff)
+        k = self._current_step()
+        return escape_margins(self.scenario, x, controls, self.escape_backoff, k=k)
 
     def escape(
         self, x: NDArray[np.float64], controls: NDArray[np.float64], here: float

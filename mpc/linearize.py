@@ -70,8 +70,9 @@ def halfspaces(
     ----------
     positions : array_like, shape (N, 2)
         Nominal positions p̄_t.
-    obstacles : array_like, shape (n, 3)
-        Circles (x, y, radius).
+    obstacles : array_like, shape (n, 3) or (N, n, 3)
+        Circles (x, y, radius); with a leading axis, the circles at each position's step
+        (moving obstacles: row t is where they are when p̄_t is reached).
     fallback : array_like, shape (2,), optional
         A position whose direction from the centre is used where p̄_t sits on a centre
         (the direction is then undefined); the x axis if it sits there too.
@@ -85,21 +86,21 @@ def halfspaces(
     """
     positions = np.asarray(positions, dtype=float)
     obstacles = np.asarray(obstacles, dtype=float)
-    centers, radii = obstacles[:, :2], obstacles[:, 2]
-    diff = positions[:, None, :] - centers[None, :, :]
+    centers, radii = obstacles[..., :2], obstacles[..., 2]
+    diff = positions[:, None, :] - (centers[None, :, :] if centers.ndim == 2 else centers)
     dist = np.hypot(diff[..., 0], diff[..., 1])
     degenerate = dist < _ON_CENTRE
     if degenerate.any():
         direction = np.broadcast_to(np.array([1.0, 0.0]), centers.shape).copy()
         if fallback is not None:
-            alt = np.asarray(fallback, dtype=float)[None, :] - centers
-            alt_norm = np.linalg.norm(alt, axis=1)
+            alt = np.asarray(fallback, dtype=float) - centers
+            alt_norm = np.linalg.norm(alt, axis=-1)
             ok = alt_norm >= _ON_CENTRE
             direction[ok] = alt[ok] / alt_norm[ok, None]
-        diff = np.where(degenerate[..., None], direction[None, :, :], diff)
+        diff = np.where(degenerate[..., None], np.broadcast_to(direction, diff.shape), diff)
         dist = np.where(degenerate, 1.0, dist)
     normals = diff / dist[..., None]
-    offsets = normals[..., 0] * centers[:, 0] + normals[..., 1] * centers[:, 1] + radii
+    offsets = normals[..., 0] * centers[..., 0] + normals[..., 1] * centers[..., 1] + radii
     return normals, offsets
 
 

@@ -315,7 +315,8 @@ class NLP:
     Raises
     ------
     ValueError
-        Naming the parameter and the value, for any invalid parameter.
+        Naming the parameter and the value, for any invalid parameter, and for a scenario
+        with moving obstacles (not supported by the NLP: use ``mpc.CEC``).
     TypeError
         For a scenario that is not a :class:`sim.Scenario`, settings of another type, or
         an unknown keyword (naming it).
@@ -339,6 +340,12 @@ class NLP:
         scenario = course() if scenario is None else scenario
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+        if scenario.moving_obstacles:
+            raise ValueError(
+                f"scenario {scenario.name!r} has {len(scenario.moving_obstacles)} moving "
+                "obstacles, which mpc.NLP does not support (its constraints are the static "
+                "discs); use mpc.CEC, which plans against them"
+            )
         if settings is None:
             settings = NLPSettings()
         elif isinstance(settings, CECSettings):

@@ -27,7 +27,9 @@ Constraints, rows in this order (each block is indexed by the prediction step):
 * slacks (N): ``s_t >= 0``;
 * obstacles (N·n_obs): ``n_tjᵀ p_t + s_t >= n_tjᵀ c_j + r_j + m_t``, with ``n_tj`` the unit
   normal from obstacle j's centre to the nominal position p̄_t — the tangent half-space,
-  which contains no point of the disc, so satisfying it is safe whatever the nominal;
+  which contains no point of the disc, so satisfying it is safe whatever the nominal; a
+  moving obstacle has one row per step too, its centre c_j the one at that predicted step
+  (:meth:`TrackingQP.set_obstacles`; the pattern does not change, the values do);
 * box (4N): ``xmin + m_t <= px_t + s_t``, ``px_t − s_t <= xmax − m_t``, same for y.
 
 This layout is defined once, by :class:`QPLayout` (``TrackingQP.layout``): its
@@ -71,7 +73,8 @@ class TrackingQP:
     dt : float
         Time step.
     obstacles : array_like, shape (n, 3)
-        Circles (x, y, radius).
+        Circles (x, y, radius): every disc that gets rows (moving ones where they are at
+        the start; :meth:`set_obstacles` moves them).
     bounds : (xmin, xmax, ymin, ymax)
         Box for the positions.
     v_range, w_range : (low, high)
@@ -170,6 +173,30 @@ class TrackingQP:
         self.references = np.zeros((N, 3))
         self.normals = np.zeros((N, n_o, 2))
         self.offsets = np.zeros((N, n_o))
+        #: the discs of each predicted step (N, n, 3) when they move, else None (static)
+        self.step_obstacles: NDArray[np.float64] | None = None
+
+    def set_obstacles(self, discs: ArrayLike | None) -> None:
+        """The discs at each predicted step t = 1 ... N, shape (N, n, 3), or None (static).
+
+        For moving obstacles: the next :meth:`update` takes the half-space of row (t, j)
+        against disc j where it is at step t; the row count and the sparsity pattern stay
+        those of construction (n discs per step).
+
+        Raises
+        ------
+        ValueError
+            If ``discs`` does not have the shape (N, n, 3) of this QP.
+        """
+        if discs is None:
+            self.step_obstacles = None
+            return
+        discs = np.asarray(discs, dtype=float)
+        if discs.shape != (self.horizon, self.n_obstacles, 3):
+            raise ValueError(
+                f"discs must have shape ({self.horizon}, {self.n_obstacles}, 3), got {discs.shape}"
+            )
+        self.step_obstacles = discs
 
     # ---------------------------------------------------------------------------------
     def _assemble_constraints(self) -> None:
@@ -372,7 +399,8 @@ class TrackingQP:
         dyn[0] = x0
         self._upper_dyn[:] = dyn
         if self.n_obstacles:
-            normals, offsets = halfspaces(states[1:, :2], self.obstacles, fallback=x0[:2])
+            discs = self.obstacles if self.step_obstacles is None else self.step_obstacles
+            normals, offsets = halfspaces(states[1:, :2], discs, fallback=x0[:2])
             self.normals, self.offsets = normals, offsets
             src[n_a + 2 * N : self._n_varying] = normals.ravel()
             np.add(offsets, self.margins[:, None], out=self._lower_obs)

@@ -30,6 +30,7 @@ from sim.lab.evaluate import (
     write_csv,
 )
 from sim.model import jacobian_control, jacobian_state, step, wrap_angle
+from sim.obstacles import LinearPath, MovingObstacle
 from sim.references import Circle, Lemniscate, Lissajous, PeriodicReference, Waypoints
 from sim.scenario import Scenario, course
 from sim.scenarios.files import load_scenario
@@ -47,8 +48,10 @@ __all__ = [
     "Controller",
     "Evaluation",
     "Lemniscate",
+    "LinearPath",
     "Lissajous",
     "MetricStats",
+    "MovingObstacle",
     "PController",
     "PeriodicReference",
     "Result",

@@ -9,6 +9,11 @@ checks, the GPI's unsafe nodes — is computed here, for points or batches
 (:func:`point_distances`, the distances to each wall and disc, about three times faster
 than :func:`clearance` on one point) or for the product grids of the GPI
 (:func:`grid_clearance`, equal bit for bit to :func:`clearance` of the stacked grid).
+
+Moving obstacles (:mod:`sim.obstacles`) enter as time-indexed discs: :func:`clearance`
+takes discs of shape (..., n, 3) broadcast against the positions' leading axes (the discs
+at each position's step, :meth:`sim.Scenario.obstacles_at`), and :func:`point_distances` and
+:func:`grid_clearance` take the discs of the one step they look at.
 """
 
 from __future__ import annotations
@@ -29,16 +34,18 @@ def clearance(
     p : ndarray, shape (..., 2)
         Positions in metres (validated by the caller).
     bounds : (xmin, xmax, ymin, ymax)
-    obstacles : ndarray, shape (n, 3)
-        Discs ``(cx, cy, r)``; may be empty.
+    obstacles : ndarray, shape (n, 3) or (..., n, 3)
+        Discs ``(cx, cy, r)``; may be empty. With leading axes (time-indexed discs, e.g.
+        the discs at each position's step) they broadcast against ``p``'s leading axes:
+        position ``p[i]`` is measured against the discs ``obstacles[i]``.
     """
     xmin, xmax, ymin, ymax = bounds
     box = np.minimum.reduce(
         [p[..., 0] - xmin, xmax - p[..., 0], p[..., 1] - ymin, ymax - p[..., 1]]
     )
-    if len(obstacles) == 0:
+    if np.size(obstacles) == 0:
         return box
-    centers, radii = obstacles[:, :2], obstacles[:, 2]
+    centers, radii = obstacles[..., :2], obstacles[..., 2]
     dist = np.linalg.norm(p[..., None, :] - centers, axis=-1) - radii
     return np.minimum(box, dist.min(axis=-1))
 

@@ -15,12 +15,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.geometry import clearance
-from sim.references import MAX_PERIOD, Lissajous
+from sim.obstacles import MAX_MOVING_OBSTACLES, MovingObstacle
+from sim.references import MAX_PERIOD, Lissajous, Waypoints
 from sim.scenarios.toml_writer import write_toml
 from sim.validation import COORDINATE_LIMIT, check_array, check_int, check_number
 
 __all__ = [
     "COORDINATE_LIMIT",
+    "MAX_MOVING_OBSTACLES",
     "MAX_OBSTACLES",
     "MAX_PERIOD",
     "MAX_STEPS",
@@ -123,6 +125,14 @@ def _short(value) -> str:
     return text if len(text) <= 120 else text[:120] + "..."
 
 
+def _steps_of(k) -> NDArray[np.int64]:
+    """``k`` as an integer array of step indices (TypeError naming it otherwise)."""
+    k_arr = np.asarray(k)
+    if k_arr.dtype.kind not in "iu" or isinstance(k, (bool, np.bool_)):
+        raise TypeError(f"k must be an int or an integer array (step indices), got {k!r}")
+    return k_arr.astype(np.int64, copy=False)
+
+
 #: Largest ``steps`` accepted: a run keeps all of its states, so a bound keeps a typo from
 #: becoming a MemoryError (10^6 steps are 40 MB of states, controls and references). A
 #: reference's period is bounded alike (:data:`MAX_PERIOD`, the same number).
@@ -171,6 +181,10 @@ class Scenario:
         The box the robot must stay in.
     name : str
         A label, for tables and file names.
+    moving_obstacles : sequence of sim.MovingObstacle
+        Discs whose centre moves along a known path (:mod:`sim.obstacles`); none by
+        default. At step k the free space is the box minus the static discs and the
+        moving discs where they are at k (:meth:`obstacles_at`).
 
     Raises
     ------
@@ -185,8 +199,16 @@ class Scenario:
         coordinate limit at some step a run can ask for: one
         period when ``reference.period`` is set, else ``steps`` + 1 +
         :data:`REFERENCE_HORIZON_ALLOWANCE` steps (the message names the step and value).
+        For a moving obstacle (the message names ``moving_obstacles[i]``, the key and the
+        value): more than :data:`MAX_MOVING_OBSTACLES`, a ``sim.Waypoints`` path whose
+        ``dt`` is not the scenario's, a bouncing ``sim.LinearPath`` whose disc does not
+        start inside the box, a centre that fails, is not finite or lies beyond
+        ±:data:`COORDINATE_LIMIT` at a step k = 0 ... ``steps`` +
+        :data:`REFERENCE_HORIZON_ALLOWANCE`, a centre outside the box at k = 0 (a disc may
+        leave the box later: it then no longer matters), or a disc that holds x0 at k = 0.
     TypeError
-        If ``name`` is not a str.
+        If ``name`` is not a str, ``moving_obstacles`` is not a list or tuple of
+        :class:`sim.MovingObstacle`.
     """
 
     reference: Callable
@@ -199,6 +221,7 @@ class Scenario:
     w_range: tuple[float, float] = (-1.0, 1.0)
     bounds: tuple[float, float, float, float] = (-3.0, 3.0, -3.0, 3.0)
     name: str = field(default="custom")
+    moving_obstacles: tuple[MovingObstacle, ...] = ()
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -261,9 +284,85 @@ class Scenario:
         set_(self, "x0", x0)
         if not self.in_bounds(x0[:2]):
             raise ValueError(f"x0 must lie inside bounds {bounds}, got x0={x0.tolist()}")
-        if self.in_obstacle(x0[:2]):
+        if self._in_static_obstacle(x0[:2]):
             raise ValueError(f"x0 must lie outside the obstacles, got x0={x0.tolist()}")
         self._check_reference()
+        self._check_moving_obstacles()
+
+    def _check_moving_obstacles(self) -> None:
+        """Validate the moving obstacles over every step a run can ask for (see Raises)."""
+        moving = self.moving_obstacles
+        if not isinstance(moving, (list, tuple)):
+            raise TypeError(
+                "moving_obstacles must be a list or tuple of sim.MovingObstacle, got "
+                f"{type(moving).__name__} {_short(moving)}"
+            )
+        if len(moving) > MAX_MOVING_OBSTACLES:
+            raise ValueError(
+                f"moving_obstacles must hold at most MAX_MOVING_OBSTACLES = "
+                f"{MAX_MOVING_OBSTACLES} (sim.obstacles.MAX_MOVING_OBSTACLES), got {len(moving)}"
+            )
+        object.__setattr__(self, "moving_obstacles", tuple(moving))
+        n = self.steps + 1 + REFERENCE_HORIZON_ALLOWANCE
+        k = np.arange(n)
+        xmin, xmax, ymin, ymax = self.bounds
+        for i, obstacle in enumerate(self.moving_obstacles):
+            name = f"moving_obstacles[{i}]"
+            if not isinstance(obstacle, MovingObstacle):
+                raise TypeError(
+                    f"{name} must be a sim.MovingObstacle, got {type(obstacle).__name__} "
+                    f"{_short(obstacle)}"
+                )
+            path, r = obstacle.path, obstacle.radius
+            if isinstance(path, Waypoints) and not math.isclose(path.dt, self.dt, rel_tol=1e-12):
+                raise ValueError(
+                    f"{name}.path.dt must equal the scenario's dt {self.dt!r}, got {path.dt!r}"
+                )
+            if getattr(path, "bounce", False):
+                sx, sy = path.start
+                if not (xmin + r <= sx <= xmax - r and ymin + r <= sy <= ymax - r):
+                    raise ValueError(
+                        f"{name}.path.start must keep a bouncing disc of radius {r!r} inside "
+                        f"bounds {self.bounds}, got start {list(path.start)}"
+                    )
+            try:
+                centres = obstacle.centres(k, self.dt, self.bounds)
+                first = obstacle.centres(np.int64(0), self.dt, self.bounds)
+            except Exception as exc:
+                raise ValueError(
+                    f"{name}.path(k) failed for k = 0..{n - 1}: {type(exc).__name__}: {exc}"
+                ) from exc
+            bad = np.flatnonzero(~np.all(np.isfinite(centres), axis=1))
+            if bad.size:
+                j = int(bad[0])
+                raise ValueError(
+                    f"{name}.path centre must be finite, got {centres[j].tolist()} at step "
+                    f"k={j} ({bad.size} non-finite steps in 0..{n - 1})"
+                )
+            far = np.flatnonzero(np.max(np.abs(centres), axis=1) > COORDINATE_LIMIT)
+            if far.size:
+                j = int(far[0])
+                raise ValueError(
+                    f"{name}.path centre must lie within +-COORDINATE_LIMIT = "
+                    f"{COORDINATE_LIMIT:g} m, got {centres[j].tolist()} at step k={j}"
+                )
+            cx, cy = centres[0]
+            if not (xmin <= cx <= xmax and ymin <= cy <= ymax):
+                raise ValueError(
+                    f"{name}.path centre must lie inside bounds {self.bounds} at k=0, got "
+                    f"{centres[0].tolist()}"
+                )
+            if not np.allclose(first, centres[0], rtol=1e-9, atol=1e-9):
+                raise ValueError(
+                    f"{name}.path(0) = {first.tolist()} differs from path(np.arange(n))[0] = "
+                    f"{centres[0].tolist()}"
+                )
+            gap = float(np.hypot(*(self.x0[:2] - centres[0])))
+            if not gap > r:
+                raise ValueError(
+                    f"{name} must start clear of x0: its centre at k=0 {centres[0].tolist()} "
+                    f"with radius {r!r} is {gap:.6g} m from x0 = {self.x0[:2].tolist()}"
+                )
 
     def _check_reference(self) -> None:
         """Evaluate the reference over every step a run can ask for, and check it."""
@@ -315,12 +414,64 @@ class Scenario:
             raise TypeError(f"k must be an int or an integer array, got {k!r}")
         return np.asarray(self.reference(k_arr.astype(np.int64, copy=False)), dtype=float)
 
-    def clearance(self, p) -> NDArray[np.float64]:
+    def obstacles_at(self, k) -> NDArray[np.float64]:
+        """Every disc (x, y, radius) at step(s) ``k``: shape ``np.shape(k) + (n, 3)``.
+
+        The static ``obstacles`` first, then the moving obstacles where they are at step k
+        (in the order of ``moving_obstacles``): the rows the CEC and every time-indexed
+        clearance use. Vectorised over k (a loop over the moving obstacles only).
+
+        Raises
+        ------
+        TypeError
+            If ``k`` is not an int or an integer array.
+        """
+        k_arr = _steps_of(k)
+        static = np.broadcast_to(self.obstacles, k_arr.shape + self.obstacles.shape)
+        if not self.moving_obstacles:
+            return static
+        moving = np.empty((*k_arr.shape, len(self.moving_obstacles), 3))
+        for j, obstacle in enumerate(self.moving_obstacles):
+            moving[..., j, :2] = obstacle.centres(k_arr, self.dt, self.bounds)
+            moving[..., j, 2] = obstacle.radius
+        return np.concatenate([static, moving], axis=-2)
+
+    def _at(self, p, k, what: str) -> tuple[NDArray[np.float64], NDArray | None]:
+        """``p`` checked, and the discs at ``k`` (None: the static ones serve)."""
+        p = _last_axis("p", p, 2)
+        if k is None:
+            if self.moving_obstacles:
+                raise ValueError(
+                    f"k (the step index) must be given to {what} of scenario {self.name!r}, "
+                    f"which has {len(self.moving_obstacles)} moving obstacles; got k=None"
+                )
+            return p, None
+        if not self.moving_obstacles:
+            _steps_of(k)
+            return p, None
+        return p, self.obstacles_at(k)
+
+    def clearance(self, p, k=None) -> NDArray[np.float64]:
         """Signed distance of positions ``p`` (..., 2) to the edge of the free space.
 
         Positive inside the free space, negative inside an obstacle or outside the box.
+
+        Parameters
+        ----------
+        p : array_like, shape (..., 2)
+            Positions in metres.
+        k : int or integer array, optional
+            The step of each position (broadcast against ``p``'s leading axes): the moving
+            obstacles are taken where they are then. Required when the scenario has moving
+            obstacles; without them it changes nothing (the result is broadcast to it).
         """
-        return clearance(_last_axis("p", p, 2), self.bounds, self.obstacles)
+        p, discs = self._at(p, k, "clearance")
+        if discs is not None:
+            return clearance(p, self.bounds, discs)
+        out = clearance(p, self.bounds, self.obstacles)
+        if k is None:
+            return out
+        return np.broadcast_to(out, np.broadcast_shapes(out.shape, np.shape(k)))
 
     def in_bounds(self, p) -> NDArray[np.bool_]:
         """Whether positions ``p`` (..., 2) lie inside the box (edges included)."""
@@ -328,17 +479,31 @@ class Scenario:
         xmin, xmax, ymin, ymax = self.bounds
         return (p[..., 0] >= xmin) & (p[..., 0] <= xmax) & (p[..., 1] >= ymin) & (p[..., 1] <= ymax)
 
-    def in_obstacle(self, p) -> NDArray[np.bool_]:
-        """Whether positions ``p`` (..., 2) lie inside an obstacle (edges included)."""
-        p = _last_axis("p", p, 2)
+    def in_obstacle(self, p, k=None) -> NDArray[np.bool_]:
+        """Whether positions ``p`` (..., 2) lie inside an obstacle (edges included).
+
+        ``k``: the step of each position, as for :meth:`clearance` (required with moving
+        obstacles).
+        """
+        p, discs = self._at(p, k, "in_obstacle")
+        if discs is not None:
+            d = np.linalg.norm(p[..., None, :] - discs[..., :2], axis=-1)
+            return np.any(d <= discs[..., 2], axis=-1)
+        out = self._in_static_obstacle(p)
+        if k is None:
+            return out
+        return np.broadcast_to(out, np.broadcast_shapes(out.shape, np.shape(k)))
+
+    def _in_static_obstacle(self, p: NDArray[np.float64]) -> NDArray[np.bool_]:
         if len(self.obstacles) == 0:
             return np.zeros(p.shape[:-1], dtype=bool)
         d = np.linalg.norm(p[..., None, :] - self.obstacles[:, :2], axis=-1)
         return np.any(d <= self.obstacles[:, 2], axis=-1)
 
-    def in_collision(self, p) -> NDArray[np.bool_]:
-        """Whether positions ``p`` (..., 2) are outside the free space."""
-        return ~self.in_bounds(p) | self.in_obstacle(p)
+    def in_collision(self, p, k=None) -> NDArray[np.bool_]:
+        """Whether positions ``p`` (..., 2) are outside the free space (at step(s) ``k``,
+        required with moving obstacles, as for :meth:`clearance`)."""
+        return ~self.in_bounds(p) | self.in_obstacle(p, k)
 
     def clip_control(self, u) -> NDArray[np.float64]:
         """Clip controls (..., 2) to ``v_range`` x ``w_range``."""
@@ -351,7 +516,8 @@ class Scenario:
 
         The reference enters through its values over one period (or over ``steps + 1``
         steps when it is not periodic), so two scenarios with equal fingerprints pose the
-        same problem.
+        same problem. Moving obstacles enter through their radius and their centres at
+        every validated step (a scenario without them keeps the fingerprint it had).
         """
         n = self.period if self.period is not None else self.steps + 1
         parts = [
@@ -362,6 +528,10 @@ class Scenario:
             np.array([-1 if self.period is None else self.period], dtype=float),
             np.round(self.references(np.arange(n)), 12),
         ]
+        for obstacle in self.moving_obstacles:  # none: the static fingerprint is unchanged
+            k = np.arange(self.steps + 1 + REFERENCE_HORIZON_ALLOWANCE)  # what was validated
+            centres = obstacle.centres(k, self.dt, self.bounds)
+            parts += [np.array([obstacle.radius]), np.round(centres, 12)]
         digest = hashlib.sha256()
         for part in parts:
             digest.update(np.ascontiguousarray(part, dtype=np.float64).tobytes())

@@ -123,13 +123,26 @@ class Result:
 
     @property
     def clearances(self) -> NDArray[np.float64]:
-        """Signed distance of x_0 ... x_N to the edge of the free space."""
-        return self.scenario.clearance(self.states[:, :2])
+        """Signed distance of x_0 ... x_N to the edge of the free space (each state against
+        the obstacles where they are at its step: moving obstacles move)."""
+        sc = self.scenario
+        if not sc.moving_obstacles:
+            return sc.clearance(self.states[:, :2])
+        return sc.clearance(self.states[:, :2], k=np.arange(len(self.states)))
 
     @property
     def collisions(self) -> int:
-        """Number of steps k = 1 ... N at which the robot is outside the free space."""
-        return int(np.count_nonzero(self.scenario.in_collision(self.states[1:, :2])))
+        """Number of steps k = 1 ... N at which the robot is outside the free space (the
+        moving obstacles where they are at step k)."""
+        return int(np.count_nonzero(self.collision_mask[1:]))
+
+    @property
+    def collision_mask(self) -> NDArray[np.bool_]:
+        """Whether x_k is outside the free space at step k, for k = 0 ... N."""
+        sc = self.scenario
+        if not sc.moving_obstacles:
+            return sc.in_collision(self.states[:, :2])
+        return sc.in_collision(self.states[:, :2], k=np.arange(len(self.states)))
 
     @property
     def min_clearance(self) -> float:

@@ -526,7 +526,7 @@ class Certification:
 def _row(result: Result, seed: int) -> tuple:
     """The CSV row of ``seed``'s run (the :class:`~sim.lab.runner.SeedRunner` record)."""
     clearances = result.clearances[1:]
-    hits = np.flatnonzero(result.scenario.in_collision(result.states[1:, :2]))
+    hits = np.flatnonzero(result.collision_mask[1:])
     ms = result.step_times * 1e3
     return (
         int(seed),

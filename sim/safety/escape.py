@@ -60,7 +60,7 @@ def escape_sequences(scenario: Scenario, steps: int) -> NDArray[np.float64]:
 
 
 def escape_margins(
-    scenario: Scenario, x: ArrayLike, controls: ArrayLike, backoff: float
+    scenario: Scenario, x: ArrayLike, controls: ArrayLike, backoff: float, k: int | None = None
 ) -> NDArray[np.float64] | float:
     """min_t [clearance(p_t) − κ σ_p √t] of the exact rollouts of control sequences from x.
 
@@ -74,6 +74,10 @@ def escape_margins(
         One sequence, or C of them.
     backoff : float
         κ >= 0, standard deviations of one step's position noise per √step.
+    k : int, optional
+        The step ``x`` is measured at: rollout position t is checked against the moving
+        obstacles where they are at step k + t. Required when the scenario has moving
+        obstacles; ignored without them.
 
     Returns
     -------
@@ -91,7 +95,16 @@ def escape_margins(
             f"{x.shape} and {np.shape(controls)}"
         )
     steps = u.shape[1]
-    clearance = scenario.clearance(rollout(x, u, scenario.dt)[..., :2])
+    positions = rollout(x, u, scenario.dt)[..., :2]
+    if scenario.moving_obstacles:
+        if k is None:
+            raise ValueError(
+                f"k (the step x is at) must be given for scenario {scenario.name!r}, which "
+                "has moving obstacles; got k=None"
+            )
+        clearance = scenario.clearance(positions, k=int(k) + np.arange(1, steps + 1))
+    else:
+        clearance = scenario.clearance(positions)
     sigma = max(float(scenario.noise_std[0]), float(scenario.noise_std[1]))
     spread = float(backoff) * sigma * np.sqrt(np.arange(1, steps + 1))
     margin = np.min(clearance - spread, axis=1)

@@ -17,6 +17,22 @@ The format (every key but ``[reference].type`` may be omitted)::
     # then the keyword arguments of that class (sim.Lissajous, sim.Circle,
     # sim.Lemniscate, sim.Waypoints), each optional; dt is the scenario's
 
+    [[moving_obstacles]]            # optional, repeatable: a disc on a known path
+    radius = 0.3
+    [moving_obstacles.path]
+    type = "linear"                 # centre at step k: start + k * dt * velocity (m/s)
+    start = [-2.5, 0.0]
+    velocity = [0.2, 0.0]
+    bounce = false                  # true: reflect where the disc meets the box
+
+    [[moving_obstacles]]
+    radius = 0.25
+    [moving_obstacles.path]
+    type = "waypoints"              # centre at step k: sim.Waypoints(points, speed, dt,
+    points = [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0]]   # closed)(k)[:2]
+    speed = 0.3
+    closed = true
+
 Omitted scenario keys take the :class:`~sim.Scenario` defaults and omitted reference keys
 the class's. Floats are written with ``repr`` precision, so a saved scenario loads back
 exactly. Every problem with a file (TOML syntax, an unknown key, a wrong type, a bad
@@ -39,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from sim.obstacles import MAX_MOVING_OBSTACLES, LinearPath, MovingObstacle
 from sim.references import Circle, Lemniscate, Lissajous, Waypoints
 from sim.scenario import Scenario
 from sim.scenarios.toml_writer import MAX_FILE_BYTES, write_toml
@@ -92,6 +109,16 @@ _REFERENCES: dict[str, tuple[type, dict[str, Any]]] = {
         Lemniscate,
         {"A": "float", "period": "int", "center": ("floats", 2)},
     ),
+    "waypoints": (
+        Waypoints,
+        {"points": ("rows", 2), "speed": "float", "closed": "bool", "dt": "float"},
+    ),
+}
+
+
+#: The path types of ``[moving_obstacles.path]`` and their keys (``type`` aside).
+_PATHS: dict[str, tuple[type, dict[str, Any]]] = {
+    "linear": (LinearPath, {"start": ("floats", 2), "velocity": ("floats", 2), "bounce": "bool"}),
     "waypoints": (
         Waypoints,
         {"points": ("rows", 2), "speed": "float", "closed": "bool", "dt": "float"},
@@ -278,7 +305,7 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
 
 def _scenario_of(path: Path, data: dict) -> Scenario:
     """The scenario of the parsed file ``data`` (every error names ``path``)."""
-    _check_keys(path, data, [*_TOP, "reference"], "")
+    _check_keys(path, data, [*_TOP, "reference", "moving_obstacles"], "")
     if "reference" not in data:
         raise ValueError(f"{path}: missing the [reference] table (with at least type = ...)")
     table = data["reference"]
@@ -298,7 +325,11 @@ def _scenario_of(path: Path, data: dict) -> Scenario:
     ref_keys = {k: v for k, v in table.items() if k != "type"}
     _check_keys(path, ref_keys, ["type", *schema], "reference.")
 
-    fields = {k: _convert(path, k, v, _TOP[k]) for k, v in data.items() if k != "reference"}
+    fields = {
+        k: _convert(path, k, v, _TOP[k])
+        for k, v in data.items()
+        if k not in ("reference", "moving_obstacles")
+    }
     kwargs = {k: _convert(path, f"reference.{k}", v, schema[k]) for k, v in ref_keys.items()}
     dt = fields.get("dt", Scenario.dt)
     if "dt" in schema:  # a waypoint path is timed by the scenario's dt
@@ -311,12 +342,64 @@ def _scenario_of(path: Path, data: dict) -> Scenario:
         raise ValueError(f"{path}: [reference] (type {ref_type!r}): {exc}") from None
     fields.setdefault("name", path.stem if path.suffix.lower() == ".toml" else path.name)
     fields.setdefault("obstacles", np.zeros((0, 3)))
+    if "moving_obstacles" in data:
+        fields["moving_obstacles"] = _moving_obstacles(path, data["moving_obstacles"], dt)
     try:
         if "x0" not in fields:
             fields["x0"] = np.asarray(reference(0), dtype=float)
         return Scenario(reference=reference, **fields)
     except (TypeError, ValueError, ArithmeticError) as exc:
         raise ValueError(f"{path}: {exc}") from None
+
+
+def _moving_obstacles(path: Path, tables, dt: float) -> list[MovingObstacle]:
+    """The ``[[moving_obstacles]]`` of the file (every error names ``path`` and the key)."""
+    if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+        raise ValueError(
+            f"{path}: moving_obstacles must be an array of tables [[moving_obstacles]], got "
+            f"{_short(tables)}"
+        )
+    if len(tables) > MAX_MOVING_OBSTACLES:
+        raise ValueError(
+            f"{path}: moving_obstacles must hold at most MAX_MOVING_OBSTACLES = "
+            f"{MAX_MOVING_OBSTACLES} tables, got {len(tables)}"
+        )
+    out = []
+    for i, table in enumerate(tables):
+        where = f"moving_obstacles[{i}]"
+        _check_keys(path, table, ["radius", "path"], f"{where}.")
+        for key in ("radius", "path"):
+            if key not in table:
+                raise ValueError(f"{path}: {where} needs a {key} ({where}.{key} is missing)")
+        radius = _convert(path, f"{where}.radius", table["radius"], "float")
+        spec = table["path"]
+        if not isinstance(spec, dict):
+            raise ValueError(
+                f"{path}: {where}.path must be a table [moving_obstacles.path], got {_short(spec)}"
+            )
+        kind = spec.get("type")
+        if not isinstance(kind, str) or kind not in _PATHS:
+            raise ValueError(
+                f"{path}: {where}.path.type must be one of {', '.join(map(repr, _PATHS))}, "
+                f"got {_short(kind)}"
+            )
+        cls, schema = _PATHS[kind]
+        keys = {k: v for k, v in spec.items() if k != "type"}
+        _check_keys(path, keys, ["type", *schema], f"{where}.path.")
+        kwargs = {k: _convert(path, f"{where}.path.{k}", v, schema[k]) for k, v in keys.items()}
+        if kind == "linear":
+            for key in ("start", "velocity"):
+                if key not in kwargs:
+                    raise ValueError(f"{path}: {where}.path (type 'linear') needs {key}")
+        else:
+            if "points" not in kwargs:
+                raise ValueError(f"{path}: {where}.path (type 'waypoints') needs points")
+            kwargs.setdefault("dt", dt)
+        try:
+            out.append(MovingObstacle(radius, cls(**kwargs)))
+        except (TypeError, ValueError, ArithmeticError) as exc:
+            raise ValueError(f"{path}: {where} (path type {kind!r}): {exc}") from None
+    return out
 
 
 def save_scenario(scenario: Scenario, path: str | os.PathLike) -> Path:

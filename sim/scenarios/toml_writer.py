@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sim.obstacles import LinearPath
 from sim.references import Circle, Lemniscate, Lissajous, Waypoints
 
 if TYPE_CHECKING:
@@ -97,13 +98,47 @@ def _reference_table(scenario: Scenario) -> dict[str, Any]:
     return {"type": kind, **params}
 
 
+def _moving_tables(scenario: Scenario) -> list[str]:
+    """The ``[[moving_obstacles]]`` tables, in the reader's form (a callable path refused)."""
+    lines: list[str] = []
+    for i, obstacle in enumerate(scenario.moving_obstacles):
+        path = obstacle.path
+        if type(path) is LinearPath:
+            params: dict[str, Any] = {
+                "type": "linear",
+                "start": list(path.start),
+                "velocity": list(path.velocity),
+                "bounce": path.bounce,
+            }
+        elif type(path) is Waypoints:
+            params = {
+                "type": "waypoints",
+                "points": path.points,
+                "speed": path.speed,
+                "closed": path.closed,
+            }
+            if float(path.dt) != scenario.dt:
+                params["dt"] = path.dt
+        else:
+            raise ValueError(
+                f"a scenario file cannot express moving_obstacles[{i}].path {path!r} (type "
+                f"{type(path).__name__}); the format holds sim.LinearPath and sim.Waypoints "
+                "paths, not callables"
+            )
+        lines += ["", "[[moving_obstacles]]", _toml_line("radius", obstacle.radius)]
+        lines += ["[moving_obstacles.path]"]
+        lines += [_toml_line(key, value) for key, value in params.items()]
+    return lines
+
+
 def write_toml(scenario: Scenario, path: str | os.PathLike) -> Path:
     """Write ``scenario`` as a TOML scenario file that :func:`sim.load_scenario` reads back exactly.
 
     Raises
     ------
     ValueError
-        If the reference is of a kind the format cannot express, if the text would exceed
+        If the reference or a moving obstacle's path (a callable) is of a kind the format
+        cannot express, if the text would exceed
         :data:`MAX_FILE_BYTES` (a name of a million characters), or if ``path`` is not a
         regular file (a directory, a FIFO: refused without blocking), lies under a file,
         in a missing directory or cannot be written; nothing is written then, and the
@@ -111,6 +146,7 @@ def write_toml(scenario: Scenario, path: str | os.PathLike) -> Path:
     """
     path = Path(path)
     reference = _reference_table(scenario)
+    moving = _moving_tables(scenario)
     top = {
         "name": scenario.name,
         "dt": scenario.dt,
@@ -126,6 +162,7 @@ def write_toml(scenario: Scenario, path: str | os.PathLike) -> Path:
     lines += [_toml_line(key, value) for key, value in top.items()]
     lines += ["", "[reference]"]
     lines += [_toml_line(key, value) for key, value in reference.items()]
+    lines += moving
     data = ("\n".join(lines) + "\n").encode("utf-8")
     if len(data) > MAX_FILE_BYTES:
         raise ValueError(
