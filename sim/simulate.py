@@ -378,7 +378,9 @@ def check_reference_horizon(
 _REFERENCE_DECIMALS = 12
 
 
-def _problem_parts(scenario: Scenario, table: NDArray[np.float64]) -> dict[str, NDArray]:
+def _problem_parts(
+    scenario: Scenario, table: NDArray[np.float64], moving_steps: int
+) -> dict[str, NDArray]:
     """What a controller built for ``scenario`` depends on, by name (see
     :func:`check_controller_scenario`)."""
     period = -1.0 if scenario.period is None else float(scenario.period)
@@ -390,6 +392,9 @@ def _problem_parts(scenario: Scenario, table: NDArray[np.float64]) -> dict[str, 
         "noise_std": np.array(scenario.noise_std),
         "limits (v_range and w_range)": np.array([*scenario.v_range, *scenario.w_range]),
     }
+    if scenario.moving_obstacles:  # (only then: a static problem's digest is unchanged)
+        k = np.arange(moving_steps)
+        parts["moving obstacles"] = np.round(scenario.obstacles_at(k), _REFERENCE_DECIMALS)
     return {
         name: np.ascontiguousarray(part, dtype=np.float64) + 0.0 for name, part in parts.items()
     }
@@ -412,7 +417,8 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
     problem: the same reference — its period and its values at every step the run
     measures and the controller reads (one period for a periodic reference; else
     k = 0 ... ``scenario.steps`` + max(H, 1) − 1, H the controller's ``horizon``
-    attribute, 0 without one) — and the same obstacles, bounds, ``dt``, ``noise_std``
+    attribute, 0 without one) — the same moving obstacles (their discs at every step
+    the run reads) and the same obstacles, bounds, ``dt``, ``noise_std``
     (the controllers' safety back-offs depend on it), ``v_range`` and ``w_range``. What
     a feedback controller does not depend on may differ: the start ``x0``, the run length
     ``steps`` (``course().replace(steps=100)`` runs a controller built for the 240-step
@@ -459,11 +465,16 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
         )
         mine = _reference_table(own, n, context + " (the controller's scenario)")
         theirs = _reference_table(scenario, n, context + " (the run's scenario)")
-    ours, others = _problem_parts(own, mine), _problem_parts(scenario, theirs)
+    n_moving = scenario.steps + max(horizon, 1)  # the steps of the run's discs read
+    ours = _problem_parts(own, mine, n_moving)
+    others = _problem_parts(scenario, theirs, n_moving)
     differ = [
         name
-        for name in ours
-        if ours[name].shape != others[name].shape or not np.array_equal(ours[name], others[name])
+        for name in {**ours, **others}
+        if name not in ours
+        or name not in others
+        or ours[name].shape != others[name].shape
+        or not np.array_equal(ours[name], others[name])
     ]
     if not differ:
         return

@@ -1,0 +1,143 @@
+"""The CEC against moving obstacles: rows at k + t, the guard at k + 1, the per-step bound."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+import mpc
+import sim
+from mpc.linearize import halfspaces
+
+SIGMA = 0.04
+
+
+def _crossing(bounce: bool = True) -> sim.Scenario:
+    """The course with a disc of radius 0.3 walking across it at 0.4 m/s (bouncing)."""
+    walker = sim.MovingObstacle(0.3, sim.LinearPath((-2.5, 0.3), (0.4, 0.05), bounce=bounce))
+    return sim.course().replace(moving_obstacles=[walker], name="moving-test")
+
+
+def test_the_qp_rows_of_a_moving_disc_take_its_centre_at_k_plus_t():
+    sc = _crossing()
+    ctrl = mpc.CEC(sc)
+    N = ctrl.horizon
+    x = sc.x0.copy()
+    for k in range(12):
+        u = ctrl(k, x)
+        x = sim.step(x, u, sc.dt)
+    k = 12
+    ctrl(k, x)
+    expected = sc.obstacles_at(k + np.arange(1, N + 1))
+    np.testing.assert_array_equal(ctrl.qp.step_obstacles, expected)
+    normals, offsets = halfspaces(ctrl.qp.nominal_states[1:, :2], expected, fallback=x[:2])
+    np.testing.assert_array_equal(ctrl.qp.normals, normals)
+    np.testing.assert_array_equal(ctrl.qp.offsets, offsets)
+    n_rows = ctrl.qp.layout.n_rows
+    assert ctrl.qp.layout.rows.obstacles.width == len(sc.obstacles) + 1  # rows per step
+    ctrl(k + 1, x)
+    assert ctrl.qp.layout.n_rows == n_rows  # the pattern is fixed
+
+
+def test_a_static_scenario_gets_no_step_obstacles():
+    ctrl = mpc.CEC(sim.course())
+    ctrl(0, sim.course().x0.copy())
+    assert ctrl.qp.step_obstacles is None
+
+
+def test_step_risk_is_against_the_disc_at_the_next_step_and_bounds_a_monte_carlo():
+    sc = _crossing(bounce=False)
+    ctrl = mpc.CEC(sc)
+    k = 20
+    ctrl(k, np.array([2.0, -2.0, 0.0]))  # sets the step; the robot is far from the disc
+    disc = sc.obstacles_at(k + 1)[-1]
+    now = sc.obstacles_at(k)[-1]
+    assert np.hypot(*(disc[:2] - now[:2])) > 0.19  # it moved 0.2 m in the step
+    rng = np.random.default_rng(3)
+    for d in (0.05, 0.08, 0.12):
+        p = disc[:2] + (disc[2] + d) * np.array([np.cos(2.0), np.sin(2.0)])
+        bound = ctrl.step_risk(p)
+        assert bound == pytest.approx(norm.sf(d / SIGMA), rel=1e-6)  # the rest are far
+        hits = sc.in_collision(p + rng.standard_normal((300_000, 2)) * SIGMA, k=k + 1).mean()
+        assert hits <= bound
+        assert hits >= 0.8 * bound
+
+
+def test_one_step_trials_near_a_moving_disc_collide_no_more_than_the_bound_claims():
+    """Many states near the moving disc, one CEC step each, many noise draws per step.
+
+    From each state the CEC books the bound p_k = Σ Φ(−d_j / σ) of the executed step's
+    next position against every disc where it is at k + 1; the empirical collision
+    frequency of the noisy step is at most that (within 3 binomial deviations), the
+    trials' total at most their bounds' total, and a step whose QP met the first
+    back-off (no slack; the main or the rescue solver's solution) ends outside m_1 of the
+    disc where it then is (the first predicted position is exact, its row the disc at
+    k + 1). A disc coming at the robot
+    faster than it can leave (it cannot reverse) may leave no such step: then the bound
+    booked is larger, and the account pays for it.
+    """
+    sc = _crossing()
+    ctrl = mpc.CEC(sc)
+    rng = np.random.default_rng(11)
+    draws = 4000
+    total_hits, total_bound, met = 0.0, 0.0, 0
+    for _ in range(120):
+        k = int(rng.integers(0, 200))
+        disc = sc.obstacles_at(k)[-1]
+        angle = rng.uniform(0.0, 2.0 * np.pi)
+        x = np.array(
+            [
+                *(
+                    disc[:2]
+                    + (disc[2] + rng.uniform(0.1, 0.8)) * np.array([np.cos(angle), np.sin(angle)])
+                ),
+                rng.uniform(-np.pi, np.pi),
+            ]
+        )
+        if sc.clearance(x[:2], k=k) <= 0.05:
+            continue
+        ctrl.reset()
+        u = ctrl(k, x)
+        info = ctrl.step_info()
+        noise = rng.standard_normal((draws, 3)) * np.asarray(sc.noise_std)
+        nxt = sim.step(np.broadcast_to(x, (draws, 3)), np.broadcast_to(u, (draws, 2)), sc.dt, noise)
+        hits = sc.in_collision(nxt[:, :2], k=k + 1).mean()
+        bound = info["risk"]
+        assert hits <= bound + 3.0 * np.sqrt(max(bound, 1e-12) / draws) + 1e-12
+        total_hits += hits
+        total_bound += bound
+        clean = sim.step(x, u, sc.dt)
+        plan = ctrl.plan
+        solved = plan.fallback in (None, mpc.Fallback.RESCUE)  # a QP solution (cold starts)
+        if solved and plan.slacks[0] <= 1e-7:
+            met += 1
+            assert sc.clearance(clean[:2], k=k + 1) >= ctrl.margins[0] - 1e-4
+            assert bound <= 5 * norm.sf(info["backoff"])  # at most a few discs and walls near
+    assert met > 20
+    assert total_hits > 0  # the trials come close enough to see collisions
+    assert total_hits <= total_bound + 1e-9
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_closed_loop_runs_keep_clear_of_a_crossing_disc(seed):
+    sc = _crossing()
+    result = sim.simulate(mpc.CEC(sc), sc, seed=seed)
+    assert result.collisions == 0
+    assert result.min_clearance > 0.0
+    assert np.all(np.isfinite(result.controls))
+
+
+def test_the_nlp_refuses_moving_obstacles():
+    with pytest.raises(ValueError, match="moving obstacles"):
+        mpc.NLP(_crossing())
+
+
+def test_a_controller_for_the_moving_scenario_is_refused_on_the_static_one():
+    sc = _crossing()
+    ctrl = mpc.CEC(sc)
+    with pytest.raises(ValueError, match="moving obstacles differ"):
+        sim.simulate(ctrl, sc.replace(moving_obstacles=[]), seed=0)
+    with pytest.raises(ValueError, match="moving obstacles differ"):
+        sim.simulate(mpc.CEC(sim.course()), sc, seed=0)
+    sim.simulate(ctrl, sc.replace(steps=30), seed=0)  # a shorter run of the same problem
