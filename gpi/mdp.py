@@ -57,6 +57,7 @@ __all__ = [
     "check_scenario",
     "collision_penalty",
     "costs",
+    "refuse_moving_obstacles",
     "slice_chunks",
     "spreads",
 ]
@@ -338,6 +339,27 @@ def _quadratic(m: tuple, a: NDArray, b: NDArray) -> NDArray:
     return m[0][0] * a * a + (m[0][1] + m[1][0]) * a * b + m[1][1] * b * b
 
 
+def refuse_moving_obstacles(scenario: Scenario) -> None:
+    """Refuse a scenario with moving obstacles: the GPI does not model them (yet).
+
+    The error-state MDP is built on the static free space; a policy solved without the
+    moving discs would not avoid them, so every GPI entry point (``gpi.solve``,
+    ``gpi.solve_cached``, ``gpi.Policy``) refuses such a scenario instead.
+
+    Raises
+    ------
+    ValueError
+        Naming the scenario and the number of moving obstacles.
+    """
+    moving = getattr(scenario, "moving_obstacles", ())
+    if moving:
+        raise ValueError(
+            f"scenario {scenario.name!r} has {len(moving)} moving obstacles, which the GPI "
+            "does not support (its MDP is built on the static free space); use the CEC "
+            "(mpc.CEC, --solver cec), which plans against them"
+        )
+
+
 def check_scenario(scenario: Scenario) -> int:
     """The period of ``scenario``'s reference, checking that gpi can discretise it.
 
@@ -350,6 +372,7 @@ def check_scenario(scenario: Scenario) -> int:
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    refuse_moving_obstacles(scenario)
     if scenario.period is None:
         raise ValueError("scenario.reference must be periodic (period not None) for gpi")
     return int(scenario.period)

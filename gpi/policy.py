@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from gpi.exceptions import PolicyFileError, ScenarioMismatchError
 from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
-from gpi.mdp import Parameters, collision_penalty
+from gpi.mdp import Parameters, collision_penalty, refuse_moving_obstacles
 from gpi.result import SolveResult
 from sim.lab.evaluate import jsonable
 from sim.model import step, wrap_angle
@@ -299,6 +299,7 @@ class Policy:
             raise TypeError(f"grid must be a gpi.Grid, got {type(grid).__name__}")
         if not isinstance(params, Parameters):
             raise TypeError(f"params must be a gpi.Parameters, got {type(params).__name__}")
+        refuse_moving_obstacles(scenario)
         self.fingerprint = mdp_fingerprint(scenario)
         self.scenario = scenario
         self.grid = grid

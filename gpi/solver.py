@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from gpi.backward import backward_induction
 from gpi.distributed import solve_ray
 from gpi.grid import Grid
-from gpi.mdp import MDP, Parameters, build
+from gpi.mdp import MDP, Parameters, build, refuse_moving_obstacles
 from gpi.policy import Policy
 from gpi.result import SolveResult
 from gpi.sweeps import LocalEngine, SliceData, iterate
@@ -141,10 +141,12 @@ def solve(
     ------
     ValueError
         Naming the parameter and the value, for a bad ``tol``, ``max_iters``,
-        ``eval_sweeps``, ``backend``, ``workers`` or cost parameter.
+        ``eval_sweeps``, ``backend``, ``workers`` or cost parameter; for a scenario with
+        moving obstacles (not supported by the GPI, :func:`gpi.mdp.refuse_moving_obstacles`).
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    refuse_moving_obstacles(scenario)
     tol, max_iters, eval_sweeps = check_options(tol, max_iters, eval_sweeps)
     if backend not in BACKENDS:
         raise ValueError(f"backend must be 'numpy' or 'ray', got {backend!r}")

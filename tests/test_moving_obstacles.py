@@ -250,3 +250,40 @@ def test_a_callable_path_cannot_be_saved(tmp_path):
     with pytest.raises(ValueError, match="cannot express moving_obstacles\\[0\\].path"):
         sc.save(tmp_path / "x.toml")
     assert not (tmp_path / "x.toml").exists()
+
+
+# --------------------------------------------------------------------------- GPI, plots
+def test_the_gpi_refuses_moving_obstacles(tmp_path):
+    import gpi
+
+    sc = _moving(_walker())
+    for call in (
+        lambda: gpi.solve(sc, progress=False),
+        lambda: gpi.solve_cached(sc, cache_dir=tmp_path, progress=False),
+    ):
+        with pytest.raises(ValueError, match="moving obstacles, which the GPI does not support"):
+            call()
+    assert not any(tmp_path.iterdir())  # refused before any file
+
+
+def test_draw_scene_puts_the_disc_where_it_is_and_the_gif_moves_it(tmp_path):
+    from matplotlib.figure import Figure
+
+    sc = _moving(_walker(), steps=12)
+    ax = Figure().add_subplot()
+    artists = sim.plot.draw_scene(ax, sc, step=10)
+    (disc, trail, ghost) = artists[0]
+    np.testing.assert_allclose(disc.center, sc.obstacles_at(10)[-1, :2])
+    np.testing.assert_allclose(ghost.center, sc.obstacles_at(0)[-1, :2])
+    assert len(trail.get_xdata()) == 11
+    assert sim.plot.draw_scene(Figure().add_subplot(), sim.course()) == []
+    result = sim.simulate(lambda k, x: np.array([0.2, 0.0]), sc, seed=0)
+    path = sim.plot.save_gif(result, tmp_path / "m.gif", stride=3)
+    from PIL import Image
+
+    with Image.open(path) as gif:
+        frames = []
+        for i in range(gif.n_frames):
+            gif.seek(i)
+            frames.append(np.asarray(gif.convert("RGB"), dtype=int))
+    assert len(frames) == 5 and np.abs(frames[0] - frames[-1]).sum() > 0

@@ -25,7 +25,9 @@ from sim.simulate import Result
 from sim.validation import check_int
 
 __all__ = [
+    "TRAIL_STEPS",
     "draw_scene",
+    "move_obstacles",
     "plot_error_boxes",
     "plot_errors",
     "plot_grid",
@@ -63,17 +65,50 @@ def _new_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Ax
     return fig, fig.add_subplot()
 
 
-def draw_scene(ax: Axes, scenario: Scenario, steps: int | None = None, labels: bool = True) -> None:
+#: Steps of a moving obstacle's past drawn as its faded trail by :func:`draw_scene`.
+TRAIL_STEPS = 20
+
+
+def draw_scene(
+    ax: Axes,
+    scenario: Scenario,
+    steps: int | None = None,
+    labels: bool = True,
+    step: int | None = None,
+    trail: int = TRAIL_STEPS,
+) -> list:
     """Draw ``scenario``'s free space into ``ax``: the one scene drawer of the toolkit.
 
     The box, the obstacles, the reference (one period, or ``steps`` steps — the scenario's by
     default — when it is not periodic) dashed, equal axes with a 5 % margin. Used by every
     plot, the GIF, :meth:`sim.TrackingEnv.render` and ``docs/scenarios/draw.py``.
+
+    Moving obstacles are drawn where they are at ``step`` (step 0 by default), in purple,
+    with a faded trail of their centres over the ``trail`` steps before (default
+    :data:`TRAIL_STEPS`; 0: none) and a dotted outline where they were at its start.
+
+    Returns
+    -------
+    list
+        The moving obstacles' artists, per obstacle a (disc, trail, outline) triple (empty when
+        nothing moves): :func:`move_obstacles` moves them to another step.
     """
+    step = 0 if step is None else check_int("step", step, 0)
+    trail = check_int("trail", trail, 0)
     xmin, xmax, ymin, ymax = scenario.bounds
     ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, ec="0.3", lw=1.0))
     for cx, cy, r in scenario.obstacles:
         ax.add_patch(Circle((cx, cy), r, color="tab:red", alpha=0.35, lw=0))
+    artists = []
+    for obstacle in scenario.moving_obstacles:
+        disc = Circle((0.0, 0.0), obstacle.radius, color="tab:purple", alpha=0.45, lw=0)
+        ghost = Circle((0.0, 0.0), obstacle.radius, fill=False, ec="tab:purple", ls=":", lw=0.8)
+        ghost.set_alpha(0.5)
+        ax.add_patch(ghost)
+        ax.add_patch(disc)
+        (line,) = ax.plot([], [], "-", color="tab:purple", alpha=0.3, lw=2.0)
+        artists.append((disc, line, ghost))
+    move_obstacles(artists, scenario, step, trail)
     n = scenario.period or (scenario.steps if steps is None else steps)
     ref = scenario.references(np.arange(n + 1))
     ax.plot(ref[:, 0], ref[:, 1], "--", color="0.55", lw=1.0, label="reference")
@@ -84,6 +119,24 @@ def draw_scene(ax: Axes, scenario: Scenario, steps: int | None = None, labels: b
     if labels:
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
+    return artists
+
+
+def move_obstacles(artists: list, scenario: Scenario, step: int, trail: int = TRAIL_STEPS) -> None:
+    """Move the moving obstacles' artists of :func:`draw_scene` to step ``step``.
+
+    Each disc is centred where its obstacle is at ``step``, its trail line runs through its
+    centres over the ``trail`` steps before, and its outline marks where it was ``trail``
+    steps before (at step 0 until then).
+    """
+    if not artists:
+        return
+    k = np.arange(max(0, step - trail), step + 1)
+    discs = scenario.obstacles_at(k)[:, len(scenario.obstacles) :]
+    for j, (disc, line, ghost) in enumerate(artists):
+        disc.set_center(tuple(discs[-1, j, :2]))
+        ghost.set_center(tuple(discs[0, j, :2]))
+        line.set_data(discs[:, j, 0], discs[:, j, 1])
 
 
 def plot_trajectory(
@@ -131,7 +184,7 @@ def plot_trajectory(
         alpha=0.8,
     )
     ax.plot(*s[0, :2], "o", color="tab:green", label="start")
-    hits = np.flatnonzero(result.scenario.in_collision(s[:, :2]))
+    hits = np.flatnonzero(result.collision_mask)
     if hits.size:
         ax.plot(s[hits, 0], s[hits, 1], "x", color="red", ms=8, mew=2, label="collision")
     if title is None:
@@ -205,15 +258,15 @@ def save_gif(
     if path.suffix.lower() != ".gif":
         raise ValueError(f"path must end in .gif (the animation is a GIF), got {str(path)!r}")
     fig, ax = _new_axes(None, (5.0, 5.0))
-    draw_scene(ax, result.scenario, len(result.refs))
+    obstacles = draw_scene(ax, result.scenario, len(result.refs))
     s, refs = result.states, result.refs
     (trail,) = ax.plot([], [], "-", color="tab:blue", lw=1.4)
     (ref_dot,) = ax.plot([], [], "o", color="0.4", ms=5)
     arrow = ax.quiver([s[0, 0]], [s[0, 1]], [1.0], [0.0], color="tab:blue", scale=12, width=0.01)
     label = ax.set_title("", fontsize=9)
-    hit = result.scenario.in_collision(s[:, :2])
+    hit = result.collision_mask
     canvas = FigureCanvasAgg(fig)
-    moving = (trail, ref_dot, arrow, label)
+    moving = (trail, ref_dot, arrow, label, *(a for parts in obstacles for a in parts))
     for artist in moving:
         artist.set_animated(True)
     canvas.draw()  # the static scene once; each frame restores it and draws the moving parts
@@ -226,6 +279,7 @@ def save_gif(
         arrow.set_UVC([np.cos(s[k, 2])], [np.sin(s[k, 2])])
         arrow.set_color("red" if hit[k] else "tab:blue")
         label.set_text(f"t = {k * result.scenario.dt:5.1f} s  (step {k})")
+        move_obstacles(obstacles, result.scenario, k)
         canvas.restore_region(background)
         for artist in moving:
             fig.draw_artist(artist)
