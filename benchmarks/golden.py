@@ -1,10 +1,11 @@
 """Golden runs: record, or compare bit for bit, the closed loops of every built-in scenario.
 
 For every built-in scenario (``sim.list_scenarios()``) and seeds 0, 1, 2, the default
-``mpc.CEC`` and, where the reference is periodic, the default GPI policy
-(``gpi.solve_cached``): the states, the controls and every per-step diagnostic of
-``Result.info``. ``--out FILE.npz`` saves them; ``--compare BEFORE.npz`` then says whether
-each array is identical (timings excluded: keys ending in ``_time``), and lists what is not.
+``mpc.CEC`` and, where the reference is periodic and no obstacle moves, the default GPI
+policy (``gpi.solve_cached``; the GPI refuses moving obstacles): the states, the
+controls and every per-step diagnostic of ``Result.info``. ``--out FILE.npz`` saves
+them; ``--compare BEFORE.npz`` then says whether each array is identical (timings
+excluded: keys ending in ``_time``), and lists what is not.
 Used to show that a restructuring changed no behaviour::
 
     python benchmarks/golden.py --out /tmp/before.npz              # on the old commit
@@ -44,7 +45,7 @@ def record(seeds: tuple[int, ...], only: list[str] | None) -> dict[str, np.ndarr
     for name in only or builtins:
         scenario = sim.make_scenario(name)
         makers = [("cec", lambda sc=scenario: mpc.CEC(sc))]
-        if scenario.period is not None:
+        if scenario.period is not None and not scenario.moving_obstacles:
             policy, _, _ = gpi.solve_cached(scenario, progress=False)
             makers.append(("gpi", lambda p=policy: p))
         for label, make in makers:

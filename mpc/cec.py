@@ -202,6 +202,12 @@ class CEC:
         self._offsets = np.arange(1, N + 1)
         #: every disc at steps 0 ... T − 1 (T, n, 3) when some move (None when static)
         self._disc_table = None if not sc.moving_obstacles else _disc_table(sc, self.window, N)
+        #: the same, each step's discs as rows (x, y, r) of (T, 3, n), for the guard
+        self._disc_rows = (
+            None
+            if self._disc_table is None
+            else np.ascontiguousarray(np.swapaxes(self._disc_table, 1, 2))
+        )
         # a backend object is reset with each run's QP; a name is built afresh
         self._backend_object = solver if isinstance(solver, Backend) else None
         self.solver = solver.name if isinstance(solver, Backend) else solver
@@ -374,7 +380,8 @@ class CEC:
         kappa = self.first_backoff(self.risk_spent)
         if self._disc_table is not None:  # the discs at k ... k + N
             discs = self._discs_from(k)
-            guard.set_step(k, discs[:2])
+            rows = self._disc_rows
+            guard.set_step(k, rows[k : k + 2] if k + N < len(rows) else None)
             qp.set_obstacles(discs[1:])
         here = guard.here_clearance(float(x[0]), float(x[1]))  # of the measured position
         self.margins = self.margins_for(kappa)

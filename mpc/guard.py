@@ -169,17 +169,18 @@ class Guard:
     def set_step(self, k: int, discs: NDArray[np.float64] | None = None) -> None:
         """The step k the next decisions are made at (needed with moving obstacles).
 
-        ``discs`` (2, n, 3): every disc at steps k and k + 1 (static first, as
-        :meth:`sim.Scenario.obstacles_at`), when the caller has them tabulated; else they
-        are computed. A no-op without moving obstacles.
+        ``discs`` (2, 3, n): every disc at steps k and k + 1 as rows of centre x, centre
+        y and radius (the transpose of :meth:`sim.Scenario.obstacles_at`'s, static first),
+        when the caller has them tabulated; else they are computed. A no-op without
+        moving obstacles.
         """
         if not self._moving:
             return
         self._k = int(k)
         if discs is None:
-            discs = self.scenario.obstacles_at(np.array([k, k + 1]))
-        self._discs_here = np.ascontiguousarray(discs[0].T)
-        self._discs = np.ascontiguousarray(discs[1].T)
+            discs = np.swapaxes(self.scenario.obstacles_at(np.array([k, k + 1])), 1, 2)
+        self._discs_here = np.ascontiguousarray(discs[0])
+        self._discs = np.ascontiguousarray(discs[1])
 
     def _positions_clearance(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
         """The clearance of next positions ``p`` (..., 2), at step k + 1."""

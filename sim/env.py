@@ -32,12 +32,20 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
     ) from exc
 
 from sim.model import step, wrap_angle
+from sim.obstacles import MAX_MOVING_OBSTACLES
 from sim.scenario import Scenario, check_reference_values
 from sim.scenarios.registry import make_scenario
 from sim.simulate import check_controller_scenario
 from sim.validation import check_bool, check_int, check_number, check_seed, check_weight_matrix
 
-__all__ = ["ENV_ID", "MAX_LOOKAHEAD", "NOISE_ALLOWANCE", "RESET_OPTIONS", "TrackingEnv"]
+__all__ = [
+    "ENV_ID",
+    "MAX_LOOKAHEAD",
+    "MOVING_FEATURES",
+    "NOISE_ALLOWANCE",
+    "RESET_OPTIONS",
+    "TrackingEnv",
+]
 
 ENV_ID = "SafeTracking-v0"
 
@@ -50,6 +58,10 @@ MAX_LOOKAHEAD = 10_000
 #: draws a value beyond 13.8 in magnitude: its tail sample is ``r - log(1 - U) / r`` with
 #: r = 3.654 and 1 - U >= 2^-53, at most 3.654 + 36.74 / 3.654 = 13.71.
 NOISE_ALLOWANCE = 20.0
+
+#: Entries per observed moving obstacle: its centre relative to the robot in the robot's
+#: frame (forward, left), its velocity over the coming step in the robot's frame, its radius.
+MOVING_FEATURES = 5
 
 #: The keys ``reset(options=...)`` accepts.
 RESET_OPTIONS = ("noise",)
@@ -69,13 +81,17 @@ def _as_scenario(scenario: str | os.PathLike | Scenario) -> Scenario:
 class TrackingEnv(gym.Env):
     """Track a scenario's reference with the unicycle, under its motion noise.
 
-    Observation (float64, length 6 + 3 ``lookahead``):
+    Observation (float64, length 6 + 3 ``lookahead`` + 5 ``moving_observed``):
 
     - the state (x, y, θ), θ in [−π, π);
     - the tracking error of the current step in the robot's frame: the reference position
       minus the robot's, rotated by −θ (forward, left), and wrap(α − θ);
     - for each of the next ``lookahead`` reference points r_{k+1} … r_{k+lookahead}: its
-      position relative to the robot in the robot's frame and wrap(α − θ).
+      position relative to the robot in the robot's frame and wrap(α − θ);
+    - for the ``moving_observed`` moving obstacles nearest the robot at step k (nearest
+      edge first): the centre minus the robot's position in the robot's frame (forward,
+      left), the obstacle's velocity (c_{k+1} − c_k) / dt in the robot's frame, and its
+      radius; zeros (radius 0) pad the rows when the scenario has fewer.
 
     Action: (v, ω) in the Box ``v_range`` × ``w_range``; actions outside it are clipped
     (and counted in ``info["clipped"]``), as :func:`sim.simulate` does.
@@ -83,7 +99,8 @@ class TrackingEnv(gym.Env):
     Reward: minus the stage cost of the step k → k + 1,
     ``(p − r)ᵀ Q (p − r) + q · wrap(θ − α)² + uᵀ R u`` at the new state and reference
     (the defaults are mpc.CEC's weights), minus ``collision_penalty`` when the new
-    position is outside the free space. ``terminated`` on a collision, ``truncated`` after
+    position is outside the free space (the moving obstacles where they are at the new
+    step). ``terminated`` on a collision, ``truncated`` after
     ``scenario.steps`` steps.
 
     ``info`` carries the metrics so far, with :class:`sim.Result`'s conventions:
@@ -101,7 +118,10 @@ class TrackingEnv(gym.Env):
     Headings lie in [−π, π]. A relative reference position is at most the largest
     distance from a reference point of the episode (k = 0 … ``steps`` + ``lookahead``,
     wherever the reference lies, inside the box or far from it) to that padded box; a
-    bound that is not a finite float (a box or reference near 1e308) is ±inf.
+    bound that is not a finite float (a box or reference near 1e308) is ±inf. A moving
+    obstacle's relative position is bounded alike by the largest distance of its centres
+    (k = 0 … ``steps``) to the padded box, each velocity component by the largest speed
+    of the obstacles over the episode, the radius by the largest radius (0 for padding).
 
     The environment has no controller to check: an agent that is a controller built for
     a scenario (``mpc.CEC``, ``gpi.Policy``, ...) can be checked against the
@@ -123,6 +143,10 @@ class TrackingEnv(gym.Env):
         Control weight, symmetric positive semi-definite. Default diag(0.01, 0.003).
     collision_penalty : float
         Subtracted from the reward of a step that ends in a collision, >= 0. Default 100.
+    moving_observed : int, optional
+        M, the number of nearest moving obstacles observed, in [0,
+        :data:`~sim.obstacles.MAX_MOVING_OBSTACLES`]; the scenario's number of moving
+        obstacles by default (0 for a static scenario: its observation is unchanged).
     render_mode : None or "rgb_array"
         "rgb_array": :meth:`render` returns an image of the scene and the path so far.
 
@@ -148,6 +172,7 @@ class TrackingEnv(gym.Env):
         R=(0.01, 0.003),
         collision_penalty: float = 100.0,
         render_mode: str | None = None,
+        moving_observed: int | None = None,
     ) -> None:
         self.scenario = _as_scenario(scenario)
         self.lookahead = check_int("lookahead", lookahead, 0)
@@ -165,6 +190,12 @@ class TrackingEnv(gym.Env):
         ):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
+        n_moving = len(self.scenario.moving_obstacles)
+        self.moving_observed = (
+            n_moving
+            if moving_observed is None
+            else check_int("moving_observed", moving_observed, 0, MAX_MOVING_OBSTACLES)
+        )
 
         sc = self.scenario
         lo = np.array([sc.v_range[0], sc.w_range[0]])
@@ -172,6 +203,11 @@ class TrackingEnv(gym.Env):
         self.action_space = spaces.Box(lo, hi, dtype=np.float64)
         k_all = np.arange(sc.steps + 1 + self.lookahead)
         self._refs = check_reference_values(sc.references(k_all), k_all)
+        # the moving obstacles' centres at k = 0 ... steps + 1, velocities at 0 ... steps
+        moving = sc.obstacles_at(np.arange(sc.steps + 2))[:, len(sc.obstacles) :]
+        self._moving_centres = moving[:, :, :2]
+        self._moving_velocities = np.diff(self._moving_centres, axis=0) / sc.dt
+        self._moving_radii = moving[0, :, 2] if n_moving else np.zeros(0)
         self.observation_space = spaces.Box(*self._observation_bounds(), dtype=np.float64)
         self._noise = np.zeros((sc.steps, 3))
         self._k = 0
@@ -260,7 +296,7 @@ class TrackingEnv(gym.Env):
         e = x[:2] - ref[:2]
         e_theta = float(wrap_angle(x[2] - ref[2]))
         cost = float(e @ self.Q @ e + self.q * e_theta**2 + u_clipped @ self.R @ u_clipped)
-        collided = bool(sc.in_collision(x[:2]))
+        collided = bool(self._in_collision(x[:2], k + 1))
         reward = -cost - (self.collision_penalty if collided else 0.0)
         terminated = collided
         truncated = not terminated and self._k >= sc.steps
@@ -295,7 +331,7 @@ class TrackingEnv(gym.Env):
         fig = Figure(figsize=(4.0, 4.0), dpi=80)
         canvas = FigureCanvasAgg(fig)
         ax = fig.add_subplot()
-        draw_scene(ax, sc, labels=False)
+        draw_scene(ax, sc, labels=False, step=self._k)
         path = self._states[: self._k + 1]
         ax.plot(path[:, 0], path[:, 1], "-", color="tab:blue", lw=1.2)
         ax.plot(*self._refs[self._k, :2], "o", color="0.4", ms=4)
@@ -326,9 +362,58 @@ class TrackingEnv(gym.Env):
         high = -low
         low[:3] = corners_x[0], corners_y[0], -np.pi
         high[:3] = corners_x[1], corners_y[1], np.pi
+        m = self.moving_observed
+        if m:
+            move_low, move_high = self._moving_bounds(corners_x, corners_y)
+            low = np.concatenate([low, np.tile(move_low, m)])
+            high = np.concatenate([high, np.tile(move_high, m)])
         low[~np.isfinite(low)] = -np.inf
         high[~np.isfinite(high)] = np.inf
         return low, high
+
+    def _moving_bounds(
+        self, corners_x: NDArray[np.float64], corners_y: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Bounds of one observed moving obstacle's 5 entries (padding rows are zeros)."""
+        c = self._moving_centres[:-1].reshape(-1, 2)
+        with np.errstate(over="ignore", invalid="ignore"):
+            if len(c):
+                dx = np.abs(c[:, 0, None] - corners_x).max(axis=1)
+                dy = np.abs(c[:, 1, None] - corners_y).max(axis=1)
+                reach = float(np.hypot(dx, dy).max()) * (1.0 + 1e-9) + 1e-9
+                speed = float(np.hypot(*self._moving_velocities.reshape(-1, 2).T).max())
+                speed = speed * (1.0 + 1e-9) + 1e-12
+                radius = float(self._moving_radii.max())
+            else:
+                reach = speed = radius = 0.0
+        high = np.array([reach, reach, speed, speed, radius])
+        low = np.array([-reach, -reach, -speed, -speed, 0.0])
+        return low, high
+
+    def _in_collision(self, p: NDArray[np.float64], k) -> NDArray[np.bool_]:
+        sc = self.scenario
+        return sc.in_collision(p, k=k) if sc.moving_obstacles else sc.in_collision(p)
+
+    def _moving_observation(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The nearest ``moving_observed`` moving obstacles' entries (class docstring)."""
+        m = self.moving_observed
+        out = np.zeros((m, MOVING_FEATURES))
+        n = len(self._moving_radii)
+        if not n or not m:
+            return out.ravel()
+        k = self._k
+        d = self._moving_centres[k] - x[:2]
+        edge = np.hypot(d[:, 0], d[:, 1]) - self._moving_radii
+        order = np.argsort(edge, kind="stable")[:m]
+        cos, sin = np.cos(x[2]), np.sin(x[2])
+        v = self._moving_velocities[k]
+        rows = len(order)
+        out[:rows, 0] = cos * d[order, 0] + sin * d[order, 1]
+        out[:rows, 1] = -sin * d[order, 0] + cos * d[order, 1]
+        out[:rows, 2] = cos * v[order, 0] + sin * v[order, 1]
+        out[:rows, 3] = -sin * v[order, 0] + cos * v[order, 1]
+        out[:rows, 4] = self._moving_radii[order]
+        return out.ravel()
 
     def _observation(self) -> NDArray[np.float64]:
         x = self._states[self._k]
@@ -339,7 +424,9 @@ class TrackingEnv(gym.Env):
         rel = np.column_stack([cos * d[:, 0] + sin * d[:, 1], -sin * d[:, 0] + cos * d[:, 1]])
         rel_theta = wrap_angle(ahead[:, 2] - x[2])
         rel_all = np.column_stack([rel, rel_theta]).ravel()
-        return np.concatenate([x, rel_all])
+        if not self.moving_observed:
+            return np.concatenate([x, rel_all])
+        return np.concatenate([x, rel_all, self._moving_observation(x)])
 
     def _info(self) -> dict[str, Any]:
         k = self._k
@@ -349,14 +436,19 @@ class TrackingEnv(gym.Env):
         rot_err = np.abs(wrap_angle(states[1:, 2] - refs[1:, 2]))
         course_pos = np.linalg.norm(states[1:, :2] - refs[:-1, :2], axis=1)
         course_rot = np.abs(wrap_angle(states[1:, 2] - refs[:-1, 2]))
-        clearances = self.scenario.clearance(states[:, :2])
+        sc = self.scenario
+        steps = np.arange(k + 1)
+        if sc.moving_obstacles:
+            clearances = sc.clearance(states[:, :2], k=steps)
+        else:
+            clearances = sc.clearance(states[:, :2])
         return {
             "step": k,
             "error_trans": float(pos_err.sum()),
             "error_rot": float(rot_err.sum()),
             "course_error_trans": float(course_pos.sum()),
             "course_error_rot": float(course_rot.sum()),
-            "collisions": int(np.count_nonzero(self.scenario.in_collision(states[1:, :2]))),
+            "collisions": int(np.count_nonzero(self._in_collision(states[1:, :2], steps[1:]))),
             "min_clearance": float(clearances[1:].min()) if k > 0 else float("inf"),
             "clearance": float(clearances[-1]),
             "clipped": int(self._clipped),

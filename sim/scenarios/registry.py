@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from sim.obstacles import LinearPath, MovingObstacle
 from sim.references import Circle, Lemniscate, Waypoints
 from sim.scenario import Scenario, course
 from sim.scenarios.random import parse_random_name, random_scenario
@@ -250,6 +251,74 @@ def _waypoints_lab() -> Scenario:
     )
 
 
+#: The pedestrian speed of the moving built-ins' discs, m/s.
+_WALK = 0.4
+
+
+def _crossing() -> Scenario:
+    """The course with a pedestrian (a disc of radius 0.3 m at 0.4 m/s) crossing its path.
+
+    The disc walks straight across the reference, perpendicular to it, through the point
+    the reference reaches at step 18 (0.85, −0.50) exactly at step 18, so it meets the
+    robot there; it then walks on and bounces off the walls (``bounce = true``), crossing
+    the course again and again over the run. The rest is the course's (static discs,
+    noise, limits, x0).
+    """
+    base = course()
+    k_meet = 18
+    point, heading = base.references(np.int64(k_meet))[:2], float(base.reference(k_meet)[2])
+    normal = np.array([-np.sin(heading), np.cos(heading)])
+    velocity = _WALK * normal
+    start = point - k_meet * base.dt * velocity
+    walker = MovingObstacle(0.3, LinearPath(tuple(start), tuple(velocity), bounce=True))
+    return base.replace(moving_obstacles=[walker])
+
+
+def _oncoming() -> Scenario:
+    """A 12 m x 3 m corridor: the robot drives down it, a disc comes the other way.
+
+    The reference is an open :class:`~sim.Waypoints` path along y = 1.7 from x = 1 to
+    x = 11 at 0.5 m/s (20 s; then held at its end). The disc (radius 0.3 m) walks from
+    (11, 0.8) towards the robot at 0.4 m/s, in the other lane (its centre 0.9 m from the
+    path, its edge 0.6 m: inside the CEC's later back-offs, so the robot edges away as
+    they pass), and leaves the corridor at its far end. They meet near x = 6.6 after
+    11 s; 1.9 m stay free between the disc and the far wall. 120 steps (60 s), course
+    noise and limits. (Head-on on the robot's own line the CEC passes too, but the detour
+    then costs about 1.3 times the tracking error of the empty corridor.)
+    """
+    reference = Waypoints([(1.0, 1.7), (6.0, 1.7), (11.0, 1.7)], speed=0.5, closed=False)
+    walker = MovingObstacle(0.3, LinearPath((11.0, 0.8), (-_WALK, 0.0)))
+    return course().replace(
+        reference=reference,
+        obstacles=np.zeros((0, 3)),
+        x0=reference(0).copy(),
+        bounds=(0.0, 12.0, 0.0, 3.0),
+        steps=120,
+        moving_obstacles=[walker],
+    )
+
+
+def _patrol() -> Scenario:
+    """A closed waypoint loop crossed twice a lap by a disc patrolling the line x = 0.
+
+    The reference is a periodic :class:`~sim.Waypoints` spline through 8 points of the
+    ellipse with half-axes 2.2 m and 1.8 m, at 0.4 m/s; it crosses the line x = 0 at its
+    top and bottom. The disc (radius 0.3 m) walks up and down that line at 0.3 m/s,
+    bouncing off the walls (``bounce = true``), so the robot meets it at either crossing
+    depending on the lap. No static obstacles; course noise, limits and box; x0 the
+    path's start (2.2, 0) with its heading.
+    """
+    phi = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False)
+    reference = Waypoints(np.column_stack([2.2 * np.cos(phi), 1.8 * np.sin(phi)]), speed=0.4)
+    guard = MovingObstacle(0.3, LinearPath((0.0, -2.0), (0.0, 0.3), bounce=True))
+    return course().replace(
+        reference=reference,
+        obstacles=np.zeros((0, 3)),
+        x0=reference(0).copy(),
+        moving_obstacles=[guard],
+    )
+
+
 for _name, _factory in (
     ("course", course),
     ("course-noise2x", _course_noise2x),
@@ -258,5 +327,8 @@ for _name, _factory in (
     ("slalom", _slalom),
     ("narrow-gap", _narrow_gap),
     ("waypoints-lab", _waypoints_lab),
+    ("crossing", _crossing),
+    ("oncoming", _oncoming),
+    ("patrol", _patrol),
 ):
     register_scenario(_name, _factory)
