@@ -147,6 +147,9 @@ def plot_trajectory(
 ) -> Figure:
     """Draw the reference, the robot's path, headings, obstacles and collisions.
 
+    Moving obstacles are drawn where they are at the step of the run's smallest clearance
+    (with their trail before it), the robot's position then circled.
+
     Parameters
     ----------
     result : Result
@@ -165,7 +168,9 @@ def plot_trajectory(
     _check_result(result)
     arrow_every = check_int("arrow_every", arrow_every, 1)
     fig, ax = _new_axes(ax, (6.0, 6.0))
-    draw_scene(ax, result.scenario, len(result.refs))
+    # moving obstacles drawn where they are at the run's closest approach, with their trail
+    closest = int(np.argmin(result.clearances)) if result.scenario.moving_obstacles else None
+    draw_scene(ax, result.scenario, len(result.refs), step=closest)
     s = result.states
     ax.plot(s[:, 0], s[:, 1], "-", color="tab:blue", lw=1.4, label="robot")
     a = s[::arrow_every]
@@ -184,6 +189,8 @@ def plot_trajectory(
         alpha=0.8,
     )
     ax.plot(*s[0, :2], "o", color="tab:green", label="start")
+    if closest is not None:
+        ax.plot(*s[closest, :2], "o", mfc="none", mec="tab:purple", ms=10, label=f"step {closest}")
     hits = np.flatnonzero(result.collision_mask)
     if hits.size:
         ax.plot(s[hits, 0], s[hits, 1], "x", color="red", ms=8, mew=2, label="collision")
