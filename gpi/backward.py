@@ -9,6 +9,12 @@ last point): a one-slice MDP from ``r_T`` to ``r_T``, solved by value iteration 
 :func:`gpi.sweeps.iterate` to ``tol``. So the policy keeps tracking sensibly up to the
 last step instead of ignoring what comes after it.
 
+Moving obstacles (:mod:`sim.obstacles`, known exactly): slice t's unsafe nodes and costs
+are computed against the discs where they are at step t, its forbidden speeds against
+them at step t + 1 (:func:`gpi.mdp.costs`); the terminal slice holds them where they are
+at step T. A scenario with moving obstacles is solved here even when its reference is
+periodic (the obstacles do not repeat with it).
+
 The slices are built and backed up in chunks of :func:`gpi.mdp.slice_chunks`, last chunk
 first, so only one chunk's spreads are held at a time (the peak memory of a periodic build
 of one chunk); what is kept is ``(T + 1)`` slices of values (float32) and greedy controls
@@ -48,11 +54,16 @@ def _slices(chunk: SliceChunk) -> list[SliceData]:
 
 
 def held_reference_slice(
-    scenario: Scenario, grid: Grid, params: Parameters, reference: NDArray[np.float64]
+    scenario: Scenario,
+    grid: Grid,
+    params: Parameters,
+    reference: NDArray[np.float64],
+    step: int = 0,
 ) -> SliceData:
-    """The one-slice MDP of a reference that stays at ``reference`` (x, y, theta)."""
+    """The one-slice MDP of a reference that stays at ``reference`` (x, y, theta); moving
+    obstacles held where they are at ``step``."""
     refs = np.stack([np.asarray(reference, dtype=float)] * 2)
-    return _slices(next(build_chunks(scenario, grid, params, refs)))[0]
+    return _slices(next(build_chunks(scenario, grid, params, refs, step_offset=step)))[0]
 
 
 def backward_induction(
@@ -89,7 +100,8 @@ def backward_induction(
     t0 = time.perf_counter()
     n_steps = scenario.steps
     refs = scenario.references(np.arange(n_steps + 1))
-    terminal = LocalEngine([held_reference_slice(scenario, grid, params, refs[-1])], params.gamma)
+    held = held_reference_slice(scenario, grid, params, refs[-1], step=n_steps)
+    terminal = LocalEngine([held], params.gamma)
     info = iterate(
         terminal, tol=tol, max_iters=max_iters, eval_sweeps=1, progress=progress, desc="gpi V_T"
     )

@@ -31,7 +31,7 @@ from typing import Any
 from gpi.exceptions import PolicyFileError
 from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
-from gpi.mdp import Parameters, refuse_moving_obstacles
+from gpi.mdp import Parameters
 from gpi.policy import FORMAT_VERSION, Policy
 from gpi.solver import solve
 from sim.scenario import Scenario
@@ -273,8 +273,6 @@ def solve_cached(
     PolicyFileError
         If an explicitly given ``path`` exists but is corrupt, altered or for another
         scenario.
-    ValueError
-        For a scenario with moving obstacles (the GPI does not support them).
 
     Returns
     -------
@@ -286,7 +284,6 @@ def solve_cached(
     """
     if not isinstance(use_cache, bool):
         raise TypeError(f"use_cache must be a bool, got {use_cache!r}")
-    refuse_moving_obstacles(scenario)  # before any file is read: a static key would match
     if not use_cache:
         if path is not None:
             raise ValueError(

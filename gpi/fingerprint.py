@@ -29,8 +29,10 @@ def mdp_fingerprint(scenario: Scenario) -> str:
 
     Covered: the reference's period and its values over one period (not periodic: the
     run length ``steps`` and the reference over ``steps + 1`` steps), the obstacles, the
-    bounds, ``dt``, ``noise_std``, ``v_range`` and ``w_range``. Not covered: ``x0``,
-    ``name``, and ``steps`` of a periodic reference.
+    bounds, ``dt``, ``noise_std``, ``v_range`` and ``w_range``; with moving obstacles
+    (always solved over the run's steps) also ``steps`` and every moving disc at
+    k = 0 ... ``steps`` (a static scenario's digest is unchanged). Not covered: ``x0``,
+    ``name``, and ``steps`` of a periodic reference without moving obstacles.
 
     Raises
     ------
@@ -39,7 +41,18 @@ def mdp_fingerprint(scenario: Scenario) -> str:
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-    if scenario.period is None:
+    if scenario.moving_obstacles:
+        digest = hashlib.sha256(b"gpi.mdp.moving/1")
+        time_part = {
+            "steps": np.array([scenario.steps], dtype=np.float64),
+            "period": np.array([-1.0 if scenario.period is None else scenario.period]),
+            "moving": np.round(
+                scenario.obstacles_at(np.arange(scenario.steps + 1))[:, len(scenario.obstacles) :],
+                REFERENCE_DECIMALS,
+            ),
+        }
+        n_refs = scenario.steps + 1
+    elif scenario.period is None:
         digest = hashlib.sha256(b"gpi.mdp.finite/1")
         time_part = {"steps": np.array([scenario.steps], dtype=np.float64)}
         n_refs = scenario.steps + 1

@@ -339,24 +339,24 @@ def _quadratic(m: tuple, a: NDArray, b: NDArray) -> NDArray:
     return m[0][0] * a * a + (m[0][1] + m[1][0]) * a * b + m[1][1] * b * b
 
 
-def refuse_moving_obstacles(scenario: Scenario) -> None:
-    """Refuse a scenario with moving obstacles: the GPI does not model them (yet).
+def refuse_moving_obstacles(scenario: Scenario, what: str = "the cyclic MDP") -> None:
+    """Refuse a scenario with moving obstacles where only a time-invariant one is solved.
 
-    The error-state MDP is built on the static free space; a policy solved without the
-    moving discs would not avoid them, so every GPI entry point (``gpi.solve``,
-    ``gpi.solve_cached``, ``gpi.Policy``) refuses such a scenario instead.
+    The cyclic MDP of a periodic reference (:func:`build`, the Ray backend) repeats one
+    period; moving obstacles do not, so a scenario with them is solved by finite-horizon
+    backward induction over the run's steps instead (``gpi.solve`` does so by itself).
 
     Raises
     ------
     ValueError
-        Naming the scenario and the number of moving obstacles.
+        Naming the scenario, the number of moving obstacles and what to use.
     """
     moving = getattr(scenario, "moving_obstacles", ())
     if moving:
         raise ValueError(
-            f"scenario {scenario.name!r} has {len(moving)} moving obstacles, which the GPI "
-            "does not support (its MDP is built on the static free space); use the CEC "
-            "(mpc.CEC, --solver cec), which plans against them"
+            f"scenario {scenario.name!r} has {len(moving)} moving obstacles, which {what} "
+            "cannot hold (it repeats one period); gpi.solve solves it by finite-horizon "
+            "backward induction over the run's steps (backend='numpy')"
         )
 
 
@@ -459,16 +459,23 @@ def build_chunks(
     refs: NDArray[np.float64],
     headings: slice = slice(None),
     chunks: list[tuple[int, int]] | None = None,
+    step_offset: int = 0,
 ):
     """The one build path: yield the :class:`SliceChunk` s of the slices from ``refs[:-1]``
     to ``refs[1:]``, chunk by chunk (:func:`slice_chunks`, or the given ``chunks`` in their
     order), so a caller holds one chunk's spreads at a time. Used by :func:`build`, the Ray
     actors (:mod:`gpi.distributed`) and the finite-horizon solve (:mod:`gpi.backward`).
+    Slice i is step ``i + step_offset`` of the run (where moving obstacles are then).
     """
     for a, b in slice_chunks(len(refs) - 1, grid) if chunks is None else chunks:
         heading, x, y = spreads(scenario, grid, params, refs[a : b + 1], headings)
         state_cost, control_cost, forbidden, unsafe = costs(
-            scenario, grid, params, refs[a:b], headings
+            scenario,
+            grid,
+            params,
+            refs[a:b],
+            headings,
+            steps=np.arange(a + step_offset, b + step_offset),
         )
         yield SliceChunk(
             a, b, heading, x, y.swapaxes(-1, -2), state_cost, control_cost, forbidden, unsafe
@@ -562,11 +569,15 @@ def costs(
     params: Parameters,
     refs: NDArray[np.float64],
     headings: slice = slice(None),
+    steps: NDArray[np.int64] | None = None,
 ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_] | None, NDArray[np.bool_]]:
     """Stage costs, the forbidden speeds and the unsafe nodes for the slices of ``refs``.
 
     ``headings`` selects the heading nodes k (all by default, n_k of them); a state of the
-    result is ``(k, i, j)`` over those.
+    result is ``(k, i, j)`` over those. ``steps`` (n,): the run's step of each slice, where
+    the moving obstacles are taken (the nodes of slice t against the discs at its step, the
+    forbidden speeds' next positions against them at the step after); unused without
+    moving obstacles.
 
     Returns
     -------
@@ -583,7 +594,14 @@ def costs(
     head_cost = params.q * (1.0 - np.cos(thn)) ** 2  # (n_th,)
     px = refs[:, 0, None, None] + ex
     py = refs[:, 1, None, None] + ey
-    node_clearance = scenario.clearance(np.stack([px, py], axis=-1))
+    moving = bool(scenario.moving_obstacles)
+    if moving:
+        if steps is None or len(steps) != n:
+            raise ValueError(f"steps must give the step of each of the {n} slices, got {steps!r}")
+        steps = np.asarray(steps, dtype=np.int64)
+        node_clearance = scenario.clearance(np.stack([px, py], axis=-1), k=steps[:, None, None])
+    else:
+        node_clearance = scenario.clearance(np.stack([px, py], axis=-1))
     margin = params.margin(scenario.noise_std)
     unsafe = node_clearance < margin
     state = (
@@ -602,7 +620,14 @@ def costs(
         step_y = scenario.dt * v[None, :, None] * np.sin(angle)[:, None, :]
         nx = refs[:, 0, None, None, None] + xn + step_x[..., None]  # (n, n_v, n_th, n_x)
         ny = refs[:, 1, None, None, None] + yn + step_y[..., None]
-        bad = grid_clearance(nx, ny, scenario.bounds, scenario.obstacles) < margin
+        if moving:  # each slice's next positions against the discs at its next step
+            discs = scenario.obstacles_at(steps + 1)
+            bad = np.stack(
+                [grid_clearance(nx[i], ny[i], scenario.bounds, discs[i]) for i in range(n)]
+            )
+            bad = bad < margin
+        else:
+            bad = grid_clearance(nx, ny, scenario.bounds, scenario.obstacles) < margin
         bad = bad.reshape(n, v.size, -1)
         bad &= ~bad.all(axis=1, keepdims=True)
         forbidden = bad

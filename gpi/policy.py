@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from gpi.exceptions import PolicyFileError, ScenarioMismatchError
 from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
-from gpi.mdp import Parameters, collision_penalty, refuse_moving_obstacles
+from gpi.mdp import Parameters, collision_penalty
 from gpi.result import SolveResult
 from sim.lab.evaluate import jsonable
 from sim.model import step, wrap_angle
@@ -299,14 +299,14 @@ class Policy:
             raise TypeError(f"grid must be a gpi.Grid, got {type(grid).__name__}")
         if not isinstance(params, Parameters):
             raise TypeError(f"params must be a gpi.Parameters, got {type(params).__name__}")
-        refuse_moving_obstacles(scenario)
         self.fingerprint = mdp_fingerprint(scenario)
         self.scenario = scenario
         self.grid = grid
         self.params = params
         #: Whether the slices cycle (a periodic reference) or are the run's steps 0 .. T
         #: (finite-horizon backward induction, :mod:`gpi.backward`).
-        self.periodic = scenario.period is not None
+        #: Moving obstacles are solved over the run's steps even on a periodic reference.
+        self.periodic = scenario.period is not None and not scenario.moving_obstacles
         self.n_t = scenario.period if self.periodic else scenario.steps + 1
         shape = (self.n_t, *grid.slice_shape)
         values, actions = _checked_arrays(values, actions, shape, grid.n_controls)
@@ -396,12 +396,19 @@ class Policy:
         points = self._interp(self._padded[t], e[..., None, :] + self._noise_offsets)
         return points @ self._noise_weights
 
-    def _state_cost(self, t: int, x: NDArray) -> NDArray[np.float64]:
-        """The MDP's state cost at continuous states ``x`` (..., 3) of slice ``t``."""
+    def _clearance(self, p: NDArray, k: int) -> NDArray[np.float64]:
+        """The clearance of positions ``p`` at step ``k`` (moving obstacles where they are)."""
+        if not self.scenario.moving_obstacles:
+            return self.scenario.clearance(p)
+        return self.scenario.clearance(p, k=k)
+
+    def _state_cost(self, t: int, x: NDArray, k: int | None = None) -> NDArray[np.float64]:
+        """The MDP's state cost at continuous states ``x`` (..., 3) of slice ``t`` (at step
+        ``k``, ``t`` by default, for the moving obstacles)."""
         e = self._error(x, t)
         p = self.params
         cost = _quadratic_form(p.Q, e[..., :2]) + p.q * (1.0 - np.cos(e[..., 2])) ** 2
-        clearance = self.scenario.clearance(x[..., :2])
+        clearance = self._clearance(x[..., :2], t if k is None else k)
         return cost + collision_penalty(clearance, p, p.margin(self.scenario.noise_std))
 
     def grid_action(self, k: int, x: NDArray) -> NDArray[np.float64]:
@@ -438,9 +445,9 @@ class Policy:
             self.scenario.dt,
         )
         second = self._grid_control_cost + gamma * self._expected_value(t2, x2)
-        unsafe = self.scenario.clearance(x2[..., :2]) < self.safety_margin
+        unsafe = self._clearance(x2[..., :2], k + 2) < self.safety_margin
         second = second + self.params.collision_cost * unsafe
-        return cost + gamma * (self._state_cost(t1, x_next) + second.min(axis=1))
+        return cost + gamma * (self._state_cost(t1, x_next, k + 1) + second.min(axis=1))
 
     def __call__(self, k: int, x: NDArray) -> NDArray[np.float64]:
         k = check_step(k)
@@ -449,7 +456,7 @@ class Policy:
             raise ValueError(f"x must be 3 finite numbers, got {x!r}")
         if not self.lookahead:
             u = self.grid_action(k, x)
-            clearance = float(self.scenario.clearance(step(x, u, self.scenario.dt)[:2]))
+            clearance = float(self._clearance(step(x, u, self.scenario.dt)[:2], k + 1))
             safe = clearance >= self.safety_margin
             self._info = {
                 "value": float(self.lookahead_values(k, x, u)[0]),
@@ -460,7 +467,7 @@ class Policy:
             return u
         cand = self._candidates
         nxt = step(x, cand, self.scenario.dt)  # (m, 3)
-        clearance = self.scenario.clearance(nxt[:, :2])
+        clearance = self._clearance(nxt[:, :2], k + 1)
         safe = clearance >= self.safety_margin
         n_safe = int(safe.sum())
         if n_safe == 0:
@@ -468,14 +475,14 @@ class Policy:
             # sequence that keeps the most room after the noise of the next few steps
             # (the largest next clearance alone ties all the turns in place, and the
             # noise random-walks a robot that lingers there).
-            margins = escape_margins(self.scenario, x, self._escape, ESCAPE_BACKOFF)
+            margins = escape_margins(self.scenario, x, self._escape, ESCAPE_BACKOFF, k=k)
             u = self._escape[int(np.argmax(margins)), 0].copy()
             u_next = step(x, u, self.scenario.dt)
             self._info = {
                 "value": float(self._scores(k, x, u[None], u_next[None])[0]),
                 "candidates_safe": 0,
                 "fallback": True,
-                "clearance": float(self.scenario.clearance(u_next[:2])),
+                "clearance": float(self._clearance(u_next[:2], k + 1)),
             }
             return u
         elif self.horizon == 1:

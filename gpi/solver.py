@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from gpi.backward import backward_induction
 from gpi.distributed import solve_ray
 from gpi.grid import Grid
-from gpi.mdp import MDP, Parameters, build, refuse_moving_obstacles
+from gpi.mdp import MDP, Parameters, build
 from gpi.policy import Policy
 from gpi.result import SolveResult
 from gpi.sweeps import LocalEngine, SliceData, iterate
@@ -112,8 +112,9 @@ def solve(
     ----------
     scenario : Scenario
         A periodic reference is solved as the infinite-horizon cyclic MDP by GPI; any
-        other by finite-horizon backward induction over the run's ``steps``
-        (:mod:`gpi.backward`: one backward sweep, exact), numpy backend only.
+        other, and any scenario with moving obstacles, by finite-horizon backward
+        induction over the run's ``steps`` (:mod:`gpi.backward`: one backward sweep,
+        exact; each slice against the moving obstacles at its step), numpy backend only.
     grid : Grid, optional
         :meth:`Grid.default` (1 M states, 66 controls on the course) if omitted.
     params : Parameters, optional
@@ -141,12 +142,10 @@ def solve(
     ------
     ValueError
         Naming the parameter and the value, for a bad ``tol``, ``max_iters``,
-        ``eval_sweeps``, ``backend``, ``workers`` or cost parameter; for a scenario with
-        moving obstacles (not supported by the GPI, :func:`gpi.mdp.refuse_moving_obstacles`).
+        ``eval_sweeps``, ``backend``, ``workers`` or cost parameter.
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-    refuse_moving_obstacles(scenario)
     tol, max_iters, eval_sweeps = check_options(tol, max_iters, eval_sweeps)
     if backend not in BACKENDS:
         raise ValueError(f"backend must be 'numpy' or 'ray', got {backend!r}")
@@ -155,11 +154,11 @@ def solve(
         params = Parameters(**kwargs)
     elif kwargs:
         raise ValueError(f"give either params or keyword parameters, got both: {sorted(kwargs)}")
-    if scenario.period is None:
+    if scenario.period is None or scenario.moving_obstacles:
         if backend == "ray":
             raise ValueError(
-                "backend='ray' solves periodic references only; a reference that is not "
-                "periodic is one backward sweep (gpi.backward), use backend='numpy'"
+                "backend='ray' solves periodic references without moving obstacles only; "
+                "this scenario is one backward sweep (gpi.backward), use backend='numpy'"
             )
         values, actions, result = backward_induction(
             scenario, grid, params, tol=tol, max_iters=max_iters, progress=progress

@@ -252,20 +252,7 @@ def test_a_callable_path_cannot_be_saved(tmp_path):
     assert not (tmp_path / "x.toml").exists()
 
 
-# --------------------------------------------------------------------------- GPI, plots
-def test_the_gpi_refuses_moving_obstacles(tmp_path):
-    import gpi
-
-    sc = _moving(_walker())
-    for call in (
-        lambda: gpi.solve(sc, progress=False),
-        lambda: gpi.solve_cached(sc, cache_dir=tmp_path, progress=False),
-    ):
-        with pytest.raises(ValueError, match="moving obstacles, which the GPI does not support"):
-            call()
-    assert not any(tmp_path.iterdir())  # refused before any file
-
-
+# --------------------------------------------------------------------------- plots
 def test_draw_scene_puts_the_disc_where_it_is_and_the_gif_moves_it(tmp_path):
     from matplotlib.figure import Figure
 

@@ -1,5 +1,8 @@
 """Draw every registered scenario (reference, obstacles, x0) into ``docs/scenarios/NAME.png``.
 
+Moving obstacles are drawn where they are at step 0, with the path of their centre over
+the run dotted (purple).
+
 python docs/scenarios/draw.py [--out docs/scenarios] [NAME ...]
 """
 
@@ -44,6 +47,13 @@ def draw(scenario: sim.Scenario) -> Figure:
         scale=25,
         width=0.004,
     )
+    if scenario.moving_obstacles:
+        track = scenario.obstacles_at(np.arange(scenario.steps + 1))[:, len(scenario.obstacles) :]
+        for j, obstacle in enumerate(scenario.moving_obstacles):
+            label = "moving obstacle (its path)" if j == 0 else None
+            ax.plot(track[:, j, 0], track[:, j, 1], ":", color="tab:purple", lw=1.0, label=label)
+            centre = tuple(track[0, j, :2])
+            ax.add_patch(Circle(centre, obstacle.radius, color="tab:purple", alpha=0.45, lw=0))
     points = getattr(scenario.reference, "points", None)
     if points is not None:
         ax.plot(points[:, 0], points[:, 1], "s", color="0.2", ms=4, label="waypoints")
@@ -65,7 +75,10 @@ def draw(scenario: sim.Scenario) -> Figure:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     period = "open path" if scenario.period is None else f"period {scenario.period} steps"
-    ax.set_title(f"{scenario.name}: {period}, {len(scenario.obstacles)} obstacles", fontsize=10)
+    moving = f" + {len(scenario.moving_obstacles)} moving" if scenario.moving_obstacles else ""
+    ax.set_title(
+        f"{scenario.name}: {period}, {len(scenario.obstacles)} obstacles{moving}", fontsize=10
+    )
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     return fig
