@@ -12,9 +12,11 @@ executed, in this order (each a :class:`mpc.Fallback`):
    keeps m_1, or does not come closer when the robot is inside it (``"shifted"``);
 5. else stop and turn, driving away when the robot is inside m_1 and that gains
    clearance (``"stop"``);
-6. inside m_1, the controls about to be executed are rolled out; if they linger where the
-   noise can push the robot into an obstacle, the best escape sequence
-   (:mod:`sim.safety.escape`) is executed instead, when it does better (``"escape"``);
+6. inside m_1 — or, with moving obstacles, when a moving disc can reach the robot within
+   the check's H steps — the controls about to be executed are rolled out; if they
+   linger where the noise can push the robot into an obstacle (a moving one where it
+   will be), the best escape sequence (:mod:`sim.safety.escape`) is executed instead,
+   when it does better (``"escape"``);
 7. last, a non-finite control (which no path should produce) is replaced by standing
    still (``"stop"``).
 
@@ -27,7 +29,9 @@ Moving obstacles (:mod:`sim.obstacles`, their motion known exactly): the CEC cal
 is then judged against the obstacles where they are at k (:meth:`Guard.here_clearance`),
 every next position (the slowed speed, the shifted plan, the stop, a step's collision
 bound) against them at k + 1 (:meth:`Guard.clearance`), and the escape rollout's
-position t against them at k + t.
+position t against them at k + t. Standing still is not safe next to a disc that comes
+at the robot, so the escape check also runs outside m_1 whenever a moving disc is within
+reach of the next H steps (its speed and the robot's, plus m_1).
 """
 
 from __future__ import annotations
@@ -164,6 +168,16 @@ class Guard:
         self._k: int | None = None
         n_discs = len(sc.obstacles) + len(sc.moving_obstacles)
         self._distance_buffer = np.empty(4 + n_discs)
+        #: the largest distance a moving disc covers in one step (m), over the steps a run
+        #: can ask for (0 without moving obstacles)
+        self._moving_step = 0.0
+        if self._moving:
+            from sim.scenario import REFERENCE_HORIZON_ALLOWANCE
+
+            k = np.arange(sc.steps + 1 + REFERENCE_HORIZON_ALLOWANCE)
+            centres = sc.obstacles_at(k)[:, len(sc.obstacles) :, :2]
+            moves = np.diff(centres, axis=0)
+            self._moving_step = float(np.hypot(moves[..., 0], moves[..., 1]).max(initial=0.0))
         self._sigma_step = max(float(sc.noise_std[0]), float(sc.noise_std[1]))
 
     def set_step(self, k: int, discs: NDArray[np.float64] | None = None) -> None:
@@ -369,10 +383,12 @@ class Guard:
         ``escape_steps`` controls are rolled out exactly; if the rollout comes within
         κ_e σ_p √t of an obstacle or wall at some step t (:meth:`escape_margin` < 0),
         the candidate that keeps the largest such margin is taken, when it does better.
-        (Outside m_1 the check would fight the plan: see docs/design/escape.md.)
+        (Outside m_1 the check would fight the plan: see docs/design/escape.md.) With
+        moving obstacles also outside m_1 when one is within reach (:meth:`moving_near`):
+        there a plan that stands still can be run into.
         """
         H = self.escape_steps
-        if H is None or here >= self.first_margin:
+        if H is None or (here >= self.first_margin and not self.moving_near(x)):
             return None
         seq = np.clip(controls[:H], self.u_lo, self.u_hi)
         if len(seq) < H:
@@ -385,6 +401,17 @@ class Guard:
         if not margins[best] > own:
             return None
         return Escape(own, float(margins[best]), self.escape_candidates[best, 0].copy())
+
+    def moving_near(self, x: NDArray[np.float64]) -> bool:
+        """Whether a moving disc can come within m_1 of the robot in the escape check's H
+        steps: its edge nearer than H (v_max dt + its largest step) + m_1 at step k."""
+        if not self._moving or self.escape_steps is None:
+            return False
+        n_static = len(self.scenario.obstacles)
+        discs = self._discs_here[:, n_static:]
+        edge = np.hypot(x[0] - discs[0], x[1] - discs[1]) - discs[2]
+        reach = self.escape_steps * (self.u_hi[0] * self.dt + self._moving_step)
+        return bool(edge.min() < reach + self.first_margin)
 
     def finite(self, u: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """Step 7: standing still (within the limits) when ``u`` is not finite, else None."""
