@@ -82,7 +82,7 @@ def test_one_step_trials_near_a_moving_disc_collide_no_more_than_the_bound_claim
     rng = np.random.default_rng(11)
     draws = 4000
     total_hits, total_bound, met = 0.0, 0.0, 0
-    for _ in range(120):
+    for _ in range(160):
         k = int(rng.integers(0, 200))
         disc = sc.obstacles_at(k)[-1]
         angle = rng.uniform(0.0, 2.0 * np.pi)
