@@ -381,7 +381,8 @@ class CEC:
         if self._disc_table is not None:  # the discs at k ... k + N
             discs = self._discs_from(k)
             rows = self._disc_rows
-            guard.set_step(k, rows[k : k + 2] if k + N < len(rows) else None)
+            tabulated = k + N < len(rows)
+            guard.set_step(k, rows[k : k + 2] if tabulated else None, discs[1:])
             qp.set_obstacles(discs[1:])
         here = guard.here_clearance(float(x[0]), float(x[1]))  # of the measured position
         self.margins = self.margins_for(kappa)

@@ -46,6 +46,7 @@ from scipy.special import ndtr
 
 from mpc.backends import QPResult
 from mpc.plan import Fallback
+from sim.geometry import clearance as geometry_clearance
 from sim.geometry import point_distances
 from sim.model import wrap_angle
 from sim.safety.escape import escape_margins
@@ -166,6 +167,7 @@ class Guard:
         self._discs_here = self._discs
         self._moving = bool(sc.moving_obstacles)
         self._k: int | None = None
+        self._ahead: NDArray[np.float64] | None = None
         n_discs = len(sc.obstacles) + len(sc.moving_obstacles)
         self._distance_buffer = np.empty(4 + n_discs)
         #: the largest distance a moving disc covers in one step (m), over the steps a run
@@ -180,17 +182,25 @@ class Guard:
             self._moving_step = float(np.hypot(moves[..., 0], moves[..., 1]).max(initial=0.0))
         self._sigma_step = max(float(sc.noise_std[0]), float(sc.noise_std[1]))
 
-    def set_step(self, k: int, discs: NDArray[np.float64] | None = None) -> None:
+    def set_step(
+        self,
+        k: int,
+        discs: NDArray[np.float64] | None = None,
+        ahead: NDArray[np.float64] | None = None,
+    ) -> None:
         """The step k the next decisions are made at (needed with moving obstacles).
 
         ``discs`` (2, 3, n): every disc at steps k and k + 1 as rows of centre x, centre
         y and radius (the transpose of :meth:`sim.Scenario.obstacles_at`'s, static first),
-        when the caller has them tabulated; else they are computed. A no-op without
-        moving obstacles.
+        when the caller has them tabulated; else they are computed. ``ahead`` (H', n, 3):
+        every disc at steps k + 1 ... k + H' (H' >= 1, :meth:`sim.Scenario.obstacles_at`'s
+        rows), when tabulated, for the next positions and the escape rollouts. A no-op
+        without moving obstacles.
         """
         if not self._moving:
             return
         self._k = int(k)
+        self._ahead = ahead
         if discs is None:
             discs = np.swapaxes(self.scenario.obstacles_at(np.array([k, k + 1])), 1, 2)
         self._discs_here = np.ascontiguousarray(discs[0])
@@ -200,6 +210,8 @@ class Guard:
         """The clearance of next positions ``p`` (..., 2), at step k + 1."""
         if not self._moving:
             return self.scenario.clearance(p)
+        if self._ahead is not None:
+            return geometry_clearance(np.asarray(p, dtype=float), self._bounds, self._ahead[0])
         return self.scenario.clearance(p, k=self._current_step() + 1)
 
     def _current_step(self) -> int:
@@ -372,7 +384,10 @@ class Guard:
         if not self._moving:
             return escape_margins(self.scenario, x, controls, self.escape_backoff)
         k = self._current_step()
-        return escape_margins(self.scenario, x, controls, self.escape_backoff, k=k)
+        ahead = self._ahead
+        if ahead is not None and len(ahead) < np.shape(controls)[-2]:
+            ahead = None  # fewer steps tabulated than the rollout's: computed
+        return escape_margins(self.scenario, x, controls, self.escape_backoff, k=k, discs=ahead)
 
     def escape(
         self, x: NDArray[np.float64], controls: NDArray[np.float64], here: float

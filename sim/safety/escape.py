@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sim.geometry import clearance as geometry_clearance
 from sim.model import rollout
 from sim.scenario import Scenario
 
@@ -60,7 +61,12 @@ def escape_sequences(scenario: Scenario, steps: int) -> NDArray[np.float64]:
 
 
 def escape_margins(
-    scenario: Scenario, x: ArrayLike, controls: ArrayLike, backoff: float, k: int | None = None
+    scenario: Scenario,
+    x: ArrayLike,
+    controls: ArrayLike,
+    backoff: float,
+    k: int | None = None,
+    discs: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64] | float:
     """min_t [clearance(p_t) − κ σ_p √t] of the exact rollouts of control sequences from x.
 
@@ -78,6 +84,9 @@ def escape_margins(
         The step ``x`` is measured at: rollout position t is checked against the moving
         obstacles where they are at step k + t. Required when the scenario has moving
         obstacles; ignored without them.
+    discs : ndarray, shape (H, n, 3), optional
+        Every disc at steps k + 1 ... k + H (``scenario.obstacles_at(k + 1 + arange(H))``),
+        when the caller has them tabulated: the same margins, without recomputing them.
 
     Returns
     -------
@@ -96,7 +105,9 @@ def escape_margins(
         )
     steps = u.shape[1]
     positions = rollout(x, u, scenario.dt)[..., :2]
-    if scenario.moving_obstacles:
+    if discs is not None and scenario.moving_obstacles:
+        clearance = geometry_clearance(positions, scenario.bounds, discs[:steps])
+    elif scenario.moving_obstacles:
         if k is None:
             raise ValueError(
                 f"k (the step x is at) must be given for scenario {scenario.name!r}, which "
