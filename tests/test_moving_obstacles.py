@@ -274,3 +274,27 @@ def test_draw_scene_puts_the_disc_where_it_is_and_the_gif_moves_it(tmp_path):
             gif.seek(i)
             frames.append(np.asarray(gif.convert("RGB"), dtype=int))
     assert len(frames) == 5 and np.abs(frames[0] - frames[-1]).sum() > 0
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    sx=st.floats(-2.5, 2.5),
+    sy=st.floats(-2.5, 2.5),
+    vx=st.floats(-1.0, 1.0),
+    vy=st.floats(-1.0, 1.0),
+    r=st.floats(0.05, 0.4),
+    bounce=st.booleans(),
+)
+def test_any_linear_obstacle_round_trips_through_a_file_exactly(sx, sy, vx, vy, r, bounce):
+    import tempfile
+    from pathlib import Path
+
+    if np.hypot(sx - 1.5, sy) <= r + 1e-9:
+        return  # on x0: refused (tested above)
+    sc = _moving(sim.MovingObstacle(r, sim.LinearPath((sx, sy), (vx, vy), bounce)))
+    with tempfile.TemporaryDirectory() as folder:
+        again = sim.load_scenario(sc.save(Path(folder) / "m.toml"))
+    (a,) = again.moving_obstacles
+    got = (a.radius, a.path.start, a.path.velocity, a.path.bounce)
+    assert got == (r, (sx, sy), (vx, vy), bounce)
+    assert again.fingerprint() == sc.fingerprint()
