@@ -408,7 +408,7 @@ class Guard:
         seq = np.clip(controls[:H], self.u_lo, self.u_hi)
         if len(seq) < H:
             seq = np.vstack([seq, np.repeat(seq[-1:], H - len(seq), axis=0)])
-        own = float(self.escape_margin(x, seq))
+        own = self._own_margin(x, seq)
         if own >= 0.0:
             return None
         margins = self.escape_margin(x, self.escape_candidates)
@@ -416,6 +416,18 @@ class Guard:
         if not margins[best] > own:
             return None
         return Escape(own, float(margins[best]), self.escape_candidates[best, 0].copy())
+
+    def _own_margin(self, x: NDArray[np.float64], seq: NDArray[np.float64]) -> float:
+        """:meth:`escape_margin` of the one sequence ``seq`` (H, 2): with the discs
+        tabulated, the same arithmetic without its checks (it runs at every step near a
+        moving disc); else :meth:`escape_margin` itself."""
+        ahead = self._ahead
+        if not self._moving or ahead is None or len(ahead) < len(seq):
+            return float(self.escape_margin(x, seq))
+        positions = rollout(x, seq, self.dt)[1:, :2]
+        clear = geometry_clearance(positions, self._bounds, ahead[: len(seq)])
+        spread = float(self.escape_backoff) * self._sigma_step * np.sqrt(np.arange(1, len(seq) + 1))
+        return float(np.min(clear - spread))
 
     def moving_near(self, x: NDArray[np.float64]) -> bool:
         """Whether a moving disc can come within m_1 of the robot in the escape check's H
