@@ -2,7 +2,7 @@
 
 For every built-in scenario (``sim.list_scenarios()``) and seeds 0, 1, 2, the default
 ``mpc.CEC`` and, where the reference is periodic and no obstacle moves, the default GPI
-policy (``gpi.solve_cached``; the GPI refuses moving obstacles): the states, the
+policy (``gpi.solve_cached``; the moving built-ins get the CEC only): the states, the
 controls and every per-step diagnostic of ``Result.info``. ``--out FILE.npz`` saves
 them; ``--compare BEFORE.npz`` then says whether each array is identical (timings
 excluded: keys ending in ``_time``), and lists what is not.
