@@ -12,15 +12,26 @@ executed, in this order (each a :class:`mpc.Fallback`):
    keeps m_1, or does not come closer when the robot is inside it (``"shifted"``);
 5. else stop and turn, driving away when the robot is inside m_1 and that gains
    clearance (``"stop"``);
-6. inside m_1, the controls about to be executed are rolled out; if they linger where the
-   noise can push the robot into an obstacle, the best escape sequence
-   (:mod:`sim.safety.escape`) is executed instead, when it does better (``"escape"``);
+6. inside m_1 — or, with moving obstacles, when a moving disc can reach the robot within
+   the check's H steps — the controls about to be executed are rolled out; if they
+   linger where the noise can push the robot into an obstacle (a moving one where it
+   will be), the best escape sequence (:mod:`sim.safety.escape`) is executed instead,
+   when it does better (``"escape"``);
 7. last, a non-finite control (which no path should produce) is replaced by standing
    still (``"stop"``).
 
 :class:`Guard` also holds the safety geometry those tests use: the signed distances of a
 point to the walls and obstacles, the exact noise-free next position, a step's collision
 bound; the distances of one point are :func:`sim.geometry.point_distances`.
+
+Moving obstacles (:mod:`sim.obstacles`, their motion known exactly): the CEC calls
+:meth:`Guard.set_step` with the step k before :meth:`Guard.choose`; the measured position
+is then judged against the obstacles where they are at k (:meth:`Guard.here_clearance`),
+every next position (the slowed speed, the shifted plan, the stop, a step's collision
+bound) against them at k + 1 (:meth:`Guard.clearance`), and the escape rollout's
+position t against them at k + t. Standing still is not safe next to a disc that comes
+at the robot, so the escape check also runs outside m_1 whenever a moving disc is within
+reach of the next H steps (its speed and the robot's, plus m_1).
 """
 
 from __future__ import annotations
@@ -35,6 +46,7 @@ from scipy.special import ndtr
 
 from mpc.backends import QPResult
 from mpc.plan import Fallback
+from sim.geometry import clearance as geometry_clearance
 from sim.geometry import point_distances
 from sim.model import wrap_angle
 from sim.safety.escape import escape_margins
@@ -152,17 +164,80 @@ class Guard:
         self.u_hi = np.array([sc.v_range[1], sc.w_range[1]])
         self._bounds = tuple(float(b) for b in sc.bounds)
         self._discs = np.ascontiguousarray(sc.obstacles.T, dtype=float)
-        self._distance_buffer = np.empty(4 + len(sc.obstacles))
+        self._discs_here = self._discs
+        self._moving = bool(sc.moving_obstacles)
+        self._k: int | None = None
+        self._ahead: NDArray[np.float64] | None = None
+        n_discs = len(sc.obstacles) + len(sc.moving_obstacles)
+        self._distance_buffer = np.empty(4 + n_discs)
+        #: the largest distance a moving disc covers in one step (m), over the steps a run
+        #: can ask for (0 without moving obstacles)
+        self._moving_step = 0.0
+        if self._moving:
+            from sim.scenario import REFERENCE_HORIZON_ALLOWANCE
+
+            k = np.arange(sc.steps + 1 + REFERENCE_HORIZON_ALLOWANCE)
+            centres = sc.obstacles_at(k)[:, len(sc.obstacles) :, :2]
+            moves = np.diff(centres, axis=0)
+            self._moving_step = float(np.hypot(moves[..., 0], moves[..., 1]).max(initial=0.0))
         self._sigma_step = max(float(sc.noise_std[0]), float(sc.noise_std[1]))
+
+    def set_step(
+        self,
+        k: int,
+        discs: NDArray[np.float64] | None = None,
+        ahead: NDArray[np.float64] | None = None,
+    ) -> None:
+        """The step k the next decisions are made at (needed with moving obstacles).
+
+        ``discs`` (2, 3, n): every disc at steps k and k + 1 as rows of centre x, centre
+        y and radius (the transpose of :meth:`sim.Scenario.obstacles_at`'s, static first),
+        when the caller has them tabulated; else they are computed. ``ahead`` (H', n, 3):
+        every disc at steps k + 1 ... k + H' (H' >= 1, :meth:`sim.Scenario.obstacles_at`'s
+        rows), when tabulated, for the next positions and the escape rollouts. A no-op
+        without moving obstacles.
+        """
+        if not self._moving:
+            return
+        self._k = int(k)
+        self._ahead = ahead
+        if discs is None:
+            discs = np.swapaxes(self.scenario.obstacles_at(np.array([k, k + 1])), 1, 2)
+        self._discs_here = np.ascontiguousarray(discs[0])
+        self._discs = np.ascontiguousarray(discs[1])
+
+    def _positions_clearance(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The clearance of next positions ``p`` (..., 2), at step k + 1."""
+        if not self._moving:
+            return self.scenario.clearance(p)
+        if self._ahead is not None:
+            return geometry_clearance(np.asarray(p, dtype=float), self._bounds, self._ahead[0])
+        return self.scenario.clearance(p, k=self._current_step() + 1)
+
+    def _current_step(self) -> int:
+        if self._k is None:
+            raise ValueError(
+                "Guard.set_step(k) must be called before the guard's decisions on a scenario "
+                "with moving obstacles"
+            )
+        return self._k
 
     # --- geometry ------------------------------------------------------------------------
     def distances(self, px: float, py: float) -> NDArray[np.float64]:
-        """Signed distances of the point (px, py) to the four walls, then each obstacle."""
+        """Signed distances of the point (px, py) to the four walls, then each obstacle
+        (a moving one where it is at step k + 1: (px, py) is a next position)."""
         return point_distances(px, py, self._bounds, self._discs, self._distance_buffer).copy()
 
     def clearance(self, px: float, py: float) -> float:
-        """The clearance of the point (px, py): the least of :meth:`distances`."""
+        """The clearance of the next position (px, py): the least of :meth:`distances`."""
         return float(self.distances(px, py).min())
+
+    def here_clearance(self, px: float, py: float) -> float:
+        """The clearance of the measured position (px, py), moving obstacles at step k."""
+        if not self._moving:
+            return self.clearance(px, py)
+        d = point_distances(px, py, self._bounds, self._discs_here, self._distance_buffer)
+        return float(d.min())
 
     def next_position(self, x: NDArray[np.float64], speed: float) -> tuple[float, float]:
         """The exact noise-free next position from state ``x`` at ``speed`` (clipped)."""
@@ -246,7 +321,7 @@ class Guard:
         stand = min(max(0.0, self.u_lo[0]), self.u_hi[0])
         speeds = np.linspace(float(u[0]), stand, 9)[1:]
         heading = np.array([math.cos(x[2]), math.sin(x[2])])
-        clear = self.scenario.clearance(x[:2] + self.dt * speeds[:, None] * heading)
+        clear = self._positions_clearance(x[:2] + self.dt * speeds[:, None] * heading)
         ok = clear >= keep
         return float(speeds[int(np.argmax(ok))] if ok.any() else speeds[int(np.argmax(clear))])
 
@@ -280,7 +355,7 @@ class Guard:
         N = len(refs)
         if previous is not None and shift < N:
             controls = previous[shift:]  # within the limits already
-            there = float(sc.clearance(rollout(x, controls[:1], self.dt)[1, :2]))
+            there = float(self._positions_clearance(rollout(x, controls[:1], self.dt)[1, :2]))
             if there >= min(self.first_margin, here):
                 return Fallback.SHIFTED, np.vstack(
                     [controls, np.repeat(controls[-1:], shift, axis=0)]
@@ -293,9 +368,9 @@ class Guard:
         if here < self.first_margin:
             speeds = np.linspace(sc.v_range[0], sc.v_range[1], 5)
             heading = np.array([math.cos(x[2]), math.sin(x[2])])
-            clear = sc.clearance(x[:2] + self.dt * speeds[:, None] * heading)
+            clear = self._positions_clearance(x[:2] + self.dt * speeds[:, None] * heading)
             best = int(np.argmax(clear))
-            if clear[best] > float(sc.clearance(x[:2] + self.dt * v * heading)):
+            if clear[best] > float(self._positions_clearance(x[:2] + self.dt * v * heading)):
                 v = float(speeds[best])
         controls = np.zeros((N, 2))
         controls[:] = np.clip(0.0, *sc.v_range), 0.0
@@ -304,8 +379,15 @@ class Guard:
         return Fallback.STOP, controls
 
     def escape_margin(self, x: ArrayLike, controls: ArrayLike) -> NDArray[np.float64] | float:
-        """:func:`sim.safety.escape.escape_margins` with κ_e = ``escape_backoff``."""
-        return escape_margins(self.scenario, x, controls, self.escape_backoff)
+        """:func:`sim.safety.escape.escape_margins` with κ_e = ``escape_backoff`` (from the
+        step k of :meth:`set_step` when the obstacles move)."""
+        if not self._moving:
+            return escape_margins(self.scenario, x, controls, self.escape_backoff)
+        k = self._current_step()
+        ahead = self._ahead
+        if ahead is not None and len(ahead) < np.shape(controls)[-2]:
+            ahead = None  # fewer steps tabulated than the rollout's: computed
+        return escape_margins(self.scenario, x, controls, self.escape_backoff, k=k, discs=ahead)
 
     def escape(
         self, x: NDArray[np.float64], controls: NDArray[np.float64], here: float
@@ -316,15 +398,17 @@ class Guard:
         ``escape_steps`` controls are rolled out exactly; if the rollout comes within
         κ_e σ_p √t of an obstacle or wall at some step t (:meth:`escape_margin` < 0),
         the candidate that keeps the largest such margin is taken, when it does better.
-        (Outside m_1 the check would fight the plan: see docs/design/escape.md.)
+        (Outside m_1 the check would fight the plan: see docs/design/escape.md.) With
+        moving obstacles also outside m_1 when one is within reach (:meth:`moving_near`):
+        there a plan that stands still can be run into.
         """
         H = self.escape_steps
-        if H is None or here >= self.first_margin:
+        if H is None or (here >= self.first_margin and not self.moving_near(x)):
             return None
         seq = np.clip(controls[:H], self.u_lo, self.u_hi)
         if len(seq) < H:
             seq = np.vstack([seq, np.repeat(seq[-1:], H - len(seq), axis=0)])
-        own = float(self.escape_margin(x, seq))
+        own = self._own_margin(x, seq)
         if own >= 0.0:
             return None
         margins = self.escape_margin(x, self.escape_candidates)
@@ -332,6 +416,29 @@ class Guard:
         if not margins[best] > own:
             return None
         return Escape(own, float(margins[best]), self.escape_candidates[best, 0].copy())
+
+    def _own_margin(self, x: NDArray[np.float64], seq: NDArray[np.float64]) -> float:
+        """:meth:`escape_margin` of the one sequence ``seq`` (H, 2): with the discs
+        tabulated, the same arithmetic without its checks (it runs at every step near a
+        moving disc); else :meth:`escape_margin` itself."""
+        ahead = self._ahead
+        if not self._moving or ahead is None or len(ahead) < len(seq):
+            return float(self.escape_margin(x, seq))
+        positions = rollout(x, seq, self.dt)[1:, :2]
+        clear = geometry_clearance(positions, self._bounds, ahead[: len(seq)])
+        spread = float(self.escape_backoff) * self._sigma_step * np.sqrt(np.arange(1, len(seq) + 1))
+        return float(np.min(clear - spread))
+
+    def moving_near(self, x: NDArray[np.float64]) -> bool:
+        """Whether a moving disc can come within m_1 of the robot in the escape check's H
+        steps: its edge nearer than H (v_max dt + its largest step) + m_1 at step k."""
+        if not self._moving or self.escape_steps is None:
+            return False
+        n_static = len(self.scenario.obstacles)
+        discs = self._discs_here[:, n_static:]
+        edge = np.hypot(x[0] - discs[0], x[1] - discs[1]) - discs[2]
+        reach = self.escape_steps * (self.u_hi[0] * self.dt + self._moving_step)
+        return bool(edge.min() < reach + self.first_margin)
 
     def finite(self, u: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """Step 7: standing still (within the limits) when ``u`` is not finite, else None."""

@@ -123,13 +123,26 @@ class Result:
 
     @property
     def clearances(self) -> NDArray[np.float64]:
-        """Signed distance of x_0 ... x_N to the edge of the free space."""
-        return self.scenario.clearance(self.states[:, :2])
+        """Signed distance of x_0 ... x_N to the edge of the free space (each state against
+        the obstacles where they are at its step: moving obstacles move)."""
+        sc = self.scenario
+        if not sc.moving_obstacles:
+            return sc.clearance(self.states[:, :2])
+        return sc.clearance(self.states[:, :2], k=np.arange(len(self.states)))
 
     @property
     def collisions(self) -> int:
-        """Number of steps k = 1 ... N at which the robot is outside the free space."""
-        return int(np.count_nonzero(self.scenario.in_collision(self.states[1:, :2])))
+        """Number of steps k = 1 ... N at which the robot is outside the free space (the
+        moving obstacles where they are at step k)."""
+        return int(np.count_nonzero(self.collision_mask[1:]))
+
+    @property
+    def collision_mask(self) -> NDArray[np.bool_]:
+        """Whether x_k is outside the free space at step k, for k = 0 ... N."""
+        sc = self.scenario
+        if not sc.moving_obstacles:
+            return sc.in_collision(self.states[:, :2])
+        return sc.in_collision(self.states[:, :2], k=np.arange(len(self.states)))
 
     @property
     def min_clearance(self) -> float:
@@ -375,7 +388,9 @@ def check_reference_horizon(
 _REFERENCE_DECIMALS = 12
 
 
-def _problem_parts(scenario: Scenario, table: NDArray[np.float64]) -> dict[str, NDArray]:
+def _problem_parts(
+    scenario: Scenario, table: NDArray[np.float64], moving_steps: int
+) -> dict[str, NDArray]:
     """What a controller built for ``scenario`` depends on, by name (see
     :func:`check_controller_scenario`)."""
     period = -1.0 if scenario.period is None else float(scenario.period)
@@ -387,6 +402,9 @@ def _problem_parts(scenario: Scenario, table: NDArray[np.float64]) -> dict[str, 
         "noise_std": np.array(scenario.noise_std),
         "limits (v_range and w_range)": np.array([*scenario.v_range, *scenario.w_range]),
     }
+    if scenario.moving_obstacles:  # (only then: a static problem's digest is unchanged)
+        k = np.arange(moving_steps)
+        parts["moving obstacles"] = np.round(scenario.obstacles_at(k), _REFERENCE_DECIMALS)
     return {
         name: np.ascontiguousarray(part, dtype=np.float64) + 0.0 for name, part in parts.items()
     }
@@ -409,7 +427,8 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
     problem: the same reference — its period and its values at every step the run
     measures and the controller reads (one period for a periodic reference; else
     k = 0 ... ``scenario.steps`` + max(H, 1) − 1, H the controller's ``horizon``
-    attribute, 0 without one) — and the same obstacles, bounds, ``dt``, ``noise_std``
+    attribute, 0 without one) — the same moving obstacles (their discs at every step
+    the run reads) and the same obstacles, bounds, ``dt``, ``noise_std``
     (the controllers' safety back-offs depend on it), ``v_range`` and ``w_range``. What
     a feedback controller does not depend on may differ: the start ``x0``, the run length
     ``steps`` (``course().replace(steps=100)`` runs a controller built for the 240-step
@@ -456,11 +475,16 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
         )
         mine = _reference_table(own, n, context + " (the controller's scenario)")
         theirs = _reference_table(scenario, n, context + " (the run's scenario)")
-    ours, others = _problem_parts(own, mine), _problem_parts(scenario, theirs)
+    n_moving = scenario.steps + max(horizon, 1)  # the steps of the run's discs read
+    ours = _problem_parts(own, mine, n_moving)
+    others = _problem_parts(scenario, theirs, n_moving)
     differ = [
         name
-        for name in ours
-        if ours[name].shape != others[name].shape or not np.array_equal(ours[name], others[name])
+        for name in {**ours, **others}
+        if name not in ours
+        or name not in others
+        or ours[name].shape != others[name].shape
+        or not np.array_equal(ours[name], others[name])
     ]
     if not differ:
         return
