@@ -208,7 +208,8 @@ class CEC:
         ``rescue_solver`` resolved to the backends' names, the time step ``dt``, the
         start-of-run back-offs ``margins``, the ``escape_candidates`` and the fresh
         controller's ``plan`` (None), ``fallback_count`` (0) and ``risk_spent`` (0.0)
-        (``halfspace_guide`` and ``guide_reach`` only when the guide is on):
+        (``halfspace_guide`` and ``guide_reach`` only when the guide is on, ``gap_hull``
+        only when it is on):
         the same keys and values :func:`sim.certify.controller_settings` read from the
         CEC's attributes before the settings were grouped, so a certification recorded
         then resumes. Depends on the settings and the scenario only, not on the runs.
@@ -217,6 +218,8 @@ class CEC:
         if not self.settings.sqp.halfspace_guide:
             # off, they change nothing: a certification recorded before they existed resumes
             del out["halfspace_guide"], out["guide_reach"]
+        if not self.settings.sqp.gap_hull:
+            del out["gap_hull"]
         out.update(
             solver=self.solver,
             rescue_solver=self.rescue_solver,
@@ -558,6 +561,7 @@ def _qp_arguments(
         first_step_penalty=slacks.first_step_penalty,
         halfspace_guide=settings.sqp.halfspace_guide,
         guide_reach=settings.sqp.guide_reach,
+        gap_hull=settings.sqp.gap_hull,
     )
 
 

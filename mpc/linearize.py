@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim.model import jacobian_control, jacobian_state
 
-__all__ = ["guided_normals", "halfspaces", "linearize", "unwrap_headings"]
+__all__ = ["guided_normals", "halfspaces", "hull_normals", "linearize", "unwrap_headings"]
 
 
 #: A nominal position closer than this (m) to an obstacle's centre has no direction from
@@ -207,4 +207,82 @@ def guided_normals(
     # the guide only where it is less in the reference's way than the nominal's normal
     use = inside & (np.einsum("tjk,tjk->tj", guide, e) > np.einsum("tjk,tjk->tj", out, e))
     out[use] = guide[use]
+    return out
+
+
+def hull_normals(
+    positions: ArrayLike,
+    obstacles: ArrayLike,
+    margins: ArrayLike,
+    normals: ArrayLike,
+) -> NDArray[np.float64]:
+    """Normals of the common tangent of two obstacles whose back-offs close the gap.
+
+    Two discs i, j whose back-off discs overlap at step t (‖c_i − c_j‖ < ρ_ti + ρ_tj,
+    ρ = r + m_t) leave no way between them, but their two tangent half-spaces at a nominal
+    p̄_t in front of the gap meet in a corner: a plan there sees every way out as moving
+    away from the reference, and stays (the corner is a fixed point of the
+    linearisation, as the tangent line of one obstacle is). Where p̄_t lies in front of
+    the straight side of the pair's convex hull (its projection on the outer common
+    tangent between the two tangent points, on p̄_t's side of the centre line), both
+    obstacles take that tangent's normal ``n = s u + σ √(1 − s²) u⊥`` (u the unit vector
+    c_i → c_j, s = (r_i − r_j) / ‖c_j − c_i‖, σ the side), so the plan slides along the
+    pair instead. The half-space ``nᵀ p >= nᵀ c_i + ρ_ti = nᵀ c_j + ρ_tj`` holds neither
+    disc (it excludes the hull), so each row stays safe; the first step, the one
+    executed, keeps the nominal's normals.
+
+    Parameters
+    ----------
+    positions : array_like, shape (N, 2)
+        Nominal positions p̄_t.
+    obstacles : array_like, shape (n, 3)
+        Circles (x, y, radius).
+    margins : array_like, shape (N,)
+        Back-off m_t.
+    normals : array_like, shape (N, n, 2)
+        The normals used elsewhere (:func:`halfspaces` or :func:`guided_normals`).
+
+    Returns
+    -------
+    ndarray, shape (N, n, 2)
+        Unit normals.
+    """
+    positions = np.asarray(positions, dtype=float)
+    obstacles = np.asarray(obstacles, dtype=float)
+    out = np.array(normals, dtype=float, copy=True)
+    n_obs = len(obstacles)
+    if n_obs < 2:
+        return out
+    i, j = np.triu_indices(n_obs, 1)
+    ci, cj = obstacles[i, :2], obstacles[j, :2]
+    ri, rj = obstacles[i, 2], obstacles[j, 2]
+    chord = cj - ci  # (P, 2)
+    dist = np.hypot(chord[:, 0], chord[:, 1])
+    m = np.asarray(margins, dtype=float)
+    # closed for the executed step's back-off m_1 (the later, wider back-offs would close
+    # gaps the robot does pass through)
+    closed = np.broadcast_to(dist < ri + rj + 2.0 * m[0], (len(m), len(dist))).copy()
+    closed &= (dist > np.abs(ri - rj))[None, :]  # neither disc inside the other
+    closed[0] = False  # the executed step keeps the nominal's normals
+    if not closed.any():
+        return out
+    u = chord / np.where(dist > 0.0, dist, 1.0)[:, None]
+    perp = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    s = (ri - rj) / np.where(dist > 0.0, dist, 1.0)
+    rel = positions[:, None, :] - ci[None, :, :]  # (N, P, 2)
+    side = np.where(np.einsum("pk,tpk->tp", perp, rel) >= 0.0, 1.0, -1.0)
+    across = side * np.sqrt(np.clip(1.0 - s**2, 0.0, 1.0))[None, :]
+    n = s[None, :, None] * u[None, :, :] + across[..., None] * perp[None, :, :]  # (N, P, 2)
+    # the tangent points c + ρ n, and where p̄_t projects between them
+    rho_i = ri[None, :] + m[:, None]
+    rho_j = rj[None, :] + m[:, None]
+    ti = ci[None, :, :] + rho_i[..., None] * n
+    seg = cj[None, :, :] + rho_j[..., None] * n - ti
+    along = np.einsum("tpk,tpk->tp", positions[:, None, :] - ti, seg)
+    use = closed & (along >= 0.0) & (along <= np.einsum("tpk,tpk->tp", seg, seg))
+    if not use.any():
+        return out
+    t_idx, p_idx = np.nonzero(use)
+    out[t_idx, i[p_idx]] = n[t_idx, p_idx]
+    out[t_idx, j[p_idx]] = n[t_idx, p_idx]
     return out

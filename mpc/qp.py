@@ -51,7 +51,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from mpc.layout import QPLayout
-from mpc.linearize import guided_normals, halfspaces, linearize
+from mpc.linearize import guided_normals, halfspaces, hull_normals, linearize
 
 __all__ = ["TrackingQP"]
 
@@ -103,6 +103,9 @@ class TrackingQP:
         ``halfspace_guide``); False: the nominal's normals.
     guide_reach : float or None
         The guide's largest lead over the nominal along the obstacle (m); None: no limit.
+    gap_hull : bool
+        Steps 2 ... N take :func:`mpc.linearize.hull_normals` for pairs of obstacles whose
+        back-offs close the gap between them (``CECSettings``'s ``gap_hull``).
 
     Attributes
     ----------
@@ -139,6 +142,7 @@ class TrackingQP:
         first_step_penalty: float = 1.0,
         halfspace_guide: bool = False,
         guide_reach: float | None = None,
+        gap_hull: bool = False,
     ) -> None:
         N = int(horizon)
         self.horizon = N
@@ -161,6 +165,7 @@ class TrackingQP:
         self.first_step_penalty = float(first_step_penalty)
         self.halfspace_guide = bool(halfspace_guide)
         self.guide_reach = None if guide_reach is None else float(guide_reach)
+        self.gap_hull = bool(gap_hull)
         # per-step penalties: the first step's (the only one not re-planned) is heavier
         rho = np.full(N, self.slack_penalty)
         rho[0] *= self.first_step_penalty
@@ -391,6 +396,9 @@ class TrackingQP:
                     normals,
                     self.guide_reach,
                 )
+            if self.gap_hull:
+                normals = hull_normals(states[1:, :2], self.obstacles, self.margins, normals)
+            if self.halfspace_guide or self.gap_hull:
                 centers = self.obstacles[:, :2]
                 offsets = (
                     normals[..., 0] * centers[:, 0]

@@ -181,6 +181,12 @@ class SQPSettings:
         The guide point's largest lead over the nominal along the obstacle (m), > 0.
         Default 0.25: half a step at 1 m/s, so the guide does not ask for a position the
         robot cannot reach (an unlimited lead sent it the long way round on random-0).
+    gap_hull : bool
+        Where the back-offs of two obstacles overlap (no way between them), steps 2 ... N
+        in front of the pair take the outer common tangent of the two
+        (:func:`mpc.linearize.hull_normals`) instead of each one's own. Default False
+        (the golden runs): the two tangents meet in a corner in front of the closed gap,
+        where a plan stays (random-8).
     solver : str or mpc.backends.Backend
         The QP backend: ``"osqp"`` (default, the fast path), ``"cvxpy"`` or any installed
         qpsolvers name (:func:`mpc.available_solvers`), or a backend object (its
@@ -202,6 +208,7 @@ class SQPSettings:
     linearization_speed: float = 0.1
     halfspace_guide: bool = False
     guide_reach: float = 0.25
+    gap_hull: bool = False
     solver: str | Backend = "osqp"
     solver_options: dict[str, Any] | None = field(default=None)
     accept_inaccurate: bool = True
@@ -220,6 +227,9 @@ class SQPSettings:
         _put(self, "halfspace_guide", bool(self.halfspace_guide))
         reach = check_number("guide_reach", self.guide_reach, 0.0, low_open=True)
         _put(self, "guide_reach", reach)
+        if not isinstance(self.gap_hull, (bool, np.bool_)):
+            raise TypeError(f"gap_hull must be True or False, got {self.gap_hull!r}")
+        _put(self, "gap_hull", bool(self.gap_hull))
         if not isinstance(self.solver, (str, Backend)):
             raise TypeError(
                 f"solver must be a backend name (str) or an mpc.backends.Backend, "
