@@ -53,7 +53,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from mpc.layout import QPLayout
-from mpc.linearize import guided_normals, halfspaces, linearize
+from mpc.linearize import guided_normals, halfspaces, hull_normals, linearize
 
 __all__ = ["TrackingQP"]
 
@@ -106,6 +106,9 @@ class TrackingQP:
         ``halfspace_guide``); False: the nominal's normals.
     guide_reach : float or None
         The guide's largest lead over the nominal along the obstacle (m); None: no limit.
+    gap_hull : bool
+        Steps 2 ... N take :func:`mpc.linearize.hull_normals` for pairs of obstacles whose
+        back-offs close the gap between them (``CECSettings``'s ``gap_hull``).
 
     Attributes
     ----------
@@ -142,6 +145,7 @@ class TrackingQP:
         first_step_penalty: float = 1.0,
         halfspace_guide: bool = False,
         guide_reach: float | None = None,
+        gap_hull: bool = False,
     ) -> None:
         N = int(horizon)
         self.horizon = N
@@ -164,6 +168,7 @@ class TrackingQP:
         self.first_step_penalty = float(first_step_penalty)
         self.halfspace_guide = bool(halfspace_guide)
         self.guide_reach = None if guide_reach is None else float(guide_reach)
+        self.gap_hull = bool(gap_hull)
         # per-step penalties: the first step's (the only one not re-planned) is heavier
         rho = np.full(N, self.slack_penalty)
         rho[0] *= self.first_step_penalty
@@ -410,7 +415,9 @@ class TrackingQP:
         if self.n_obstacles:
             discs = self.obstacles if self.step_obstacles is None else self.step_obstacles
             normals, offsets = halfspaces(states[1:, :2], discs, fallback=x0[:2])
-            if self.halfspace_guide and self.step_obstacles is None:  # static discs only
+            guide = self.halfspace_guide and self.step_obstacles is None  # static discs only
+            hull = self.gap_hull and self.step_obstacles is None
+            if guide:
                 normals = guided_normals(
                     states[1:, :2],
                     references,
@@ -419,6 +426,9 @@ class TrackingQP:
                     normals,
                     self.guide_reach,
                 )
+            if hull:
+                normals = hull_normals(states[1:, :2], self.obstacles, self.margins, normals)
+            if guide or hull:
                 centers = self.obstacles[:, :2]
                 offsets = (
                     normals[..., 0] * centers[:, 0]

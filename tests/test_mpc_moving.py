@@ -141,3 +141,13 @@ def test_a_controller_for_the_moving_scenario_is_refused_on_the_static_one():
     with pytest.raises(ValueError, match="moving obstacles differ"):
         sim.simulate(mpc.CEC(sim.course()), sc, seed=0)
     sim.simulate(ctrl, sc.replace(steps=30), seed=0)  # a shorter run of the same problem
+
+
+def test_the_guide_and_the_gap_hull_leave_moving_discs_alone():
+    """With moving obstacles the guided and hull half-spaces are not used (static only):
+    the runs equal those without the settings, and keep their clearance."""
+    sc = sim.make_scenario("crossing", steps=60)
+    plain = sim.simulate(mpc.CEC(sc), sc, seed=3)
+    both = sim.simulate(mpc.CEC(sc, halfspace_guide=True, gap_hull=True), sc, seed=3)
+    np.testing.assert_array_equal(plain.states, both.states)
+    assert plain.summary()["collisions"] == 0
