@@ -303,34 +303,41 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         raise ValueError(f"{path}: not a usable scenario file: nested too deeply") from None
 
 
+def _typed_table(
+    path: Path, table: Any, types: dict[str, tuple[type, dict[str, Any]]], where: str, name: str
+) -> tuple[str, type, dict[str, Any], dict[str, Any]]:
+    """A table with a ``type`` key naming one of ``types``: (type, class, schema, the other
+    keys converted by the schema); every error names ``path`` and the key (``where``)."""
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: {where} must be a table [{name}], got {_short(table)}")
+    if "type" not in table:
+        raise ValueError(f"{path}: [{name}] needs a type, one of {', '.join(map(repr, types))}")
+    kind = table["type"]
+    if not isinstance(kind, str) or kind not in types:
+        raise ValueError(
+            f"{path}: {where}.type must be one of {', '.join(map(repr, types))}, got {_short(kind)}"
+        )
+    cls, schema = types[kind]
+    keys = {k: v for k, v in table.items() if k != "type"}
+    _check_keys(path, keys, ["type", *schema], f"{where}.")
+    kwargs = {k: _convert(path, f"{where}.{k}", v, schema[k]) for k, v in keys.items()}
+    return kind, cls, schema, kwargs
+
+
 def _scenario_of(path: Path, data: dict) -> Scenario:
     """The scenario of the parsed file ``data`` (every error names ``path``)."""
     _check_keys(path, data, [*_TOP, "reference", "moving_obstacles"], "")
     if "reference" not in data:
         raise ValueError(f"{path}: missing the [reference] table (with at least type = ...)")
-    table = data["reference"]
-    if not isinstance(table, dict):
-        raise ValueError(f"{path}: reference must be a table [reference], got {_short(table)}")
-    if "type" not in table:
-        raise ValueError(
-            f"{path}: [reference] needs a type, one of {', '.join(map(repr, _REFERENCES))}"
-        )
-    ref_type = table["type"]
-    if not isinstance(ref_type, str) or ref_type not in _REFERENCES:
-        raise ValueError(
-            f"{path}: reference.type must be one of {', '.join(map(repr, _REFERENCES))}, "
-            f"got {_short(ref_type)}"
-        )
-    cls, schema = _REFERENCES[ref_type]
-    ref_keys = {k: v for k, v in table.items() if k != "type"}
-    _check_keys(path, ref_keys, ["type", *schema], "reference.")
+    ref_type, cls, schema, kwargs = _typed_table(
+        path, data["reference"], _REFERENCES, "reference", "reference"
+    )
 
     fields = {
         k: _convert(path, k, v, _TOP[k])
         for k, v in data.items()
         if k not in ("reference", "moving_obstacles")
     }
-    kwargs = {k: _convert(path, f"reference.{k}", v, schema[k]) for k, v in ref_keys.items()}
     dt = fields.get("dt", Scenario.dt)
     if "dt" in schema:  # a waypoint path is timed by the scenario's dt
         kwargs.setdefault("dt", dt)
@@ -372,21 +379,9 @@ def _moving_obstacles(path: Path, tables, dt: float) -> list[MovingObstacle]:
             if key not in table:
                 raise ValueError(f"{path}: {where} needs a {key} ({where}.{key} is missing)")
         radius = _convert(path, f"{where}.radius", table["radius"], "float")
-        spec = table["path"]
-        if not isinstance(spec, dict):
-            raise ValueError(
-                f"{path}: {where}.path must be a table [moving_obstacles.path], got {_short(spec)}"
-            )
-        kind = spec.get("type")
-        if not isinstance(kind, str) or kind not in _PATHS:
-            raise ValueError(
-                f"{path}: {where}.path.type must be one of {', '.join(map(repr, _PATHS))}, "
-                f"got {_short(kind)}"
-            )
-        cls, schema = _PATHS[kind]
-        keys = {k: v for k, v in spec.items() if k != "type"}
-        _check_keys(path, keys, ["type", *schema], f"{where}.path.")
-        kwargs = {k: _convert(path, f"{where}.path.{k}", v, schema[k]) for k, v in keys.items()}
+        kind, cls, _, kwargs = _typed_table(
+            path, table["path"], _PATHS, f"{where}.path", "moving_obstacles.path"
+        )
         if kind == "linear":
             for key in ("start", "velocity"):
                 if key not in kwargs:
