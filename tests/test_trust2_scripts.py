@@ -5,7 +5,7 @@ new script is covered without editing this file). Its options are read from its
 ``--help``; every option that takes a value is given bad values from :data:`BAD` (an
 option missing there fails the test: add its bad values). Each bad call must end with
 exit status 2, exactly one stderr line starting ``error:`` that names the option, nothing
-on stdout, no traceback, nothing computed and no file written, in less than 3 s.
+on stdout, no traceback, nothing computed and no file written, in less than LIMIT_S (10 s: a hang guard).
 
 The full matrix runs in this process (the script run as ``__main__`` by :mod:`runpy`,
 with the simulation, evaluation, certification, solver and subprocess entry points made
@@ -41,7 +41,9 @@ SCRIPTS = sorted(
     if not p.name.startswith("_")  # a helper module of the scripts, not a script
 )
 IDS = [str(p.relative_to(ROOT)) for p in SCRIPTS]
-LIMIT_S = 3.0
+#: A refusal must come at once: a hang guard, generous because the same machine kind has
+#: been 3-4 x slower on some days (what is computed is checked by the patched entry points).
+LIMIT_S = 10.0
 
 #: Bad values per option (the same option means the same thing in every script).
 BAD: dict[str, list[str]] = {
