@@ -5,7 +5,8 @@ new script is covered without editing this file). Its options are read from its
 ``--help``; every option that takes a value is given bad values from :data:`BAD` (an
 option missing there fails the test: add its bad values). Each bad call must end with
 exit status 2, exactly one stderr line starting ``error:`` that names the option, nothing
-on stdout, no traceback, nothing computed and no file written, in less than LIMIT_S (10 s: a hang guard).
+on stdout, no traceback, nothing computed and no file written, within LIMIT_S (10 s: a
+hang guard).
 
 The full matrix runs in this process (the script run as ``__main__`` by :mod:`runpy`,
 with the simulation, evaluation, certification, solver and subprocess entry points made
