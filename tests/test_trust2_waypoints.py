@@ -73,12 +73,19 @@ def _check_speed(w: sim.Waypoints, points, per_piece: int = 2000) -> None:
     off = np.hypot(*(p - expected).T)
     assert off.max() <= 1e-3 * step, f"a step is {off.max() / step:.3g} steps off its arc length"
     # so every step is as long as declared: a chord is never longer than its arc, and no
-    # shorter than 1 % where the heading turns by less than 0.3 rad in a step
+    # shorter than 1 % where the path's tangent turns in all by less than 0.14 rad within
+    # the step (every tangent is then within 0.14 rad of the first: chord >= arc cos 0.14
+    # = 0.990 arc); the turning is summed over 32 pieces of each step on the independent
+    # table (a step's end headings alone miss an S-bend inside it)
     chords = np.hypot(*np.diff(p, axis=0).T)
     full = chords[:-1] if not w.closed else chords  # an open path's last step is shorter
     assert chords.max() <= step * (1 + 1e-6)
-    turn = np.abs(sim.wrap_angle(np.diff(w(k)[:, 2])))[: len(full)]
-    gentle = turn < 0.3
+    sub = (k[: len(full), None] + np.linspace(0.0, 1.0, 33)) * step
+    q = spline(parameter(np.minimum(sub, w.length)))  # (steps, 33, 2)
+    d = np.diff(q, axis=1)
+    direction = np.arctan2(d[..., 1], d[..., 0])
+    turning = np.abs(sim.wrap_angle(np.diff(direction, axis=1))).sum(axis=1)
+    gentle = turning < 0.14
     assert np.all(np.abs(full[gentle] / step - 1.0) <= 0.01)
 
 
