@@ -93,6 +93,34 @@ def solve_mdp(
     return v, actions, result
 
 
+def _checked(
+    scenario: Scenario,
+    grid: Grid | None,
+    params: Parameters | None,
+    backend: str,
+    kwargs: dict,
+    options: tuple,
+) -> tuple[Grid, Parameters, tuple[float, int, int]]:
+    """:func:`solve`'s arguments checked: the grid, the parameters and (tol, max_iters,
+    eval_sweeps)."""
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    options = check_options(*options)
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be 'numpy' or 'ray', got {backend!r}")
+    grid = Grid.default() if grid is None else grid
+    if params is None:
+        params = Parameters(**kwargs)
+    elif kwargs:
+        raise ValueError(f"give either params or keyword parameters, got both: {sorted(kwargs)}")
+    if backend == "ray" and (scenario.period is None or scenario.moving_obstacles):
+        raise ValueError(
+            "backend='ray' solves periodic references without moving obstacles only; "
+            "this scenario is one backward sweep (gpi.backward), use backend='numpy'"
+        )
+    return grid, params, options
+
+
 def solve(
     scenario: Scenario,
     grid: Grid | None = None,
@@ -144,22 +172,10 @@ def solve(
         Naming the parameter and the value, for a bad ``tol``, ``max_iters``,
         ``eval_sweeps``, ``backend``, ``workers`` or cost parameter.
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-    tol, max_iters, eval_sweeps = check_options(tol, max_iters, eval_sweeps)
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be 'numpy' or 'ray', got {backend!r}")
-    grid = Grid.default() if grid is None else grid
-    if params is None:
-        params = Parameters(**kwargs)
-    elif kwargs:
-        raise ValueError(f"give either params or keyword parameters, got both: {sorted(kwargs)}")
+    grid, params, (tol, max_iters, eval_sweeps) = _checked(
+        scenario, grid, params, backend, kwargs, (tol, max_iters, eval_sweeps)
+    )
     if scenario.period is None or scenario.moving_obstacles:
-        if backend == "ray":
-            raise ValueError(
-                "backend='ray' solves periodic references without moving obstacles only; "
-                "this scenario is one backward sweep (gpi.backward), use backend='numpy'"
-            )
         values, actions, result = backward_induction(
             scenario, grid, params, tol=tol, max_iters=max_iters, progress=progress
         )

@@ -118,6 +118,22 @@ def unwrap_headings(heading: float, angles: ArrayLike) -> NDArray[np.float64]:
     return heading + np.cumsum(steps)
 
 
+def _passage_directions(
+    inside: NDArray[np.bool_], references: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Per obstacle, the unit direction from the first to the last reference inside its
+    back-off disc (``inside``, (N, n)); the first one's heading when they coincide."""
+    n_steps = len(references)
+    first = np.argmax(inside, axis=0)
+    last = n_steps - 1 - np.argmax(inside[::-1], axis=0)
+    chord = references[last, :2] - references[first, :2]  # (n, 2)
+    heading = references[first, 2]
+    length = np.hypot(chord[:, 0], chord[:, 1])
+    short = length < 1e-9
+    chord[short] = np.stack([np.cos(heading[short]), np.sin(heading[short])], axis=1)
+    return chord / np.hypot(chord[:, 0], chord[:, 1])[:, None]
+
+
 def guided_normals(
     positions: ArrayLike,
     references: ArrayLike,
@@ -128,13 +144,11 @@ def guided_normals(
 ) -> NDArray[np.float64]:
     """Obstacle normals that lead the plan round an obstacle on one side.
 
-    The tangent half-space of :func:`halfspaces` is linearised about the nominal
-    position p̄_t. When the nominal has stopped in front of an obstacle that the
-    reference runs through (the previous plan, shifted, stalls at the tangent line), every
-    step gets the same half-plane, and the plan that stays at the line is the QP's
-    optimum: the robot waits there until the noise breaks the symmetry. Here, for step
-    t >= 2 and obstacle j whose back-off disc (radius ρ_tj = r_j + m_t) holds the
-    reference r_t, a guide point is put on that circle beside the reference:
+    A nominal stopped in front of an obstacle the reference runs through gets the same
+    tangent half-plane at every step, and staying at the line is then the QP's optimum
+    (``docs/design/tracking-quality.md``). Here, for step t >= 2 and obstacle j whose
+    back-off disc (radius ρ_tj = r_j + m_t) holds r_t, a guide point is put on that
+    circle beside the reference:
 
     * the passage's direction d_j runs from the first to the last reference of the
       horizon inside the disc (the reference's heading when there is one), d_j⊥ its left
@@ -176,7 +190,6 @@ def guided_normals(
     references = np.asarray(references, dtype=float)
     obstacles = np.asarray(obstacles, dtype=float)
     out = np.array(normals, dtype=float, copy=True)
-    n_steps = len(references)
     centers = obstacles[:, :2]
     rho = obstacles[None, :, 2] + np.asarray(margins, dtype=float)[:, None]  # (N, n)
     e = references[:, None, :2] - centers[None, :, :]  # (N, n, 2)
@@ -185,15 +198,7 @@ def guided_normals(
     hit = inside.any(axis=0)
     if not hit.any():
         return out
-    # the passage's direction: from the first to the last reference inside, per obstacle
-    first = np.argmax(inside, axis=0)
-    last = n_steps - 1 - np.argmax(inside[::-1], axis=0)
-    chord = references[last, :2] - references[first, :2]  # (n, 2)
-    heading = references[first, 2]
-    length = np.hypot(chord[:, 0], chord[:, 1])
-    short = length < 1e-9
-    chord[short] = np.stack([np.cos(heading[short]), np.sin(heading[short])], axis=1)
-    d = chord / np.hypot(chord[:, 0], chord[:, 1])[:, None]
+    d = _passage_directions(inside, references)
     perp = np.stack([-d[:, 1], d[:, 0]], axis=1)
     a = np.einsum("jk,tjk->tj", d, e)
     nominal = positions[:, None, :] - centers[None, :, :]

@@ -413,35 +413,46 @@ class TrackingQP:
         dyn[0] = x0
         self._upper_dyn[:] = dyn
         if self.n_obstacles:
-            discs = self.obstacles if self.step_obstacles is None else self.step_obstacles
-            normals, offsets = halfspaces(states[1:, :2], discs, fallback=x0[:2])
-            guide = self.halfspace_guide and self.step_obstacles is None  # static discs only
-            hull = self.gap_hull and self.step_obstacles is None
-            if guide:
-                normals = guided_normals(
-                    states[1:, :2],
-                    references,
-                    self.obstacles,
-                    self.margins,
-                    normals,
-                    self.guide_reach,
-                )
-            if hull:
-                normals = hull_normals(states[1:, :2], self.obstacles, self.margins, normals)
-            if guide or hull:
-                centers = self.obstacles[:, :2]
-                offsets = (
-                    normals[..., 0] * centers[:, 0]
-                    + normals[..., 1] * centers[:, 1]
-                    + self.obstacles[:, 2]
-                )
-            self.normals, self.offsets = normals, offsets
-            src[n_a + 2 * N : self._n_varying] = normals.ravel()
-            np.add(offsets, self.margins[:, None], out=self._lower_obs)
+            self._update_obstacle_rows(x0, states, references, src[n_a + 2 * N : self._n_varying])
         np.take(src, self._a_gather, out=self.A.data)
         # linear cost: −2 w Q r for the positions, −2 w q_heading α for the headings
         self._cost_states[:, :2] = -self._w_col * (references[:, :2] @ self._twoQw)
         self._cost_states[:, 2] = -self._wq * references[:, 2]
+
+    def _update_obstacle_rows(
+        self,
+        x0: NDArray[np.float64],
+        states: NDArray[np.float64],
+        references: NDArray[np.float64],
+        rows: NDArray[np.float64],
+    ) -> None:
+        """The obstacles' half-spaces about the nominal (guided, or hulled, where set):
+        their normals into ``rows`` (A's varying entries) and their bounds in place."""
+        discs = self.obstacles if self.step_obstacles is None else self.step_obstacles
+        normals, offsets = halfspaces(states[1:, :2], discs, fallback=x0[:2])
+        guide = self.halfspace_guide and self.step_obstacles is None  # static discs only
+        hull = self.gap_hull and self.step_obstacles is None
+        if guide:
+            normals = guided_normals(
+                states[1:, :2],
+                references,
+                self.obstacles,
+                self.margins,
+                normals,
+                self.guide_reach,
+            )
+        if hull:
+            normals = hull_normals(states[1:, :2], self.obstacles, self.margins, normals)
+        if guide or hull:
+            centers = self.obstacles[:, :2]
+            offsets = (
+                normals[..., 0] * centers[:, 0]
+                + normals[..., 1] * centers[:, 1]
+                + self.obstacles[:, 2]
+            )
+        self.normals, self.offsets = normals, offsets
+        rows[:] = normals.ravel()
+        np.add(offsets, self.margins[:, None], out=self._lower_obs)
 
     def dynamics(
         self,

@@ -498,6 +498,24 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
     )
 
 
+def _checked_run(controller: Any, scenario: Any, seed: Any, noise: Any) -> tuple[int | None, bool]:
+    """:func:`simulate`'s arguments checked: (seed, noise)."""
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    if not callable(controller):
+        raise TypeError(f"controller must be callable, got {controller!r}")
+    return check_seed("seed", seed), check_bool("noise", noise)
+
+
+def _noise_draws(scenario: Scenario, seed: int | None, noise: bool) -> NDArray[np.float64]:
+    """The (steps, 3) motion noise of a run: ``default_rng(seed)`` normals scaled by the
+    standard deviations, or zeros without noise."""
+    n = scenario.steps
+    if not noise:
+        return np.zeros((n, 3))
+    return np.random.default_rng(seed).standard_normal((n, 3)) * np.asarray(scenario.noise_std)
+
+
 def simulate(
     controller: Controller,
     scenario: Scenario,
@@ -512,9 +530,8 @@ def simulate(
     Parameters
     ----------
     controller : callable
-        ``controller(k, x) -> (2,)``; its ``reset()`` is called first if it has one, and
-        its ``step_info()`` after every call if it has one (collected in
-        :attr:`Result.info`).
+        ``controller(k, x) -> (2,)``; its ``reset()``, if any, is called first, its
+        ``step_info()``, if any, after every call (into :attr:`Result.info`).
     scenario : Scenario
         What to run.
     seed : int, optional
@@ -529,33 +546,20 @@ def simulate(
     Raises
     ------
     TypeError
-        If ``scenario`` is not a :class:`Scenario`, ``controller`` is not callable,
-        ``seed`` is not None or an int, ``noise`` is not a bool, or ``step_info()`` returns
-        something other than a dict of bool/int/float/str.
+        For a wrong type of argument, or a ``step_info()`` that is not a dict of
+        bool/int/float/str.
     ValueError
         If ``seed`` < 0; if the controller returns a control that is not 2 finite numbers
-        (the message names the step and the value; finite controls outside the limits are
-        clipped and counted); if ``step_info()`` changes its keys; or if the reference is
-        not finite at a step of the run (naming ``reference``, the step and the value);
-        if the controller was built for a scenario posing another problem, or its
-        reference is not finite at a step its horizon reads
-        (:func:`check_controller_scenario`).
+        (naming the step and the value; finite controls outside the limits are clipped
+        and counted); if ``step_info()`` changes its keys; if the reference is not finite
+        at a step of the run or of the controller's horizon, or the controller was built
+        for another problem (:func:`check_controller_scenario`).
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-    if not callable(controller):
-        raise TypeError(f"controller must be callable, got {controller!r}")
-    seed = check_seed("seed", seed)
-    noise = check_bool("noise", noise)
+    seed, noise = _checked_run(controller, scenario, seed, noise)
     n = scenario.steps
     refs = reference_table(scenario.references, n + 1, f"in scenario {scenario.name!r}")
     check_controller_scenario(controller, scenario)
-    if noise:
-        noise_draws = np.random.default_rng(seed).standard_normal((n, 3)) * np.asarray(
-            scenario.noise_std
-        )
-    else:
-        noise_draws = np.zeros((n, 3))
+    noise_draws = _noise_draws(scenario, seed, noise)
     reset = getattr(controller, "reset", None)
     if callable(reset):
         reset()
@@ -567,8 +571,7 @@ def simulate(
     step_times = np.empty(n)
     states[0] = scenario.x0
     states[0, 2] = wrap_angle(states[0, 2])
-    lo = np.array([scenario.v_range[0], scenario.w_range[0]])
-    hi = np.array([scenario.v_range[1], scenario.w_range[1]])
+    lo, hi = np.array([scenario.v_range, scenario.w_range]).T
     clipped = 0
     clock = time.perf_counter
     for k in range(n):

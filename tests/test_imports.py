@@ -168,12 +168,12 @@ def test_no_import_cycle_between_modules():
             visit(module, [module])
 
 
-#: Longest function body (lines after the docstring) in sim, mpc and gpi.
+#: Longest function (from its ``def`` to its last line, docstring included) in sim, mpc, gpi.
 MAX_FUNCTION_LINES = 80
 
 
 def test_no_function_is_longer_than_80_lines():
-    """Every function and method in sim, mpc and gpi fits in 80 lines after its docstring."""
+    """Every function and method in sim, mpc and gpi fits in 80 lines, docstring included."""
     import ast
 
     long = []
@@ -182,13 +182,7 @@ def test_no_function_is_longer_than_80_lines():
             for node in ast.walk(ast.parse(path.read_text())):
                 if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                     continue
-                body = node.body
-                first = body[0]
-                docstring = isinstance(first, ast.Expr) and isinstance(
-                    getattr(first, "value", None), ast.Constant
-                )
-                start = body[1].lineno if docstring and len(body) > 1 else first.lineno
-                lines = node.end_lineno - start + 1
+                lines = node.end_lineno - node.lineno + 1
                 if lines > MAX_FUNCTION_LINES:
                     long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({lines})")
     assert not long, long

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -57,6 +58,57 @@ def _default_name(make_controller: Callable) -> str:
     return str(getattr(func, "__name__", type(func).__name__))
 
 
+def _checked_metrics(metrics: Any, confidence: Any) -> dict[str, Callable[[Result], float]]:
+    """The extra metrics as a dict, checked, and ``confidence`` checked."""
+    if isinstance(confidence, (bool, np.bool_)) or not (
+        isinstance(confidence, (int, float, np.floating)) and 0 < confidence < 1
+    ):
+        raise ValueError(f"confidence must be a number in (0, 1), got {confidence!r}")
+    if metrics is not None and not isinstance(metrics, Mapping):
+        raise TypeError(f"metrics must be a mapping of name to callable, got {metrics!r}")
+    metrics = dict(metrics or {})
+    for name, fn in metrics.items():
+        if not isinstance(name, str) or not callable(fn):
+            raise TypeError(
+                f"metrics must map names to callables of a Result, got {name!r}: {fn!r}"
+            )
+        if name in METRICS:
+            raise ValueError(f"metrics must not redefine the built-in metric {name!r}")
+    return metrics
+
+
+def _evaluation(
+    label: str,
+    scenario: Scenario,
+    seeds: tuple,
+    records: list[RunRecord],
+    workers: int | str,
+    noise: bool,
+    wall: float,
+    confidence: float,
+    metrics: Mapping[str, Callable[[Result], float]],
+) -> Evaluation:
+    """The :class:`Evaluation` of one controller's run records (in the order of ``seeds``)."""
+    step_ms = np.stack([r.step_ms for r in records])
+    keys = records[0].info.keys()
+    pooled = {key: np.concatenate([r.info[key] for r in records]) for key in keys}
+    return Evaluation(
+        name=label,
+        scenario=scenario.name,
+        fingerprint=scenario.fingerprint(),
+        seeds=seeds,
+        runs=tuple(r.summary for r in records),
+        timing=timing_stats(step_ms),
+        noise=bool(noise),
+        workers=str(workers),
+        wall_time_s=wall,
+        confidence=float(confidence),
+        metric_names=METRICS + tuple(metrics),
+        step_ms=step_ms,
+        diagnostics=info_summary(pooled),
+    )
+
+
 def evaluate_many(
     controllers: Mapping[str, Factory],
     scenario: Scenario,
@@ -92,20 +144,7 @@ def evaluate_many(
     seeds = check_seeds(seeds)
     workers = check_workers(workers)
     noise = check_bool("noise", noise)
-    if isinstance(confidence, (bool, np.bool_)) or not (
-        isinstance(confidence, (int, float, np.floating)) and 0 < confidence < 1
-    ):
-        raise ValueError(f"confidence must be a number in (0, 1), got {confidence!r}")
-    if metrics is not None and not isinstance(metrics, Mapping):
-        raise TypeError(f"metrics must be a mapping of name to callable, got {metrics!r}")
-    metrics = dict(metrics or {})
-    for name, fn in metrics.items():
-        if not isinstance(name, str) or not callable(fn):
-            raise TypeError(
-                f"metrics must map names to callables of a Result, got {name!r}: {fn!r}"
-            )
-        if name in METRICS:
-            raise ValueError(f"metrics must not redefine the built-in metric {name!r}")
+    metrics = _checked_metrics(metrics, confidence)
     if workers != 1:
         for label, make in controllers.items():
             check_picklable(f"make_controller ({label!r})", make, workers)
@@ -130,30 +169,20 @@ def evaluate_many(
     for (label, _), records in zip(batches, done):
         for record in records:
             by_label[label][record.seed] = record
-    fingerprint = scenario.fingerprint()
-    out = {}
-    for label in controllers:
-        records = [by_label[label][s] for s in seeds]
-        runs = tuple(r.summary for r in records)
-        step_ms = np.stack([r.step_ms for r in records])
-        keys = records[0].info.keys()
-        pooled = {key: np.concatenate([r.info[key] for r in records]) for key in keys}
-        out[label] = Evaluation(
-            name=label,
-            scenario=scenario.name,
-            fingerprint=fingerprint,
-            seeds=seeds,
-            runs=runs,
-            timing=timing_stats(step_ms),
-            noise=bool(noise),
-            workers=str(workers),
-            wall_time_s=wall,
-            confidence=float(confidence),
-            metric_names=METRICS + tuple(metrics),
-            step_ms=step_ms,
-            diagnostics=info_summary(pooled),
+    return {
+        label: _evaluation(
+            label,
+            scenario,
+            seeds,
+            [by_label[label][s] for s in seeds],
+            workers,
+            noise,
+            wall,
+            confidence,
+            metrics,
         )
-    return out
+        for label in controllers
+    }
 
 
 def evaluate(
@@ -185,11 +214,9 @@ def evaluate(
     workers : None, int or "ray"
         ``None`` or 1: in this process. An int > 1: a pool of that many processes (started
         with 'spawn'; a script calling this needs an ``if __name__ == "__main__":`` guard).
-        ``"ray"``: Ray tasks, on the cluster at ``RAY_ADDRESS`` when it is set, else on a
-        local Ray started here and left running (an already initialised Ray session is used
-        as is). Needs ``pip install safe-tracking[ray]``; the factory and metric functions
-        must be importable on the Ray workers (this package installed there; functions of
-        a script's ``__main__`` are shipped by value, those of other modules by name).
+        ``"ray"``: Ray tasks, on the cluster at ``RAY_ADDRESS`` when set, else on a local
+        Ray started here and left running (needs ``pip install safe-tracking[ray]``; the
+        factory and metrics must be importable on the workers, see the README).
     noise : bool
         Run with motion noise (the default) or noise-free.
     name : str, optional
@@ -230,12 +257,7 @@ def evaluate(
     if name is not None and not isinstance(name, str):
         raise TypeError(f"name must be a str or None, got {name!r}")
     label = _default_name(make_controller) if name is None else name
+    runs = {label: make_controller}
     return evaluate_many(
-        {label: make_controller},
-        scenario,
-        seeds,
-        workers,
-        noise,
-        metrics=metrics,
-        confidence=confidence,
+        runs, scenario, seeds, workers, noise, metrics=metrics, confidence=confidence
     )[label]

@@ -4,8 +4,37 @@
 the kind users bring: a closed loop or an open path through 4-10 waypoints in a box,
 2-6 discs standing on or next to the path, a speed of 0.3-0.6 m/s and the course's noise
 or twice it. Every scenario it returns is feasible by construction, checked as described
-in :func:`random_scenario`; a draw that fails a check is redrawn (from the same
-generator, so the result still depends on the seed alone).
+below; a draw that fails a check is redrawn (from the same generator, so the result
+still depends on the seed alone).
+
+What is drawn, in this order (an option given replaces its draw, the others are drawn
+all the same, so e.g. ``closed=False`` changes only the shape):
+
+- the box: width U(6, 8) m, height U(5, 7) m, centred on the origin;
+- ``closed``: a closed loop or an open path, 1:1;
+- ``points``: 4-10 waypoints, uniform; ``obstacles``: 2-6 discs, uniform;
+- ``speed``: U(0.3, 0.6) m/s; ``noise_scale``: 1 or 2 (the course's noise
+  σ = (0.04, 0.04, 0.004) or twice it), 1:1;
+- the path (:class:`sim.Waypoints`): a loop through waypoints at jittered angles on a
+  smooth closed curve round a centre near the box's, at 75-100 % of the room to
+  0.7 m from the walls; or an open random
+  walk of 1.2-2.4 m steps turning by at most 70°, never within 1.2 m of its earlier
+  waypoints;
+- the obstacles: radius U(0.2, 0.5) m, each centred beside a random point of the path
+  at least 1.5 m along it, its edge at most 0.3 m from that point (so about half of
+  them stand on the path).
+
+A draw is kept only if all of these hold, else everything but the first four items is
+redrawn (up to :data:`MAX_ATTEMPTS` times):
+
+- the path is drivable: its heading turns by at most 0.45 rad a step (0.9 ω_max Δ), it
+  stays 0.5 m inside the box and does not pass within 1 m of itself (points more than
+  2.5 m apart along it);
+- the discs lie inside the box, do not overlap, and the start x0 (the path's first
+  point and heading) has clearance >= :data:`X0_CLEARANCE` = 0.6 m;
+- at least half of the run's reference points are clear, and a route with clearance
+  >= :data:`CLEARANCE` = 0.3 m through x0 and every clear reference point exists
+  (:func:`clearance_route_exists`: a grid of :data:`GRID_STEP` = 0.05 m, conservative).
 
 The registry accepts the names ``random-SEED``, ``random-SEED-open``,
 ``random-SEED-closed`` and any of them followed by ``-noise1x`` or ``-noise2x``
@@ -17,6 +46,7 @@ from __future__ import annotations
 
 import math
 import re
+import warnings
 
 import numpy as np
 from numpy.typing import NDArray
@@ -300,6 +330,59 @@ def _checked_options(
     return seed, closed, points, obstacles, speed, noise_scale, name
 
 
+def _one_draw(
+    rng: np.random.Generator,
+    closed: bool,
+    points: int,
+    obstacles: int,
+    speed: float,
+    noise_std: tuple,
+    half: NDArray[np.float64],
+    name: str,
+) -> Scenario | None:
+    """One draw of the path and the obstacles from ``rng``: the scenario, or None when it
+    fails a check (see the module docstring)."""
+    bounds = (-half[0], half[0], -half[1], half[1])
+    waypoints = _closed_points(rng, points, half) if closed else _open_points(rng, points, half)
+    if waypoints is None:
+        return None
+    try:
+        with warnings.catch_warnings():  # a lap's whole number of steps moves the speed 1-2 %
+            warnings.simplefilter("ignore", UserWarning)
+            path = Waypoints(waypoints, speed=speed, dt=0.5, closed=closed)
+    except ValueError:  # a cusp, or too short a loop
+        return None
+    if closed:
+        table = path(np.arange(path.period))
+        steps = math.ceil(1.5 * path.period)
+    else:
+        table = path(np.arange(path.end_step + 1))
+        steps = path.end_step + 10
+    if not _path_ok(table, closed, half):
+        return None
+    x0 = table[0].copy()
+    discs = _place_obstacles(rng, obstacles, table, x0[:2], half)
+    if discs is None:
+        return None
+    scenario = Scenario(
+        reference=path,
+        obstacles=discs,
+        x0=x0,
+        dt=0.5,
+        steps=steps,
+        noise_std=noise_std,
+        bounds=bounds,
+        name=name,
+    )
+    if scenario.clearance(x0[:2]) < X0_CLEARANCE:
+        return None
+    refs = scenario.references(np.arange(steps + 1))[:, :2]
+    clear = scenario.clearance(refs) >= CLEARANCE + 1.25 * GRID_STEP
+    if clear.mean() < _MIN_CLEAR_SHARE or not clearance_route_exists(scenario):
+        return None
+    return scenario
+
+
 def random_scenario(
     seed: int,
     *,
@@ -312,34 +395,7 @@ def random_scenario(
 ) -> Scenario:
     """A procedural scenario drawn from ``np.random.default_rng(seed)``, feasible by design.
 
-    What is drawn, in this order (an option given replaces its draw, the others are drawn
-    all the same, so e.g. ``closed=False`` changes only the shape):
-
-    - the box: width U(6, 8) m, height U(5, 7) m, centred on the origin;
-    - ``closed``: a closed loop or an open path, 1:1;
-    - ``points``: 4-10 waypoints, uniform; ``obstacles``: 2-6 discs, uniform;
-    - ``speed``: U(0.3, 0.6) m/s; ``noise_scale``: 1 or 2 (the course's noise
-      σ = (0.04, 0.04, 0.004) or twice it), 1:1;
-    - the path (:class:`sim.Waypoints`): a loop through waypoints at jittered angles on a
-      smooth closed curve round a centre near the box's, at 75-100 % of the room to
-      0.7 m from the walls; or an open random
-      walk of 1.2-2.4 m steps turning by at most 70°, never within 1.2 m of its earlier
-      waypoints;
-    - the obstacles: radius U(0.2, 0.5) m, each centred beside a random point of the path
-      at least 1.5 m along it, its edge at most 0.3 m from that point (so about half of
-      them stand on the path).
-
-    A draw is kept only if all of these hold, else everything but the first four items is
-    redrawn (up to :data:`MAX_ATTEMPTS` times):
-
-    - the path is drivable: its heading turns by at most 0.45 rad a step (0.9 ω_max Δ), it
-      stays 0.5 m inside the box and does not pass within 1 m of itself (points more than
-      2.5 m apart along it);
-    - the discs lie inside the box, do not overlap, and the start x0 (the path's first
-      point and heading) has clearance >= :data:`X0_CLEARANCE` = 0.6 m;
-    - at least half of the run's reference points are clear, and a route with clearance
-      >= :data:`CLEARANCE` = 0.3 m through x0 and every clear reference point exists
-      (:func:`clearance_route_exists`: a grid of :data:`GRID_STEP` = 0.05 m, conservative).
+    What is drawn and which draws are kept: the module docstring (:mod:`sim.scenarios.random`).
 
     Parameters
     ----------
@@ -369,10 +425,9 @@ def random_scenario(
     Raises
     ------
     TypeError
-        If ``seed`` is not an int, ``closed`` not a bool or ``name`` not a str.
+        For a wrong type of ``seed``, ``closed`` or ``name``.
     ValueError
-        For an option out of its range (naming it and the value), or if no draw out of
-        :data:`MAX_ATTEMPTS` passes the checks (possible only with extreme options).
+        For an option out of its range, or no feasible draw in :data:`MAX_ATTEMPTS`.
 
     Examples
     --------
@@ -393,51 +448,16 @@ def random_scenario(
         float(rng.uniform(0.3, 0.6)),
         float(rng.choice([1.0, 2.0])),
     )
-    closed = draws[0] if closed is None else closed
-    points = draws[1] if points is None else points
-    obstacles = draws[2] if obstacles is None else obstacles
-    speed = draws[3] if speed is None else speed
-    noise_scale = draws[4] if noise_scale is None else noise_scale
+    given = (closed, points, obstacles, speed, noise_scale)
+    closed, points, obstacles, speed, noise_scale = (
+        d if g is None else g for g, d in zip(given, draws)
+    )
     noise_std = tuple(noise_scale * s for s in _COURSE_NOISE)
-    bounds = (-half[0], half[0], -half[1], half[1])
 
     for _ in range(MAX_ATTEMPTS):
-        waypoints = _closed_points(rng, points, half) if closed else _open_points(rng, points, half)
-        if waypoints is None:
-            continue
-        try:
-            path = Waypoints(waypoints, speed=speed, dt=0.5, closed=closed)
-        except ValueError:  # a cusp, or too short a loop
-            continue
-        if closed:
-            table = path(np.arange(path.period))
-            steps = math.ceil(1.5 * path.period)
-        else:
-            table = path(np.arange(path.end_step + 1))
-            steps = path.end_step + 10
-        if not _path_ok(table, closed, half):
-            continue
-        x0 = table[0].copy()
-        discs = _place_obstacles(rng, obstacles, table, x0[:2], half)
-        if discs is None:
-            continue
-        scenario = Scenario(
-            reference=path,
-            obstacles=discs,
-            x0=x0,
-            dt=0.5,
-            steps=steps,
-            noise_std=noise_std,
-            bounds=bounds,
-            name=name,
-        )
-        if scenario.clearance(x0[:2]) < X0_CLEARANCE:
-            continue
-        refs = scenario.references(np.arange(steps + 1))[:, :2]
-        clear = scenario.clearance(refs) >= CLEARANCE + 1.25 * GRID_STEP
-        if clear.mean() < _MIN_CLEAR_SHARE or not clearance_route_exists(scenario):
-            continue
-        return scenario
+        scenario = _one_draw(rng, closed, points, obstacles, speed, noise_std, half, name)
+        if scenario is not None:
+            return scenario
     raise ValueError(
         f"random_scenario(seed={seed}) found no feasible scenario in {MAX_ATTEMPTS} draws "
         f"with closed={closed}, points={points}, obstacles={obstacles}, speed={speed}, "
