@@ -24,7 +24,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sim.references import Waypoints
-from sim.validation import COORDINATE_LIMIT, check_array, check_bool, check_number
+from sim.validation import (
+    COORDINATE_LIMIT,
+    WrongTypeError,
+    check_array,
+    check_bool,
+    check_number,
+    float_array,
+)
 
 __all__ = ["MAX_MOVING_OBSTACLES", "LinearPath", "MovingObstacle", "path_centres"]
 
@@ -194,10 +201,10 @@ def path_centres(
         return path.centres(k_arr, dt, bounds, radius)
     if isinstance(path, Waypoints):
         return np.asarray(path(k_arr), dtype=float)[..., :2]
-    raw = np.asarray(path(k_arr))
-    if raw.dtype.kind not in "iuf":
-        raise ValueError(f"path(k) must return numbers (x, y), got {raw!r:.120}")
-    out = raw.astype(float)
+    raw = path(k_arr)
+    out = float_array(raw)
+    if out is None:
+        raise WrongTypeError(f"path(k) must return numbers (x, y), got {raw!r:.120}")
     if out.shape != (*k_arr.shape, 2):
         raise ValueError(
             f"path(k) for k of shape {k_arr.shape} must return shape {(*k_arr.shape, 2)}, "
