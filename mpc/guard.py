@@ -30,8 +30,9 @@ is then judged against the obstacles where they are at k (:meth:`Guard.here_clea
 every next position (the slowed speed, the shifted plan, the stop, a step's collision
 bound) against them at k + 1 (:meth:`Guard.clearance`), and the escape rollout's
 position t against them at k + t. Standing still is not safe next to a disc that comes
-at the robot, so the escape check also runs outside m_1 whenever a moving disc is within
-reach of the next H steps (its speed and the robot's, plus m_1).
+at the robot, so the escape check also runs outside m_1 whenever a moving disc, where it
+will be at k + t, is nearer than m_1 plus κ_e σ_p √t plus the farthest the rollout of the
+controls about to be executed can be from the robot at step t (:meth:`Guard.moving_near`).
 """
 
 from __future__ import annotations
@@ -71,10 +72,11 @@ def rollout(
     n = len(controls)
     states = np.empty((n + 1, 3))
     states[0] = x
-    states[1:, 2] = x[2] + dt * np.cumsum(controls[:, 1])
+    # np.add.accumulate is np.cumsum without its wrapper's few microseconds (a hot path)
+    states[1:, 2] = x[2] + dt * np.add.accumulate(controls[:, 1])
     theta = states[:n, 2]
-    states[1:, 0] = x[0] + dt * np.cumsum(controls[:, 0] * np.cos(theta))
-    states[1:, 1] = x[1] + dt * np.cumsum(controls[:, 0] * np.sin(theta))
+    states[1:, 0] = x[0] + dt * np.add.accumulate(controls[:, 0] * np.cos(theta))
+    states[1:, 1] = x[1] + dt * np.add.accumulate(controls[:, 0] * np.sin(theta))
     return states
 
 
@@ -181,6 +183,9 @@ class Guard:
             moves = np.diff(centres, axis=0)
             self._moving_step = float(np.hypot(moves[..., 0], moves[..., 1]).max(initial=0.0))
         self._sigma_step = max(float(sc.noise_std[0]), float(sc.noise_std[1]))
+        #: κ_e σ_p √t of the escape check, t = 1 ... H (the rollout's allowance; m)
+        steps = np.arange(1, (escape_steps or 0) + 1)
+        self._escape_spread = float(escape_backoff) * self._sigma_step * np.sqrt(steps)
 
     def set_step(
         self,
@@ -403,11 +408,13 @@ class Guard:
         there a plan that stands still can be run into.
         """
         H = self.escape_steps
-        if H is None or (here >= self.first_margin and not self.moving_near(x)):
+        if H is None or (here >= self.first_margin and not self._moving):
             return None
         seq = np.clip(controls[:H], self.u_lo, self.u_hi)
         if len(seq) < H:
             seq = np.vstack([seq, np.repeat(seq[-1:], H - len(seq), axis=0)])
+        if here >= self.first_margin and not self.moving_near(x, seq):
+            return None
         own = self._own_margin(x, seq)
         if own >= 0.0:
             return None
@@ -426,18 +433,31 @@ class Guard:
             return float(self.escape_margin(x, seq))
         positions = rollout(x, seq, self.dt)[1:, :2]
         clear = geometry_clearance(positions, self._bounds, ahead[: len(seq)])
-        spread = float(self.escape_backoff) * self._sigma_step * np.sqrt(np.arange(1, len(seq) + 1))
-        return float(np.min(clear - spread))
+        return float((clear - self._escape_spread[: len(seq)]).min())
 
-    def moving_near(self, x: NDArray[np.float64]) -> bool:
-        """Whether a moving disc can come within m_1 of the robot in the escape check's H
-        steps: its edge nearer than H (v_max dt + its largest step) + m_1 at step k."""
-        if not self._moving or self.escape_steps is None:
+    def moving_near(self, x: NDArray[np.float64], seq: NDArray[np.float64] | None = None) -> bool:
+        """Whether a moving disc can come within m_1 of the rollout of the H controls ``seq``.
+
+        With ``seq`` (H, 2) and the discs tabulated (:meth:`set_step`'s ``ahead``): whether
+        for some step t <= H and moving disc j, ``|x − c_j(k + t)| − r_j − L_t − κ_e σ_p √t
+        < m_1``, L_t = dt Σ_{s<t} |v_s| being the farthest the rollout's position t can be
+        from x; otherwise the disc could not bring the rollout's escape margin below m_1 and
+        the check is left to the static rule (inside m_1 only). Without them, the coarser
+        bound: a disc's edge nearer than H (v_max dt + its largest step) + m_1 at step k.
+        """
+        H = self.escape_steps
+        if not self._moving or H is None:
             return False
         n_static = len(self.scenario.obstacles)
+        ahead = self._ahead
+        if seq is not None and ahead is not None and len(ahead) >= H:
+            discs = ahead[:H, n_static:]  # (H, m, 3): the moving discs at k + 1 ... k + H
+            reach = self.dt * np.add.accumulate(np.abs(seq[:H, 0])) + self._escape_spread
+            edge = np.hypot(x[0] - discs[..., 0], x[1] - discs[..., 1]) - discs[..., 2]
+            return bool((edge.min(axis=1) - reach).min() < self.first_margin)
         discs = self._discs_here[:, n_static:]
         edge = np.hypot(x[0] - discs[0], x[1] - discs[1]) - discs[2]
-        reach = self.escape_steps * (self.u_hi[0] * self.dt + self._moving_step)
+        reach = H * (self.u_hi[0] * self.dt + self._moving_step)
         return bool(edge.min() < reach + self.first_margin)
 
     def finite(self, u: NDArray[np.float64]) -> NDArray[np.float64] | None:

@@ -115,7 +115,7 @@ def unwrap_headings(heading: float, angles: ArrayLike) -> NDArray[np.float64]:
     steps[0] = angles[0] - heading
     np.subtract(angles[1:], angles[:-1], out=steps[1:])
     steps = (steps + np.pi) % (2.0 * np.pi) - np.pi
-    return heading + np.cumsum(steps)
+    return heading + np.add.accumulate(steps)  # np.cumsum without its wrapper
 
 
 def _passage_directions(

@@ -40,13 +40,15 @@ def clearance(
         position ``p[i]`` is measured against the discs ``obstacles[i]``.
     """
     xmin, xmax, ymin, ymax = bounds
-    box = np.minimum.reduce(
-        [p[..., 0] - xmin, xmax - p[..., 0], p[..., 1] - ymin, ymax - p[..., 1]]
-    )
+    px, py = p[..., 0], p[..., 1]
+    box = np.minimum(np.minimum(px - xmin, xmax - px), np.minimum(py - ymin, ymax - py))
     if np.size(obstacles) == 0:
         return box
-    centers, radii = obstacles[..., :2], obstacles[..., 2]
-    dist = np.linalg.norm(p[..., None, :] - centers, axis=-1) - radii
+    # sqrt(dx² + dy²): the arithmetic of np.linalg.norm over the last axis, without its
+    # overhead (this runs at every step of a controller near a moving disc)
+    dx = px[..., None] - obstacles[..., 0]
+    dy = py[..., None] - obstacles[..., 1]
+    dist = np.sqrt(dx * dx + dy * dy) - obstacles[..., 2]
     return np.minimum(box, dist.min(axis=-1))
 
 

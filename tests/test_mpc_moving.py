@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.stats import norm
 
 import mpc
@@ -151,3 +153,35 @@ def test_the_guide_and_the_gap_hull_leave_moving_discs_alone():
     both = sim.simulate(mpc.CEC(sc, halfspace_guide=True, gap_hull=True), sc, seed=3)
     np.testing.assert_array_equal(plain.states, both.states)
     assert plain.summary()["collisions"] == 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    k=st.integers(0, 200),
+    px=st.floats(-2.8, 2.8),
+    py=st.floats(-2.8, 2.8),
+    theta=st.floats(-np.pi, np.pi),
+    speeds=st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4),
+    turns=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4),
+)
+def test_a_disc_judged_out_of_reach_keeps_m1_plus_the_spread_from_every_rollout_step(
+    k, px, py, theta, speeds, turns
+):
+    """Guard.moving_near(x, seq) False: at every step t of the rollout of ``seq`` the
+    moving disc (where it is at k + t) is at least m_1 + κ_e σ_p √t away."""
+    sc = _crossing()
+    guard = mpc.CEC(sc).guard
+    H = guard.escape_steps
+    ahead = sc.obstacles_at(k + np.arange(1, H + 1))
+    discs = np.swapaxes(sc.obstacles_at(np.array([k, k + 1])), 1, 2)
+    guard.set_step(k, discs, ahead)
+    guard.first_margin = 0.15
+    x = np.array([px, py, theta])
+    seq = np.column_stack([speeds, turns])
+    if guard.moving_near(x, seq):
+        return
+    positions = mpc.guard.rollout(x, seq, sc.dt)[1:, :2]
+    disc = ahead[:, -1]
+    gap = np.hypot(*(positions - disc[:, :2]).T) - disc[:, 2]
+    spread = guard.escape_backoff * SIGMA * np.sqrt(np.arange(1, H + 1))
+    assert np.all(gap - spread >= guard.first_margin - 1e-12)
