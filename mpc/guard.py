@@ -164,6 +164,8 @@ class Guard:
         self.first_margin = math.inf
         self.u_lo = np.array([sc.v_range[0], sc.w_range[0]])
         self.u_hi = np.array([sc.v_range[1], sc.w_range[1]])
+        #: the largest |v| the limits allow (m/s): a bound on how far a step can go
+        self._fastest = max(abs(float(sc.v_range[0])), abs(float(sc.v_range[1])))
         self._bounds = tuple(float(b) for b in sc.bounds)
         self._discs = np.ascontiguousarray(sc.obstacles.T, dtype=float)
         self._discs_here = self._discs
@@ -443,22 +445,25 @@ class Guard:
         < m_1``, L_t = dt Σ_{s<t} |v_s| being the farthest the rollout's position t can be
         from x; otherwise the disc could not bring the rollout's escape margin below m_1 and
         the check is left to the static rule (inside m_1 only). Without them, the coarser
-        bound: a disc's edge nearer than H (v_max dt + its largest step) + m_1 at step k.
+        bound: a disc's edge nearer than H (|v|_max dt + its largest step) + m_1 at step k
+        (also the finer test's quick exit, with κ_e σ_p √H added).
         """
         H = self.escape_steps
         if not self._moving or H is None:
             return False
         n_static = len(self.scenario.obstacles)
-        ahead = self._ahead
-        if seq is not None and ahead is not None and len(ahead) >= H:
-            discs = ahead[:H, n_static:]  # (H, m, 3): the moving discs at k + 1 ... k + H
-            reach = self.dt * np.add.accumulate(np.abs(seq[:H, 0])) + self._escape_spread
-            edge = np.hypot(x[0] - discs[..., 0], x[1] - discs[..., 1]) - discs[..., 2]
-            return bool((edge.min(axis=1) - reach).min() < self.first_margin)
         discs = self._discs_here[:, n_static:]
-        edge = np.hypot(x[0] - discs[0], x[1] - discs[1]) - discs[2]
-        reach = H * (self.u_hi[0] * self.dt + self._moving_step)
-        return bool(edge.min() < reach + self.first_margin)
+        edge = (np.hypot(x[0] - discs[0], x[1] - discs[1]) - discs[2]).min()
+        reach = H * (self._fastest * self.dt + self._moving_step)
+        ahead = self._ahead
+        if seq is None or ahead is None or len(ahead) < H:
+            return bool(edge < reach + self.first_margin)
+        if edge >= reach + self._escape_spread[-1] + self.first_margin:
+            return False  # out of reach whatever the controls: the finer test is False too
+        discs = ahead[:H, n_static:]  # (H, m, 3): the moving discs at k + 1 ... k + H
+        reach = self.dt * np.add.accumulate(np.abs(seq[:H, 0])) + self._escape_spread
+        edge = np.hypot(x[0] - discs[..., 0], x[1] - discs[..., 1]) - discs[..., 2]
+        return bool((edge.min(axis=1) - reach).min() < self.first_margin)
 
     def finite(self, u: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """Step 7: standing still (within the limits) when ``u`` is not finite, else None."""

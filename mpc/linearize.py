@@ -89,8 +89,8 @@ def halfspaces(
     centers, radii = obstacles[..., :2], obstacles[..., 2]
     diff = positions[:, None, :] - (centers[None, :, :] if centers.ndim == 2 else centers)
     dist = np.hypot(diff[..., 0], diff[..., 1])
-    degenerate = dist < _ON_CENTRE
-    if degenerate.any():
+    if dist.min(initial=np.inf) < _ON_CENTRE:  # (faster than .any() on a mask)
+        degenerate = dist < _ON_CENTRE
         direction = np.broadcast_to(np.array([1.0, 0.0]), centers.shape).copy()
         if fallback is not None:
             alt = np.asarray(fallback, dtype=float) - centers
@@ -100,7 +100,8 @@ def halfspaces(
         diff = np.where(degenerate[..., None], np.broadcast_to(direction, diff.shape), diff)
         dist = np.where(degenerate, 1.0, dist)
     normals = diff / dist[..., None]
-    offsets = normals[..., 0] * centers[..., 0] + normals[..., 1] * centers[..., 1] + radii
+    # n_x c_x + n_y c_y + r (a sum of two terms: the same float operations, fewer calls)
+    offsets = (normals * centers).sum(axis=-1) + radii
     return normals, offsets
 
 
