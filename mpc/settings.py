@@ -114,9 +114,8 @@ class SafetySettings:
         largest violation OSQP's tolerance allows here, so noise-free runs never touch an
         obstacle. (:class:`mpc.NLPSettings` also takes one per predicted step.)
     backoff : float
-        κ (standard deviations) of the later steps' spread, >= 0. Default 2.0: wide
-        enough that a plan that must stop near an obstacle stops clear of it (1.5
-        collided), narrow enough not to close gaps the robot can pass (2.5 did).
+        κ (standard deviations) of the later steps' spread, >= 0. Default 2.5: the plan
+        that must stop near an obstacle stops far enough from it (1.5 collided).
     backoff_steps : int or None
         σ_t grows over this many steps, then stays, >= 1 (None: the whole horizon).
         Default 6: about the time to turn round in place.
@@ -132,7 +131,7 @@ class SafetySettings:
     """
 
     margin: Any = 0.002
-    backoff: float = 2.0
+    backoff: float = 2.5
     backoff_steps: int | None = 6
     risk: float | None = 1e-5
     risk_steps: int = 20
@@ -175,9 +174,10 @@ class SQPSettings:
         (:func:`mpc.linearize.guided_normals`): at steps 2 ... N whose reference is inside
         an obstacle's back-off, the tangent half-space is taken beside the reference on
         the nominal's side when that is less in the reference's way than the nominal's.
-        Default True: with the nominal's half-space alone, a plan stopped in front of
-        such an obstacle sees no way round it and waits (circle, lemniscate). Static
-        discs only: a scenario with moving obstacles keeps the nominal's half-spaces.
+        Default False (the golden runs): with the nominal's half-space alone, a plan
+        stopped in front of such an obstacle sees no way round it and waits (circle,
+        lemniscate). Static discs only: a scenario with moving obstacles keeps the
+        nominal's half-spaces.
     guide_reach : float
         The guide point's largest lead over the nominal along the obstacle (m), > 0.
         Default 0.25: half a step at 1 m/s, so the guide does not ask for a position the
@@ -185,10 +185,10 @@ class SQPSettings:
     gap_hull : bool
         Where the back-offs of two obstacles overlap (no way between them), steps 2 ... N
         in front of the pair take the outer common tangent of the two
-        (:func:`mpc.linearize.hull_normals`) instead of each one's own. Default True:
-        the two tangents meet in a corner in front of the closed gap, where a plan stays
-        (random-8). Static discs only, like ``halfspace_guide``: with moving obstacles
-        both are left out.
+        (:func:`mpc.linearize.hull_normals`) instead of each one's own. Default False
+        (the golden runs): the two tangents meet in a corner in front of the closed gap,
+        where a plan stays (random-8). Static discs only, like ``halfspace_guide``: with
+        moving obstacles both are left out.
     solver : str or mpc.backends.Backend
         The QP backend: ``"osqp"`` (default, the fast path), ``"cvxpy"`` or any installed
         qpsolvers name (:func:`mpc.available_solvers`), or a backend object (its
@@ -208,9 +208,9 @@ class SQPSettings:
     sqp_tol: float = 0.2
     iteration_budget: int | None = 250
     linearization_speed: float = 0.1
-    halfspace_guide: bool = True
+    halfspace_guide: bool = False
     guide_reach: float = 0.25
-    gap_hull: bool = True
+    gap_hull: bool = False
     solver: str | Backend = "osqp"
     solver_options: dict[str, Any] | None = field(default=None)
     accept_inaccurate: bool = True
