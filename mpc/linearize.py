@@ -8,12 +8,22 @@ horizon (:func:`unwrap_headings`).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sim.model import jacobian_control, jacobian_state
 
-__all__ = ["guided_normals", "halfspaces", "hull_normals", "linearize", "unwrap_headings"]
+__all__ = [
+    "ObstaclePairs",
+    "guided_normals",
+    "halfspaces",
+    "hull_normals",
+    "linearize",
+    "obstacle_pairs",
+    "unwrap_headings",
+]
 
 
 #: A nominal position closer than this (m) to an obstacle's centre has no direction from
@@ -190,15 +200,38 @@ def guided_normals(
     positions = np.asarray(positions, dtype=float)
     references = np.asarray(references, dtype=float)
     obstacles = np.asarray(obstacles, dtype=float)
-    out = np.array(normals, dtype=float, copy=True)
+    normals = np.asarray(normals, dtype=float)
     centers = obstacles[:, :2]
     rho = obstacles[None, :, 2] + np.asarray(margins, dtype=float)[:, None]  # (N, n)
     e = references[:, None, :2] - centers[None, :, :]  # (N, n, 2)
     inside = np.einsum("tjk,tjk->tj", e, e) < rho**2
     inside[0] = False  # the executed step keeps the nominal's normal
-    hit = inside.any(axis=0)
-    if not hit.any():
-        return out
+    hit = np.flatnonzero(inside.any(axis=0))
+    if not hit.size:
+        return normals  # unchanged (the same object)
+    # only the obstacles some reference is inside of: the same arithmetic, fewer columns
+    e, inside, own = e[:, hit], inside[:, hit], normals[:, hit]
+    guide = _guides(positions, references, centers[hit], rho[:, hit], e, inside, reach)
+    # the guide only where it is less in the reference's way than the nominal's normal
+    use = inside & (np.einsum("tjk,tjk->tj", guide, e) > np.einsum("tjk,tjk->tj", own, e))
+    own[use] = guide[use]
+    out = normals.copy()
+    out[:, hit] = own
+    return out
+
+
+def _guides(
+    positions: NDArray[np.float64],
+    references: NDArray[np.float64],
+    centers: NDArray[np.float64],
+    rho: NDArray[np.float64],
+    e: NDArray[np.float64],
+    inside: NDArray[np.bool_],
+    reach: float | None,
+) -> NDArray[np.float64]:
+    """The guide normals of :func:`guided_normals`, (N, n, 2), for obstacles of centres
+    ``centers`` with back-off radii ``rho``, ``e`` = r_t − c_j and ``inside`` where r_t is
+    within ρ_tj."""
     d = _passage_directions(inside, references)
     perp = np.stack([-d[:, 1], d[:, 0]], axis=1)
     a = np.einsum("jk,tjk->tj", d, e)
@@ -210,11 +243,56 @@ def guided_normals(
     side[side == 0] = 1.0
     ratio = np.clip(a / rho, -1.0, 1.0)
     across = side[None, :] * np.sqrt(1.0 - ratio**2)
-    guide = ratio[..., None] * d[None, :, :] + across[..., None] * perp[None, :, :]
-    # the guide only where it is less in the reference's way than the nominal's normal
-    use = inside & (np.einsum("tjk,tjk->tj", guide, e) > np.einsum("tjk,tjk->tj", out, e))
-    out[use] = guide[use]
-    return out
+    return ratio[..., None] * d[None, :, :] + across[..., None] * perp[None, :, :]
+
+
+class ObstaclePairs(NamedTuple):
+    """The geometry of every pair i < j of a set of discs that :func:`hull_normals` needs
+    (each array has one entry per pair): indices, centres, radii, the centre distance, the
+    radii's sum, whether neither disc is inside the other, the unit vector u from c_i to
+    c_j, its left normal, s = (r_i − r_j) / ‖c_j − c_i‖ and √(1 − s²) (clipped)."""
+
+    i: NDArray[np.intp]
+    j: NDArray[np.intp]
+    ci: NDArray[np.float64]
+    cj: NDArray[np.float64]
+    ri: NDArray[np.float64]
+    rj: NDArray[np.float64]
+    dist: NDArray[np.float64]
+    radii_sum: NDArray[np.float64]
+    apart: NDArray[np.bool_]
+    u: NDArray[np.float64]
+    perp: NDArray[np.float64]
+    s: NDArray[np.float64]
+    across: NDArray[np.float64]
+
+
+def obstacle_pairs(obstacles: ArrayLike) -> ObstaclePairs:
+    """:class:`ObstaclePairs` of the discs ``obstacles`` (n, 3): fixed for static discs."""
+    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    i, j = np.triu_indices(len(obstacles), 1)
+    ci, cj = obstacles[i, :2], obstacles[j, :2]
+    ri, rj = obstacles[i, 2], obstacles[j, 2]
+    chord = cj - ci  # (P, 2)
+    dist = np.hypot(chord[:, 0], chord[:, 1])
+    safe = np.where(dist > 0.0, dist, 1.0)
+    u = chord / safe[:, None]
+    s = (ri - rj) / safe
+    return ObstaclePairs(
+        i=i,
+        j=j,
+        ci=ci,
+        cj=cj,
+        ri=ri,
+        rj=rj,
+        dist=dist,
+        radii_sum=ri + rj,
+        apart=dist > np.abs(ri - rj),
+        u=u,
+        perp=np.stack([-u[:, 1], u[:, 0]], axis=1),
+        s=s,
+        across=np.sqrt(np.clip(1.0 - s**2, 0.0, 1.0)),
+    )
 
 
 def hull_normals(
@@ -222,6 +300,7 @@ def hull_normals(
     obstacles: ArrayLike,
     margins: ArrayLike,
     normals: ArrayLike,
+    pairs: ObstaclePairs | None = None,
 ) -> NDArray[np.float64]:
     """Normals of the common tangent of two obstacles whose back-offs close the gap.
 
@@ -248,6 +327,9 @@ def hull_normals(
         Back-off m_t.
     normals : array_like, shape (N, n, 2)
         The normals used elsewhere (:func:`halfspaces` or :func:`guided_normals`).
+    pairs : ObstaclePairs, optional
+        :func:`obstacle_pairs` of ``obstacles``, when the caller keeps it (static discs:
+        computed once); else computed here.
 
     Returns
     -------
@@ -255,41 +337,33 @@ def hull_normals(
         Unit normals.
     """
     positions = np.asarray(positions, dtype=float)
-    obstacles = np.asarray(obstacles, dtype=float)
-    out = np.array(normals, dtype=float, copy=True)
-    n_obs = len(obstacles)
-    if n_obs < 2:
-        return out
-    i, j = np.triu_indices(n_obs, 1)
-    ci, cj = obstacles[i, :2], obstacles[j, :2]
-    ri, rj = obstacles[i, 2], obstacles[j, 2]
-    chord = cj - ci  # (P, 2)
-    dist = np.hypot(chord[:, 0], chord[:, 1])
+    normals = np.asarray(normals, dtype=float)
+    pairs = obstacle_pairs(obstacles) if pairs is None else pairs
     m = np.asarray(margins, dtype=float)
     # closed for the executed step's back-off m_1 (the later, wider back-offs would close
-    # gaps the robot does pass through)
-    closed = np.broadcast_to(dist < ri + rj + 2.0 * m[0], (len(m), len(dist))).copy()
-    closed &= (dist > np.abs(ri - rj))[None, :]  # neither disc inside the other
-    closed[0] = False  # the executed step keeps the nominal's normals
-    if not closed.any():
-        return out
-    u = chord / np.where(dist > 0.0, dist, 1.0)[:, None]
-    perp = np.stack([-u[:, 1], u[:, 0]], axis=1)
-    s = (ri - rj) / np.where(dist > 0.0, dist, 1.0)
-    rel = positions[:, None, :] - ci[None, :, :]  # (N, P, 2)
+    # gaps the robot does pass through); neither disc inside the other
+    p_idx = np.flatnonzero((pairs.dist < pairs.radii_sum + 2.0 * m[0]) & pairs.apart)
+    if not p_idx.size or len(m) < 2:
+        return normals  # unchanged (the same object); the executed step keeps its normals
+    u, perp, s = pairs.u[p_idx], pairs.perp[p_idx], pairs.s[p_idx]
+    ci, cj = pairs.ci[p_idx], pairs.cj[p_idx]
+    ri, rj = pairs.ri[p_idx], pairs.rj[p_idx]
+    rest = slice(1, None)  # steps 2 ... N
+    rel = positions[rest, None, :] - ci[None, :, :]  # (N - 1, P, 2)
     side = np.where(np.einsum("pk,tpk->tp", perp, rel) >= 0.0, 1.0, -1.0)
-    across = side * np.sqrt(np.clip(1.0 - s**2, 0.0, 1.0))[None, :]
-    n = s[None, :, None] * u[None, :, :] + across[..., None] * perp[None, :, :]  # (N, P, 2)
+    across = side * pairs.across[p_idx][None, :]
+    n = s[None, :, None] * u[None, :, :] + across[..., None] * perp[None, :, :]  # (N - 1, P, 2)
     # the tangent points c + ρ n, and where p̄_t projects between them
-    rho_i = ri[None, :] + m[:, None]
-    rho_j = rj[None, :] + m[:, None]
+    rho_i = ri[None, :] + m[rest, None]
+    rho_j = rj[None, :] + m[rest, None]
     ti = ci[None, :, :] + rho_i[..., None] * n
     seg = cj[None, :, :] + rho_j[..., None] * n - ti
-    along = np.einsum("tpk,tpk->tp", positions[:, None, :] - ti, seg)
-    use = closed & (along >= 0.0) & (along <= np.einsum("tpk,tpk->tp", seg, seg))
+    along = np.einsum("tpk,tpk->tp", positions[rest, None, :] - ti, seg)
+    use = (along >= 0.0) & (along <= np.einsum("tpk,tpk->tp", seg, seg))
     if not use.any():
-        return out
-    t_idx, p_idx = np.nonzero(use)
-    out[t_idx, i[p_idx]] = n[t_idx, p_idx]
-    out[t_idx, j[p_idx]] = n[t_idx, p_idx]
+        return normals
+    t_idx, q_idx = np.nonzero(use)
+    out = normals.copy()
+    out[t_idx + 1, pairs.i[p_idx[q_idx]]] = n[t_idx, q_idx]
+    out[t_idx + 1, pairs.j[p_idx[q_idx]]] = n[t_idx, q_idx]
     return out

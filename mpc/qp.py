@@ -53,7 +53,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from mpc.layout import QPLayout
-from mpc.linearize import guided_normals, halfspaces, hull_normals, linearize
+from mpc.linearize import guided_normals, halfspaces, hull_normals, linearize, obstacle_pairs
 
 __all__ = ["TrackingQP"]
 
@@ -169,6 +169,8 @@ class TrackingQP:
         self.halfspace_guide = bool(halfspace_guide)
         self.guide_reach = None if guide_reach is None else float(guide_reach)
         self.gap_hull = bool(gap_hull)
+        #: the static discs' pair geometry of the hull, computed once
+        self._pairs = obstacle_pairs(self.obstacles) if self.gap_hull else None
         # per-step penalties: the first step's (the only one not re-planned) is heavier
         rho = np.full(N, self.slack_penalty)
         rho[0] *= self.first_step_penalty
@@ -430,20 +432,22 @@ class TrackingQP:
         their normals into ``rows`` (A's varying entries) and their bounds in place."""
         discs = self.obstacles if self.step_obstacles is None else self.step_obstacles
         normals, offsets = halfspaces(states[1:, :2], discs, fallback=x0[:2])
-        guide = self.halfspace_guide and self.step_obstacles is None  # static discs only
-        hull = self.gap_hull and self.step_obstacles is None
-        if guide:
-            normals = guided_normals(
-                states[1:, :2],
-                references,
-                self.obstacles,
-                self.margins,
-                normals,
-                self.guide_reach,
-            )
-        if hull:
-            normals = hull_normals(states[1:, :2], self.obstacles, self.margins, normals)
-        if guide or hull:
+        tangents = normals
+        if self.step_obstacles is None:  # the guide and the hull: static discs only
+            if self.halfspace_guide:
+                normals = guided_normals(
+                    states[1:, :2],
+                    references,
+                    self.obstacles,
+                    self.margins,
+                    normals,
+                    self.guide_reach,
+                )
+            if self.gap_hull:
+                normals = hull_normals(
+                    states[1:, :2], self.obstacles, self.margins, normals, self._pairs
+                )
+        if normals is not tangents:  # a guide or hull normal replaced a tangent
             centers = self.obstacles[:, :2]
             offsets = (
                 normals[..., 0] * centers[:, 0]
