@@ -9,7 +9,7 @@ import pytest
 
 import mpc
 import sim
-from mpc.linearize import halfspaces, hull_normals
+from mpc.linearize import halfspaces, hull_normals, obstacle_pairs
 
 # two discs 0.6 m apart (centres), radii 0.2 and 0.3: a 0.1 m gap, closed by 0.1 m back-offs
 PAIR = np.array([[0.0, 0.0, 0.2], [0.6, 0.0, 0.3]])
@@ -74,3 +74,14 @@ def test_gap_hull_removes_the_corner_stall_of_random_8():
     hull = sim.simulate(mpc.CEC(scenario, halfspace_guide=True, gap_hull=True), scenario, seed=0)
     assert hull.collisions == 0 and hull.stalled_steps == 0
     assert hull.error_trans < 0.5 * guided.error_trans
+
+
+def test_the_precomputed_pairs_give_the_same_normals():
+    positions, margins, normals = _in_front(margin=0.1)
+    three = np.vstack([PAIR, [[3.0, 3.0, 0.2]]])
+    normals3, _ = halfspaces(positions, three)
+    for discs, base in ((PAIR, normals), (three, normals3)):
+        alone = hull_normals(positions, discs, margins, base)
+        kept = hull_normals(positions, discs, margins, base, obstacle_pairs(discs))
+        np.testing.assert_array_equal(alone, kept)
+    assert not np.array_equal(hull_normals(positions, PAIR, margins, normals), normals)
