@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.model import jacobian_control, jacobian_state
+from sim.model import jacobians
 
 __all__ = ["guided_normals", "halfspaces", "hull_normals", "linearize", "unwrap_headings"]
 
@@ -47,8 +47,7 @@ def linearize(
     """
     states = np.asarray(states, dtype=float)
     controls = np.asarray(controls, dtype=float)
-    A = jacobian_state(states, controls, dt)
-    B = jacobian_control(states, controls, dt)
+    A, B = jacobians(states, controls, dt)
     # f(x̄, ū) − A x̄ − B ū, worked out: only the heading column of A contributes.
     theta, v = states[:, 2], controls[:, 0]
     c = np.zeros((len(states), 3))

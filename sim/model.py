@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim.validation import WrongTypeError, check_number, float_array
 
-__all__ = ["jacobian_control", "jacobian_state", "rollout", "step", "wrap_angle"]
+__all__ = ["jacobian_control", "jacobian_state", "jacobians", "rollout", "step", "wrap_angle"]
 
 
 def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
@@ -109,43 +109,49 @@ def step(
     return nxt
 
 
-def jacobian_state(x: ArrayLike, u: ArrayLike, dt: float) -> NDArray[np.float64]:
-    """Jacobian of :func:`step` with respect to the state.
+def jacobians(
+    x: ArrayLike, u: ArrayLike, dt: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The Jacobians of :func:`step` with respect to the state and the control.
+
+    Parameters
+    ----------
+    x, u, dt
+        As for :func:`step` (checked alike).
 
     Returns
     -------
-    ndarray, shape (..., 3, 3)
+    A : ndarray, shape (..., 3, 3)
         ``d step / d x`` at (x, u).
-    """
-    x, u, dt = _split(x, u, dt)
-    batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-    theta = np.broadcast_to(x[..., 2], batch)
-    v = np.broadcast_to(u[..., 0], batch)
-    jac = np.zeros((*batch, 3, 3))
-    jac[..., 0, 0] = 1.0
-    jac[..., 1, 1] = 1.0
-    jac[..., 2, 2] = 1.0
-    jac[..., 0, 2] = -dt * np.sin(theta) * v
-    jac[..., 1, 2] = dt * np.cos(theta) * v
-    return jac
-
-
-def jacobian_control(x: ArrayLike, u: ArrayLike, dt: float) -> NDArray[np.float64]:
-    """Jacobian of :func:`step` with respect to the control.
-
-    Returns
-    -------
-    ndarray, shape (..., 3, 2)
+    B : ndarray, shape (..., 3, 2)
         ``d step / d u`` at (x, u).
     """
     x, u, dt = _split(x, u, dt)
     batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
     theta = np.broadcast_to(x[..., 2], batch)
-    jac = np.zeros((*batch, 3, 2))
-    jac[..., 0, 0] = dt * np.cos(theta)
-    jac[..., 1, 0] = dt * np.sin(theta)
-    jac[..., 2, 1] = dt
-    return jac
+    v = np.broadcast_to(u[..., 0], batch)
+    cos, sin = np.cos(theta), np.sin(theta)
+    jac_x = np.zeros((*batch, 3, 3))
+    jac_x[..., 0, 0] = 1.0
+    jac_x[..., 1, 1] = 1.0
+    jac_x[..., 2, 2] = 1.0
+    jac_x[..., 0, 2] = -dt * sin * v
+    jac_x[..., 1, 2] = dt * cos * v
+    jac_u = np.zeros((*batch, 3, 2))
+    jac_u[..., 0, 0] = dt * cos
+    jac_u[..., 1, 0] = dt * sin
+    jac_u[..., 2, 1] = dt
+    return jac_x, jac_u
+
+
+def jacobian_state(x: ArrayLike, u: ArrayLike, dt: float) -> NDArray[np.float64]:
+    """``d step / d x`` at (x, u), shape (..., 3, 3): the first of :func:`jacobians`."""
+    return jacobians(x, u, dt)[0]
+
+
+def jacobian_control(x: ArrayLike, u: ArrayLike, dt: float) -> NDArray[np.float64]:
+    """``d step / d u`` at (x, u), shape (..., 3, 2): the second of :func:`jacobians`."""
+    return jacobians(x, u, dt)[1]
 
 
 def rollout(x: ArrayLike, controls: ArrayLike, dt: float) -> NDArray[np.float64]:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -125,10 +125,7 @@ class Result:
     def clearances(self) -> NDArray[np.float64]:
         """Signed distance of x_0 ... x_N to the edge of the free space (each state against
         the obstacles where they are at its step: moving obstacles move)."""
-        sc = self.scenario
-        if not sc.moving_obstacles:
-            return sc.clearance(self.states[:, :2])
-        return sc.clearance(self.states[:, :2], k=np.arange(len(self.states)))
+        return self._along_run(self.scenario.clearance)
 
     @property
     def collisions(self) -> int:
@@ -139,10 +136,15 @@ class Result:
     @property
     def collision_mask(self) -> NDArray[np.bool_]:
         """Whether x_k is outside the free space at step k, for k = 0 ... N."""
-        sc = self.scenario
-        if not sc.moving_obstacles:
-            return sc.in_collision(self.states[:, :2])
-        return sc.in_collision(self.states[:, :2], k=np.arange(len(self.states)))
+        return self._along_run(self.scenario.in_collision)
+
+    def _along_run(self, query: Callable[..., NDArray]) -> NDArray:
+        """``query`` (a :class:`Scenario` method taking positions and steps ``k``) at the
+        positions of x_0 ... x_N, each at its own step when obstacles move."""
+        positions = self.states[:, :2]
+        if not self.scenario.moving_obstacles:
+            return query(positions)
+        return query(positions, k=np.arange(len(self.states)))
 
     @property
     def min_clearance(self) -> float:
