@@ -34,7 +34,7 @@ from gpi.mdp import Parameters
 from gpi.policy import FORMAT_VERSION, Policy
 from gpi.solver import solve
 from sim.scenario import Scenario
-from sim.validation import check_writable_folder
+from sim.validation import check_instance, check_writable_folder
 
 __all__ = [
     "CACHE_DIR_ENV",
@@ -158,12 +158,10 @@ def cache_key(
     :func:`source_hash` (the ``gpi`` sources) and :data:`gpi.policy.FORMAT_VERSION`.
     """
     grid = Grid.default() if grid is None else grid
-    if not isinstance(grid, Grid):
-        raise TypeError(f"grid must be a gpi.Grid, got {type(grid).__name__}")
+    check_instance("grid", grid, Grid, "a gpi.Grid")
     if params is None:
         params = Parameters()
-    if not isinstance(params, Parameters):
-        raise TypeError(f"params must be a gpi.Parameters, got {type(params).__name__}")
+    check_instance("params", params, Parameters, "a gpi.Parameters")
     options = {k: v for k, v in solve_options.items() if k not in _NOT_IN_KEY}
     try:
         options_json = json.loads(json.dumps(options, sort_keys=True))

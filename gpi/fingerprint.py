@@ -16,6 +16,7 @@ import hashlib
 import numpy as np
 
 from sim.scenario import Scenario
+from sim.validation import check_instance
 
 __all__ = ["REFERENCE_DECIMALS", "mdp_fingerprint"]
 
@@ -39,8 +40,7 @@ def mdp_fingerprint(scenario: Scenario) -> str:
     TypeError
         If ``scenario`` is not a :class:`sim.Scenario`.
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     if scenario.moving_obstacles:
         digest = hashlib.sha256(b"gpi.mdp.moving/1")
         time_part = {

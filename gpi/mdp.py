@@ -45,7 +45,7 @@ from gpi.spreading import hat_weights, periodic_hat_weights, truncate
 from sim.geometry import grid_clearance
 from sim.model import wrap_angle
 from sim.scenario import Scenario
-from sim.validation import check_number, check_weight_matrix
+from sim.validation import check_instance, check_number, check_weight_matrix
 
 __all__ = [
     "BUILD_CHUNK_BYTES",
@@ -370,8 +370,7 @@ def check_scenario(scenario: Scenario) -> int:
     ValueError
         If its reference is not periodic.
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     refuse_moving_obstacles(scenario)
     if scenario.period is None:
         raise ValueError("scenario.reference must be periodic (period not None) for gpi")
@@ -515,8 +514,7 @@ def build(
     t0 = time.perf_counter()
     n_t = check_scenario(scenario)
     grid = Grid.default() if grid is None else grid
-    if not isinstance(grid, Grid):
-        raise TypeError(f"grid must be a gpi.Grid, got {type(grid).__name__}")
+    check_instance("grid", grid, Grid, "a gpi.Grid")
     if params is None:
         params = Parameters(**kwargs)
     elif kwargs:

@@ -44,7 +44,7 @@ from sim.safety.escape import escape_margins, escape_sequences
 from sim.safety.fallback import Fallback
 from sim.scenario import Scenario
 from sim.simulate import check_step
-from sim.validation import check_int, check_number
+from sim.validation import check_instance, check_int, check_number
 
 __all__ = [
     "DEFAULT_CANDIDATES",
@@ -294,12 +294,9 @@ class Policy:
         horizon: int = DEFAULT_HORIZON,
         prune: int = DEFAULT_PRUNE,
     ) -> None:
-        if not isinstance(scenario, Scenario):
-            raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-        if not isinstance(grid, Grid):
-            raise TypeError(f"grid must be a gpi.Grid, got {type(grid).__name__}")
-        if not isinstance(params, Parameters):
-            raise TypeError(f"params must be a gpi.Parameters, got {type(params).__name__}")
+        check_instance("scenario", scenario, Scenario, "a sim.Scenario")
+        check_instance("grid", grid, Grid, "a gpi.Grid")
+        check_instance("params", params, Parameters, "a gpi.Parameters")
         self.fingerprint = mdp_fingerprint(scenario)
         self.scenario = scenario
         self.grid = grid
@@ -622,8 +619,7 @@ class Policy:
         """
         overrides = _check_options(options)
         path = Path(path)
-        if not isinstance(scenario, Scenario):
-            raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+        check_instance("scenario", scenario, Scenario, "a sim.Scenario")
         fingerprint = mdp_fingerprint(scenario)
         arrays, meta = _read(path)
         _verify(path, arrays, meta)

@@ -28,7 +28,7 @@ from gpi.policy import Policy
 from gpi.result import SolveResult
 from gpi.sweeps import LocalEngine, SliceData, iterate
 from sim.scenario import Scenario
-from sim.validation import check_int, check_number
+from sim.validation import check_instance, check_int, check_number
 
 __all__ = ["BACKENDS", "check_options", "slice_data", "solve", "solve_mdp"]
 
@@ -103,8 +103,7 @@ def _checked(
 ) -> tuple[Grid, Parameters, tuple[float, int, int]]:
     """:func:`solve`'s arguments checked: the grid, the parameters and (tol, max_iters,
     eval_sweeps)."""
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     options = check_options(*options)
     if backend not in BACKENDS:
         raise ValueError(f"backend must be 'numpy' or 'ray', got {backend!r}")

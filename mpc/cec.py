@@ -27,6 +27,7 @@ from mpc.window import ReferenceWindow
 from sim.safety.backoff import first_backoff, position_std
 from sim.safety.escape import escape_sequences
 from sim.scenario import Scenario, course
+from sim.validation import check_instance
 
 __all__ = ["CEC"]
 
@@ -156,8 +157,7 @@ class CEC:
     ) -> None:
         if scenario is None:
             scenario = course()
-        if not isinstance(scenario, Scenario):
-            raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+        check_instance("scenario", scenario, Scenario, "a sim.Scenario")
         if settings is None:
             settings = CECSettings()
         elif not isinstance(settings, CECSettings):

@@ -31,7 +31,7 @@ from mpc.window import ReferenceWindow
 from sim.model import step, wrap_angle
 from sim.safety.backoff import first_backoff, noise_margins
 from sim.scenario import Scenario, course
-from sim.validation import check_int, check_number
+from sim.validation import check_instance, check_int, check_number
 
 __all__ = ["NLP", "NLPPlan", "NLPSettings"]
 
@@ -338,8 +338,7 @@ class NLP:
         **overrides: Any,
     ) -> None:
         scenario = course() if scenario is None else scenario
-        if not isinstance(scenario, Scenario):
-            raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+        check_instance("scenario", scenario, Scenario, "a sim.Scenario")
         if scenario.moving_obstacles:
             raise ValueError(
                 f"scenario {scenario.name!r} has {len(scenario.moving_obstacles)} moving "

@@ -16,7 +16,14 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.validation import COORDINATE_LIMIT, check_array, check_bool, check_int, check_number
+from sim.validation import (
+    COORDINATE_LIMIT,
+    check_array,
+    check_bool,
+    check_instance,
+    check_int,
+    check_number,
+)
 
 __all__ = [
     "MAX_PERIOD",
@@ -695,8 +702,7 @@ REFERENCE_TYPES: dict[str, type] = {
 
 
 def _from_dict(cls: type, data: dict[str, Any]):
-    if not isinstance(data, dict):
-        raise TypeError(f"data must be a dict, got {type(data).__name__}")
+    check_instance("data", data, dict, "a dict")
     kind = data.get("type", cls.KIND)
     if kind != cls.KIND:
         raise ValueError(f"data['type'] must be {cls.KIND!r} for {cls.__name__}, got {kind!r}")

@@ -32,7 +32,14 @@ from sim.scenario import (
     Scenario,
     reference_table,
 )
-from sim.validation import WrongTypeError, check_bool, check_int, check_seed, float_array
+from sim.validation import (
+    WrongTypeError,
+    check_bool,
+    check_instance,
+    check_int,
+    check_seed,
+    float_array,
+)
 
 __all__ = [
     "Controller",
@@ -370,8 +377,7 @@ def check_reference_horizon(
         If ``horizon`` or ``steps`` is not an int in its range, or if the reference fails
         or is not finite at a step read (naming the step, the value and the horizon).
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     horizon = check_int("horizon", horizon, 0, MAX_STEPS)
     steps = scenario.steps if steps is None else check_int("steps", steps, 1, MAX_STEPS)
     if scenario.period is not None:
@@ -456,8 +462,7 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
         problem (12 hex digits), what differs and how to fix it; or if a reference is not
         finite at a step the controller reads.
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     own = getattr(controller, "scenario", None)
     if not isinstance(own, Scenario):
         return
@@ -502,8 +507,7 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
 
 def _checked_run(controller: Any, scenario: Any, seed: Any, noise: Any) -> tuple[int | None, bool]:
     """:func:`simulate`'s arguments checked: (seed, noise)."""
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     if not callable(controller):
         raise TypeError(f"controller must be callable, got {controller!r}")
     return check_seed("seed", seed), check_bool("noise", noise)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,13 +21,18 @@ __all__ = [
     "WrongTypeError",
     "check_array",
     "check_bool",
+    "check_instance",
     "check_int",
     "check_number",
     "check_seed",
     "check_weight_matrix",
     "check_writable_folder",
     "float_array",
+    "int_within",
+    "within",
 ]
+
+_T = TypeVar("_T")
 
 
 #: Largest absolute coordinate (or radius), in metres, of a scenario: the box, the obstacles,
@@ -62,14 +67,30 @@ def float_array(value: Any, copy: bool = True) -> NDArray[np.float64] | None:
     return raw.astype(float, copy=copy)
 
 
+def int_within(
+    value: Any,
+    minimum: int,
+    maximum: int | None,
+    text: str,
+    wrong_type: type[Exception] = WrongTypeError,
+) -> int:
+    """``value`` as an int in [minimum, maximum] (None: unbounded above), Python or numpy.
+
+    Bools and floats are refused. Raises ``wrong_type`` for a value that is not an int and
+    ``ValueError`` for one out of range, both with the message ``f"{text}, got {value!r}"``
+    (``text`` says what the value must be and names it).
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise wrong_type(f"{text}, got {value!r}")
+    if value < minimum or (maximum is not None and value > maximum):
+        raise ValueError(f"{text}, got {value!r}")
+    return int(value)
+
+
 def check_int(name: str, value: Any, minimum: int, maximum: int | None = None) -> int:
     """``value`` as an int >= ``minimum`` (and <= ``maximum``); bools and floats are refused."""
     bounded = f" in [{minimum}, {maximum}]" if maximum is not None else f" >= {minimum}"
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise WrongTypeError(f"{name} must be an int{bounded}, got {value!r}")
-    if value < minimum or (maximum is not None and value > maximum):
-        raise ValueError(f"{name} must be an int{bounded}, got {value!r}")
-    return int(value)
+    return int_within(value, minimum, maximum, f"{name} must be an int{bounded}")
 
 
 def check_bool(name: str, value: Any) -> bool:
@@ -83,11 +104,15 @@ def check_seed(name: str, value: Any) -> int | None:
     """A random seed: None or an int >= 0 (what ``np.random.default_rng`` takes)."""
     if value is None:
         return None
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be None or an int >= 0, got {value!r}")
-    if value < 0:
-        raise ValueError(f"{name} must be None or an int >= 0, got {value!r}")
-    return int(value)
+    return int_within(value, 0, None, f"{name} must be None or an int >= 0", TypeError)
+
+
+def check_instance(name: str, value: _T, cls: type | tuple[type, ...], what: str) -> _T:
+    """``value`` itself if it is an instance of ``cls``; else a ``TypeError`` naming ``name``,
+    ``what`` it must be (``"a sim.Scenario"``) and the type received."""
+    if not isinstance(value, cls):
+        raise TypeError(f"{name} must be {what}, got {type(value).__name__}")
+    return value
 
 
 def _range_text(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
@@ -129,14 +154,22 @@ def check_number(
         raise WrongTypeError(f"{text}, got {value!r}") from None
     except (ValueError, OverflowError):
         raise ValueError(f"{text}, got {value!r}") from None
-    ok = math.isfinite(out)
-    if ok and low is not None:
-        ok = out > low if low_open else out >= low
-    if ok and high is not None:
-        ok = out < high if high_open else out <= high
-    if not ok:
+    if not within(out, low, high, low_open, high_open):
         raise ValueError(f"{text}, got {value!r}")
     return out
+
+
+def within(
+    number: float, low: float | None, high: float | None, low_open: bool, high_open: bool
+) -> bool:
+    """Whether the float ``number`` is finite and within the bounds (None: unbounded on that
+    side; ``low_open`` / ``high_open`` exclude them)."""
+    ok = math.isfinite(number)
+    if ok and low is not None:
+        ok = number > low if low_open else number >= low
+    if ok and high is not None:
+        ok = number < high if high_open else number <= high
+    return ok
 
 
 def check_array(

@@ -17,6 +17,7 @@ import numpy as np
 from mpc.backends.base import Backend, QPResult
 from mpc.exceptions import SolverNotFound
 from mpc.qp import TrackingQP
+from sim.validation import within
 
 try:  # pragma: no cover - import guard
     import osqp
@@ -116,13 +117,7 @@ def _osqp_value(key: str, value: Any) -> Any:
         raise TypeError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
     if kind == "float" and not (integral or isinstance(value, (float, np.floating))):
         raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
-    number = float(value)
-    ok = math.isfinite(number)
-    if ok and low is not None:
-        ok = number > low if low_open else number >= low
-    if ok and high is not None:
-        ok = number < high if high_open else number <= high
-    if not ok:
+    if not within(float(value), low, high, low_open, high_open):
         text = str if kind == "int" else "{:g}".format
         lo = "" if low is None else f"{'>' if low_open else '>='} {text(low)}"
         hi = "" if high is None else f"{'<' if high_open else '<='} {text(high)}"

@@ -60,7 +60,7 @@ from sim.lab.runner import (
 from sim.lab.statistics import MetricStats
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
-from sim.validation import check_bool
+from sim.validation import check_bool, check_instance
 
 try:
     import fcntl
@@ -940,8 +940,7 @@ def _checked_call(
     """The arguments of :func:`certify`, checked before anything is built or written."""
     if not callable(make_controller):
         raise TypeError(f"make_controller must be callable, got {make_controller!r}")
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     runs = check_count("runs", runs, 1, MAX_RUNS)
     seed_start = check_count("seed_start", seed_start, 0, MAX_SEED - runs + 1)
     workers = check_workers(workers)

@@ -37,6 +37,7 @@ from types import MappingProxyType
 from typing import Any
 
 from sim.scenario import Scenario
+from sim.validation import check_instance
 
 __all__ = [
     "QP_BACKENDS",
@@ -163,8 +164,7 @@ def _check_entry_point(value: Any, parameter: str) -> None:
 
 
 def _check_scenario(scenario: Any) -> None:
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
 
 
 def register_controller(

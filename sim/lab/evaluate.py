@@ -36,7 +36,7 @@ from sim.lab.runner import (
 from sim.lab.statistics import METRICS, MetricStats, timing_stats
 from sim.scenario import Scenario
 from sim.simulate import Result, info_summary
-from sim.validation import check_bool
+from sim.validation import check_bool, check_instance
 
 __all__ = [
     "METRICS",
@@ -139,8 +139,7 @@ def evaluate_many(
             raise TypeError(f"controllers keys must be str labels, got {label!r}")
         if not callable(make):
             raise TypeError(f"make_controller must be callable, got {make!r} for {label!r}")
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     seeds = check_seeds(seeds)
     workers = check_workers(workers)
     noise = check_bool("noise", noise)

@@ -22,7 +22,7 @@ from PIL import Image
 from sim.lab.evaluation import Evaluation
 from sim.scenario import Scenario
 from sim.simulate import Result
-from sim.validation import check_int
+from sim.validation import check_instance, check_int
 
 __all__ = [
     "TRAIL_STEPS",
@@ -41,8 +41,7 @@ ERROR_METRICS = ("error_trans", "course_error_trans", "error_rot", "course_error
 
 
 def _check_result(result: Result) -> None:
-    if not isinstance(result, Result):
-        raise TypeError(f"result must be a sim.Result, got {type(result).__name__}")
+    check_instance("result", result, Result, "a sim.Result")
 
 
 def _check_evaluations(evaluations: Mapping[str, Evaluation]) -> dict[str, Evaluation]:

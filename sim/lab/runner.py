@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from sim.lab.parallel import exit_with_parent, init_ray
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
+from sim.validation import check_int, int_within
 
 __all__ = [
     "Executor",
@@ -260,13 +261,9 @@ def run_batches(batches: Sequence[Task], workers: int | str) -> list[list[Any]]:
 
 def check_count(name: str, value: Any, minimum: int, maximum: int | None = None) -> int:
     """``value`` as an int in [minimum, maximum]: TypeError for a non-int (bools included),
-    ValueError out of range; both name ``name``, the range and the value."""
-    bounded = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int {bounded}, got {value!r}")
-    if value < minimum or (maximum is not None and value > maximum):
-        raise ValueError(f"{name} must be an int {bounded}, got {value!r}")
-    return int(value)
+    ValueError out of range; both name ``name``, the range and the value (the check of
+    :func:`sim.validation.check_int`)."""
+    return check_int(name, value, minimum, maximum)
 
 
 def check_seeds(seeds: Iterable[int]) -> tuple[int, ...]:
@@ -296,11 +293,7 @@ def check_workers(workers: Any) -> int | str:
         if workers != "ray":
             raise ValueError(f"workers must be None, an int >= 1 or 'ray', got {workers!r}")
         return workers
-    if isinstance(workers, (bool, np.bool_)) or not isinstance(workers, (int, np.integer)):
-        raise TypeError(f"workers must be None, an int >= 1 or 'ray', got {workers!r}")
-    if workers < 1:
-        raise ValueError(f"workers must be None, an int >= 1 or 'ray', got {workers!r}")
-    return int(workers)
+    return int_within(workers, 1, None, "workers must be None, an int >= 1 or 'ray'", TypeError)
 
 
 def check_picklable(what: str, obj: Any, workers: int | str) -> None:

@@ -59,6 +59,7 @@ from sim.obstacles import MAX_MOVING_OBSTACLES, LinearPath, MovingObstacle
 from sim.references import REFERENCE_TYPES, Waypoints
 from sim.scenario import Scenario
 from sim.scenarios.toml_writer import MAX_FILE_BYTES, write_toml
+from sim.validation import check_instance
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -421,6 +422,5 @@ def save_scenario(scenario: Scenario, path: str | os.PathLike) -> Path:
         refused without blocking) or cannot be written (nothing is written; the message
         names the file).
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     return write_toml(scenario, path)

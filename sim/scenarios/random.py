@@ -54,7 +54,7 @@ from numpy.typing import NDArray
 from sim.model import wrap_angle
 from sim.references import Waypoints
 from sim.scenario import Scenario
-from sim.validation import check_bool, check_int, check_number, check_seed
+from sim.validation import check_bool, check_instance, check_int, check_number, check_seed
 
 __all__ = [
     "CLEARANCE",
@@ -170,8 +170,7 @@ def clearance_route_exists(
     """
     from scipy import ndimage
 
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     clearance = check_number("clearance", clearance, 0.0)
     h = check_number("step", step, 0.0, low_open=True)
     steps = scenario.steps if steps is None else check_int("steps", steps, 0)
