@@ -49,6 +49,7 @@ import sim
 from sim.lab.cli import (
     MAX_SEEDS,
     ArgumentParser,
+    distinct_names,
     int_in,
     json_file,
     one_line,
@@ -78,28 +79,16 @@ def parse_builtins(text: str) -> list[str]:
         return list(BUILTINS)
     if text.strip() == "none":
         return []
-    names = [n.strip() for n in text.split(",") if n.strip()]
     known = sim.list_scenarios()
-    unknown = [n for n in names if n not in known]
-    if unknown or not names:
-        raise argparse.ArgumentTypeError(
-            f"must be 'all', 'none' or a comma-separated list of {','.join(known)}, got {text!r}"
-        )
-    if len(set(names)) != len(names):
-        raise argparse.ArgumentTypeError(f"names must be distinct, got {text!r}")
-    return names
+    return distinct_names(
+        text, known, f"'all', 'none' or a comma-separated list of {','.join(known)}"
+    )
 
 
 def parse_controllers(text: str) -> list[str]:
     """``--controllers``: a comma-separated subset of :data:`CONTROLLERS`."""
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    unknown = [n for n in names if n not in CONTROLLERS]
-    if unknown or not names:
-        raise argparse.ArgumentTypeError(
-            f"must be a comma-separated subset of {','.join(CONTROLLERS)}, got {text!r}"
-        )
-    if len(set(names)) != len(names):
-        raise argparse.ArgumentTypeError(f"names must be distinct, got {text!r}")
+    expected = f"a comma-separated subset of {','.join(CONTROLLERS)}"
+    names = distinct_names(text, CONTROLLERS, expected)
     return [c for c in CONTROLLERS if c in names]
 
 

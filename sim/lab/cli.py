@@ -45,6 +45,7 @@ __all__ = [
     "controller_name",
     "controller_names",
     "course_scenario",
+    "distinct_names",
     "float_in",
     "gif_file",
     "int_in",
@@ -436,14 +437,24 @@ def controller_names(text: str) -> list[str]:
     """An argparse type: distinct comma-separated names from :mod:`sim.lab.controllers`."""
     from sim.lab.controllers import list_controllers
 
-    names = [n.strip() for n in text.split(",") if n.strip()]
     known = list_controllers()
+    expected = f"comma-separated names of {','.join(known)} (sim.lab.controllers)"
+    return distinct_names(text, known, expected)
+
+
+def distinct_names(text: str, known: Sequence[str], expected: str) -> list[str]:
+    """The comma-separated names of ``text`` (an option's value), in the order given.
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        ``must be {expected}, got {text!r}`` when there is no name or one not in
+        ``known``; ``names must be distinct, got {text!r}`` when a name is repeated.
+    """
+    names = [n.strip() for n in text.split(",") if n.strip()]
     unknown = [n for n in names if n not in known]
     if unknown or not names:
-        raise argparse.ArgumentTypeError(
-            f"must be comma-separated names of {','.join(known)} (sim.lab.controllers), "
-            f"got {text!r}"
-        )
+        raise argparse.ArgumentTypeError(f"must be {expected}, got {text!r}")
     if len(set(names)) != len(names):
         raise argparse.ArgumentTypeError(f"names must be distinct, got {text!r}")
     return names
