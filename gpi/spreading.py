@@ -157,10 +157,8 @@ def band(
 
     Parameters
     ----------
-    weights : ndarray, shape (..., n)
-        Rows of probabilities summing to 1.
-    tol : float
-        Entries below ``tol`` are set to zero before renormalising, in [0, 0.5).
+    weights, tol
+        As for :func:`truncate` (the same probabilities, stored as columns).
 
     Returns
     -------

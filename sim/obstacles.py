@@ -103,19 +103,8 @@ class LinearPath:
         bounds: tuple[float, float, float, float] | None = None,
         radius: float = 0.0,
     ) -> NDArray[np.float64]:
-        """Centres at step(s) ``k``, shape (..., 2) (vectorised, closed form).
-
-        Parameters
-        ----------
-        k : int or integer array
-            Step indices.
-        dt : float
-            Seconds per step (the scenario's).
-        bounds : (xmin, xmax, ymin, ymax), optional
-            The box the disc bounces off (needed when ``bounce``).
-        radius : float
-            The disc's radius, m: with ``bounce`` the centre reflects at the box less it.
-        """
+        """Centres at step(s) ``k``, shape (..., 2) (vectorised, closed form); the arguments
+        as for :func:`path_centres` (``bounds`` is needed when ``bounce``)."""
         t = _integer_steps(k).astype(float)[..., None] * float(dt)
         raw = np.asarray(self.start) + t * np.asarray(self.velocity)
         if not self.bounce:
@@ -183,11 +172,11 @@ def path_centres(
     k : int or integer array
         Step indices.
     dt : float
-        Seconds per step (used by a :class:`LinearPath`).
-    bounds : tuple, optional
+        Seconds per step, the scenario's (used by a :class:`LinearPath`).
+    bounds : (xmin, xmax, ymin, ymax), optional
         The box a bouncing :class:`LinearPath` reflects off.
     radius : float
-        The disc's radius (a bouncing path reflects at the box less it).
+        The disc's radius, m (a bouncing path reflects at the box less it).
 
     Raises
     ------
