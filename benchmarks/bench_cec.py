@@ -20,7 +20,6 @@ Not a test: absolute times depend on the machine and its load.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -31,19 +30,18 @@ import numpy as np
 
 import sim
 from sim.lab.cli import (
-    MAX_SEEDS,
     ArgumentParser,
     add_scenario_argument,
-    check_output_file,
+    add_seeds_option,
+    add_steps_option,
     int_in,
     output_file,
-    parse_steps,
     run_main,
 )
-from sim.lab.evaluate import jsonable
 from sim.lab.evaluation import table
 
-RESULTS = Path(__file__).resolve().parent / "results"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import publish, results_json
 
 METRICS = ("error_trans", "error_rot", "course_error_trans", "course_error_rot")
 
@@ -226,12 +224,8 @@ def quality_table(rows: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--seeds", type=int_in(1, MAX_SEEDS), default=3, help="noise seeds 0 .. SEEDS-1 (default 3)"
-    )
-    parser.add_argument(
-        "--steps", type=parse_steps, default=None, help="steps per run (default all)"
-    )
+    add_seeds_option(parser, 3, "noise seeds 0 .. SEEDS-1 (default 3)")
+    add_steps_option(parser, "steps per run (default all)")
     parser.add_argument("--out", type=output_file(["json"]), default=None, help="JSON output path")
     parser.add_argument(
         "--solvers",
@@ -260,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(
                 f"argument --solver: {args.solver!r} is not one of {mpc.available_solvers()}"
             )
-        out = args.out or check_output_file(RESULTS / "cec_quality.json", ["json"])
+        out = results_json(args.out, "cec_quality.json")
         names = QUALITY_SCENARIOS if args.scenario is None else (args.scenario,)
         rows = quality(args.seeds, args.steps, args.workers, args.solver, names)
         text = quality_table(rows)
@@ -271,24 +265,21 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(
                 f"argument --solvers: unknown {unknown}; available: {mpc.available_solvers()}"
             )
-        out = args.out or check_output_file(RESULTS / "cec.json", ["json"])
+        out = results_json(args.out, "cec.json")
         # the fast path first, the cvxpy reference last
         solvers = sorted(solvers, key=lambda s: (s != "osqp", s == "cvxpy", s))
         rows = speed(args.seeds, args.steps, solvers, args.scenario or "course")
         text = speed_table(rows)
-    print(text)
-    payload = {
-        "mode": "quality" if args.quality else "speed",
-        "scenario": args.scenario,
-        "seeds": args.seeds,
-        "steps": args.steps,
-        "machine": _machine(),
-        "results": rows,
-        "table": text,
-    }
-    Path(out).write_text(json.dumps(jsonable(payload), indent=2))
-    print(f"wrote {out}", file=sys.stderr)
-    return 0
+    return publish(
+        out,
+        text,
+        rows,
+        _machine(),
+        mode="quality" if args.quality else "speed",
+        scenario=args.scenario,
+        seeds=args.seeds,
+        steps=args.steps,
+    )
 
 
 if __name__ == "__main__":

@@ -37,10 +37,10 @@ import numpy as np
 
 import sim
 from sim.lab.cli import (
-    MAX_SEEDS,
     ArgumentParser,
     UsageError,
     add_scenario_argument,
+    add_seeds_option,
     check_output_file,
     float_in,
     int_in,
@@ -520,7 +520,7 @@ def main(argv: list[str] | None = None) -> int:
         help="address-space cap per run, > 0",
     )
     parser.add_argument("--closed-loop", action="store_true", help="run the closed-loop check")
-    parser.add_argument("--seeds", type=int_in(1, MAX_SEEDS), default=100, help="closed-loop seeds")
+    add_seeds_option(parser, 100, "closed-loop seeds")
     parser.add_argument("--workers", type=int_in(1, 1024), default=2, help="closed-loop processes")
     parser.add_argument(
         "--policy-file", type=policy_file, default=None, help="cache of the closed-loop policy"

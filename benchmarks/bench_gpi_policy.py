@@ -36,7 +36,7 @@ import sim
 from sim.lab.cli import (
     MAX_SEEDS,
     ArgumentParser,
-    check_output_file,
+    add_seeds_option,
     int_in,
     json_file,
     run_main,
@@ -45,9 +45,9 @@ from sim.lab.evaluation import table
 from sim.lab.statistics import MetricStats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import results_json
 from bench_cec import quality_scenarios
 
-RESULTS = Path(__file__).resolve().parent / "results"
 OLD_MDP = {
     "safety_margin": 0.1,
     "safety_sigmas": 0.0,
@@ -205,9 +205,7 @@ def collisions(runs: int, use_cache: bool) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--seeds", type=int_in(2, MAX_SEEDS), default=20, help="course seeds, >= 2 (default 20)"
-    )
+    add_seeds_option(parser, 20, "course seeds, >= 2 (default 20)", minimum=2)
     parser.add_argument(
         "--other-seeds",
         type=int_in(2, MAX_SEEDS),
@@ -223,12 +221,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=json_file, help="JSON output (default in benchmarks/results)")
     args = parser.parse_args(argv)
     if args.collisions is not None:
-        default = RESULTS / "gpi_policy_collisions.json"
+        default = "gpi_policy_collisions.json"
     elif args.scenarios:
-        default = RESULTS / "gpi_policy_scenarios.json"
+        default = "gpi_policy_scenarios.json"
     else:
-        default = RESULTS / "gpi_policy_ablation.json"
-    path = args.out or check_output_file(default, ["json"], "the JSON output")
+        default = "gpi_policy_ablation.json"
+    path = results_json(args.out, default, "the JSON output")
     use_cache = not args.no_cache
     if args.collisions is not None:
         out = {"collisions": collisions(args.collisions, use_cache)}

@@ -15,7 +15,6 @@ Not a test: absolute times depend on the machine and its load.
 
 from __future__ import annotations
 
-import json
 import platform
 import sys
 from pathlib import Path
@@ -24,17 +23,15 @@ import numpy as np
 
 import sim
 from sim.lab.cli import (
-    MAX_SEEDS,
     ArgumentParser,
-    check_output_file,
-    int_in,
+    add_seeds_option,
+    add_steps_option,
     output_file,
-    parse_steps,
     run_main,
 )
-from sim.lab.evaluate import jsonable
 
-RESULTS = Path(__file__).resolve().parent / "results"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import publish, results_json
 
 #: The built-ins with moving obstacles.
 SCENARIOS = ("crossing", "oncoming", "patrol")
@@ -86,30 +83,17 @@ def markdown(rows: dict[str, dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--seeds", type=int_in(1, MAX_SEEDS), default=10, help="noise seeds 0 .. SEEDS-1 (10)"
-    )
-    parser.add_argument(
-        "--steps", type=parse_steps, default=None, help="steps per run (default the scenario's)"
-    )
+    add_seeds_option(parser, 10, "noise seeds 0 .. SEEDS-1 (10)")
+    add_steps_option(parser, "steps per run (default the scenario's)")
     parser.add_argument(
         "--out", type=output_file(["json"]), default=None, help="JSON output (results/moving.json)"
     )
     args = parser.parse_args(argv)
-    out = args.out or check_output_file(RESULTS / "moving.json", ["json"])
+    out = results_json(args.out, "moving.json")
     rows = {name: measure(name, args.seeds, args.steps) for name in SCENARIOS}
     text = markdown(rows)
-    print(text)
-    payload = {
-        "seeds": args.seeds,
-        "steps": args.steps,
-        "machine": {"machine": "2-core shared VM", "python": platform.python_version()},
-        "results": rows,
-        "table": text,
-    }
-    Path(out).write_text(json.dumps(jsonable(payload), indent=2))
-    print(f"wrote {out}", file=sys.stderr)
-    return 0
+    machine = {"machine": "2-core shared VM", "python": platform.python_version()}
+    return publish(out, text, rows, machine, seeds=args.seeds, steps=args.steps)
 
 
 if __name__ == "__main__":

@@ -36,13 +36,12 @@ import numpy as np
 
 import sim
 from sim.lab.cli import (
-    MAX_SEEDS,
     ArgumentParser,
     UsageError,
+    add_seeds_option,
+    add_steps_option,
     float_in,
-    int_in,
     json_file,
-    parse_steps,
     run_main,
 )
 from sim.lab.evaluation import table
@@ -314,10 +313,8 @@ def _write(args, argv, scenario, peer, build_s, t0, runs, cpu, failures, do_mpc)
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--seeds", type=int_in(1, MAX_SEEDS), default=100, help="seeds 0..N-1 (100)"
-    )
-    parser.add_argument("--steps", type=parse_steps, default=None, help="cut the runs short")
+    add_seeds_option(parser, 100, "seeds 0..N-1 (100)")
+    add_steps_option(parser, "cut the runs short")
     parser.add_argument(
         "--margin", type=float_in(0), default=0.15, help="do-mpc's clearance (m), >= 0"
     )

@@ -49,6 +49,7 @@ import sim
 from sim.lab.cli import (
     MAX_SEEDS,
     ArgumentParser,
+    add_seeds_option,
     distinct_names,
     int_in,
     json_file,
@@ -329,9 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--random-start", type=int_in(0, 2**62), default=0, help="first random seed (default 0)"
     )
-    parser.add_argument(
-        "--seeds", type=int_in(1, MAX_SEEDS), default=5, help="noise seeds 0..N-1 (default 5)"
-    )
+    add_seeds_option(parser, 5, "noise seeds 0..N-1 (default 5)")
     parser.add_argument(
         "--fatrop-seeds",
         type=int_in(1, MAX_SEEDS),

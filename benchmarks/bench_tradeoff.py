@@ -16,7 +16,6 @@ Not a test: 1,000 runs per setting take about 1.5 min on 2 cores.
 
 from __future__ import annotations
 
-import json
 import platform
 import sys
 from functools import partial
@@ -38,13 +37,11 @@ from sim.lab.cli import (
     run_main,
     scenario_from_args,
 )
-from sim.lab.evaluate import jsonable
 from sim.lab.evaluation import table as markdown
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import RESULTS, write_json
 from bench_cec import risk_spent
-
-RESULTS = Path(__file__).resolve().parent / "results"
 
 #: (label, CECSettings overrides): the run budgets, then the fixed back-offs.
 SETTINGS = [
@@ -203,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
         "rows": rows,
         "table": text,
     }
-    args.out.write_text(json.dumps(jsonable(payload), indent=2))
+    write_json(args.out, payload)
     if args.figure is not None:
         figure(rows, args.figure)
     print(f"wrote {args.out}" + (f" and {args.figure}" if args.figure else ""), file=sys.stderr)

@@ -40,12 +40,12 @@ from sim.lab.certify import MAX_RUNS, MAX_SEED, Terminated
 from sim.lab.cli import (
     ArgumentParser,
     add_scenario_argument,
+    add_steps_option,
     blame,
     controller_name,
     int_in,
     output_dir,
     parse_seed,
-    parse_steps,
     parse_workers,
     policy_file,
     run_main,
@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         help="seeds per batch (rows saved after each; default 25 per worker)",
     )
     parser.add_argument("--out", type=output_dir, required=True, help="output folder")
-    parser.add_argument("--steps", type=parse_steps, default=None, help="cut the runs short")
+    add_steps_option(parser, "cut the runs short")
     parser.add_argument("--worst", type=int_in(0, 1000), default=5, help="worst runs kept (5)")
     parser.add_argument("--policy-file", type=policy_file, help="GPI policy file (.npz)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -36,14 +36,13 @@ import numpy as np
 import sim
 import sim.lab.controllers as catalogue
 from sim.lab.cli import (
-    MAX_SEEDS,
     ArgumentParser,
     add_scenario_argument,
+    add_seeds_option,
+    add_steps_option,
     blame,
     controller_name,
-    int_in,
     output_dir,
-    parse_steps,
     parse_workers,
     run_main,
     scenario_from_args,
@@ -203,12 +202,8 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         help="an axis name=v1,v2,... (give exactly two; defaults depend on --controller)",
     )
-    parser.add_argument(
-        "--seeds", type=int_in(1, MAX_SEEDS), default=10, help="noise seeds 0..N-1 (default 10)"
-    )
-    parser.add_argument(
-        "--steps", type=parse_steps, default=None, help="control steps (default 240)"
-    )
+    add_seeds_option(parser, 10, "noise seeds 0..N-1 (default 10)")
+    add_steps_option(parser)
     parser.add_argument("--workers", type=parse_workers, default=None, help="1, an int, or 'ray'")
     parser.add_argument("--out", type=output_dir, default=Path("sweep_out"), help="output folder")
     add_scenario_argument(parser)

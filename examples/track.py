@@ -21,11 +21,11 @@ import sim.lab.controllers as catalogue
 from sim.lab.cli import (
     ArgumentParser,
     add_scenario_argument,
+    add_steps_option,
     blame,
     controller_name,
     gif_file,
     parse_seed,
-    parse_steps,
     plot_file,
     policy_file,
     run_main,
@@ -64,9 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         "name (daqp, proxqp, piqp, clarabel, ...) for the CEC's QPs (default: sqp)",
     )
     parser.add_argument("--seed", type=parse_seed, default=0, help="noise seed >= 0 (default 0)")
-    parser.add_argument(
-        "--steps", type=parse_steps, default=None, help="control steps (default 240)"
-    )
+    add_steps_option(parser)
     parser.add_argument("--no-noise", action="store_true", help="run the noise-free model")
     parser.add_argument(
         "--plot", type=plot_file, metavar="FILE.png", help="save the trajectory (.png, .pdf, ...)"

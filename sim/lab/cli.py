@@ -39,6 +39,8 @@ __all__ = [
     "UsageError",
     "add_run_options",
     "add_scenario_argument",
+    "add_seeds_option",
+    "add_steps_option",
     "blame",
     "check_output_dir",
     "check_output_file",
@@ -460,6 +462,21 @@ def distinct_names(text: str, known: Sequence[str], expected: str) -> list[str]:
     return names
 
 
+def add_seeds_option(
+    parser: argparse.ArgumentParser, default: int, help_text: str, minimum: int = 1
+) -> None:
+    """Add ``--seeds N``, the noise seeds 0 .. N-1: an int in [minimum, :data:`MAX_SEEDS`]."""
+    parser.add_argument("--seeds", type=int_in(minimum, MAX_SEEDS), default=default, help=help_text)
+
+
+def add_steps_option(
+    parser: argparse.ArgumentParser, help_text: str = "control steps (default 240)"
+) -> None:
+    """Add ``--steps N``, control steps per run (:func:`parse_steps`; default None: the
+    scenario's)."""
+    parser.add_argument("--steps", type=parse_steps, default=None, help=help_text)
+
+
 def add_run_options(
     parser: argparse.ArgumentParser,
     seeds: int,
@@ -469,16 +486,9 @@ def add_run_options(
     """Add the options of a script that runs seeds: ``--seeds`` (noise seeds 0..N-1,
     default ``seeds``), and ``--steps`` (control steps) and ``--workers`` (1, an int or
     'ray') unless told not to, with their checks."""
-    parser.add_argument(
-        "--seeds",
-        type=int_in(1, MAX_SEEDS),
-        default=seeds,
-        help=f"noise seeds 0..N-1 (default {seeds})",
-    )
+    add_seeds_option(parser, seeds, f"noise seeds 0..N-1 (default {seeds})")
     if steps:
-        parser.add_argument(
-            "--steps", type=parse_steps, default=None, help="control steps (default 240)"
-        )
+        add_steps_option(parser)
     if workers:
         parser.add_argument(
             "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"

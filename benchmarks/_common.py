@@ -1,0 +1,51 @@
+"""What the benchmark scripts share: the results folder and the writing of their JSON.
+
+Not a script. A benchmark imports it as a sibling module, after putting its own folder
+first on ``sys.path`` (so that it imports however the script is started, also when a test
+loads it from its file path)::
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _common import RESULTS, publish
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from sim.lab.cli import check_output_file
+from sim.lab.evaluation import jsonable
+
+__all__ = ["RESULTS", "publish", "results_json", "write_json"]
+
+#: ``benchmarks/results``, where the benchmarks write by default.
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def results_json(given: Path | None, name: str, what: str = "") -> Path:
+    """The JSON output: ``given`` (an option already checked by its type), else
+    ``RESULTS / name``, checked writable now (:func:`sim.lab.cli.check_output_file`;
+    ``what`` names it in the error)."""
+    return given or check_output_file(RESULTS / name, ["json"], what)
+
+
+def write_json(path: str | os.PathLike, payload: Any) -> None:
+    """Write ``payload`` to ``path`` as JSON, indented by 2, numpy scalars as numbers and
+    nan/inf as null (:func:`sim.lab.evaluation.jsonable`)."""
+    Path(path).write_text(json.dumps(jsonable(payload), indent=2))
+
+
+def publish(path: str | os.PathLike, text: str, results: Any, machine: Any, **settings: Any) -> int:
+    """Print the markdown table ``text``, write the report to ``path`` and say so on stderr.
+
+    The report is the JSON object of the run's ``settings`` (in their order), then
+    ``machine``, ``results`` and ``table`` (``text``), written by :func:`write_json`.
+    Returns 0, the script's exit status.
+    """
+    print(text)
+    write_json(path, {**settings, "machine": machine, "results": results, "table": text})
+    print(f"wrote {path}", file=sys.stderr)
+    return 0
