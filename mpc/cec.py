@@ -429,13 +429,9 @@ class CEC:
             shift,
             refs,
         )
-        if choice.result is None:
-            plan = self._fallback_plan(k, x, refs, outcome, choice)
-        else:
-            plan = self._qp_plan(k, x, refs, outcome, choice)
-        return self._finish(x, plan, here, kappa)
+        return self._finish(x, self._plan(k, x, refs, outcome, choice), here, kappa)
 
-    def _qp_plan(
+    def _plan(
         self,
         k: int,
         x: NDArray[np.float64],
@@ -443,8 +439,27 @@ class CEC:
         outcome: sqp.SQPOutcome,
         choice: Choice,
     ) -> Plan:
-        """The plan of a QP solution (the main solver's or the rescue's); keeps it for
-        the next step's warm start."""
+        """The step's plan: the fields every plan has, with those of the QP solution the
+        guard chose (:meth:`_qp_fields`) or of its fallback (:meth:`_fallback_fields`)."""
+        if choice.result is None:
+            own = self._fallback_fields(x, choice)
+        else:
+            own = self._qp_fields(x, outcome, choice)
+        return Plan(
+            k=k,
+            references=refs,
+            solver=self.solver,
+            fallback=choice.fallback,
+            qp_iterations=outcome.qp_iterations,
+            solve_time=outcome.solve_time + choice.solve_time,
+            **own,
+        )
+
+    def _qp_fields(
+        self, x: NDArray[np.float64], outcome: sqp.SQPOutcome, choice: Choice
+    ) -> dict[str, Any]:
+        """The plan's own fields for a QP solution (the main solver's or the rescue's);
+        keeps it for the next step's warm start."""
         best, last = choice.result, choice.last
         qp = self.qp
         if choice.rescued:  # the main solver's failure, then the rescue's status
@@ -467,19 +482,13 @@ class CEC:
         self._primal, self._dual = best.primal, best.dual
         self._plan_controls = u_plan
         self._age = 0
-        return Plan(
-            k=k,
+        return dict(
             states=plan_states,
             controls=u_plan,
-            references=refs,
             slacks=slacks.copy(),
-            solver=self.solver,
             status=status,
             success=True,
-            fallback=choice.fallback,
             sqp_iterations=outcome.iterations,
-            qp_iterations=outcome.qp_iterations,
-            solve_time=outcome.solve_time + choice.solve_time,
             objective=objective,
             primal_residual=best.primal_residual,
             dual_residual=best.dual_residual,
@@ -488,36 +497,23 @@ class CEC:
             rescued=choice.rescued,
         )
 
-    def _fallback_plan(
-        self,
-        k: int,
-        x: NDArray[np.float64],
-        refs: NDArray[np.float64],
-        outcome: sqp.SQPOutcome,
-        choice: Choice,
-    ) -> Plan:
-        """The plan of a shifted or stop fallback (steps 4-5 of the guard)."""
+    def _fallback_fields(self, x: NDArray[np.float64], choice: Choice) -> dict[str, Any]:
+        """The plan's own fields for a shifted or stop fallback (steps 4-5 of the guard)."""
         N = self.settings.cost.horizon
         self.fallback_count += 1
         states = rollout(x, choice.controls, self.dt)
         self._age += 1
         result = choice.last
-        return Plan(
-            k=k,
+        return dict(
             states=states,
             controls=choice.controls,
-            references=refs,
             slacks=np.zeros(N),
-            solver=self.solver,
             status=Status(
                 result.status if result is not None else "not solved",
                 first_step_unsafe=choice.first_step_unsafe,
             ),
             success=False,
-            fallback=choice.fallback,
             sqp_iterations=1,
-            qp_iterations=outcome.qp_iterations,
-            solve_time=outcome.solve_time + choice.solve_time,
             objective=float("nan"),
             primal_residual=float("nan") if result is None else result.primal_residual,
             dual_residual=float("nan") if result is None else result.dual_residual,
