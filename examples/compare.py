@@ -30,13 +30,13 @@ import sim.lab.controllers as catalogue
 from sim.lab.cli import (
     MAX_SEEDS,
     ArgumentParser,
+    add_policy_options,
     add_run_options,
     add_scenario_argument,
     controller_names,
     int_in,
     one_line,
     output_dir,
-    policy_file,
     run_main,
     scenario_from_args,
 )
@@ -95,17 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_run_options(parser, seeds=20)
     parser.add_argument("--out", type=output_dir, default=Path("compare_out"), help="output folder")
-    policy = parser.add_mutually_exclusive_group()
-    policy.add_argument(
-        "--policy-file",
-        type=policy_file,
-        help="the GPI policy file: loaded if it exists, else solved and saved there",
-    )
-    policy.add_argument(
-        "--no-cache",
-        action="store_true",
-        help="solve the GPI policy without reading or writing any file (not with --policy-file)",
-    )
+    add_policy_options(parser)
     parser.add_argument(
         "--cvxpy-seeds",
         type=int_in(1, MAX_SEEDS),

@@ -20,6 +20,7 @@ import sim
 import sim.lab.controllers as catalogue
 from sim.lab.cli import (
     ArgumentParser,
+    add_policy_options,
     add_scenario_argument,
     add_steps_option,
     blame,
@@ -27,7 +28,6 @@ from sim.lab.cli import (
     gif_file,
     parse_seed,
     plot_file,
-    policy_file,
     run_main,
     scenario_from_args,
 )
@@ -71,18 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--gif", type=gif_file, metavar="FILE.gif", help="save an animation")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    policy = parser.add_mutually_exclusive_group()
-    policy.add_argument(
-        "--policy-file",
-        type=policy_file,
-        metavar="FILE.npz",
-        help="the GPI policy file: loaded if it exists, else solved and saved there",
-    )
-    policy.add_argument(
-        "--no-cache",
-        action="store_true",
-        help="solve the GPI policy without reading or writing any file (not with --policy-file)",
-    )
+    add_policy_options(parser, metavar="FILE.npz")
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
     if args.policy_file is not None and args.solver != "gpi":

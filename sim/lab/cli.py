@@ -37,6 +37,7 @@ __all__ = [
     "MAX_SEEDS",
     "ArgumentParser",
     "UsageError",
+    "add_policy_options",
     "add_run_options",
     "add_scenario_argument",
     "add_seeds_option",
@@ -319,6 +320,24 @@ def _check_policy_file(text: str) -> Path:
 
 #: ``--policy-file FILE.npz``: an existing readable policy, or a new file in a writable folder.
 policy_file = _as_type(_check_policy_file, "policy file")
+
+
+def add_policy_options(parser: argparse.ArgumentParser, metavar: str | None = None) -> None:
+    """Add where a GPI policy comes from, two exclusive options: ``--policy-file`` (loaded
+    if it exists, else solved and saved there; ``metavar`` shown in the help) and
+    ``--no-cache`` (solved, no file read or written); neither: the policy cache."""
+    policy = parser.add_mutually_exclusive_group()
+    policy.add_argument(
+        "--policy-file",
+        type=policy_file,
+        metavar=metavar,
+        help="the GPI policy file: loaded if it exists, else solved and saved there",
+    )
+    policy.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="solve the GPI policy without reading or writing any file (not with --policy-file)",
+    )
 
 
 # ------------------------------------------------------------------------ scenarios
