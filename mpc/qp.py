@@ -236,7 +236,7 @@ class TrackingQP:
         n_a = 2 * (N - 1)
         n_b = 2 * N
         n_n = 2 * N * n_o
-        self._n_varying = n_varying = n_a + n_b + n_n
+        n_varying = n_a + n_b + n_n
         consts: list[float] = []
 
         def add_const(r, c, value):
@@ -278,6 +278,7 @@ class TrackingQP:
         srcs_a = np.concatenate(srcs)
         self._src = np.zeros(n_varying + len(consts))
         self._src[n_varying:] = consts
+        self._src_normals = self._src[n_a + n_b : n_varying]  # the view the normals go to
         # Tag each entry with its position, let scipy sort into CSC, read the order back.
         tag = sp.coo_matrix(
             (np.arange(1, len(rows_a) + 1, dtype=float), (rows_a, cols_a)), shape=(n_rows, n_vars)
@@ -413,21 +414,17 @@ class TrackingQP:
         dyn[0] = x0
         self._upper_dyn[:] = dyn
         if self.n_obstacles:
-            self._update_obstacle_rows(x0, states, references, src[n_a + 2 * N : self._n_varying])
+            self._update_obstacle_rows(x0, states, references)
         np.take(src, self._a_gather, out=self.A.data)
         # linear cost: −2 w Q r for the positions, −2 w q_heading α for the headings
         self._cost_states[:, :2] = -self._w_col * (references[:, :2] @ self._twoQw)
         self._cost_states[:, 2] = -self._wq * references[:, 2]
 
     def _update_obstacle_rows(
-        self,
-        x0: NDArray[np.float64],
-        states: NDArray[np.float64],
-        references: NDArray[np.float64],
-        rows: NDArray[np.float64],
+        self, x0: NDArray[np.float64], states: NDArray[np.float64], references: NDArray[np.float64]
     ) -> None:
         """The obstacles' half-spaces about the nominal (guided, or hulled, where set):
-        their normals into ``rows`` (A's varying entries) and their bounds in place."""
+        their normals into A's varying entries (``_src``) and their bounds in place."""
         discs = self.obstacles if self.step_obstacles is None else self.step_obstacles
         normals, offsets = halfspaces(states[1:, :2], discs, fallback=x0[:2])
         guide = self.halfspace_guide and self.step_obstacles is None  # static discs only
@@ -451,7 +448,7 @@ class TrackingQP:
                 + self.obstacles[:, 2]
             )
         self.normals, self.offsets = normals, offsets
-        rows[:] = normals.ravel()
+        self._src_normals[:] = normals.ravel()
         np.add(offsets, self.margins[:, None], out=self._lower_obs)
 
     def dynamics(
