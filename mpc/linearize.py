@@ -183,7 +183,7 @@ def guided_normals(
     Returns
     -------
     ndarray, shape (N, n, 2)
-        Unit normals.
+        Unit normals: ``normals``, with the guide's where it is used (a new array).
     """
     positions = np.asarray(positions, dtype=float)
     references = np.asarray(references, dtype=float)
@@ -238,19 +238,16 @@ def hull_normals(
 
     Parameters
     ----------
-    positions : array_like, shape (N, 2)
-        Nominal positions p̄_t.
-    obstacles : array_like, shape (n, 3)
-        Circles (x, y, radius).
-    margins : array_like, shape (N,)
-        Back-off m_t.
+    positions, obstacles, margins
+        As for :func:`guided_normals`.
     normals : array_like, shape (N, n, 2)
         The normals used elsewhere (:func:`halfspaces` or :func:`guided_normals`).
 
     Returns
     -------
     ndarray, shape (N, n, 2)
-        Unit normals.
+        Unit normals: ``normals``, with the pair's common tangent's where it applies (a
+        new array).
     """
     positions = np.asarray(positions, dtype=float)
     obstacles = np.asarray(obstacles, dtype=float)
