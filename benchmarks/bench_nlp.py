@@ -48,7 +48,9 @@ from sim.lab.cli import (
 )
 from sim.lab.evaluation import jsonable, table
 
-RESULTS = Path(__file__).resolve().parent / "results"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import RESULTS
+
 #: The seed document's state weights on its own indexing (x_k scored with γ^k, as
 #: ``realised_cost(heading="seed")`` does); ``mpc.NLPSettings()`` holds them times γ.
 SEED_WEIGHTS = {"Q": np.diag([0.8, 0.3]), "q": 0.7}

@@ -46,7 +46,8 @@ from sim.lab.cli import (
 )
 from sim.lab.evaluation import table
 
-RESULTS = Path(__file__).resolve().parent / "results"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import RESULTS
 
 
 class DoMPCController:
