@@ -3,7 +3,10 @@
 Each check returns the value converted (``int``, ``float``, ``bool`` or an array) or raises
 a ``ValueError`` (a ``TypeError`` for :func:`check_bool` and :func:`check_seed` given the
 wrong type) whose message names the parameter, what it must be, and the value received.
-Strings are never taken for numbers: ``"2.5"`` is refused like ``"abc"``.
+Strings are never taken for numbers: ``"2.5"`` is refused like ``"abc"``. The parts they
+share serve other checks too: :func:`int_within` (an int in a range, with the caller's
+message), :func:`within` (whether a float is finite and in bounds) and
+:func:`check_instance` (a ``TypeError`` for an object of the wrong class).
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from sim.lab.parallel import exit_with_parent, init_ray
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
-from sim.validation import check_int, int_within
+from sim.validation import int_within
 
 __all__ = [
     "Executor",
@@ -261,9 +261,9 @@ def run_batches(batches: Sequence[Task], workers: int | str) -> list[list[Any]]:
 
 def check_count(name: str, value: Any, minimum: int, maximum: int | None = None) -> int:
     """``value`` as an int in [minimum, maximum]: TypeError for a non-int (bools included),
-    ValueError out of range; both name ``name``, the range and the value (the check of
-    :func:`sim.validation.check_int`)."""
-    return check_int(name, value, minimum, maximum)
+    ValueError out of range; both name ``name``, the range and the value."""
+    bounded = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
+    return int_within(value, minimum, maximum, f"{name} must be an int {bounded}", TypeError)
 
 
 def check_seeds(seeds: Iterable[int]) -> tuple[int, ...]:
