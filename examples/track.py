@@ -20,14 +20,14 @@ import sim
 import sim.lab.controllers as catalogue
 from sim.lab.cli import (
     ArgumentParser,
+    add_policy_options,
     add_scenario_argument,
+    add_steps_option,
     blame,
     controller_name,
     gif_file,
     parse_seed,
-    parse_steps,
     plot_file,
-    policy_file,
     run_main,
     scenario_from_args,
 )
@@ -64,27 +64,14 @@ def main(argv: list[str] | None = None) -> int:
         "name (daqp, proxqp, piqp, clarabel, ...) for the CEC's QPs (default: sqp)",
     )
     parser.add_argument("--seed", type=parse_seed, default=0, help="noise seed >= 0 (default 0)")
-    parser.add_argument(
-        "--steps", type=parse_steps, default=None, help="control steps (default 240)"
-    )
+    add_steps_option(parser)
     parser.add_argument("--no-noise", action="store_true", help="run the noise-free model")
     parser.add_argument(
         "--plot", type=plot_file, metavar="FILE.png", help="save the trajectory (.png, .pdf, ...)"
     )
     parser.add_argument("--gif", type=gif_file, metavar="FILE.gif", help="save an animation")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    policy = parser.add_mutually_exclusive_group()
-    policy.add_argument(
-        "--policy-file",
-        type=policy_file,
-        metavar="FILE.npz",
-        help="the GPI policy file: loaded if it exists, else solved and saved there",
-    )
-    policy.add_argument(
-        "--no-cache",
-        action="store_true",
-        help="solve the GPI policy without reading or writing any file (not with --policy-file)",
-    )
+    add_policy_options(parser, metavar="FILE.npz")
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
     if args.policy_file is not None and args.solver != "gpi":

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.model import jacobian_control, jacobian_state
+from sim.model import jacobians
 
 __all__ = [
     "ObstaclePairs",
@@ -57,8 +57,7 @@ def linearize(
     """
     states = np.asarray(states, dtype=float)
     controls = np.asarray(controls, dtype=float)
-    A = jacobian_state(states, controls, dt)
-    B = jacobian_control(states, controls, dt)
+    A, B = jacobians(states, controls, dt)
     # f(x̄, ū) − A x̄ − B ū, worked out: only the heading column of A contributes.
     theta, v = states[:, 2], controls[:, 0]
     c = np.zeros((len(states), 3))
@@ -195,7 +194,7 @@ def guided_normals(
     Returns
     -------
     ndarray, shape (N, n, 2)
-        Unit normals.
+        Unit normals: ``normals``, with the guide's where it is used (a new array).
     """
     positions = np.asarray(positions, dtype=float)
     references = np.asarray(references, dtype=float)
@@ -319,12 +318,8 @@ def hull_normals(
 
     Parameters
     ----------
-    positions : array_like, shape (N, 2)
-        Nominal positions p̄_t.
-    obstacles : array_like, shape (n, 3)
-        Circles (x, y, radius).
-    margins : array_like, shape (N,)
-        Back-off m_t.
+    positions, obstacles, margins
+        As for :func:`guided_normals`.
     normals : array_like, shape (N, n, 2)
         The normals used elsewhere (:func:`halfspaces` or :func:`guided_normals`).
     pairs : ObstaclePairs, optional
@@ -334,7 +329,8 @@ def hull_normals(
     Returns
     -------
     ndarray, shape (N, n, 2)
-        Unit normals.
+        Unit normals: ``normals``, with the pair's common tangent's where it applies (a
+        new array).
     """
     positions = np.asarray(positions, dtype=float)
     normals = np.asarray(normals, dtype=float)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -32,7 +32,14 @@ from sim.scenario import (
     Scenario,
     reference_table,
 )
-from sim.validation import WrongTypeError, check_bool, check_int, check_seed, float_array
+from sim.validation import (
+    WrongTypeError,
+    check_bool,
+    check_instance,
+    check_int,
+    check_seed,
+    float_array,
+)
 
 __all__ = [
     "Controller",
@@ -125,10 +132,7 @@ class Result:
     def clearances(self) -> NDArray[np.float64]:
         """Signed distance of x_0 ... x_N to the edge of the free space (each state against
         the obstacles where they are at its step: moving obstacles move)."""
-        sc = self.scenario
-        if not sc.moving_obstacles:
-            return sc.clearance(self.states[:, :2])
-        return sc.clearance(self.states[:, :2], k=np.arange(len(self.states)))
+        return self._along_run(self.scenario.clearance)
 
     @property
     def collisions(self) -> int:
@@ -139,10 +143,15 @@ class Result:
     @property
     def collision_mask(self) -> NDArray[np.bool_]:
         """Whether x_k is outside the free space at step k, for k = 0 ... N."""
-        sc = self.scenario
-        if not sc.moving_obstacles:
-            return sc.in_collision(self.states[:, :2])
-        return sc.in_collision(self.states[:, :2], k=np.arange(len(self.states)))
+        return self._along_run(self.scenario.in_collision)
+
+    def _along_run(self, query: Callable[..., NDArray]) -> NDArray:
+        """``query`` (a :class:`Scenario` method taking positions and steps ``k``) at the
+        positions of x_0 ... x_N, each at its own step when obstacles move."""
+        positions = self.states[:, :2]
+        if not self.scenario.moving_obstacles:
+            return query(positions)
+        return query(positions, k=np.arange(len(self.states)))
 
     @property
     def min_clearance(self) -> float:
@@ -368,8 +377,7 @@ def check_reference_horizon(
         If ``horizon`` or ``steps`` is not an int in its range, or if the reference fails
         or is not finite at a step read (naming the step, the value and the horizon).
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     horizon = check_int("horizon", horizon, 0, MAX_STEPS)
     steps = scenario.steps if steps is None else check_int("steps", steps, 1, MAX_STEPS)
     if scenario.period is not None:
@@ -454,8 +462,7 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
         problem (12 hex digits), what differs and how to fix it; or if a reference is not
         finite at a step the controller reads.
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     own = getattr(controller, "scenario", None)
     if not isinstance(own, Scenario):
         return
@@ -500,8 +507,7 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
 
 def _checked_run(controller: Any, scenario: Any, seed: Any, noise: Any) -> tuple[int | None, bool]:
     """:func:`simulate`'s arguments checked: (seed, noise)."""
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     if not callable(controller):
         raise TypeError(f"controller must be callable, got {controller!r}")
     return check_seed("seed", seed), check_bool("noise", noise)

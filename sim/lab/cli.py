@@ -37,14 +37,18 @@ __all__ = [
     "MAX_SEEDS",
     "ArgumentParser",
     "UsageError",
+    "add_policy_options",
     "add_run_options",
     "add_scenario_argument",
+    "add_seeds_option",
+    "add_steps_option",
     "blame",
     "check_output_dir",
     "check_output_file",
     "controller_name",
     "controller_names",
     "course_scenario",
+    "distinct_names",
     "float_in",
     "gif_file",
     "int_in",
@@ -318,6 +322,24 @@ def _check_policy_file(text: str) -> Path:
 policy_file = _as_type(_check_policy_file, "policy file")
 
 
+def add_policy_options(parser: argparse.ArgumentParser, metavar: str | None = None) -> None:
+    """Add where a GPI policy comes from, two exclusive options: ``--policy-file`` (loaded
+    if it exists, else solved and saved there; ``metavar`` shown in the help) and
+    ``--no-cache`` (solved, no file read or written); neither: the policy cache."""
+    policy = parser.add_mutually_exclusive_group()
+    policy.add_argument(
+        "--policy-file",
+        type=policy_file,
+        metavar=metavar,
+        help="the GPI policy file: loaded if it exists, else solved and saved there",
+    )
+    policy.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="solve the GPI policy without reading or writing any file (not with --policy-file)",
+    )
+
+
 # ------------------------------------------------------------------------ scenarios
 def course_scenario(steps: int | None = None) -> Scenario:
     """:func:`sim.course`, cut to ``steps`` control steps when given."""
@@ -436,17 +458,42 @@ def controller_names(text: str) -> list[str]:
     """An argparse type: distinct comma-separated names from :mod:`sim.lab.controllers`."""
     from sim.lab.controllers import list_controllers
 
-    names = [n.strip() for n in text.split(",") if n.strip()]
     known = list_controllers()
+    expected = f"comma-separated names of {','.join(known)} (sim.lab.controllers)"
+    return distinct_names(text, known, expected)
+
+
+def distinct_names(text: str, known: Sequence[str], expected: str) -> list[str]:
+    """The comma-separated names of ``text`` (an option's value), in the order given.
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        ``must be {expected}, got {text!r}`` when there is no name or one not in
+        ``known``; ``names must be distinct, got {text!r}`` when a name is repeated.
+    """
+    names = [n.strip() for n in text.split(",") if n.strip()]
     unknown = [n for n in names if n not in known]
     if unknown or not names:
-        raise argparse.ArgumentTypeError(
-            f"must be comma-separated names of {','.join(known)} (sim.lab.controllers), "
-            f"got {text!r}"
-        )
+        raise argparse.ArgumentTypeError(f"must be {expected}, got {text!r}")
     if len(set(names)) != len(names):
         raise argparse.ArgumentTypeError(f"names must be distinct, got {text!r}")
     return names
+
+
+def add_seeds_option(
+    parser: argparse.ArgumentParser, default: int, help_text: str, minimum: int = 1
+) -> None:
+    """Add ``--seeds N``, the noise seeds 0 .. N-1: an int in [minimum, :data:`MAX_SEEDS`]."""
+    parser.add_argument("--seeds", type=int_in(minimum, MAX_SEEDS), default=default, help=help_text)
+
+
+def add_steps_option(
+    parser: argparse.ArgumentParser, help_text: str = "control steps (default 240)"
+) -> None:
+    """Add ``--steps N``, control steps per run (:func:`parse_steps`; default None: the
+    scenario's)."""
+    parser.add_argument("--steps", type=parse_steps, default=None, help=help_text)
 
 
 def add_run_options(
@@ -458,16 +505,9 @@ def add_run_options(
     """Add the options of a script that runs seeds: ``--seeds`` (noise seeds 0..N-1,
     default ``seeds``), and ``--steps`` (control steps) and ``--workers`` (1, an int or
     'ray') unless told not to, with their checks."""
-    parser.add_argument(
-        "--seeds",
-        type=int_in(1, MAX_SEEDS),
-        default=seeds,
-        help=f"noise seeds 0..N-1 (default {seeds})",
-    )
+    add_seeds_option(parser, seeds, f"noise seeds 0..N-1 (default {seeds})")
     if steps:
-        parser.add_argument(
-            "--steps", type=parse_steps, default=None, help="control steps (default 240)"
-        )
+        add_steps_option(parser)
     if workers:
         parser.add_argument(
             "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
