@@ -194,7 +194,8 @@ def guided_normals(
     Returns
     -------
     ndarray, shape (N, n, 2)
-        Unit normals: ``normals``, with the guide's where it is used (a new array).
+        Unit normals: ``normals``, with the guide's where it is used (a new array); the
+        ``normals`` array itself where no guide applies.
     """
     positions = np.asarray(positions, dtype=float)
     references = np.asarray(references, dtype=float)
@@ -330,7 +331,7 @@ def hull_normals(
     -------
     ndarray, shape (N, n, 2)
         Unit normals: ``normals``, with the pair's common tangent's where it applies (a
-        new array).
+        new array); the ``normals`` array itself where none does.
     """
     positions = np.asarray(positions, dtype=float)
     normals = np.asarray(normals, dtype=float)
