@@ -60,42 +60,37 @@ OSQP_SETTINGS: MappingProxyType[str, Any] = MappingProxyType(
 )
 
 
+#: The kinds of OSQP setting (kind, low, high, low_open, high_open) that several share.
+_FLAG = ("bool", None, None, False, False)
+_COUNT = ("int", 0, _INT_MAX, False, False)  # >= 0
+_POSITIVE_COUNT = ("int", 1, _INT_MAX, False, False)  # >= 1
+_POSITIVE = ("float", 0.0, None, True, False)  # > 0
+_NONNEGATIVE = ("float", 0.0, None, False, False)  # >= 0
+
 #: The OSQP settings ``solver_options`` may set for the ``"osqp"`` backend, each as
 #: (kind, low, high, low_open, high_open): kind "bool" (True/False or 0/1), "int" or
 #: "float" (finite), within the bounds (None: unbounded), as OSQP 1.x validates them on
 #: set-up (where a bad value would print C-level errors and raise OSQPException).
+#: ``warm_start`` and ``polish`` are OSQP's old names of ``warm_starting`` and ``polishing``.
 OSQP_OPTIONS: MappingProxyType[str, tuple[str, float | None, float | None, bool, bool]] = (
     MappingProxyType(
         {
-            "verbose": ("bool", None, None, False, False),
-            "warm_starting": ("bool", None, None, False, False),
-            "warm_start": ("bool", None, None, False, False),  # OSQP's old name
-            "polishing": ("bool", None, None, False, False),
-            "polish": ("bool", None, None, False, False),  # OSQP's old name
-            "scaled_termination": ("bool", None, None, False, False),
-            "check_dualgap": ("bool", None, None, False, False),
-            "rho_is_vec": ("bool", None, None, False, False),
-            "max_iter": ("int", 1, _INT_MAX, False, False),
-            "scaling": ("int", 0, _INT_MAX, False, False),
-            "polish_refine_iter": ("int", 0, _INT_MAX, False, False),
-            "check_termination": ("int", 0, _INT_MAX, False, False),
+            **dict.fromkeys(
+                ("verbose", "warm_starting", "warm_start", "polishing", "polish"), _FLAG
+            ),
+            **dict.fromkeys(("scaled_termination", "check_dualgap", "rho_is_vec"), _FLAG),
+            **dict.fromkeys(("max_iter", "cg_max_iter", "cg_tol_reduction"), _POSITIVE_COUNT),
+            **dict.fromkeys(
+                ("scaling", "polish_refine_iter", "check_termination", "device"), _COUNT
+            ),
             "adaptive_rho": ("int", 0, 3, False, False),  # 0 off, 1 iterations, 2 time, 3 KKT
-            "adaptive_rho_interval": ("int", 0, _INT_MAX, False, False),
-            "cg_max_iter": ("int", 1, _INT_MAX, False, False),
-            "cg_tol_reduction": ("int", 1, _INT_MAX, False, False),
-            "device": ("int", 0, _INT_MAX, False, False),
-            "rho": ("float", 0.0, None, True, False),
-            "sigma": ("float", 0.0, None, True, False),
+            "adaptive_rho_interval": _COUNT,
+            **dict.fromkeys(("rho", "sigma", "eps_prim_inf", "eps_dual_inf"), _POSITIVE),
+            **dict.fromkeys(("time_limit", "delta", "adaptive_rho_fraction"), _POSITIVE),
+            **dict.fromkeys(("eps_abs", "eps_rel"), _NONNEGATIVE),
             "alpha": ("float", 0.0, 2.0, True, True),
-            "eps_abs": ("float", 0.0, None, False, False),
-            "eps_rel": ("float", 0.0, None, False, False),
-            "eps_prim_inf": ("float", 0.0, None, True, False),
-            "eps_dual_inf": ("float", 0.0, None, True, False),
-            "time_limit": ("float", 0.0, None, True, False),
-            "delta": ("float", 0.0, None, True, False),
             "adaptive_rho_tolerance": ("float", 1.0, None, False, False),
-            "adaptive_rho_fraction": ("float", 0.0, None, True, False),
-            "cg_tol_fraction": ("float", 0.0, 1.0, True, False),
+            "cg_tol_fraction": ("float", 0.0, 1.0, True, True),  # OSQP refuses 1
         }
     )
 )
