@@ -445,8 +445,9 @@ class Guard:
         < m_1``, L_t = dt Σ_{s<t} |v_s| being the farthest the rollout's position t can be
         from x; otherwise the disc could not bring the rollout's escape margin below m_1 and
         the check is left to the static rule (inside m_1 only). Without them, the coarser
-        bound: a disc's edge nearer than H (|v|_max dt + its largest step) + m_1 at step k
-        (also the finer test's quick exit, with κ_e σ_p √H added).
+        bound: a disc's edge nearer than H (|v|_max dt + its largest step) + m_1 at step k.
+        The finer test's quick exit: an edge at step k beyond L_H + H (its largest step) +
+        κ_e σ_p √H + m_1.
         """
         H = self.escape_steps
         if not self._moving or H is None:
@@ -458,12 +459,13 @@ class Guard:
         ahead = self._ahead
         if seq is None or ahead is None or len(ahead) < H:
             return bool(edge < reach + self.first_margin)
-        if edge >= reach + self._escape_spread[-1] + self.first_margin:
-            return False  # out of reach whatever the controls: the finer test is False too
+        path = self.dt * np.add.accumulate(np.abs(seq[:H, 0]))  # L_1 ... L_H
+        spread = self._escape_spread
+        if edge >= path[-1] + H * self._moving_step + spread[-1] + self.first_margin:
+            return False  # |x − c_j(k + t)| >= edge + r_j − t step: the finer test is False too
         discs = ahead[:H, n_static:]  # (H, m, 3): the moving discs at k + 1 ... k + H
-        reach = self.dt * np.add.accumulate(np.abs(seq[:H, 0])) + self._escape_spread
         edge = np.hypot(x[0] - discs[..., 0], x[1] - discs[..., 1]) - discs[..., 2]
-        return bool((edge.min(axis=1) - reach).min() < self.first_margin)
+        return bool((edge.min(axis=1) - (path + spread)).min() < self.first_margin)
 
     def finite(self, u: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """Step 7: standing still (within the limits) when ``u`` is not finite, else None."""
