@@ -86,6 +86,8 @@ BAD: dict[str, list[str]] = {
     "--fatrop-seeds": ["-1", "abc"],
     "--random-start": ["-1", "abc"],
     "--markdown": ["nodir/x.md", "afile/x.md"],
+    "--before": ["nodir", "afile"],
+    "--after": ["nodir", "adir"],
     "--settings": ["horizon", "no_such=1", "horizon=0", "halfspace_guide=maybe"],
     "names": ["nope-scenario"],  # positional scenario names
 }
