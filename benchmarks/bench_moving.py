@@ -24,14 +24,7 @@ from pathlib import Path
 import numpy as np
 
 import sim
-from sim.lab.cli import (
-    ArgumentParser,
-    add_seeds_option,
-    add_steps_option,
-    int_in,
-    output_file,
-    run_main,
-)
+from sim.lab.cli import ArgumentParser, add_run_options, int_in, output_file, run_main
 from sim.lab.evaluation import table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -103,8 +96,7 @@ def markdown(rows: dict[str, dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    add_seeds_option(parser, 10, "noise seeds 0 .. SEEDS-1 (10)")
-    add_steps_option(parser, "steps per run (default the scenario's)")
+    add_run_options(parser, 10, workers=False, steps_help="steps per run (default the scenario's)")
     parser.add_argument(
         "--repeat",
         type=int_in(1, 100),

@@ -501,13 +501,15 @@ def add_run_options(
     seeds: int,
     steps: bool = True,
     workers: bool = True,
+    steps_help: str | None = None,
 ) -> None:
     """Add the options of a script that runs seeds: ``--seeds`` (noise seeds 0..N-1,
-    default ``seeds``), and ``--steps`` (control steps) and ``--workers`` (1, an int or
-    'ray') unless told not to, with their checks."""
+    default ``seeds``), and ``--steps`` (control steps; ``steps_help`` its help when the
+    default is not 240) and ``--workers`` (1, an int or 'ray') unless told not to, with
+    their checks."""
     add_seeds_option(parser, seeds, f"noise seeds 0..N-1 (default {seeds})")
     if steps:
-        add_steps_option(parser)
+        add_steps_option(parser, *([] if steps_help is None else [steps_help]))
     if workers:
         parser.add_argument(
             "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
