@@ -74,6 +74,7 @@ def _worker(folder: Path, name: str) -> subprocess.Popen:
         [sys.executable, "-c", _WORKER.format(name=name)],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
         env=env,
         cwd=folder,
@@ -94,7 +95,10 @@ def measure(name: str, folders: dict[str, Path], seeds: int, repeat: int) -> dic
                     worker.stdin.flush()
                     line = worker.stdout.readline()
                     if not line:
-                        raise RuntimeError(f"the {label} checkout's worker stopped on {name!r}")
+                        last = (worker.stderr.read().strip().splitlines() or ["no message"])[-1]
+                        raise ChildProcessError(
+                            f"the {label} checkout's worker stopped on {name!r}: {last}"
+                        )
                     times = np.array(json.loads(line))
                     best = fastest[label].get(seed, times)
                     fastest[label][seed] = np.minimum(best, times)
