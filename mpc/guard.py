@@ -169,6 +169,7 @@ class Guard:
         self._bounds = tuple(float(b) for b in sc.bounds)
         self._discs = np.ascontiguousarray(sc.obstacles.T, dtype=float)
         self._discs_here = self._discs
+        self._moving_here: list[list[float]] = []  # set by set_step
         self._moving = bool(sc.moving_obstacles)
         self._k: int | None = None
         self._ahead: NDArray[np.float64] | None = None
@@ -212,6 +213,8 @@ class Guard:
             discs = np.swapaxes(self.scenario.obstacles_at(np.array([k, k + 1])), 1, 2)
         self._discs_here = np.ascontiguousarray(discs[0])
         self._discs = np.ascontiguousarray(discs[1])
+        #: the moving discs at step k as (cx, cy, r) tuples, for :meth:`_out_of_reach`
+        self._moving_here = self._discs_here[:, len(self.scenario.obstacles) :].T.tolist()
 
     def _positions_clearance(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
         """The clearance of next positions ``p`` (..., 2), at step k + 1."""
@@ -412,6 +415,8 @@ class Guard:
         H = self.escape_steps
         if H is None or (here >= self.first_margin and not self._moving):
             return None
+        if here >= self.first_margin and self._out_of_reach(x, controls):
+            return None
         seq = np.clip(controls[:H], self.u_lo, self.u_hi)
         if len(seq) < H:
             seq = np.vstack([seq, np.repeat(seq[-1:], H - len(seq), axis=0)])
@@ -436,6 +441,27 @@ class Guard:
         positions = rollout(x, seq, self.dt)[1:, :2]
         clear = geometry_clearance(positions, self._bounds, ahead[: len(seq)])
         return float((clear - self._escape_spread[: len(seq)]).min())
+
+    def _out_of_reach(self, x: NDArray[np.float64], controls: NDArray[np.float64]) -> bool:
+        """:meth:`moving_near`'s quick exit before its arrays are made: True when every
+        moving disc's edge at step k is beyond L_H + H (its largest step) + κ_e σ_p √H + m_1
+        for the first H of ``controls`` (clipped to the limits), so that the finer test is
+        False too. On the few numbers of a step (H speeds, the moving discs) in scalar
+        arithmetic: numpy's per-call overhead was most of the step's escape check."""
+        H = self.escape_steps
+        ahead = self._ahead
+        if H is None or ahead is None or len(ahead) < H or len(controls) < H:
+            return False  # the finer test does not apply: moving_near decides
+        lo, hi = float(self.u_lo[0]), float(self.u_hi[0])
+        path = 0.0
+        for v in controls[:H, 0].tolist():
+            path += abs(min(max(v, lo), hi))
+        reach = self.dt * path + H * self._moving_step + self._escape_spread[-1]
+        px, py = float(x[0]), float(x[1])
+        for cx, cy, r in self._moving_here:
+            if math.hypot(px - cx, py - cy) - r < reach + self.first_margin:
+                return False
+        return True
 
     def moving_near(self, x: NDArray[np.float64], seq: NDArray[np.float64] | None = None) -> bool:
         """Whether a moving disc can come within m_1 of the rollout of the H controls ``seq``.
