@@ -213,7 +213,7 @@ class Guard:
             discs = np.swapaxes(self.scenario.obstacles_at(np.array([k, k + 1])), 1, 2)
         self._discs_here = np.ascontiguousarray(discs[0])
         self._discs = np.ascontiguousarray(discs[1])
-        #: the moving discs at step k as (cx, cy, r) tuples, for :meth:`_out_of_reach`
+        #: the moving discs at step k as (cx, cy, r) tuples, for :meth:`out_of_reach`
         self._moving_here = self._discs_here[:, len(self.scenario.obstacles) :].T.tolist()
 
     def _positions_clearance(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -415,7 +415,7 @@ class Guard:
         H = self.escape_steps
         if H is None or (here >= self.first_margin and not self._moving):
             return None
-        if here >= self.first_margin and self._out_of_reach(x, controls):
+        if here >= self.first_margin and self.out_of_reach(x, controls):
             return None
         seq = np.clip(controls[:H], self.u_lo, self.u_hi)
         if len(seq) < H:
@@ -442,7 +442,7 @@ class Guard:
         clear = geometry_clearance(positions, self._bounds, ahead[: len(seq)])
         return float((clear - self._escape_spread[: len(seq)]).min())
 
-    def _out_of_reach(self, x: NDArray[np.float64], controls: NDArray[np.float64]) -> bool:
+    def out_of_reach(self, x: NDArray[np.float64], controls: NDArray[np.float64]) -> bool:
         """:meth:`moving_near`'s quick exit before its arrays are made: True when every
         moving disc's edge at step k is beyond L_H + H (its largest step) + κ_e σ_p √H + m_1
         for the first H of ``controls`` (clipped to the limits), so that the finer test is

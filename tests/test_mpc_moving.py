@@ -185,3 +185,26 @@ def test_a_disc_judged_out_of_reach_keeps_m1_plus_the_spread_from_every_rollout_
     gap = np.hypot(*(positions - disc[:, :2]).T) - disc[:, 2]
     spread = guard.escape_backoff * SIGMA * np.sqrt(np.arange(1, H + 1))
     assert np.all(gap - spread >= guard.first_margin - 1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    k=st.integers(0, 200),
+    px=st.floats(-2.8, 2.8),
+    py=st.floats(-2.8, 2.8),
+    speeds=st.lists(st.floats(-0.5, 1.5), min_size=9, max_size=9),
+)
+def test_out_of_reach_only_where_the_rollout_bound_says_so_too(k, px, py, speeds):
+    """Guard.out_of_reach (the quick exit on scalars) True => moving_near of the clipped
+    controls False: it never skips a check the finer test would run."""
+    sc = _crossing()
+    guard = mpc.CEC(sc).guard
+    H = guard.escape_steps
+    ahead = sc.obstacles_at(k + np.arange(1, H + 1))
+    guard.set_step(k, np.swapaxes(sc.obstacles_at(np.array([k, k + 1])), 1, 2), ahead)
+    guard.first_margin = 0.15
+    x = np.array([px, py, 0.3])
+    controls = np.column_stack([speeds, np.zeros(9)])
+    if guard.out_of_reach(x, controls):
+        seq = np.clip(controls[:H], guard.u_lo, guard.u_hi)
+        assert not guard.moving_near(x, seq)
