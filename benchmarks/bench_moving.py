@@ -10,7 +10,7 @@ of a shared machine's load noise). It prints a markdown table of the mean tracki
 seed) and their ratios (moving / static; the issue's targets are <= 1.2 each), with the
 collisions and the smallest clearance, and writes it as JSON::
 
-    python benchmarks/bench_moving.py --seeds 10 --repeat 3 --out benchmarks/results/moving.json
+    python benchmarks/bench_moving.py --seeds 10 --repeat 10 --out benchmarks/results/moving.json
 
 Not a test: absolute times depend on the machine and its load.
 """
