@@ -140,8 +140,10 @@ def _passage_directions(
     heading = references[first, 2]
     length = np.hypot(chord[:, 0], chord[:, 1])
     short = length < 1e-9
-    chord[short] = np.stack([np.cos(heading[short]), np.sin(heading[short])], axis=1)
-    return chord / np.hypot(chord[:, 0], chord[:, 1])[:, None]
+    if short.any():
+        chord[short] = np.stack([np.cos(heading[short]), np.sin(heading[short])], axis=1)
+        length = np.hypot(chord[:, 0], chord[:, 1])
+    return chord / length[:, None]
 
 
 def guided_normals(
@@ -241,7 +243,7 @@ def _guides(
         a = np.minimum(a, np.einsum("jk,tjk->tj", d, nominal) + reach)
     side = np.sign(np.where(inside, lateral, 0.0).sum(axis=0))
     side[side == 0] = 1.0
-    ratio = np.clip(a / rho, -1.0, 1.0)
+    ratio = np.minimum(np.maximum(a / rho, -1.0), 1.0)  # np.clip without its wrapper
     across = side[None, :] * np.sqrt(1.0 - ratio**2)
     return ratio[..., None] * d[None, :, :] + across[..., None] * perp[None, :, :]
 
