@@ -420,8 +420,8 @@ class Guard:
         seq = np.clip(controls[:H], self.u_lo, self.u_hi)
         if len(seq) < H:
             seq = np.vstack([seq, np.repeat(seq[-1:], H - len(seq), axis=0)])
-        if here >= self.first_margin and not self.moving_near(x, seq):
-            return None
+        if here >= self.first_margin and not self._rollout_near(x, seq):
+            return None  # (out_of_reach, moving_near's quick exit, was False above)
         own = self._own_margin(x, seq)
         if own >= 0.0:
             return None
@@ -443,7 +443,7 @@ class Guard:
         return float((clear - self._escape_spread[: len(seq)]).min())
 
     def out_of_reach(self, x: NDArray[np.float64], controls: NDArray[np.float64]) -> bool:
-        """:meth:`moving_near`'s quick exit before its arrays are made: True when every
+        """:meth:`moving_near`'s quick exit, before any array is made: True when every
         moving disc's edge at step k is beyond L_H + H (its largest step) + κ_e σ_p √H + m_1
         for the first H of ``controls`` (clipped to the limits), so that the finer test is
         False too. On the few numbers of a step (H speeds, the moving discs) in scalar
@@ -472,26 +472,29 @@ class Guard:
         from x; otherwise the disc could not bring the rollout's escape margin below m_1 and
         the check is left to the static rule (inside m_1 only). Without them, the coarser
         bound: a disc's edge nearer than H (|v|_max dt + its largest step) + m_1 at step k.
-        The finer test's quick exit: an edge at step k beyond L_H + H (its largest step) +
-        κ_e σ_p √H + m_1.
+        The finer test's quick exit is :meth:`out_of_reach`.
         """
+        if seq is not None and self.out_of_reach(x, seq):
+            return False
+        return self._rollout_near(x, seq)
+
+    def _rollout_near(self, x: NDArray[np.float64], seq: NDArray[np.float64] | None) -> bool:
+        """:meth:`moving_near` without its quick exit: the rollout bound with ``seq`` and
+        the discs tabulated, else the coarser bound at step k."""
         H = self.escape_steps
         if not self._moving or H is None:
             return False
         n_static = len(self.scenario.obstacles)
-        discs = self._discs_here[:, n_static:]
-        edge = (np.hypot(x[0] - discs[0], x[1] - discs[1]) - discs[2]).min()
-        reach = H * (self._fastest * self.dt + self._moving_step)
         ahead = self._ahead
         if seq is None or ahead is None or len(ahead) < H:
+            discs = self._discs_here[:, n_static:]
+            edge = (np.hypot(x[0] - discs[0], x[1] - discs[1]) - discs[2]).min()
+            reach = H * (self._fastest * self.dt + self._moving_step)
             return bool(edge < reach + self.first_margin)
         path = self.dt * np.add.accumulate(np.abs(seq[:H, 0]))  # L_1 ... L_H
-        spread = self._escape_spread
-        if edge >= path[-1] + H * self._moving_step + spread[-1] + self.first_margin:
-            return False  # |x − c_j(k + t)| >= edge + r_j − t step: the finer test is False too
         discs = ahead[:H, n_static:]  # (H, m, 3): the moving discs at k + 1 ... k + H
         edge = np.hypot(x[0] - discs[..., 0], x[1] - discs[..., 1]) - discs[..., 2]
-        return bool((edge.min(axis=1) - (path + spread)).min() < self.first_margin)
+        return bool((edge.min(axis=1) - (path + self._escape_spread)).min() < self.first_margin)
 
     def finite(self, u: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """Step 7: standing still (within the limits) when ``u`` is not finite, else None."""

@@ -195,8 +195,9 @@ def test_a_disc_judged_out_of_reach_keeps_m1_plus_the_spread_from_every_rollout_
     speeds=st.lists(st.floats(-0.5, 1.5), min_size=9, max_size=9),
 )
 def test_out_of_reach_only_where_the_rollout_bound_says_so_too(k, px, py, speeds):
-    """Guard.out_of_reach (the quick exit on scalars) True => moving_near of the clipped
-    controls False: it never skips a check the finer test would run."""
+    """Guard.out_of_reach (the quick exit on scalars) True => the rollout bound, computed
+    here independently, keeps the moving disc m_1 away: it never skips a check the finer
+    test would run."""
     sc = _crossing()
     guard = mpc.CEC(sc).guard
     H = guard.escape_steps
@@ -207,4 +208,8 @@ def test_out_of_reach_only_where_the_rollout_bound_says_so_too(k, px, py, speeds
     controls = np.column_stack([speeds, np.zeros(9)])
     if guard.out_of_reach(x, controls):
         seq = np.clip(controls[:H], guard.u_lo, guard.u_hi)
-        assert not guard.moving_near(x, seq)
+        path = sc.dt * np.cumsum(np.abs(seq[:, 0]))  # the farthest position t can be
+        disc = ahead[:, -1]
+        edge = np.hypot(*(x[:2] - disc[:, :2]).T) - disc[:, 2]
+        spread = guard.escape_backoff * SIGMA * np.sqrt(np.arange(1, H + 1))
+        assert np.all(edge - path - spread >= guard.first_margin - 1e-12)
