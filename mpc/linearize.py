@@ -18,6 +18,7 @@ from sim.model import jacobians
 __all__ = [
     "ObstaclePairs",
     "guided_normals",
+    "halfspace_offsets",
     "halfspaces",
     "hull_normals",
     "linearize",
@@ -95,7 +96,7 @@ def halfspaces(
     """
     positions = np.asarray(positions, dtype=float)
     obstacles = np.asarray(obstacles, dtype=float)
-    centers, radii = obstacles[..., :2], obstacles[..., 2]
+    centers = obstacles[..., :2]
     diff = positions[:, None, :] - (centers[None, :, :] if centers.ndim == 2 else centers)
     dist = np.hypot(diff[..., 0], diff[..., 1])
     if dist.min(initial=np.inf) < _ON_CENTRE:  # (faster than .any() on a mask)
@@ -109,9 +110,17 @@ def halfspaces(
         diff = np.where(degenerate[..., None], np.broadcast_to(direction, diff.shape), diff)
         dist = np.where(degenerate, 1.0, dist)
     normals = diff / dist[..., None]
-    # n_x c_x + n_y c_y + r (a sum of two terms: the same float operations, fewer calls)
-    offsets = (normals * centers).sum(axis=-1) + radii
-    return normals, offsets
+    return normals, halfspace_offsets(normals, obstacles)
+
+
+def halfspace_offsets(normals: ArrayLike, obstacles: ArrayLike) -> NDArray[np.float64]:
+    """``n_tjᵀ c_j + r_j``, the offset of the half-space of unit normal ``normals`` (N, n, 2)
+    tangent to each disc of ``obstacles`` ((n, 3), or (N, n, 3) per step): add the margin
+    to get the row's lower bound."""
+    normals = np.asarray(normals, dtype=float)
+    obstacles = np.asarray(obstacles, dtype=float)
+    # n_x c_x + n_y c_y + r (a sum of two terms, in one call)
+    return (normals * obstacles[..., :2]).sum(axis=-1) + obstacles[..., 2]
 
 
 def unwrap_headings(heading: float, angles: ArrayLike) -> NDArray[np.float64]:

@@ -53,7 +53,14 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from mpc.layout import QPLayout
-from mpc.linearize import guided_normals, halfspaces, hull_normals, linearize, obstacle_pairs
+from mpc.linearize import (
+    guided_normals,
+    halfspace_offsets,
+    halfspaces,
+    hull_normals,
+    linearize,
+    obstacle_pairs,
+)
 
 __all__ = ["TrackingQP"]
 
@@ -445,12 +452,7 @@ class TrackingQP:
                     states[1:, :2], self.obstacles, self.margins, normals, self._pairs
                 )
         if normals is not tangents:  # a guide or hull normal replaced a tangent
-            centers = self.obstacles[:, :2]
-            offsets = (
-                normals[..., 0] * centers[:, 0]
-                + normals[..., 1] * centers[:, 1]
-                + self.obstacles[:, 2]
-            )
+            offsets = halfspace_offsets(normals, self.obstacles)
         self.normals, self.offsets = normals, offsets
         self._src_normals[:] = normals.ravel()
         np.add(offsets, self.margins[:, None], out=self._lower_obs)
