@@ -69,15 +69,12 @@ def checkout(text: str) -> Path:
 
 
 def _worker(folder: Path, name: str) -> subprocess.Popen:
+    """A worker process for scenario ``name`` running the checkout ``folder``."""
     env = {**os.environ, "PYTHONPATH": str(folder), "MPLBACKEND": "Agg"}
+    command = [sys.executable, "-c", _WORKER.format(name=name)]
+    pipe = subprocess.PIPE
     return subprocess.Popen(
-        [sys.executable, "-c", _WORKER.format(name=name)],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-        cwd=folder,
+        command, stdin=pipe, stdout=pipe, stderr=pipe, text=True, env=env, cwd=folder
     )
 
 
