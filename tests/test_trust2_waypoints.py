@@ -9,7 +9,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
@@ -142,6 +142,9 @@ def paths(draw):
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(paths())
+@example(  # a 3 mm piece next to a 15 µm one: a found failure of a too-coarse check table
+    path=(np.array([[0, 3e-3], [0, 0], [0, 1.5625e-5], [1.5625e-5, 0]]), False, 1.25e-4, 0.05)
+)
 def test_property_a_path_keeps_its_speed_or_is_refused(path):
     points, closed, speed, dt = path
     try:
@@ -158,7 +161,9 @@ def test_property_a_path_keeps_its_speed_or_is_refused(path):
         assert w.end_step + 1 <= MAX_PERIOD
     else:
         assert abs(w.step_speed / w.speed - 1) <= 0.5 / w.period + 1e-12
-    _check_speed(w, points, per_piece=600)
+    # the independent table's own accuracy sets the floor: 600 samples a piece were too
+    # coarse next to a 15 µm piece (1.1e-3 steps off, 7.8e-6 with 2000)
+    _check_speed(w, points, per_piece=2000)
 
 
 @settings(max_examples=100, deadline=None)
