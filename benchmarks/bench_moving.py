@@ -2,10 +2,12 @@
 
 For each built-in with moving obstacles (``crossing``, ``oncoming``, ``patrol``) and noise
 seeds 0 .. SEEDS-1, the default ``mpc.CEC`` is run on the scenario and on the same
-scenario with its moving obstacles removed, alternately in this one process (so that both
-see the same machine load), each run ``--repeat`` times (the runs are deterministic, so the
-same steps repeat: each step's time is its minimum over the repetitions, which removes most
-of a shared machine's load noise). It prints a markdown table of the mean tracking error
+scenario with its moving obstacles removed. The control calls of the two runs are then
+replayed ``--repeat`` times by fresh controllers (the runs are deterministic: a replay
+asks the same states in the same order and gets the same controls, checked), the two
+replays advanced together a step at a time, so that both see the same machine load at
+every step, and each step's time is its fastest over the replays (which removes most of
+a shared machine's load noise). It prints a markdown table of the mean tracking error
 ``error_trans``, the per-step median time of the control call (over every step of every
 seed) and their ratios (moving / static; the issue's targets are <= 1.2 each), with the
 collisions and the smallest clearance, and writes it as JSON::
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import platform
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -35,8 +38,11 @@ SCENARIOS = ("crossing", "oncoming", "patrol")
 
 
 def measure(name: str, seeds: int, steps: int | None, repeat: int = 1) -> dict:
-    """The figures of one scenario: moving against static, seeds alternated; each step's
-    time is its minimum over ``repeat`` runs of the same seed (the same run each time)."""
+    """The figures of one scenario: moving against static. Each seed is run once for the
+    metrics; then each run's calls are replayed ``repeat`` times (a fresh controller asked
+    at the same states in the same order reproduces the run: checked), the two replays
+    advanced together a step at a time, so that both see the machine alike at every step;
+    each step's time is its fastest over the replays."""
     import mpc
 
     moving = sim.make_scenario(name)
@@ -46,14 +52,12 @@ def measure(name: str, seeds: int, steps: int | None, repeat: int = 1) -> dict:
     results: dict[str, list[sim.Result]] = {label: [] for label in cases}
     times: dict[str, list[np.ndarray]] = {label: [] for label in cases}
     for seed in range(seeds):
-        for rep in range(repeat):
-            for label, scenario in cases.items():
-                result = sim.simulate(mpc.CEC(scenario), scenario, seed=seed)
-                if rep == 0:
-                    results[label].append(result)
-                    times[label].append(result.step_times)
-                else:
-                    np.minimum(times[label][-1], result.step_times, out=times[label][-1])
+        for label, scenario in cases.items():
+            results[label].append(sim.simulate(mpc.CEC(scenario), scenario, seed=seed))
+        runs = {label: results[label][-1] for label in cases}
+        fastest = replay_together(cases, runs, repeat)
+        for label in cases:
+            times[label].append(fastest[label])
     row: dict = {"steps": moving.steps, "seeds": seeds, "repeat": repeat}
     for label, runs in results.items():
         ms = np.concatenate(times[label]) * 1e3
@@ -67,6 +71,42 @@ def measure(name: str, seeds: int, steps: int | None, repeat: int = 1) -> dict:
     row["tracking_ratio"] = row["moving"]["error_trans"] / row["static"]["error_trans"]
     row["latency_ratio"] = row["moving"]["median_ms"] / row["static"]["median_ms"]
     return row
+
+
+def replay_together(
+    cases: dict[str, sim.Scenario], runs: dict[str, sim.Result], repeat: int
+) -> dict[str, np.ndarray]:
+    """Each step's fastest control-call time (s) of each case's run, over ``repeat``
+    replays: fresh controllers asked at the run's states, the cases' calls alternating
+    step by step (which goes first alternates too)."""
+    import mpc
+
+    clock = time.perf_counter
+    labels = list(cases)
+    n = min(len(runs[label].step_times) for label in labels)
+    fastest = {label: np.full(n, np.inf) for label in labels}
+    for rep in range(repeat):
+        controllers = {label: mpc.CEC(cases[label]) for label in labels}
+        for label in labels:
+            controllers[label].reset()
+        for k in range(n):
+            order = labels if (k + rep) % 2 == 0 else labels[::-1]
+            for label in order:
+                x = runs[label].states[k].copy()
+                t0 = clock()
+                u = controllers[label](k, x)
+                elapsed = clock() - t0
+                if elapsed < fastest[label][k]:
+                    fastest[label][k] = elapsed
+                if rep == 0 and not np.array_equal(
+                    np.clip(u, *_limits(cases[label])), runs[label].controls[k]
+                ):
+                    raise RuntimeError(f"the replay of {label} left its run at step {k}")
+    return fastest
+
+
+def _limits(scenario: sim.Scenario) -> tuple[np.ndarray, np.ndarray]:
+    return tuple(np.array([scenario.v_range, scenario.w_range]).T)
 
 
 TABLE_COLUMNS = (

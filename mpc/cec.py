@@ -226,7 +226,7 @@ class CEC:
         start-of-run back-offs ``margins``, the ``escape_candidates`` and the fresh
         controller's ``plan`` (None), ``fallback_count`` (0) and ``risk_spent`` (0.0)
         (``halfspace_guide`` and ``guide_reach`` only when the guide is on, ``gap_hull``
-        only when it is on):
+        only when it is on, ``moving_screen`` only with moving obstacles):
         the same keys and values :func:`sim.certify.controller_settings` read from the
         CEC's attributes before the settings were grouped, so a certification recorded
         then resumes. Depends on the settings and the scenario only, not on the runs.
@@ -237,6 +237,8 @@ class CEC:
             del out["halfspace_guide"], out["guide_reach"]
         if not self.settings.sqp.gap_hull:
             del out["gap_hull"]
+        if not self.scenario.moving_obstacles:
+            del out["moving_screen"]  # it changes nothing without moving obstacles
         out.update(
             solver=self.solver,
             rescue_solver=self.rescue_solver,
@@ -606,7 +608,17 @@ def _qp_arguments(
         halfspace_guide=settings.sqp.halfspace_guide,
         guide_reach=settings.sqp.guide_reach,
         gap_hull=settings.sqp.gap_hull,
+        n_static=len(sc.obstacles),
+        screen_distance=_screen_distance(sc, settings.sqp.moving_screen),
     )
+
+
+def _screen_distance(scenario: Scenario, steps: float | None) -> float | None:
+    """``moving_screen`` in metres: that many steps at the scenario's fastest speed."""
+    if steps is None or not scenario.moving_obstacles:
+        return None
+    fastest = max(abs(scenario.v_range[0]), abs(scenario.v_range[1]))
+    return steps * fastest * scenario.dt
 
 
 def _settings_property(group: str, name: str) -> property:

@@ -169,12 +169,13 @@ class Guard:
         self._bounds = tuple(float(b) for b in sc.bounds)
         self._discs = np.ascontiguousarray(sc.obstacles.T, dtype=float)
         self._discs_here = self._discs
-        self._moving_here: list[list[float]] = []  # set by set_step
         self._moving = bool(sc.moving_obstacles)
         self._k: int | None = None
         self._ahead: NDArray[np.float64] | None = None
         n_discs = len(sc.obstacles) + len(sc.moving_obstacles)
         self._distance_buffer = np.empty(4 + n_discs)
+        #: (px, py, distances) of the last :meth:`distances` (None after set_step)
+        self._last_distances: tuple[float, float, NDArray[np.float64]] | None = None
         #: the largest distance a moving disc covers in one step (m), over the steps a run
         #: can ask for (0 without moving obstacles)
         self._moving_step = 0.0
@@ -189,6 +190,7 @@ class Guard:
         #: κ_e σ_p √t of the escape check, t = 1 ... H (the rollout's allowance; m)
         steps = np.arange(1, (escape_steps or 0) + 1)
         self._escape_spread = float(escape_backoff) * self._sigma_step * np.sqrt(steps)
+        self._spread_steps: list[float] = self._escape_spread.tolist()
 
     def set_step(
         self,
@@ -213,8 +215,7 @@ class Guard:
             discs = np.swapaxes(self.scenario.obstacles_at(np.array([k, k + 1])), 1, 2)
         self._discs_here = np.ascontiguousarray(discs[0])
         self._discs = np.ascontiguousarray(discs[1])
-        #: the moving discs at step k as (cx, cy, r) tuples, for :meth:`out_of_reach`
-        self._moving_here = self._discs_here[:, len(self.scenario.obstacles) :].T.tolist()
+        self._last_distances = None
 
     def _positions_clearance(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
         """The clearance of next positions ``p`` (..., 2), at step k + 1."""
@@ -235,8 +236,18 @@ class Guard:
     # --- geometry ------------------------------------------------------------------------
     def distances(self, px: float, py: float) -> NDArray[np.float64]:
         """Signed distances of the point (px, py) to the four walls, then each obstacle
-        (a moving one where it is at step k + 1: (px, py) is a next position)."""
-        return point_distances(px, py, self._bounds, self._discs, self._distance_buffer).copy()
+        (a moving one where it is at step k + 1: (px, py) is a next position).
+
+        Read-only: the last point's are kept and returned again for the same point (a
+        step asks for its executed control's next position twice: the first-step check,
+        then its risk), until :meth:`set_step` moves the discs."""
+        last = self._last_distances
+        if last is not None and last[0] == px and last[1] == py:
+            return last[2]
+        d = point_distances(px, py, self._bounds, self._discs, np.empty(len(self._distance_buffer)))
+        d.flags.writeable = False
+        self._last_distances = (px, py, d)
+        return d
 
     def clearance(self, px: float, py: float) -> float:
         """The clearance of the next position (px, py): the least of :meth:`distances`."""
@@ -415,13 +426,11 @@ class Guard:
         H = self.escape_steps
         if H is None or (here >= self.first_margin and not self._moving):
             return None
-        if here >= self.first_margin and self.out_of_reach(x, controls):
+        if here >= self.first_margin and not self.moving_near(x, controls):
             return None
         seq = np.clip(controls[:H], self.u_lo, self.u_hi)
         if len(seq) < H:
             seq = np.vstack([seq, np.repeat(seq[-1:], H - len(seq), axis=0)])
-        if here >= self.first_margin and not self._rollout_near(x, seq):
-            return None  # (out_of_reach, moving_near's quick exit, was False above)
         own = self._own_margin(x, seq)
         if own >= 0.0:
             return None
@@ -442,59 +451,45 @@ class Guard:
         clear = geometry_clearance(positions, self._bounds, ahead[: len(seq)])
         return float((clear - self._escape_spread[: len(seq)]).min())
 
-    def out_of_reach(self, x: NDArray[np.float64], controls: NDArray[np.float64]) -> bool:
-        """:meth:`moving_near`'s quick exit, before any array is made: True when every
-        moving disc's edge at step k is beyond L_H + H (its largest step) + κ_e σ_p √H + m_1
-        for the first H of ``controls`` (clipped to the limits), so that the finer test is
-        False too. On the few numbers of a step (H speeds, the moving discs) in scalar
-        arithmetic: numpy's per-call overhead was most of the step's escape check."""
-        H = self.escape_steps
-        ahead = self._ahead
-        if H is None or ahead is None or len(ahead) < H or len(controls) < H:
-            return False  # the finer test does not apply: moving_near decides
-        lo, hi = float(self.u_lo[0]), float(self.u_hi[0])
-        path = 0.0
-        for v in controls[:H, 0].tolist():
-            path += abs(min(max(v, lo), hi))
-        reach = self.dt * path + H * self._moving_step + self._escape_spread[-1]
-        px, py = float(x[0]), float(x[1])
-        for cx, cy, r in self._moving_here:
-            if math.hypot(px - cx, py - cy) - r < reach + self.first_margin:
-                return False
-        return True
+    def moving_near(
+        self, x: NDArray[np.float64], controls: NDArray[np.float64] | None = None
+    ) -> bool:
+        """Whether a moving disc can come within m_1 of the rollout of the first H controls.
 
-    def moving_near(self, x: NDArray[np.float64], seq: NDArray[np.float64] | None = None) -> bool:
-        """Whether a moving disc can come within m_1 of the rollout of the H controls ``seq``.
-
-        With ``seq`` (H, 2) and the discs tabulated (:meth:`set_step`'s ``ahead``): whether
-        for some step t <= H and moving disc j, ``|x − c_j(k + t)| − r_j − L_t − κ_e σ_p √t
-        < m_1``, L_t = dt Σ_{s<t} |v_s| being the farthest the rollout's position t can be
-        from x; otherwise the disc could not bring the rollout's escape margin below m_1 and
-        the check is left to the static rule (inside m_1 only). Without them, the coarser
-        bound: a disc's edge nearer than H (|v|_max dt + its largest step) + m_1 at step k.
-        The finer test's quick exit is :meth:`out_of_reach`.
+        With ``controls`` (>= 1 rows; the first H = ``escape_steps``, clipped to the limits
+        and the last repeated up to H, as the escape check rolls them out) and the discs
+        tabulated (:meth:`set_step`'s ``ahead``): whether for some step t <= H and moving
+        disc j, ``|x − c_j(k + t)| − r_j − L_t − κ_e σ_p √t < m_1``, L_t = dt Σ_{s<t} |v_s|
+        being the farthest the rollout's position t can be from x; otherwise the disc
+        could not bring the rollout's escape margin below m_1 and the check is left to
+        the static rule (inside m_1 only). In scalar arithmetic, stopping at the first
+        near step (H steps of a few moving discs: numpy's per-call overhead was most of
+        the step's escape check). Without them, the coarser bound: a disc's edge nearer
+        than H (|v|_max dt + its largest step) + m_1 at step k.
         """
-        if seq is not None and self.out_of_reach(x, seq):
-            return False
-        return self._rollout_near(x, seq)
-
-    def _rollout_near(self, x: NDArray[np.float64], seq: NDArray[np.float64] | None) -> bool:
-        """:meth:`moving_near` without its quick exit: the rollout bound with ``seq`` and
-        the discs tabulated, else the coarser bound at step k."""
         H = self.escape_steps
         if not self._moving or H is None:
             return False
         n_static = len(self.scenario.obstacles)
         ahead = self._ahead
-        if seq is None or ahead is None or len(ahead) < H:
+        if controls is None or ahead is None or len(ahead) < H:
             discs = self._discs_here[:, n_static:]
             edge = (np.hypot(x[0] - discs[0], x[1] - discs[1]) - discs[2]).min()
             reach = H * (self._fastest * self.dt + self._moving_step)
             return bool(edge < reach + self.first_margin)
-        path = self.dt * np.add.accumulate(np.abs(seq[:H, 0]))  # L_1 ... L_H
-        discs = ahead[:H, n_static:]  # (H, m, 3): the moving discs at k + 1 ... k + H
-        edge = np.hypot(x[0] - discs[..., 0], x[1] - discs[..., 1]) - discs[..., 2]
-        return bool((edge.min(axis=1) - (path + self._escape_spread)).min() < self.first_margin)
+        lo, hi = float(self.u_lo[0]), float(self.u_hi[0])
+        speeds = controls[:H, 0].tolist()
+        speeds += speeds[-1:] * (H - len(speeds))
+        px, py = float(x[0]), float(x[1])
+        keep = self.first_margin
+        path = 0.0  # Σ_{s<=t} |v_s|
+        for v, spread, discs in zip(speeds, self._spread_steps, ahead[:H, n_static:].tolist()):
+            path += abs(min(max(v, lo), hi))
+            reach = self.dt * path + spread  # L_t + κ_e σ_p √t
+            for cx, cy, r in discs:
+                if math.hypot(px - cx, py - cy) - r - reach < keep:
+                    return True
+        return False
 
     def finite(self, u: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """Step 7: standing still (within the limits) when ``u`` is not finite, else None."""

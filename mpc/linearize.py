@@ -68,7 +68,10 @@ def linearize(
 
 
 def halfspaces(
-    positions: ArrayLike, obstacles: ArrayLike, fallback: ArrayLike | None = None
+    positions: ArrayLike,
+    obstacles: ArrayLike,
+    fallback: ArrayLike | None = None,
+    out: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Tangent half-spaces that keep a position out of circular obstacles.
 
@@ -86,6 +89,9 @@ def halfspaces(
     fallback : array_like, shape (2,), optional
         A position whose direction from the centre is used where p̄_t sits on a centre
         (the direction is then undefined); the x axis if it sits there too.
+    out : (normals, offsets, distances), optional
+        Float arrays of shapes (N, n, 2), (N, n) and (N, n) written in place (a QP's
+        update allocates nothing); the first two are returned.
 
     Returns
     -------
@@ -97,8 +103,12 @@ def halfspaces(
     positions = np.asarray(positions, dtype=float)
     obstacles = np.asarray(obstacles, dtype=float)
     centers = obstacles[..., :2]
-    diff = positions[:, None, :] - (centers[None, :, :] if centers.ndim == 2 else centers)
-    dist = np.hypot(diff[..., 0], diff[..., 1])
+    if out is None:
+        shape = (len(positions), obstacles.shape[-2])
+        out = (np.empty((*shape, 2)), np.empty(shape), np.empty(shape))
+    diff, offsets, dist = out  # the normals' array holds p̄_t − c_j first
+    np.subtract(positions[:, None, :], centers, out=diff)
+    np.hypot(diff[..., 0], diff[..., 1], out=dist)
     if dist.min(initial=np.inf) < _ON_CENTRE:  # (faster than .any() on a mask)
         degenerate = dist < _ON_CENTRE
         direction = np.broadcast_to(np.array([1.0, 0.0]), centers.shape).copy()
@@ -107,20 +117,25 @@ def halfspaces(
             alt_norm = np.linalg.norm(alt, axis=-1)
             ok = alt_norm >= _ON_CENTRE
             direction[ok] = alt[ok] / alt_norm[ok, None]
-        diff = np.where(degenerate[..., None], np.broadcast_to(direction, diff.shape), diff)
-        dist = np.where(degenerate, 1.0, dist)
-    normals = diff / dist[..., None]
-    return normals, halfspace_offsets(normals, obstacles)
+        diff[...] = np.where(degenerate[..., None], np.broadcast_to(direction, diff.shape), diff)
+        dist[...] = np.where(degenerate, 1.0, dist)
+    normals = np.divide(diff, dist[..., None], out=diff)
+    return normals, halfspace_offsets(normals, obstacles, out=offsets)
 
 
-def halfspace_offsets(normals: ArrayLike, obstacles: ArrayLike) -> NDArray[np.float64]:
+def halfspace_offsets(
+    normals: ArrayLike, obstacles: ArrayLike, out: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
     """``n_tjᵀ c_j + r_j``, the offset of the half-space of unit normal ``normals`` (N, n, 2)
     tangent to each disc of ``obstacles`` ((n, 3), or (N, n, 3) per step): add the margin
-    to get the row's lower bound."""
+    to get the row's lower bound. ``out`` (N, n), if given, is written in place."""
     normals = np.asarray(normals, dtype=float)
     obstacles = np.asarray(obstacles, dtype=float)
-    # n_x c_x + n_y c_y + r (a sum of two terms, in one call)
-    return (normals * obstacles[..., :2]).sum(axis=-1) + obstacles[..., 2]
+    # n_x c_x + n_y c_y + r, in this order
+    offsets = np.multiply(normals[..., 0], obstacles[..., 0], out=out)
+    offsets += normals[..., 1] * obstacles[..., 1]
+    offsets += obstacles[..., 2]
+    return offsets
 
 
 def unwrap_headings(heading: float, angles: ArrayLike) -> NDArray[np.float64]:

@@ -48,6 +48,8 @@ vectorised gather.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
@@ -116,6 +118,16 @@ class TrackingQP:
     gap_hull : bool
         Steps 2 ... N take :func:`mpc.linearize.hull_normals` for pairs of obstacles whose
         back-offs close the gap between them (``CECSettings``'s ``gap_hull``).
+    n_static : int or None
+        The first ``n_static`` discs of ``obstacles`` are static, the others move (their
+        places at each step come from :meth:`set_obstacles`). None: all are static.
+    screen_distance : float or None
+        A moving disc whose edge stays farther than this (m) beyond the back-off m_t
+        from the nominal position p̄_t at every step t, and beyond m_1 + max|v| dt from
+        x_0 at step 1 (so that no first step comes within m_1 of it), is screened out
+        of the QP: its rows are relaxed (lower bound −∞) and its half-spaces not
+        computed, until a nominal comes within this distance again (``CECSettings``'s
+        ``moving_screen``). None (default): every disc keeps its rows.
 
     Attributes
     ----------
@@ -130,6 +142,9 @@ class TrackingQP:
     lower, upper : ndarray, shape (n_rows,)
         The row bounds ``lower <= A z <= upper`` (OSQP's ``l`` and ``u``; ±inf where a
         side is open), updated in place by :meth:`update` and :meth:`set_margins`.
+    screened : list of int
+        The discs (indices into ``obstacles``) screened out of the last update's QP:
+        their rows' lower bounds are −∞, their ``normals`` and ``offsets`` not current.
     """
 
     def __init__(
@@ -153,6 +168,8 @@ class TrackingQP:
         halfspace_guide: bool = False,
         guide_reach: float | None = None,
         gap_hull: bool = False,
+        n_static: int | None = None,
+        screen_distance: float | None = None,
     ) -> None:
         N = int(horizon)
         self.horizon = N
@@ -176,6 +193,9 @@ class TrackingQP:
         self.halfspace_guide = bool(halfspace_guide)
         self.guide_reach = None if guide_reach is None else float(guide_reach)
         self.gap_hull = bool(gap_hull)
+        self.n_static = n_o if n_static is None else int(n_static)
+        self.screen_distance = None if screen_distance is None else float(screen_distance)
+        self.screened: list[int] = []
         #: the static discs' pair geometry of the hull, computed once
         self._pairs = obstacle_pairs(self.obstacles) if self.gap_hull else None
         # per-step penalties: the first step's (the only one not re-planned) is heavier
@@ -184,6 +204,12 @@ class TrackingQP:
         self.slack_weights = rho
         self.layout = QPLayout.for_horizon(N, n_o)
         self._assemble_constraints()
+        #: where :func:`halfspaces` writes the tangents (normals, offsets, distances)
+        self._tangent_buffers = (
+            self._src_normals.reshape(N, n_o, 2),
+            np.zeros((N, n_o)),
+            np.zeros((N, n_o)),
+        )
         self._assemble_cost()
         self._assemble_bounds()
 
@@ -433,9 +459,17 @@ class TrackingQP:
         self, x0: NDArray[np.float64], states: NDArray[np.float64], references: NDArray[np.float64]
     ) -> None:
         """The obstacles' half-spaces about the nominal (guided, or hulled, where set):
-        their normals into A's varying entries (``_src``) and their bounds in place."""
+        their normals into A's varying entries (``_src``) and their bounds in place; the
+        rows of the moving discs screened out (:meth:`_screened`) relaxed."""
         discs = self.obstacles if self.step_obstacles is None else self.step_obstacles
-        normals, offsets = halfspaces(states[1:, :2], discs, fallback=x0[:2])
+        screened = self._screened(x0, states[1:, :2])
+        self.screened = screened
+        if len(screened) == self.n_obstacles:  # every disc is out of the way
+            self._lower_obs[:] = -np.inf
+            return
+        normals, offsets = halfspaces(
+            states[1:, :2], discs, fallback=x0[:2], out=self._tangent_buffers
+        )
         tangents = normals
         if self.step_obstacles is None:  # the guide and the hull: static discs only
             if self.halfspace_guide:
@@ -454,8 +488,41 @@ class TrackingQP:
         if normals is not tangents:  # a guide or hull normal replaced a tangent
             offsets = halfspace_offsets(normals, self.obstacles)
         self.normals, self.offsets = normals, offsets
-        self._src_normals[:] = normals.ravel()
+        if normals is not tangents:  # (the tangents were written there)
+            self._src_normals[:] = normals.ravel()
         np.add(offsets, self.margins[:, None], out=self._lower_obs)
+        if screened:
+            self._lower_obs[:, screened] = -np.inf
+
+    def _screened(self, x0: NDArray[np.float64], positions: NDArray[np.float64]) -> list[int]:
+        """The moving discs whose edge is farther than ``screen_distance`` beyond m_t from
+        the nominal position p̄_t (``positions``, shape (N, 2)) at every step t, where each
+        is at that step, and beyond m_1 + max|v| dt from ``x0`` at step 1: relaxing their
+        rows leaves a solution near the nominal unchanged, and any first step x_1 (within
+        max|v| dt of x_0) outside m_1 of them, as if they had rows. In scalar arithmetic,
+        stopping at a disc's first near step (a few moving discs over N steps: numpy's
+        per-call overhead would be most of it)."""
+        if self.step_obstacles is None or self.screen_distance is None:
+            return []
+        far = self.screen_distance
+        first = self.n_static
+        moving = self.step_obstacles[:, first:].tolist()  # (N, m, 3)
+        margins = self.margins.tolist()
+        reach = max(abs(self.v_range[0]), abs(self.v_range[1])) * self.dt + margins[0]
+        x, y = float(x0[0]), float(x0[1])
+        rows = list(zip(positions.tolist(), margins, moving))
+        out = []
+        for j in range(self.n_obstacles - first):
+            cx, cy, r = moving[0][j]
+            if math.hypot(x - cx, y - cy) - r <= reach:
+                continue
+            for (px, py), m, discs in rows:
+                cx, cy, r = discs[j]
+                if math.hypot(px - cx, py - cy) - r - m <= far:
+                    break
+            else:
+                out.append(first + j)
+        return out
 
     def dynamics(
         self,

@@ -189,6 +189,14 @@ class SQPSettings:
         (the golden runs): the two tangents meet in a corner in front of the closed gap,
         where a plan stays (random-8). Static discs only, like ``halfspace_guide``: with
         moving obstacles both are left out.
+    moving_screen : float or None
+        A moving disc is screened out of a QP (its rows relaxed, its half-spaces not
+        computed) while its edge stays farther than this many steps of travel at the
+        fastest speed (``moving_screen · max|v| · dt``, m) beyond the back-off from the
+        nominal position at every step of the horizon, each where it is at that step;
+        >= 0. Default 2.0: a moving disc crosses the box in a run and is that far from
+        the plan at most steps, where its rows are free of effect but not of cost; the
+        guard's checks still take every disc. None: every disc keeps its rows.
     solver : str or mpc.backends.Backend
         The QP backend: ``"osqp"`` (default, the fast path), ``"cvxpy"`` or any installed
         qpsolvers name (:func:`mpc.available_solvers`), or a backend object (its
@@ -211,6 +219,7 @@ class SQPSettings:
     halfspace_guide: bool = False
     guide_reach: float = 0.25
     gap_hull: bool = False
+    moving_screen: float | None = 2.0
     solver: str | Backend = "osqp"
     solver_options: dict[str, Any] | None = field(default=None)
     accept_inaccurate: bool = True
@@ -232,6 +241,8 @@ class SQPSettings:
         if not isinstance(self.gap_hull, (bool, np.bool_)):
             raise TypeError(f"gap_hull must be True or False, got {self.gap_hull!r}")
         _put(self, "gap_hull", bool(self.gap_hull))
+        if self.moving_screen is not None:
+            _put(self, "moving_screen", check_number("moving_screen", self.moving_screen, 0.0))
         if not isinstance(self.solver, (str, Backend)):
             raise TypeError(
                 f"solver must be a backend name (str) or an mpc.backends.Backend, "

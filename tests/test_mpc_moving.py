@@ -187,29 +187,35 @@ def test_a_disc_judged_out_of_reach_keeps_m1_plus_the_spread_from_every_rollout_
     assert np.all(gap - spread >= guard.first_margin - 1e-12)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(
     k=st.integers(0, 200),
-    px=st.floats(-2.8, 2.8),
-    py=st.floats(-2.8, 2.8),
-    speeds=st.lists(st.floats(-0.5, 1.5), min_size=9, max_size=9),
+    gap=st.floats(0.0, 2.5),
+    angle=st.floats(-np.pi, np.pi),
+    speeds=st.lists(st.floats(-0.5, 1.5), min_size=1, max_size=9),
 )
-def test_out_of_reach_only_where_the_rollout_bound_says_so_too(k, px, py, speeds):
-    """Guard.out_of_reach (the quick exit on scalars) True => the rollout bound, computed
-    here independently, keeps the moving disc m_1 away: it never skips a check the finer
-    test would run."""
+def test_moving_near_is_the_rollout_bound_computed_independently(k, gap, angle, speeds):
+    """Guard.moving_near (scalar arithmetic, the controls clipped and padded to H) says
+    True exactly where the rollout bound, computed here with numpy, lets the moving disc
+    come within m_1 (up to rounding at the boundary): it never skips a check the bound
+    asks for, and never asks for one it does not. The robot is put ``gap`` from the
+    disc's edge, so that many cases sit near the bound's boundary."""
     sc = _crossing()
     guard = mpc.CEC(sc).guard
     H = guard.escape_steps
     ahead = sc.obstacles_at(k + np.arange(1, H + 1))
     guard.set_step(k, np.swapaxes(sc.obstacles_at(np.array([k, k + 1])), 1, 2), ahead)
     guard.first_margin = 0.15
+    cx, cy, r = sc.obstacles_at(k)[-1]
+    px, py = cx + (r + gap) * np.cos(angle), cy + (r + gap) * np.sin(angle)
     x = np.array([px, py, 0.3])
-    controls = np.column_stack([speeds, np.zeros(9)])
-    if guard.out_of_reach(x, controls):
-        seq = np.clip(controls[:H], guard.u_lo, guard.u_hi)
-        path = sc.dt * np.cumsum(np.abs(seq[:, 0]))  # the farthest position t can be
-        disc = ahead[:, -1]
-        edge = np.hypot(*(x[:2] - disc[:, :2]).T) - disc[:, 2]
-        spread = guard.escape_backoff * SIGMA * np.sqrt(np.arange(1, H + 1))
-        assert np.all(edge - path - spread >= guard.first_margin - 1e-12)
+    controls = np.column_stack([speeds, np.zeros(len(speeds))])
+    seq = np.clip(controls[:H], guard.u_lo, guard.u_hi)
+    seq = np.vstack([seq, np.repeat(seq[-1:], H - len(seq), axis=0)])
+    path = sc.dt * np.cumsum(np.abs(seq[:, 0]))  # the farthest position t can be
+    disc = ahead[:, -1]
+    edge = np.hypot(*(x[:2] - disc[:, :2]).T) - disc[:, 2]
+    spread = guard.escape_backoff * SIGMA * np.sqrt(np.arange(1, H + 1))
+    slack = (edge - path - spread - guard.first_margin).min()
+    if abs(slack) > 1e-12:
+        assert guard.moving_near(x, controls) == (slack < 0)

@@ -19,6 +19,10 @@ from mpc.qp import TrackingQP
 
 _HAVE_CVXPY = importlib.util.find_spec("cvxpy") is not None
 
+#: How far below the slack a screened disc's row is put (its rows must stay parameters of
+#: the compiled problem, so relaxed rows get a zero normal and this offset; m)
+RELAXED = 1e6
+
 __all__ = ["CvxpyBackend", "installed"]
 
 
@@ -106,10 +110,13 @@ class CvxpyBackend(Backend):
             self.B_t[t].value = B[t]
         self.d_t.value = d
         self.ref.value = qp.references
+        screened = set(qp.screened)  # a screened disc's rows: 0 >= −RELAXED − s
         for j, param in enumerate(self.normal):
-            param.value = qp.normals[:, j, :]
+            param.value = np.zeros((qp.horizon, 2)) if j in screened else qp.normals[:, j, :]
         if self.offset is not None:
-            self.offset.value = qp.offsets
+            offsets = qp.offsets.copy()
+            offsets[:, list(screened)] = -RELAXED
+            self.offset.value = offsets
         self.margins.value = qp.margins
 
     def solve(self, qp, warm_primal=None, warm_dual=None) -> QPResult:

@@ -63,17 +63,19 @@ class QpsolversBackend(Backend):
 
     def problem(self, qp: TrackingQP):
         """The QP as a ``qpsolvers.Problem`` at its current values."""
+        lower_rows = self._lower_rows[np.isfinite(qp.lower[self._lower_rows])]  # (screened
+        # discs' rows are relaxed to −∞: left out)
         if self.dense:
             A = qp.A.toarray()
-            G = np.vstack([-A[self._lower_rows], A[self._upper_rows]])
+            G = np.vstack([-A[lower_rows], A[self._upper_rows]])
             Aeq = A[self._eq_rows]
             P = qp.P_full.toarray()
         else:
             A = qp.A.tocsr()
-            G = sp.vstack([-A[self._lower_rows], A[self._upper_rows]], format="csc")
+            G = sp.vstack([-A[lower_rows], A[self._upper_rows]], format="csc")
             Aeq = A[self._eq_rows].tocsc()
             P = qp.P_full
-        h = np.r_[-qp.lower[self._lower_rows], qp.upper[self._upper_rows]]
+        h = np.r_[-qp.lower[lower_rows], qp.upper[self._upper_rows]]
         b = qp.lower[self._eq_rows]
         return qpsolvers.Problem(P, qp.linear_cost.copy(), G, h, Aeq, b, self.lb, self.ub)
 
