@@ -9,6 +9,7 @@ control is applied.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from functools import partial
 from typing import Any
@@ -19,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from mpc import sqp
 from mpc.backends import Backend, available_solvers, make_backend
 from mpc.guard import Choice, Guard, rollout
-from mpc.linearize import unwrap_headings
+from mpc.linearize import closed_pairs, obstacle_pairs, unwrap_headings
 from mpc.plan import Fallback, Plan, Status, StepInfo
 from mpc.qp import TrackingQP
 from mpc.settings import CECSettings
@@ -187,6 +188,10 @@ class CEC:
             None if escape_steps is None else escape_sequences(sc, escape_steps)
         )
         self._qp_args = _qp_arguments(sc, settings, self.margins)
+        if self._qp_args["gap_hull"]:  # left out where no gap can close at the largest m_1
+            largest = self.margins_for(_largest_backoff(settings))[0]
+            closable = closed_pairs(obstacle_pairs(sc.obstacles), largest).any()
+            self._qp_args["gap_hull"] = bool(closable)
         self.qp = TrackingQP(**self._qp_args)
         #: the ordered fallback chain and the safety geometry it decides by
         self.guard = Guard(
@@ -200,6 +205,9 @@ class CEC:
         period = sc.period
         self._ref_table = None if period is None else sc.references(np.arange(period))
         self._offsets = np.arange(1, N + 1)
+        #: per step k (modulo the period), whether the guide can apply to the window
+        #: k + 2 ... k + N at any back-off the run may take (None: the guide is off)
+        self._guide_steps = _guide_steps(sc, settings, self.window, self.margins_for)
         #: every disc at steps 0 ... T − 1 (T, n, 3) when some move (None when static)
         self._disc_table = None if not sc.moving_obstacles else _disc_table(sc, self.window, N)
         #: the same, each step's discs as rows (x, y, r) of (T, 3, n), for the guard
@@ -393,6 +401,8 @@ class CEC:
             tabulated = k + N < len(rows)
             guard.set_step(k, rows[k : k + 2] if tabulated else None, discs[1:])
             qp.set_obstacles(discs[1:])
+        if self._guide_steps is not None:  # (k <= the window's last step)
+            qp.guide_applies = bool(self._guide_steps[k % len(self._guide_steps)])
         here = guard.here_clearance(float(x[0]), float(x[1]))  # of the measured position
         self.margins = self.margins_for(kappa)
         qp.set_margins(self.margins)
@@ -611,6 +621,43 @@ def _qp_arguments(
         n_static=len(sc.obstacles),
         screen_distance=_screen_distance(sc, settings.sqp.moving_screen),
     )
+
+
+def _largest_backoff(settings: CECSettings) -> float:
+    """The largest κ₁ a run can take: ``max_backoff`` with a risk budget (or ``backoff``
+    if larger), ``backoff`` without."""
+    safety = settings.safety
+    return safety.backoff if safety.risk is None else max(safety.max_backoff, safety.backoff)
+
+
+def _guide_steps(
+    scenario: Scenario,
+    settings: CECSettings,
+    window: ReferenceWindow,
+    margins_for: Callable[[float], NDArray[np.float64]],
+) -> NDArray[np.bool_] | None:
+    """Whether :func:`mpc.linearize.guided_normals` can change a normal at step k: some
+    reference r_{k+t}, t = 2 ... N, within the back-off disc of a static obstacle, for a
+    back-off at most the largest the run can take (κ₁ at ``max_backoff``, or ``backoff``
+    without a risk budget; with a relative slack, so rounding cannot hide one). One entry
+    per step of a period, or of the validated window; None when the guide is off or does
+    not apply (moving obstacles, no obstacle). Where it is False the guide is skipped:
+    it would return the nominal's normals unchanged."""
+    if not settings.sqp.halfspace_guide or scenario.moving_obstacles or not len(scenario.obstacles):
+        return None
+    bound = margins_for(_largest_backoff(settings))  # (N,): m_t at the largest κ₁
+    N = len(bound)
+    count = scenario.period if scenario.period is not None else window.last_step + 1
+    k = np.arange(count)
+    idx = k[:, None] + np.arange(2, N + 1)[None, :]  # (K, N - 1): r_{k+2} ... r_{k+N}
+    if scenario.period is not None:
+        idx %= scenario.period
+    refs = scenario.references(idx.ravel())[:, :2].reshape(count, N - 1, 2)
+    obstacles = scenario.obstacles
+    e = refs[:, :, None, :] - obstacles[None, None, :, :2]  # (K, N - 1, n, 2)
+    rho = obstacles[None, :, 2] + bound[1:, None]  # (N - 1, n)
+    inside = (e**2).sum(axis=-1) < (rho**2)[None] * (1.0 + 1e-9)
+    return inside.any(axis=(1, 2))
 
 
 def _screen_distance(scenario: Scenario, steps: float | None) -> float | None:

@@ -17,6 +17,7 @@ from sim.model import jacobians
 
 __all__ = [
     "ObstaclePairs",
+    "closed_pairs",
     "guided_normals",
     "halfspace_offsets",
     "halfspaces",
@@ -321,6 +322,13 @@ def obstacle_pairs(obstacles: ArrayLike) -> ObstaclePairs:
     )
 
 
+def closed_pairs(pairs: ObstaclePairs, first_margin: float) -> NDArray[np.bool_]:
+    """Per pair, whether its gap is closed for the executed step's back-off m_1 =
+    ``first_margin`` (the later, wider back-offs would close gaps the robot does pass
+    through), neither disc inside the other: the pairs :func:`hull_normals` acts on."""
+    return (pairs.dist < pairs.radii_sum + 2.0 * first_margin) & pairs.apart
+
+
 def hull_normals(
     positions: ArrayLike,
     obstacles: ArrayLike,
@@ -363,9 +371,7 @@ def hull_normals(
     normals = np.asarray(normals, dtype=float)
     pairs = obstacle_pairs(obstacles) if pairs is None else pairs
     m = np.asarray(margins, dtype=float)
-    # closed for the executed step's back-off m_1 (the later, wider back-offs would close
-    # gaps the robot does pass through); neither disc inside the other
-    p_idx = np.flatnonzero((pairs.dist < pairs.radii_sum + 2.0 * m[0]) & pairs.apart)
+    p_idx = np.flatnonzero(closed_pairs(pairs, m[0]))
     if not p_idx.size or len(m) < 2:
         return normals  # unchanged (the same object); the executed step keeps its normals
     u, perp, s = pairs.u[p_idx], pairs.perp[p_idx], pairs.s[p_idx]

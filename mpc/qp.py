@@ -196,6 +196,9 @@ class TrackingQP:
         self.n_static = n_o if n_static is None else int(n_static)
         self.screen_distance = None if screen_distance is None else float(screen_distance)
         self.screened: list[int] = []
+        #: False when the caller knows the guide cannot apply to the next updates (no
+        #: reference of steps 2 ... N inside a back-off disc): it is skipped
+        self.guide_applies = True
         #: the static discs' pair geometry of the hull, computed once
         self._pairs = obstacle_pairs(self.obstacles) if self.gap_hull else None
         # per-step penalties: the first step's (the only one not re-planned) is heavier
@@ -472,7 +475,7 @@ class TrackingQP:
         )
         tangents = normals
         if self.step_obstacles is None:  # the guide and the hull: static discs only
-            if self.halfspace_guide:
+            if self.halfspace_guide and self.guide_applies:
                 normals = guided_normals(
                     states[1:, :2],
                     references,

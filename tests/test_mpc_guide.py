@@ -85,3 +85,43 @@ def test_identity_unchanged_while_the_guide_is_off():
     assert "halfspace_guide" not in off and "guide_reach" not in off
     on = mpc.CEC(scenario, halfspace_guide=True).identity()
     assert on["halfspace_guide"] is True and on["guide_reach"] == 0.25
+
+
+@pytest.mark.parametrize("name", ["circle", "course", "random-5"])
+def test_the_guide_is_skipped_only_at_steps_where_it_would_change_nothing(name):
+    """At every step of a run whose table says the guide cannot apply (no reference of
+    steps 2 ... N in a back-off disc at the largest back-off), guided_normals of that
+    step's QP returns the nominal's normals unchanged; the others run it."""
+    sc = sim.make_scenario(name)
+    sc = sc.replace(steps=min(sc.steps, 120))
+    ctrl = mpc.CEC(sc, halfspace_guide=True)
+    x = sc.x0.copy()
+    rng = np.random.default_rng(0)
+    skipped = applied = 0
+    for k in range(sc.steps):
+        u = ctrl(k, x)
+        qp = ctrl.qp
+        if not qp.guide_applies:
+            skipped += 1
+            tangents, _ = halfspaces(qp.nominal_states[1:, :2], qp.obstacles, fallback=x[:2])
+            guided = guided_normals(
+                qp.nominal_states[1:, :2],
+                qp.references,
+                qp.obstacles,
+                qp.margins,
+                tangents,
+                qp.guide_reach,
+            )
+            assert guided is tangents, k
+        else:
+            applied += 1
+        x = sim.step(x, u, sc.dt, rng.standard_normal(3) * np.asarray(sc.noise_std))
+    assert skipped > 0 and applied > 0
+
+
+def test_the_hull_is_left_out_where_no_gap_can_close():
+    """course's two discs are 5 m apart: no back-off the run can take closes their gap,
+    so its QP has no hull; random-8's pair can close, so its QP keeps it."""
+    assert mpc.CEC(sim.make_scenario("course"), gap_hull=True).qp.gap_hull is False
+    assert mpc.CEC(sim.make_scenario("random-8"), gap_hull=True).qp.gap_hull is True
+    assert mpc.CEC(sim.make_scenario("course"), gap_hull=True).gap_hull is True  # the setting
