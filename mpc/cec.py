@@ -192,6 +192,9 @@ class CEC:
             largest = self.margins_for(_largest_backoff(settings))[0]
             closable = closed_pairs(obstacle_pairs(sc.obstacles), largest).any()
             self._qp_args["gap_hull"] = bool(closable)
+        #: the QP of the same problem without the moving discs' rows, solved at the steps
+        #: whose nominal screens every moving disc out (None: no moving disc or no screen)
+        self._reduced_args = _reduced_arguments(sc, self._qp_args)
         self.qp = TrackingQP(**self._qp_args)
         #: the ordered fallback chain and the safety geometry it decides by
         self.guard = Guard(
@@ -267,15 +270,12 @@ class CEC:
         data is rebuilt too: OSQP scales the problem from the data it is set up with, so
         setting it up from the previous run's last QP would change every iterate after.
         """
-        self.qp = TrackingQP(**self._qp_args)
-        if self._backend_object is not None:
-            self.backend = self._backend_object
-            self.backend.reset(self.qp)
-        else:
-            self.backend = make_backend(self.solver, self.qp, self.settings.sqp.solver_options)
-        self.rescue = (
-            None if self.rescue_solver is None else make_backend(self.rescue_solver, self.qp)
-        )
+        self._full = self._solvers(self._qp_args)
+        self._reduced = None
+        if self._reduced_args is not None and self._backend_object is None:
+            self._reduced = self._solvers(self._reduced_args)
+            self._kept_rows = _kept_rows(self._full[0], self._reduced[0])
+        self.qp, self.backend, self.rescue = self._full
         self.plan: Plan | None = None
         # the last accepted QP solution, primal and dual (warm starts of the next step)
         self._primal: NDArray[np.float64] | None = None
@@ -285,6 +285,17 @@ class CEC:
         self.fallback_count = 0
         self.risk_spent = 0.0
         self._info: dict[str, bool | int | float | str] = {}  # a StepInfo after a call
+
+    def _solvers(self, qp_args: dict[str, Any]) -> tuple[TrackingQP, Backend, Backend | None]:
+        """A QP of ``qp_args`` with its main and rescue backends, set up afresh."""
+        qp = TrackingQP(**qp_args)
+        if self._backend_object is not None:
+            backend = self._backend_object
+            backend.reset(qp)
+        else:
+            backend = make_backend(self.solver, qp, self.settings.sqp.solver_options)
+        rescue = None if self.rescue_solver is None else make_backend(self.rescue_solver, qp)
+        return qp, backend, rescue
 
     # ---------------------------------------------------------------------------------
     def first_backoff(self, spent: float) -> float:
@@ -365,7 +376,7 @@ class CEC:
         Returns nominal states (N + 1, 3), controls (N, 2), and the primal and dual
         warm starts (the old solution shifted, its states replaced by the rollout).
         """
-        qp = self.qp
+        qp = self._full[0]  # (the warm starts are kept in its layout)
         primal, dual = qp.shift_indices(shift)
         z = self._primal[primal]
         y = self._dual[dual] if self._dual is not None else np.zeros(qp.layout.n_rows)
@@ -391,7 +402,7 @@ class CEC:
             raise ValueError(f"x must be 3 finite numbers (px, py, theta), got {x.tolist()!r}")
         k = self.window.check_step(k)
         N = self.settings.cost.horizon
-        qp, guard = self.qp, self.guard
+        qp, guard = self._full[0], self.guard
         refs = self.references(k).copy()
         refs[:, 2] = unwrap_headings(x[2], refs[:, 2])
         kappa = self.first_backoff(self.risk_spent)
@@ -405,7 +416,6 @@ class CEC:
             qp.guide_applies = bool(self._guide_steps[k % len(self._guide_steps)])
         here = guard.here_clearance(float(x[0]), float(x[1]))  # of the measured position
         self.margins = self.margins_for(kappa)
-        qp.set_margins(self.margins)
         guard.first_margin = self.margins[0]
 
         shift = self._age + 1
@@ -415,6 +425,10 @@ class CEC:
             y0 = np.zeros(qp.layout.n_rows)
         else:
             states, controls, z0, y0 = self._shifted(shift, x)
+        if self._reduced is not None:
+            y0 = self._choose_qp(x, states, discs, y0)
+        qp = self.qp
+        qp.set_margins(self.margins)
         outcome = sqp.run(
             qp,
             self.backend,
@@ -442,6 +456,26 @@ class CEC:
             refs,
         )
         return self._finish(x, self._plan(k, x, refs, outcome, choice), here, kappa)
+
+    def _choose_qp(
+        self,
+        x: NDArray[np.float64],
+        states: NDArray[np.float64],
+        discs: NDArray[np.float64],
+        y0: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """The step's QP (``self.qp``, its backends): the one without the moving discs'
+        rows when the nominal ``states`` screen every moving disc out
+        (:meth:`mpc.qp.TrackingQP.screen`), else the full one; returns the dual warm
+        start ``y0`` (the full QP's rows) in the chosen QP's rows."""
+        full, reduced = self._full[0], self._reduced[0]
+        screened = full.screen(x, states[1:, :2], self.margins)
+        if len(screened) < full.n_obstacles - full.n_static:
+            self.qp, self.backend, self.rescue = self._full
+            return y0
+        self.qp, self.backend, self.rescue = self._reduced
+        reduced.set_obstacles(discs[1:, : full.n_static])
+        return y0[self._kept_rows]
 
     def _plan(
         self,
@@ -492,6 +526,9 @@ class CEC:
             u_plan[0, 0] = choice.speed
         plan_states = np.vstack([x, x_plan])
         self._primal, self._dual = best.primal, best.dual
+        if qp is not self._full[0] and best.dual is not None:  # kept in the full QP's rows
+            self._dual = np.zeros(self._full[0].layout.n_rows)
+            self._dual[self._kept_rows] = best.dual
         self._plan_controls = u_plan
         self._age = 0
         return dict(
@@ -621,6 +658,32 @@ def _qp_arguments(
         n_static=len(sc.obstacles),
         screen_distance=_screen_distance(sc, settings.sqp.moving_screen),
     )
+
+
+def _reduced_arguments(scenario: Scenario, qp_args: dict[str, Any]) -> dict[str, Any] | None:
+    """The keywords of the QP without the moving discs' rows (the static discs still
+    given per step, so that it is the full QP's problem with those rows left out), or
+    None when there is no moving disc or no screening."""
+    if not scenario.moving_obstacles or qp_args["screen_distance"] is None:
+        return None
+    n_static = len(scenario.obstacles)
+    return dict(
+        qp_args,
+        obstacles=qp_args["obstacles"][:n_static],
+        n_static=n_static,
+        screen_distance=None,
+    )
+
+
+def _kept_rows(full: TrackingQP, reduced: TrackingQP) -> NDArray[np.intp]:
+    """The rows of ``full`` that ``reduced`` has, in its order: every block but the
+    moving discs' obstacle rows (the obstacle rows are step-major, static discs first)."""
+    keep = np.ones(full.layout.n_rows, dtype=bool)
+    keep[full.layout.rows.obstacles.indices()[:, full.n_static :].ravel()] = False
+    kept = np.flatnonzero(keep)
+    if len(kept) != reduced.layout.n_rows:  # the two layouts must agree
+        raise RuntimeError("the reduced QP's rows are not the full QP's without the moving discs")
+    return kept
 
 
 def _largest_backoff(settings: CECSettings) -> float:

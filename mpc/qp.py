@@ -193,9 +193,7 @@ class TrackingQP:
         self.halfspace_guide = bool(halfspace_guide)
         self.guide_reach = None if guide_reach is None else float(guide_reach)
         self.gap_hull = bool(gap_hull)
-        self.n_static = n_o if n_static is None else int(n_static)
-        self.screen_distance = None if screen_distance is None else float(screen_distance)
-        self.screened: list[int] = []
+        self._set_screening(n_static, screen_distance)
         #: False when the caller knows the guide cannot apply to the next updates (no
         #: reference of steps 2 ... N inside a back-off disc): it is skipped
         self.guide_applies = True
@@ -228,6 +226,15 @@ class TrackingQP:
         #: the discs of each predicted step (N, n, 3) when they move, else None (static)
         self.step_obstacles: NDArray[np.float64] | None = None
 
+    def _set_screening(self, n_static: int | None, screen_distance: float | None) -> None:
+        """The attributes :meth:`screen` reads (see the class's parameters)."""
+        self.n_static = self.n_obstacles if n_static is None else int(n_static)
+        self.screen_distance = None if screen_distance is None else float(screen_distance)
+        self.screened: list[int] = []
+        self._moving_rows: list = []
+        #: the farthest a first step goes (m): max|v| dt
+        self._step_reach = max(abs(self.v_range[0]), abs(self.v_range[1])) * self.dt
+
     def set_obstacles(self, discs: ArrayLike | None) -> None:
         """The discs at each predicted step t = 1 ... N, shape (N, n, 3), or None (static).
 
@@ -249,6 +256,8 @@ class TrackingQP:
                 f"discs must have shape ({self.horizon}, {self.n_obstacles}, 3), got {discs.shape}"
             )
         self.step_obstacles = discs
+        if self.screen_distance is not None:  # what :meth:`screen` reads, once a step
+            self._moving_rows = discs[:, self.n_static :].tolist()
 
     # ---------------------------------------------------------------------------------
     def _assemble_constraints(self) -> None:
@@ -463,9 +472,9 @@ class TrackingQP:
     ) -> None:
         """The obstacles' half-spaces about the nominal (guided, or hulled, where set):
         their normals into A's varying entries (``_src``) and their bounds in place; the
-        rows of the moving discs screened out (:meth:`_screened`) relaxed."""
+        rows of the moving discs screened out (:meth:`screen`) relaxed."""
         discs = self.obstacles if self.step_obstacles is None else self.step_obstacles
-        screened = self._screened(x0, states[1:, :2])
+        screened = self.screen(x0, states[1:, :2])
         self.screened = screened
         if len(screened) == self.n_obstacles:  # every disc is out of the way
             self._lower_obs[:] = -np.inf
@@ -497,21 +506,27 @@ class TrackingQP:
         if screened:
             self._lower_obs[:, screened] = -np.inf
 
-    def _screened(self, x0: NDArray[np.float64], positions: NDArray[np.float64]) -> list[int]:
+    def screen(
+        self,
+        x0: NDArray[np.float64],
+        positions: NDArray[np.float64],
+        margins: NDArray[np.float64] | None = None,
+    ) -> list[int]:
         """The moving discs whose edge is farther than ``screen_distance`` beyond m_t from
         the nominal position p̄_t (``positions``, shape (N, 2)) at every step t, where each
         is at that step, and beyond m_1 + max|v| dt from ``x0`` at step 1: relaxing their
         rows leaves a solution near the nominal unchanged, and any first step x_1 (within
-        max|v| dt of x_0) outside m_1 of them, as if they had rows. In scalar arithmetic,
-        stopping at a disc's first near step (a few moving discs over N steps: numpy's
-        per-call overhead would be most of it)."""
+        max|v| dt of x_0) outside m_1 of them, as if they had rows. ``margins``: the m_t
+        to judge by (default this QP's). In scalar arithmetic, stopping at a disc's first
+        near step (a few moving discs over N steps: numpy's per-call overhead would be
+        most of it)."""
         if self.step_obstacles is None or self.screen_distance is None:
             return []
         far = self.screen_distance
         first = self.n_static
-        moving = self.step_obstacles[:, first:].tolist()  # (N, m, 3)
-        margins = self.margins.tolist()
-        reach = max(abs(self.v_range[0]), abs(self.v_range[1])) * self.dt + margins[0]
+        moving = self._moving_rows  # (N, m, 3) as lists, from set_obstacles
+        margins = (self.margins if margins is None else margins).tolist()
+        reach = self._step_reach + margins[0]
         x, y = float(x0[0]), float(x0[1])
         rows = list(zip(positions.tolist(), margins, moving))
         out = []

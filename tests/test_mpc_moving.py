@@ -23,7 +23,7 @@ def _crossing(bounce: bool = True) -> sim.Scenario:
 
 def test_the_qp_rows_of_a_moving_disc_take_its_centre_at_k_plus_t():
     sc = _crossing()
-    ctrl = mpc.CEC(sc)
+    ctrl = mpc.CEC(sc, moving_screen=None)  # (screened, it may be left out: test_mpc_screen)
     N = ctrl.horizon
     x = sc.x0.copy()
     for k in range(12):

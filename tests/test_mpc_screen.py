@@ -95,8 +95,8 @@ def test_a_screened_disc_gives_the_solution_of_the_scenario_without_it(name, sol
     kept = mpc.CEC(sc, solver=solver, moving_screen=None)
     without = mpc.CEC(sc.replace(moving_obstacles=[]), solver=solver)
     u = screened(k, x)
-    assert screened.qp.screened == [screened.qp.n_static]
-    assert kept.qp.screened == []
+    assert screened.qp.n_obstacles == screened.qp.n_static  # the QP without the disc's rows
+    assert kept.qp.screened == [] and kept.qp.n_obstacles == kept.qp.n_static + 1
     tol = 1e-6 if solver == "daqp" else 1e-3
     np.testing.assert_allclose(u, without(k, x), atol=tol)
     np.testing.assert_allclose(u, kept(k, x), atol=tol)
@@ -128,3 +128,26 @@ def test_moving_screen_is_checked_and_in_the_identity_only_with_moving_obstacles
     assert identity["moving_screen"] is None
     assert mpc.CEC(sim.make_scenario("patrol")).qp.screen_distance == pytest.approx(1.0)
     assert mpc.CEC(sim.make_scenario("patrol"), moving_screen=None).qp.screen_distance is None
+
+
+@pytest.mark.parametrize("solver", ["daqp", "cvxpy"])
+def test_one_disc_of_two_screened_has_its_rows_relaxed_in_the_full_qp(solver):
+    """patrol with a second, parked disc in a far corner; the robot next to the
+    patrolling one: the full QP is solved, the parked disc's rows relaxed, and the
+    control is the one of the scenario without the parked disc (exact solver)."""
+    if solver not in mpc.available_solvers():
+        pytest.skip(f"{solver} is not installed")
+    base = sim.make_scenario("patrol")
+    parked = sim.MovingObstacle(0.2, sim.LinearPath((-2.7, 2.7), (0.0, 0.0)))
+    sc = base.replace(moving_obstacles=[*base.moving_obstacles, parked])
+    k = 40
+    cx, cy, r = sc.obstacles_at(k)[0]
+    x = np.array([cx + r + 0.3, cy, np.pi / 2])
+    both = mpc.CEC(sc, solver=solver)
+    u = both(k, x)
+    assert both.qp.n_obstacles == 2 and both.qp.screened == [1]
+    rows = both.qp.layout.rows.obstacles.view(both.qp.lower)
+    assert np.all(rows[:, 1] == -np.inf) and np.all(np.isfinite(rows[:, 0]))
+    one = mpc.CEC(base, solver=solver)
+    tol = 1e-6 if solver == "daqp" else 1e-3
+    np.testing.assert_allclose(u, one(k, x), atol=tol)
