@@ -472,6 +472,7 @@ class CEC:
         screened = full.screen(x, states[1:, :2], self.margins)
         if len(screened) < full.n_obstacles - full.n_static:
             self.qp, self.backend, self.rescue = self._full
+            full.reuse_screen(screened)  # its first update is about these states
             return y0
         self.qp, self.backend, self.rescue = self._reduced
         reduced.set_obstacles(discs[1:, : full.n_static])

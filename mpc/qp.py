@@ -231,9 +231,16 @@ class TrackingQP:
         self.n_static = self.n_obstacles if n_static is None else int(n_static)
         self.screen_distance = None if screen_distance is None else float(screen_distance)
         self.screened: list[int] = []
+        #: the next update's :meth:`screen`, when the caller has just judged its nominal
+        self._screened_next: list[int] | None = None
         self._moving_rows: list = []
         #: the farthest a first step goes (m): max|v| dt
         self._step_reach = max(abs(self.v_range[0]), abs(self.v_range[1])) * self.dt
+
+    def reuse_screen(self, screened: list[int]) -> None:
+        """The next :meth:`update` takes ``screened`` as its :meth:`screen` (a caller that
+        has just judged the nominal it will be given), instead of judging it again."""
+        self._screened_next = list(screened)
 
     def set_obstacles(self, discs: ArrayLike | None) -> None:
         """The discs at each predicted step t = 1 ... N, shape (N, n, 3), or None (static).
@@ -474,7 +481,10 @@ class TrackingQP:
         their normals into A's varying entries (``_src``) and their bounds in place; the
         rows of the moving discs screened out (:meth:`screen`) relaxed."""
         discs = self.obstacles if self.step_obstacles is None else self.step_obstacles
-        screened = self.screen(x0, states[1:, :2])
+        screened = self._screened_next
+        if screened is None:
+            screened = self.screen(x0, states[1:, :2])
+        self._screened_next = None
         self.screened = screened
         if len(screened) == self.n_obstacles:  # every disc is out of the way
             self._lower_obs[:] = -np.inf
@@ -528,12 +538,14 @@ class TrackingQP:
         margins = (self.margins if margins is None else margins).tolist()
         reach = self._step_reach + margins[0]
         x, y = float(x0[0]), float(x0[1])
-        rows = list(zip(positions.tolist(), margins, moving))
+        rows = None
         out = []
         for j in range(self.n_obstacles - first):
             cx, cy, r = moving[0][j]
             if math.hypot(x - cx, y - cy) - r <= reach:
                 continue
+            if rows is None:
+                rows = list(zip(positions.tolist(), margins, moving))
             for (px, py), m, discs in rows:
                 cx, cy, r = discs[j]
                 if math.hypot(px - cx, py - cy) - r - m <= far:
