@@ -442,14 +442,31 @@ class Guard:
 
     def _own_margin(self, x: NDArray[np.float64], seq: NDArray[np.float64]) -> float:
         """:meth:`escape_margin` of the one sequence ``seq`` (H, 2): with the discs
-        tabulated, the same arithmetic without its checks (it runs at every step near a
-        moving disc); else :meth:`escape_margin` itself."""
+        tabulated, the same arithmetic without its checks, in scalar arithmetic (it runs
+        at every step near a moving disc); else :meth:`escape_margin` itself."""
         ahead = self._ahead
         if not self._moving or ahead is None or len(ahead) < len(seq):
             return float(self.escape_margin(x, seq))
-        positions = rollout(x, seq, self.dt)[1:, :2]
-        clear = geometry_clearance(positions, self._bounds, ahead[: len(seq)])
-        return float((clear - self._escape_spread[: len(seq)]).min())
+        # the float operations of :func:`rollout` and :func:`sim.geometry.clearance`, in
+        # scalar arithmetic (H steps of a few discs; numpy's per-call overhead was most of it)
+        dt = self.dt
+        xmin, xmax, ymin, ymax = self._bounds
+        x0, y0, theta0 = float(x[0]), float(x[1]), float(x[2])
+        theta, turned, along_x, along_y = theta0, 0.0, 0.0, 0.0
+        worst = math.inf
+        steps = zip(seq.tolist(), ahead[: len(seq)].tolist(), self._spread_steps)
+        for (v, w), discs, spread in steps:
+            along_x += v * math.cos(theta)
+            along_y += v * math.sin(theta)
+            px, py = x0 + dt * along_x, y0 + dt * along_y
+            turned += w
+            theta = theta0 + dt * turned
+            clear = min(min(px - xmin, xmax - px), min(py - ymin, ymax - py))
+            for cx, cy, r in discs:
+                dx, dy = px - cx, py - cy
+                clear = min(clear, math.sqrt(dx * dx + dy * dy) - r)
+            worst = min(worst, clear - spread)
+        return worst
 
     def moving_near(
         self, x: NDArray[np.float64], controls: NDArray[np.float64] | None = None

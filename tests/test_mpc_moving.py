@@ -219,3 +219,31 @@ def test_moving_near_is_the_rollout_bound_computed_independently(k, gap, angle, 
     slack = (edge - path - spread - guard.first_margin).min()
     if abs(slack) > 1e-12:
         assert guard.moving_near(x, controls) == (slack < 0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    k=st.integers(0, 200),
+    px=st.floats(-2.9, 2.9),
+    py=st.floats(-2.9, 2.9),
+    theta=st.floats(-np.pi, np.pi),
+    speeds=st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4),
+    turns=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4),
+)
+def test_the_escape_check_s_own_margin_is_escape_margin_of_the_plan(
+    k, px, py, theta, speeds, turns
+):
+    """The escape check's margin of the plan about to be executed (scalar arithmetic, the
+    discs tabulated) is Guard.escape_margin of the same sequence (sim.safety.escape), to
+    the last bits: the same float operations."""
+    sc = _crossing()
+    guard = mpc.CEC(sc).guard
+    H = guard.escape_steps
+    guard.set_step(
+        k,
+        np.swapaxes(sc.obstacles_at(np.array([k, k + 1])), 1, 2),
+        sc.obstacles_at(k + np.arange(1, H + 1)),
+    )
+    x = np.array([px, py, theta])
+    seq = np.column_stack([speeds, turns])
+    assert guard._own_margin(x, seq) == pytest.approx(float(guard.escape_margin(x, seq)), abs=1e-12)
