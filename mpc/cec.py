@@ -712,16 +712,24 @@ def _guide_steps(
     bound = margins_for(_largest_backoff(settings))  # (N,): m_t at the largest κ₁
     N = len(bound)
     count = scenario.period if scenario.period is not None else window.last_step + 1
-    k = np.arange(count)
-    idx = k[:, None] + np.arange(2, N + 1)[None, :]  # (K, N - 1): r_{k+2} ... r_{k+N}
+    points = scenario.period if scenario.period is not None else count + N
+    # per reference point, its distance to the nearest disc's edge, in chunks (a long
+    # reference with many discs must not make a (points, n) array at once)
+    obstacles = scenario.obstacles
+    edge = np.empty(points)
+    for start in range(0, points, _CHUNK):
+        refs = scenario.references(np.arange(start, min(start + _CHUNK, points)))[:, :2]
+        e = refs[:, None, :] - obstacles[None, :, :2]
+        edge[start : start + len(refs)] = (np.hypot(e[..., 0], e[..., 1]) - obstacles[:, 2]).min(1)
+    idx = np.arange(count)[:, None] + np.arange(2, N + 1)[None, :]  # r_{k+2} ... r_{k+N}
     if scenario.period is not None:
         idx %= scenario.period
-    refs = scenario.references(idx.ravel())[:, :2].reshape(count, N - 1, 2)
-    obstacles = scenario.obstacles
-    e = refs[:, :, None, :] - obstacles[None, None, :, :2]  # (K, N - 1, n, 2)
-    rho = obstacles[None, :, 2] + bound[1:, None]  # (N - 1, n)
-    inside = (e**2).sum(axis=-1) < (rho**2)[None] * (1.0 + 1e-9)
-    return inside.any(axis=(1, 2))
+    # inside a back-off disc: |r − c| < r_j + m_t; 1 nm of slack so rounding cannot hide one
+    return (edge[idx] < bound[1:] + 1e-9).any(axis=1)
+
+
+#: Reference points per chunk of :func:`_guide_steps`.
+_CHUNK = 65536
 
 
 def _screen_distance(scenario: Scenario, steps: float | None) -> float | None:
