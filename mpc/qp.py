@@ -507,11 +507,11 @@ class TrackingQP:
                 normals = hull_normals(
                     states[1:, :2], self.obstacles, self.margins, normals, self._pairs
                 )
-        if normals is not tangents:  # a guide or hull normal replaced a tangent
+        if normals is not tangents:  # a guide or hull normal replaced a tangent (the
+            # tangents were written into A's varying entries; these replace them)
             offsets = halfspace_offsets(normals, self.obstacles)
-        self.normals, self.offsets = normals, offsets
-        if normals is not tangents:  # (the tangents were written there)
             self._src_normals[:] = normals.ravel()
+        self.normals, self.offsets = normals, offsets
         np.add(offsets, self.margins[:, None], out=self._lower_obs)
         if screened:
             self._lower_obs[:, screened] = -np.inf

@@ -21,6 +21,29 @@ def _crossing(bounce: bool = True) -> sim.Scenario:
     return sim.course().replace(moving_obstacles=[walker], name="moving-test")
 
 
+#: States and 4-step control sequences near the crossing disc's path, for the escape
+#: check's property tests.
+_ROLLOUTS = dict(
+    k=st.integers(0, 200),
+    px=st.floats(-2.8, 2.8),
+    py=st.floats(-2.8, 2.8),
+    theta=st.floats(-np.pi, np.pi),
+    speeds=st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4),
+    turns=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4),
+)
+
+
+def _guard_at(k: int) -> tuple[sim.Scenario, mpc.guard.Guard, np.ndarray]:
+    """The crossing CEC's guard at step k (discs tabulated, m_1 = 0.15 m), and the discs
+    at k + 1 ... k + H."""
+    sc = _crossing()
+    guard = mpc.CEC(sc).guard
+    ahead = sc.obstacles_at(k + np.arange(1, guard.escape_steps + 1))
+    guard.set_step(k, np.swapaxes(sc.obstacles_at(np.array([k, k + 1])), 1, 2), ahead)
+    guard.first_margin = 0.15
+    return sc, guard, ahead
+
+
 def test_the_qp_rows_of_a_moving_disc_take_its_centre_at_k_plus_t():
     sc = _crossing()
     ctrl = mpc.CEC(sc, moving_screen=None)  # (screened, it may be left out: test_mpc_screen)
@@ -156,26 +179,14 @@ def test_the_guide_and_the_gap_hull_leave_moving_discs_alone():
 
 
 @settings(max_examples=40, deadline=None)
-@given(
-    k=st.integers(0, 200),
-    px=st.floats(-2.8, 2.8),
-    py=st.floats(-2.8, 2.8),
-    theta=st.floats(-np.pi, np.pi),
-    speeds=st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4),
-    turns=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4),
-)
+@given(**_ROLLOUTS)
 def test_a_disc_judged_out_of_reach_keeps_m1_plus_the_spread_from_every_rollout_step(
     k, px, py, theta, speeds, turns
 ):
     """Guard.moving_near(x, seq) False: at every step t of the rollout of ``seq`` the
     moving disc (where it is at k + t) is at least m_1 + κ_e σ_p √t away."""
-    sc = _crossing()
-    guard = mpc.CEC(sc).guard
+    sc, guard, ahead = _guard_at(k)
     H = guard.escape_steps
-    ahead = sc.obstacles_at(k + np.arange(1, H + 1))
-    discs = np.swapaxes(sc.obstacles_at(np.array([k, k + 1])), 1, 2)
-    guard.set_step(k, discs, ahead)
-    guard.first_margin = 0.15
     x = np.array([px, py, theta])
     seq = np.column_stack([speeds, turns])
     if guard.moving_near(x, seq):
@@ -200,12 +211,8 @@ def test_moving_near_is_the_rollout_bound_computed_independently(k, gap, angle, 
     come within m_1 (up to rounding at the boundary): it never skips a check the bound
     asks for, and never asks for one it does not. The robot is put ``gap`` from the
     disc's edge, so that many cases sit near the bound's boundary."""
-    sc = _crossing()
-    guard = mpc.CEC(sc).guard
+    sc, guard, ahead = _guard_at(k)
     H = guard.escape_steps
-    ahead = sc.obstacles_at(k + np.arange(1, H + 1))
-    guard.set_step(k, np.swapaxes(sc.obstacles_at(np.array([k, k + 1])), 1, 2), ahead)
-    guard.first_margin = 0.15
     cx, cy, r = sc.obstacles_at(k)[-1]
     px, py = cx + (r + gap) * np.cos(angle), cy + (r + gap) * np.sin(angle)
     x = np.array([px, py, 0.3])
@@ -222,28 +229,14 @@ def test_moving_near_is_the_rollout_bound_computed_independently(k, gap, angle, 
 
 
 @settings(max_examples=60, deadline=None)
-@given(
-    k=st.integers(0, 200),
-    px=st.floats(-2.9, 2.9),
-    py=st.floats(-2.9, 2.9),
-    theta=st.floats(-np.pi, np.pi),
-    speeds=st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4),
-    turns=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4),
-)
+@given(**_ROLLOUTS)
 def test_the_escape_check_s_own_margin_is_escape_margin_of_the_plan(
     k, px, py, theta, speeds, turns
 ):
     """The escape check's margin of the plan about to be executed (scalar arithmetic, the
     discs tabulated) is Guard.escape_margin of the same sequence (sim.safety.escape), to
     the last bits: the same float operations."""
-    sc = _crossing()
-    guard = mpc.CEC(sc).guard
-    H = guard.escape_steps
-    guard.set_step(
-        k,
-        np.swapaxes(sc.obstacles_at(np.array([k, k + 1])), 1, 2),
-        sc.obstacles_at(k + np.arange(1, H + 1)),
-    )
+    _, guard, _ = _guard_at(k)
     x = np.array([px, py, theta])
     seq = np.column_stack([speeds, turns])
     assert guard._own_margin(x, seq) == pytest.approx(float(guard.escape_margin(x, seq)), abs=1e-12)
