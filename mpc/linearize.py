@@ -8,6 +8,7 @@ horizon (:func:`unwrap_headings`).
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -153,24 +154,6 @@ def unwrap_headings(heading: float, angles: ArrayLike) -> NDArray[np.float64]:
     return heading + np.add.accumulate(steps)  # np.cumsum without its wrapper
 
 
-def _passage_directions(
-    inside: NDArray[np.bool_], references: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """Per obstacle, the unit direction from the first to the last reference inside its
-    back-off disc (``inside``, (N, n)); the first one's heading when they coincide."""
-    n_steps = len(references)
-    first = np.argmax(inside, axis=0)
-    last = n_steps - 1 - np.argmax(inside[::-1], axis=0)
-    chord = references[last, :2] - references[first, :2]  # (n, 2)
-    heading = references[first, 2]
-    length = np.hypot(chord[:, 0], chord[:, 1])
-    short = length < 1e-9
-    if short.any():
-        chord[short] = np.stack([np.cos(heading[short]), np.sin(heading[short])], axis=1)
-        length = np.hypot(chord[:, 0], chord[:, 1])
-    return chord / length[:, None]
-
-
 def guided_normals(
     positions: ArrayLike,
     references: ArrayLike,
@@ -228,49 +211,61 @@ def guided_normals(
     references = np.asarray(references, dtype=float)
     obstacles = np.asarray(obstacles, dtype=float)
     normals = np.asarray(normals, dtype=float)
-    centers = obstacles[:, :2]
-    rho = obstacles[None, :, 2] + np.asarray(margins, dtype=float)[:, None]  # (N, n)
-    e = references[:, None, :2] - centers[None, :, :]  # (N, n, 2)
-    inside = np.einsum("tjk,tjk->tj", e, e) < rho**2
-    inside[0] = False  # the executed step keeps the nominal's normal
+    margins = np.asarray(margins, dtype=float)
+    # which references r_2 ... r_N are inside which back-off disc: one (N − 1, n) test
+    ex = references[1:, 0, None] - obstacles[:, 0]
+    ey = references[1:, 1, None] - obstacles[:, 1]
+    rho = obstacles[:, 2] + margins[1:, None]
+    inside = ex * ex + ey * ey < rho * rho
     hit = np.flatnonzero(inside.any(axis=0))
     if not hit.size:
         return normals  # unchanged (the same object)
-    # only the obstacles some reference is inside of: the same arithmetic, fewer columns
-    e, inside, own = e[:, hit], inside[:, hit], normals[:, hit]
-    guide = _guides(positions, references, centers[hit], rho[:, hit], e, inside, reach)
-    # the guide only where it is less in the reference's way than the nominal's normal
-    use = inside & (np.einsum("tjk,tjk->tj", guide, e) > np.einsum("tjk,tjk->tj", own, e))
-    own[use] = guide[use]
+    # the few obstacles hit, in scalar arithmetic (a window holds one or two of them)
     out = normals.copy()
-    out[:, hit] = own
+    nominal, refs, backoff = positions.tolist(), references.tolist(), margins.tolist()
+    for j, column in zip(hit.tolist(), inside[:, hit].T.tolist()):
+        steps = [t for t, held in enumerate(column, start=1) if held]
+        _guide_obstacle(out, j, steps, nominal, refs, backoff, obstacles[j].tolist(), reach)
     return out
 
 
-def _guides(
-    positions: NDArray[np.float64],
-    references: NDArray[np.float64],
-    centers: NDArray[np.float64],
-    rho: NDArray[np.float64],
-    e: NDArray[np.float64],
-    inside: NDArray[np.bool_],
+def _guide_obstacle(
+    out: NDArray[np.float64],
+    j: int,
+    steps: list[int],
+    nominal: list[list[float]],
+    refs: list[list[float]],
+    backoff: list[float],
+    obstacle: list[float],
     reach: float | None,
-) -> NDArray[np.float64]:
-    """The guide normals of :func:`guided_normals`, (N, n, 2), for obstacles of centres
-    ``centers`` with back-off radii ``rho``, ``e`` = r_t − c_j and ``inside`` where r_t is
-    within ρ_tj."""
-    d = _passage_directions(inside, references)
-    perp = np.stack([-d[:, 1], d[:, 0]], axis=1)
-    a = np.einsum("jk,tjk->tj", d, e)
-    nominal = positions[:, None, :] - centers[None, :, :]
-    lateral = np.einsum("jk,tjk->tj", perp, nominal)
-    if reach is not None:  # no further ahead of the nominal than the robot can get
-        a = np.minimum(a, np.einsum("jk,tjk->tj", d, nominal) + reach)
-    side = np.sign(np.where(inside, lateral, 0.0).sum(axis=0))
-    side[side == 0] = 1.0
-    ratio = np.minimum(np.maximum(a / rho, -1.0), 1.0)  # np.clip without its wrapper
-    across = side[None, :] * np.sqrt(1.0 - ratio**2)
-    return ratio[..., None] * d[None, :, :] + across[..., None] * perp[None, :, :]
+) -> None:
+    """Write into ``out`` (N, n, 2) the guide normals of :func:`guided_normals` for
+    obstacle j, at ``steps`` (its references inside its back-off disc, in order), where
+    they are less in the reference's way than the nominal's normals already there."""
+    cx, cy, radius = obstacle
+    own = out[:, j].tolist()  # the nominal's normals of obstacle j
+    first, last = refs[steps[0]], refs[steps[-1]]
+    chord_x, chord_y = last[0] - first[0], last[1] - first[1]
+    length = float(np.hypot(chord_x, chord_y))
+    if length < 1e-9:  # one reference inside: its heading
+        chord_x, chord_y = float(np.cos(first[2])), float(np.sin(first[2]))
+        length = float(np.hypot(chord_x, chord_y))
+    dx, dy = chord_x / length, chord_y / length  # d_j; its left normal is (−dy, dx)
+    lateral = 0.0  # Σ_t d⊥ᵀ (p̄_t − c), in step order
+    for t in steps:
+        lateral += -dy * (nominal[t][0] - cx) + dx * (nominal[t][1] - cy)
+    side = -1.0 if lateral < 0.0 else 1.0
+    for t in steps:
+        ex, ey = refs[t][0] - cx, refs[t][1] - cy
+        a = dx * ex + dy * ey
+        if reach is not None:  # no further ahead of the nominal than the robot can get
+            a = min(a, dx * (nominal[t][0] - cx) + dy * (nominal[t][1] - cy) + reach)
+        ratio = min(max(a / (radius + backoff[t]), -1.0), 1.0)
+        across = side * math.sqrt(1.0 - ratio * ratio)
+        gx, gy = ratio * dx + across * -dy, ratio * dy + across * dx
+        own_x, own_y = own[t]
+        if gx * ex + gy * ey > own_x * ex + own_y * ey:
+            out[t, j] = gx, gy
 
 
 class ObstaclePairs(NamedTuple):

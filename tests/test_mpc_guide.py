@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import mpc
 import sim
@@ -57,6 +59,69 @@ def test_guided_normals_leave_clear_references_alone():
     shifted = positions + np.array([3.0, 0.0])
     out = guided_normals(shifted, far, OBSTACLE, margins, normals)
     np.testing.assert_array_equal(out, normals)
+
+
+def _guided_normals_vectorised(positions, references, obstacles, margins, normals, reach):
+    """guided_normals as its docstring states it, over every (step, obstacle) at once:
+    the oracle of the scalar implementation."""
+    centers = obstacles[:, :2]
+    rho = obstacles[None, :, 2] + margins[:, None]
+    e = references[:, None, :2] - centers[None]
+    inside = np.einsum("tjk,tjk->tj", e, e) < rho**2
+    inside[0] = False
+    if not inside.any():
+        return normals
+    n_steps = len(references)
+    first = np.argmax(inside, axis=0)
+    last = n_steps - 1 - np.argmax(inside[::-1], axis=0)
+    chord = references[last, :2] - references[first, :2]
+    length = np.hypot(chord[:, 0], chord[:, 1])
+    short = length < 1e-9
+    heading = references[first, 2]
+    chord[short] = np.column_stack([np.cos(heading), np.sin(heading)])[short]
+    d = chord / np.hypot(chord[:, 0], chord[:, 1])[:, None]
+    perp = np.column_stack([-d[:, 1], d[:, 0]])
+    nominal = positions[:, None, :] - centers[None]
+    a = np.einsum("jk,tjk->tj", d, e)
+    if reach is not None:
+        a = np.minimum(a, np.einsum("jk,tjk->tj", d, nominal) + reach)
+    side = np.sign(np.where(inside, np.einsum("jk,tjk->tj", perp, nominal), 0.0).sum(axis=0))
+    side[side == 0] = 1.0
+    ratio = np.clip(a / rho, -1.0, 1.0)
+    across = side * np.sqrt(1.0 - ratio**2)
+    guide = ratio[..., None] * d[None] + across[..., None] * perp[None]
+    use = inside & (np.einsum("tjk,tjk->tj", guide, e) > np.einsum("tjk,tjk->tj", normals, e))
+    out = normals.copy()
+    out[use] = guide[use]
+    return out
+
+
+_coords = st.floats(-2.0, 2.0, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n_steps=st.integers(2, 12),
+    n_obstacles=st.integers(1, 4),
+    data=st.data(),
+    reach=st.one_of(st.none(), st.floats(0.01, 1.0)),
+)
+def test_guided_normals_equal_their_vectorised_statement(n_steps, n_obstacles, data, reach):
+    """The scalar implementation gives the vectorised statement's normals, bit for bit,
+    on random windows (references crossing discs, nominals anywhere, ties included)."""
+    floats = lambda *shape: np.array(  # noqa: E731
+        data.draw(st.lists(_coords, min_size=int(np.prod(shape)), max_size=int(np.prod(shape))))
+    ).reshape(shape)
+    obstacles = np.column_stack([floats(n_obstacles, 2), 0.1 + np.abs(floats(n_obstacles)) / 4])
+    positions = floats(n_steps, 2)
+    references = np.column_stack([floats(n_steps, 2), floats(n_steps) * 2])
+    if data.draw(st.booleans()):  # every reference on one point: the heading's branch
+        references[:, :2] = references[0, :2]
+    margins = 0.05 + np.abs(floats(n_steps)) / 4
+    normals, _ = halfspaces(positions, obstacles)
+    got = guided_normals(positions, references, obstacles, margins, normals, reach)
+    want = _guided_normals_vectorised(positions, references, obstacles, margins, normals, reach)
+    np.testing.assert_array_equal(got, want)
 
 
 def test_settings_validated_and_default_off():
