@@ -155,6 +155,16 @@ def test_regression_seed_40231_stop_and_turn_at_c2_keeps_clear():
     assert res.min_clearance > 0.03  # 0.053 m measured
 
 
+def test_regression_seed_102902_turning_in_place_next_to_c2_with_the_back_off_2():
+    """With the later-step back-off 2.0 the plan turned in place for five steps 0.25 m from
+    C2 and the noise pushed the robot into it (22 um with the guide and the hull, 1 of 7,300
+    course runs; 1.1 mm without): the reason the default stays 2.5."""
+    sc = sim.course().replace(steps=20)
+    assert sim.simulate(mpc.CEC(sc, backoff=2.0), sc, seed=102902).collisions > 0
+    res = sim.simulate(mpc.CEC(sc), sc, seed=102902)
+    assert res.collisions == 0 and res.min_clearance > 0.03  # 0.040 m measured
+
+
 def test_escape_margin_matches_an_explicit_rollout():
     sc = sim.course()
     ctrl = mpc.CEC(sc)
