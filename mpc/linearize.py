@@ -212,21 +212,56 @@ def guided_normals(
     obstacles = np.asarray(obstacles, dtype=float)
     normals = np.asarray(normals, dtype=float)
     margins = np.asarray(margins, dtype=float)
-    # which references r_2 ... r_N are inside which back-off disc: one (N − 1, n) test
+    refs, backoff = references.tolist(), margins.tolist()
+    hits = _inside_backoff(references, refs, obstacles, margins, backoff)
+    if not hits:
+        return normals  # unchanged (the same object)
+    # the few obstacles hit, in scalar arithmetic (a window holds one or two of them)
+    out = normals.copy()
+    nominal = positions.tolist()
+    for j, steps in hits:
+        _guide_obstacle(out, j, steps, nominal, refs, backoff, obstacles[j].tolist(), reach)
+    return out
+
+
+#: Up to this many (step, obstacle) pairs, :func:`_inside_backoff` tests them one by one
+#: in scalar arithmetic (a few microseconds); beyond, with numpy over the (N − 1, n) grid.
+_SCALAR_PAIRS = 40
+
+
+def _inside_backoff(
+    references: NDArray[np.float64],
+    refs: list[list[float]],
+    obstacles: NDArray[np.float64],
+    margins: NDArray[np.float64],
+    backoff: list[float],
+) -> list[tuple[int, list[int]]]:
+    """Per obstacle j with a reference r_t, t = 2 ... N, inside its back-off disc
+    (‖r_t − c_j‖² < (r_j + m_t)², the same float operations either way): j and those
+    steps t (0-based, in order). ``refs`` and ``backoff`` are the lists of ``references``
+    and ``margins``."""
+    n_steps = len(refs)
+    if (n_steps - 1) * len(obstacles) <= _SCALAR_PAIRS:
+        hits = []
+        for j, (cx, cy, radius) in enumerate(obstacles.tolist()):
+            steps = []
+            for t in range(1, n_steps):
+                ex, ey = refs[t][0] - cx, refs[t][1] - cy
+                rho = radius + backoff[t]
+                if ex * ex + ey * ey < rho * rho:
+                    steps.append(t)
+            if steps:
+                hits.append((j, steps))
+        return hits
     ex = references[1:, 0, None] - obstacles[:, 0]
     ey = references[1:, 1, None] - obstacles[:, 1]
     rho = obstacles[:, 2] + margins[1:, None]
     inside = ex * ex + ey * ey < rho * rho
     hit = np.flatnonzero(inside.any(axis=0))
-    if not hit.size:
-        return normals  # unchanged (the same object)
-    # the few obstacles hit, in scalar arithmetic (a window holds one or two of them)
-    out = normals.copy()
-    nominal, refs, backoff = positions.tolist(), references.tolist(), margins.tolist()
-    for j, column in zip(hit.tolist(), inside[:, hit].T.tolist()):
-        steps = [t for t, held in enumerate(column, start=1) if held]
-        _guide_obstacle(out, j, steps, nominal, refs, backoff, obstacles[j].tolist(), reach)
-    return out
+    return [
+        (j, [t for t, held in enumerate(column, start=1) if held])
+        for j, column in zip(hit.tolist(), inside[:, hit].T.tolist())
+    ]
 
 
 def _guide_obstacle(

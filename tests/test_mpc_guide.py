@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
+from unittest import mock
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -10,6 +13,10 @@ from hypothesis import strategies as st
 import mpc
 import sim
 from mpc.linearize import guided_normals, halfspaces
+
+linearize = importlib.import_module(
+    "mpc.linearize"
+)  # the module (mpc.linearize is also a function)
 
 OBSTACLE = np.array([[0.0, 0.0, 0.3]])
 
@@ -99,29 +106,37 @@ def _guided_normals_vectorised(positions, references, obstacles, margins, normal
 _coords = st.floats(-2.0, 2.0, allow_nan=False)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(
     n_steps=st.integers(2, 12),
-    n_obstacles=st.integers(1, 4),
+    n_obstacles=st.integers(1, 8),
     data=st.data(),
     reach=st.one_of(st.none(), st.floats(0.01, 1.0)),
 )
 def test_guided_normals_equal_their_vectorised_statement(n_steps, n_obstacles, data, reach):
     """The scalar implementation gives the vectorised statement's normals, bit for bit,
-    on random windows (references crossing discs, nominals anywhere, ties included)."""
+    on random windows (references crossing discs, on their back-off circles, all on one
+    point; nominals anywhere; few and many (step, obstacle) pairs)."""
     floats = lambda *shape: np.array(  # noqa: E731
         data.draw(st.lists(_coords, min_size=int(np.prod(shape)), max_size=int(np.prod(shape))))
     ).reshape(shape)
     obstacles = np.column_stack([floats(n_obstacles, 2), 0.1 + np.abs(floats(n_obstacles)) / 4])
     positions = floats(n_steps, 2)
     references = np.column_stack([floats(n_steps, 2), floats(n_steps) * 2])
+    margins = 0.05 + np.abs(floats(n_steps)) / 4
+    if data.draw(st.booleans()):  # references on obstacle 0's back-off circles: the boundary
+        angles = floats(n_steps) * 2
+        rho = obstacles[0, 2] + margins
+        references[:, 0] = obstacles[0, 0] + rho * np.cos(angles)
+        references[:, 1] = obstacles[0, 1] + rho * np.sin(angles)
     if data.draw(st.booleans()):  # every reference on one point: the heading's branch
         references[:, :2] = references[0, :2]
-    margins = 0.05 + np.abs(floats(n_steps)) / 4
     normals, _ = halfspaces(positions, obstacles)
-    got = guided_normals(positions, references, obstacles, margins, normals, reach)
     want = _guided_normals_vectorised(positions, references, obstacles, margins, normals, reach)
-    np.testing.assert_array_equal(got, want)
+    for pairs in (0, 10**9):  # the inside test with numpy, then one pair at a time
+        with mock.patch.object(linearize, "_SCALAR_PAIRS", pairs):
+            got = guided_normals(positions, references, obstacles, margins, normals, reach)
+        np.testing.assert_array_equal(got, want)
 
 
 def test_settings_validated_and_default_off():
