@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import warnings
 from unittest import mock
 
 import numpy as np
@@ -205,3 +206,26 @@ def test_the_hull_is_left_out_where_no_gap_can_close():
     assert mpc.CEC(sim.make_scenario("course"), gap_hull=True).qp.gap_hull is False
     assert mpc.CEC(sim.make_scenario("random-8"), gap_hull=True).qp.gap_hull is True
     assert mpc.CEC(sim.make_scenario("course"), gap_hull=True).gap_hull is True  # the setting
+
+
+@pytest.mark.xfail(strict=True, reason="known defect: the guide ignores the walls")
+def test_the_guide_keeps_clear_of_the_wall_on_random_15_seed_101585():
+    """Why the guide is not the default (1 of 2,000 certification runs): with the doubled
+    noise the reference runs through obstacle 0, the guide takes the nominal's side, the
+    one towards the wall, and there the later steps' back-offs (0.85 m each) close the
+    1.47 m between the disc and the wall; the plan turns in place 0.7 m from the wall for
+    eight steps and the noise pushes the robot 60 mm through it. Without the guide the
+    run keeps 0.14 m."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        sc = sim.make_scenario("random-15")
+    guided = sim.simulate(mpc.CEC(sc, halfspace_guide=True, gap_hull=True), sc, seed=101585)
+    assert guided.collisions == 0
+
+
+def test_the_default_keeps_clear_of_the_wall_on_random_15_seed_101585():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        sc = sim.make_scenario("random-15")
+    res = sim.simulate(mpc.CEC(sc), sc, seed=101585)
+    assert res.collisions == 0 and res.min_clearance > 0.1  # 0.144 m measured
