@@ -161,6 +161,7 @@ def guided_normals(
     margins: ArrayLike,
     normals: ArrayLike,
     reach: float | None = None,
+    bounds: tuple[float, float, float, float] | None = None,
 ) -> NDArray[np.float64]:
     """Obstacle normals that lead the plan round an obstacle on one side.
 
@@ -178,6 +179,11 @@ def guided_normals(
     * the along-track coordinate is the reference's, a = d_jᵀ (r_t − c_j), at most the
       nominal's plus ``reach``, and the normal ``n = (a d_j + s_j √(ρ² − a²) d_j⊥) / ρ``
       (a clipped to [−ρ, ρ]).
+
+    With the box ``bounds``, a side whose way between the disc and a wall is closed (the
+    room from c_j along s_j d_j⊥ to the box under r_j + 2 max_t m_t, t over those steps: the
+    later back-offs of the disc and the wall meet) gives way to the other side, and with
+    both closed the obstacle keeps the nominal's normals.
 
     The guide's normal replaces the nominal's only where it is less in the reference's
     way (nᵀ (r_t − c_j) larger), so a plan already sliding round on the reference's side
@@ -200,6 +206,10 @@ def guided_normals(
     reach : float, optional
         The guide point's largest lead over the nominal along the passage (m): its
         along-track coordinate is at most the nominal's plus this. None: the reference's.
+    bounds : (xmin, xmax, ymin, ymax), optional
+        The box whose walls can close a side (None: no walls). Without it the guide took
+        the side towards a wall whose gap the back-offs close, and the robot turned in
+        place there (random-15, seed 101585).
 
     Returns
     -------
@@ -220,7 +230,7 @@ def guided_normals(
     out = normals.copy()
     nominal = positions.tolist()
     for j, steps in hits:
-        _guide_obstacle(out, j, steps, nominal, refs, backoff, obstacles[j].tolist(), reach)
+        _guide_obstacle(out, j, steps, nominal, refs, backoff, obstacles[j].tolist(), reach, bounds)
     return out
 
 
@@ -264,6 +274,17 @@ def _inside_backoff(
     ]
 
 
+def _wall_room(
+    bounds: tuple[float, float, float, float], cx: float, cy: float, ux: float, uy: float
+) -> float:
+    """Distance from (cx, cy) along the unit direction (ux, uy) to the box ``bounds``
+    (xmin, xmax, ymin, ymax)."""
+    xmin, xmax, ymin, ymax = bounds
+    tx = (xmax - cx) / ux if ux > 0.0 else (xmin - cx) / ux if ux < 0.0 else math.inf
+    ty = (ymax - cy) / uy if uy > 0.0 else (ymin - cy) / uy if uy < 0.0 else math.inf
+    return min(tx, ty)
+
+
 def _guide_obstacle(
     out: NDArray[np.float64],
     j: int,
@@ -273,6 +294,7 @@ def _guide_obstacle(
     backoff: list[float],
     obstacle: list[float],
     reach: float | None,
+    bounds: tuple[float, float, float, float] | None = None,
 ) -> None:
     """Write into ``out`` (N, n, 2) the guide normals of :func:`guided_normals` for
     obstacle j, at ``steps`` (its references inside its back-off disc, in order), where
@@ -290,6 +312,12 @@ def _guide_obstacle(
     for t in steps:
         lateral += -dy * (nominal[t][0] - cx) + dx * (nominal[t][1] - cy)
     side = -1.0 if lateral < 0.0 else 1.0
+    if bounds is not None:  # a side whose way between the disc and a wall is closed
+        widest = radius + 2.0 * max(backoff[t] for t in steps)
+        if _wall_room(bounds, cx, cy, -side * dy, side * dx) < widest:
+            if _wall_room(bounds, cx, cy, side * dy, -side * dx) < widest:
+                return  # closed both ways: the nominal's normals
+            side = -side
     for t in steps:
         ex, ey = refs[t][0] - cx, refs[t][1] - cy
         a = dx * ex + dy * ey

@@ -502,6 +502,7 @@ class TrackingQP:
                     self.margins,
                     normals,
                     self.guide_reach,
+                    self.bounds,
                 )
             if self.gap_hull:
                 normals = hull_normals(

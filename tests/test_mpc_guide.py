@@ -69,7 +69,20 @@ def test_guided_normals_leave_clear_references_alone():
     np.testing.assert_array_equal(out, normals)
 
 
-def _guided_normals_vectorised(positions, references, obstacles, margins, normals, reach):
+def _wall_room(bounds, centers, u):
+    """Per row, the distance from centers[i] along u[i] to the box."""
+    xmin, xmax, ymin, ymax = bounds
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(u[:, 0] > 0, (xmax - centers[:, 0]) / u[:, 0], np.inf)
+        tx = np.where(u[:, 0] < 0, (xmin - centers[:, 0]) / u[:, 0], tx)
+        ty = np.where(u[:, 1] > 0, (ymax - centers[:, 1]) / u[:, 1], np.inf)
+        ty = np.where(u[:, 1] < 0, (ymin - centers[:, 1]) / u[:, 1], ty)
+    return np.minimum(tx, ty)
+
+
+def _guided_normals_vectorised(
+    positions, references, obstacles, margins, normals, reach, bounds=None
+):
     """guided_normals as its docstring states it, over every (step, obstacle) at once:
     the oracle of the scalar implementation."""
     centers = obstacles[:, :2]
@@ -95,10 +108,18 @@ def _guided_normals_vectorised(positions, references, obstacles, margins, normal
         a = np.minimum(a, np.einsum("jk,tjk->tj", d, nominal) + reach)
     side = np.sign(np.where(inside, np.einsum("jk,tjk->tj", perp, nominal), 0.0).sum(axis=0))
     side[side == 0] = 1.0
+    skip = np.zeros(len(obstacles), dtype=bool)
+    if bounds is not None:  # a side closed by a wall gives way; both closed: no guide
+        widest = obstacles[:, 2] + 2.0 * np.where(inside, margins[:, None], -np.inf).max(axis=0)
+        here = _wall_room(bounds, centers, side[:, None] * perp) < widest
+        there = _wall_room(bounds, centers, -side[:, None] * perp) < widest
+        skip = here & there
+        side = np.where(here & ~there, -side, side)
     ratio = np.clip(a / rho, -1.0, 1.0)
     across = side * np.sqrt(1.0 - ratio**2)
     guide = ratio[..., None] * d[None] + across[..., None] * perp[None]
     use = inside & (np.einsum("tjk,tjk->tj", guide, e) > np.einsum("tjk,tjk->tj", normals, e))
+    use &= ~skip[None, :]
     out = normals.copy()
     out[use] = guide[use]
     return out
@@ -132,11 +153,18 @@ def test_guided_normals_equal_their_vectorised_statement(n_steps, n_obstacles, d
         references[:, 1] = obstacles[0, 1] + rho * np.sin(angles)
     if data.draw(st.booleans()):  # every reference on one point: the heading's branch
         references[:, :2] = references[0, :2]
+    bounds = None
+    if data.draw(st.booleans()):  # walls near obstacle 0: one side closed, or both
+        room = [data.draw(st.floats(0.1, 2.0)) for _ in range(4)]
+        cx, cy = obstacles[0, :2]
+        bounds = (cx - room[0], cx + room[1], cy - room[2], cy + room[3])
     normals, _ = halfspaces(positions, obstacles)
-    want = _guided_normals_vectorised(positions, references, obstacles, margins, normals, reach)
+    want = _guided_normals_vectorised(
+        positions, references, obstacles, margins, normals, reach, bounds
+    )
     for pairs in (0, 10**9):  # the inside test with numpy, then one pair at a time
         with mock.patch.object(linearize, "_SCALAR_PAIRS", pairs):
-            got = guided_normals(positions, references, obstacles, margins, normals, reach)
+            got = guided_normals(positions, references, obstacles, margins, normals, reach, bounds)
         np.testing.assert_array_equal(got, want)
 
 
@@ -208,19 +236,48 @@ def test_the_hull_is_left_out_where_no_gap_can_close():
     assert mpc.CEC(sim.make_scenario("course"), gap_hull=True).gap_hull is True  # the setting
 
 
-@pytest.mark.xfail(strict=True, reason="known defect: the guide ignores the walls")
 def test_the_guide_keeps_clear_of_the_wall_on_random_15_seed_101585():
-    """Why the guide is not the default (1 of 2,000 certification runs): with the doubled
+    """Why the guide is not the default yet (1 of 2,000 certification runs, before the
+    guide knew the walls): with the doubled
     noise the reference runs through obstacle 0, the guide takes the nominal's side, the
     one towards the wall, and there the later steps' back-offs (0.85 m each) close the
     1.47 m between the disc and the wall; the plan turns in place 0.7 m from the wall for
-    eight steps and the noise pushes the robot 60 mm through it. Without the guide the
-    run keeps 0.14 m."""
+    eight steps and the noise pushed the robot 60 mm through it. Without the guide the
+    run keeps 0.14 m; with the walls' test (the other side) 0.33 m."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         sc = sim.make_scenario("random-15")
     guided = sim.simulate(mpc.CEC(sc, halfspace_guide=True, gap_hull=True), sc, seed=101585)
-    assert guided.collisions == 0
+    assert guided.collisions == 0 and guided.min_clearance > 0.2
+
+
+def test_a_side_closed_by_a_wall_gives_way_to_the_other():
+    """The stalled case (nominal on top, reference running down through the disc, back-off
+    0.2 m) with a wall to the left: the guide goes round the nominal's side, the left,
+    until the wall closes it (room from the centre under r + 2 max m_t = 0.7 m), then
+    round the right; with both sides closed it leaves the nominal's normals."""
+    positions, references, margins, normals = _stalled_case()
+    positions = positions - np.array([0.002, 0.0])  # the nominal a hair to the left: side x < 0
+    normals, _ = halfspaces(positions, OBSTACLE)
+    free = guided_normals(positions, references, OBSTACLE, margins, normals)
+    changed = np.abs(free - normals).sum(-1)[:, 0] > 1e-9
+    assert changed.any() and np.all(free[changed, 0, 0] < 0)  # round the left
+    # r + 2 max m = 0.7: a wall 0.65 m to the left closes that side, the right is open
+    left_closed = guided_normals(
+        positions, references, OBSTACLE, margins, normals, bounds=(-0.65, 3.0, -3.0, 3.0)
+    )
+    changed = np.abs(left_closed - normals).sum(-1)[:, 0] > 1e-9
+    assert changed.any() and np.all(left_closed[changed, 0, 0] > 0)  # round the right
+    # a wall 0.75 m away leaves it open
+    open_wall = guided_normals(
+        positions, references, OBSTACLE, margins, normals, bounds=(-0.75, 3.0, -3.0, 3.0)
+    )
+    np.testing.assert_array_equal(open_wall, free)
+    # both sides closed: the nominal's normals
+    both = guided_normals(
+        positions, references, OBSTACLE, margins, normals, bounds=(-0.65, 0.65, -3.0, 3.0)
+    )
+    np.testing.assert_array_equal(both, normals)
 
 
 def test_the_default_keeps_clear_of_the_wall_on_random_15_seed_101585():
