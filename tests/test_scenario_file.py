@@ -64,8 +64,9 @@ def scenarios(draw):
         speed, closed = draw(st.floats(0.01, 0.2)), draw(st.booleans())
         try:
             ref = sim.Waypoints(points, speed=speed, dt=dt, closed=closed)
-        except ValueError as exc:  # a path that doubles back: not a scenario
-            assume("double back" not in str(exc))
+        except ValueError as exc:  # a path that doubles back or has points closer than
+            # WAYPOINT_MIN_GAP (angles drawn 1e-9 apart): refused input, not a scenario
+            assume("double back" not in str(exc) and "apart" not in str(exc))
             raise
     lo_x, lo_y = draw(finite), draw(finite)
     bounds = (lo_x, lo_x + draw(small), lo_y, lo_y + draw(small))
