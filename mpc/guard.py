@@ -5,9 +5,11 @@ executed, in this order (each a :class:`mpc.Fallback`):
 
 1. the main solver's solution, when there is one;
 2. else the rescue solver's solution of the same QP (``"rescue"``);
-3. a solution whose first step would enter the first back-off m_1 from outside has its
-   speed cut to the fastest that keeps it (``"slowed"``); one whose first step comes
-   within ``margin`` of an obstacle and closer than the robot is now is dropped;
+3. a solution whose first step would enter the first back-off m_1 from outside, or
+   come closer than the robot is when it is inside m_1 already, has its speed cut to the
+   fastest that keeps m_1 (resp. the robot's clearance) (``"slowed"``); one whose first
+   step still comes within ``margin`` of an obstacle and closer than the robot is now
+   (the speed limits barring standing still) is dropped;
 4. without a solution, the previous plan shifted by one step when its next position
    keeps m_1, or does not come closer when the robot is inside it (``"shifted"``);
 5. else stop and turn, driving away when the robot is inside m_1 and that gains
@@ -58,6 +60,10 @@ __all__ = ["Choice", "Escape", "Guard", "rollout"]
 #: Below this distance (m) from the next reference point the stop fallback turns to the
 #: reference's heading instead of towards the point.
 _NEAR_POINT = 1e-6
+
+#: Two clearances of one point computed by different routes (m) differ by rounding only:
+#: standing still does not come closer than the robot is.
+_SAME_CLEARANCE = 1e-9
 
 
 def rollout(
@@ -311,12 +317,15 @@ class Guard:
             u_first = np.clip(first_control(choice.result), self.u_lo, self.u_hi)
             there = self.clearance(*self.next_position(x, u_first[0]))
             choice.speed = self.slowed(x, u_first, here, there)
-            if choice.speed is None and not self.first_step_safe(u_first, here, there):
+            if choice.speed is not None:  # (below the floor only when v_min > 0 bars standing)
+                u_first = np.array([choice.speed, u_first[1]])
+                there = self.clearance(*self.next_position(x, choice.speed))
+            if not self.first_step_safe(u_first, here, there):
                 # Inside m_1 already, the QP traded the first step's clearance floor for
                 # later steps (its rows are soft): never execute that; the fallbacks keep
                 # the position or move away.
                 choice.last, choice.first_step_unsafe = choice.result, True
-                choice.result, choice.rescued = None, False
+                choice.result, choice.rescued, choice.speed = None, False, None
         if choice.result is None:
             choice.fallback, choice.controls = self.plan_fallback(x, here, previous, shift, refs)
         elif choice.speed is not None:
@@ -326,17 +335,20 @@ class Guard:
     def slowed(
         self, x: NDArray[np.float64], u: NDArray[np.float64], here: float, there: float
     ) -> float | None:
-        """Step 3: a speed for control ``u`` whose next position keeps m_1, when ``u``'s does not.
+        """Step 3: a speed for control ``u`` whose next position keeps min(here, m_1), when
+        ``u``'s does not.
 
-        Only when the robot starts the step outside m_1 (less the floor) and ``u`` would
-        take it inside: the fastest of 8 speeds from ``u``'s towards standing still that
-        keeps it (standing still does; if the speed limits exclude it, the one that keeps
-        the most clearance). None when ``u`` may stand. ``here`` and ``there`` are the
+        When the robot starts the step outside m_1 (less the floor) and ``u`` would take
+        it inside, or starts inside and ``u`` would take it closer still: the fastest of
+        8 speeds from ``u``'s towards standing still whose next position keeps m_1 − the
+        floor, or, inside, the robot's own clearance ``here`` (standing still does; if the
+        speed limits exclude it, the one that keeps the most clearance). Inside m_1 the
+        first step's row cannot be met, and a QP that traded it for later steps would
+        otherwise step towards an obstacle from within reach of one step's noise
+        (docs/design/escape.md). None when ``u`` may stand. ``here`` and ``there`` are the
         clearances of the robot and of ``u``'s next position.
         """
-        keep = self.first_keep()
-        if here < keep:
-            return None  # inside already: the escape check's domain
+        keep = min(self.first_keep(), here)
         if there >= keep:
             return None
         stand = min(max(0.0, self.u_lo[0]), self.u_hi[0])
@@ -434,11 +446,20 @@ class Guard:
         own = self._own_margin(x, seq)
         if own >= 0.0:
             return None
-        margins = self.escape_margin(x, self.escape_candidates)
+        candidates = self.escape_candidates
+        margins = self.escape_margin(x, candidates)
+        # the rule of step 3 for the step executed now: no first step closer than min(here,
+        # m_1 − the floor) when a candidate keeps it (standing still does)
+        heading = np.array([math.cos(x[2]), math.sin(x[2])])
+        firsts = x[:2] + self.dt * candidates[:, 0, :1] * heading
+        keep = min(here, self.first_keep()) - _SAME_CLEARANCE
+        closer = self._positions_clearance(firsts) < keep
+        if not closer.all():
+            margins = np.where(closer, -np.inf, margins)
         best = int(np.argmax(margins))
         if not margins[best] > own:
             return None
-        return Escape(own, float(margins[best]), self.escape_candidates[best, 0].copy())
+        return Escape(own, float(margins[best]), candidates[best, 0].copy())
 
     def _own_margin(self, x: NDArray[np.float64], seq: NDArray[np.float64]) -> float:
         """:meth:`escape_margin` of the one sequence ``seq`` (H, 2): with the discs

@@ -89,9 +89,13 @@ def test_inaccurate_solution_whose_first_step_enters_the_backoff_is_rescued():
     backend = _Scripted({1: _inaccurate, 2: _inaccurate})
     ctrl = mpc.CEC(sc, solver=backend, sqp_iters=1, escape_steps=None)
     assert float(sc.clearance(p)) < ctrl.margins[0]
-    ctrl(0, sc.x0.copy())
-    assert ctrl.plan.fallback == "rescue" and ctrl.step_info()["rescued"]
+    u = ctrl(0, sc.x0.copy())
+    assert ctrl.step_info()["rescued"]
     assert "solved inaccurate (first step inside m_1)" in str(ctrl.plan.status)
+    # the rescued plan heads at C2 from inside m_1: its first step is slowed so as not to
+    # come closer (the guard's step 3), turning as planned
+    assert ctrl.plan.fallback == "slowed"
+    assert sc.clearance(sim.step(sc.x0, u, sc.dt)[:2]) >= sc.clearance(p)
 
 
 def test_a_qp_stopped_short_continues_from_its_iterate_with_the_rest_of_the_budget():

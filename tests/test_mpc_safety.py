@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
 from scipy.stats import norm
 
 import mpc
@@ -241,3 +243,49 @@ def test_regression_noise2x_seed_100155_the_escape_does_not_fight_the_plan():
     without = sim.simulate(mpc.CEC(sc, escape_steps=None), sc, seed=100155)
     assert with_escape.summary()["min_clearance"] > 0.3
     np.testing.assert_array_equal(with_escape.states, without.states)
+
+
+_NEAR_SCENARIOS = {
+    name: sim.make_scenario(name) for name in ("course", "course-noise2x", "random-13", "slalom")
+}
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(
+    name=st.sampled_from(sorted(_NEAR_SCENARIOS)),
+    k=st.integers(0, 100),
+    which=st.integers(0, 10),
+    gap=st.floats(0.0, 0.4),
+    angle=st.floats(-np.pi, np.pi),
+    towards=st.floats(-1.3, 1.3),
+    guide=st.booleans(),
+)
+def test_the_executed_step_does_not_come_closer_from_inside_the_first_back_off(
+    name, k, which, gap, angle, towards, guide
+):
+    """Whatever the plan (QP, rescue, fallback, escape), the noise-free next position of the
+    executed control keeps min(here, m_1 − margin): outside m_1 it stays out, inside it does
+    not step towards an obstacle or wall (random-13 seed 101373 did, from 0.17 m to 0.06 m
+    with σ_p = 0.08 m, and collided)."""
+    sc = _NEAR_SCENARIOS[name]
+    obstacle = sc.obstacles[which % len(sc.obstacles)]
+    p = obstacle[:2] + (obstacle[2] + gap) * np.array([np.cos(angle), np.sin(angle)])
+    here = float(sc.clearance(p))
+    assume(here > 0.0)
+    ctrl = mpc.CEC(sc, halfspace_guide=guide, gap_hull=guide)
+    x = np.array([*p, angle + np.pi + towards])  # facing the obstacle, give or take
+    u = ctrl(k, x)
+    keep = ctrl.margins[0] - ctrl.settings.safety.margin
+    there = float(sc.clearance(sim.step(x, u, sc.dt)[:2]))
+    assert there >= min(here, keep) - 1e-9, (ctrl.step_info()["fallback"], here, there, keep)
+
+
+def test_regression_random_13_seed_101373_a_rescued_step_towards_the_obstacle_from_inside():
+    """With the guide and the hull, the plan turned in place for six steps, was pushed to
+    0.17 m from an obstacle (inside m_1 = 0.39 m, σ_p = 0.08 m), and a rescued plan then
+    stepped at full speed to 0.06 m: the noise ended it 37 mm inside (1 of 2,000 runs).
+    The first step is now slowed so as not to come closer, and the escape check keeps the
+    same rule."""
+    sc = sim.make_scenario("random-13").replace(steps=90)
+    res = sim.simulate(mpc.CEC(sc, halfspace_guide=True, gap_hull=True), sc, seed=101373)
+    assert res.collisions == 0 and res.min_clearance > 0.08  # 0.131 m measured
