@@ -85,7 +85,9 @@ class CEC:
       planned (``plan.fallback`` "slowed"). When the noise has pushed the robot inside it and it
       cannot get out in one step (v >= 0: it cannot back away, and turning in place
       does not move it), that step spends more than δ_k, which the account records
-      (``step_info()["risk"]``) and the later steps pay for.
+      (``step_info()["risk"]``) and the later steps pay for; its exact next position
+      does not come closer than the robot is (a plan that would is slowed in the same
+      way, and the escape check below keeps the rule).
     * The later steps' term backoff · √(σ_t² − σ_1²) keeps room for where the noise may
       have moved the robot by then, so the plans made then can still meet κ₁ σ_1 (they
       are re-made every step; they are not the risk). It is what makes a plan that must
