@@ -26,6 +26,13 @@ of each controller's mean error_trans relative to the best on each scenario.
     python benchmarks/bench_quality.py --workers 2 --json benchmarks/results/quality.json \\
         --markdown benchmarks/results/quality.md --figure benchmarks/results/quality.png
 
+``--reuse FILE`` adds, from an earlier ``--json`` file, the rows of the controllers not
+in ``--controllers`` on each scenario with the same fingerprint and noise seeds (marked
+"reused"): when only the CEC changed, its rows are re-run and the GPI's and fatrop's kept.
+
+    python benchmarks/bench_quality.py --controllers default,cec-h15,cec-h25,cec-h35 \
+        --reuse benchmarks/results/quality.json --json new.json
+
 With ``--workers`` > 1 the runs of one scenario share the cores: times are then those of
 a loaded machine (errors and counts do not depend on it).
 """
@@ -117,6 +124,48 @@ def parse_settings(text: str) -> dict:
     except (TypeError, ValueError) as exc:
         raise argparse.ArgumentTypeError(one_line(exc)) from None
     return out
+
+
+def read_reuse(text: str) -> dict:
+    """``--reuse``: an earlier run's JSON (``--json``), its scenarios' rows by name."""
+    path = Path(text)
+    try:
+        payload = json.loads(path.read_text())
+        scenarios = payload["scenarios"]
+        if not isinstance(scenarios, dict):
+            raise TypeError
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"cannot read {text!r}: {one_line(exc)}") from None
+    except (ValueError, KeyError, TypeError):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a results file of this benchmark (JSON with 'scenarios')"
+        ) from None
+    return {"path": str(path), "scenarios": scenarios}
+
+
+def reused_rows(
+    reuse: dict | None,
+    name: str,
+    fingerprint: str,
+    running: list[str],
+    seeds: dict[str, list[int]],
+) -> dict:
+    """The rows of ``reuse`` for scenario ``name`` of the controllers not run now, when the
+    earlier run had the same scenario (fingerprint) and the same noise seeds (``seeds``:
+    fatrop's, and everyone else's); each marked with the file."""
+    if reuse is None:
+        return {}
+    entry = reuse["scenarios"].get(name)
+    if entry is None or entry.get("fingerprint") != fingerprint:
+        return {}
+    return {
+        c: {**row, "reused": reuse["path"]}
+        for c, row in entry["controllers"].items()
+        if c not in running
+        and c in CONTROLLERS
+        and "same_as" not in row
+        and row.get("seeds") == seeds["fatrop" if c == "fatrop" else "others"]
+    }
 
 
 def _same_settings(scenario: sim.Scenario, horizon: int, settings: dict | None = None) -> bool:
@@ -215,10 +264,11 @@ def tables(results: dict, controllers: list[str]) -> tuple[str, str, dict]:
     for scenario, entry in results.items():
         rows = entry["controllers"]
         for name in controllers:
-            if name in entry["skipped"]:
+            if name in entry["skipped"] or name not in rows:
                 continue
             row = rows[name]
             same = f" (= {row['same_as']})" if "same_as" in row else ""
+            same += " (reused)" if "reused" in row else ""
             err = row["error_trans"]
             cells.append(
                 [
@@ -351,6 +401,14 @@ def main(argv: list[str] | None = None) -> int:
         "controller: a candidate default measured against the others (default: none)",
     )
     parser.add_argument(
+        "--reuse",
+        type=read_reuse,
+        default=None,
+        help="an earlier --json file: its rows of the controllers not in --controllers are "
+        "added (same scenario fingerprint; marked 'reused'), e.g. the GPI's and fatrop's "
+        "when only the CEC changed (default: none)",
+    )
+    parser.add_argument(
         "--workers", type=parse_workers, default=None, help="1 (default), an int, or 'ray'"
     )
     parser.add_argument("--json", type=json_file, help="write the results as JSON")
@@ -394,19 +452,23 @@ def main(argv: list[str] | None = None) -> int:
         rows = {n: summarise(ev) for n, ev in evaluations.items()}
         for n, target in alias.items():
             rows[n] = {**rows[target], "same_as": target}
+        fingerprint = scenario.fingerprint()
+        same_seeds = {"fatrop": list(range(fatrop_seeds)), "others": list(range(args.seeds))}
+        rows.update(reused_rows(args.reuse, name, fingerprint, args.controllers, same_seeds))
         results[name] = {
-            "fingerprint": scenario.fingerprint(),
+            "fingerprint": fingerprint,
             "steps": scenario.steps,
             "period": scenario.period,
             "obstacles": len(scenario.obstacles),
-            "controllers": {c: rows[c] for c in args.controllers if c in rows},
+            "controllers": {c: rows[c] for c in CONTROLLERS if c in rows},
             "skipped": skipped,
             "wall_time_s": time.perf_counter() - t0,
         }
         log(f"  done in {time.perf_counter() - t0:.1f} s")
     wall = time.perf_counter() - t_start
 
-    table, ratio_table, ratio_summary = tables(results, args.controllers)
+    shown = [c for c in CONTROLLERS if any(c in e["controllers"] for e in results.values())]
+    table, ratio_table, ratio_summary = tables(results, shown)
     machine = (
         f"{platform.node()} ({cpu_name()}, {os.cpu_count()} CPUs, "
         f"Python {platform.python_version()}, numpy {np.__version__}); "
@@ -441,6 +503,7 @@ def main(argv: list[str] | None = None) -> int:
             "machine": machine,
             "argv": sys.argv[1:] if argv is None else list(argv),
             "controllers": args.controllers,
+            "reused": None if args.reuse is None else args.reuse["path"],
             "seeds": args.seeds,
             "fatrop_seeds": fatrop_seeds,
             "settings": args.settings,
@@ -450,7 +513,7 @@ def main(argv: list[str] | None = None) -> int:
         }
         args.json.write_text(json.dumps(jsonable(payload), indent=1) + "\n")
     if args.figure:
-        figure(results, args.controllers, args.figure)
+        figure(results, shown, args.figure)
     saved = [str(p) for p in (args.json, args.markdown, args.figure) if p]
     if saved:
         print(f"saved {', '.join(saved)}")

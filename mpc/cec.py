@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from mpc import sqp
 from mpc.backends import Backend, available_solvers, make_backend
 from mpc.guard import Choice, Guard, rollout
-from mpc.linearize import closed_pairs, obstacle_pairs, unwrap_headings
+from mpc.linearize import closed_pairs, obstacle_pairs, scene_gaps, unwrap_headings
 from mpc.plan import Fallback, Plan, Status, StepInfo
 from mpc.qp import TrackingQP
 from mpc.settings import CECSettings
@@ -194,6 +194,10 @@ class CEC:
             largest = self.margins_for(_largest_backoff(settings))[0]
             closable = closed_pairs(obstacle_pairs(sc.obstacles), largest).any()
             self._qp_args["gap_hull"] = bool(closable)
+        if self._qp_args["gap_backoff"]:  # left out where no gap can close at the widest m_t
+            widest = self.margins_for(_largest_backoff(settings)).max()
+            width = scene_gaps(sc.obstacles, sc.bounds).width
+            self._qp_args["gap_backoff"] = bool(((width > 0.0) & (width < 2.0 * widest)).any())
         #: the QP of the same problem without the moving discs' rows, solved at the steps
         #: whose nominal screens every moving disc out (None: no moving disc or no screen)
         self._reduced_args = _reduced_arguments(sc, self._qp_args)
@@ -239,7 +243,7 @@ class CEC:
         start-of-run back-offs ``margins``, the ``escape_candidates`` and the fresh
         controller's ``plan`` (None), ``fallback_count`` (0) and ``risk_spent`` (0.0)
         (``halfspace_guide`` and ``guide_reach`` only when the guide is on, ``gap_hull``
-        only when it is on, ``moving_screen`` only with moving obstacles):
+        and ``gap_backoff`` only when on, ``moving_screen`` only with moving obstacles):
         the same keys and values :func:`sim.certify.controller_settings` read from the
         CEC's attributes before the settings were grouped, so a certification recorded
         then resumes. Depends on the settings and the scenario only, not on the runs.
@@ -250,6 +254,8 @@ class CEC:
             del out["halfspace_guide"], out["guide_reach"]
         if not self.settings.sqp.gap_hull:
             del out["gap_hull"]
+        if not self.settings.sqp.gap_backoff:
+            del out["gap_backoff"]
         if not self.scenario.moving_obstacles:
             del out["moving_screen"]  # it changes nothing without moving obstacles
         out.update(
@@ -658,6 +664,7 @@ def _qp_arguments(
         halfspace_guide=settings.sqp.halfspace_guide,
         guide_reach=settings.sqp.guide_reach,
         gap_hull=settings.sqp.gap_hull,
+        gap_backoff=settings.sqp.gap_backoff and not sc.moving_obstacles,
         n_static=len(sc.obstacles),
         screen_distance=_screen_distance(sc, settings.sqp.moving_screen),
     )

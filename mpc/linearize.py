@@ -18,13 +18,16 @@ from sim.model import jacobians
 
 __all__ = [
     "ObstaclePairs",
+    "SceneGaps",
     "closed_pairs",
+    "gap_margins",
     "guided_normals",
     "halfspace_offsets",
     "halfspaces",
     "hull_normals",
     "linearize",
     "obstacle_pairs",
+    "scene_gaps",
     "unwrap_headings",
 ]
 
@@ -453,4 +456,91 @@ def hull_normals(
     out = normals.copy()
     out[t_idx + 1, pairs.i[p_idx[q_idx]]] = n[t_idx, q_idx]
     out[t_idx + 1, pairs.j[p_idx[q_idx]]] = n[t_idx, q_idx]
+    return out
+
+
+class SceneGaps(NamedTuple):
+    """The gaps of a static scene: between two discs, or a disc and a wall (one entry per
+    gap). Sides are columns of :func:`sim.geometry.distances`, which :func:`gap_margins`
+    takes: the walls x_min, x_max, y_min, y_max are columns 0 ... 3, disc j column 4 + j."""
+
+    a: NDArray[np.intp]
+    b: NDArray[np.intp]
+    width: NDArray[np.float64]
+
+
+def scene_gaps(obstacles: ArrayLike, bounds: tuple[float, float, float, float]) -> SceneGaps:
+    """:class:`SceneGaps` of the discs ``obstacles`` (n, 3) in the box ``bounds``: every
+    pair of discs and every disc with every wall, the width being the edges' distance
+    (m; <= 0 where they touch or overlap)."""
+    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    n = len(obstacles)
+    c, r = obstacles[:, :2], obstacles[:, 2]
+    i, j = np.triu_indices(n, 1)
+    pair_width = np.hypot(c[j, 0] - c[i, 0], c[j, 1] - c[i, 1]) - r[i] - r[j]
+    xmin, xmax, ymin, ymax = (float(b) for b in bounds)
+    rooms = np.stack([c[:, 0] - xmin, xmax - c[:, 0], c[:, 1] - ymin, ymax - c[:, 1]], axis=1)
+    disc, wall = np.divmod(np.arange(4 * n), 4)
+    return SceneGaps(
+        a=np.concatenate([4 + i, 4 + disc]).astype(np.intp),
+        b=np.concatenate([4 + j, wall]).astype(np.intp),
+        width=np.concatenate([pair_width, rooms.ravel() - r[disc]]),
+    )
+
+
+def gap_margins(
+    nominal_clearances: ArrayLike,
+    reference_clearances: ArrayLike,
+    margins: ArrayLike,
+    gaps: SceneGaps,
+) -> NDArray[np.float64] | None:
+    """Back-offs per step and side, capped in the gaps the robot can pass but the later
+    back-offs close.
+
+    A gap of width g with 2 m_1 <= g < 2 m_t is open to the executed step's back-off m_1
+    but closed to step t's: a plan cannot enter it, and waits at its mouth while the
+    robot could pass. At a step t whose nominal position or reference lies within m_t of
+    both sides of such a gap, both sides' back-off is capped at max(m_1, g / 2), the
+    most that lets the gap's middle keep it; elsewhere, and at the first step, m_t is
+    kept (the per-step bound is m_1's, and the later back-offs are a heuristic for where
+    the noise may have moved the robot by then).
+
+    Parameters
+    ----------
+    nominal_clearances, reference_clearances : array_like, shape (N, 4 + n)
+        The signed distances of the nominal positions p̄_1 ... p̄_N and of the references
+        r_1 ... r_N to the four walls, then to each disc's edge
+        (:func:`sim.geometry.distances`).
+    margins : array_like, shape (N,)
+        m_1 ... m_N.
+    gaps : SceneGaps
+        The scene's gaps (:func:`scene_gaps`).
+
+    Returns
+    -------
+    ndarray, shape (N, 4 + n), or None
+        Each side's back-off at each step; None where no cap applies (every side keeps
+        m_t).
+    """
+    m = np.asarray(margins, dtype=float)
+    first, widest = float(m[0]), float(m.max())
+    open_ = (gaps.width >= 2.0 * first) & (gaps.width < 2.0 * widest)
+    if not open_.any():
+        return None
+    a, b, width = gaps.a[open_], gaps.b[open_], gaps.width[open_]
+    nominal = np.asarray(nominal_clearances, dtype=float)
+    reference = np.asarray(reference_clearances, dtype=float)
+    m_t = m[:, None]
+    cap = np.maximum(first, 0.5 * width)  # (G,)
+    within = (nominal[:, a] < m_t) & (nominal[:, b] < m_t)
+    within |= (reference[:, a] < m_t) & (reference[:, b] < m_t)
+    within &= m_t > cap
+    if not within.any():
+        return None
+    capped = np.where(within, cap, m_t)  # (N, G)
+    out = np.repeat(m_t, nominal.shape[1], axis=1)
+    # each side takes the least of its gaps' (a disc may bound several): the columns of
+    # ``out`` are gathered by side
+    np.minimum.at(out.T, a, capped.T)
+    np.minimum.at(out.T, b, capped.T)
     return out

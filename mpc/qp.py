@@ -56,13 +56,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc.layout import QPLayout
 from mpc.linearize import (
+    SceneGaps,
+    gap_margins,
     guided_normals,
     halfspace_offsets,
     halfspaces,
     hull_normals,
     linearize,
     obstacle_pairs,
+    scene_gaps,
 )
+from sim.geometry import distances
 
 __all__ = ["TrackingQP"]
 
@@ -118,6 +122,9 @@ class TrackingQP:
     gap_hull : bool
         Steps 2 ... N take :func:`mpc.linearize.hull_normals` for pairs of obstacles whose
         back-offs close the gap between them (``CECSettings``'s ``gap_hull``).
+    gap_backoff : bool
+        Steps 2 ... N take the back-offs of :func:`mpc.linearize.gap_margins` in the gaps
+        that m_1 leaves open but m_t closes (``CECSettings``'s ``gap_backoff``).
     n_static : int or None
         The first ``n_static`` discs of ``obstacles`` are static, the others move (their
         places at each step come from :meth:`set_obstacles`). None: all are static.
@@ -168,6 +175,7 @@ class TrackingQP:
         halfspace_guide: bool = False,
         guide_reach: float | None = None,
         gap_hull: bool = False,
+        gap_backoff: bool = False,
         n_static: int | None = None,
         screen_distance: float | None = None,
     ) -> None:
@@ -199,6 +207,14 @@ class TrackingQP:
         self.guide_applies = True
         #: the static discs' pair geometry of the hull, computed once
         self._pairs = obstacle_pairs(self.obstacles) if self.gap_hull else None
+        #: the static scene's gaps that the back-offs can close (None: not capped)
+        self._gaps = None
+        if gap_backoff:
+            gaps = scene_gaps(self.obstacles, self.bounds)
+            self._gaps = SceneGaps(*(field[gaps.width > 0.0] for field in gaps))
+        self.gap_backoff = bool(gap_backoff)
+        #: whether the box rows' bounds hold capped back-offs (rewritten at the next update)
+        self._box_capped = False
         # per-step penalties: the first step's (the only one not re-planned) is heavier
         rho = np.full(N, self.slack_penalty)
         rho[0] *= self.first_step_penalty
@@ -513,9 +529,36 @@ class TrackingQP:
             offsets = halfspace_offsets(normals, self.obstacles)
             self._src_normals[:] = normals.ravel()
         self.normals, self.offsets = normals, offsets
-        np.add(offsets, self.margins[:, None], out=self._lower_obs)
+        sides = None
+        if self._gaps is not None and self.step_obstacles is None:
+            sides = self._gap_sides(states[1:, :2], references[:, :2])
+        if sides is None:
+            np.add(offsets, self.margins[:, None], out=self._lower_obs)
+            if self._box_capped:
+                self.set_margins(self.margins)
+                self._box_capped = False
+        else:  # the walls' columns, then the discs'
+            np.add(offsets, sides[:, 4:], out=self._lower_obs)
+            xmin, xmax, ymin, ymax = self.bounds
+            self._lower_box[:, 0] = xmin + sides[:, 0]
+            self._upper_box[:, 1] = xmax - sides[:, 1]
+            self._lower_box[:, 2] = ymin + sides[:, 2]
+            self._upper_box[:, 3] = ymax - sides[:, 3]
+            self._box_capped = True
         if screened:
             self._lower_obs[:, screened] = -np.inf
+
+    def _gap_sides(
+        self, positions: NDArray[np.float64], references: NDArray[np.float64]
+    ) -> NDArray[np.float64] | None:
+        """:func:`mpc.linearize.gap_margins` for the nominal positions and references of
+        steps 1 ... N (each disc's, then each wall's back-off), or None."""
+        return gap_margins(
+            distances(positions, self.bounds, self.obstacles),
+            distances(references, self.bounds, self.obstacles),
+            self.margins,
+            self._gaps,
+        )
 
     def screen(
         self,

@@ -189,6 +189,15 @@ class SQPSettings:
         (the golden runs): the two tangents meet in a corner in front of the closed gap,
         where a plan stays (random-8). Static discs only, like ``halfspace_guide``: with
         moving obstacles both are left out.
+    gap_backoff : bool
+        In a gap between two obstacles, or an obstacle and a wall, that the first step's
+        back-off m_1 leaves open but a later step's m_t closes (2 m_1 <= width < 2 m_t),
+        steps 2 ... N whose nominal or reference is within m_t of both sides take the
+        back-off max(m_1, width / 2) on both (:func:`mpc.linearize.gap_margins`); the
+        first step keeps m_1. Default False (opt in): the plan can then enter a gap the
+        robot can pass instead of waiting at its mouth (random-13, random-22), but it
+        also enters gaps that lead into a dead end a short horizon cannot see
+        (random-1; docs/design/gap-backoff.md). Static discs only, like the hull.
     moving_screen : float or None
         A moving disc is screened out of a QP (its rows relaxed, its half-spaces not
         computed) while its edge stays farther than this many steps of travel at the
@@ -219,6 +228,7 @@ class SQPSettings:
     halfspace_guide: bool = False
     guide_reach: float = 0.25
     gap_hull: bool = False
+    gap_backoff: bool = False
     moving_screen: float | None = 2.0
     solver: str | Backend = "osqp"
     solver_options: dict[str, Any] | None = field(default=None)
@@ -241,6 +251,9 @@ class SQPSettings:
         if not isinstance(self.gap_hull, (bool, np.bool_)):
             raise TypeError(f"gap_hull must be True or False, got {self.gap_hull!r}")
         _put(self, "gap_hull", bool(self.gap_hull))
+        if not isinstance(self.gap_backoff, (bool, np.bool_)):
+            raise TypeError(f"gap_backoff must be True or False, got {self.gap_backoff!r}")
+        _put(self, "gap_backoff", bool(self.gap_backoff))
         if self.moving_screen is not None:
             _put(self, "moving_screen", check_number("moving_screen", self.moving_screen, 0.0))
         if not isinstance(self.solver, (str, Backend)):

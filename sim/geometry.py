@@ -7,8 +7,9 @@ collisions and metrics (:meth:`sim.Scenario.clearance`), the escape check, the C
 checks, the GPI's unsafe nodes — is computed here, for points or batches
 (:func:`clearance`), for one point at a time in a controller's step
 (:func:`point_distances`, the distances to each wall and disc, about three times faster
-than :func:`clearance` on one point) or for the product grids of the GPI
-(:func:`grid_clearance`, equal bit for bit to :func:`clearance` of the stacked grid).
+than :func:`clearance` on one point; :func:`distances` for batches) or for the product
+grids of the GPI (:func:`grid_clearance`, equal bit for bit to :func:`clearance` of the
+stacked grid).
 
 Moving obstacles (:mod:`sim.obstacles`) enter as time-indexed discs: :func:`clearance`
 takes discs of shape (..., n, 3) broadcast against the positions' leading axes (the discs
@@ -21,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["clearance", "grid_clearance", "point_distances"]
+__all__ = ["clearance", "distances", "grid_clearance", "point_distances"]
 
 
 def clearance(
@@ -50,6 +51,23 @@ def clearance(
     dy = py[..., None] - obstacles[..., 1]
     dist = np.sqrt(dx * dx + dy * dy) - obstacles[..., 2]
     return np.minimum(box, dist.min(axis=-1))
+
+
+def distances(
+    p: NDArray[np.float64], bounds: tuple[float, float, float, float], obstacles: NDArray
+) -> NDArray[np.float64]:
+    """Signed distances of positions ``p`` (N, 2) to the four walls (x_min, x_max, y_min,
+    y_max), then to each disc of ``obstacles`` (n, 3): shape (N, 4 + n), in metres.
+
+    :func:`point_distances` for a batch; the least entry of a row is the position's
+    :func:`clearance` (up to the last bit).
+    """
+    xmin, xmax, ymin, ymax = bounds
+    px, py = p[:, 0:1], p[:, 1:2]
+    dx = px - obstacles[:, 0]
+    dy = py - obstacles[:, 1]
+    discs = np.sqrt(dx * dx + dy * dy) - obstacles[:, 2]
+    return np.hstack([px - xmin, xmax - px, py - ymin, ymax - py, discs])
 
 
 def grid_clearance(

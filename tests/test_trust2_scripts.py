@@ -89,6 +89,7 @@ BAD: dict[str, list[str]] = {
     "--before": ["nodir", "afile"],
     "--after": ["nodir", "adir"],
     "--settings": ["horizon", "no_such=1", "horizon=0", "halfspace_guide=maybe"],
+    "--reuse": ["nodir/x.json", "afile", "adir"],
     "names": ["nope-scenario"],  # positional scenario names
 }
 #: Options whose absence of a value is their meaning.
