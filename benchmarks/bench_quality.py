@@ -158,14 +158,16 @@ def reused_rows(
     entry = reuse["scenarios"].get(name)
     if entry is None or entry.get("fingerprint") != fingerprint:
         return {}
-    return {
-        c: {**row, "reused": reuse["path"]}
-        for c, row in entry["controllers"].items()
-        if c not in running
-        and c in CONTROLLERS
-        and "same_as" not in row
-        and row.get("seeds") == seeds["fatrop" if c == "fatrop" else "others"]
-    }
+    rows = entry["controllers"]
+    out = {}
+    for c, row in rows.items():
+        if "same_as" in row:  # the earlier run's own runs of it, under another name
+            row = {k: v for k, v in rows[row["same_as"]].items() if k != "same_as"}
+        if c in running or c not in CONTROLLERS:
+            continue
+        if row.get("seeds") == seeds["fatrop" if c == "fatrop" else "others"]:
+            out[c] = {**row, "reused": reuse["path"]}
+    return out
 
 
 def _same_settings(scenario: sim.Scenario, horizon: int, settings: dict | None = None) -> bool:

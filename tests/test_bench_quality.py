@@ -79,3 +79,9 @@ def test_reuse_skips_a_scenario_whose_fingerprint_changed():
     assert bench.reused_rows(reuse, "s", "b", ["default"], seeds) == {}
     assert bench.reused_rows(reuse, "s", "a", ["default", "gpi"], seeds) == {}  # run now
     assert bench.reused_rows(reuse, "t", "a", ["default"], seeds) == {}
+    # a row that was the same runs as another's is that one's, under its own name
+    alias = {"seeds": [0, 1], "error_trans": {"mean": 3.0}}
+    entry = {"default": alias, "cec-h9": {"same_as": "default"}}
+    reuse["scenarios"]["s"]["controllers"] = entry
+    got = bench.reused_rows(reuse, "s", "a", ["default"], seeds)
+    assert got["cec-h9"]["error_trans"] == {"mean": 3.0} and "same_as" not in got["cec-h9"]
