@@ -190,14 +190,7 @@ class CEC:
             None if escape_steps is None else escape_sequences(sc, escape_steps)
         )
         self._qp_args = _qp_arguments(sc, settings, self.margins)
-        if self._qp_args["gap_hull"]:  # left out where no gap can close at the largest m_1
-            largest = self.margins_for(_largest_backoff(settings))[0]
-            closable = closed_pairs(obstacle_pairs(sc.obstacles), largest).any()
-            self._qp_args["gap_hull"] = bool(closable)
-        if self._qp_args["gap_backoff"]:  # left out where no gap can close at the widest m_t
-            widest = self.margins_for(_largest_backoff(settings)).max()
-            width = scene_gaps(sc.obstacles, sc.bounds).width
-            self._qp_args["gap_backoff"] = bool(((width > 0.0) & (width < 2.0 * widest)).any())
+        self._leave_out_idle_gaps()
         #: the QP of the same problem without the moving discs' rows, solved at the steps
         #: whose nominal screens every moving disc out (None: no moving disc or no screen)
         self._reduced_args = _reduced_arguments(sc, self._qp_args)
@@ -233,6 +226,18 @@ class CEC:
             rescue_solver = "daqp" if auto else None
         self.rescue_solver = rescue_solver
         self.reset()
+
+    def _leave_out_idle_gaps(self) -> None:
+        """Turn the hull and the gap cap off in the QP's arguments where no gap of the
+        scene can close at the largest m_1 (hull) or the widest m_t (cap) a run can take:
+        the same runs, cheaper."""
+        sc, args = self.scenario, self._qp_args
+        largest = self.margins_for(_largest_backoff(self.settings))
+        if args["gap_hull"]:
+            args["gap_hull"] = bool(closed_pairs(obstacle_pairs(sc.obstacles), largest[0]).any())
+        if args["gap_backoff"]:
+            width = scene_gaps(sc.obstacles, sc.bounds).width
+            args["gap_backoff"] = bool(((width > 0.0) & (width < 2.0 * largest.max())).any())
 
     # ---------------------------------------------------------------------------------
     def identity(self) -> dict[str, Any]:

@@ -198,23 +198,8 @@ class TrackingQP:
         self.slack_quadratic = float(slack_quadratic)
         self.linearization_speed = float(linearization_speed)
         self.first_step_penalty = float(first_step_penalty)
-        self.halfspace_guide = bool(halfspace_guide)
-        self.guide_reach = None if guide_reach is None else float(guide_reach)
-        self.gap_hull = bool(gap_hull)
+        self._set_static_geometry(halfspace_guide, guide_reach, gap_hull, gap_backoff)
         self._set_screening(n_static, screen_distance)
-        #: False when the caller knows the guide cannot apply to the next updates (no
-        #: reference of steps 2 ... N inside a back-off disc): it is skipped
-        self.guide_applies = True
-        #: the static discs' pair geometry of the hull, computed once
-        self._pairs = obstacle_pairs(self.obstacles) if self.gap_hull else None
-        #: the static scene's gaps that the back-offs can close (None: not capped)
-        self._gaps = None
-        if gap_backoff:
-            gaps = scene_gaps(self.obstacles, self.bounds)
-            self._gaps = SceneGaps(*(field[gaps.width > 0.0] for field in gaps))
-        self.gap_backoff = bool(gap_backoff)
-        #: whether the box rows' bounds hold capped back-offs (rewritten at the next update)
-        self._box_capped = False
         # per-step penalties: the first step's (the only one not re-planned) is heavier
         rho = np.full(N, self.slack_penalty)
         rho[0] *= self.first_step_penalty
@@ -241,6 +226,32 @@ class TrackingQP:
         self.offsets = np.zeros((N, n_o))
         #: the discs of each predicted step (N, n, 3) when they move, else None (static)
         self.step_obstacles: NDArray[np.float64] | None = None
+
+    def _set_static_geometry(
+        self,
+        halfspace_guide: bool,
+        guide_reach: float | None,
+        gap_hull: bool,
+        gap_backoff: bool,
+    ) -> None:
+        """The attributes of the guide, the hull and the gap cap (see the class's
+        parameters), with what they compute once from the static discs."""
+        self.halfspace_guide = bool(halfspace_guide)
+        self.guide_reach = None if guide_reach is None else float(guide_reach)
+        self.gap_hull = bool(gap_hull)
+        self.gap_backoff = bool(gap_backoff)
+        #: False when the caller knows the guide cannot apply to the next updates (no
+        #: reference of steps 2 ... N inside a back-off disc): it is skipped
+        self.guide_applies = True
+        #: the static discs' pair geometry of the hull, computed once
+        self._pairs = obstacle_pairs(self.obstacles) if self.gap_hull else None
+        #: the static scene's gaps that the back-offs can close (None: not capped)
+        self._gaps = None
+        if self.gap_backoff:
+            gaps = scene_gaps(self.obstacles, self.bounds)
+            self._gaps = SceneGaps(*(field[gaps.width > 0.0] for field in gaps))
+        #: whether the box rows' bounds hold capped back-offs (rewritten at the next update)
+        self._box_capped = False
 
     def _set_screening(self, n_static: int | None, screen_distance: float | None) -> None:
         """The attributes :meth:`screen` reads (see the class's parameters)."""
