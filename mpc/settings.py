@@ -115,7 +115,8 @@ class SafetySettings:
         obstacle. (:class:`mpc.NLPSettings` also takes one per predicted step.)
     backoff : float
         κ (standard deviations) of the later steps' spread, >= 0. Default 2.5: the plan
-        that must stop near an obstacle stops far enough from it (1.5 collided).
+        that must stop near an obstacle stops far enough from it (1.5 collided; 2.0 in
+        1 of 7,300 course runs).
     backoff_steps : int or None
         σ_t grows over this many steps, then stays, >= 1 (None: the whole horizon).
         Default 6: about the time to turn round in place.
@@ -174,10 +175,10 @@ class SQPSettings:
         (:func:`mpc.linearize.guided_normals`): at steps 2 ... N whose reference is inside
         an obstacle's back-off, the tangent half-space is taken beside the reference on
         the nominal's side when that is less in the reference's way than the nominal's.
-        Default False (the golden runs): with the nominal's half-space alone, a plan
-        stopped in front of such an obstacle sees no way round it and waits (circle,
-        lemniscate). Static discs only: a scenario with moving obstacles keeps the
-        nominal's half-spaces.
+        The side is the nominal's, unless the back-offs of the disc and a wall close it.
+        Default True: with the nominal's half-space alone, a plan stopped in front of
+        such an obstacle sees no way round it and waits (circle, lemniscate). Static
+        discs only: a scenario with moving obstacles keeps the nominal's half-spaces.
     guide_reach : float
         The guide point's largest lead over the nominal along the obstacle (m), > 0.
         Default 0.25: half a step at 1 m/s, so the guide does not ask for a position the
@@ -185,10 +186,10 @@ class SQPSettings:
     gap_hull : bool
         Where the back-offs of two obstacles overlap (no way between them), steps 2 ... N
         in front of the pair take the outer common tangent of the two
-        (:func:`mpc.linearize.hull_normals`) instead of each one's own. Default False
-        (the golden runs): the two tangents meet in a corner in front of the closed gap,
-        where a plan stays (random-8). Static discs only, like ``halfspace_guide``: with
-        moving obstacles both are left out.
+        (:func:`mpc.linearize.hull_normals`) instead of each one's own. Default True:
+        the two tangents meet in a corner in front of the closed gap, where a plan stays
+        (random-8). Static discs only, like ``halfspace_guide``: with moving obstacles
+        both are left out.
     gap_backoff : bool
         In a gap between two obstacles, or an obstacle and a wall, that the first step's
         back-off m_1 leaves open but a later step's m_t closes (2 m_1 <= width < 2 m_t),
@@ -225,9 +226,9 @@ class SQPSettings:
     sqp_tol: float = 0.2
     iteration_budget: int | None = 250
     linearization_speed: float = 0.1
-    halfspace_guide: bool = False
+    halfspace_guide: bool = True
     guide_reach: float = 0.25
-    gap_hull: bool = False
+    gap_hull: bool = True
     gap_backoff: bool = False
     moving_screen: float | None = 2.0
     solver: str | Backend = "osqp"

@@ -56,22 +56,23 @@ def test_hull_normals_leave_open_gaps_and_other_positions_alone():
     np.testing.assert_array_equal(hull_normals(positions, one, margins, normals), normals)
 
 
-def test_setting_validated_default_off_and_out_of_the_identity():
-    assert mpc.CECSettings().gap_hull is False
-    assert mpc.CECSettings(gap_hull=True).sqp.gap_hull is True
+def test_setting_validated_default_on_and_in_the_identity_only_when_on():
+    assert mpc.CECSettings().gap_hull is True
+    assert mpc.CECSettings(gap_hull=False).sqp.gap_hull is False
     with pytest.raises(TypeError, match="gap_hull"):
         mpc.CECSettings(gap_hull=1)
     scenario = sim.make_scenario("circle")
-    assert "gap_hull" not in mpc.CEC(scenario).identity()
-    assert mpc.CEC(scenario, gap_hull=True).identity()["gap_hull"] is True
+    assert mpc.CEC(scenario).identity()["gap_hull"] is True
+    assert "gap_hull" not in mpc.CEC(scenario, gap_hull=False).identity()
 
 
 def test_gap_hull_removes_the_corner_stall_of_random_8():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         scenario = sim.make_scenario("random-8")
-    guided = sim.simulate(mpc.CEC(scenario, halfspace_guide=True), scenario, seed=0)
-    hull = sim.simulate(mpc.CEC(scenario, halfspace_guide=True, gap_hull=True), scenario, seed=0)
+    guided = sim.simulate(mpc.CEC(scenario, gap_hull=False), scenario, seed=0)
+    hull = sim.simulate(mpc.CEC(scenario), scenario, seed=0)
+    assert guided.stalled_steps > 0
     assert hull.collisions == 0 and hull.stalled_steps == 0
     assert hull.error_trans < 0.5 * guided.error_trans
 

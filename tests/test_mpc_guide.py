@@ -168,10 +168,10 @@ def test_guided_normals_equal_their_vectorised_statement(n_steps, n_obstacles, d
         np.testing.assert_array_equal(got, want)
 
 
-def test_settings_validated_and_default_off():
+def test_settings_validated_and_default_on():
     s = mpc.CECSettings()
-    assert s.halfspace_guide is False and s.guide_reach == 0.25
-    assert s.sqp.halfspace_guide is False
+    assert s.halfspace_guide is True and s.guide_reach == 0.25
+    assert s.sqp.halfspace_guide is True
     assert mpc.CECSettings(halfspace_guide=True, guide_reach=1.0).guide_reach == 1.0
     with pytest.raises(TypeError, match="halfspace_guide"):
         mpc.CECSettings(halfspace_guide="yes")
@@ -182,17 +182,18 @@ def test_settings_validated_and_default_off():
 
 def test_guide_tracks_the_circle_better_and_safely():
     scenario = sim.make_scenario("circle")
-    default = sim.simulate(mpc.CEC(scenario), scenario, seed=0)
-    guided = sim.simulate(mpc.CEC(scenario, halfspace_guide=True), scenario, seed=0)
+    # without the guide the plan stops at the tangent line of each obstacle on the circle
+    unguided = sim.simulate(mpc.CEC(scenario, halfspace_guide=False), scenario, seed=0)
+    guided = sim.simulate(mpc.CEC(scenario), scenario, seed=0)
     assert guided.collisions == 0 and guided.stalled_steps == 0
-    assert guided.error_trans < 0.9 * default.error_trans
+    assert guided.error_trans < 0.9 * unguided.error_trans
 
 
 def test_identity_unchanged_while_the_guide_is_off():
     scenario = sim.make_scenario("circle")
-    off = mpc.CEC(scenario).identity()
+    off = mpc.CEC(scenario, halfspace_guide=False).identity()
     assert "halfspace_guide" not in off and "guide_reach" not in off
-    on = mpc.CEC(scenario, halfspace_guide=True).identity()
+    on = mpc.CEC(scenario).identity()
     assert on["halfspace_guide"] is True and on["guide_reach"] == 0.25
 
 
@@ -237,8 +238,8 @@ def test_the_hull_is_left_out_where_no_gap_can_close():
 
 
 def test_the_guide_keeps_clear_of_the_wall_on_random_15_seed_101585():
-    """Why the guide is not the default yet (1 of 2,000 certification runs, before the
-    guide knew the walls): with the doubled
+    """The guide's one certification collision (1 of 2,000 runs, before it knew the
+    walls): with the doubled
     noise the reference runs through obstacle 0, the guide takes the nominal's side, the
     one towards the wall, and there the later steps' back-offs (0.85 m each) close the
     1.47 m between the disc and the wall; the plan turns in place 0.7 m from the wall for
@@ -280,9 +281,9 @@ def test_a_side_closed_by_a_wall_gives_way_to_the_other():
     np.testing.assert_array_equal(both, normals)
 
 
-def test_the_default_keeps_clear_of_the_wall_on_random_15_seed_101585():
+def test_the_unguided_cec_keeps_clear_of_the_wall_on_random_15_seed_101585():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         sc = sim.make_scenario("random-15")
-    res = sim.simulate(mpc.CEC(sc), sc, seed=101585)
+    res = sim.simulate(mpc.CEC(sc, halfspace_guide=False, gap_hull=False), sc, seed=101585)
     assert res.collisions == 0 and res.min_clearance > 0.1  # 0.144 m measured

@@ -154,7 +154,8 @@ def test_regression_seed_40231_stop_and_turn_at_c2_keeps_clear():
     sc = sim.course()
     res = sim.simulate(mpc.CEC(sc), sc, seed=40231)
     assert res.collisions == 0
-    assert res.min_clearance > 0.03  # 0.053 m measured
+    assert res.min_clearance > 0.03  # 0.070 m measured (0.053 m without the guide)
+    assert sim.simulate(mpc.CEC(sc, backoff=1.5), sc, seed=40231).collisions > 0
 
 
 def test_regression_seed_102902_turning_in_place_next_to_c2_with_the_back_off_2():
@@ -164,7 +165,7 @@ def test_regression_seed_102902_turning_in_place_next_to_c2_with_the_back_off_2(
     sc = sim.course().replace(steps=20)
     assert sim.simulate(mpc.CEC(sc, backoff=2.0), sc, seed=102902).collisions > 0
     res = sim.simulate(mpc.CEC(sc), sc, seed=102902)
-    assert res.collisions == 0 and res.min_clearance > 0.03  # 0.040 m measured
+    assert res.collisions == 0 and res.min_clearance > 0.03  # 0.043 m (0.040 without guide)
 
 
 def test_escape_margin_matches_an_explicit_rollout():
@@ -224,9 +225,12 @@ def test_regression_lemniscate_seed_263_turning_in_place_next_to_the_centre_obst
     res = sim.simulate(mpc.CEC(sc), sc, seed=263)
     assert res.summary()["collisions"] == 0
     assert res.summary()["min_clearance"] > 0.03
-    # what the escape check fixes, with the solver settings of the run that collided
-    # (every QP solved to OSQP's tolerance or rescued, no iteration budget)
-    solver_then = dict(accept_inaccurate=False, iteration_budget=None)
+    # what the escape check fixes, with the settings of the run that collided (every QP
+    # solved to OSQP's tolerance or rescued, no iteration budget; neither the guide nor the
+    # hull: with them the plan goes round the obstacle and does not linger beside it)
+    solver_then = dict(
+        accept_inaccurate=False, iteration_budget=None, halfspace_guide=False, gap_hull=False
+    )
     off = sim.simulate(mpc.CEC(sc, escape_steps=None, **solver_then), sc, seed=263)
     assert off.summary()["collisions"] > 0
     fixed = sim.simulate(mpc.CEC(sc, **solver_then), sc, seed=263)
