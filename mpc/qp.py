@@ -563,7 +563,7 @@ class TrackingQP:
         self, positions: NDArray[np.float64], references: NDArray[np.float64]
     ) -> NDArray[np.float64] | None:
         """:func:`mpc.linearize.gap_margins` for the nominal positions and references of
-        steps 1 ... N (each disc's, then each wall's back-off), or None."""
+        steps 1 ... N (each wall's, then each disc's back-off), or None."""
         return gap_margins(
             distances(positions, self.bounds, self.obstacles),
             distances(references, self.bounds, self.obstacles),
