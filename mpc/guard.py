@@ -284,6 +284,19 @@ class Guard:
         """m_1 − margin: the clearance the executed step keeps."""
         return float(self.first_margin) - self.margin
 
+    def step_keep(self, here: float) -> float:
+        """The clearance the executed step's exact next position keeps from a robot at
+        clearance ``here``: m_1 − margin, or ``here`` when the robot is inside already."""
+        return min(self.first_keep(), here)
+
+    def _speeds_clearance(
+        self, x: NDArray[np.float64], speeds: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """The clearances of the exact next positions from state ``x`` at each of
+        ``speeds`` (heading unchanged within the step), at step k + 1."""
+        heading = np.array([math.cos(x[2]), math.sin(x[2])])
+        return self._positions_clearance(x[:2] + self.dt * speeds[:, None] * heading)
+
     def keeps_first_step(self, x: NDArray[np.float64], speed: float) -> bool:
         """Whether the next position at ``speed`` keeps m_1 − margin (an inaccurate QP's test)."""
         return self.clearance(*self.next_position(x, speed)) >= self.first_keep()
@@ -348,13 +361,12 @@ class Guard:
         (docs/design/escape.md). None when ``u`` may stand. ``here`` and ``there`` are the
         clearances of the robot and of ``u``'s next position.
         """
-        keep = min(self.first_keep(), here)
+        keep = self.step_keep(here)
         if there >= keep:
             return None
         stand = min(max(0.0, self.u_lo[0]), self.u_hi[0])
         speeds = np.linspace(float(u[0]), stand, 9)[1:]
-        heading = np.array([math.cos(x[2]), math.sin(x[2])])
-        clear = self._positions_clearance(x[:2] + self.dt * speeds[:, None] * heading)
+        clear = self._speeds_clearance(x, speeds)
         ok = clear >= keep
         return float(speeds[int(np.argmax(ok))] if ok.any() else speeds[int(np.argmax(clear))])
 
@@ -400,10 +412,9 @@ class Guard:
         v = float(np.clip(0.0, *sc.v_range))
         if here < self.first_margin:
             speeds = np.linspace(sc.v_range[0], sc.v_range[1], 5)
-            heading = np.array([math.cos(x[2]), math.sin(x[2])])
-            clear = self._positions_clearance(x[:2] + self.dt * speeds[:, None] * heading)
+            clear = self._speeds_clearance(x, speeds)
             best = int(np.argmax(clear))
-            if clear[best] > float(self._positions_clearance(x[:2] + self.dt * v * heading)):
+            if clear[best] > float(self._speeds_clearance(x, np.array([v]))[0]):
                 v = float(speeds[best])
         controls = np.zeros((N, 2))
         controls[:] = np.clip(0.0, *sc.v_range), 0.0
@@ -450,10 +461,9 @@ class Guard:
         margins = self.escape_margin(x, candidates)
         # the rule of step 3 for the step executed now: no first step closer than min(here,
         # m_1 − the floor) when a candidate keeps it (standing still does)
-        heading = np.array([math.cos(x[2]), math.sin(x[2])])
-        firsts = x[:2] + self.dt * candidates[:, 0, :1] * heading
-        keep = min(here, self.first_keep()) - _SAME_CLEARANCE
-        closer = self._positions_clearance(firsts) < keep
+        closer = (
+            self._speeds_clearance(x, candidates[:, 0, 0]) < self.step_keep(here) - _SAME_CLEARANCE
+        )
         if not closer.all():
             margins = np.where(closer, -np.inf, margins)
         best = int(np.argmax(margins))

@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sim.geometry import distances
 from sim.model import jacobians
 
 __all__ = [
@@ -475,16 +476,14 @@ def scene_gaps(obstacles: ArrayLike, bounds: tuple[float, float, float, float]) 
     (m; <= 0 where they touch or overlap)."""
     obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
     n = len(obstacles)
-    c, r = obstacles[:, :2], obstacles[:, 2]
+    # each centre's distances to the walls and to the other discs' edges, less its radius
+    edges = distances(obstacles[:, :2], bounds, obstacles) - obstacles[:, 2:]
     i, j = np.triu_indices(n, 1)
-    pair_width = np.hypot(c[j, 0] - c[i, 0], c[j, 1] - c[i, 1]) - r[i] - r[j]
-    xmin, xmax, ymin, ymax = (float(b) for b in bounds)
-    rooms = np.stack([c[:, 0] - xmin, xmax - c[:, 0], c[:, 1] - ymin, ymax - c[:, 1]], axis=1)
     disc, wall = np.divmod(np.arange(4 * n), 4)
     return SceneGaps(
         a=np.concatenate([4 + i, 4 + disc]).astype(np.intp),
         b=np.concatenate([4 + j, wall]).astype(np.intp),
-        width=np.concatenate([pair_width, rooms.ravel() - r[disc]]),
+        width=np.concatenate([edges[i, 4 + j], edges[:, :4].ravel()]),
     )
 
 
