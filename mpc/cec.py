@@ -9,6 +9,7 @@ control is applied.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import replace
 from functools import partial
@@ -430,6 +431,7 @@ class CEC:
         here = guard.here_clearance(float(x[0]), float(x[1]))  # of the measured position
         self.margins = self.margins_for(kappa)
         guard.first_margin = self.margins[0]
+        guard.second_margin = self.margins[1] if N > 1 else math.inf
 
         shift = self._age + 1
         if self._primal is None or shift >= N:
@@ -462,7 +464,7 @@ class CEC:
             here,
             outcome.best,
             outcome.last,
-            lambda result: qp.unpack(result.primal)[0][0],
+            lambda result: qp.unpack(result.primal)[0],
             rescue,
             self._plan_controls,
             shift,

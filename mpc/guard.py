@@ -7,14 +7,17 @@ executed, in this order (each a :class:`mpc.Fallback`):
 2. else the rescue solver's solution of the same QP (``"rescue"``);
 3. a solution whose first step would enter the first back-off m_1 from outside, or
    come closer than the robot is when it is inside m_1 already, has its speed cut to the
-   fastest that keeps m_1 (resp. the robot's clearance) (``"slowed"``); one whose first
-   step still comes within ``margin`` of an obstacle and closer than the robot is now
-   (the speed limits barring standing still) is dropped;
+   fastest that keeps m_1 (resp. the robot's clearance) (``"slowed"``); a solution that
+   presses (its second position enters m_1: the plan pushes in, :meth:`Guard.presses`)
+   keeps m_2 instead; one whose first step still comes within ``margin`` of an obstacle
+   and closer than the robot is now (the speed limits barring standing still) is
+   dropped;
 4. without a solution, the previous plan shifted by one step when its next position
    keeps m_1, or does not come closer when the robot is inside it (``"shifted"``);
 5. else stop and turn, driving away when the robot is inside m_1 and that gains
    clearance (``"stop"``);
-6. inside m_1 — or, with moving obstacles, when a moving disc can reach the robot within
+6. inside m_1 (inside m_2 when the solution presses) — or, with moving obstacles, when a
+   moving disc can reach the robot within
    the check's H steps — the controls about to be executed are rolled out; if they
    linger where the noise can push the robot into an obstacle (a moving one where it
    will be), the best escape sequence (:mod:`sim.safety.escape`) is executed instead,
@@ -150,6 +153,13 @@ class Guard:
     ----------
     first_margin : float
         m_1 of the current step, set by the CEC before :meth:`choose`.
+    second_margin : float
+        m_2 of the current step (inf without a second step), set with ``first_margin``:
+        what the executed step keeps instead of m_1 when the plan presses
+        (:meth:`presses`).
+    pressing : bool
+        Whether the solution :meth:`choose` executes this step presses (:meth:`presses`);
+        the escape check then also runs inside m_2.
     """
 
     def __init__(
@@ -168,6 +178,8 @@ class Guard:
         self.escape_backoff = escape_backoff
         self.escape_candidates = escape_candidates
         self.first_margin = math.inf
+        self.second_margin = math.inf
+        self.pressing = False
         self.u_lo = np.array([sc.v_range[0], sc.w_range[0]])
         self.u_hi = np.array([sc.v_range[1], sc.w_range[1]])
         #: the largest |v| the limits allow (m/s): a bound on how far a step can go
@@ -284,10 +296,36 @@ class Guard:
         """m_1 − margin: the clearance the executed step keeps."""
         return float(self.first_margin) - self.margin
 
-    def step_keep(self, here: float) -> float:
+    def step_keep(self, here: float, pressing: bool = False) -> float:
         """The clearance the executed step's exact next position keeps from a robot at
-        clearance ``here``: m_1 − margin, or ``here`` when the robot is inside already."""
-        return min(self.first_keep(), here)
+        clearance ``here``: m_1 − margin, or ``here`` when the robot is inside already.
+
+        With ``pressing`` (the plan's second step enters m_1, :meth:`presses`), m_2 −
+        margin instead of m_1 − margin (when there is a second step): a robot that waits
+        at the edge of m_1 while its plan pushes in is pushed inside by the noise within
+        a few steps, where it cannot turn away in time (docs/design/escape.md); one
+        step's back-off further out, it stays out of m_1 with the probability of the
+        plan's κ.
+        """
+        second = self.second_margin
+        level = second if pressing and math.isfinite(second) else self.first_margin
+        return min(float(level) - self.margin, here)
+
+    def presses(self, x: NDArray[np.float64], controls: NDArray[np.float64]) -> bool:
+        """Whether the plan ``controls`` (>= 2 rows, within the limits) from state ``x``
+        presses into an obstacle or wall: its exact noise-free second position is inside
+        the first-step back-off m_1 (less the floor), a back-off the next step must keep
+        and the plan gives up. Always False without a second step (m_2 = inf)."""
+        if len(controls) < 2 or not math.isfinite(self.second_margin):
+            return False
+        second = rollout(x, controls[:2], self.dt)[2, :2]
+        if not self._moving:
+            there = float(self.scenario.clearance(second))
+        elif self._ahead is not None and len(self._ahead) >= 2:
+            there = float(geometry_clearance(second, self._bounds, self._ahead[1]))
+        else:
+            there = float(self.scenario.clearance(second, k=self._current_step() + 2))
+        return there < self.first_keep()
 
     def _speeds_clearance(
         self, x: NDArray[np.float64], speeds: NDArray[np.float64]
@@ -308,7 +346,7 @@ class Guard:
         here: float,
         best: QPResult | None,
         last: QPResult | None,
-        first_control: Callable[[QPResult], NDArray[np.float64]],
+        plan_controls: Callable[[QPResult], NDArray[np.float64]],
         rescue: Callable[[], QPResult] | None,
         previous: NDArray[np.float64] | None,
         shift: int,
@@ -316,20 +354,24 @@ class Guard:
     ) -> Choice:
         """Steps 1-5 of the chain for state ``x`` (clearance ``here``).
 
-        ``best`` and ``last`` are the SQP's usable and last results; ``first_control``
-        reads a solution's first control; ``rescue()`` solves the QP with the rescue
+        ``best`` and ``last`` are the SQP's usable and last results; ``plan_controls``
+        reads a solution's controls (N, 2); ``rescue()`` solves the QP with the rescue
         solver; ``previous`` the last accepted plan's controls, ``shift`` the steps since.
         """
         choice = Choice(None, best, last)
+        self.pressing = False
         if best is None and rescue is not None:
             rescued = rescue()
             choice.solve_time = rescued.solve_time
             if rescued.success:
                 choice.fallback, choice.result, choice.rescued = Fallback.RESCUE, rescued, True
         if choice.result is not None:
-            u_first = np.clip(first_control(choice.result), self.u_lo, self.u_hi)
+            planned = np.clip(plan_controls(choice.result), self.u_lo, self.u_hi)
+            u_first = planned[0]
             there = self.clearance(*self.next_position(x, u_first[0]))
-            choice.speed = self.slowed(x, u_first, here, there)
+            self.pressing = self.presses(x, planned)
+            keep = self.step_keep(here, self.pressing)
+            choice.speed = self.slowed(x, u_first, keep, there)
             if choice.speed is not None:  # (below the floor only when v_min > 0 bars standing)
                 u_first = np.array([choice.speed, u_first[1]])
                 there = self.clearance(*self.next_position(x, choice.speed))
@@ -346,10 +388,11 @@ class Guard:
         return choice
 
     def slowed(
-        self, x: NDArray[np.float64], u: NDArray[np.float64], here: float, there: float
+        self, x: NDArray[np.float64], u: NDArray[np.float64], keep: float, there: float
     ) -> float | None:
-        """Step 3: a speed for control ``u`` whose next position keeps min(here, m_1), when
-        ``u``'s does not.
+        """Step 3: a speed for control ``u`` whose next position keeps ``keep``
+        (:meth:`step_keep`: min(here, m_1), or m_2 for a plan that presses), when ``u``'s
+        does not.
 
         When the robot starts the step outside m_1 (less the floor) and ``u`` would take
         it inside, or starts inside and ``u`` would take it closer still: the fastest of
@@ -358,10 +401,9 @@ class Guard:
         speed limits exclude it, the one that keeps the most clearance). Inside m_1 the
         first step's row cannot be met, and a QP that traded it for later steps would
         otherwise step towards an obstacle from within reach of one step's noise
-        (docs/design/escape.md). None when ``u`` may stand. ``here`` and ``there`` are the
-        clearances of the robot and of ``u``'s next position.
+        (docs/design/escape.md). None when ``u`` may stand. ``there`` is the clearance of
+        ``u``'s next position.
         """
-        keep = self.step_keep(here)
         if there >= keep:
             return None
         stand = min(max(0.0, self.u_lo[0]), self.u_hi[0])
@@ -438,7 +480,9 @@ class Guard:
     ) -> Escape | None:
         """Step 6: the escape to take instead of ``controls``, or None.
 
-        Only inside m_1 (where the per-step bound no longer holds): the first H =
+        Only inside m_1 (where the per-step bound no longer holds), or inside m_2 when the
+        step's plan presses (:attr:`pressing`: a robot held there by step 3 while its plan
+        pushes in is random-walked in by the noise otherwise): the first H =
         ``escape_steps`` controls are rolled out exactly; if the rollout comes within
         κ_e σ_p √t of an obstacle or wall at some step t (:meth:`escape_margin` < 0),
         the candidate that keeps the largest such margin is taken, when it does better.
@@ -447,9 +491,10 @@ class Guard:
         there a plan that stands still can be run into.
         """
         H = self.escape_steps
-        if H is None or (here >= self.first_margin and not self._moving):
+        inside = self.second_margin if self.pressing else self.first_margin
+        if H is None or (here >= inside and not self._moving):
             return None
-        if here >= self.first_margin and not self.moving_near(x, controls):
+        if here >= inside and not self.moving_near(x, controls):
             return None
         seq = np.clip(controls[:H], self.u_lo, self.u_hi)
         if len(seq) < H:
@@ -462,7 +507,8 @@ class Guard:
         # the rule of step 3 for the step executed now: no first step closer than min(here,
         # m_1 − the floor) when a candidate keeps it (standing still does)
         closer = (
-            self._speeds_clearance(x, candidates[:, 0, 0]) < self.step_keep(here) - _SAME_CLEARANCE
+            self._speeds_clearance(x, candidates[:, 0, 0])
+            < self.step_keep(here, self.pressing) - _SAME_CLEARANCE
         )
         if not closer.all():
             margins = np.where(closer, -np.inf, margins)

@@ -293,3 +293,94 @@ def test_regression_random_13_seed_101373_a_rescued_step_towards_the_obstacle_fr
     sc = sim.make_scenario("random-13").replace(steps=90)
     res = sim.simulate(mpc.CEC(sc, halfspace_guide=True, gap_hull=True), sc, seed=101373)
     assert res.collisions == 0 and res.min_clearance > 0.08  # 0.131 m measured
+
+
+def _pressing_setup(gap: float, angle: float):
+    """A course CEC with its margins set, and a state ``gap`` from the first obstacle's
+    edge facing its centre (give or take ``angle``)."""
+    sc = sim.course()
+    ctrl = mpc.CEC(sc)
+    disc = sc.obstacles[0]
+    out = np.array([np.cos(angle), np.sin(angle)])
+    x = np.array([*(disc[:2] + (disc[2] + gap) * out), angle + np.pi])
+    ctrl(0, x)  # sets the guard's margins of a step
+    return sc, ctrl, x
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    extra=st.floats(0.0, 0.3),
+    angle=st.floats(-np.pi, np.pi),
+    speed=st.floats(0.05, 1.0),
+)
+def test_a_plan_that_presses_into_the_first_back_off_is_held_at_the_second(extra, angle, speed):
+    """A QP plan whose second position enters m_1 while its first keeps it (a robot waiting
+    at the edge of m_1, its plan pushing in: random-9 at horizon 20 was pushed inside by the
+    noise and collided in 6 of 300 runs) is slowed so that the executed step keeps
+    min(here, m_2 − margin), and one that does not press keeps m_1 as before."""
+    sc, ctrl, x = _pressing_setup(1.0, angle)
+    guard = ctrl.guard
+    m1, m2 = guard.first_margin, guard.second_margin
+    assert m2 > m1
+    floor = ctrl.settings.safety.margin
+    # on the line to the obstacle's centre, at m_1 + extra from its edge
+    disc = sc.obstacles[0]
+    out = np.array([np.cos(angle), np.sin(angle)])
+    x = np.array([*(disc[:2] + (disc[2] + m1 + extra) * out), angle + np.pi])
+    here = float(sc.clearance(x[:2]))
+    assume(here == pytest.approx(m1 + extra))  # the disc is the nearest, not a wall
+    plan = np.array([[speed, 0.0], [1.0, 0.0]])
+    presses = guard.presses(x, plan)
+    second = sim.model.rollout(x, plan[:2], sc.dt)[-1, :2]
+    assert presses == (float(sc.clearance(second)) < m1 - floor)
+    keep = guard.step_keep(here, presses)
+    assert keep == pytest.approx(min(here, (m2 if presses else m1) - floor))
+    there = float(sc.clearance(guard.next_position(x, speed)))
+    slowed = guard.slowed(x, plan[0], keep, there)
+    executed = speed if slowed is None else slowed
+    assert float(sc.clearance(guard.next_position(x, executed))) >= keep - 1e-9
+
+
+def test_presses_is_false_without_a_second_step_and_far_from_everything():
+    sc, ctrl, x = _pressing_setup(1.5, 0.3)
+    guard = ctrl.guard
+    assert not guard.presses(x, np.array([[0.0, 0.0], [0.0, 0.0]]))
+    assert not guard.presses(x, np.array([[1.0, 0.0]]))  # one row: no second step
+    short = mpc.CEC(sc, horizon=1)
+    short(0, x)
+    assert short.guard.second_margin == np.inf
+    assert short.guard.step_keep(0.5, True) == pytest.approx(min(0.5, short.guard.first_keep()))
+
+
+@pytest.mark.parametrize("seed", [100119, 100140])
+def test_regression_random_9_at_horizon_20_waiting_at_the_edge_of_the_first_back_off(seed):
+    """At horizon 20 the plan ran between obstacles whose back-offs overlap (slack up to
+    1 m); the guard held the robot at the edge of m_1 while the plan pushed in, the noise
+    pushed it inside, and it could not turn away (-0.031 m and -0.019 m). Held at m_2
+    while its plan presses, it keeps 0.224 m and 0.154 m."""
+    sc = sim.make_scenario("random-9")
+    res = sim.simulate(mpc.CEC(sc, horizon=20), sc, seed=seed)
+    assert res.collisions == 0 and res.min_clearance > 0.1
+
+
+def test_the_escape_check_runs_inside_the_second_back_off_when_the_plan_presses():
+    """Held at m_2 while its plan presses, a robot the noise pushes inside m_2 is checked
+    for lingering (random-9 at horizons 12 and 15 random-walked in from there, 1 run in
+    300 each); without pressing, the check waits until it is inside m_1."""
+    sc = sim.make_scenario("random-9")  # σ_p = 0.08 m
+    ctrl = mpc.CEC(sc)
+    disc = sc.obstacles[2]  # nothing else within a metre
+    out = np.array([1.0, 0.0])  # east of the disc, facing it
+    x = np.array([*(disc[:2] + (disc[2] + 0.43) * out), np.pi])
+    ctrl(0, x)
+    guard = ctrl.guard
+    here = float(sc.clearance(x[:2]))
+    assert guard.first_margin < here < guard.second_margin
+    standing = np.zeros((ctrl.settings.cost.horizon, 2))
+    guard.pressing = False
+    assert guard.escape(x, standing, here) is None
+    guard.pressing = True
+    escape = guard.escape(x, standing, here)
+    assert escape is not None and escape.margin > escape.own
+    there = float(sc.clearance(guard.next_position(x, escape.control[0])))
+    assert there >= here - 1e-9  # its first step does not come closer
