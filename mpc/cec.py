@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc import sqp
 from mpc.backends import Backend, available_solvers, make_backend
+from mpc.field import PathField, path_field
 from mpc.guard import Choice, Guard, rollout
 from mpc.linearize import closed_pairs, obstacle_pairs, scene_gaps, unwrap_headings
 from mpc.plan import Fallback, Plan, Status, StepInfo
@@ -219,6 +220,9 @@ class CEC:
             if self._disc_table is None
             else np.ascontiguousarray(np.swapaxes(self._disc_table, 1, 2))
         )
+        #: the shortest paths to the reference points keeping m_1 (:mod:`mpc.field`;
+        #: None when ``path_field`` is off or discs move)
+        self.paths = _path_field(sc, settings, self.margins[0])
         # a backend object is reset with each run's QP; a name is built afresh
         self._backend_object = solver if isinstance(solver, Backend) else None
         self.solver = solver.name if isinstance(solver, Backend) else solver
@@ -249,7 +253,8 @@ class CEC:
         start-of-run back-offs ``margins``, the ``escape_candidates`` and the fresh
         controller's ``plan`` (None), ``fallback_count`` (0) and ``risk_spent`` (0.0)
         (``halfspace_guide`` and ``guide_reach`` only when the guide is on, ``gap_hull``
-        and ``gap_backoff`` only when on, ``moving_screen`` only with moving obstacles):
+        and ``gap_backoff`` only when on, the ``path_*`` fields only with the path field,
+        ``moving_screen`` only with moving obstacles):
         the same keys and values :func:`sim.certify.controller_settings` read from the
         CEC's attributes before the settings were grouped, so a certification recorded
         then resumes. Depends on the settings and the scenario only, not on the runs.
@@ -262,6 +267,8 @@ class CEC:
             del out["gap_hull"]
         if not self.settings.sqp.gap_backoff:
             del out["gap_backoff"]
+        if not self.settings.sqp.path_field:
+            del out["path_field"], out["path_detour"], out["path_resolution"]
         if not self.scenario.moving_obstacles:
             del out["moving_screen"]  # it changes nothing without moving obstacles
         out.update(
@@ -444,6 +451,10 @@ class CEC:
             y0 = self._choose_qp(x, states, discs, y0)
         qp = self.qp
         qp.set_margins(self.margins)
+        if self.paths is not None:
+            qp.position_targets = partial(
+                self.paths.targets, k, detour=self.settings.sqp.path_detour
+            )
         outcome = sqp.run(
             qp,
             self.backend,
@@ -675,6 +686,17 @@ def _qp_arguments(
         n_static=len(sc.obstacles),
         screen_distance=_screen_distance(sc, settings.sqp.moving_screen),
     )
+
+
+def _path_field(scenario: Scenario, settings: CECSettings, first_margin: float) -> PathField | None:
+    """The shortest paths to the reference points of ``scenario`` that keep m_1
+    (:func:`mpc.field.path_field`), for steps 1 ... N of every step a run can ask for;
+    None when ``path_field`` is off or discs move."""
+    if not settings.sqp.path_field or scenario.moving_obstacles:
+        return None
+    period = scenario.period
+    points = period if period is not None else scenario.steps + settings.cost.horizon + 1
+    return path_field(scenario, first_margin, settings.sqp.path_resolution, points)
 
 
 def _reduced_arguments(scenario: Scenario, qp_args: dict[str, Any]) -> dict[str, Any] | None:

@@ -49,6 +49,7 @@ vectorised gather.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -69,6 +70,10 @@ from mpc.linearize import (
 from sim.geometry import distances
 
 __all__ = ["TrackingQP"]
+
+#: f(nominal positions (N, 2), reference positions (N, 2)) -> the positions (N, 2) the
+#: tracking cost pulls at (:attr:`TrackingQP.position_targets`)
+TargetsFunction = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
 
 
 class TrackingQP:
@@ -222,6 +227,13 @@ class TrackingQP:
         self.nominal_states = np.zeros((N + 1, 3))
         self.nominal_controls = np.zeros((N, 2))
         self.references = np.zeros((N, 3))
+        #: the positions the tracking cost pulls at, (N, 2): the references' unless
+        #: ``position_targets`` replaced some at the last update
+        self.targets = self.references[:, :2]
+        #: None, or f(nominal positions (N, 2), reference positions (N, 2)) -> the
+        #: positions the tracking cost pulls at (N, 2), called at every update (the CEC's
+        #: path field, :meth:`mpc.field.PathField.targets`)
+        self.position_targets: TargetsFunction | None = None
         self.normals = np.zeros((N, n_o, 2))
         self.offsets = np.zeros((N, n_o))
         #: the discs of each predicted step (N, n, 3) when they move, else None (static)
@@ -498,7 +510,11 @@ class TrackingQP:
             self._update_obstacle_rows(x0, states, references)
         np.take(src, self._a_gather, out=self.A.data)
         # linear cost: −2 w Q r for the positions, −2 w q_heading α for the headings
-        self._cost_states[:, :2] = -self._w_col * (references[:, :2] @ self._twoQw)
+        targets = references[:, :2]
+        if self.position_targets is not None:
+            targets = self.position_targets(states[1:, :2], targets)
+        self.targets = targets
+        self._cost_states[:, :2] = -self._w_col * (targets @ self._twoQw)
         self._cost_states[:, 2] = -self._wq * references[:, 2]
 
     def _update_obstacle_rows(
@@ -628,9 +644,10 @@ class TrackingQP:
         return A, B, c
 
     def constant_cost(self) -> float:
-        """The cost's constant term Σ w_t (r_tᵀ Q r_t + q_heading α_t²) at the last update."""
+        """The cost's constant term Σ w_t (r_tᵀ Q r_t + q_heading α_t²) at the last update
+        (r_t the positions the cost pulls at, :attr:`targets`)."""
         r = self.references
-        p = r[:, :2]
+        p = self.targets
         quad = ((p @ self.Q) * p).sum(axis=1) + self.q_heading * r[:, 2] ** 2
         return float(self.state_weights @ quad)
 

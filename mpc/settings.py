@@ -199,6 +199,20 @@ class SQPSettings:
         robot can pass instead of waiting at its mouth (random-13, random-22), but it
         also enters gaps that lead into a dead end a short horizon cannot see
         (random-1; docs/design/gap-backoff.md). Static discs only, like the hull.
+    path_field : bool
+        Pull a predicted position round the obstacles by the open way
+        (:mod:`mpc.field`): where the shortest path to its reference that keeps m_1 is
+        longer than the straight line by more than ``path_detour``, the tracking cost
+        pulls the position along that path, as far as the reference is, instead of at
+        the reference. Default False (opt in, not certified yet): a plan no longer waits
+        in front of obstacles whose back-offs close the straight way (random-8,
+        random-22; 16 stalled runs of 185 on the suite instead of 21,
+        docs/design/tracking-quality.md). Static discs only.
+    path_detour : float
+        The detour (m, > 0) above which ``path_field`` replaces a reference. Default 0.5:
+        going round one disc whose back-off the straight way crosses is the guide's.
+    path_resolution : float
+        The path field's grid cell (m, > 0). Default 0.1.
     moving_screen : float or None
         A moving disc is screened out of a QP (its rows relaxed, its half-spaces not
         computed) while its edge stays farther than this many steps of travel at the
@@ -230,6 +244,9 @@ class SQPSettings:
     guide_reach: float = 0.25
     gap_hull: bool = True
     gap_backoff: bool = False
+    path_field: bool = False
+    path_detour: float = 0.5
+    path_resolution: float = 0.1
     moving_screen: float | None = 2.0
     solver: str | Backend = "osqp"
     solver_options: dict[str, Any] | None = field(default=None)
@@ -244,17 +261,22 @@ class SQPSettings:
             _put(self, "iteration_budget", budget)
         speed = check_number("linearization_speed", self.linearization_speed, 0.0)
         _put(self, "linearization_speed", speed)
-        if not isinstance(self.halfspace_guide, (bool, np.bool_)):
-            raise TypeError(f"halfspace_guide must be True or False, got {self.halfspace_guide!r}")
-        _put(self, "halfspace_guide", bool(self.halfspace_guide))
+        for flag in ("halfspace_guide", "gap_hull", "gap_backoff", "path_field"):
+            value = getattr(self, flag)
+            if not isinstance(value, (bool, np.bool_)):
+                raise TypeError(f"{flag} must be True or False, got {value!r}")
+            _put(self, flag, bool(value))
+        for name in ("path_detour", "path_resolution"):
+            _put(self, name, check_number(name, getattr(self, name), 0.0, low_open=True))
         reach = check_number("guide_reach", self.guide_reach, 0.0, low_open=True)
         _put(self, "guide_reach", reach)
-        if not isinstance(self.gap_hull, (bool, np.bool_)):
-            raise TypeError(f"gap_hull must be True or False, got {self.gap_hull!r}")
-        _put(self, "gap_hull", bool(self.gap_hull))
-        if not isinstance(self.gap_backoff, (bool, np.bool_)):
-            raise TypeError(f"gap_backoff must be True or False, got {self.gap_backoff!r}")
-        _put(self, "gap_backoff", bool(self.gap_backoff))
+        for flag in ("halfspace_guide", "gap_hull", "gap_backoff", "path_field"):
+            value = getattr(self, flag)
+            if not isinstance(value, (bool, np.bool_)):
+                raise TypeError(f"{flag} must be True or False, got {value!r}")
+            _put(self, flag, bool(value))
+        for name in ("path_detour", "path_resolution"):
+            _put(self, name, check_number(name, getattr(self, name), 0.0, low_open=True))
         if self.moving_screen is not None:
             _put(self, "moving_screen", check_number("moving_screen", self.moving_screen, 0.0))
         if not isinstance(self.solver, (str, Backend)):

@@ -170,10 +170,11 @@ def test_setting_validated_default_off_and_out_of_the_identity():
 def test_the_plan_enters_the_gap_of_random_22_instead_of_waiting_at_its_mouth():
     """The reference runs through a 0.43 m gap between two discs, open to m_1 = 0.2 m and
     closed to the later back-offs (0.3-0.42 m): the plan waited at its mouth for 28 steps;
-    with the cap it passes."""
+    with the cap it passes (the path field, on by default, also ends that wait: off here,
+    the cap alone is tested)."""
     sc = sim.make_scenario("random-22")
-    base = sim.simulate(mpc.CEC(sc, halfspace_guide=True, gap_hull=True), sc, seed=0)
-    capped = mpc.CEC(sc, halfspace_guide=True, gap_hull=True, gap_backoff=True)
+    base = sim.simulate(mpc.CEC(sc, path_field=False), sc, seed=0)
+    capped = mpc.CEC(sc, path_field=False, gap_backoff=True)
     res = sim.simulate(capped, sc, seed=0)
     assert base.stalled_steps > 10
     assert res.collisions == 0 and res.stalled_steps == 0

@@ -41,7 +41,7 @@ def test_a_cec_with_horizon_15_stalls_behind_the_obstacles_of_random_5():
     """random-5: an open path between two discs 0.1 m apart; without the guide (the
     earlier defaults) the robot dithers there, with it (today's default) it goes round."""
     scenario = sim.make_scenario("random-5")
-    before = dict(halfspace_guide=False, gap_hull=False)
+    before = dict(halfspace_guide=False, gap_hull=False, path_field=False)
     result = sim.simulate(mpc.CEC(scenario, horizon=15, **before), scenario, seed=0)
     assert result.collisions == 0 and result.stalled_steps >= 20
     guided = sim.simulate(mpc.CEC(scenario, horizon=15), scenario, seed=0)

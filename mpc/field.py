@@ -1,0 +1,283 @@
+"""Shortest-path distances to the reference through the free space: where to go round.
+
+The tracking cost of :class:`mpc.TrackingQP` pulls each predicted position p_t straight at
+its reference r_t. Behind a wall of obstacles whose back-offs close every gap, that pull
+points into the wall, and a plan that sees 4.5 s ahead waits in front of it (random-8,
+random-22: ``docs/design/tracking-quality.md``). :class:`PathField` holds, for each
+reference point r_j of a scenario, the length D_j(p) of the shortest path from p to r_j
+that keeps the first-step back-off m_1 from every obstacle and wall (Dijkstra,
+:func:`scipy.sparse.csgraph.dijkstra`, on an 8-connected grid); :meth:`PathField.targets`
+replaces r_t, where the straight way is longer than that path by more than ``detour``,
+with the point at r_t's distance from p̄_t along the path's direction −∇D(p̄_t): the
+plan is pulled round the obstacles by the way that is open, as far as before.
+
+Computed once per scenario and clearance (:func:`path_field`, memoised in the process;
+0.1-0.5 s on the built-ins). Static discs only.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from scipy.sparse.csgraph import dijkstra
+
+from sim.scenario import Scenario
+from sim.validation import check_instance, check_number
+
+__all__ = ["BLOCKED_COST", "PathField", "path_field"]
+
+#: Cost per metre of a grid edge that touches a cell within the clearance of an obstacle
+#: or wall, as a multiple of its length: finite, so a reference inside a back-off (and a
+#: robot pushed inside one) still has a distance, but a path crosses such cells only
+#: where it must.
+BLOCKED_COST = 50.0
+
+#: The memo of :func:`path_field`: (scenario fingerprint, clearance, resolution, points).
+_MEMO: dict[tuple[str, float, float, int], PathField] = {}
+#: Fields kept in the memo at most (the oldest is dropped).
+_MEMO_SIZE = 8
+
+
+@dataclass(frozen=True, eq=False)
+class PathField:
+    """Shortest-path distances from each reference point, on a grid of the scenario's box.
+
+    Attributes
+    ----------
+    origin : (float, float)
+        The centre of the grid's first cell (m).
+    spacing : (float, float)
+        The cell sizes along x and y (m).
+    distances : ndarray, shape (n, nx, ny), float32
+        D_j at the cell centres (m): the length of the shortest grid path to reference
+        point j, a metre within the clearance counting :data:`BLOCKED_COST` times.
+    references : ndarray, shape (n, 2)
+        The reference points r_0 ... r_{n-1}.
+    free : ndarray, shape (n,), bool
+        Whether r_j keeps the clearance: the targets of the other steps stay r_j (a
+        reference inside a back-off is the guide's to go round, ``halfspace_guide``).
+    period : int or None
+        The reference's period (j = k mod period), else None (j clipped to n − 1).
+    clearance : float
+        The clearance the paths keep (m; the CEC's m_1 at an unspent budget).
+    seconds : float
+        The time it took to compute (s).
+    """
+
+    origin: tuple[float, float]
+    spacing: tuple[float, float]
+    distances: NDArray[np.float32]
+    references: NDArray[np.float64]
+    free: NDArray[np.bool_]
+    period: int | None
+    clearance: float
+    seconds: float
+    _shape: tuple[int, int] = field(init=False, repr=False)
+
+    _flat: NDArray[np.float64] = field(init=False, repr=False)
+    _steps: NDArray[np.intp] = field(init=False, repr=False)
+    _origin: NDArray[np.float64] = field(init=False, repr=False)
+    _spacing: NDArray[np.float64] = field(init=False, repr=False)
+    _last: NDArray[np.intp] = field(init=False, repr=False)
+    _strides: NDArray[np.intp] = field(init=False, repr=False)
+    _cells: int = field(init=False, repr=False)
+    _ahead: dict[int, NDArray[np.intp]] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        nx, ny = self.distances.shape[1:]
+        object.__setattr__(self, "_shape", (nx, ny))
+        # float64, flat: one gather a lookup (a step's hot path)
+        object.__setattr__(self, "_flat", self.distances.astype(np.float64).ravel())
+        object.__setattr__(self, "_steps", np.array([0, ny, 1, ny + 1], dtype=np.intp))
+        object.__setattr__(self, "_origin", np.array(self.origin))
+        object.__setattr__(self, "_spacing", np.array(self.spacing))
+        object.__setattr__(self, "_last", np.array([nx - 1, ny - 1], dtype=np.intp))
+        object.__setattr__(self, "_strides", np.array([ny, 1], dtype=np.intp))
+        object.__setattr__(self, "_cells", nx * ny)
+        object.__setattr__(self, "_ahead", {})
+
+    def _corners(
+        self, j: NDArray[np.intp], p: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The distances at the four cell centres round each point (M, 4: (i, k),
+        (i + 1, k), (i, k + 1), (i + 1, k + 1)) and the point's offsets in the cell."""
+        nx, ny = self._shape
+        hx, hy = self.spacing
+        fx = np.clip((p[:, 0] - self.origin[0]) / hx, 0.0, nx - 1.0)
+        fy = np.clip((p[:, 1] - self.origin[1]) / hy, 0.0, ny - 1.0)
+        i = np.minimum(fx.astype(np.intp), nx - 2)
+        k = np.minimum(fy.astype(np.intp), ny - 2)
+        base = j * (nx * ny) + i * ny + k
+        d = self._flat[base[:, None] + self._steps]
+        return d, fx - i, fy - k
+
+    def lookup(
+        self, j: NDArray[np.intp], p: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """D_j(p) and its gradient (bilinear in the cells), for index and point rows.
+
+        ``j`` (M,) reference indices in 0 ... n − 1, ``p`` (M, 2) points (clamped to the
+        grid). Returns the distances (M,) and gradients (M, 2).
+        """
+        d, tx, ty = self._corners(j, p)
+        return _bilinear(d, tx, ty), _gradient(d, tx, ty, self.spacing)
+
+    def indices(self, k: int, steps: int) -> NDArray[np.intp]:
+        """The reference indices of steps k + 1 ... k + ``steps``."""
+        ahead = self._ahead.get(steps)
+        if ahead is None:
+            ahead = self._ahead[steps] = np.arange(1, steps + 1)
+        j = ahead + k
+        if self.period is not None:
+            return j % self.period
+        return np.minimum(j, len(self.references) - 1)
+
+    def targets(
+        self,
+        k: int,
+        nominal: NDArray[np.float64],
+        references: NDArray[np.float64],
+        detour: float,
+    ) -> NDArray[np.float64]:
+        """The positions the tracking cost of steps k + 1 ... k + N pulls at.
+
+        ``nominal`` (N, 2) the nominal positions p̄_t, ``references`` (N, 2) r_t. Where
+        D(p̄_t) exceeds ‖p̄_t − r_t‖ by more than ``detour`` (m) and r_t keeps the
+        clearance, p̄_t − ‖p̄_t − r_t‖ ∇D / ‖∇D‖; else r_t itself (``references``, the
+        same object, when no step is replaced).
+        """
+        j = self.indices(k, len(nominal))
+        # the test at the nearest cell centre (within half a cell's diagonal of the
+        # bilinear value in the free space): a few array operations at a step that
+        # replaces nothing, the usual one
+        cell = np.rint((nominal - self._origin) / self._spacing).astype(np.intp)
+        np.clip(cell, 0, self._last, out=cell)
+        near = self._flat[j * self._cells + cell @ self._strides]
+        gap = nominal - references
+        straight = np.sqrt(np.einsum("ij,ij->i", gap, gap))
+        use = (near > straight + detour) & self.free[j]
+        if not use.any():
+            return references
+        d, tx, ty = self._corners(j[use], nominal[use])
+        grad = _gradient(d, tx, ty, self.spacing)
+        norm = np.hypot(grad[:, 0], grad[:, 1])
+        moved = norm > 0.0
+        if not moved.any():
+            return references
+        rows = np.flatnonzero(use)[moved]
+        out = np.array(references, dtype=float)
+        out[rows] = nominal[rows] - (straight[rows] / norm[moved])[:, None] * grad[moved]
+        return out
+
+
+def _bilinear(
+    d: NDArray[np.float64], tx: NDArray[np.float64], ty: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Bilinear values from the corners ``d`` (M, 4) of :meth:`PathField._corners`."""
+    low = d[:, 0] + tx * (d[:, 1] - d[:, 0])
+    high = d[:, 2] + tx * (d[:, 3] - d[:, 2])
+    return low + ty * (high - low)
+
+
+def _gradient(
+    d: NDArray[np.float64],
+    tx: NDArray[np.float64],
+    ty: NDArray[np.float64],
+    spacing: tuple[float, float],
+) -> NDArray[np.float64]:
+    """The gradient (M, 2) of :func:`_bilinear` in x and y."""
+    gx = ((d[:, 1] - d[:, 0]) * (1 - ty) + (d[:, 3] - d[:, 2]) * ty) / spacing[0]
+    gy = ((d[:, 2] - d[:, 0]) * (1 - tx) + (d[:, 3] - d[:, 1]) * tx) / spacing[1]
+    return np.stack([gx, gy], axis=1)
+
+
+def _grid_graph(blocked: NDArray[np.bool_], hx: float, hy: float) -> sp.csr_matrix:
+    """The 8-connected grid graph of cells (nx, ny), an edge's weight its length, times
+    :data:`BLOCKED_COST` where it touches a blocked cell."""
+    nx, ny = blocked.shape
+    index = np.arange(nx * ny).reshape(nx, ny)
+    rows, cols, weights = [], [], []
+    for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        ys = slice(max(0, -dy), ny - max(0, dy))
+        ys_to = slice(max(0, dy), ny - max(0, -dy))
+        a = index[: nx - dx, ys].ravel()
+        b = index[dx:, ys_to].ravel()
+        length = math.hypot(dx * hx, dy * hy)
+        w = length * np.where(blocked.ravel()[a] | blocked.ravel()[b], BLOCKED_COST, 1.0)
+        rows += [a, b]
+        cols += [b, a]
+        weights += [w, w]
+    n = nx * ny
+    return sp.csr_matrix(
+        (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)
+    )
+
+
+def path_field(
+    scenario: Scenario, clearance: float, resolution: float = 0.1, points: int | None = None
+) -> PathField:
+    """The :class:`PathField` of ``scenario`` keeping ``clearance`` (m), memoised.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its box, static discs and reference.
+    clearance : float
+        The clearance the paths keep from obstacles and walls (m, >= 0).
+    resolution : float
+        The grid's cell size (m, > 0; default 0.1): the paths are within about 8 % of
+        the shortest (the 8-connected grid's metric).
+    points : int, optional
+        How many reference points r_0 ... r_{n-1}: the period when the reference is
+        periodic (the default), else ``scenario.steps + 1`` by default (more for a
+        horizon past the end).
+    """
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
+    clearance = check_number("clearance", clearance, 0.0)
+    resolution = check_number("resolution", resolution, 0.0, low_open=True)
+    period = scenario.period
+    if points is None:
+        points = period if period is not None else scenario.steps + 1
+    if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 1:
+        raise ValueError(f"points must be an int >= 1, got {points!r}")
+    n = int(points) if period is None else int(period)
+    key = (scenario.fingerprint(), float(clearance), float(resolution), n)
+    memo = _MEMO.get(key)
+    if memo is not None:
+        return memo
+    start = time.perf_counter()
+    xmin, xmax, ymin, ymax = scenario.bounds
+    nx = max(2, math.ceil((xmax - xmin) / resolution))
+    ny = max(2, math.ceil((ymax - ymin) / resolution))
+    hx, hy = (xmax - xmin) / nx, (ymax - ymin) / ny
+    origin = (xmin + 0.5 * hx, ymin + 0.5 * hy)
+    xs = origin[0] + hx * np.arange(nx)
+    ys = origin[1] + hy * np.arange(ny)
+    cells = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    blocked = (scenario.clearance(cells) < clearance).reshape(nx, ny)
+    graph = _grid_graph(blocked, hx, hy)
+    refs = scenario.references(np.arange(n))[:, :2]
+    ci = np.clip(np.rint((refs[:, 0] - origin[0]) / hx).astype(np.intp), 0, nx - 1)
+    cj = np.clip(np.rint((refs[:, 1] - origin[1]) / hy).astype(np.intp), 0, ny - 1)
+    sources, which = np.unique(ci * ny + cj, return_inverse=True)
+    dist = dijkstra(graph, directed=False, indices=sources)
+    distances = dist[which].reshape(n, nx, ny).astype(np.float32)
+    result = PathField(
+        origin=origin,
+        spacing=(hx, hy),
+        distances=distances,
+        references=refs,
+        free=scenario.clearance(refs) >= clearance,
+        period=period,
+        clearance=float(clearance),
+        seconds=time.perf_counter() - start,
+    )
+    if len(_MEMO) >= _MEMO_SIZE:
+        _MEMO.pop(next(iter(_MEMO)))
+    _MEMO[key] = result
+    return result
