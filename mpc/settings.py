@@ -270,13 +270,6 @@ class SQPSettings:
             _put(self, name, check_number(name, getattr(self, name), 0.0, low_open=True))
         reach = check_number("guide_reach", self.guide_reach, 0.0, low_open=True)
         _put(self, "guide_reach", reach)
-        for flag in ("halfspace_guide", "gap_hull", "gap_backoff", "path_field"):
-            value = getattr(self, flag)
-            if not isinstance(value, (bool, np.bool_)):
-                raise TypeError(f"{flag} must be True or False, got {value!r}")
-            _put(self, flag, bool(value))
-        for name in ("path_detour", "path_resolution"):
-            _put(self, name, check_number(name, getattr(self, name), 0.0, low_open=True))
         if self.moving_screen is not None:
             _put(self, "moving_screen", check_number("moving_screen", self.moving_screen, 0.0))
         if not isinstance(self.solver, (str, Backend)):
