@@ -79,7 +79,7 @@ class PathField:
     seconds: float
     _shape: tuple[int, int] = field(init=False, repr=False)
 
-    _flat: NDArray[np.float64] = field(init=False, repr=False)
+    _flat: NDArray[np.float32] = field(init=False, repr=False)
     _steps: NDArray[np.intp] = field(init=False, repr=False)
     _origin: NDArray[np.float64] = field(init=False, repr=False)
     _spacing: NDArray[np.float64] = field(init=False, repr=False)
@@ -91,8 +91,8 @@ class PathField:
     def __post_init__(self) -> None:
         nx, ny = self.distances.shape[1:]
         object.__setattr__(self, "_shape", (nx, ny))
-        # float64, flat: one gather a lookup (a step's hot path)
-        object.__setattr__(self, "_flat", self.distances.astype(np.float64).ravel())
+        # flat (a view): one gather a lookup, a step's hot path
+        object.__setattr__(self, "_flat", self.distances.reshape(-1))
         object.__setattr__(self, "_steps", np.array([0, ny, 1, ny + 1], dtype=np.intp))
         object.__setattr__(self, "_origin", np.array(self.origin))
         object.__setattr__(self, "_spacing", np.array(self.spacing))
@@ -113,7 +113,7 @@ class PathField:
         i = np.minimum(fx.astype(np.intp), nx - 2)
         k = np.minimum(fy.astype(np.intp), ny - 2)
         base = j * (nx * ny) + i * ny + k
-        d = self._flat[base[:, None] + self._steps]
+        d = self._flat[base[:, None] + self._steps].astype(np.float64)
         return d, fx - i, fy - k
 
     def lookup(
@@ -157,7 +157,7 @@ class PathField:
         # replaces nothing, the usual one
         cell = np.rint((nominal - self._origin) / self._spacing).astype(np.intp)
         np.clip(cell, 0, self._last, out=cell)
-        near = self._flat[j * self._cells + cell @ self._strides]
+        near = self._flat[j * self._cells + cell @ self._strides].astype(np.float64)
         gap = nominal - references
         straight = np.sqrt(np.einsum("ij,ij->i", gap, gap))
         use = (near > straight + detour) & self.free[j]
