@@ -204,10 +204,9 @@ class SQPSettings:
         (:mod:`mpc.field`): where the shortest path to its reference that keeps m_1 is
         longer than the straight line by more than ``path_detour``, the tracking cost
         pulls the position along that path, as far as the reference is, instead of at
-        the reference. Default False (opt in, not certified yet): a plan no longer waits
-        in front of obstacles whose back-offs close the straight way (random-8,
-        random-22; 16 stalled runs of 185 on the suite instead of 21,
-        docs/design/tracking-quality.md). Static discs only.
+        the reference. Default True: a plan no longer waits in front of obstacles whose
+        back-offs close the straight way (random-8, random-22; 16 stalled runs of 185 on
+        the suite instead of 21, docs/design/path-field.md). Static discs only.
     path_detour : float
         The detour (m, > 0) above which ``path_field`` replaces a reference. Default 0.5:
         going round one disc whose back-off the straight way crosses is the guide's.
@@ -244,7 +243,7 @@ class SQPSettings:
     guide_reach: float = 0.25
     gap_hull: bool = True
     gap_backoff: bool = False
-    path_field: bool = False
+    path_field: bool = True
     path_detour: float = 0.5
     path_resolution: float = 0.1
     moving_screen: float | None = 2.0

@@ -124,7 +124,7 @@ def test_the_identity_has_the_path_fields_only_when_on():
     assert "path_field" not in mpc.CEC(sc, path_field=False).identity()
     on = mpc.CEC(sc, path_field=True, path_detour=0.75).identity()
     assert on["path_field"] is True and on["path_detour"] == 0.75
-    assert mpc.CEC(sc, path_field=True).paths is not None
+    assert mpc.CEC(sc).paths is not None  # on by default
     assert mpc.CEC(sc, path_field=False).paths is None
 
 
