@@ -12,7 +12,7 @@ with the point at r_t's distance from p̄_t along the path's direction −∇D(p
 plan is pulled round the obstacles by the way that is open, as far as before.
 
 Computed once per scenario and clearance (:func:`path_field`, memoised in the process;
-0.1-0.5 s on the built-ins). Static discs only.
+0.04-0.11 s on the built-ins, 2-core VM). Static discs only.
 """
 
 from __future__ import annotations
