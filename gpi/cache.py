@@ -33,6 +33,7 @@ from gpi.grid import Grid
 from gpi.mdp import Parameters
 from gpi.policy import FORMAT_VERSION, Policy
 from gpi.solver import solve
+from sim.cache import CACHE_DIR_ENV, DISTRIBUTION, cache_folder, cache_origin, digest_files
 from sim.scenario import Scenario
 from sim.validation import check_instance, check_writable_folder
 
@@ -50,10 +51,6 @@ __all__ = [
     "source_hash",
 ]
 
-#: The environment variable that overrides the default cache folder.
-CACHE_DIR_ENV = "SAFE_TRACKING_CACHE_DIR"
-#: The distribution name, for the version and the platform cache folder.
-DISTRIBUTION = "safe-tracking"
 #: Solver options that change how a policy is computed, not what it is.
 _NOT_IN_KEY = ("progress", "workers", "backend")
 #: The folder of the ``gpi`` package, whose sources :func:`source_hash` covers.
@@ -93,12 +90,7 @@ def source_hash(files: list[Path] | None = None) -> str:
     change to the ``gpi`` sources gives another digest, and so another cache key. About
     0.2 MB read per call.
     """
-    digest = hashlib.sha256()
-    for path in source_files() if files is None else files:
-        data = Path(path).read_bytes()
-        digest.update(f"{Path(path).name}\0{len(data)}\0".encode())
-        digest.update(data)
-    return digest.hexdigest()
+    return digest_files(source_files() if files is None else files)
 
 
 def cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
@@ -108,25 +100,7 @@ def cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
     ``platformdirs.user_cache_dir("safe-tracking") / "gpi"``. Nothing is checked or created
     here (see :func:`check_cache_dir`).
     """
-    if cache_dir is not None:
-        if not isinstance(cache_dir, (str, os.PathLike)) or str(cache_dir) == "":
-            raise TypeError(f"cache_dir must be a non-empty path, got {cache_dir!r}")
-        return Path(cache_dir)
-    env = os.environ.get(CACHE_DIR_ENV, "")
-    if env:
-        return Path(env)
-    import platformdirs
-
-    return Path(platformdirs.user_cache_dir(DISTRIBUTION)) / "gpi"
-
-
-def _origin(cache_dir: str | os.PathLike | None) -> str:
-    """Where the cache folder comes from, for error messages."""
-    if cache_dir is not None:
-        return "cache_dir"
-    if os.environ.get(CACHE_DIR_ENV, ""):
-        return CACHE_DIR_ENV
-    return f"the user cache folder (platformdirs; set {CACHE_DIR_ENV} to choose another)"
+    return cache_folder("gpi", cache_dir)
 
 
 def check_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
@@ -140,7 +114,7 @@ def check_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
         ``SAFE_TRACKING_CACHE_DIR`` or the user cache folder, and the path.
     """
     folder = _cache_dir(cache_dir)
-    check_writable_folder(folder, _origin(cache_dir), create=True)
+    check_writable_folder(folder, cache_origin(cache_dir), create=True)
     return folder
 
 

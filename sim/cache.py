@@ -1,0 +1,66 @@
+"""Where the toolkit's caches live, and the digest of the code a cached file depends on.
+
+One folder rule for every cache (the GPI's policies, the CEC's path fields): ``cache_dir=``
+if given, else the folder named by ``$SAFE_TRACKING_CACHE_DIR``, else
+``platformdirs.user_cache_dir("safe-tracking") / KIND``; never the working directory.
+Each cache names its files with its own prefix (``policy-``, ``field-``), so one folder
+named by the environment variable can hold them all.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+__all__ = ["CACHE_DIR_ENV", "DISTRIBUTION", "cache_folder", "cache_origin", "digest_files"]
+
+#: The environment variable that overrides the default cache folder.
+CACHE_DIR_ENV = "SAFE_TRACKING_CACHE_DIR"
+#: The distribution name, for the platform cache folder.
+DISTRIBUTION = "safe-tracking"
+
+
+def cache_folder(kind: str, cache_dir: str | os.PathLike | None = None) -> Path:
+    """The folder of the cache ``kind`` (``"gpi"``, ``"field"``).
+
+    ``cache_dir`` if given, else ``$SAFE_TRACKING_CACHE_DIR`` if set and not empty, else
+    ``platformdirs.user_cache_dir("safe-tracking") / kind``. Nothing is checked or created
+    here (see :func:`sim.validation.check_writable_folder`).
+
+    Raises
+    ------
+    TypeError
+        If ``cache_dir`` is given but is not a non-empty path.
+    """
+    if cache_dir is not None:
+        if not isinstance(cache_dir, (str, os.PathLike)) or os.fspath(cache_dir) == "":
+            raise TypeError(f"cache_dir must be a non-empty path, got {cache_dir!r}")
+        return Path(cache_dir)
+    env = os.environ.get(CACHE_DIR_ENV, "")
+    if env:
+        return Path(env)
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir(DISTRIBUTION)) / kind
+
+
+def cache_origin(cache_dir: str | os.PathLike | None) -> str:
+    """Where the folder of :func:`cache_folder` comes from, for error messages."""
+    if cache_dir is not None:
+        return "cache_dir"
+    if os.environ.get(CACHE_DIR_ENV, ""):
+        return CACHE_DIR_ENV
+    return f"the user cache folder (platformdirs; set {CACHE_DIR_ENV} to choose another)"
+
+
+def digest_files(files: Iterable[str | os.PathLike]) -> str:
+    """A SHA-256 hex digest over the names and bytes of ``files``, read now, in the order
+    given: any change to one of them gives another digest, and so another cache key."""
+    digest = hashlib.sha256()
+    for path in files:
+        data = Path(path).read_bytes()
+        digest.update(f"{Path(path).name}\0{len(data)}\0".encode())
+        digest.update(data)
+    return digest.hexdigest()
