@@ -54,6 +54,18 @@ def make_controller(
     return controller, catalogue.controller_spec(solver).description
 
 
+def field_note(controller) -> str | None:
+    """One line on the CEC's path field (:mod:`mpc.field`): computed or loaded, where; None
+    for a controller without one."""
+    paths = getattr(controller, "paths", None)
+    if paths is None:
+        return None
+    if paths.loaded:
+        return f"Path field: loaded from {paths.path} in {paths.seconds:.3f} s"
+    where = "not cached" if paths.path is None else f"saved to {paths.path}"
+    return f"Path field: computed in {paths.seconds:.3f} s, {where}"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -99,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(jsonable(summary), indent=2))
         return 0
     print(f"{args.solver}: {note}")
+    if field_note(controller) is not None:
+        print(field_note(controller))
     print(f"Scenario: {scenario.name} ({scenario.steps} steps of {scenario.dt:g} s)")
     print(f"Total time: {summary['total_time_s']:.3f} s")
     print(

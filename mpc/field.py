@@ -11,25 +11,37 @@ replaces r_t, where the straight way is longer than that path by more than ``det
 with the point at r_t's distance from p̄_t along the path's direction −∇D(p̄_t): the
 plan is pulled round the obstacles by the way that is open, as far as before.
 
-Computed once per scenario and clearance (:func:`path_field`, memoised in the process;
-0.04-0.11 s on the built-ins, 2-core VM). Static discs only.
+Computed once per scenario and clearance (:func:`path_field`; 0.04-0.12 s on the
+built-ins, 2-core VM), memoised in the process and cached on disk like the GPI's policies
+(:mod:`sim.cache`: ``$SAFE_TRACKING_CACHE_DIR`` or the user cache folder, files
+``field-*.npz``, loaded in about a millisecond). Static discs only.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import json
 import math
+import os
+import tempfile
 import time
+import warnings
+import zipfile
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import dijkstra
 
+import sim.scenario
+from sim.cache import cache_folder, digest_files
 from sim.scenario import Scenario
-from sim.validation import check_instance, check_number
+from sim.validation import check_instance, check_number, check_writable_folder
 
-__all__ = ["BLOCKED_COST", "PathField", "path_field"]
+__all__ = ["BLOCKED_COST", "CACHE_FILES", "FORMAT_VERSION", "PathField", "path_field"]
 
 #: Cost per metre of a grid edge that touches a cell within the clearance of an obstacle
 #: or wall, as a multiple of its length: finite, so a reference inside a back-off (and a
@@ -41,6 +53,11 @@ BLOCKED_COST = 50.0
 _MEMO: dict[tuple[str, float, float, int], PathField] = {}
 #: Fields kept in the memo at most (the oldest is dropped).
 _MEMO_SIZE = 8
+#: The version of the field files' format (part of their key).
+FORMAT_VERSION = 1
+#: Field files kept in the cache folder at most (1-2 MB each on the built-ins); the least
+#: recently used beyond are deleted when one is written.
+CACHE_FILES = 64
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,7 +83,11 @@ class PathField:
     clearance : float
         The clearance the paths keep (m; the CEC's m_1 at an unspent budget).
     seconds : float
-        The time it took to compute (s).
+        The time it took to compute, or to load from the cache (s).
+    path : Path or None
+        The cache file it was loaded from or saved to; None without the cache.
+    loaded : bool
+        Whether it was loaded from the cache file rather than computed.
     """
 
     origin: tuple[float, float]
@@ -77,6 +98,8 @@ class PathField:
     period: int | None
     clearance: float
     seconds: float
+    path: Path | None = None
+    loaded: bool = False
     _shape: tuple[int, int] = field(init=False, repr=False)
 
     _flat: NDArray[np.float32] = field(init=False, repr=False)
@@ -151,6 +174,8 @@ class PathField:
         clearance, p̄_t − ‖p̄_t − r_t‖ ∇D / ‖∇D‖; else r_t itself (``references``, the
         same object, when no step is replaced).
         """
+        if not math.isfinite(nominal.sum() + references.sum()):
+            return references  # the step's fallback handles it; no index from a NaN
         j = self.indices(k, len(nominal))
         # the test at the nearest cell centre (within half a cell's diagonal of the
         # bilinear value in the free space): a few array operations at a step that
@@ -219,9 +244,15 @@ def _grid_graph(blocked: NDArray[np.bool_], hx: float, hy: float) -> sp.csr_matr
 
 
 def path_field(
-    scenario: Scenario, clearance: float, resolution: float = 0.1, points: int | None = None
+    scenario: Scenario,
+    clearance: float,
+    resolution: float = 0.1,
+    points: int | None = None,
+    *,
+    cache: bool = True,
+    cache_dir: str | os.PathLike | None = None,
 ) -> PathField:
-    """The :class:`PathField` of ``scenario`` keeping ``clearance`` (m), memoised.
+    """The :class:`PathField` of ``scenario`` keeping ``clearance`` (m), memoised and cached.
 
     Parameters
     ----------
@@ -236,10 +267,26 @@ def path_field(
         How many reference points r_0 ... r_{n-1}: the period when the reference is
         periodic (the default), else ``scenario.steps + 1`` by default (more for a
         horizon past the end).
+    cache : bool
+        Read the field from, and save it to, the cache folder (default True; the file
+        named by :func:`_file_key`; a corrupt one is computed again, a folder that cannot
+        be written gives a ``RuntimeWarning`` and the field kept in memory).
+    cache_dir : path-like, optional
+        The cache folder (default: :func:`sim.cache.cache_folder`'s ``field``).
+
+    Raises
+    ------
+    TypeError, ValueError
+        For a bad argument, naming it; ``cache_dir`` given but not a writable folder.
     """
     check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     clearance = check_number("clearance", clearance, 0.0)
     resolution = check_number("resolution", resolution, 0.0, low_open=True)
+    if not isinstance(cache, bool):
+        raise TypeError(f"cache must be a bool, got {cache!r}")
+    folder = cache_folder("field", cache_dir) if cache else None
+    if folder is not None and cache_dir is not None:
+        check_writable_folder(folder, "cache_dir", create=True)
     period = scenario.period
     if points is None:
         points = period if period is not None else scenario.steps + 1
@@ -256,17 +303,10 @@ def path_field(
     ny = max(2, math.ceil((ymax - ymin) / resolution))
     hx, hy = (xmax - xmin) / nx, (ymax - ymin) / ny
     origin = (xmin + 0.5 * hx, ymin + 0.5 * hy)
-    xs = origin[0] + hx * np.arange(nx)
-    ys = origin[1] + hy * np.arange(ny)
-    cells = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
-    blocked = (scenario.clearance(cells) < clearance).reshape(nx, ny)
-    graph = _grid_graph(blocked, hx, hy)
     refs = scenario.references(np.arange(n))[:, :2]
-    ci = np.clip(np.rint((refs[:, 0] - origin[0]) / hx).astype(np.intp), 0, nx - 1)
-    cj = np.clip(np.rint((refs[:, 1] - origin[1]) / hy).astype(np.intp), 0, ny - 1)
-    sources, which = np.unique(ci * ny + cj, return_inverse=True)
-    dist = dijkstra(graph, directed=False, indices=sources)
-    distances = dist[which].reshape(n, nx, ny).astype(np.float32)
+    distances, path, loaded = _cached_distances(
+        folder, key, scenario, origin, (hx, hy), (nx, ny), refs
+    )
     result = PathField(
         origin=origin,
         spacing=(hx, hy),
@@ -276,8 +316,152 @@ def path_field(
         period=period,
         clearance=float(clearance),
         seconds=time.perf_counter() - start,
+        path=path,
+        loaded=loaded,
     )
     if len(_MEMO) >= _MEMO_SIZE:
         _MEMO.pop(next(iter(_MEMO)))
     _MEMO[key] = result
     return result
+
+
+def _cached_distances(
+    folder: Path | None,
+    key: tuple[str, float, float, int],
+    scenario: Scenario,
+    origin: tuple[float, float],
+    spacing: tuple[float, float],
+    shape: tuple[int, int],
+    refs: NDArray[np.float64],
+) -> tuple[NDArray[np.float32], Path | None, bool]:
+    """The distances of :func:`_distances`, loaded from the cache file of ``key`` in
+    ``folder`` or computed (and saved there); the file (None without one) and whether
+    they were loaded."""
+    if folder is None:
+        return _distances(scenario, key[1], origin, spacing, shape, refs), None, False
+    file_key = _file_key(key)
+    path = folder / f"field-{file_key[:32]}.npz"
+    distances = _load(path, file_key, (len(refs), *shape))
+    if distances is not None:
+        return distances, path, True
+    distances = _distances(scenario, key[1], origin, spacing, shape, refs)
+    return distances, _save(folder, path, file_key, distances), False
+
+
+def _distances(
+    scenario: Scenario,
+    clearance: float,
+    origin: tuple[float, float],
+    spacing: tuple[float, float],
+    shape: tuple[int, int],
+    refs: NDArray[np.float64],
+) -> NDArray[np.float32]:
+    """D_j at the cell centres of the grid (n, nx, ny): Dijkstra from each reference's
+    nearest cell on the 8-connected grid graph, cells within ``clearance`` blocked."""
+    (hx, hy), (nx, ny) = spacing, shape
+    xs = origin[0] + hx * np.arange(nx)
+    ys = origin[1] + hy * np.arange(ny)
+    cells = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    blocked = (scenario.clearance(cells) < clearance).reshape(nx, ny)
+    graph = _grid_graph(blocked, hx, hy)
+    ci = np.clip(np.rint((refs[:, 0] - origin[0]) / hx).astype(np.intp), 0, nx - 1)
+    cj = np.clip(np.rint((refs[:, 1] - origin[1]) / hy).astype(np.intp), 0, ny - 1)
+    sources, which = np.unique(ci * ny + cj, return_inverse=True)
+    dist = dijkstra(graph, directed=False, indices=sources)
+    return dist[which].reshape(len(refs), nx, ny).astype(np.float32)
+
+
+@functools.cache
+def _code_digest() -> str:
+    """The digest of the code a field depends on: this module and ``sim``'s modules."""
+    sim_dir = Path(sim.scenario.__file__).resolve().parent
+    return digest_files([Path(__file__).resolve(), *sorted(sim_dir.glob("*.py"))])
+
+
+def _file_key(key: tuple[str, float, float, int]) -> str:
+    """The SHA-256 hex digest naming the cache file of the memo key ``key``: over the
+    scenario's fingerprint, the clearance, the resolution, the number of points,
+    :data:`BLOCKED_COST`, the code (this module, ``sim``'s modules) and
+    :data:`FORMAT_VERSION`."""
+    fingerprint, clearance, resolution, n = key
+    record = {
+        "scenario": fingerprint,
+        "clearance": clearance,
+        "resolution": resolution,
+        "points": n,
+        "blocked_cost": BLOCKED_COST,
+        "code": _code_digest(),
+        "format": FORMAT_VERSION,
+    }
+    text = json.dumps(record, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _warn(path: Path, reason: str) -> None:
+    warnings.warn(f"path field cache {path}: {reason}", RuntimeWarning, stacklevel=5)
+
+
+def _load(path: Path, key: str, shape: tuple[int, int, int]) -> NDArray[np.float32] | None:
+    """The distances saved in ``path`` for ``key``, or None (no file, or one that does not
+    match or is corrupt: a warning, and the field is computed again)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            distances = data["distances"]
+    except (FileNotFoundError, NotADirectoryError):  # none yet, or no folder (_save says)
+        return None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        _warn(path, f"not readable ({type(exc).__name__}: {exc}); computing it again")
+        return None
+    if (
+        not isinstance(meta, dict)
+        or meta.get("key") != key
+        or distances.shape != shape
+        or distances.dtype != np.float32
+        or meta.get("sha256") != hashlib.sha256(distances.tobytes()).hexdigest()
+    ):
+        _warn(path, "not the field it is named for (altered or corrupt); computing it again")
+        return None
+    try:
+        os.utime(path)  # the least recently used are pruned
+    except OSError:
+        pass
+    return distances
+
+
+def _save(folder: Path, path: Path, key: str, distances: NDArray[np.float32]) -> Path | None:
+    """Write ``distances`` to ``path`` atomically (a temporary file renamed), prune the
+    folder to :data:`CACHE_FILES` field files; the file, or None if it cannot be written
+    (a warning)."""
+    meta = {"key": key, "sha256": hashlib.sha256(distances.tobytes()).hexdigest()}
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".field-", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, distances=distances, meta=np.array(json.dumps(meta)))
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError as exc:
+        _warn(path, f"cannot be written ({exc.strerror or type(exc).__name__}); kept in memory")
+        return None
+    _prune(folder)
+    return path
+
+
+def _prune(folder: Path) -> None:
+    """Delete the least recently used field files beyond :data:`CACHE_FILES`."""
+    dated = []
+    for file in folder.glob("field-*.npz"):
+        try:
+            dated.append((file.stat().st_mtime, file))
+        except OSError:  # deleted by another process meanwhile
+            pass
+    dated.sort()
+    for _, file in dated[: max(0, len(dated) - CACHE_FILES)]:
+        try:
+            file.unlink()
+        except OSError:
+            pass

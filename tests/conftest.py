@@ -1,5 +1,6 @@
-"""Shared pytest configuration: headless plotting, no files in the working directory, and
-skipping optional-dependency tests.
+"""Shared pytest configuration: headless plotting, no files in the working directory, the
+caches (GPI policies, path fields) in a temporary folder, and skipping optional-dependency
+tests.
 
 Tests marked ``@pytest.mark.nlp`` need casadi (extra ``nlp``) and those marked
 ``@pytest.mark.ray`` need ray (extra ``ray``); they are skipped when it is not installed.
@@ -7,6 +8,8 @@ Tests marked ``@pytest.mark.nlp`` need casadi (extra ``nlp``) and those marked
 
 import importlib.util
 import os
+import shutil
+import tempfile
 
 import pytest
 from hypothesis import settings
@@ -18,6 +21,15 @@ settings.register_profile("safe-tracking", database=None)
 settings.load_profile("safe-tracking")
 
 _OPTIONAL = {"nlp": "casadi", "ray": "ray"}
+
+
+_CACHE = tempfile.mkdtemp(prefix="safe-tracking-tests-")
+# the suite's caches, and those of the scripts it runs, stay out of the user cache folder
+os.environ["SAFE_TRACKING_CACHE_DIR"] = _CACHE
+
+
+def pytest_unconfigure(config):
+    shutil.rmtree(_CACHE, ignore_errors=True)
 
 
 def pytest_configure(config):

@@ -137,3 +137,97 @@ def test_the_field_ends_the_stall_behind_a_row_of_discs():
     assert with_field.collisions == 0
     assert with_field.stalled_steps == 0 < base.stalled_steps
     assert with_field.error_trans < 0.5 * base.error_trans
+
+
+def _fresh(monkeypatch):
+    """Empty the in-process memo, so that path_field reads the cache folder."""
+    monkeypatch.setattr("mpc.field._MEMO", {})
+
+
+def test_the_field_is_cached_on_disk_and_loaded_identical(tmp_path, monkeypatch):
+    monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
+    sc = _wall_of_discs()
+    _fresh(monkeypatch)
+    a = path_field(sc, 0.2)
+    assert not a.loaded and a.path is not None and a.path.parent == tmp_path
+    assert a.path.name.startswith("field-") and a.path.suffix == ".npz"
+    assert [p.name for p in tmp_path.iterdir()] == [a.path.name]  # no temporary file left
+    _fresh(monkeypatch)
+    b = path_field(sc, 0.2)
+    assert b.loaded and b.path == a.path and b.seconds < 2.0
+    assert np.array_equal(a.distances, b.distances) and a.distances.dtype == b.distances.dtype
+    np.testing.assert_array_equal(a.free, b.free)
+    # another clearance, resolution or scenario is another file
+    _fresh(monkeypatch)
+    names = {
+        path_field(sc, 0.25).path.name,
+        path_field(sc, 0.2, 0.12).path.name,
+        path_field(sc.replace(x0=sc.x0 + 0.01), 0.2).path.name,
+    }
+    assert len(names | {a.path.name}) == 4
+
+
+def test_a_cached_cec_runs_bit_identical_to_a_computed_one(tmp_path, monkeypatch):
+    monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
+    sc = _wall_of_discs()
+    _fresh(monkeypatch)
+    first = mpc.CEC(sc)
+    _fresh(monkeypatch)
+    again = mpc.CEC(sc)
+    assert not first.paths.loaded and again.paths.loaded
+    a = sim.simulate(first, sc, seed=5)
+    b = sim.simulate(again, sc, seed=5)
+    np.testing.assert_array_equal(a.states, b.states)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "alter"])
+def test_a_corrupt_or_altered_field_file_is_computed_again(tmp_path, monkeypatch, damage):
+    monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
+    sc = _wall_of_discs()
+    _fresh(monkeypatch)
+    a = path_field(sc, 0.2)
+    if damage == "truncate":
+        a.path.write_bytes(a.path.read_bytes()[:100])
+    else:
+        with np.load(a.path) as data:
+            meta = data["meta"]
+        np.savez(a.path, distances=a.distances + np.float32(1.0), meta=meta)
+    _fresh(monkeypatch)
+    with pytest.warns(RuntimeWarning, match="computing it again"):
+        b = path_field(sc, 0.2)
+    assert not b.loaded and np.array_equal(a.distances, b.distances)
+    _fresh(monkeypatch)
+    assert path_field(sc, 0.2).loaded  # the file was written again
+
+
+def test_an_unusable_cache_folder_warns_and_the_field_is_kept_in_memory(tmp_path, monkeypatch):
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(afile / "cache"))
+    _fresh(monkeypatch)
+    with pytest.warns(RuntimeWarning, match="cannot be written"):
+        f = path_field(_wall_of_discs(), 0.2)
+    assert f.path is None and not f.loaded and np.all(np.isfinite(f.distances))
+    # an explicit cache_dir that cannot be a folder is an error naming it
+    _fresh(monkeypatch)
+    with pytest.raises(ValueError, match="cache_dir"):
+        path_field(_wall_of_discs(), 0.2, cache_dir=afile)
+    with pytest.raises(TypeError, match="cache"):
+        path_field(_wall_of_discs(), 0.2, cache=1)
+
+
+def test_without_the_cache_nothing_is_written(tmp_path, monkeypatch):
+    monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
+    _fresh(monkeypatch)
+    f = path_field(_wall_of_discs(), 0.2, cache=False)
+    assert f.path is None and list(tmp_path.iterdir()) == []
+
+
+def test_the_cache_folder_keeps_the_most_recently_used_files(tmp_path, monkeypatch):
+    monkeypatch.setattr("mpc.field.CACHE_FILES", 2)
+    _fresh(monkeypatch)
+    sc = _wall_of_discs()
+    files = [path_field(sc, c, cache_dir=tmp_path).path for c in (0.20, 0.21, 0.22)]
+    assert sorted(p.name for p in tmp_path.glob("field-*.npz")) == sorted(
+        p.name for p in files[1:]
+    )
