@@ -121,7 +121,7 @@ def test_band_renormalises_and_pads():
 
 def short_scenario(period: int = 6, obstacles=((0.5, 0.9, 0.3),)) -> sim.Scenario:
     """A short-period circle with one obstacle near it, for exact solves."""
-    ref = sim.Circle(radius=0.8, period=period, dt=0.5)
+    ref = sim.Circle(radius=0.8, period=period)
     return sim.Scenario(
         reference=ref,
         obstacles=np.array(obstacles, dtype=float).reshape(-1, 3),
@@ -249,7 +249,7 @@ def test_heading_error_wraps_in_the_transitions():
     # pi) a left turn must land next to -pi, not at the far end of the axis
     scenario = short_scenario().replace(
         noise_std=(0.1, 0.05, 0.0),
-        reference=sim.Circle(radius=0.8, period=6, dt=0.5, clockwise=True),
+        reference=sim.Circle(radius=0.8, period=6, clockwise=True),
     )
     mdp = gpi.build(scenario, TINY, prob_tol=0.0)
     crossed = 0
