@@ -32,6 +32,21 @@ def pytest_unconfigure(config):
     shutil.rmtree(_CACHE, ignore_errors=True)
 
 
+@pytest.fixture
+def isolated_cache(tmp_path, monkeypatch):
+    """The user cache folder in ``tmp_path / "user-cache"`` (yielded),
+    ``$SAFE_TRACKING_CACHE_DIR`` unset, and an empty working directory that must stay
+    empty."""
+    home = tmp_path / "user-cache"
+    monkeypatch.setattr("platformdirs.user_cache_dir", lambda name: str(home / name))
+    monkeypatch.delenv("SAFE_TRACKING_CACHE_DIR", raising=False)
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    yield home
+    assert list(work.iterdir()) == [], "a test wrote to the working directory"
+
+
 def pytest_configure(config):
     for marker, module in _OPTIONAL.items():
         config.addinivalue_line("markers", f"{marker}: needs the optional module {module}")

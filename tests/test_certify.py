@@ -3,7 +3,6 @@ resumes; files of other arguments are refused; the bounds are exact Clopper–Pe
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _scripts import load_example, run_script
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
@@ -26,7 +26,6 @@ from sim.lab.certify import (
     clopper_pearson,
     metadata_path,
 )
-from sim.lab.cli import run_main
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = sim.course().replace(steps=20)
@@ -294,25 +293,9 @@ def test_importing_sim_does_not_import_tqdm():
 
 
 # --------------------------------------------------------------------------- the script
-def _load_example(name: str):
-    spec = importlib.util.spec_from_file_location(f"example_{name}", ROOT / "examples" / name)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.fixture(scope="module")
 def certify_script():
-    return _load_example("certify.py")
-
-
-def _run(script, args: list[str], capsys) -> tuple[int, str, str]:
-    try:
-        code = run_main(script.main, args)
-    except SystemExit as exc:  # argparse
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return load_example("certify.py")
 
 
 @pytest.mark.parametrize(
@@ -327,7 +310,7 @@ def _run(script, args: list[str], capsys) -> tuple[int, str, str]:
 )
 def test_script_bad_arguments_one_error_line(tmp_path, certify_script, capsys, args, message):
     out_dir = tmp_path / "out"
-    code, _, err = _run(certify_script, [*args, "--out", str(out_dir)], capsys)
+    code, _, err = run_script(certify_script, [*args, "--out", str(out_dir)], capsys)
     assert code == 2
     assert len(err.splitlines()) == 1 and err.startswith(f"error: {message}")
     assert not out_dir.exists() or not any(out_dir.iterdir())
@@ -336,7 +319,7 @@ def test_script_bad_arguments_one_error_line(tmp_path, certify_script, capsys, a
 def test_script_refuses_a_file_as_out_before_computing(tmp_path, certify_script, capsys):
     target = tmp_path / "file"
     target.write_text("")
-    code, _, err = _run(certify_script, ["--out", str(target), "--runs", "2"], capsys)
+    code, _, err = run_script(certify_script, ["--out", str(target), "--runs", "2"], capsys)
     assert (
         code == 2 and err == f"error: argument --out: {str(target)!r} exists and is not a folder\n"
     )
@@ -344,8 +327,8 @@ def test_script_refuses_a_file_as_out_before_computing(tmp_path, certify_script,
 
 def test_script_refuses_other_arguments_in_out(tmp_path, certify_script, capsys):
     args = ["--runs", "2", "--steps", "20", "--worst", "0", "--no-progress", "--out", str(tmp_path)]
-    assert _run(certify_script, args, capsys)[0] == 0
-    code, _, err = _run(certify_script, [*args, "--seed-start", "5"], capsys)
+    assert run_script(certify_script, args, capsys)[0] == 0
+    code, _, err = run_script(certify_script, [*args, "--seed-start", "5"], capsys)
     assert (
         code == 2 and err.startswith("error: ") and "seed_start 5 here, 100000 in the file" in err
     )
@@ -356,7 +339,7 @@ def test_script_writes_the_report_and_track_replays_the_worst_seed(
 ):
     out_dir = tmp_path / "cert"
     args = ["--runs", "4", "--steps", "20", "--seed-start", "7", "--worst", "2", "--no-progress"]
-    code, out, err = _run(certify_script, [*args, "--out", str(out_dir)], capsys)
+    code, out, err = run_script(certify_script, [*args, "--out", str(out_dir)], capsys)
     assert code == 0, err
     for name in ("runs.csv", "runs.meta.json", "report.md", "summary.json", "min_clearance.png"):
         assert (out_dir / name).is_file()
@@ -365,9 +348,9 @@ def test_script_writes_the_report_and_track_replays_the_worst_seed(
     assert (out_dir / f"worst_1_seed{worst['seed']}.png").is_file()
     command = f"python examples/track.py --solver sqp --seed {worst['seed']} --steps 20"
     assert command in out and command in (out_dir / "report.md").read_text()
-    track = _load_example("track.py")
-    code, replay, _ = _run(track, [*command.split()[2:], "--json"], capsys)
+    track = load_example("track.py")
+    code, replay, _ = run_script(track, [*command.split()[2:], "--json"], capsys)
     assert code == 0 and json.loads(replay)["min_clearance"] == worst["min_clearance"]
-    code, _, err = _run(certify_script, [*args, "--out", str(out_dir)], capsys)  # resumes
+    code, _, err = run_script(certify_script, [*args, "--out", str(out_dir)], capsys)  # resumes
     assert code == 0 and "resumed: 4 runs read from" in err
     assert len((out_dir / "runs.csv").read_text().splitlines()) == 5

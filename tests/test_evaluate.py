@@ -10,6 +10,7 @@ from functools import partial
 
 import numpy as np
 import pytest
+from _scripts import load_example
 from scipy import stats
 
 import sim
@@ -207,19 +208,8 @@ def test_bad_factory_and_scenario():
         sim.evaluate(lambda: sim.PController(SCENARIO), SCENARIO, seeds=[0], workers=2)
 
 
-def _load_example(name: str):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "examples" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"example_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_sweep_example_maps_each_cell_to_its_parameters(tmp_path):
-    sweep = _load_example("sweep")
+    sweep = load_example("sweep")
     argv = ["--controller", "p", "--grid", "k_v=0.3,0.8", "--grid", "k_w=0.5,1.5"]
     argv += ["--seeds", "2", "--steps", "40", "--out", str(tmp_path)]
     assert sweep.main(argv) == 0
@@ -240,7 +230,7 @@ def test_sweep_grid_reaches_the_settings_of_cec_and_nlp():
     # names those, and <name>_scale scales the settings' default.
     import mpc
 
-    sweep = _load_example("sweep")
+    sweep = load_example("sweep")
     for cls, settings in ((mpc.CEC, mpc.CECSettings()), (mpc.NLP, mpc.NLPSettings())):
         params = sweep.resolve_params(cls, {"horizon": 5, "Q_scale": 2.0, "gamma": 0.8})
         assert params["horizon"] == 5 and params["gamma"] == 0.8
@@ -256,7 +246,7 @@ def test_sweep_grid_reaches_the_settings_of_cec_and_nlp():
 def test_compare_example_skips_missing_dependencies_and_saves_outputs(
     tmp_path, capsys, monkeypatch
 ):
-    compare = _load_example("compare")
+    compare = load_example("compare")
     monkeypatch.setitem(sys.modules, "casadi", None)  # `import casadi` raises ImportError
     argv = ["--controllers", "p,nlp", "--seeds", "2", "--steps", "30", "--out", str(tmp_path)]
     assert compare.main(argv) == 0

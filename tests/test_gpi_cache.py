@@ -11,16 +11,9 @@ import sim
 
 
 @pytest.fixture(autouse=True)
-def isolated(tmp_path, monkeypatch):
+def isolated(isolated_cache):
     """Nothing here may touch the working directory or the real user cache."""
-    home = tmp_path / "user-cache"
-    monkeypatch.setattr("platformdirs.user_cache_dir", lambda name: str(home / name))
-    monkeypatch.delenv(gpi.cache.CACHE_DIR_ENV, raising=False)
-    work = tmp_path / "work"
-    work.mkdir()
-    monkeypatch.chdir(work)
-    yield home
-    assert list(work.iterdir()) == [], "the cache wrote to the working directory"
+    return isolated_cache
 
 
 @pytest.fixture(scope="module")

@@ -228,6 +228,4 @@ def test_the_cache_folder_keeps_the_most_recently_used_files(tmp_path, monkeypat
     _fresh(monkeypatch)
     sc = _wall_of_discs()
     files = [path_field(sc, c, cache_dir=tmp_path).path for c in (0.20, 0.21, 0.22)]
-    assert sorted(p.name for p in tmp_path.glob("field-*.npz")) == sorted(
-        p.name for p in files[1:]
-    )
+    assert sorted(p.name for p in tmp_path.glob("field-*.npz")) == sorted(p.name for p in files[1:])

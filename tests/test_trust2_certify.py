@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 import fcntl
-import importlib.util
 import json
 import os
 import signal
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _scripts import load_example, run_script
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -34,7 +34,6 @@ from sim.lab.certify import (
     metadata_path,
     sessions_path,
 )
-from sim.lab.cli import run_main
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = sim.make_scenario("course", steps=20)
@@ -190,25 +189,9 @@ def test_two_script_calls_into_one_folder_and_sigterm_is_logged(tmp_path):
     assert not lock_path(out / "runs.csv").exists()
 
 
-def _load_example(name: str):
-    spec = importlib.util.spec_from_file_location(f"example_{name}", ROOT / "examples" / name)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.fixture(scope="module")
 def script():
-    return _load_example("certify.py")
-
-
-def _main(module, args: list[str], capsys) -> tuple[int, str, str]:
-    try:
-        code = run_main(module.main, args)
-    except SystemExit as exc:  # argparse
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return load_example("certify.py")
 
 
 @pytest.mark.parametrize(
@@ -224,7 +207,7 @@ def _main(module, args: list[str], capsys) -> tuple[int, str, str]:
 )
 def test_the_script_refuses_before_writing(tmp_path, script, capsys, args, message):
     out = tmp_path / "cert"
-    code, _, err = _main(script, [*args, "--steps", "20", "--out", str(out)], capsys)
+    code, _, err = run_script(script, [*args, "--steps", "20", "--out", str(out)], capsys)
     assert code == 2 and len(err.splitlines()) == 1 and err.startswith("error: ")
     assert message in err
     assert not out.exists()
@@ -235,7 +218,7 @@ def test_a_refused_script_call_leaves_no_folder(tmp_path, script, capsys, monkey
     out = tmp_path / "cert"
     base = ["--solver", "p", "--steps", "20", "--worst", "0", "--no-progress", "--runs", "2"]
     monkeypatch.setattr(sim, "certify", _refuse)
-    code, _, err = _main(script, [*base, "--out", str(out)], capsys)
+    code, _, err = run_script(script, [*base, "--out", str(out)], capsys)
     assert code == 2 and err == "error: refused\n" and not out.exists()
 
 
@@ -252,7 +235,7 @@ def test_every_solver_prints_replay_commands_that_reproduce_the_row(
     args = ["--solver", solver, "--steps", "20", "--runs", "2", "--worst", "1", "--no-progress"]
     if solver == "gpi":
         args += ["--policy-file", str(tmp_path / "policy.npz")]
-    code, printed, err = _main(script, [*args, "--out", str(out)], capsys)
+    code, printed, err = run_script(script, [*args, "--out", str(out)], capsys)
     assert code == 0, err
     summary = json.loads((out / "summary.json").read_text())
     worst = summary["worst"][0]
@@ -260,7 +243,9 @@ def test_every_solver_prints_replay_commands_that_reproduce_the_row(
     command = line.split(" m: ", 1)[1]
     assert command in (out / "report.md").read_text()
     assert command.startswith(f"python examples/track.py --solver {solver} --seed {worst['seed']}")
-    code, replay, err = _main(_load_example("track.py"), [*command.split()[2:], "--json"], capsys)
+    code, replay, err = run_script(
+        load_example("track.py"), [*command.split()[2:], "--json"], capsys
+    )
     assert code == 0, err
     assert json.loads(replay)["min_clearance"] == worst["min_clearance"]
 

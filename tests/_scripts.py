@@ -1,0 +1,35 @@
+"""Helpers of the tests that run the example scripts in-process (imported by test modules;
+pytest puts this folder on ``sys.path``)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from types import ModuleType
+
+from sim.lab.cli import run_main
+
+#: The repository's root.
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_example(name: str) -> ModuleType:
+    """``examples/NAME`` (``.py`` added when missing) loaded as a module."""
+    file = name if name.endswith(".py") else f"{name}.py"
+    spec = importlib.util.spec_from_file_location(
+        f"example_{Path(file).stem}", ROOT / "examples" / file
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def run_script(module: ModuleType, args: list[str], capsys) -> tuple[int, str, str]:
+    """``module.main(args)`` as the command line runs it (``run_main``; argparse's exit
+    caught): the exit code, stdout and stderr."""
+    try:
+        code = run_main(module.main, args)
+    except SystemExit as exc:  # argparse
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
