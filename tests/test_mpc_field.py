@@ -229,3 +229,29 @@ def test_the_cache_folder_keeps_the_most_recently_used_files(tmp_path, monkeypat
     sc = _wall_of_discs()
     files = [path_field(sc, c, cache_dir=tmp_path).path for c in (0.20, 0.21, 0.22)]
     assert sorted(p.name for p in tmp_path.glob("field-*.npz")) == sorted(p.name for p in files[1:])
+
+
+@settings(max_examples=5, deadline=None)
+@given(seed=st.integers(0, 10_000), clearance=st.floats(0.05, 0.4))
+def test_a_loaded_field_is_the_computed_one_on_random_scenarios(seed, clearance):
+    """On the scenarios users bring (random_scenario), the field saved and loaded again is
+    the one computed without the cache, to the bit, and gives the same targets."""
+    import tempfile
+
+    sc = sim.random_scenario(seed)
+    with tempfile.TemporaryDirectory() as folder:
+        mpc.field._MEMO.clear()
+        computed = path_field(sc, clearance, cache=False)
+        mpc.field._MEMO.clear()
+        saved = path_field(sc, clearance, cache_dir=folder)
+        mpc.field._MEMO.clear()
+        loaded = path_field(sc, clearance, cache_dir=folder)
+    assert not saved.loaded and loaded.loaded and saved.path == loaded.path
+    assert np.array_equal(computed.distances, loaded.distances)
+    rng = np.random.default_rng(seed)
+    xmin, xmax, ymin, ymax = sc.bounds
+    nominal = rng.uniform([xmin, ymin], [xmax, ymax], (9, 2))
+    refs = computed.references[computed.indices(0, 9)]
+    np.testing.assert_array_equal(
+        computed.targets(0, nominal, refs, 0.5), loaded.targets(0, nominal, refs, 0.5)
+    )
