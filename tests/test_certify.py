@@ -354,3 +354,29 @@ def test_script_writes_the_report_and_track_replays_the_worst_seed(
     code, _, err = run_script(certify_script, [*args, "--out", str(out_dir)], capsys)  # resumes
     assert code == 0 and "resumed: 4 runs read from" in err
     assert len((out_dir / "runs.csv").read_text().splitlines()) == 5
+
+
+class _StandsStillAfter:
+    """The CEC, standing still (u = 0) from step ``k0`` on: a stall in every run."""
+
+    def __init__(self, scenario: sim.Scenario, k0: int) -> None:
+        self.inner = mpc.CEC(scenario)
+        self.k0 = k0
+
+    def __call__(self, k: int, x: np.ndarray) -> np.ndarray:
+        return np.zeros(2) if k >= self.k0 else self.inner(k, x)
+
+
+def test_the_certification_counts_the_stalled_runs_as_simulate_does():
+    scenario = sim.course().replace(obstacles=np.zeros((0, 3)), steps=60, name="open-course")
+    factory = partial(_StandsStillAfter, scenario, 20)
+    cert = sim.certify(factory, scenario, runs=3, seed_start=0, progress=False)
+    expected = [sim.simulate(factory(), scenario, seed=s).stalled_steps for s in range(3)]
+    assert list(cert.rows["stalled_steps"]) == expected
+    assert min(expected) > 15 and cert.stalled_runs == 3
+    summary = cert.summary()
+    assert summary["stalled_runs"] == 3 and summary["stalled_steps_max"] == max(expected)
+    assert "stalled runs" in cert.to_markdown()
+    # the CEC, which tracks, does not stall
+    tracked = sim.certify(partial(mpc.CEC, scenario), scenario, runs=2, progress=False)
+    assert tracked.stalled_runs == 0 and tracked.summary()["stalled_steps_max"] == 0

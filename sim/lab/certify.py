@@ -91,7 +91,8 @@ FORMAT = "safe-tracking certify rows v1"
 
 #: The CSV columns, one row per seed. ``min_clearance_step`` is the step k in 1..N at
 #: which the run came closest; ``first_collision_step`` is the first step in collision
-#: (-1 for none); ``collisions`` counts the steps in collision.
+#: (-1 for none); ``collisions`` counts the steps in collision; ``stalled_steps`` is
+#: :attr:`sim.Result.stalled_steps` (steps without progress along the reference).
 COLUMNS: tuple[str, ...] = (
     "seed",
     "error_trans",
@@ -103,11 +104,12 @@ COLUMNS: tuple[str, ...] = (
     "collisions",
     "first_collision_step",
     "clipped",
+    "stalled_steps",
     "mean_ms",
     "max_ms",
 )
 _INT_COLUMNS = frozenset(
-    {"seed", "min_clearance_step", "collisions", "first_collision_step", "clipped"}
+    {"seed", "min_clearance_step", "collisions", "first_collision_step", "clipped", "stalled_steps"}
 )
 
 #: The columns that depend on the machine rather than the seed.
@@ -343,6 +345,11 @@ class Certification:
         return int(self.rows["collisions"].sum())
 
     @property
+    def stalled_runs(self) -> int:
+        """Runs with at least one stalled step (:attr:`sim.Result.stalled_steps`)."""
+        return int(np.count_nonzero(self.rows["stalled_steps"] > 0))
+
+    @property
     def run_bound(self) -> float:
         """One-sided Clopper–Pearson upper bound on the per-run collision probability."""
         return clopper_pearson(self.collision_runs, self.n_runs, self.confidence)[0]
@@ -418,6 +425,8 @@ class Certification:
             "collision_steps": self.collision_steps,
             "step_collision_upper": s_upper,
             "step_collision_interval": [s_low, s_high],
+            "stalled_runs": self.stalled_runs,
+            "stalled_steps_max": int(self.rows["stalled_steps"].max()),
             "min_clearance": float(self.rows["min_clearance"].min()),
             "min_clearance_quantiles": {str(q): v for q, v in self.clearance_quantiles.items()},
             "error_trans_mean": mean,
@@ -461,6 +470,7 @@ class Certification:
             "q50 %",
             "worst [m]",
             "error_trans",
+            "stalled runs",
             "runs/s",
         ]
         row = [
@@ -476,14 +486,17 @@ class Certification:
             f"{q[0.5]:.4f}",
             f"{self.rows['min_clearance'].min():.4f}",
             err,
+            self.stalled_runs,
             "–" if not math.isfinite(rate) else f"{rate:.1f}",
         ]
-        text = table([row], columns, "ll" + "r" * 11) + "\n"
+        text = table([row], columns, "ll" + "r" * 12) + "\n"
         note = (
             f"\nSeeds {self.seed_start}–{self.seed_start + self.n_runs - 1}, "
             f"{self.steps} steps a run. Upper bounds: exact one-sided Clopper–Pearson at "
             f"{level}; the per-step one treats steps as independent (indicative only). "
-            "error_trans: mean ± t half-width. runs/s: runs over wall time, summed over the "
+            "error_trans: mean ± t half-width. Stalled runs: runs with a step without "
+            "progress along the reference (`sim.Result.stalled_steps`). runs/s: runs over "
+            "wall time, summed over the "
             f"{len(self.sessions)} call(s) that ran them (this one: workers={self.workers}).\n"
         )
         return text + note
@@ -557,6 +570,7 @@ def _row(result: Result, seed: int) -> tuple:
         len(hits),
         int(hits[0]) + 1 if len(hits) else -1,
         int(result.clipped),
+        result.stalled_steps,
         float(ms.mean()),
         float(ms.max()),
     )
