@@ -106,7 +106,7 @@ class PathField:
     _steps: NDArray[np.intp] = field(init=False, repr=False)
     _origin: NDArray[np.float64] = field(init=False, repr=False)
     _spacing: NDArray[np.float64] = field(init=False, repr=False)
-    _last: NDArray[np.intp] = field(init=False, repr=False)
+    _last: NDArray[np.float64] = field(init=False, repr=False)
     _strides: NDArray[np.intp] = field(init=False, repr=False)
     _cells: int = field(init=False, repr=False)
     _ahead: dict[int, NDArray[np.intp]] = field(init=False, repr=False)
@@ -119,7 +119,7 @@ class PathField:
         object.__setattr__(self, "_steps", np.array([0, ny, 1, ny + 1], dtype=np.intp))
         object.__setattr__(self, "_origin", np.array(self.origin))
         object.__setattr__(self, "_spacing", np.array(self.spacing))
-        object.__setattr__(self, "_last", np.array([nx - 1, ny - 1], dtype=np.intp))
+        object.__setattr__(self, "_last", np.array([nx - 1.0, ny - 1.0]))
         object.__setattr__(self, "_strides", np.array([ny, 1], dtype=np.intp))
         object.__setattr__(self, "_cells", nx * ny)
         object.__setattr__(self, "_ahead", {})
@@ -174,14 +174,16 @@ class PathField:
         clearance, p̄_t − ‖p̄_t − r_t‖ ∇D / ‖∇D‖; else r_t itself (``references``, the
         same object, when no step is replaced).
         """
-        if not math.isfinite(nominal.sum() + references.sum()):
-            return references  # the step's fallback handles it; no index from a NaN
         j = self.indices(k, len(nominal))
         # the test at the nearest cell centre (within half a cell's diagonal of the
         # bilinear value in the free space): a few array operations at a step that
-        # replaces nothing, the usual one
-        cell = np.rint((nominal - self._origin) / self._spacing).astype(np.intp)
-        np.clip(cell, 0, self._last, out=cell)
+        # replaces nothing, the usual one. Clamped before rounding, by fmax/fmin, which
+        # take a NaN (a step the fallback handles; its straight distance is NaN, so
+        # nothing is replaced) to cell 0 rather than cast it to an index
+        cell = (nominal - self._origin) / self._spacing
+        np.fmax(cell, 0.0, out=cell)
+        np.fmin(cell, self._last, out=cell)
+        cell = np.rint(cell, out=cell).astype(np.intp)
         near = self._flat[j * self._cells + cell @ self._strides].astype(np.float64)
         gap = nominal - references
         straight = np.sqrt(np.einsum("ij,ij->i", gap, gap))
