@@ -545,7 +545,7 @@ class CEC:
                 status = Status(best.status)
             objective, sqp_step = outcome.objective, outcome.sqp_step
         u_plan, x_plan, slacks = qp.unpack(best.primal)
-        u_plan = np.clip(u_plan, self.guard.u_lo, self.guard.u_hi)
+        u_plan = self.guard.within_limits(u_plan)
         if choice.speed is not None:
             # The QP paid the first step's slack to enter the back-off (a large tracking
             # error can outbid its penalty): the executed step keeps it, turning as planned.
@@ -600,7 +600,7 @@ class CEC:
     ) -> NDArray[np.float64]:
         """Steps 6-7 of the guard (escape, finite), then book the step's risk and info."""
         guard = self.guard
-        u = np.clip(plan.controls[0], guard.u_lo, guard.u_hi)
+        u = guard.within_limits(plan.controls[0])
         escape = guard.escape(x, plan.controls, here)
         if escape is not None:
             planned = plan.controls.copy()
@@ -624,7 +624,7 @@ class CEC:
                 fallback=Fallback.STOP,
             )
         self.plan = plan
-        u = np.clip(u, guard.u_lo, guard.u_hi)
+        u = guard.within_limits(u)
         risk = guard.step_risk(guard.next_position(x, u[0]))
         self.risk_spent += risk
         self._info = {

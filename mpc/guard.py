@@ -278,6 +278,11 @@ class Guard:
         d = point_distances(px, py, self._bounds, self._discs_here, self._distance_buffer)
         return float(d.min())
 
+    def within_limits(self, controls: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``controls`` (..., 2) clipped to the control limits, a new array: the values of
+        ``np.clip``, without its wrapper's few microseconds (called at every step)."""
+        return np.minimum(np.maximum(controls, self.u_lo), self.u_hi)
+
     def next_position(self, x: NDArray[np.float64], speed: float) -> tuple[float, float]:
         """The exact noise-free next position from state ``x`` at ``speed`` (clipped)."""
         v = min(max(float(speed), self.u_lo[0]), self.u_hi[0]) * self.dt
@@ -366,7 +371,7 @@ class Guard:
             if rescued.success:
                 choice.fallback, choice.result, choice.rescued = Fallback.RESCUE, rescued, True
         if choice.result is not None:
-            planned = np.clip(plan_controls(choice.result), self.u_lo, self.u_hi)
+            planned = self.within_limits(plan_controls(choice.result))
             u_first = planned[0]
             there = self.clearance(*self.next_position(x, u_first[0]))
             self.pressing = self.presses(x, planned)
