@@ -111,8 +111,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(jsonable(summary), indent=2))
         return 0
     print(f"{args.solver}: {note}")
-    if field_note(controller) is not None:
-        print(field_note(controller))
+    field = field_note(controller)
+    if field is not None:
+        print(field)
     print(f"Scenario: {scenario.name} ({scenario.steps} steps of {scenario.dt:g} s)")
     print(f"Total time: {summary['total_time_s']:.3f} s")
     print(

@@ -612,8 +612,6 @@ class CEC:
                 fallback=Fallback.ESCAPE,
             )
             u = escape.control
-        else:
-            u = u.copy()
         still = guard.finite(u)
         if still is not None:
             u = still
