@@ -151,3 +151,15 @@ def test_route_check_validates_its_parameters():
         clearance_route_exists(s, step=1e-4)
     with pytest.raises(TypeError, match="scenario must be a sim.Scenario"):
         clearance_route_exists("random-0")
+
+
+def test_a_seed_whose_drawn_counts_do_not_fit_still_gives_a_scenario():
+    """Seed 376417726132 draws an open walk of ten waypoints that never fits its box (400
+    draws, found by the property test above): the scenario is drawn with fewer waypoints;
+    the counts the caller gives are kept, and then the error says so."""
+    seed = 376_417_726_132
+    sc = sim.random_scenario(seed)
+    assert sc.name == f"random-{seed}" and len(sc.obstacles) == 5
+    assert sim.make_scenario(f"random-{seed}").fingerprint() == sc.fingerprint()
+    with pytest.raises(ValueError, match="no feasible scenario"):
+        sim.random_scenario(seed, points=10, obstacles=5)

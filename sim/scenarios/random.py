@@ -25,7 +25,9 @@ all the same, so e.g. ``closed=False`` changes only the shape):
   them stand on the path).
 
 A draw is kept only if all of these hold, else everything but the first four items is
-redrawn (up to :data:`MAX_ATTEMPTS` times):
+redrawn (up to :data:`MAX_ATTEMPTS` times; then, when ``points`` or ``obstacles`` was
+drawn rather than given, with one waypoint fewer, down to 4, then one disc fewer, down to
+2, and :data:`MAX_ATTEMPTS` draws again — so every seed gives a scenario):
 
 - the path is drivable: its heading turns by at most 0.45 rad a step (0.9 ω_max Δ), it
   stays 0.5 m inside the box and does not pass within 1 m of itself (points more than
@@ -453,10 +455,19 @@ def random_scenario(
     )
     noise_std = tuple(noise_scale * s for s in _COURSE_NOISE)
 
-    for _ in range(MAX_ATTEMPTS):
-        scenario = _one_draw(rng, closed, points, obstacles, speed, noise_std, half, name)
-        if scenario is not None:
-            return scenario
+    while True:
+        for _ in range(MAX_ATTEMPTS):
+            scenario = _one_draw(rng, closed, points, obstacles, speed, noise_std, half, name)
+            if scenario is not None:
+                return scenario
+        # the drawn counts may not fit (ten waypoints of an open walk in a small box): one
+        # fewer waypoint, then one fewer disc, while the caller did not ask for them
+        if given[1] is None and points > 4:
+            points -= 1
+        elif given[2] is None and obstacles > 2:
+            obstacles -= 1
+        else:
+            break
     raise ValueError(
         f"random_scenario(seed={seed}) found no feasible scenario in {MAX_ATTEMPTS} draws "
         f"with closed={closed}, points={points}, obstacles={obstacles}, speed={speed}, "
