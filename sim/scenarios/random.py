@@ -384,6 +384,34 @@ def _one_draw(
     return scenario
 
 
+def _draws(
+    rng: np.random.Generator,
+    closed: bool,
+    points: int,
+    obstacles: int,
+    speed: float,
+    noise_std: tuple,
+    half: NDArray[np.float64],
+    name: str,
+    given: tuple,
+) -> Scenario | None:
+    """Up to :data:`MAX_ATTEMPTS` draws (:func:`_one_draw`); then, when the counts were
+    drawn and not ``given``, as many again with one waypoint fewer (to 4), then one disc
+    fewer (to 2): the drawn counts may not fit (ten waypoints of an open walk in a small
+    box). The first feasible scenario, or None."""
+    while True:
+        for _ in range(MAX_ATTEMPTS):
+            scenario = _one_draw(rng, closed, points, obstacles, speed, noise_std, half, name)
+            if scenario is not None:
+                return scenario
+        if given[1] is None and points > 4:
+            points -= 1
+        elif given[2] is None and obstacles > 2:
+            obstacles -= 1
+        else:
+            return None
+
+
 def random_scenario(
     seed: int,
     *,
@@ -455,21 +483,11 @@ def random_scenario(
     )
     noise_std = tuple(noise_scale * s for s in _COURSE_NOISE)
 
-    while True:
-        for _ in range(MAX_ATTEMPTS):
-            scenario = _one_draw(rng, closed, points, obstacles, speed, noise_std, half, name)
-            if scenario is not None:
-                return scenario
-        # the drawn counts may not fit (ten waypoints of an open walk in a small box): one
-        # fewer waypoint, then one fewer disc, while the caller did not ask for them
-        if given[1] is None and points > 4:
-            points -= 1
-        elif given[2] is None and obstacles > 2:
-            obstacles -= 1
-        else:
-            break
-    raise ValueError(
-        f"random_scenario(seed={seed}) found no feasible scenario in {MAX_ATTEMPTS} draws "
-        f"with closed={closed}, points={points}, obstacles={obstacles}, speed={speed}, "
-        f"noise_scale={noise_scale}"
-    )
+    scenario = _draws(rng, closed, points, obstacles, speed, noise_std, half, name, given)
+    if scenario is None:
+        raise ValueError(
+            f"random_scenario(seed={seed}) found no feasible scenario in {MAX_ATTEMPTS} draws "
+            f"with closed={closed}, points={points}, obstacles={obstacles}, speed={speed}, "
+            f"noise_scale={noise_scale}"
+        )
+    return scenario
