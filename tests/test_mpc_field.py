@@ -67,7 +67,10 @@ def test_a_replaced_target_is_as_far_as_the_reference_and_along_the_path(x, y, j
     t = f.targets(k, p, r, detour=0.5)
     d, g = f.lookup(np.array([j]), p)
     straight = float(np.hypot(*(p - r)[0]))
-    if below and d[0] > straight + 0.5:
+    # the test reads the nearest cell centre, within half a cell's diagonal of the
+    # bilinear D in the free space (PathField.targets): clearly past the detour, replaced
+    half_cell = 0.5 * np.hypot(*f.spacing)
+    if below and d[0] > straight + 0.5 + half_cell:
         assert not np.array_equal(t, r)
         assert np.hypot(*(t - p)[0]) == pytest.approx(straight)
         step = (t - p)[0] / straight
