@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import mpc
@@ -53,6 +53,7 @@ def test_without_obstacles_the_cec_with_the_field_runs_as_without():
 
 @settings(max_examples=25, deadline=None)
 @given(x=st.floats(-2.5, 2.5), y=st.floats(1.2, 2.5), j=st.integers(0, 99))
+@example(x=0.0, y=1.5, j=25)  # 9 mm past the detour, bilinear; not at the nearest cell
 def test_a_replaced_target_is_as_far_as_the_reference_and_along_the_path(x, y, j):
     """From above the row of discs to a reference below it: where replaced, the target is
     at the reference's distance from the nominal, in the direction −∇D."""
