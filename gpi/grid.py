@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.validation import check_int, check_number
+from sim.validation import MAGNITUDE_LIMIT, check_int, check_number
 
 __all__ = ["ACTION_DTYPE", "MAX_CONTROLS", "Grid", "axis_nodes", "periodic_axis_nodes"]
 
@@ -56,7 +56,7 @@ def axis_nodes(n: int, extent: float, concentration: float = 0.0) -> NDArray[np.
         Strictly increasing nodes, the first ``-extent`` and the last ``extent``.
     """
     n = check_int("n", n, 2)
-    extent = check_number("extent", extent, 0.0, low_open=True)
+    extent = check_number("extent", extent, 0.0, low_open=True, limit=MAGNITUDE_LIMIT)
     p = _concentration("concentration", concentration)
     s = np.linspace(-1.0, 1.0, n)
     nodes = extent * _stretch(s, p)
@@ -139,7 +139,11 @@ class Grid:
                 f"n_v * n_w must be <= {MAX_CONTROLS} (int16 control indices), got "
                 f"{self.n_v} * {self.n_w} = {self.n_v * self.n_w}"
             )
-        set_(self, "extent", check_number("extent", self.extent, 0.0, low_open=True))
+        set_(
+            self,
+            "extent",
+            check_number("extent", self.extent, 0.0, low_open=True, limit=MAGNITUDE_LIMIT),
+        )
         set_(self, "concentration", _concentration("concentration", self.concentration))
         set_(
             self,

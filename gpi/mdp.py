@@ -45,7 +45,7 @@ from gpi.spreading import hat_weights, periodic_hat_weights, truncate
 from sim.geometry import grid_clearance
 from sim.model import wrap_angle
 from sim.scenario import Scenario
-from sim.validation import check_instance, check_number, check_weight_matrix
+from sim.validation import MAGNITUDE_LIMIT, check_instance, check_number, check_weight_matrix
 
 __all__ = [
     "BUILD_CHUNK_BYTES",
@@ -128,11 +128,27 @@ class Parameters:
         for name in ("Q", "R"):
             matrix = check_weight_matrix(name, getattr(self, name), definite=False)
             set_(self, name, tuple(tuple(float(v) for v in row) for row in matrix))
-        set_(self, "q", check_number("q", self.q, 0.0))
-        set_(self, "collision_cost", check_number("collision_cost", self.collision_cost, 0.0))
-        set_(self, "safety_margin", check_number("safety_margin", self.safety_margin, 0.0))
-        set_(self, "safety_sigmas", check_number("safety_sigmas", self.safety_sigmas, 0.0))
-        set_(self, "collision_ramp", check_number("collision_ramp", self.collision_ramp, 0.0))
+        set_(self, "q", check_number("q", self.q, 0.0, limit=MAGNITUDE_LIMIT))
+        set_(
+            self,
+            "collision_cost",
+            check_number("collision_cost", self.collision_cost, 0.0, limit=MAGNITUDE_LIMIT),
+        )
+        set_(
+            self,
+            "safety_margin",
+            check_number("safety_margin", self.safety_margin, 0.0, limit=MAGNITUDE_LIMIT),
+        )
+        set_(
+            self,
+            "safety_sigmas",
+            check_number("safety_sigmas", self.safety_sigmas, 0.0, limit=MAGNITUDE_LIMIT),
+        )
+        set_(
+            self,
+            "collision_ramp",
+            check_number("collision_ramp", self.collision_ramp, 0.0, limit=MAGNITUDE_LIMIT),
+        )
         if not isinstance(self.forbid_unsafe, (bool, np.bool_)):
             raise ValueError(f"forbid_unsafe must be a bool, got {self.forbid_unsafe!r}")
         set_(self, "forbid_unsafe", bool(self.forbid_unsafe))

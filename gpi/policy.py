@@ -361,6 +361,12 @@ class Policy:
 
     # ---------------------------------------------------------------- evaluation
 
+    @property
+    def last_step(self) -> int | None:
+        """The last step k the policy decides at: None when its slices cycle (any k), else
+        T − 1, T the run length it was solved for (its slices are steps 0 ... T)."""
+        return None if self.periodic else self.n_t - 2
+
     def slice_index(self, k: int) -> int:
         """The time slice of step ``k``: ``k mod n_t`` for a periodic reference, else
         ``min(k, T)`` (past the run's last step the terminal slice, whose reference is
@@ -459,6 +465,12 @@ class Policy:
 
     def __call__(self, k: int, x: NDArray) -> NDArray[np.float64]:
         k = check_step(k)
+        last = self.last_step
+        if last is not None and k > last:
+            raise ValueError(
+                f"k must be <= {last}: the policy was solved for a run of {last + 1} steps "
+                f"of scenario {self.scenario.name!r} (solve it for the run's steps), got {k}"
+            )
         x = np.asarray(x, dtype=float)
         if x.shape != (3,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x must be 3 finite numbers, got {x!r}")

@@ -10,6 +10,7 @@ control is applied.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import replace
 from functools import partial
@@ -20,9 +21,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc import sqp
 from mpc.backends import Backend, available_solvers, make_backend
-from mpc.field import PathField, path_field
+from mpc.field import MAX_FIELD_VALUES, PathField, field_resolution, path_field
 from mpc.guard import Choice, Guard, rollout
-from mpc.linearize import closed_pairs, obstacle_pairs, scene_gaps, unwrap_headings
+from mpc.linearize import HULL_PAIR_REACH, closed_pairs, obstacle_pairs, scene_gaps, unwrap_headings
 from mpc.plan import Fallback, Plan, Status, StepInfo
 from mpc.qp import TrackingQP
 from mpc.settings import CECSettings
@@ -222,7 +223,7 @@ class CEC:
         )
         #: the shortest paths to the reference points keeping m_1 (:mod:`mpc.field`;
         #: None when ``path_field`` is off or discs move)
-        self.paths = _path_field(sc, settings, self.margins[0])
+        self.paths = _path_field(sc, settings, self.margins[0], self.window.last_step)
         # a backend object is reset with each run's QP; a name is built afresh
         self._backend_object = solver if isinstance(solver, Backend) else None
         self.solver = solver.name if isinstance(solver, Backend) else solver
@@ -239,10 +240,17 @@ class CEC:
         sc, args = self.scenario, self._qp_args
         largest = self.margins_for(_largest_backoff(self.settings))
         if args["gap_hull"]:
-            args["gap_hull"] = bool(closed_pairs(obstacle_pairs(sc.obstacles), largest[0]).any())
+            pairs = obstacle_pairs(sc.obstacles, HULL_PAIR_REACH * largest[0])
+            args["gap_hull"] = bool(closed_pairs(pairs, largest[0]).any())
         if args["gap_backoff"]:
             width = scene_gaps(sc.obstacles, sc.bounds).width
             args["gap_backoff"] = bool(((width > 0.0) & (width < 2.0 * largest.max())).any())
+
+    @property
+    def last_step(self) -> int | None:
+        """The last step k the controller can be called at (its horizon reads the
+        reference validated up to there); None for a periodic reference (any k)."""
+        return self.window.last_step
 
     # ---------------------------------------------------------------------------------
     def identity(self) -> dict[str, Any]:
@@ -686,15 +694,35 @@ def _qp_arguments(
     )
 
 
-def _path_field(scenario: Scenario, settings: CECSettings, first_margin: float) -> PathField | None:
+def _path_field(
+    scenario: Scenario, settings: CECSettings, first_margin: float, last_step: int | None
+) -> PathField | None:
     """The shortest paths to the reference points of ``scenario`` that keep m_1
-    (:func:`mpc.field.path_field`), for steps 1 ... N of every step a run can ask for;
-    None when ``path_field`` is off or discs move."""
+    (:func:`mpc.field.path_field`), for steps 1 ... N of every step a run can ask for
+    (up to ``last_step``, the window's: the references past it are not validated);
+    None when ``path_field`` is off or discs move. On cells coarser than
+    ``path_resolution`` (a warning) where its grid would hold more than
+    :data:`mpc.field.MAX_FIELD_VALUES` distances; none (a warning) where even 2 x 2 would."""
     if not settings.sqp.path_field or scenario.moving_obstacles:
         return None
-    period = scenario.period
-    points = period if period is not None else scenario.steps + settings.cost.horizon + 1
-    return path_field(scenario, first_margin, settings.sqp.path_resolution, points)
+    period, horizon = scenario.period, settings.cost.horizon
+    points = period if period is not None else scenario.steps + horizon + 1
+    if period is None and last_step is not None:
+        points = min(points, last_step + horizon + 1)
+    asked = settings.sqp.path_resolution
+    resolution = field_resolution(scenario, points, asked)
+    if resolution != asked:
+        then = "no path field" if resolution is None else f"cells of {resolution:.4g} m"
+        warnings.warn(
+            f"path_resolution {asked} m would give a path field of more than "
+            f"MAX_FIELD_VALUES = {MAX_FIELD_VALUES:,} distances for this scenario "
+            f"({points} reference points): {then}",
+            UserWarning,
+            stacklevel=4,
+        )
+        if resolution is None:
+            return None
+    return path_field(scenario, first_margin, resolution, points)
 
 
 def _reduced_arguments(scenario: Scenario, qp_args: dict[str, Any]) -> dict[str, Any] | None:

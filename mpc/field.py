@@ -41,7 +41,15 @@ from sim.cache import cache_folder, digest_files
 from sim.scenario import Scenario
 from sim.validation import check_instance, check_number, check_writable_folder
 
-__all__ = ["BLOCKED_COST", "CACHE_FILES", "FORMAT_VERSION", "PathField", "path_field"]
+__all__ = [
+    "BLOCKED_COST",
+    "CACHE_FILES",
+    "FORMAT_VERSION",
+    "MAX_FIELD_VALUES",
+    "PathField",
+    "field_resolution",
+    "path_field",
+]
 
 #: Cost per metre of a grid edge that touches a cell within the clearance of an obstacle
 #: or wall, as a multiple of its length: finite, so a reference inside a back-off (and a
@@ -55,6 +63,9 @@ _MEMO: dict[tuple[str, float, float, int], PathField] = {}
 _MEMO_SIZE = 8
 #: The version of the field files' format (part of their key).
 FORMAT_VERSION = 1
+#: Distances a field holds at most (reference points × grid cells; 40 MB as float32, a
+#: few seconds of Dijkstra): the built-ins hold 0.4-0.6 M.
+MAX_FIELD_VALUES = 10_000_000
 #: Field files kept in the cache folder at most (1-2 MB each on the built-ins); the least
 #: recently used beyond are deleted when one is written.
 CACHE_FILES = 64
@@ -295,14 +306,13 @@ def path_field(
     if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 1:
         raise ValueError(f"points must be an int >= 1, got {points!r}")
     n = int(points) if period is None else int(period)
+    nx, ny = _checked_grid(scenario, n, resolution)
     key = (scenario.fingerprint(), float(clearance), float(resolution), n)
     memo = _MEMO.get(key)
     if memo is not None:
         return memo
     start = time.perf_counter()
     xmin, xmax, ymin, ymax = scenario.bounds
-    nx = max(2, math.ceil((xmax - xmin) / resolution))
-    ny = max(2, math.ceil((ymax - ymin) / resolution))
     hx, hy = (xmax - xmin) / nx, (ymax - ymin) / ny
     origin = (xmin + 0.5 * hx, ymin + 0.5 * hy)
     refs = scenario.references(np.arange(n))[:, :2]
@@ -325,6 +335,46 @@ def path_field(
         _MEMO.pop(next(iter(_MEMO)))
     _MEMO[key] = result
     return result
+
+
+def _checked_grid(scenario: Scenario, n: int, resolution: float) -> tuple[int, int]:
+    """The grid's cells (nx, ny); a ValueError when the field of ``n`` points on it
+    would hold more than :data:`MAX_FIELD_VALUES` distances."""
+    nx, ny = _grid_shape(scenario.bounds, resolution)
+    if n * nx * ny > MAX_FIELD_VALUES:
+        coarsest = field_resolution(scenario, n, resolution)
+        hint = "" if coarsest is None else f"; a resolution of {coarsest:.4g} m or more fits"
+        raise ValueError(
+            f"resolution {resolution} m gives a field of {n} reference points on {nx} x "
+            f"{ny} cells, {n * nx * ny:,} distances, more than MAX_FIELD_VALUES = "
+            f"{MAX_FIELD_VALUES:,} (mpc.field.MAX_FIELD_VALUES){hint}"
+        )
+    return nx, ny
+
+
+def _grid_shape(bounds: tuple[float, ...], resolution: float) -> tuple[int, int]:
+    """The cells (nx, ny) of the grid of cell size about ``resolution`` over ``bounds``."""
+    xmin, xmax, ymin, ymax = bounds
+    return max(2, math.ceil((xmax - xmin) / resolution)), max(
+        2, math.ceil((ymax - ymin) / resolution)
+    )
+
+
+def field_resolution(scenario: Scenario, points: int, resolution: float) -> float | None:
+    """The finest cell size >= ``resolution`` (m) at which the field of ``points``
+    reference points of ``scenario`` holds at most :data:`MAX_FIELD_VALUES` distances;
+    None when even the coarsest grid (2 x 2 cells) holds more."""
+    if points * 4 > MAX_FIELD_VALUES:
+        return None
+    xmin, xmax, ymin, ymax = scenario.bounds
+    res = max(
+        float(resolution), math.sqrt((xmax - xmin) * (ymax - ymin) * points / MAX_FIELD_VALUES)
+    )
+    while True:  # the cells' ceilings: a few steps of 1 %
+        nx, ny = _grid_shape(scenario.bounds, res)
+        if points * nx * ny <= MAX_FIELD_VALUES:
+            return res
+        res *= 1.01
 
 
 def _cached_distances(

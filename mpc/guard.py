@@ -186,6 +186,7 @@ class Guard:
         self._fastest = max(abs(float(sc.v_range[0])), abs(float(sc.v_range[1])))
         self._bounds = tuple(float(b) for b in sc.bounds)
         self._discs = np.ascontiguousarray(sc.obstacles.T, dtype=float)
+        self._static = sc.obstacles
         self._discs_here = self._discs
         self._moving = bool(sc.moving_obstacles)
         self._k: int | None = None
@@ -237,8 +238,8 @@ class Guard:
 
     def _positions_clearance(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
         """The clearance of next positions ``p`` (..., 2), at step k + 1."""
-        if not self._moving:
-            return self.scenario.clearance(p)
+        if not self._moving:  # (sim.Scenario.clearance without its checks: a hot path)
+            return geometry_clearance(np.asarray(p, dtype=float), self._bounds, self._static)
         if self._ahead is not None:
             return geometry_clearance(np.asarray(p, dtype=float), self._bounds, self._ahead[0])
         return self.scenario.clearance(p, k=self._current_step() + 1)
@@ -325,7 +326,7 @@ class Guard:
             return False
         second = rollout(x, controls[:2], self.dt)[2, :2]
         if not self._moving:
-            there = float(self.scenario.clearance(second))
+            there = float(geometry_clearance(second, self._bounds, self._static))
         elif self._ahead is not None and len(self._ahead) >= 2:
             there = float(geometry_clearance(second, self._bounds, self._ahead[1]))
         else:

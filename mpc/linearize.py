@@ -18,6 +18,7 @@ from sim.geometry import distances
 from sim.model import jacobians
 
 __all__ = [
+    "HULL_PAIR_REACH",
     "ObstaclePairs",
     "SceneGaps",
     "closed_pairs",
@@ -336,10 +337,12 @@ def _guide_obstacle(
 
 
 class ObstaclePairs(NamedTuple):
-    """The geometry of every pair i < j of a set of discs that :func:`hull_normals` needs
-    (each array has one entry per pair): indices, centres, radii, the centre distance, the
-    radii's sum, whether neither disc is inside the other, the unit vector u from c_i to
-    c_j, its left normal, s = (r_i − r_j) / ‖c_j − c_i‖ and √(1 − s²) (clipped)."""
+    """The geometry of the pairs i < j of a set of discs that :func:`hull_normals` needs
+    (each array has one entry per pair, in the order of ``np.triu_indices``): indices,
+    centres, radii, the centre distance, the radii's sum, whether neither disc is inside
+    the other, the unit vector u from c_i to c_j, its left normal, s = (r_i − r_j) /
+    ‖c_j − c_i‖ and √(1 − s²) (clipped); ``within`` (m): the pairs whose gap
+    ‖c_j − c_i‖ − r_i − r_j is below it, the others left out (inf: every pair)."""
 
     i: NDArray[np.intp]
     j: NDArray[np.intp]
@@ -354,12 +357,34 @@ class ObstaclePairs(NamedTuple):
     perp: NDArray[np.float64]
     s: NDArray[np.float64]
     across: NDArray[np.float64]
+    within: float = math.inf
 
 
-def obstacle_pairs(obstacles: ArrayLike) -> ObstaclePairs:
-    """:class:`ObstaclePairs` of the discs ``obstacles`` (n, 3): fixed for static discs."""
+#: The pairs the hull keeps (:func:`obstacle_pairs`' ``within``) are those whose gap is
+#: below this many first-step back-offs m_1: 2 m_1 closes a gap; m_1 grows with the spent
+#: risk budget (by 6 / 4.9 at the default cap), and a wider one recomputes the pairs.
+HULL_PAIR_REACH = 4.0
+
+
+def obstacle_pairs(obstacles: ArrayLike, within: float = math.inf) -> ObstaclePairs:
+    """:class:`ObstaclePairs` of the discs ``obstacles`` (n, 3): fixed for static discs.
+
+    With a finite ``within`` (m), only the pairs whose gap is below it, found with a k-d
+    tree (:class:`scipy.spatial.cKDTree`), so that many discs (up to
+    :data:`sim.scenario.MAX_OBSTACLES`) do not make n²/2 pairs.
+    """
     obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
-    i, j = np.triu_indices(len(obstacles), 1)
+    if math.isfinite(within) and len(obstacles) > 1:
+        from scipy.spatial import cKDTree
+
+        reach = 2.0 * float(obstacles[:, 2].max()) + max(float(within), 0.0)
+        found = cKDTree(obstacles[:, :2]).query_pairs(reach, output_type="ndarray")
+        found = found[np.lexsort((found[:, 1], found[:, 0]))]  # np.triu_indices' order
+        i, j = found[:, 0].astype(np.intp), found[:, 1].astype(np.intp)
+        gap = np.hypot(*(obstacles[j, :2] - obstacles[i, :2]).T) - obstacles[i, 2] - obstacles[j, 2]
+        i, j = i[gap < within], j[gap < within]
+    else:
+        i, j = np.triu_indices(len(obstacles), 1)
     ci, cj = obstacles[i, :2], obstacles[j, :2]
     ri, rj = obstacles[i, 2], obstacles[j, 2]
     chord = cj - ci  # (P, 2)
@@ -381,13 +406,20 @@ def obstacle_pairs(obstacles: ArrayLike) -> ObstaclePairs:
         perp=np.stack([-u[:, 1], u[:, 0]], axis=1),
         s=s,
         across=np.sqrt(np.clip(1.0 - s**2, 0.0, 1.0)),
+        within=float(within),
     )
 
 
 def closed_pairs(pairs: ObstaclePairs, first_margin: float) -> NDArray[np.bool_]:
     """Per pair, whether its gap is closed for the executed step's back-off m_1 =
     ``first_margin`` (the later, wider back-offs would close gaps the robot does pass
-    through), neither disc inside the other: the pairs :func:`hull_normals` acts on."""
+    through), neither disc inside the other: the pairs :func:`hull_normals` acts on.
+    ``pairs`` must hold every pair whose gap is below 2 m_1 (its ``within`` above it)."""
+    if not 2.0 * first_margin < pairs.within:
+        raise ValueError(
+            f"pairs hold the gaps below {pairs.within} m only, not every gap below "
+            f"2 first_margin = {2.0 * first_margin} m"
+        )
     return (pairs.dist < pairs.radii_sum + 2.0 * first_margin) & pairs.apart
 
 
@@ -431,8 +463,9 @@ def hull_normals(
     """
     positions = np.asarray(positions, dtype=float)
     normals = np.asarray(normals, dtype=float)
-    pairs = obstacle_pairs(obstacles) if pairs is None else pairs
     m = np.asarray(margins, dtype=float)
+    if pairs is None or not 2.0 * m[0] < pairs.within:
+        pairs = obstacle_pairs(obstacles, HULL_PAIR_REACH * m[0])
     p_idx = np.flatnonzero(closed_pairs(pairs, m[0]))
     if not p_idx.size or len(m) < 2:
         return normals  # unchanged (the same object); the executed step keeps its normals

@@ -57,6 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc.layout import QPLayout
 from mpc.linearize import (
+    HULL_PAIR_REACH,
     SceneGaps,
     gap_margins,
     guided_normals,
@@ -256,7 +257,8 @@ class TrackingQP:
         #: reference of steps 2 ... N inside a back-off disc): it is skipped
         self.guide_applies = True
         #: the static discs' pair geometry of the hull, computed once
-        self._pairs = obstacle_pairs(self.obstacles) if self.gap_hull else None
+        reach = HULL_PAIR_REACH * float(self.margins[0])
+        self._pairs = obstacle_pairs(self.obstacles, reach) if self.gap_hull else None
         #: the static scene's gaps that the back-offs can close (None: not capped)
         self._gaps = None
         if self.gap_backoff:

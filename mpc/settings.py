@@ -26,7 +26,7 @@ import numpy as np
 from mpc.backends import Backend, available_solvers, check_solver_options
 from mpc.exceptions import SolverNotFound
 from sim.safety import escape
-from sim.validation import check_int, check_number, check_weight_matrix
+from sim.validation import MAGNITUDE_LIMIT, check_int, check_number, check_weight_matrix
 
 __all__ = [
     "MAX_HORIZON",
@@ -48,15 +48,16 @@ _put = object.__setattr__
 def _margin(value: Any) -> float | np.ndarray:
     """A number >= 0, or a 1-D array of them (one per predicted step; the NLP's)."""
     if np.ndim(value) == 0:
-        return check_number("margin", value, 0.0)
+        return check_number("margin", value, 0.0, limit=MAGNITUDE_LIMIT)
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(f"margin must be a number or one number per step, got {value!r}") from None
-    if arr.ndim != 1 or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+    if arr.ndim != 1 or not np.all(np.isfinite(arr)) or np.any((arr < 0) | (arr > MAGNITUDE_LIMIT)):
         raise ValueError(
-            f"margin must be a number >= 0 or a 1-D array (one per predicted step) of "
-            f"finite numbers >= 0, got {np.asarray(value).tolist()}"
+            f"margin must be a number in [0, {MAGNITUDE_LIMIT:g}] or a 1-D array (one per "
+            f"predicted step) of finite numbers in [0, {MAGNITUDE_LIMIT:g}], got "
+            f"{np.asarray(value).tolist()}"
         )
     arr.flags.writeable = False
     return arr
@@ -98,9 +99,9 @@ class CostSettings:
         _put(self, "horizon", check_int("horizon", self.horizon, 1, MAX_HORIZON))
         _put(self, "Q", check_weight_matrix("Q", self.Q))
         _put(self, "R", check_weight_matrix("R", self.R))
-        _put(self, "q", check_number("q", self.q, 0.0))
+        _put(self, "q", check_number("q", self.q, 0.0, limit=MAGNITUDE_LIMIT))
         _put(self, "gamma", check_number("gamma", self.gamma, 0.0, 1.0, low_open=True))
-        _put(self, "terminal", check_number("terminal", self.terminal, 0.0))
+        _put(self, "terminal", check_number("terminal", self.terminal, 0.0, limit=MAGNITUDE_LIMIT))
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,14 +141,18 @@ class SafetySettings:
 
     def __post_init__(self) -> None:
         _put(self, "margin", _margin(self.margin))
-        _put(self, "backoff", check_number("backoff", self.backoff, 0.0))
+        _put(self, "backoff", check_number("backoff", self.backoff, 0.0, limit=MAGNITUDE_LIMIT))
         if self.backoff_steps is not None:
             _put(self, "backoff_steps", check_int("backoff_steps", self.backoff_steps, 1))
         if self.risk is not None:
             risk = check_number("risk", self.risk, 0.0, 1.0, low_open=True, high_open=True)
             _put(self, "risk", risk)
         _put(self, "risk_steps", check_int("risk_steps", self.risk_steps, 1))
-        _put(self, "max_backoff", check_number("max_backoff", self.max_backoff, 0.0))
+        _put(
+            self,
+            "max_backoff",
+            check_number("max_backoff", self.max_backoff, 0.0, limit=MAGNITUDE_LIMIT),
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -254,11 +259,13 @@ class SQPSettings:
 
     def __post_init__(self) -> None:
         _put(self, "sqp_iters", check_int("sqp_iters", self.sqp_iters, 1))
-        _put(self, "sqp_tol", check_number("sqp_tol", self.sqp_tol, 0.0))
+        _put(self, "sqp_tol", check_number("sqp_tol", self.sqp_tol, 0.0, limit=MAGNITUDE_LIMIT))
         if self.iteration_budget is not None:
             budget = check_int("iteration_budget", self.iteration_budget, 1)
             _put(self, "iteration_budget", budget)
-        speed = check_number("linearization_speed", self.linearization_speed, 0.0)
+        speed = check_number(
+            "linearization_speed", self.linearization_speed, 0.0, limit=MAGNITUDE_LIMIT
+        )
         _put(self, "linearization_speed", speed)
         for flag in ("halfspace_guide", "gap_hull", "gap_backoff", "path_field"):
             value = getattr(self, flag)
@@ -266,11 +273,21 @@ class SQPSettings:
                 raise TypeError(f"{flag} must be True or False, got {value!r}")
             _put(self, flag, bool(value))
         for name in ("path_detour", "path_resolution"):
-            _put(self, name, check_number(name, getattr(self, name), 0.0, low_open=True))
-        reach = check_number("guide_reach", self.guide_reach, 0.0, low_open=True)
+            _put(
+                self,
+                name,
+                check_number(name, getattr(self, name), 0.0, low_open=True, limit=MAGNITUDE_LIMIT),
+            )
+        reach = check_number(
+            "guide_reach", self.guide_reach, 0.0, low_open=True, limit=MAGNITUDE_LIMIT
+        )
         _put(self, "guide_reach", reach)
         if self.moving_screen is not None:
-            _put(self, "moving_screen", check_number("moving_screen", self.moving_screen, 0.0))
+            _put(
+                self,
+                "moving_screen",
+                check_number("moving_screen", self.moving_screen, 0.0, limit=MAGNITUDE_LIMIT),
+            )
         if not isinstance(self.solver, (str, Backend)):
             raise TypeError(
                 f"solver must be a backend name (str) or an mpc.backends.Backend, "
@@ -323,10 +340,18 @@ class SlackSettings:
     first_step_penalty: float = 10.0
 
     def __post_init__(self) -> None:
-        rho = check_number("slack_penalty", self.slack_penalty, 0.0, low_open=True)
+        rho = check_number(
+            "slack_penalty", self.slack_penalty, 0.0, low_open=True, limit=MAGNITUDE_LIMIT
+        )
         _put(self, "slack_penalty", rho)
-        _put(self, "slack_quadratic", check_number("slack_quadratic", self.slack_quadratic, 0.0))
-        first = check_number("first_step_penalty", self.first_step_penalty, 0.0, low_open=True)
+        _put(
+            self,
+            "slack_quadratic",
+            check_number("slack_quadratic", self.slack_quadratic, 0.0, limit=MAGNITUDE_LIMIT),
+        )
+        first = check_number(
+            "first_step_penalty", self.first_step_penalty, 0.0, low_open=True, limit=MAGNITUDE_LIMIT
+        )
         _put(self, "first_step_penalty", first)
 
 
@@ -349,7 +374,11 @@ class EscapeSettings:
     def __post_init__(self) -> None:
         if self.escape_steps is not None:
             _put(self, "escape_steps", check_int("escape_steps", self.escape_steps, 1))
-        _put(self, "escape_backoff", check_number("escape_backoff", self.escape_backoff, 0.0))
+        _put(
+            self,
+            "escape_backoff",
+            check_number("escape_backoff", self.escape_backoff, 0.0, limit=MAGNITUDE_LIMIT),
+        )
 
 
 class Grouped:

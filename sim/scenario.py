@@ -20,6 +20,7 @@ from sim.references import MAX_PERIOD, Lissajous, Waypoints
 from sim.scenarios.toml_writer import write_toml
 from sim.validation import (
     COORDINATE_LIMIT,
+    MAGNITUDE_LIMIT,
     WrongTypeError,
     check_array,
     check_int,
@@ -51,8 +52,19 @@ def _float_tuple(name: str, value, size: int) -> tuple[float, ...]:
     return tuple(float(v) for v in check_array(name, value, (size,)))
 
 
+def _limited_tuple(name: str, value, size: int) -> tuple[float, ...]:
+    """:func:`_float_tuple`, each entry within ±:data:`MAGNITUDE_LIMIT`."""
+    out = _float_tuple(name, value, size)
+    if max(map(abs, out)) > MAGNITUDE_LIMIT:
+        raise ValueError(
+            f"{name} must lie within +-MAGNITUDE_LIMIT = {MAGNITUDE_LIMIT:g} "
+            f"(sim.validation.MAGNITUDE_LIMIT), got {value!r}"
+        )
+    return out
+
+
 def _range(name: str, value) -> tuple[float, float]:
-    lo, hi = _float_tuple(name, value, 2)
+    lo, hi = _limited_tuple(name, value, 2)
     if not lo < hi:
         raise ValueError(f"{name} must be (low, high) with low < high, got {value!r}")
     return lo, hi
@@ -148,6 +160,8 @@ def _last_axis(name: str, value, size: int) -> NDArray[np.float64]:
         raise ValueError(message) from None
     if arr.shape[-1:] != (size,):
         raise ValueError(f"{name} must have shape (..., {size}), got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite, got {_short(np.asarray(value).tolist())}")
     return arr
 
 
@@ -288,10 +302,10 @@ class Scenario:
         obstacles.setflags(write=False)
         set_(self, "obstacles", obstacles)
 
-        set_(self, "dt", check_number("dt", self.dt, 0.0, low_open=True))
+        set_(self, "dt", check_number("dt", self.dt, 0.0, low_open=True, limit=MAGNITUDE_LIMIT))
         set_(self, "steps", check_int("steps", self.steps, 1, MAX_STEPS))
 
-        noise_std = _float_tuple("noise_std", self.noise_std, 3)
+        noise_std = _limited_tuple("noise_std", self.noise_std, 3)
         if min(noise_std) < 0:
             raise ValueError(f"noise_std must be >= 0 (standard deviations), got {noise_std!r}")
         set_(self, "noise_std", noise_std)

@@ -42,6 +42,7 @@ from sim.validation import (
 )
 
 __all__ = [
+    "MAX_STEP_INDEX",
     "Controller",
     "Result",
     "check_controller_scenario",
@@ -304,6 +305,11 @@ def info_summary(info: Mapping[str, ArrayLike]) -> dict[str, Any]:
     return out
 
 
+#: The largest step index a controller or reference is called with: k plus a horizon
+#: stays within numpy's int64.
+MAX_STEP_INDEX = 2**62
+
+
 def check_step(k: Any) -> int:
     """The step index ``k`` a controller is called with, as an int >= 0.
 
@@ -315,12 +321,16 @@ def check_step(k: Any) -> int:
     TypeError
         If ``k`` is not an int (a bool is refused).
     ValueError
-        If ``k`` < 0.
+        If ``k`` < 0 or ``k`` > :data:`MAX_STEP_INDEX`.
     """
     if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)):
         raise TypeError(f"k must be an int (the step index), got {type(k).__name__} {k!r}")
     if k < 0:
         raise ValueError(f"k must be an int >= 0 (the step index), got {k!r}")
+    if k > MAX_STEP_INDEX:
+        raise ValueError(
+            f"k must be <= 2**62 (the step index; sim.simulate.MAX_STEP_INDEX), got {k!r}"
+        )
     return int(k)
 
 
@@ -440,7 +450,9 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
     (the controllers' safety back-offs depend on it), ``v_range`` and ``w_range``. What
     a feedback controller does not depend on may differ: the start ``x0``, the run length
     ``steps`` (``course().replace(steps=100)`` runs a controller built for the 240-step
-    course) and the ``name``. The controller's own reference is also validated at every
+    course; a controller with a ``last_step`` attribute, the last step it is defined at,
+    e.g. a GPI policy of a finite horizon, refuses more steps than that) and the
+    ``name``. The controller's own reference is also validated at every
     step its horizon reads (:func:`check_reference_horizon`).
 
     Called by :func:`simulate` before the first step, and so by every run of
@@ -494,6 +506,7 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
         or not np.array_equal(ours[name], others[name])
     ]
     if not differ:
+        _check_last_step(controller, own, scenario)
         return
     raise ValueError(
         f"controller was built for scenario {own.name!r} (problem fingerprint "
@@ -503,6 +516,18 @@ def check_controller_scenario(controller: Any, scenario: Scenario) -> None:
         "gpi.solve_cached(scenario), sim.PController(scenario)) or run it on "
         "controller.scenario; only x0, steps and name may differ"
     )
+
+
+def _check_last_step(controller: Any, own: Scenario, scenario: Scenario) -> None:
+    """Refuse a run longer than the ``last_step`` the controller declares (if any)."""
+    last = getattr(controller, "last_step", None)
+    if isinstance(last, (int, np.integer)) and scenario.steps - 1 > last:
+        raise ValueError(
+            f"controller is defined up to step k = {last} (built for a run of {own.steps} "
+            f"steps of scenario {own.name!r}), but the run of scenario {scenario.name!r} has "
+            f"{scenario.steps} steps (k = 0..{scenario.steps - 1}): build the controller "
+            "for the run's steps (e.g. gpi.solve_cached(scenario), mpc.CEC(scenario))"
+        )
 
 
 def _checked_run(controller: Any, scenario: Any, seed: Any, noise: Any) -> tuple[int | None, bool]:

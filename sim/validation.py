@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "COORDINATE_LIMIT",
+    "MAGNITUDE_LIMIT",
     "WrongTypeError",
     "check_array",
     "check_bool",
@@ -44,6 +45,12 @@ _T = TypeVar("_T")
 #: taken for one outside because ``hypot`` overflowed) and a position at sub-micrometre
 #: resolution.
 COORDINATE_LIMIT = 1e9
+
+#: Largest magnitude of any other number a scenario or a controller's settings take (a
+#: time step, a noise deviation, a control limit, a weight, a back-off; 10^9 in its own
+#: unit): their products and squares stay far from overflow and within what the QP
+#: solvers accept (OSQP takes 10^30 for infinity).
+MAGNITUDE_LIMIT = 1e9
 
 
 class WrongTypeError(TypeError, ValueError):
@@ -136,6 +143,7 @@ def check_number(
     *,
     low_open: bool = False,
     high_open: bool = False,
+    limit: float | None = None,
 ) -> float:
     """``value`` as a finite float within the optional bounds.
 
@@ -147,6 +155,9 @@ def check_number(
         What was received: an int or float (Python or numpy); bools and strings are refused.
     low, high : float, optional
         Bounds; ``low_open`` / ``high_open`` exclude them.
+    limit : float, optional
+        The largest magnitude accepted (e.g. :data:`MAGNITUDE_LIMIT`), checked after the
+        bounds, with a message of its own.
     """
     text = f"{name} must be a finite number{_range_text(low, high, low_open, high_open)}"
     if isinstance(value, (bool, np.bool_, str, bytes)):
@@ -159,6 +170,13 @@ def check_number(
         raise ValueError(f"{text}, got {value!r}") from None
     if not within(out, low, high, low_open, high_open):
         raise ValueError(f"{text}, got {value!r}")
+    if limit is not None and abs(out) > limit:
+        name_of = "MAGNITUDE_LIMIT" if limit == MAGNITUDE_LIMIT else "the limit"
+        raise ValueError(
+            f"{name} must be at most {name_of} = {limit:g} in magnitude"
+            f"{' (sim.validation.MAGNITUDE_LIMIT)' if limit == MAGNITUDE_LIMIT else ''}, "
+            f"got {value!r}"
+        )
     return out
 
 
@@ -228,8 +246,11 @@ def check_weight_matrix(name: str, value: Any, definite: bool = True) -> NDArray
             f"{name} must be a (2, 2) matrix or (2,) diagonal, got shape {arr.shape}: "
             f"{np.asarray(value).tolist()}"
         )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    if not np.all(np.isfinite(arr)) or np.abs(arr).max() > MAGNITUDE_LIMIT:
+        raise ValueError(
+            f"{name} must be finite, its entries within +-MAGNITUDE_LIMIT = "
+            f"{MAGNITUDE_LIMIT:g} (sim.validation.MAGNITUDE_LIMIT), got {arr.tolist()}"
+        )
     if not np.allclose(arr, arr.T, rtol=1e-10, atol=1e-12):
         raise ValueError(f"{name} must be symmetric, got {arr.tolist()}")
     smallest = np.linalg.eigvalsh(arr).min()

@@ -103,8 +103,11 @@ def test_finite_policy_file_round_trip_and_steps_in_the_fingerprint(tmp_path):
     loaded = gpi.Policy.load(path, scenario)
     np.testing.assert_array_equal(loaded.values, policy.values)
     x = scenario.x0
-    for k in (0, 7, 8, 12):  # past the last step: the terminal slice
+    for k in (0, 7):
         np.testing.assert_array_equal(loaded(k, x), policy(k, x))
+    for k in (8, 12):  # past the last step it decides at: refused, not its terminal slice
+        with pytest.raises(ValueError, match=r"k must be <= 7: the policy was solved for a run"):
+            loaded(k, x)
     longer = scenario.replace(steps=9)
     assert gpi.mdp_fingerprint(longer) != gpi.mdp_fingerprint(scenario)
     with pytest.raises(gpi.ScenarioMismatchError):

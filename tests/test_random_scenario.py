@@ -96,9 +96,11 @@ def test_random_names_cannot_be_registered():
 @pytest.mark.parametrize(
     ("kwargs", "error", "message"),
     [
-        ({"seed": -1}, ValueError, "seed must be None or an int >= 0, got -1"),
+        ({"seed": -1}, ValueError, r"seed must be an int in \[0, 9223372036854775807\], got -1"),
         ({"seed": None}, TypeError, "seed must be an int >= 0, got None"),
-        ({"seed": 1.5}, TypeError, "seed must be None or an int >= 0, got 1.5"),
+        ({"seed": 1.5}, TypeError, r"seed must be an int in \[0, 9223372036854775807\], got 1.5"),
+        ({"seed": True}, TypeError, r"seed must be an int in \[0, 9223372036854775807\], got True"),
+        ({"seed": 2**63}, ValueError, r"seed must be an int in \[0, 9223372036854775807\]"),
         ({"seed": 1, "points": 3}, ValueError, r"points must be an int in \[4, 10\], got 3"),
         ({"seed": 1, "obstacles": 7}, ValueError, r"obstacles must be an int in \[0, 6\]"),
         ({"seed": 1, "speed": 0.0}, ValueError, "speed must be a finite number"),
@@ -110,6 +112,16 @@ def test_random_names_cannot_be_registered():
 def test_bad_options_raise_naming_them(kwargs, error, message):
     with pytest.raises(error, match=message):
         sim.random_scenario(**kwargs)
+
+
+@pytest.mark.parametrize("digits", ["9223372036854775808", "123456789012345678901", "9" * 400])
+def test_a_registry_seed_beyond_int64_is_refused_as_such(digits):
+    """Any number of digits gets the seed's message, not "unknown scenario"; every seed
+    random_scenario takes has a name the registry rebuilds."""
+    with pytest.raises(ValueError, match=r"must be <= 2\*\*63 - 1"):
+        sim.make_scenario(f"random-{digits}")
+    top = sim.random_scenario(2**63 - 1)
+    assert sim.make_scenario(top.name).fingerprint() == top.fingerprint()
 
 
 def test_options_are_taken():

@@ -175,7 +175,7 @@ BAD = [
     ('v_range = [1, 0]\n[reference]\ntype = "circle"\n', "v_range must be \\(low, high\\)"),
     ('steps = 1e999\n[reference]\ntype = "circle"\n', "steps must be an integer, got inf"),
     ('dt = 99999999999999999999999999999999999999999\n[reference]\ntype = "circle"\n',
-     None),  # a huge integer is a finite float (1e41) and a valid dt: no error
+     "dt must be at most MAGNITUDE_LIMIT"),  # a finite float (1e41), beyond the limit
     ('[reference]\ntype = "circle"\nradius = -2\n', "radius must be a finite number > 0, got -2"),
     ('[reference]\ntype = "circle"\nperiod = 1.5\n', "reference.period must be an integer"),
     ('[reference]\ntype = "circle"\nclockwise = 1\n', "reference.clockwise must be true or false"),

@@ -120,8 +120,11 @@ def test_an_open_path_is_compared_over_the_steps_the_run_and_the_horizon_read():
     sc = sim.Scenario(path, [], [-2.0, -2.0, 0.0], steps=60, name="open")
     assert sc.period is None
     cec = mpc.CEC(sc)
-    for steps in (10, 60, 200):  # shorter and longer runs of the same path
+    last = cec.last_step  # the steps its window validated: 60 and the allowance
+    for steps in (10, 60, last + 1):  # shorter and longer runs of the same path
         check_controller_scenario(cec, sc.replace(steps=steps))
+    with pytest.raises(ValueError, match=rf"controller is defined up to step k = {last} "):
+        check_controller_scenario(cec, sc.replace(steps=last + 2))  # up front, not mid-run
     bent = sim.Waypoints([[-2, -2], [2, -2], [2, 2], [-2, 2.5]], speed=0.3, dt=0.5, closed=False)
     with pytest.raises(ValueError, match="'open'.*'bent'.*their reference differ"):
         check_controller_scenario(cec, sc.replace(reference=bent, name="bent"))

@@ -31,6 +31,7 @@ from sim.simulate import Result, simulate
 from sim.validation import int_within
 
 __all__ = [
+    "MAX_WORKERS",
     "Executor",
     "RunRecord",
     "SeedRunner",
@@ -43,6 +44,9 @@ __all__ = [
 ]
 
 Factory = Callable[[], Callable]
+
+#: The most worker processes of one machine (more is a cluster's job: ``workers="ray"``).
+MAX_WORKERS = 1024
 
 _PICKLE_HINT = (
     "use a top-level function or a functools.partial of a class or top-level function; "
@@ -286,14 +290,21 @@ def check_seeds(seeds: Iterable[int]) -> tuple[int, ...]:
 
 
 def check_workers(workers: Any) -> int | str:
-    """``workers`` as 1 (None or 1), an int > 1, or "ray"."""
+    """``workers`` as 1 (None or 1), an int in (1, :data:`MAX_WORKERS`], or "ray"."""
     if workers is None:
         return 1
+    text = "workers must be None, an int >= 1 or 'ray'"
     if isinstance(workers, str):
         if workers != "ray":
-            raise ValueError(f"workers must be None, an int >= 1 or 'ray', got {workers!r}")
+            raise ValueError(f"{text}, got {workers!r}")
         return workers
-    return int_within(workers, 1, None, "workers must be None, an int >= 1 or 'ray'", TypeError)
+    workers = int_within(workers, 1, None, text, TypeError)
+    if workers > MAX_WORKERS:
+        raise ValueError(
+            f"workers must be at most MAX_WORKERS = {MAX_WORKERS} (sim.lab.runner.MAX_WORKERS; "
+            f"more is a cluster's job: workers='ray'), got {workers}"
+        )
+    return workers
 
 
 def check_picklable(what: str, obj: Any, workers: int | str) -> None:

@@ -56,12 +56,13 @@ from numpy.typing import NDArray
 from sim.model import wrap_angle
 from sim.references import Waypoints
 from sim.scenario import Scenario
-from sim.validation import check_bool, check_instance, check_int, check_number, check_seed
+from sim.validation import check_bool, check_instance, check_int, check_number
 
 __all__ = [
     "CLEARANCE",
     "GRID_STEP",
     "MAX_ATTEMPTS",
+    "MAX_SEED",
     "X0_CLEARANCE",
     "clearance_route_exists",
     "parse_random_name",
@@ -86,7 +87,9 @@ _START_ARC = 1.5  # no obstacle is centred on the first metres of the path, m
 _NEAR = CLEARANCE  # an obstacle's edge is at most this far from the path, m
 _MIN_CLEAR_SHARE = 0.5  # at least this share of the run's reference points is clear
 
-_NAME = re.compile(r"random-(0|[1-9]\d{0,18})(?:-(open|closed))?(?:-noise([12])x)?\Z")
+_NAME = re.compile(r"random-(0|[1-9][0-9]*)(?:-(open|closed))?(?:-noise([12])x)?\Z")
+#: The largest seed of a random scenario (the registry's names and numpy's int64).
+MAX_SEED = 2**63 - 1
 
 
 def parse_random_name(name: str) -> dict | None:
@@ -106,9 +109,11 @@ def parse_random_name(name: str) -> dict | None:
     match = _NAME.match(name) if isinstance(name, str) else None
     if match is None:
         return None
-    seed = int(match.group(1))
-    if seed > 2**63 - 1:
-        raise ValueError(f"the seed of scenario {name!r} must be <= 2**63 - 1, got {seed}")
+    digits = match.group(1)
+    if len(digits) > len(str(MAX_SEED)) or int(digits) > MAX_SEED:
+        shown = digits if len(digits) <= 40 else f"{digits[:20]}... ({len(digits)} digits)"
+        raise ValueError(f"the seed of scenario {name[:80]!r} must be <= 2**63 - 1, got {shown}")
+    seed = int(digits)
     shape, noise = match.group(2), match.group(3)
     return {
         "seed": seed,
@@ -307,7 +312,7 @@ def _checked_options(
     """:func:`random_scenario`'s options, validated, and the scenario's name."""
     if seed is None:
         raise TypeError("seed must be an int >= 0, got None")
-    seed = check_seed("seed", seed)
+    seed = check_int("seed", seed, 0, MAX_SEED)
     if closed is not None:
         closed = check_bool("closed", closed)
     if points is not None:
