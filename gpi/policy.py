@@ -43,7 +43,7 @@ from sim.safety import escape
 from sim.safety.escape import escape_margins, escape_sequences
 from sim.safety.fallback import Fallback
 from sim.scenario import Scenario
-from sim.simulate import check_step
+from sim.simulate import check_state, check_step
 from sim.validation import check_instance, check_int, check_number
 
 __all__ = [
@@ -471,9 +471,7 @@ class Policy:
                 f"k must be <= {last}: the policy was solved for a run of {last + 1} steps "
                 f"of scenario {self.scenario.name!r} (solve it for the run's steps), got {k}"
             )
-        x = np.asarray(x, dtype=float)
-        if x.shape != (3,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"x must be 3 finite numbers, got {x!r}")
+        x = check_state(x)
         if not self.lookahead:
             u = self.grid_action(k, x)
             clearance = float(self._clearance(step(x, u, self.scenario.dt)[:2], k + 1))

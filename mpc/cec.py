@@ -31,6 +31,7 @@ from mpc.window import ReferenceWindow
 from sim.safety.backoff import first_backoff, position_std
 from sim.safety.escape import escape_sequences
 from sim.scenario import Scenario, course
+from sim.simulate import check_state
 from sim.validation import check_instance
 
 __all__ = ["CEC"]
@@ -426,9 +427,7 @@ class CEC:
         iterations (:func:`mpc.sqp.run`), then the guard's ordered fallback chain
         (:meth:`mpc.guard.Guard.choose`, the escape check, the last finite check).
         """
-        x = np.asarray(x, dtype=float)
-        if x.shape != (3,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"x must be 3 finite numbers (px, py, theta), got {x.tolist()!r}")
+        x = check_state(x)
         k = self.window.check_step(k)
         N = self.settings.cost.horizon
         qp, guard = self._full[0], self.guard

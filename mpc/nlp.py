@@ -31,6 +31,7 @@ from mpc.window import ReferenceWindow
 from sim.model import step, wrap_angle
 from sim.safety.backoff import first_backoff, noise_margins
 from sim.scenario import Scenario, course
+from sim.simulate import check_state
 from sim.validation import check_instance, check_int, check_number
 
 __all__ = ["NLP", "NLPPlan", "NLPSettings"]
@@ -496,9 +497,7 @@ class NLP:
 
     def __call__(self, k: int, x: ArrayLike) -> NDArray[np.float64]:
         """The control for step ``k`` at state ``x``: shape (2,), finite, within limits."""
-        x = np.asarray(x, dtype=float)
-        if x.shape != (3,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"x must be 3 finite numbers, got {x!r}")
+        x = check_state(x)
         k = self.window.check_step(k)
         T = self.horizon
         refs = self.scenario.references(k + self._offsets)  # r_{k+1} ... r_{k+T}

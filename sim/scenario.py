@@ -34,6 +34,7 @@ __all__ = [
     "MAX_OBSTACLES",
     "MAX_PERIOD",
     "MAX_STEPS",
+    "MAX_STEP_INDEX",
     "REFERENCE_HORIZON_ALLOWANCE",
     "Scenario",
     "check_reference_values",
@@ -171,12 +172,19 @@ def _short(value) -> str:
 
 
 def _steps_of(k) -> NDArray[np.int64]:
-    """``k`` as an integer array of step indices (TypeError naming it otherwise)."""
+    """``k`` as an integer array of step indices in [0, 2**62] (TypeError or ValueError
+    naming it otherwise)."""
     k_arr = np.asarray(k)
     if k_arr.dtype.kind not in "iu" or isinstance(k, (bool, np.bool_)):
         raise TypeError(f"k must be an int or an integer array (step indices), got {k!r}")
+    if k_arr.size and (k_arr.min() < 0 or k_arr.max() > MAX_STEP_INDEX):
+        raise ValueError(f"k must be step indices in [0, 2**62], got {_short(k)}")
     return k_arr.astype(np.int64, copy=False)
 
+
+#: Largest step index a controller, a reference's table or the obstacles are asked for:
+#: k plus a horizon stays within numpy's int64.
+MAX_STEP_INDEX = 2**62
 
 #: Largest ``steps`` accepted: a run keeps all of its states, so a bound keeps a typo from
 #: becoming a MemoryError (10^6 steps are 40 MB of states, controls and references). A

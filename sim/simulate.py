@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim.model import step, wrap_angle
 from sim.scenario import (
+    MAX_STEP_INDEX,
     MAX_STEPS,
     REFERENCE_HORIZON_ALLOWANCE,
     Scenario,
@@ -47,6 +48,7 @@ __all__ = [
     "Result",
     "check_controller_scenario",
     "check_reference_horizon",
+    "check_state",
     "check_step",
     "info_summary",
     "simulate",
@@ -305,9 +307,6 @@ def info_summary(info: Mapping[str, ArrayLike]) -> dict[str, Any]:
     return out
 
 
-#: The largest step index a controller or reference is called with: k plus a horizon
-#: stays within numpy's int64.
-MAX_STEP_INDEX = 2**62
 
 
 def check_step(k: Any) -> int:
@@ -332,6 +331,24 @@ def check_step(k: Any) -> int:
             f"k must be <= 2**62 (the step index; sim.simulate.MAX_STEP_INDEX), got {k!r}"
         )
     return int(k)
+
+
+def check_state(x: Any) -> NDArray[np.float64]:
+    """The state ``x`` a controller is called with, as a (3,) float array (px, py, theta).
+
+    Raises
+    ------
+    TypeError
+        If ``x`` is not numbers (a string, None, bools, objects).
+    ValueError
+        If it is not 3 finite numbers.
+    """
+    arr = float_array(x)
+    if arr is None:
+        raise WrongTypeError(f"x must be 3 finite numbers (px, py, theta), got {x!r}")
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"x must be 3 finite numbers (px, py, theta), got {arr.tolist()!r}")
+    return arr
 
 
 def _horizon_of(controller: Any) -> int:

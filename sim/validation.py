@@ -61,6 +61,16 @@ class WrongTypeError(TypeError, ValueError):
     """
 
 
+def _holds_bool(value: Any) -> bool:
+    """Whether the (nested) list or tuple ``value`` holds a bool, which ``np.asarray``
+    would silently turn into 0 or 1 beside numbers."""
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(_holds_bool(v) for v in value)
+    return False
+
+
 def float_array(value: Any, copy: bool = True) -> NDArray[np.float64] | None:
     """``value`` as a float array, or None when it is not numbers (ints or floats).
 
@@ -72,7 +82,7 @@ def float_array(value: Any, copy: bool = True) -> NDArray[np.float64] | None:
         raw = np.asarray(value)
     except (TypeError, ValueError, RecursionError, OverflowError):
         return None
-    if raw.dtype.kind not in "iuf":
+    if raw.dtype.kind not in "iuf" or _holds_bool(value):
         return None
     return raw.astype(float, copy=copy)
 
@@ -209,7 +219,7 @@ def check_array(
         raw = np.asarray(value)
     except (TypeError, ValueError):
         raise ValueError(f"{text}, got {value!r}") from None
-    if raw.dtype.kind not in "iuf" and raw.size:
+    if (raw.dtype.kind not in "iuf" and raw.size) or _holds_bool(value):
         raise WrongTypeError(f"{text} of numbers, got {_short(value)}")
     arr = raw.astype(float)
     if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):

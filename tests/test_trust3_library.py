@@ -181,3 +181,31 @@ def test_non_finite_positions_and_controls_are_refused(method):
     name = "u" if method == "clip_control" else "p"
     with pytest.raises(ValueError, match=rf"{name} must be finite, got \[nan, 0\.0\]"):
         getattr(COURSE, method)([math.nan, 0.0])
+
+
+@pytest.mark.parametrize("x", ["abc", None, [1.0, 2.0], [True, 0.0, 0.0], [math.nan, 0.0, 0.0]])
+@pytest.mark.parametrize("make", [mpc.CEC, sim.PController])
+def test_a_bad_state_names_x_for_every_controller(make, x):
+    with pytest.raises(ValueError, match=r"x must be 3 finite numbers \(px, py, theta\), got"):
+        make(COURSE)(0, x)
+
+
+@pytest.mark.parametrize(
+    ("make", "name"),
+    [
+        (lambda: COURSE.replace(x0=(True, 0.5, 0.0)), "x0"),
+        (lambda: COURSE.replace(obstacles=[[1.0, True, 0.5]]), "obstacles"),
+        (lambda: sim.LinearPath(start=(True, 0.0), velocity=(0.1, 0.0)), "start"),
+    ],
+)
+def test_bools_among_numbers_are_refused(make, name):
+    with pytest.raises(TypeError, match=rf"{name} must be an array of shape .* of numbers"):
+        make()
+
+
+def test_negative_steps_are_refused_by_the_geometry():
+    moving = sim.make_scenario("crossing")
+    with pytest.raises(ValueError, match=r"k must be step indices in \[0, 2\*\*62\], got -1"):
+        moving.obstacles_at(-1)
+    with pytest.raises(ValueError, match=r"k must be step indices"):
+        COURSE.clearance([0.0, 0.0], k=[0, -3])

@@ -6,8 +6,8 @@ import numpy as np
 
 from sim.model import wrap_angle
 from sim.scenario import Scenario, course
-from sim.simulate import check_step
-from sim.validation import WrongTypeError, check_number, float_array
+from sim.simulate import check_state, check_step
+from sim.validation import check_number
 
 __all__ = ["PController"]
 
@@ -49,11 +49,7 @@ class PController:
 
     def __call__(self, k: int, x: np.ndarray) -> np.ndarray:
         k = check_step(k)
-        x = float_array(x)
-        if x is None:
-            raise WrongTypeError(f"x must be 3 finite numbers (px, py, theta), got {x!r}")
-        if x.shape != (3,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"x must be 3 finite numbers (px, py, theta), got {x.tolist()!r}")
+        x = check_state(x)
         ref = self.scenario.references(k)
         if not np.all(np.isfinite(ref)):
             raise ValueError(
