@@ -42,6 +42,7 @@ from sim.lab.cli import (
     add_scenario_argument,
     add_steps_option,
     blame,
+    blame_policy_file,
     controller_name,
     int_in,
     output_dir,
@@ -54,17 +55,27 @@ from sim.lab.cli import (
 from sim.lab.evaluation import table
 
 COURSE_STEPS = 240
+#: The files of ``--out`` read or written by name (the worst runs' plots are new names).
+OUT_FILES = (
+    "runs.csv", "runs.meta.json", "runs.sessions.jsonl", "runs.lock", "report.md",
+    "summary.json", "min_clearance.png",
+)  # fmt: skip
 
 
-def make_factory(solver: str, scenario: sim.Scenario, policy_file: Path | None) -> Callable:
-    """A picklable factory of the controller ``solver`` of :mod:`sim.lab.controllers`."""
+def make_factory(
+    solver: str, scenario: sim.Scenario, policy_file: Path | None, progress: bool = True
+) -> Callable:
+    """A picklable factory of the controller ``solver`` of :mod:`sim.lab.controllers`;
+    ``progress``: show the GPI solve's progress bar (``--no-progress`` hides it)."""
     if solver == "gpi":
-        return catalogue.controller_factory(
-            "gpi",
-            scenario,
-            path=policy_file,
-            report=lambda line: print(f"gpi: {line}", file=sys.stderr),
-        )
+        with blame_policy_file():
+            return catalogue.controller_factory(
+                "gpi",
+                scenario,
+                path=policy_file,
+                report=lambda line: print(f"gpi: {line}", file=sys.stderr),
+                progress=progress,
+            )
     with blame("--solver", solver):
         factory = catalogue.controller_factory(solver, scenario)
         factory()  # a bad backend or a missing dependency shows now, not in a worker
@@ -84,12 +95,17 @@ def replay_command(args: argparse.Namespace, seed: int) -> str:
 
 
 def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """Refuse options the chosen solver does not use and a seed range beyond :data:`MAX_SEED`,
-    so that every call that runs can print replay commands that work."""
+    """Refuse options the chosen solver does not use, files in ``--out`` that are not
+    regular files, and a seed range beyond :data:`MAX_SEED` (so that every call that runs
+    can print replay commands that work)."""
     if args.policy_file is not None and args.solver != "gpi":
         parser.error(
             f"argument --policy-file: only used with --solver gpi, got --solver {args.solver}"
         )
+    for name in OUT_FILES:  # a FIFO blocks the call that opens it, a device never ends
+        file = args.out / name
+        if file.exists() and not file.is_file():
+            parser.error(f"argument --out: {str(file)!r} exists and is not a regular file")
     last = args.seed_start + args.runs - 1
     if last > MAX_SEED:
         parser.error(
@@ -207,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     check_options(parser, args)
 
     scenario = scenario_from_args(args)
-    factory = make_factory(args.solver, scenario, args.policy_file)
+    factory = make_factory(args.solver, scenario, args.policy_file, not args.no_progress)
     csv_path = args.out / "runs.csv"
     created = not args.out.exists()
     args.out.mkdir(parents=True, exist_ok=True)

@@ -5,15 +5,16 @@ controller), sqp (``mpc.CEC``), cvxpy (``mpc.CEC(solver="cvxpy")``), gpi (``gpi.
 and nlp (``mpc.NLP``, CasADi + IPOPT), or any CEC backend name (``daqp``, ...) — on the
 same noise seeds through :func:`sim.evaluate_many`, prints a markdown table, and saves a box
 plot of the errors, a bar chart of the time per control step, the table, JSON and the
-per-seed CSV in ``--out``. A controller whose optional dependency is not installed is
-skipped with the install hint.
+per-seed CSV in ``--out`` (required: nothing is written to the working folder unless
+asked). A controller whose optional dependency is not installed is skipped with the
+install hint.
 
 Examples
 --------
-    python examples/compare.py --seeds 100 --workers 2
+    python examples/compare.py --seeds 100 --workers 2 --out /tmp/cmp
     python examples/compare.py --controllers p,nlp --seeds 10 --steps 120 --out /tmp/cmp
-    python examples/compare.py --scenario narrow-gap --controllers sqp,gpi --seeds 20
-    RAY_ADDRESS=auto python examples/compare.py --seeds 1000 --workers ray
+    python examples/compare.py --scenario narrow-gap --controllers sqp,gpi --seeds 20 --out /tmp/gap
+    RAY_ADDRESS=auto python examples/compare.py --seeds 1000 --workers ray --out /tmp/cmp
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from sim.lab.cli import (
     add_policy_options,
     add_run_options,
     add_scenario_argument,
+    blame_policy_file,
     controller_names,
     int_in,
     one_line,
@@ -40,6 +42,7 @@ from sim.lab.cli import (
     run_main,
     scenario_from_args,
 )
+from sim.lab.evaluation import jsonable
 
 #: The default --controllers; any name of sim.lab.controllers works.
 CONTROLLERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
@@ -62,13 +65,14 @@ def make_factory(
         message says which).
     """
     if name == "gpi":
-        return catalogue.controller_factory(
-            name,
-            scenario,
-            path=policy_path,
-            use_cache=not no_cache,
-            report=lambda line: print(f"gpi: {line}", file=sys.stderr),
-        )
+        with blame_policy_file():
+            return catalogue.controller_factory(
+                name,
+                scenario,
+                path=policy_path,
+                use_cache=not no_cache,
+                report=lambda line: print(f"gpi: {line}", file=sys.stderr),
+            )
     from mpc import SolverNotFound
 
     factory = catalogue.controller_factory(name, scenario)
@@ -94,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         f"default: {','.join(CONTROLLERS)})",
     )
     add_run_options(parser, seeds=20)
-    parser.add_argument("--out", type=output_dir, default=Path("compare_out"), help="output folder")
+    parser.add_argument("--out", type=output_dir, required=True, help="output folder")
     add_policy_options(parser)
     parser.add_argument(
         "--cvxpy-seeds",
@@ -105,8 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
-    if args.policy_file is not None and "gpi" not in args.controllers:
-        parser.error("argument --policy-file: only used with the gpi controller")
+    given = {"--policy-file": args.policy_file is not None, "--no-cache": args.no_cache}
+    for option in (o for o, on in given.items() if on and "gpi" not in args.controllers):
+        parser.error(f"argument {option}: only used with the gpi controller")
     scenario = scenario_from_args(args)
 
     factories: dict[str, Callable] = {}
@@ -148,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         "skipped": skipped,
         "evaluations": {name: ev.to_dict() for name, ev in evaluations.items()},
     }
-    (out / "compare.json").write_text(json.dumps(payload, indent=1) + "\n")
+    (out / "compare.json").write_text(json.dumps(jsonable(payload), indent=1) + "\n")
     sim.write_csv(evaluations.values(), out / "compare.csv")
     sim.plot.plot_error_boxes(evaluations).savefig(out / "errors.png", dpi=110)
     sim.plot.plot_timing(evaluations).savefig(out / "ms_per_step.png", dpi=110)

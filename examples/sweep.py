@@ -7,15 +7,20 @@ Every (parameter pair, seed) run goes through :func:`sim.evaluate_many`, so with
 
 Examples
 --------
-    python examples/sweep.py                                    # CEC: horizon x q
-    python examples/sweep.py --grid horizon=5,8,12,16 --grid Q_scale=0.5,1,2,4 --workers 2
-    python examples/sweep.py --controller nlp --grid horizon=5,9,13 --grid gamma=0.6,0.9
-    python examples/sweep.py --controller p --grid k_v=0.3,0.55,0.8 --grid k_w=0.5,1,1.5
-    RAY_ADDRESS=auto python examples/sweep.py --seeds 100 --workers ray
+    python examples/sweep.py --out /tmp/sweep                   # CEC: horizon x q
+    python examples/sweep.py --grid horizon=5,8,12,16 --grid Q_scale=0.5,1,2,4 --workers 2 \
+        --out /tmp/sweep-q
+    python examples/sweep.py --controller nlp --grid horizon=5,9,13 --grid gamma=0.6,0.9 \
+        --out /tmp/sweep-nlp
+    python examples/sweep.py --controller p --grid k_v=0.3,0.55,0.8 --grid k_w=0.5,1,1.5 \
+        --out /tmp/sweep-p
+    RAY_ADDRESS=auto python examples/sweep.py --seeds 100 --workers ray --out /tmp/sweep
 
-A parameter named ``<name>_scale`` multiplies the controller's default ``<name>`` (for
-example ``Q_scale=2`` doubles the default position weight). Every grid point's controller
-is built once before any run, so a value the controller refuses is reported at once.
+``--out`` is required: nothing is written to the working folder unless asked. A parameter
+named ``<name>_scale`` multiplies the controller's default ``<name>`` (for example
+``Q_scale=2`` doubles the default position weight), so it cannot be swept together with
+``<name>``. Every grid point's controller is built once before any run, so a value the
+controller refuses (out of its settings' range: ``q=1e308``) is reported at once.
 """
 
 from __future__ import annotations
@@ -28,7 +33,6 @@ import math
 import sys
 from collections.abc import Callable
 from functools import partial
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,6 +47,8 @@ from sim.lab.cli import (
     blame,
     controller_name,
     output_dir,
+    parse_float,
+    parse_int,
     parse_workers,
     run_main,
     scenario_from_args,
@@ -97,7 +103,8 @@ def parse_axis(text: str) -> tuple[str, list]:
     """``--grid``: ``"name=v1,v2,..."`` to (name, values); finite, distinct numbers.
 
     A value written without a decimal point or exponent stays an int (``5`` but not
-    ``5.0``), so a float where an int is required is refused by the controller.
+    ``5.0``), so a float where an int is required is refused by the controller. Numbers
+    are ASCII (:func:`sim.lab.cli.parse_float`: no ``_``, no other script's digits).
     """
     name, sep, values = text.partition("=")
     name = name.strip()
@@ -106,18 +113,32 @@ def parse_axis(text: str) -> tuple[str, list]:
     out: list = []
     for v in values.split(","):
         v = v.strip()
-        try:
-            num = float(v)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: not a number: {v!r} in {text!r}") from None
+        num = parse_float(v)
+        if num is None:
+            raise argparse.ArgumentTypeError(f"{name}: not a number: {v!r} in {text!r}")
         if not math.isfinite(num):
             raise argparse.ArgumentTypeError(f"{name}: values must be finite, got {v!r}")
-        is_int = v.lstrip("+-").isdigit()
-        out.append(int(v) if is_int else num)
+        whole = parse_int(v)  # ASCII digits only: "٣" and "1_0" were refused above
+        out.append(num if whole is None else whole)
     dupes = sorted({v for v in out if out.count(v) > 1})
     if dupes:
         raise argparse.ArgumentTypeError(f"{name}: values must be distinct, got {dupes} twice")
     return name, out
+
+
+def scale_conflict(first: str, second: str) -> str | None:
+    """Why the axes ``first`` and ``second`` cannot be swept together, or None.
+
+    ``<name>_scale`` sets ``<name>`` (a multiple of its default): with ``<name>`` on the
+    other axis, one would silently override the other.
+    """
+    for scale, other in ((first, second), (second, first)):
+        if scale == f"{other}_scale":
+            return (
+                f"{scale} sets {other} (a multiple of its default), which the other axis sets "
+                f"too: sweep one of {other} and {scale}"
+            )
+    return None
 
 
 def parameter_defaults(cls: type) -> dict[str, Any]:
@@ -153,7 +174,8 @@ def resolve_params(cls: type, params: dict) -> dict:
             base = defaults[base_name]
             if base is None or isinstance(base, str):
                 raise ValueError(f"{cls.__name__}.{base_name} has no numeric default to scale")
-            out[base_name] = value * np.asarray(base, dtype=float)
+            with np.errstate(over="ignore"):  # an overflow to inf: refused by the controller
+                out[base_name] = value * np.asarray(base, dtype=float)
         else:
             if key not in defaults:
                 raise ValueError(
@@ -205,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     add_seeds_option(parser, 10, "noise seeds 0..N-1 (default 10)")
     add_steps_option(parser)
     parser.add_argument("--workers", type=parse_workers, default=None, help="1, an int, or 'ray'")
-    parser.add_argument("--out", type=output_dir, default=Path("sweep_out"), help="output folder")
+    parser.add_argument("--out", type=output_dir, required=True, help="output folder")
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
     cls = controller_class(args.controller)
@@ -216,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"argument --grid: give exactly two axes, got {len(axes)}")
     if axes[0][0] == axes[1][0]:
         parser.error(f"argument --grid: the two axes must differ, got {axes[0][0]!r} twice")
+    if message := scale_conflict(axes[0][0], axes[1][0]):
+        parser.error(f"argument --grid: {message}")
     scenario = scenario_from_args(args)
     grid = grid_factories(cls, scenario, axes, controller_defaults(args.controller))
 

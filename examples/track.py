@@ -24,6 +24,7 @@ from sim.lab.cli import (
     add_scenario_argument,
     add_steps_option,
     blame,
+    blame_policy_file,
     controller_name,
     gif_file,
     parse_seed,
@@ -48,7 +49,9 @@ def make_controller(
     if solver == "gpi":
         notes: list[str] = []
         options = {"path": policy_path, "use_cache": not no_cache, "report": notes.append}
-        return catalogue.make_controller(solver, scenario, **options), notes[-1]
+        with blame_policy_file():
+            controller = catalogue.make_controller(solver, scenario, **options)
+        return controller, notes[-1]
     with blame("--solver", solver):
         controller = catalogue.make_controller(solver, scenario)
     return controller, catalogue.controller_spec(solver).description
@@ -86,10 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     add_policy_options(parser, metavar="FILE.npz")
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
-    if args.policy_file is not None and args.solver != "gpi":
-        parser.error(
-            f"argument --policy-file: only used with --solver gpi, got --solver {args.solver}"
-        )
+    given = {"--policy-file": args.policy_file is not None, "--no-cache": args.no_cache}
+    for option in (o for o, on in given.items() if on and args.solver != "gpi"):
+        parser.error(f"argument {option}: only used with --solver gpi, got --solver {args.solver}")
     if args.plot is not None and args.gif is not None and args.plot.resolve() == args.gif.resolve():
         parser.error(f"argument --gif: the same file as --plot: {str(args.gif)!r}")
 

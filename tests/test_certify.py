@@ -26,6 +26,7 @@ from sim.lab.certify import (
     clopper_pearson,
     metadata_path,
 )
+from sim.lab.cli import max_workers
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = sim.course().replace(steps=20)
@@ -302,7 +303,7 @@ def certify_script():
     ("args", "message"),
     [
         (["--runs", "0"], "argument --runs: must be an int in [1, 1000000], got '0'"),
-        (["--workers", "x"], "argument --workers: must be an int in [1, 1024] or 'ray', got 'x'"),
+        (["--workers", "x"], f"argument --workers: must be an int in [1, {max_workers()}] ("),
         (["--solver", "lqr"], "argument --solver: must be one of "),
         (["--scenario", "moon"], "argument --scenario: unknown scenario 'moon'; registered:"),
         (["--steps", "-3"], "argument --steps: must be an int in [1, 1000000], got '-3'"),

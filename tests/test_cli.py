@@ -21,7 +21,13 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 
 
+#: The scripts whose ``--out`` is required: the cases give one (never created: they fail).
+NEEDS_OUT = ("compare", "sweep")
+
+
 def run(script: str, *args: str, cwd: Path) -> subprocess.CompletedProcess:
+    if script in NEEDS_OUT and "--out" not in args:
+        args = (*args, "--out", "out")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
     env.pop("SAFE_TRACKING_TRACEBACK", None)
     return subprocess.run(

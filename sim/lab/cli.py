@@ -22,15 +22,20 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import math
 import os
+import re
+import shutil
+import stat
 import sys
+import tempfile
+import zipfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
 from sim.scenario import MAX_STEPS, Scenario, course
-from sim.validation import check_writable_folder
 
 __all__ = [
     "EXIT_USAGE",
@@ -43,6 +48,8 @@ __all__ = [
     "add_seeds_option",
     "add_steps_option",
     "blame",
+    "blame_policy_file",
+    "check_folder",
     "check_output_dir",
     "check_output_file",
     "controller_name",
@@ -53,9 +60,13 @@ __all__ = [
     "gif_file",
     "int_in",
     "json_file",
+    "max_workers",
     "one_line",
     "output_dir",
     "output_file",
+    "parse_float",
+    "parse_int",
+    "parse_processes",
     "parse_scenario",
     "parse_seed",
     "parse_steps",
@@ -63,6 +74,7 @@ __all__ = [
     "plot_file",
     "policy_file",
     "print_error",
+    "read_input_file",
     "run_main",
     "scenario_from_args",
     "scenario_listing",
@@ -136,16 +148,45 @@ def blame(option: str, value: Any = None) -> Iterator[None]:
 
 
 # ------------------------------------------------------------------------ numbers
+#: What :func:`parse_int` takes: ASCII decimal digits, an optional sign.
+_INT_TEXT = re.compile(r"[+-]?[0-9]+")
+
+
+def parse_int(text: str) -> int | None:
+    """``text`` as an int, or None unless it is ASCII decimal digits with an optional sign.
+
+    Surrounding whitespace is ignored. ``int()`` alone also takes ``1_000``, non-ASCII
+    digits (``"٣"`` is 3) and more digits than Python converts (4300): all refused here.
+    """
+    stripped = text.strip()
+    if not _INT_TEXT.fullmatch(stripped):
+        return None
+    try:
+        return int(stripped, 10)
+    except ValueError:  # beyond sys.get_int_max_str_digits()
+        return None
+
+
+def parse_float(text: str) -> float | None:
+    """``text`` as a float (``nan`` and ``inf`` too), or None unless it is ASCII without
+    ``_`` (``float()`` alone also takes ``"1_0"`` and ``"٣"``)."""
+    stripped = text.strip()
+    if not stripped.isascii() or "_" in stripped:
+        return None
+    try:
+        return float(stripped)
+    except ValueError:
+        return None
+
+
 def int_in(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
-    """An argparse type: an int in [minimum, maximum] (decimal digits only)."""
+    """An argparse type: an int in [minimum, maximum] (ASCII decimal digits only,
+    :func:`parse_int`)."""
     bounded = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
 
     def parse(text: str) -> int:
-        try:
-            value = int(text.strip(), 10)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an int {bounded}, got {text!r}") from None
-        if value < minimum or (maximum is not None and value > maximum):
+        value = parse_int(text)
+        if value is None or value < minimum or (maximum is not None and value > maximum):
             raise argparse.ArgumentTypeError(f"must be an int {bounded}, got {text!r}")
         return value
 
@@ -162,8 +203,8 @@ def float_in(
 ) -> Callable[[str], float]:
     """An argparse type: a finite float in [minimum, maximum] (``open_*``: bound excluded).
 
-    ``nan``, ``inf`` and text that is not a number are refused, as are values outside the
-    bounds (None: unbounded on that side).
+    ``nan``, ``inf`` and text that is not a number (non-ASCII digits and ``_`` included)
+    are refused, as are values outside the bounds (None: unbounded on that side).
     """
     parts = []
     if minimum is not None:
@@ -173,10 +214,9 @@ def float_in(
     bounded = "a finite number" + (" " + " and ".join(parts) if parts else "")
 
     def parse(text: str) -> float:
-        try:
-            value = float(text.strip())
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be {bounded}, got {text!r}") from None
+        value = parse_float(text)
+        if value is None:
+            raise argparse.ArgumentTypeError(f"must be {bounded}, got {text!r}")
         low_ok = minimum is None or (value > minimum if open_min else value >= minimum)
         high_ok = maximum is None or (value < maximum if open_max else value <= maximum)
         if not (math.isfinite(value) and low_ok and high_ok):
@@ -194,16 +234,36 @@ parse_steps = int_in(1, MAX_STEPS)
 parse_steps.__doc__ = f"``--steps``: an int in [1, {MAX_STEPS}] (:data:`sim.scenario.MAX_STEPS`)."
 
 
+def max_workers() -> int:
+    """The most processes ``--workers`` takes: 4 x ``os.cpu_count()`` (at least 4).
+
+    More only queue on the cores and cost a process start each.
+    """
+    return 4 * max(os.cpu_count() or 1, 1)
+
+
+def _workers_range() -> str:
+    return f"in [1, {max_workers()}] (4 x the {max(os.cpu_count() or 1, 1)} CPUs)"
+
+
+def parse_processes(text: str) -> int:
+    """``--workers`` of a script without Ray: an int in [1, :func:`max_workers`]."""
+    value = parse_int(text)
+    if value is None or not 1 <= value <= max_workers():
+        raise argparse.ArgumentTypeError(f"must be an int {_workers_range()}, got {text!r}")
+    return value
+
+
 def parse_workers(text: str) -> int | str | None:
-    """``--workers``: an int >= 1 or ``"ray"``; returns None for 1 (in-process)."""
+    """``--workers``: an int in [1, :func:`max_workers`] or ``"ray"``; returns None for 1
+    (in-process)."""
     if text.strip() == "ray":
         return "ray"
-    try:
-        value = int(text.strip(), 10)
-    except ValueError:
-        value = 0
-    if not 1 <= value <= 1024:
-        raise argparse.ArgumentTypeError(f"must be an int in [1, 1024] or 'ray', got {text!r}")
+    value = parse_int(text)
+    if value is None or not 1 <= value <= max_workers():
+        raise argparse.ArgumentTypeError(
+            f"must be an int {_workers_range()} or 'ray', got {text!r}"
+        )
     return None if value == 1 else value
 
 
@@ -215,7 +275,8 @@ def check_output_file(path: str | os.PathLike, formats: Iterable[str], what: str
     ------
     ValueError
         If the path is empty or a folder, its extension is missing or not in ``formats``,
-        its folder does not exist or is not writable, or the file exists read-only.
+        its folder does not exist or is not writable, or the file exists read-only or is
+        not a regular file (a FIFO, a device).
     """
     text = os.fspath(path)
     what = what or repr(text)
@@ -234,10 +295,39 @@ def check_output_file(path: str | os.PathLike, formats: Iterable[str], what: str
         raise ValueError(
             f"{what}: .{suffix} is not a format that can be written; use one of {choices}"
         )
-    check_writable_folder(path.parent, what)
-    if path.exists() and not os.access(path, os.W_OK):
-        raise ValueError(f"{what}: file exists and is not writable")
+    check_folder(path.parent, what)
+    if path.exists():
+        mode = path.stat().st_mode
+        if not stat.S_ISREG(mode):  # writing a FIFO blocks, a device is not a result
+            raise ValueError(f"{what} exists and is {_file_kind(mode)}, not a regular file")
+        if not os.access(path, os.W_OK):
+            raise ValueError(f"{what}: file exists and is not writable")
     return path
+
+
+#: The errors of creating a file that say why it cannot be written (an ``ENOENT`` from a
+#: folder such as /proc says nothing useful).
+_WRITE_ERRORS = frozenset({errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT})
+
+
+def check_folder(folder: Path, what: str) -> None:
+    """Raise ValueError unless ``folder`` exists, is a folder, and a file can be created in it.
+
+    The message names ``what`` (the option's value, already quoted) once, then the folder.
+    The check creates and deletes a temporary file (``os.access`` says yes to root even on
+    a read-only file system).
+    """
+    shown = repr(str(folder))
+    if not folder.exists():
+        raise ValueError(f"{what}: the folder {shown} does not exist")
+    if not folder.is_dir():
+        raise ValueError(f"{what}: {shown} is not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        reason = f" ({exc.strerror})" if exc.errno in _WRITE_ERRORS and exc.strerror else ""
+        raise ValueError(f"{what}: cannot create a file in the folder {shown}{reason}") from None
 
 
 def check_output_dir(path: str | os.PathLike, what: str = "") -> Path:
@@ -250,14 +340,12 @@ def check_output_dir(path: str | os.PathLike, what: str = "") -> Path:
     if path.exists():
         if not path.is_dir():
             raise ValueError(f"{what} exists and is not a folder")
-        check_writable_folder(path, what)
+        check_folder(path, what)
         return path
     ancestor = path.parent
     while not ancestor.exists() and ancestor != ancestor.parent:
         ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise ValueError(f"{what}: {str(ancestor)!r} is not a folder, cannot create {text!r} in it")
-    check_writable_folder(ancestor, what)
+    check_folder(ancestor, what)
     return path
 
 
@@ -286,14 +374,40 @@ def output_file(formats: Iterable[str] | Callable[[], Iterable[str]], name: str 
     return _as_type(check, name)
 
 
+def _pgf_tex() -> str | None:
+    """The TeX system matplotlib's .pgf writer runs (``rcParams["pgf.texsystem"]``,
+    xelatex by default) when it is not installed, else None."""
+    import matplotlib
+
+    tex = matplotlib.rcParams["pgf.texsystem"]
+    return None if shutil.which(tex) else tex
+
+
 def _figure_formats() -> list[str]:
+    """The extensions matplotlib writes here: Agg's, but .avif (no codec) and .pgf when its
+    TeX system is not installed (:func:`_pgf_tex`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    return [f for f in FigureCanvasAgg.get_supported_filetypes() if f != "avif"]
+    skip = {"avif"} | ({"pgf"} if _pgf_tex() else set())
+    return [f for f in FigureCanvasAgg.get_supported_filetypes() if f not in skip]
 
 
-#: ``--plot FILE``: any format matplotlib's Agg canvas writes (.png, .pdf, .svg, ...).
-plot_file = output_file(_figure_formats, "figure file")
+def _check_plot_file(text: str) -> Path:
+    """A figure file :func:`_figure_formats` writes; a .pgf without its TeX system says so."""
+    formats = _figure_formats()
+    tex = _pgf_tex() if text.strip().lower().endswith(".pgf") else None
+    if tex is not None:
+        choices = ", ".join(f".{f}" for f in sorted(formats))
+        raise ValueError(
+            f"{text!r}: .pgf needs {tex} (matplotlib's pgf backend), which is not installed; "
+            f"use one of {choices}"
+        )
+    return check_output_file(text, formats, repr(text))
+
+
+#: ``--plot FILE``: any format matplotlib writes here (.png, .pdf, .svg, ...; .pgf only
+#: with its TeX system installed).
+plot_file = _as_type(_check_plot_file, "figure file")
 #: ``--gif FILE.gif``: :func:`sim.plot.save_gif` writes GIF (Pillow).
 gif_file = output_file(("gif",), "GIF file")
 #: ``--json FILE.json``.
@@ -303,23 +417,44 @@ output_dir = _as_type(lambda text: check_output_dir(text, repr(text)), "folder")
 
 
 def _check_policy_file(text: str) -> Path:
+    what = repr(text)
     if not text.strip():
-        raise ValueError(f"{text!r}: an empty path")
+        raise ValueError(f"{what}: an empty path")
     path = Path(text)
     if path.is_dir():
-        raise ValueError(f"{text!r} is a folder, not a policy file (.npz)")
+        raise ValueError(f"{what} is a folder, not a policy file (.npz)")
     if path.suffix.lower() != ".npz":
-        raise ValueError(f"{text!r}: a policy file must end in .npz")
-    if path.exists():
-        if not os.access(path, os.R_OK):
-            raise ValueError(f"{text!r} is not readable")
+        raise ValueError(f"{what}: a policy file must end in .npz")
+    if not path.exists():
+        check_folder(path.parent, what)  # it will be solved and saved there
         return path
-    check_writable_folder(path.parent, repr(text))  # it will be solved and saved there
+    _check_regular(path, what)
+    if not os.access(path, os.R_OK):
+        raise ValueError(f"{what} is not readable")
+    try:
+        archive = zipfile.is_zipfile(path)
+    except OSError as exc:
+        raise ValueError(f"{what}: cannot read it ({exc.strerror or exc})") from None
+    if not archive:
+        raise ValueError(f"{what} is not a policy file (not an .npz archive)")
     return path
 
 
 #: ``--policy-file FILE.npz``: an existing readable policy, or a new file in a writable folder.
 policy_file = _as_type(_check_policy_file, "policy file")
+
+
+@contextlib.contextmanager
+def blame_policy_file(option: str = "--policy-file") -> Iterator[None]:
+    """Re-raise a :class:`gpi.PolicyFileError` (a policy file that cannot be used: corrupt,
+    of another scenario) as a :class:`UsageError` naming ``option``; the library's message
+    names the file."""
+    from gpi.exceptions import PolicyFileError
+
+    try:
+        yield
+    except PolicyFileError as exc:
+        raise UsageError(f"{option}: {one_line(exc)}") from exc
 
 
 def add_policy_options(parser: argparse.ArgumentParser, metavar: str | None = None) -> None:
@@ -338,6 +473,65 @@ def add_policy_options(parser: argparse.ArgumentParser, metavar: str | None = No
         action="store_true",
         help="solve the GPI policy without reading or writing any file (not with --policy-file)",
     )
+
+
+# ------------------------------------------------------------------------ input files
+def _file_kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def _check_regular(path: Path, what: str) -> os.stat_result:
+    """``os.stat(path)``; ValueError naming ``what`` unless it is a regular file (a FIFO or a
+    device is refused before it is opened: reading it could block or never end)."""
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise ValueError(f"{what} does not exist") from None
+    except (OSError, ValueError) as exc:  # a path under a file, a loop, a NUL byte
+        reason = getattr(exc, "strerror", None) or exc
+        raise ValueError(f"{what}: cannot read it ({reason})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise ValueError(f"{what} must be a regular file, got {_file_kind(info.st_mode)}")
+    return info
+
+
+def read_input_file(path: str | os.PathLike, what: str, max_bytes: int) -> bytes:
+    """The bytes of the regular file ``path``, of at most ``max_bytes`` bytes.
+
+    As :mod:`sim.scenarios.files` reads a scenario file: the path is checked with ``stat``
+    (a FIFO or a device is refused without opening it), opened non-blocking, checked again
+    on the descriptor, and read up to ``max_bytes + 1`` bytes.
+
+    Raises
+    ------
+    ValueError
+        Naming ``what`` (the option and the file): missing, not a regular file,
+        unreadable, or larger than ``max_bytes``.
+    """
+    path = Path(path)
+    too_big = f"{what} is larger than {max_bytes:,} bytes: not a file this option reads"
+    if _check_regular(path, what).st_size > max_bytes:
+        raise ValueError(too_big)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+    try:
+        with os.fdopen(os.open(path, flags), "rb") as file:
+            mode = os.fstat(file.fileno()).st_mode
+            if not stat.S_ISREG(mode):
+                raise ValueError(f"{what} must be a regular file, got {_file_kind(mode)}")
+            data = file.read(max_bytes + 1)
+    except OSError as exc:
+        raise ValueError(f"{what}: cannot read it ({exc.strerror or exc})") from None
+    if len(data) > max_bytes:
+        raise ValueError(too_big)
+    return data
 
 
 # ------------------------------------------------------------------------ scenarios
@@ -482,9 +676,10 @@ def distinct_names(text: str, known: Sequence[str], expected: str) -> list[str]:
 
 
 def add_seeds_option(
-    parser: argparse.ArgumentParser, default: int, help_text: str, minimum: int = 1
+    parser: argparse.ArgumentParser, default: int | None, help_text: str, minimum: int = 1
 ) -> None:
-    """Add ``--seeds N``, the noise seeds 0 .. N-1: an int in [minimum, :data:`MAX_SEEDS`]."""
+    """Add ``--seeds N``, the noise seeds 0 .. N-1: an int in [minimum, :data:`MAX_SEEDS`]
+    (``default`` None: the script tells whether it was given)."""
     parser.add_argument("--seeds", type=int_in(minimum, MAX_SEEDS), default=default, help=help_text)
 
 
