@@ -35,6 +35,7 @@ import json
 import math
 import os
 import signal
+import stat
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -577,13 +578,14 @@ def _row(result: Result, seed: int) -> tuple:
 
 
 # --------------------------------------------------------------------------- file
-def _parse_rows(path: Path, seeds: range) -> dict[int, tuple]:
+def _parse_rows(path: Path, seeds: range, steps: int) -> dict[int, tuple]:
     """The complete rows in ``path`` (a torn last line, from a kill mid-write, is cut off
-    once the rest is known to be good: a refused file is left as it was)."""
+    once the rest is known to be good: a refused file is left as it was); ``steps`` bounds
+    the step columns (:func:`_row_problem`)."""
     data = path.read_bytes()
     complete = data.rfind(b"\n") + 1
     try:
-        out = _rows_of(path, data[:complete], seeds)
+        out = _rows_of(path, data[:complete], seeds, steps)
     except csv.Error as exc:  # a NUL byte, a huge field
         raise CertificationFileError(f"{path} is corrupt ({exc})") from None
     if complete < len(data):
@@ -592,7 +594,37 @@ def _parse_rows(path: Path, seeds: range) -> dict[int, tuple]:
     return out
 
 
-def _rows_of(path: Path, data: bytes, seeds: range) -> dict[int, tuple]:
+def _row_problem(row: tuple, steps: int) -> str | None:
+    """What is wrong with a parsed row of a run of ``steps`` steps, or None.
+
+    The rows :func:`_row` writes are finite (:func:`sim.simulate` refuses a non-finite
+    control), the errors and times are >= 0, the step columns count steps of the run
+    (``min_clearance_step`` in 1..steps, the counts in 0..steps) and
+    ``first_collision_step`` is -1 exactly when ``collisions`` is 0; anything else was
+    edited or corrupted, and would make the report's figures nan or wrong.
+    """
+    values = dict(zip(COLUMNS, row))
+    for column in (c for c in COLUMNS if c not in _INT_COLUMNS):
+        value = values[column]
+        if not math.isfinite(value):
+            return f"{column} must be a finite number, got {value!r}"
+        if column != "min_clearance" and value < 0:
+            return f"{column} must be >= 0, got {value!r}"
+    for column, low in (("min_clearance_step", 1), ("collisions", 0), ("clipped", 0)):
+        if not low <= values[column] <= steps:
+            return f"{column} must be an int in [{low}, {steps}], got {values[column]}"
+    if not 0 <= values["stalled_steps"] <= steps:
+        return f"stalled_steps must be an int in [0, {steps}], got {values['stalled_steps']}"
+    first, hits = values["first_collision_step"], values["collisions"]
+    if (first == -1) != (hits == 0) or not (first == -1 or 1 <= first <= steps):
+        return (
+            f"first_collision_step must be -1 for a run without collision, else in "
+            f"[1, {steps}], got {first} with {hits} collisions"
+        )
+    return None
+
+
+def _rows_of(path: Path, data: bytes, seeds: range, steps: int) -> dict[int, tuple]:
     try:
         lines = data.decode().splitlines()
     except UnicodeDecodeError as exc:
@@ -614,6 +646,9 @@ def _rows_of(path: Path, data: bytes, seeds: range) -> dict[int, tuple]:
             row = tuple(int(v) if c in _INT_COLUMNS else float(v) for c, v in zip(COLUMNS, fields))
         except ValueError as exc:
             raise CertificationFileError(f"{path}, line {lineno} is corrupt ({exc})") from None
+        problem = _row_problem(row, steps)
+        if problem is not None:
+            raise CertificationFileError(f"{path}, line {lineno}: {problem}")
         seed = row[0]
         if seed not in seeds:
             raise CertificationFileError(
@@ -698,6 +733,12 @@ def _acquire_lock(path: Path) -> int | None:
             raise CertificationFileError(
                 f"cannot lock {path}: cannot open the lock file {lock} ({exc.strerror})"
             ) from None
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):  # a FIFO opens read-write without blocking, then fails
+            os.close(fd)
+            raise CertificationFileError(
+                f"cannot lock {path}: the lock file {lock} is {_file_kind(mode)}, not a file"
+            )
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -794,6 +835,32 @@ class _Interrupts:
 
 
 # --------------------------------------------------------------------------- store
+def _file_kind(mode: int) -> str:
+    kinds = [(stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a device")]
+    kinds += [(stat.S_ISBLK, "a device"), (stat.S_ISSOCK, "a socket")]
+    return next((kind for test, kind in kinds if test(mode)), "not a regular file")
+
+
+def _check_regular(*paths: Path) -> None:
+    """Refuse a results file, metadata or log that exists and is not a regular file.
+
+    A FIFO would block the call as it reads it, a device (a link to /dev/zero) never end;
+    both are refused before they are opened, naming the file.
+    """
+    for path in paths:
+        try:
+            mode = os.stat(path).st_mode
+        except FileNotFoundError:
+            continue
+        except OSError as exc:
+            raise CertificationFileError(f"cannot read {path}: {exc.strerror or exc}") from None
+        if not stat.S_ISREG(mode):
+            raise CertificationFileError(
+                f"{path} is {_file_kind(mode)}, not a regular file: not a certify file; "
+                "use another path"
+            )
+
+
 def _has_rows(path: Path) -> bool:
     """Whether ``path`` holds a complete line after its header (a row, maybe corrupt)."""
     if not path.exists():
@@ -843,6 +910,7 @@ class _Store:
 
     def _read(self, seeds: range) -> dict[int, tuple]:
         path, meta_file = self.path, metadata_path(self.path)
+        _check_regular(path, meta_file, sessions_path(path))
         if not meta_file.exists() and path.exists() and path.stat().st_size > 0:
             raise CertificationFileError(
                 f"{path} exists without its metadata file {meta_file}: cannot tell what its "
@@ -850,9 +918,10 @@ class _Store:
             )
         if _has_rows(path):
             _check_metadata(meta_file, self.meta, path)
-            return _parse_rows(path, seeds)
+            return _parse_rows(path, seeds, self.meta["steps"])
         # no complete row to keep: (re)start the file for these arguments
         tmp = meta_file.with_name(meta_file.name + ".tmp")
+        tmp.unlink(missing_ok=True)  # ours, left by a kill; never written through (a FIFO)
         tmp.write_text(json.dumps(self.meta, indent=1) + "\n")
         os.replace(tmp, meta_file)
         if path.exists():
