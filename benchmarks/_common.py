@@ -16,6 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from sim.lab.cli import check_output_file
 from sim.lab.evaluation import jsonable
 
@@ -32,10 +34,21 @@ def results_json(given: Path | None, name: str, what: str = "") -> Path:
     return given or check_output_file(RESULTS / name, ["json"], what)
 
 
-def write_json(path: str | os.PathLike, payload: Any) -> None:
-    """Write ``payload`` to ``path`` as JSON, indented by 2, numpy scalars as numbers and
-    nan/inf as null (:func:`sim.lab.evaluation.jsonable`)."""
-    Path(path).write_text(json.dumps(jsonable(payload), indent=2))
+def _numpy_value(obj: Any) -> Any:
+    """``json.dumps``' ``default``: a numpy array as nested lists, nan/inf as None."""
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return jsonable(obj.item())
+    raise TypeError(f"Object of type {type(obj).__name__} is not JSON serializable")
+
+
+def write_json(path: str | os.PathLike, payload: Any, indent: int = 2) -> None:
+    """Write ``payload`` to ``path`` as valid JSON (RFC 8259: no ``NaN`` token), indented by
+    ``indent``: numpy scalars and arrays as numbers and lists, nan/inf as null
+    (:func:`sim.lab.evaluation.jsonable`). Every benchmark writes its JSON with it."""
+    text = json.dumps(jsonable(payload), indent=indent, allow_nan=False, default=_numpy_value)
+    Path(path).write_text(text + "\n")
 
 
 def publish(path: str | os.PathLike, text: str, results: Any, machine: Any, **settings: Any) -> int:

@@ -34,8 +34,8 @@ from sim.lab.cli import (
     add_scenario_argument,
     add_seeds_option,
     add_steps_option,
-    int_in,
     output_file,
+    parse_processes,
     run_main,
 )
 from sim.lab.evaluation import table
@@ -229,19 +229,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=output_file(["json"]), default=None, help="JSON output path")
     parser.add_argument(
         "--solvers",
-        nargs="*",
+        nargs="+",
         default=None,
-        help="backends to time (default: all of mpc.available_solvers())",
+        metavar="SOLVER",
+        help="distinct backends to time (default: all of mpc.available_solvers())",
     )
     parser.add_argument("--quality", action="store_true", help="run the quality check instead")
     parser.add_argument(
-        "--workers", type=int_in(1, 1024), default=None, help="processes for --quality (default 2)"
+        "--workers", type=parse_processes, default=None, help="processes for --quality (default 2)"
     )
     parser.add_argument("--solver", default=None, help="backend for --quality (default osqp)")
     add_scenario_argument(parser, default=None)
     args = parser.parse_args(argv)
     if args.quality and args.solvers is not None:
         parser.error("argument --solvers: not used with --quality (use --solver)")
+    if args.solvers is not None and len(set(args.solvers)) != len(args.solvers):
+        parser.error(f"argument --solvers: names must be distinct, got {' '.join(args.solvers)}")
     for option in ("solver", "workers"):
         if not args.quality and getattr(args, option) is not None:
             parser.error(f"argument --{option}: only used with --quality")

@@ -38,6 +38,9 @@ from sim.lab.cli import (
 )
 from sim.lab.evaluation import table
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import write_json
+
 HERE = Path(__file__).resolve().parents[1]
 
 #: The worker: reads a seed per line, answers the process CPU time (s) of each control call
@@ -156,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             "scenarios": rows,
             "table": text,
         }
-        Path(args.json).write_text(json.dumps(payload, indent=2))
+        write_json(args.json, payload)
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
 

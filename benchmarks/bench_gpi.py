@@ -41,16 +41,24 @@ from sim.lab.cli import (
     UsageError,
     add_scenario_argument,
     add_seeds_option,
+    blame_policy_file,
     check_output_file,
     float_in,
     int_in,
     json_file,
+    parse_processes,
     policy_file,
     run_main,
 )
 from sim.lab.evaluation import table
 
-RESULTS = Path(__file__).resolve().parent / "results"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import RESULTS, write_json
+
+#: Largest ``--timeout`` (s, 11.6 days) and ``--memory-gb`` (1 PB): beyond, the numbers
+#: overflow what subprocess and setrlimit take.
+MAX_TIMEOUT_S = 1e6
+MAX_MEMORY_GB = 1e6
 
 GRIDS = {
     "micro": {"n_x": 5, "n_y": 5, "n_theta": 6, "n_v": 2, "n_w": 3},
@@ -298,6 +306,33 @@ def child_compare(
 # ---------------------------------------------------------------- child: closed loop
 
 
+def load_policy_file(path: Path, scenario: sim.Scenario, grid_name: str):
+    """The policy of ``--policy-file`` for ``scenario``, solved on the grid ``grid_name``.
+
+    Raises
+    ------
+    UsageError
+        Naming ``--policy-file``, if the file is not a policy of this scenario
+        (:class:`gpi.PolicyFileError`) or holds one on another grid (its results would be
+        reported under ``grid_name``).
+    """
+    import gpi
+
+    with blame_policy_file():
+        policy = gpi.Policy.load(path, scenario)
+    expected = _grid(grid_name)
+    if policy.grid != expected:
+        raise UsageError(
+            f"--policy-file: {path} holds a policy on the grid {_grid_text(policy.grid)}, "
+            f"not on --grids {grid_name} ({_grid_text(expected)}); give another file or grid"
+        )
+    return policy
+
+
+def _grid_text(grid) -> str:
+    return f"{'x'.join(map(str, grid.slice_shape))} x {grid.n_v}x{grid.n_w} controls"
+
+
 def child_closed_loop(
     scenario_name: str, grid_name: str, seeds: int, workers: int, policy_file: str | None
 ) -> dict:
@@ -307,14 +342,10 @@ def child_closed_loop(
 
     scenario = sim.make_scenario(scenario_name)
     note = "solved"
-    policy = None
-    if policy_file and Path(policy_file).exists():
-        try:
-            policy = gpi.Policy.load(policy_file, scenario)
-            note = f"loaded {policy_file}"
-        except ValueError as exc:
-            print(f"cannot use {policy_file}: {exc}", file=sys.stderr)
-    if policy is None:
+    if policy_file and Path(policy_file).exists():  # never overwritten: an error if unusable
+        policy = load_policy_file(Path(policy_file), scenario, grid_name)
+        note = f"loaded {policy_file}"
+    else:
         policy = gpi.solve(scenario, _grid(grid_name), progress=False)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(policy_file) if policy_file else Path(tmp) / "policy.npz"
@@ -509,21 +540,24 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--timeout",
-        type=float_in(0, open_min=True),
+        type=float_in(0, MAX_TIMEOUT_S, open_min=True),
         default=300,
-        help="seconds per toolbox run, > 0",
+        help=f"seconds per toolbox run, in (0, {MAX_TIMEOUT_S:g}]",
     )
     parser.add_argument(
         "--memory-gb",
-        type=float_in(0, open_min=True),
+        type=float_in(0, MAX_MEMORY_GB, open_min=True),
         default=6,
-        help="address-space cap per run, > 0",
+        help=f"address-space cap per run, in (0, {MAX_MEMORY_GB:g}]",
     )
     parser.add_argument("--closed-loop", action="store_true", help="run the closed-loop check")
     add_seeds_option(parser, 100, "closed-loop seeds")
-    parser.add_argument("--workers", type=int_in(1, 1024), default=2, help="closed-loop processes")
+    parser.add_argument("--workers", type=parse_processes, default=2, help="closed-loop processes")
     parser.add_argument(
-        "--policy-file", type=policy_file, default=None, help="cache of the closed-loop policy"
+        "--policy-file",
+        type=policy_file,
+        default=None,
+        help="cache of the closed-loop policy of the one grid of --grids (loaded if it exists)",
     )
     parser.add_argument("--json", type=json_file, default=None, help="output JSON file")
     add_scenario_argument(parser)
@@ -532,6 +566,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("argument --ray-only: only used with --ray N")
     if args.policy_file is not None and not args.closed_loop:
         parser.error("argument --policy-file: only used with --closed-loop")
+    if args.policy_file is not None and len(args.grids) > 1:
+        parser.error(
+            "argument --policy-file: a policy file holds the policy of one grid, got "
+            f"--grids {' '.join(args.grids)}; give one grid"
+        )
 
     if args.child:
         kind, *rest = args.child
@@ -549,8 +588,11 @@ def main(argv: list[str] | None = None) -> int:
 
     from sim.scenarios.registry import make_scenario
 
-    if message := periodic_reference_error(make_scenario(args.scenario), "bench_gpi.py"):
+    scenario = make_scenario(args.scenario)
+    if message := periodic_reference_error(scenario, "bench_gpi.py"):
         raise UsageError(message)
+    if args.policy_file is not None and args.policy_file.exists():
+        load_policy_file(args.policy_file, scenario, args.grids[0])  # refused before the runs
     default = "gpi_closed_loop.json" if args.closed_loop else "gpi.json"
     path = args.json or check_output_file(RESULTS / default, ["json"], "the JSON output")
     report: dict = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M")}
@@ -591,7 +633,7 @@ def main(argv: list[str] | None = None) -> int:
             report["compare"] = comparisons
             print()
             print_compare_table(comparisons)
-    path.write_text(json.dumps(report, indent=2))
+    write_json(path, report)
     print(f"\nmachine: {report['machine']}\nwrote {path}")
     return 0
 

@@ -24,9 +24,13 @@ import subprocess
 import sys
 import time
 from functools import partial
+from pathlib import Path
 
 from sim.lab.cli import ArgumentParser, int_in, json_file, parse_workers, run_main
 from sim.lab.evaluation import table
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import write_json
 
 
 def open_lab():
@@ -163,7 +167,7 @@ def main(argv=None) -> int:
             "seeds": args.seeds,
             "peak_rss_parent_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         }
-        args.json.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+        write_json(args.json, {"meta": meta, "rows": rows})
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
 

@@ -24,6 +24,7 @@ Results go to ``benchmarks/results/gpi_policy*.json``. Times are disturbed by ot
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -41,13 +42,15 @@ from sim.lab.cli import (
     json_file,
     run_main,
 )
-from sim.lab.evaluation import table
+from sim.lab.evaluation import jsonable, table
 from sim.lab.statistics import MetricStats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import results_json
+from _common import results_json, write_json
 from bench_cec import quality_scenarios
 
+#: The default of ``--seeds`` and ``--other-seeds``.
+SEEDS = 20
 OLD_MDP = {
     "safety_margin": 0.1,
     "safety_sigmas": 0.0,
@@ -203,14 +206,31 @@ def collisions(runs: int, use_cache: bool) -> dict:
     return row
 
 
+def check_modes(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse the seed options the chosen mode does not use, then fill in their defaults:
+    ``--collisions N`` runs seeds 0 .. N-1 (no ``--seeds``), ``--other-seeds`` is only for
+    ``--scenarios``."""
+    if args.collisions is not None and args.seeds is not None:
+        parser.error(
+            f"argument --seeds: not used with --collisions {args.collisions} (which runs "
+            f"seeds 0..{args.collisions - 1})"
+        )
+    if args.other_seeds is not None and not args.scenarios:
+        parser.error("argument --other-seeds: only used with --scenarios")
+    args.seeds = SEEDS if args.seeds is None else args.seeds
+    args.other_seeds = SEEDS if args.other_seeds is None else args.other_seeds
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    add_seeds_option(parser, 20, "course seeds, >= 2 (default 20)", minimum=2)
+    add_seeds_option(
+        parser, None, "course seeds, >= 2 (default 20; not with --collisions)", minimum=2
+    )
     parser.add_argument(
         "--other-seeds",
         type=int_in(2, MAX_SEEDS),
-        default=20,
-        help="seeds on the other scenarios (with --scenarios), >= 2 (default 20)",
+        default=None,
+        help="seeds on the other scenarios (only with --scenarios), >= 2 (default 20)",
     )
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--scenarios", action="store_true", help="GPI against CEC per scenario")
@@ -220,6 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-cache", action="store_true", help="solve without the GPI cache")
     parser.add_argument("--out", type=json_file, help="JSON output (default in benchmarks/results)")
     args = parser.parse_args(argv)
+    check_modes(parser, args)
     if args.collisions is not None:
         default = "gpi_policy_collisions.json"
     elif args.scenarios:
@@ -230,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     use_cache = not args.no_cache
     if args.collisions is not None:
         out = {"collisions": collisions(args.collisions, use_cache)}
-        print(json.dumps(out, indent=2))
+        print(json.dumps(jsonable(out), indent=2))
     elif args.scenarios:
         out = {"scenarios": scenarios(args.seeds, args.other_seeds, use_cache)}
     else:
@@ -238,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         print()
         print(_table(rows))
         out = {"ablation": rows}
-    path.write_text(json.dumps(out, indent=2))
+    write_json(path, out)
     print(f"wrote {path}")
     return 0
 

@@ -25,8 +25,6 @@ ratio, measured in one run, is the figure to quote.
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import os
 import platform
 import sys
@@ -46,14 +44,23 @@ from sim.lab.cli import (
     run_main,
     scenario_from_args,
 )
-from sim.lab.evaluation import jsonable, table
+from sim.lab.evaluation import table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS
+from _common import RESULTS, write_json
 
 #: The seed document's state weights on its own indexing (x_k scored with γ^k, as
 #: ``realised_cost(heading="seed")`` does); ``mpc.NLPSettings()`` holds them times γ.
 SEED_WEIGHTS = {"Q": np.diag([0.8, 0.3]), "q": 0.7}
+
+
+def settings_record(settings) -> dict:
+    """Every field of a settings object flat (``as_dict()``: the groups of
+    :class:`mpc.NLPSettings` opened), arrays as nested lists, for the JSON record."""
+    return {
+        name: value.tolist() if isinstance(value, np.ndarray) else value
+        for name, value in settings.as_dict().items()
+    }
 
 
 def realised_cost(
@@ -251,16 +258,13 @@ def main(argv: list[str] | None = None) -> int:
         "steps": scenario.steps,
         "workers": str(workers or 1),
         "wall_time_s": wall,
-        "nlp_matched_kwargs": {
-            f.name: jsonable(np.asarray(getattr(matched_settings, f.name)).tolist())
-            for f in dataclasses.fields(matched_settings)
-        },
+        "nlp_matched_kwargs": settings_record(matched_settings),
         "controllers": summary,
         "closed_loop_cost_gap_cec_weights": closed_gap,
         "open_loop_gap": gap,
         "evaluations": {name: ev.to_dict() for name, ev in evs.items()},
     }
-    args.out.write_text(json.dumps(payload, indent=1) + "\n")
+    write_json(args.out, payload)
     print(f"wrote {args.out}")
     return 0
 

@@ -24,7 +24,6 @@ Timings on a shared CPU are noisy: quote the ratio, measured in one run.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -47,7 +46,11 @@ from sim.lab.cli import (
 from sim.lab.evaluation import table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS
+from _common import RESULTS, write_json
+
+#: Largest ``--margin`` (m): the course's box is 6 m wide, so a larger margin leaves no
+#: feasible position (and 1e300 overflowed the constraint's square).
+MAX_MARGIN = 10.0
 
 
 class DoMPCController:
@@ -308,7 +311,7 @@ def _write(args, argv, scenario, peer, build_s, t0, runs, cpu, failures, do_mpc)
         "do_mpc": peer_stats,
         "table": table,
     }
-    args.out.write_text(json.dumps(payload, indent=1) + "\n")
+    write_json(args.out, payload, indent=1)
     return table
 
 
@@ -317,7 +320,10 @@ def main(argv: list[str] | None = None) -> int:
     add_seeds_option(parser, 100, "seeds 0..N-1 (100)")
     add_steps_option(parser, "cut the runs short")
     parser.add_argument(
-        "--margin", type=float_in(0), default=0.15, help="do-mpc's clearance (m), >= 0"
+        "--margin",
+        type=float_in(0, MAX_MARGIN),
+        default=0.15,
+        help=f"do-mpc's clearance (m), in [0, {MAX_MARGIN:g}]",
     )
     parser.add_argument(
         "--out", type=json_file, default=str(RESULTS / "peers.json"), help="JSON output"

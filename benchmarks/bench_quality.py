@@ -64,12 +64,14 @@ from sim.lab.cli import (
     output_file,
     parse_workers,
     plot_file,
+    read_input_file,
     run_main,
 )
-from sim.lab.evaluation import jsonable, table
+from sim.lab.evaluation import table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _common import write_json
 from _fatrop_cec import FatropCEC, fatrop_available
 
 HORIZONS = (9, 15, 25, 35)
@@ -126,21 +128,85 @@ def parse_settings(text: str) -> dict:
     return out
 
 
+#: Largest ``--reuse`` file read (a run of every scenario, seed and controller is a few MB).
+MAX_REUSE_BYTES = 256 << 20
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: object, finite: bool = False) -> bool:
+    number = _is_int(value) or isinstance(value, float)
+    return number and (not finite or math.isfinite(value))
+
+
+def row_problem(name: str, rows: dict) -> str | None:
+    """What makes the row of controller ``name`` in an earlier run's ``rows`` (one
+    scenario's ``controllers``) unusable by :func:`reused_rows` and :func:`tables`, or None."""
+    row = rows[name]
+    if not isinstance(row, dict):
+        return f"must be an object, got {type(row).__name__}"
+    if "same_as" in row:
+        target = rows.get(row["same_as"]) if isinstance(row["same_as"], str) else None
+        if row["same_as"] == name or not isinstance(target, dict) or "same_as" in target:
+            return f"same_as must name another row of the scenario, got {row['same_as']!r}"
+        return None
+    seeds = row.get("seeds")
+    if not isinstance(seeds, list) or not all(_is_int(s) for s in seeds):
+        return "seeds must be a list of ints"
+    missing = [k for k in ("runs", "collision_runs", "stalled_runs") if not _is_int(row.get(k))]
+    missing += [k for k in ("median_ms", "p99_ms") if not _is_number(row.get(k))]
+    error = row.get("error_trans")
+    if not isinstance(error, dict) or not _is_number(error.get("mean"), finite=True):
+        missing.append("error_trans.mean")
+    half = row.get("error_trans_half_width")
+    if half is not None and not _is_number(half):
+        missing.append("error_trans_half_width")
+    return None if not missing else f"{', '.join(missing)} missing or not numbers"
+
+
+def reuse_problem(payload: object) -> str | None:
+    """Where an earlier run's JSON differs from what ``--json`` writes, or None: an object
+    whose ``scenarios`` map names to objects with a ``fingerprint`` and ``controllers``,
+    whose rows :func:`row_problem` accepts."""
+    scenarios = payload.get("scenarios") if isinstance(payload, dict) else None
+    if not isinstance(scenarios, dict):
+        return "no 'scenarios' object"
+    for scenario, entry in scenarios.items():
+        where = f"scenarios.{scenario}"
+        if not isinstance(entry, dict) or not isinstance(entry.get("fingerprint"), str):
+            return f"{where} is not an object with a 'fingerprint'"
+        rows = entry.get("controllers")
+        if not isinstance(rows, dict):
+            return f"{where}.controllers is not an object"
+        for name in rows:
+            if problem := row_problem(name, rows):
+                return f"{where}.controllers.{name}: {problem}"
+    return None
+
+
 def read_reuse(text: str) -> dict:
-    """``--reuse``: an earlier run's JSON (``--json``), its scenarios' rows by name."""
-    path = Path(text)
+    """``--reuse``: an earlier run's JSON (``--json``), its scenarios' rows by name.
+
+    The file must be a regular file (a FIFO or a device is refused unopened) of at most
+    :data:`MAX_REUSE_BYTES`, and its rows the shape :func:`reuse_problem` checks.
+    """
     try:
-        payload = json.loads(path.read_text())
-        scenarios = payload["scenarios"]
-        if not isinstance(scenarios, dict):
-            raise TypeError
-    except OSError as exc:
-        raise argparse.ArgumentTypeError(f"cannot read {text!r}: {one_line(exc)}") from None
-    except (ValueError, KeyError, TypeError):
+        data = read_input_file(text, repr(text), MAX_REUSE_BYTES)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(one_line(exc)) from None
+    try:
+        payload = json.loads(data)
+    except (ValueError, RecursionError):  # not JSON, not UTF-8, nested too deep
+        problem = "not JSON"
+    else:
+        problem = reuse_problem(payload)
+    if problem is not None:
         raise argparse.ArgumentTypeError(
-            f"{text!r} is not a results file of this benchmark (JSON with 'scenarios')"
-        ) from None
-    return {"path": str(path), "scenarios": scenarios}
+            f"{text!r} is not a results file of this benchmark (--json): {problem}"
+        )
+    return {"path": str(Path(text)), "scenarios": payload["scenarios"]}
 
 
 def reused_rows(
@@ -161,10 +227,10 @@ def reused_rows(
     rows = entry["controllers"]
     out = {}
     for c, row in rows.items():
-        if "same_as" in row:  # the earlier run's own runs of it, under another name
-            row = {k: v for k, v in rows[row["same_as"]].items() if k != "same_as"}
         if c in running or c not in CONTROLLERS:
             continue
+        if "same_as" in row:  # the earlier run's own runs of it, under another name
+            row = {k: v for k, v in rows[row["same_as"]].items() if k != "same_as"}
         if row.get("seeds") == seeds["fatrop" if c == "fatrop" else "others"]:
             out[c] = {**row, "reused": reuse["path"]}
     return out
@@ -513,7 +579,7 @@ def main(argv: list[str] | None = None) -> int:
             "ratio": ratio_summary,
             "scenarios": results,
         }
-        args.json.write_text(json.dumps(jsonable(payload), indent=1) + "\n")
+        write_json(args.json, payload, indent=1)
     if args.figure:
         figure(results, shown, args.figure)
     saved = [str(p) for p in (args.json, args.markdown, args.figure) if p]

@@ -17,14 +17,28 @@ Exit status 1 when a comparison finds a difference.
 from __future__ import annotations
 
 import argparse
+import io
+import os
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from sim.lab.cli import ArgumentParser, int_in, output_file, run_main, scenario_name
+from sim.lab.cli import (
+    ArgumentParser,
+    UsageError,
+    int_in,
+    one_line,
+    output_file,
+    read_input_file,
+    run_main,
+    scenario_name,
+)
 
 SEEDS = (0, 1, 2)
+#: Largest ``--compare`` file read (the runs of every built-in are a few MB).
+MAX_COMPARE_BYTES = 1 << 30
 
 
 def _existing_npz(text: str) -> Path:
@@ -32,6 +46,42 @@ def _existing_npz(text: str) -> Path:
     if path.suffix != ".npz" or not path.is_file():
         raise argparse.ArgumentTypeError(f"must be an existing .npz file, got {text!r}")
     return path
+
+
+def read_golden(path: Path) -> dict[str, np.ndarray]:
+    """Every array of the ``--compare`` file, read (and so checked) before anything runs.
+
+    Raises
+    ------
+    UsageError
+        Naming ``--compare`` and the file: not a regular file, larger than
+        :data:`MAX_COMPARE_BYTES`, truncated, empty or not an ``.npz`` of arrays.
+    """
+    what = f"--compare {str(path)!r}"
+    try:
+        data = read_input_file(path, what, MAX_COMPARE_BYTES)
+        if not zipfile.is_zipfile(io.BytesIO(data)):  # np.load would try it as a pickle
+            raise ValueError("not an .npz archive")
+        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+            arrays = {key: archive[key] for key in archive.files}
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+        message = one_line(exc)
+        if not message.startswith(what):
+            message = f"{what}: not a readable .npz of golden runs ({message})"
+        raise UsageError(message) from None
+    if not arrays:
+        raise UsageError(f"{what}: no arrays in it, not a file of golden runs")
+    return arrays
+
+
+def same_file(a: Path, b: Path) -> bool:
+    """Whether the paths ``a`` and ``b`` name one file (also through a link)."""
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one does not exist
+        return False
 
 
 def record(seeds: tuple[int, ...], only: list[str] | None) -> dict[str, np.ndarray]:
@@ -87,13 +137,17 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.out is None and args.compare is None:
         parser.error("give --out, --compare or both")
+    if args.out is not None and args.compare is not None and same_file(args.out, args.compare):
+        parser.error(
+            f"argument --out: the same file as --compare {str(args.compare)!r}: saving would "
+            "replace the runs it is compared with; give another path"
+        )
+    before = None if args.compare is None else read_golden(args.compare)
     arrays = record(tuple(range(args.seeds)), args.scenario)
     if args.out is not None:
         np.savez_compressed(args.out, **arrays)
         print(f"saved {len(arrays)} arrays to {args.out}")
-    if args.compare is not None:
-        with np.load(args.compare) as data:
-            before = {key: data[key] for key in data.files}
+    if before is not None:
         bad = compare(before, arrays)
         print(
             f"golden compare: {'IDENTICAL' if not bad else f'{len(bad)} differences'} "
