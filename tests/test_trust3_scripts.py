@@ -105,8 +105,9 @@ def test_workers_are_at_most_four_per_cpu():
 @pytest.mark.parametrize("script", ["compare", "sweep", "certify"])
 def test_the_examples_refuse_a_thousand_workers(request, capsys, tmp_path, nothing_run, script):
     module = request.getfixturevalue(script)
-    args = ["--workers", "1000", "--out", str(tmp_path / "out")]
-    one_error(*run_script(module, args, capsys), "--workers", "'1000'")
+    many = str(max(1000, cli.max_workers() + 1))  # 1000 on this 2-CPU machine took 30 s
+    args = ["--workers", many, "--out", str(tmp_path / "out")]
+    one_error(*run_script(module, args, capsys), "--workers", f"'{many}'")
     assert not (tmp_path / "out").exists()
 
 

@@ -23,6 +23,7 @@ import pytest
 from _scripts import run_script
 
 import sim
+import sim.lab.cli as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS = ROOT / "benchmarks"
@@ -123,7 +124,8 @@ def test_the_benchmarks_refuse_a_thousand_workers(
     for name in ("quality", "speed", "_spawn"):  # what they would run, with 1000 processes
         if hasattr(bench, name):
             monkeypatch.setattr(bench, name, lambda *a, **k: pytest.fail("it ran"))
-    one_error(*run_script(bench, [*args, "--workers", "1000"], capsys), "--workers", "1000")
+    many = str(max(1000, cli.max_workers() + 1))
+    one_error(*run_script(bench, [*args, "--workers", many], capsys), "--workers", many)
 
 
 # ------------------------------------------------------------------ golden (item 2)
