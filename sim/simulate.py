@@ -307,8 +307,6 @@ def info_summary(info: Mapping[str, ArrayLike]) -> dict[str, Any]:
     return out
 
 
-
-
 def check_step(k: Any) -> int:
     """The step index ``k`` a controller is called with, as an int >= 0.
 

@@ -319,10 +319,9 @@ def test_the_gpi_cache_options_exclude_each_other(workdir, nothing_computed):
 )
 def test_int_in_accepts_exactly_the_ints_in_range(low, span, value):
     parse = cli.int_in(low, low + span)
-    try:
-        number = int(value.strip(), 10)
-    except ValueError:
-        number = None
+    # ASCII digits with an optional sign only (int() also takes "1_0" and other scripts' digits)
+    text = value.strip()
+    number = int(text) if re.fullmatch(r"[+-]?[0-9]+", text) else None
     if number is not None and low <= number <= low + span:
         assert parse(value) == number
     else:
