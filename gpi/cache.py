@@ -246,7 +246,7 @@ def solve_cached(
     if given:
         path = policy_path(path)
         if not path.exists():
-            check_writable_folder(path.parent, f"the folder of path {str(path)!r},", create=True)
+            check_writable_folder(path.parent, f"path {str(path)!r}", create=True)
         elif path.is_dir():
             raise ValueError(f"path {str(path)!r} is a folder, not a policy file")
     else:

@@ -11,7 +11,10 @@ message), :func:`within` (whether a float is finite and in bounds) and
 
 from __future__ import annotations
 
+import errno
 import math
+import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any, TypeVar
@@ -22,6 +25,7 @@ from numpy.typing import NDArray
 __all__ = [
     "COORDINATE_LIMIT",
     "MAGNITUDE_LIMIT",
+    "FileReadError",
     "WrongTypeError",
     "check_array",
     "check_bool",
@@ -31,8 +35,10 @@ __all__ = [
     "check_seed",
     "check_weight_matrix",
     "check_writable_folder",
+    "file_kind",
     "float_array",
     "int_within",
+    "read_regular_file",
     "within",
 ]
 
@@ -271,30 +277,94 @@ def check_weight_matrix(name: str, value: Any, definite: bool = True) -> NDArray
     return arr
 
 
+#: The errors of creating a file that say why it cannot be written (an ``ENOENT`` from a
+#: folder such as /proc says nothing useful).
+_WRITE_ERRORS = frozenset({errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT})
+
+
 def check_writable_folder(folder: Path, what: str, create: bool = False) -> None:
     """Raise ValueError unless ``folder`` is a writable folder (or, with ``create``, can be
     created as one: its nearest existing ancestor is a writable folder).
 
-    The check writes and deletes a temporary file there (``os.access`` says yes to root
-    even on a read-only file system); nothing else is created. ``what`` names the
-    parameter or option in the message.
+    The check creates and deletes a temporary file there (``os.access`` says yes to root
+    even on a read-only file system); nothing else is created. The message names
+    ``what`` (the parameter, or an option's value already quoted) once, then the folder.
     """
-    shown = f"{what} {str(folder)!r}"
+    shown = repr(str(folder))
     if folder.exists():
         if not folder.is_dir():
-            raise ValueError(f"{shown} is not a folder")
+            raise ValueError(f"{what}: {shown} is not a folder")
         probe = folder
     elif not create:
-        raise ValueError(f"{shown}: the folder does not exist")
+        raise ValueError(f"{what}: the folder {shown} does not exist")
     else:
         probe = folder.parent
         while not probe.exists() and probe != probe.parent:
             probe = probe.parent
         if not probe.is_dir():
-            raise ValueError(f"{shown}: {str(probe)!r} is a file, the folder cannot be created")
+            raise ValueError(
+                f"{what}: {str(probe)!r} is a file, the folder {shown} cannot be created"
+            )
     try:
         with tempfile.TemporaryFile(dir=probe):
             pass
     except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
-        raise ValueError(f"{shown}: {str(probe)!r} is not writable ({reason})") from None
+        reason = f" ({exc.strerror})" if exc.errno in _WRITE_ERRORS and exc.strerror else ""
+        raise ValueError(
+            f"{what}: cannot create a file in the folder {str(probe)!r}{reason}"
+        ) from None
+
+
+def file_kind(mode: int) -> str:
+    """What a file of ``os.stat`` mode ``mode`` is, for a message: "a folder", "a FIFO",
+    "a device", "a socket" or "not a regular file"."""
+    kinds = [(stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a device")]
+    kinds += [(stat.S_ISBLK, "a device"), (stat.S_ISSOCK, "a socket")]
+    return next((kind for test, kind in kinds if test(mode)), "not a regular file")
+
+
+class FileReadError(ValueError):
+    """Why :func:`read_regular_file` could not read a file: ``reason`` is ``"missing"``,
+    ``"not regular"`` (``detail`` is :func:`file_kind`'s), ``"too large"`` (``detail``:
+    its size, or "more") or ``"unreadable"`` (``detail``: the system's reason)."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+def read_regular_file(path: str | os.PathLike, max_bytes: int) -> bytes:
+    """The bytes of the regular file ``path``, at most ``max_bytes`` of them.
+
+    The path is checked with ``stat`` before it is opened (a FIFO or a device is refused
+    without opening it, so nothing blocks or reads without end), opened non-blocking,
+    checked again on the open descriptor (in case it was replaced in between), and read
+    up to ``max_bytes + 1`` bytes. Every failure is a :class:`FileReadError`, which its
+    callers word for their file.
+    """
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise FileReadError("missing", "does not exist") from None
+    except (OSError, ValueError) as exc:  # a path under a file, a loop, a NUL byte, ...
+        raise FileReadError("unreadable", getattr(exc, "strerror", None) or str(exc)) from None
+    if not stat.S_ISREG(info.st_mode):
+        raise FileReadError("not regular", file_kind(info.st_mode))
+    if info.st_size > max_bytes:
+        raise FileReadError("too large", f"{info.st_size} bytes")
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+    flags |= getattr(os, "O_BINARY", 0)
+    try:
+        with os.fdopen(os.open(path, flags), "rb") as file:
+            mode = os.fstat(file.fileno()).st_mode
+            if not stat.S_ISREG(mode):
+                raise FileReadError("not regular", file_kind(mode))
+            data = file.read(max_bytes + 1)
+    except FileNotFoundError:
+        raise FileReadError("missing", "does not exist") from None
+    except OSError as exc:  # unreadable (permissions), an I/O error
+        raise FileReadError("unreadable", exc.strerror or str(exc)) from None
+    if len(data) > max_bytes:
+        raise FileReadError("too large", "more")
+    return data

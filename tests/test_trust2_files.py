@@ -87,7 +87,7 @@ def test_a_deep_file_is_one_error_line_from_a_script(tmp_path):
 def test_a_directory_and_a_path_under_a_file_are_value_errors(tmp_path):
     folder = tmp_path / "dir.toml"
     folder.mkdir()
-    _refused(folder, "must be a regular file, got a directory")
+    _refused(folder, "must be a regular file, got a folder")
     plain = tmp_path / "plain"
     plain.write_text("x")
     _refused(plain / "x.toml", "cannot read the scenario file: Not a directory")

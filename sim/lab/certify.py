@@ -61,7 +61,7 @@ from sim.lab.runner import (
 from sim.lab.statistics import MetricStats
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
-from sim.validation import check_bool, check_instance
+from sim.validation import check_bool, check_instance, file_kind
 
 try:
     import fcntl
@@ -737,7 +737,7 @@ def _acquire_lock(path: Path) -> int | None:
         if not stat.S_ISREG(mode):  # a FIFO opens read-write without blocking, then fails
             os.close(fd)
             raise CertificationFileError(
-                f"cannot lock {path}: the lock file {lock} is {_file_kind(mode)}, not a file"
+                f"cannot lock {path}: the lock file {lock} is {file_kind(mode)}, not a file"
             )
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -835,12 +835,6 @@ class _Interrupts:
 
 
 # --------------------------------------------------------------------------- store
-def _file_kind(mode: int) -> str:
-    kinds = [(stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a device")]
-    kinds += [(stat.S_ISBLK, "a device"), (stat.S_ISSOCK, "a socket")]
-    return next((kind for test, kind in kinds if test(mode)), "not a regular file")
-
-
 def _check_regular(*paths: Path) -> None:
     """Refuse a results file, metadata or log that exists and is not a regular file.
 
@@ -856,7 +850,7 @@ def _check_regular(*paths: Path) -> None:
             raise CertificationFileError(f"cannot read {path}: {exc.strerror or exc}") from None
         if not stat.S_ISREG(mode):
             raise CertificationFileError(
-                f"{path} is {_file_kind(mode)}, not a regular file: not a certify file; "
+                f"{path} is {file_kind(mode)}, not a regular file: not a certify file; "
                 "use another path"
             )
 

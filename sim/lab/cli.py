@@ -22,20 +22,19 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import errno
 import math
 import os
 import re
 import shutil
 import stat
 import sys
-import tempfile
 import zipfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
 from sim.scenario import MAX_STEPS, Scenario, course
+from sim.validation import FileReadError, check_writable_folder, file_kind, read_regular_file
 
 __all__ = [
     "EXIT_USAGE",
@@ -299,35 +298,17 @@ def check_output_file(path: str | os.PathLike, formats: Iterable[str], what: str
     if path.exists():
         mode = path.stat().st_mode
         if not stat.S_ISREG(mode):  # writing a FIFO blocks, a device is not a result
-            raise ValueError(f"{what} exists and is {_file_kind(mode)}, not a regular file")
+            raise ValueError(f"{what} exists and is {file_kind(mode)}, not a regular file")
         if not os.access(path, os.W_OK):
             raise ValueError(f"{what}: file exists and is not writable")
     return path
 
 
-#: The errors of creating a file that say why it cannot be written (an ``ENOENT`` from a
-#: folder such as /proc says nothing useful).
-_WRITE_ERRORS = frozenset({errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT})
-
-
 def check_folder(folder: Path, what: str) -> None:
-    """Raise ValueError unless ``folder`` exists, is a folder, and a file can be created in it.
-
-    The message names ``what`` (the option's value, already quoted) once, then the folder.
-    The check creates and deletes a temporary file (``os.access`` says yes to root even on
-    a read-only file system).
-    """
-    shown = repr(str(folder))
-    if not folder.exists():
-        raise ValueError(f"{what}: the folder {shown} does not exist")
-    if not folder.is_dir():
-        raise ValueError(f"{what}: {shown} is not a folder")
-    try:
-        with tempfile.TemporaryFile(dir=folder):
-            pass
-    except OSError as exc:
-        reason = f" ({exc.strerror})" if exc.errno in _WRITE_ERRORS and exc.strerror else ""
-        raise ValueError(f"{what}: cannot create a file in the folder {shown}{reason}") from None
+    """Raise ValueError unless ``folder`` exists, is a folder, and a file can be created in
+    it (:func:`sim.validation.check_writable_folder`); ``what`` is the option's value,
+    already quoted."""
+    check_writable_folder(folder, what)
 
 
 def check_output_dir(path: str | os.PathLike, what: str = "") -> Path:
@@ -476,18 +457,6 @@ def add_policy_options(parser: argparse.ArgumentParser, metavar: str | None = No
 
 
 # ------------------------------------------------------------------------ input files
-def _file_kind(mode: int) -> str:
-    if stat.S_ISDIR(mode):
-        return "a folder"
-    if stat.S_ISFIFO(mode):
-        return "a FIFO"
-    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-        return "a device"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    return "not a regular file"
-
-
 def _check_regular(path: Path, what: str) -> os.stat_result:
     """``os.stat(path)``; ValueError naming ``what`` unless it is a regular file (a FIFO or a
     device is refused before it is opened: reading it could block or never end)."""
@@ -499,16 +468,13 @@ def _check_regular(path: Path, what: str) -> os.stat_result:
         reason = getattr(exc, "strerror", None) or exc
         raise ValueError(f"{what}: cannot read it ({reason})") from None
     if not stat.S_ISREG(info.st_mode):
-        raise ValueError(f"{what} must be a regular file, got {_file_kind(info.st_mode)}")
+        raise ValueError(f"{what} must be a regular file, got {file_kind(info.st_mode)}")
     return info
 
 
 def read_input_file(path: str | os.PathLike, what: str, max_bytes: int) -> bytes:
-    """The bytes of the regular file ``path``, of at most ``max_bytes`` bytes.
-
-    As :mod:`sim.scenarios.files` reads a scenario file: the path is checked with ``stat``
-    (a FIFO or a device is refused without opening it), opened non-blocking, checked again
-    on the descriptor, and read up to ``max_bytes + 1`` bytes.
+    """The bytes of the regular file ``path``, of at most ``max_bytes`` bytes
+    (:func:`sim.validation.read_regular_file`, as a scenario file is read).
 
     Raises
     ------
@@ -516,22 +482,18 @@ def read_input_file(path: str | os.PathLike, what: str, max_bytes: int) -> bytes
         Naming ``what`` (the option and the file): missing, not a regular file,
         unreadable, or larger than ``max_bytes``.
     """
-    path = Path(path)
-    too_big = f"{what} is larger than {max_bytes:,} bytes: not a file this option reads"
-    if _check_regular(path, what).st_size > max_bytes:
-        raise ValueError(too_big)
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
     try:
-        with os.fdopen(os.open(path, flags), "rb") as file:
-            mode = os.fstat(file.fileno()).st_mode
-            if not stat.S_ISREG(mode):
-                raise ValueError(f"{what} must be a regular file, got {_file_kind(mode)}")
-            data = file.read(max_bytes + 1)
-    except OSError as exc:
-        raise ValueError(f"{what}: cannot read it ({exc.strerror or exc})") from None
-    if len(data) > max_bytes:
-        raise ValueError(too_big)
-    return data
+        return read_regular_file(path, max_bytes)
+    except FileReadError as exc:
+        if exc.reason == "missing":
+            raise ValueError(f"{what} does not exist") from None
+        if exc.reason == "not regular":
+            raise ValueError(f"{what} must be a regular file, got {exc.detail}") from None
+        if exc.reason == "too large":
+            raise ValueError(
+                f"{what} is larger than {max_bytes:,} bytes: not a file this option reads"
+            ) from None
+        raise ValueError(f"{what}: cannot read it ({exc.detail})") from None
 
 
 # ------------------------------------------------------------------------ scenarios

@@ -48,7 +48,6 @@ is the scenario ``LAB``, as for :func:`sim.make_scenario`.
 from __future__ import annotations
 
 import os
-import stat
 import sys
 from pathlib import Path
 from typing import Any
@@ -59,7 +58,7 @@ from sim.obstacles import MAX_MOVING_OBSTACLES, LinearPath, MovingObstacle
 from sim.references import REFERENCE_TYPES, Waypoints
 from sim.scenario import Scenario
 from sim.scenarios.toml_writer import MAX_FILE_BYTES, write_toml
-from sim.validation import check_instance
+from sim.validation import FileReadError, check_instance, read_regular_file
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -195,63 +194,24 @@ def _check_keys(path: Path, table: dict, allowed, where: str) -> None:
         )
 
 
-def _file_kind(mode: int) -> str:
-    if stat.S_ISDIR(mode):
-        return "a directory"
-    if stat.S_ISFIFO(mode):
-        return "a FIFO"
-    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-        return "a device"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    return "not a regular file"
-
-
 def _read_text(path: Path) -> str:
-    """The text of the scenario file ``path``; every failure names the file.
-
-    The path is checked with ``stat`` before it is opened (a FIFO or a device is refused
-    without opening it, so nothing blocks), opened non-blocking and checked again on the
-    open descriptor (in case it was replaced in between), and read up to
-    :data:`MAX_FILE_BYTES`.
-    """
+    """The text of the scenario file ``path`` (:func:`sim.validation.read_regular_file`, at
+    most :data:`MAX_FILE_BYTES`, UTF-8); every failure names the file."""
     try:
-        info = os.stat(path)
-    except FileNotFoundError:
-        raise _MissingScenarioFile(f"scenario file {str(path)!r} does not exist") from None
-    except (OSError, ValueError) as exc:  # a path under a file, a loop, a NUL byte, ...
-        reason = getattr(exc, "strerror", None) or str(exc)
-        raise ValueError(f"{path}: cannot read the scenario file: {reason}") from None
-    if not stat.S_ISREG(info.st_mode):
-        raise ValueError(
-            f"{path}: a scenario file must be a regular file, got {_file_kind(info.st_mode)}"
-        )
-    if info.st_size > MAX_FILE_BYTES:
-        raise ValueError(
-            f"{path}: a scenario file must be at most MAX_FILE_BYTES = {MAX_FILE_BYTES} "
-            f"bytes, got {info.st_size} bytes"
-        )
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
-    flags |= getattr(os, "O_BINARY", 0)
-    try:
-        fd = os.open(path, flags)
-        with os.fdopen(fd, "rb") as file:
-            mode = os.fstat(file.fileno()).st_mode
-            if not stat.S_ISREG(mode):
-                raise ValueError(
-                    f"{path}: a scenario file must be a regular file, got {_file_kind(mode)}"
-                )
-            data = file.read(MAX_FILE_BYTES + 1)
-    except FileNotFoundError:
-        raise _MissingScenarioFile(f"scenario file {str(path)!r} does not exist") from None
-    except OSError as exc:  # unreadable (permissions), an I/O error
-        reason = exc.strerror or str(exc)
-        raise ValueError(f"{path}: cannot read the scenario file: {reason}") from None
-    if len(data) > MAX_FILE_BYTES:
-        raise ValueError(
-            f"{path}: a scenario file must be at most MAX_FILE_BYTES = {MAX_FILE_BYTES} "
-            f"bytes, got more"
-        )
+        data = read_regular_file(path, MAX_FILE_BYTES)
+    except FileReadError as exc:
+        if exc.reason == "missing":
+            raise _MissingScenarioFile(f"scenario file {str(path)!r} does not exist") from None
+        if exc.reason == "not regular":
+            message = f"a scenario file must be a regular file, got {exc.detail}"
+        elif exc.reason == "too large":
+            message = (
+                f"a scenario file must be at most MAX_FILE_BYTES = {MAX_FILE_BYTES} bytes, "
+                f"got {exc.detail}"
+            )
+        else:
+            message = f"cannot read the scenario file: {exc.detail}"
+        raise ValueError(f"{path}: {message}") from None
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
