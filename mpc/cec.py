@@ -10,7 +10,6 @@ control is applied.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import replace
 from functools import partial
 from typing import Any
@@ -185,6 +184,8 @@ class CEC:
             N, sc.noise_std, sc.dt, max(abs(v) for v in sc.v_range), safety.backoff_steps
         )
         self._spread = np.sqrt(np.maximum(self._sigma**2 - self._sigma[0] ** 2, 0.0))
+        #: below σ_p / Δ (m/s) and from ω_max / 2 (rad/s) a nominal step turns in place
+        self._turn_limits = (max(sc.noise_std[:2]) / sc.dt, 0.5 * max(np.abs(sc.w_range)))
         self.margins = self.margins_for(self.first_backoff(0.0))
         #: (C, H, 2) control sequences the escape check may take instead of the plan
         escape_steps = settings.escape.escape_steps
@@ -211,7 +212,7 @@ class CEC:
         self._offsets = np.arange(1, N + 1)
         #: per step k (modulo the period), whether the guide can apply to the window
         #: k + 2 ... k + N at any back-off the run may take (None: the guide is off)
-        self._guide_steps = _guide_steps(sc, settings, self.window, self.margins_for)
+        self._guide_steps = _guide_steps(sc, settings, self.window, self._widest_margins())
         #: every disc at steps 0 ... T − 1 (T, n, 3) when some move (None when static)
         self._disc_table = None if not sc.moving_obstacles else _disc_table(sc, self.window, N)
         #: the same, each step's discs as rows (x, y, r) of (T, 3, n), for the guard
@@ -237,7 +238,7 @@ class CEC:
         scene can close at the largest m_1 (hull) or the widest m_t (cap) a run can take:
         the same runs, cheaper."""
         sc, args = self.scenario, self._qp_args
-        largest = self.margins_for(_largest_backoff(self.settings))
+        largest = self._widest_margins()
         if args["gap_hull"]:
             args["gap_hull"] = bool(closed_pairs(obstacle_pairs(sc.obstacles), largest[0]).any())
         if args["gap_backoff"]:
@@ -328,14 +329,37 @@ class CEC:
         s = self.settings.safety
         return first_backoff(s.risk, s.risk_steps, s.max_backoff, s.backoff, spent=spent)
 
-    def margins_for(self, first_backoff: float) -> NDArray[np.float64]:
+    def margins_for(
+        self, first_backoff: float, later: float | NDArray[np.float64] | None = None
+    ) -> NDArray[np.float64]:
         """The back-off m_t, t = 1 ... N, for a next-step back-off of κ₁ deviations.
 
-        ``m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²)``
-        (:func:`sim.safety.backoff.noise_margins`).
+        ``m_t = margin + κ₁ σ_1 + κ_t · √(σ_t² − σ_1²)``
+        (:func:`sim.safety.backoff.noise_margins`), κ_t = ``later`` (a number or one per
+        step; default ``backoff``).
         """
         s = self.settings.safety
-        return s.margin + first_backoff * self._sigma[0] + s.backoff * self._spread
+        kappa = s.backoff if later is None else later
+        return s.margin + first_backoff * self._sigma[0] + kappa * self._spread
+
+    def later_backoffs(self, controls: NDArray[np.float64]) -> NDArray[np.float64] | float:
+        """κ_t of the later steps for the nominal ``controls`` (N, 2): ``turn_backoff``
+        at each step t whose control t − 1 turns in place (speed below σ_p / Δ, turn rate
+        at half ω_max or more), ``backoff`` elsewhere; ``backoff`` alone without a
+        ``turn_backoff``."""
+        s = self.settings.safety
+        if s.turn_backoff is None:
+            return s.backoff
+        speed, rate = self._turn_limits
+        turning = (np.abs(controls[:, 0]) < speed) & (np.abs(controls[:, 1]) >= rate)
+        return np.where(turning, s.turn_backoff, s.backoff)
+
+    def _widest_margins(self) -> NDArray[np.float64]:
+        """m_t at the largest κ₁ and the larger of ``backoff`` and ``turn_backoff``: the
+        widest back-offs a run can take."""
+        s = self.settings.safety
+        later = max(s.backoff, s.turn_backoff if s.turn_backoff is not None else s.backoff)
+        return self.margins_for(_largest_backoff(self.settings), later)
 
     def step_risk(self, position: ArrayLike) -> float:
         """Bound on the probability that one step's noise puts ``position`` in collision.
@@ -436,9 +460,6 @@ class CEC:
         if self._guide_steps is not None:  # (k <= the window's last step)
             qp.guide_applies = bool(self._guide_steps[k % len(self._guide_steps)])
         here = guard.here_clearance(float(x[0]), float(x[1]))  # of the measured position
-        self.margins = self.margins_for(kappa)
-        guard.first_margin = self.margins[0]
-        guard.second_margin = self.margins[1] if N > 1 else math.inf
 
         shift = self._age + 1
         if self._primal is None or shift >= N:
@@ -447,6 +468,9 @@ class CEC:
             y0 = np.zeros(qp.layout.n_rows)
         else:
             states, controls, z0, y0 = self._shifted(shift, x)
+        self.margins = self.margins_for(kappa, self.later_backoffs(controls))
+        guard.first_margin = self.margins[0]
+        guard.second_margin = self.margins[1] if N > 1 else math.inf
         if self._reduced is not None:
             y0 = self._choose_qp(x, states, discs, y0)
         qp = self.qp
@@ -734,18 +758,19 @@ def _guide_steps(
     scenario: Scenario,
     settings: CECSettings,
     window: ReferenceWindow,
-    margins_for: Callable[[float], NDArray[np.float64]],
+    bound: NDArray[np.float64],
 ) -> NDArray[np.bool_] | None:
     """Whether :func:`mpc.linearize.guided_normals` can change a normal at step k: some
     reference r_{k+t}, t = 2 ... N, within the back-off disc of a static obstacle, for a
-    back-off at most the largest the run can take (κ₁ at ``max_backoff``, or ``backoff``
-    without a risk budget; with a relative slack, so rounding cannot hide one). One entry
+    back-off at most ``bound`` (N,), the widest the run can take (κ₁ at ``max_backoff``,
+    or ``backoff`` without a risk budget, and the larger later κ; with a relative slack,
+    so rounding cannot hide one). One entry
     per step of a period, or of the validated window; None when the guide is off or does
     not apply (moving obstacles, no obstacle). Where it is False the guide is skipped:
     it would return the nominal's normals unchanged."""
     if not settings.sqp.halfspace_guide or scenario.moving_obstacles or not len(scenario.obstacles):
         return None
-    bound = margins_for(_largest_backoff(settings))  # (N,): m_t at the largest κ₁
+    # bound (N,): m_t at the largest κ₁ and later κ (CEC._widest_margins)
     N = len(bound)
     count = scenario.period if scenario.period is not None else window.last_step + 1
     points = scenario.period if scenario.period is not None else count + N

@@ -12,10 +12,12 @@ TIGHT = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000, "polishing": True
 # a state next to C1 while the reference runs through it, so obstacle rows are active
 STATE = (54, np.array([-1.842, -1.276, -0.81]))
 LOOSE = {"scs": 2e-2}  # first-order conic solver at its default accuracy
+# the back-offs the QP of STATE was chosen at: the plan skirts C1 with its rows binding
+BACKOFFS = {"backoff": 2.5, "turn_backoff": None}
 
 
 def _plan(solver, options=None):
-    ctrl = mpc.CEC(sim.course(), solver=solver, solver_options=options, sqp_iters=1)
+    ctrl = mpc.CEC(sim.course(), solver=solver, solver_options=options, sqp_iters=1, **BACKOFFS)
     k, x = STATE
     ctrl(k, x)
     return ctrl.plan

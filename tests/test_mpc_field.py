@@ -134,10 +134,13 @@ def test_the_identity_has_the_path_fields_only_when_on():
 
 def test_the_field_ends_the_stall_behind_a_row_of_discs():
     """random-22: the default waits in front of discs whose back-offs close the gaps
-    (5 of 5 runs stall, error_trans 80); with the field it goes round (17)."""
+    (5 of 5 runs stall, error_trans 80, with the later back-offs 2.5 everywhere: today's
+    2.0 where the plan moves passes without the field too); with the field it goes round
+    (17)."""
     sc = sim.make_scenario("random-22")
-    base = sim.simulate(mpc.CEC(sc, path_field=False), sc, seed=0)
-    with_field = sim.simulate(mpc.CEC(sc, path_field=True), sc, seed=0)
+    closing = {"backoff": 2.5, "turn_backoff": None}
+    base = sim.simulate(mpc.CEC(sc, path_field=False, **closing), sc, seed=0)
+    with_field = sim.simulate(mpc.CEC(sc, path_field=True, **closing), sc, seed=0)
     assert with_field.collisions == 0
     assert with_field.stalled_steps == 0 < base.stalled_steps
     assert with_field.error_trans < 0.5 * base.error_trans

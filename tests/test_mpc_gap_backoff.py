@@ -171,10 +171,12 @@ def test_the_plan_enters_the_gap_of_random_22_instead_of_waiting_at_its_mouth():
     """The reference runs through a 0.43 m gap between two discs, open to m_1 = 0.2 m and
     closed to the later back-offs (0.3-0.42 m): the plan waited at its mouth for 28 steps;
     with the cap it passes (the path field, on by default, also ends that wait: off here,
-    the cap alone is tested)."""
+    the cap alone is tested; so do today's later back-offs, 2.0 where the plan moves:
+    2.5 everywhere here)."""
     sc = sim.make_scenario("random-22")
-    base = sim.simulate(mpc.CEC(sc, path_field=False), sc, seed=0)
-    capped = mpc.CEC(sc, path_field=False, gap_backoff=True)
+    closing = {"backoff": 2.5, "turn_backoff": None, "path_field": False}
+    base = sim.simulate(mpc.CEC(sc, **closing), sc, seed=0)
+    capped = mpc.CEC(sc, gap_backoff=True, **closing)
     res = sim.simulate(capped, sc, seed=0)
     assert base.stalled_steps > 10
     assert res.collisions == 0 and res.stalled_steps == 0
