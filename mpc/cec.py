@@ -59,7 +59,7 @@ class CEC:
 
     Safety, by a risk budget per run. Every predicted position keeps a back-off
 
-        m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²),   t = 1 ... N,
+        m_t = margin + κ₁ σ_1 + κ_t · √(σ_t² − σ_1²),   t = 1 ... N,
 
     from the obstacles (tangent half-spaces) and the walls, σ_t the open-loop standard
     deviation of the position after t noisy steps (:func:`sim.safety.backoff.position_std`,
@@ -91,11 +91,13 @@ class CEC:
       (``step_info()["risk"]``) and the later steps pay for; its exact next position
       does not come closer than the robot is (a plan that would is slowed in the same
       way, and the escape check below keeps the rule).
-    * The later steps' term backoff · √(σ_t² − σ_1²) keeps room for where the noise may
-      have moved the robot by then, so the plans made then can still meet κ₁ σ_1 (they
-      are re-made every step; they are not the risk). It is what makes a plan that must
-      stop or turn in place (the noise then random-walks it, uncorrected) do so further
-      from the obstacle: its standing positions carry the back-off of the later steps.
+    * The later steps' term κ_t · √(σ_t² − σ_1²) (κ_t = ``turn_backoff`` where the
+      nominal turns in place, ``backoff`` elsewhere; :meth:`later_backoffs`) keeps room
+      for where the noise may have moved the robot by then, so the plans made then can
+      still meet κ₁ σ_1 (they are re-made every step; they are not the risk). It is what
+      makes a plan that must stop or turn in place (the noise then random-walks it,
+      uncorrected) do so further from the obstacle: its standing positions carry the
+      back-off of the later steps, ``turn_backoff``'s where it turns.
 
     The rows are softened by one slack per step with an exact L1 penalty
     (``slack_penalty``, ``first_step_penalty`` times heavier on the first step), so every

@@ -106,7 +106,8 @@ class CostSettings:
 
 @dataclass(frozen=True, eq=False)
 class SafetySettings:
-    """The back-off m_t = margin + κ₁ σ_1 + backoff · √(σ_t² − σ_1²) and the risk budget.
+    """The back-off m_t = margin + κ₁ σ_1 + κ_t · √(σ_t² − σ_1²) and the risk budget (κ_t:
+    ``backoff``, or ``turn_backoff`` where the plan turns in place).
 
     Attributes
     ----------
