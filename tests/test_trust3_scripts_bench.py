@@ -310,3 +310,23 @@ def test_bench_gpi_policy_refuses_seed_options_its_mode_ignores(
 def test_bench_cec_refuses_no_solver_and_duplicates(tmp_path, capsys, nothing_spawned, args, shown):
     bench = load_bench("bench_cec")
     one_error(*run_script(bench, [*args, "--out", str(tmp_path / "c.json")], capsys), shown)
+
+
+def test_bench_horizons_runs_a_row_and_writes_its_table(tmp_path, capsys):
+    """One scenario at one horizon, two seeds: the row the table and the JSON hold is the
+    runs' own (the same as sim.simulate of the default CEC at that horizon)."""
+    import mpc
+
+    bench = load_bench("bench_horizons")
+    out = tmp_path / "h.json"
+    args = ["--scenarios", "random-5", "--horizons", "3", "--seeds", "2", "--out", str(out)]
+    code, stdout, _ = run_script(bench, args, capsys)
+    assert code == 0 and "| random-5 | 3 | 2 |" in stdout
+    row = json.loads(out.read_text())["results"][0]
+    sc = sim.make_scenario("random-5")
+    runs = [sim.simulate(mpc.CEC(sc, horizon=3), sc, seed=s) for s in (100_000, 100_001)]
+    assert row["worst"] == min(r.min_clearance for r in runs)
+    assert row["max_stalled"] == max(r.stalled_steps for r in runs)
+    assert row["coll"] == sum(r.collisions > 0 for r in runs)
+    code, _, err = run_script(bench, ["--horizons", "0", "--out", str(out)], capsys)
+    assert code == 2 and err.startswith("error: argument --horizons")
