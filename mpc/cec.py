@@ -265,7 +265,7 @@ class CEC:
         start-of-run back-offs ``margins``, the ``escape_candidates`` and the fresh
         controller's ``plan`` (None), ``fallback_count`` (0) and ``risk_spent`` (0.0)
         (``halfspace_guide`` and ``guide_reach`` only when the guide is on, ``gap_hull``
-        and ``gap_backoff`` only when on, the ``path_*`` fields only with the path field,
+        and ``gap_backoff`` only when on, ``turn_backoff`` only when set, the ``path_*`` fields only with the path field,
         ``moving_screen`` only with moving obstacles):
         the same keys and values :func:`sim.certify.controller_settings` read from the
         CEC's attributes before the settings were grouped, so a certification recorded
@@ -279,6 +279,8 @@ class CEC:
             del out["gap_hull"]
         if not self.settings.sqp.gap_backoff:
             del out["gap_backoff"]
+        if self.settings.safety.turn_backoff is None:
+            del out["turn_backoff"]  # (``backoff`` everywhere, as before it existed)
         if not self.settings.sqp.path_field:
             del out["path_field"], out["path_detour"], out["path_resolution"]
         if not self.scenario.moving_obstacles:

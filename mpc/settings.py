@@ -116,11 +116,9 @@ class SafetySettings:
         largest violation OSQP's tolerance allows here, so noise-free runs never touch an
         obstacle. (:class:`mpc.NLPSettings` also takes one per predicted step.)
     backoff : float
-        κ (standard deviations) of the later steps' spread, >= 0. Default 2.0 (with
-        ``turn_backoff`` 2.5 where the plan turns in place): 2.5 everywhere closes gaps
-        a plan could take and stalls it there; 2.0 everywhere collided in 1 of 7,300
-        course runs, turning in place in front of an obstacle
-        (docs/design/backoff-and-risk.md).
+        κ (standard deviations) of the later steps' spread, >= 0. Default 2.5: the plan
+        that must stop near an obstacle stops far enough from it (1.5 collided; 2.0 in
+        1 of 7,300 course runs; docs/design/backoff-and-risk.md).
     backoff_steps : int or None
         σ_t grows over this many steps, then stays, >= 1 (None: the whole horizon).
         Default 6: about the time to turn round in place.
@@ -135,19 +133,21 @@ class SafetySettings:
         infinite.
     turn_backoff : float or None
         κ of a later step at which the nominal turns in place (moves less than one step's
-        position noise σ_p while turning at half ω_max or more), >= 0. Default 2.5: a
-        robot that turns in place cannot steer away from the noise until it has turned.
-        None: ``backoff`` there too. The CEC's only (an :class:`mpc.NLP`'s back-offs are
-        fixed for a run).
+        position noise σ_p while turning at half ω_max or more), >= 0: a robot that turns
+        in place cannot steer away from the noise until it has turned. None (default):
+        ``backoff`` there too. ``backoff=2.0, turn_backoff=2.5`` tracks better on the
+        quality suite but is not certified: 1 collision in 2,000 runs of random-9
+        (docs/design/tracking-quality.md). The CEC's only (an :class:`mpc.NLP`'s
+        back-offs are fixed for a run).
     """
 
     margin: Any = 0.002
-    backoff: float = 2.0
+    backoff: float = 2.5
     backoff_steps: int | None = 6
     risk: float | None = 1e-5
     risk_steps: int = 20
     max_backoff: float = 6.0
-    turn_backoff: float | None = 2.5
+    turn_backoff: float | None = None
 
     def __post_init__(self) -> None:
         _put(self, "margin", _margin(self.margin))

@@ -151,28 +151,28 @@ def test_stop_fallback_inside_the_back_off_drives_away_when_facing_away():
 
 def test_regression_seed_40231_stop_and_turn_at_c2_keeps_clear():
     """With the later-step back-off of 1.5 everywhere this run hit C2 (stop-and-turn at
-    0.30 m); with 1.5 where the plan moves and ``turn_backoff`` where it turns in place it
-    keeps clear."""
+    0.30 m); with 1.5 where the plan moves and ``turn_backoff`` 2.5 where it turns in
+    place it keeps clear."""
     sc = sim.course()
     res = sim.simulate(mpc.CEC(sc), sc, seed=40231)
     assert res.collisions == 0
-    assert res.min_clearance > 0.03  # 0.081 m measured (0.070 m at 2.5 everywhere)
-    everywhere = sim.simulate(mpc.CEC(sc, backoff=1.5, turn_backoff=None), sc, seed=40231)
-    assert everywhere.collisions > 0
-    turning = sim.simulate(mpc.CEC(sc, backoff=1.5), sc, seed=40231)
+    assert res.min_clearance > 0.03  # 0.070 m measured (0.053 m without the guide)
+    assert sim.simulate(mpc.CEC(sc, backoff=1.5), sc, seed=40231).collisions > 0
+    turning = sim.simulate(mpc.CEC(sc, backoff=1.5, turn_backoff=2.5), sc, seed=40231)
     assert turning.collisions == 0 and turning.min_clearance > 0.03  # 0.068 m
 
 
 def test_regression_seed_102902_turning_in_place_next_to_c2_with_the_back_off_2():
     """With the later-step back-off 2.0 everywhere the plan turned in place for five steps
     0.25 m from C2 and the noise pushed the robot into it (22 um with the guide and the
-    hull, 1 of 7,300 course runs; 1.1 mm without): the reason for ``turn_backoff``, which
-    keeps 2.5 at the steps the plan turns in place."""
+    hull, 1 of 7,300 course runs; 1.1 mm without): the reason the default stays 2.5, and
+    the reason for ``turn_backoff``, which keeps 2.5 at the steps the plan turns in place."""
     sc = sim.course().replace(steps=20)
-    everywhere = sim.simulate(mpc.CEC(sc, turn_backoff=None), sc, seed=102902)
-    assert everywhere.collisions > 0
+    assert sim.simulate(mpc.CEC(sc, backoff=2.0), sc, seed=102902).collisions > 0
     res = sim.simulate(mpc.CEC(sc), sc, seed=102902)
-    assert res.collisions == 0 and res.min_clearance > 0.03  # 0.035 m (2.5 everywhere: 0.043)
+    assert res.collisions == 0 and res.min_clearance > 0.03  # 0.043 m (0.040 without guide)
+    turning = sim.simulate(mpc.CEC(sc, backoff=2.0, turn_backoff=2.5), sc, seed=102902)
+    assert turning.collisions == 0 and turning.min_clearance > 0.03  # 0.035 m
 
 
 def test_escape_margin_matches_an_explicit_rollout():
@@ -238,8 +238,6 @@ def test_regression_lemniscate_seed_263_turning_in_place_next_to_the_centre_obst
     solver_then = dict(
         accept_inaccurate=False, iteration_budget=None, halfspace_guide=False, gap_hull=False
     )
-    # and the back-offs of then, 2.5 everywhere (with ``turn_backoff`` it keeps clear)
-    solver_then.update(backoff=2.5, turn_backoff=None)
     off = sim.simulate(mpc.CEC(sc, escape_steps=None, **solver_then), sc, seed=263)
     assert off.summary()["collisions"] > 0
     fixed = sim.simulate(mpc.CEC(sc, **solver_then), sc, seed=263)
@@ -399,7 +397,7 @@ def test_turn_backoff_applies_where_the_nominal_turns_in_place():
     """κ_t is ``turn_backoff`` at a step whose nominal control moves less than σ_p (the
     course: 0.04 m, below 0.08 m/s) while turning at half ω_max or more, else ``backoff``."""
     sc = sim.course()
-    ctrl = mpc.CEC(sc)
+    ctrl = mpc.CEC(sc, backoff=2.0, turn_backoff=2.5)
     controls = np.array(
         [[0.5, 0.0], [0.0, 1.0], [0.05, -0.8], [0.01, 0.2], [0.3, 1.0], [0.079, 0.5]]
         + [[0.5, 0.0]] * 3
@@ -411,7 +409,9 @@ def test_turn_backoff_applies_where_the_nominal_turns_in_place():
     low, high = ctrl.margins_for(first, 2.0), ctrl.margins_for(first, 2.5)
     np.testing.assert_allclose(margins, np.where(kappa == 2.5, high, low), rtol=0, atol=1e-15)
     assert margins[0] == low[0] == high[0]  # m_1 does not depend on the later κ
-    assert mpc.CEC(sc, turn_backoff=None).later_backoffs(controls) == 2.0
+    # the default: no turn_backoff, ``backoff`` everywhere
+    assert mpc.CECSettings().turn_backoff is None
+    assert mpc.CEC(sc).later_backoffs(controls) == mpc.CECSettings().backoff == 2.5
     with pytest.raises(ValueError, match=r"turn_backoff must be a finite number >= 0, got -1"):
         mpc.CECSettings(turn_backoff=-1.0)
     with pytest.raises(ValueError, match="turn_backoff"):
