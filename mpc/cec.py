@@ -265,8 +265,8 @@ class CEC:
         start-of-run back-offs ``margins``, the ``escape_candidates`` and the fresh
         controller's ``plan`` (None), ``fallback_count`` (0) and ``risk_spent`` (0.0)
         (``halfspace_guide`` and ``guide_reach`` only when the guide is on, ``gap_hull``
-        and ``gap_backoff`` only when on, ``turn_backoff`` only when set, the ``path_*`` fields only with the path field,
-        ``moving_screen`` only with moving obstacles):
+        and ``gap_backoff`` only when on, ``turn_backoff`` only when set, the ``path_*``
+        fields only with the path field, ``moving_screen`` only with moving obstacles):
         the same keys and values :func:`sim.certify.controller_settings` read from the
         CEC's attributes before the settings were grouped, so a certification recorded
         then resumes. Depends on the settings and the scenario only, not on the runs.
