@@ -310,9 +310,12 @@ def check_writable_folder(folder: Path, what: str, create: bool = False) -> None
             pass
     except OSError as exc:
         reason = f" ({exc.strerror})" if exc.errno in _WRITE_ERRORS and exc.strerror else ""
-        raise ValueError(
-            f"{what}: cannot create a file in the folder {str(probe)!r}{reason}"
-        ) from None
+        where = f"the folder {str(probe)!r}{reason}"
+        if probe != folder:  # the folder asked for does not exist yet: name it too
+            where = f"the folder {shown} cannot be created: cannot create a file in {where}"
+        else:
+            where = f"cannot create a file in {where}"
+        raise ValueError(f"{what}: {where}") from None
 
 
 def file_kind(mode: int) -> str:

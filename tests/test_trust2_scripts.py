@@ -90,6 +90,8 @@ BAD: dict[str, list[str]] = {
     "--after": ["nodir", "adir"],
     "--settings": ["horizon", "no_such=1", "horizon=0", "halfspace_guide=maybe"],
     "--reuse": ["nodir/x.json", "afile", "adir"],
+    "--scenarios": ["nope-scenario"],
+    "--horizons": ["0", "abc"],
     "names": ["nope-scenario"],  # positional scenario names
 }
 #: Options whose absence of a value is their meaning.
