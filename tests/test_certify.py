@@ -246,6 +246,7 @@ def test_a_csv_without_metadata_or_with_bad_rows_is_refused(tmp_path):
         (dict(seed_start=-1), ValueError, r"seed_start must be an int in \[0, \d+\], got -1"),
         (dict(batch_size=0), ValueError, r"batch_size must be an int in \[1, 1000000\], got 0"),
         (dict(workers="dask"), ValueError, "workers must be None, an int >= 1 or 'ray'"),
+        (dict(name=5), TypeError, "name must be a str or None, got 5"),
         (dict(workers=0), ValueError, "workers must be None, an int >= 1 or 'ray', got 0"),
         (dict(confidence=1.0), ValueError, "confidence must be a number in"),
         (dict(fresh="yes"), TypeError, "fresh must be a bool"),

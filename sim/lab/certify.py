@@ -1046,7 +1046,9 @@ def _checked_call(
         _digest(settings)
     except TypeError as exc:
         raise TypeError(f"settings must be JSON-serialisable, got {settings!r}: {exc}") from None
-    label = _default_name(make_controller) if name is None else str(name)
+    if name is not None and not isinstance(name, str):
+        raise TypeError(f"name must be a str or None, got {name!r}")
+    label = _default_name(make_controller) if name is None else name
     seeds = range(seed_start, seed_start + runs)
     return _Call(
         make_controller, scenario, seeds, workers, batch_size, path, label, settings,
