@@ -128,27 +128,9 @@ class Parameters:
         for name in ("Q", "R"):
             matrix = check_weight_matrix(name, getattr(self, name), definite=False)
             set_(self, name, tuple(tuple(float(v) for v in row) for row in matrix))
-        set_(self, "q", check_number("q", self.q, 0.0, limit=MAGNITUDE_LIMIT))
-        set_(
-            self,
-            "collision_cost",
-            check_number("collision_cost", self.collision_cost, 0.0, limit=MAGNITUDE_LIMIT),
-        )
-        set_(
-            self,
-            "safety_margin",
-            check_number("safety_margin", self.safety_margin, 0.0, limit=MAGNITUDE_LIMIT),
-        )
-        set_(
-            self,
-            "safety_sigmas",
-            check_number("safety_sigmas", self.safety_sigmas, 0.0, limit=MAGNITUDE_LIMIT),
-        )
-        set_(
-            self,
-            "collision_ramp",
-            check_number("collision_ramp", self.collision_ramp, 0.0, limit=MAGNITUDE_LIMIT),
-        )
+        for name in ("q", "collision_cost", "safety_margin", "safety_sigmas", "collision_ramp"):
+            value = check_number(name, getattr(self, name), 0.0, limit=MAGNITUDE_LIMIT)
+            set_(self, name, value)
         if not isinstance(self.forbid_unsafe, (bool, np.bool_)):
             raise ValueError(f"forbid_unsafe must be a bool, got {self.forbid_unsafe!r}")
         set_(self, "forbid_unsafe", bool(self.forbid_unsafe))

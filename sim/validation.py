@@ -39,6 +39,7 @@ __all__ = [
     "float_array",
     "int_within",
     "read_regular_file",
+    "regular_file_stat",
     "within",
 ]
 
@@ -337,6 +338,21 @@ class FileReadError(ValueError):
         self.detail = detail
 
 
+def regular_file_stat(path: str | os.PathLike) -> os.stat_result:
+    """``os.stat(path)`` of a regular file; a :class:`FileReadError` (``"missing"``,
+    ``"unreadable"``, ``"not regular"``) otherwise. Nothing is opened, so a FIFO or a
+    device is refused without blocking."""
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise FileReadError("missing", "does not exist") from None
+    except (OSError, ValueError) as exc:  # a path under a file, a loop, a NUL byte, ...
+        raise FileReadError("unreadable", getattr(exc, "strerror", None) or str(exc)) from None
+    if not stat.S_ISREG(info.st_mode):
+        raise FileReadError("not regular", file_kind(info.st_mode))
+    return info
+
+
 def read_regular_file(path: str | os.PathLike, max_bytes: int) -> bytes:
     """The bytes of the regular file ``path``, at most ``max_bytes`` of them.
 
@@ -346,14 +362,7 @@ def read_regular_file(path: str | os.PathLike, max_bytes: int) -> bytes:
     up to ``max_bytes + 1`` bytes. Every failure is a :class:`FileReadError`, which its
     callers word for their file.
     """
-    try:
-        info = os.stat(path)
-    except FileNotFoundError:
-        raise FileReadError("missing", "does not exist") from None
-    except (OSError, ValueError) as exc:  # a path under a file, a loop, a NUL byte, ...
-        raise FileReadError("unreadable", getattr(exc, "strerror", None) or str(exc)) from None
-    if not stat.S_ISREG(info.st_mode):
-        raise FileReadError("not regular", file_kind(info.st_mode))
+    info = regular_file_stat(path)
     if info.st_size > max_bytes:
         raise FileReadError("too large", f"{info.st_size} bytes")
     flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)

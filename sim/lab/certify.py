@@ -61,7 +61,13 @@ from sim.lab.runner import (
 from sim.lab.statistics import MetricStats
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
-from sim.validation import check_bool, check_instance, file_kind
+from sim.validation import (
+    FileReadError,
+    check_bool,
+    check_instance,
+    file_kind,
+    regular_file_stat,
+)
 
 try:
     import fcntl
@@ -843,16 +849,15 @@ def _check_regular(*paths: Path) -> None:
     """
     for path in paths:
         try:
-            mode = os.stat(path).st_mode
-        except FileNotFoundError:
-            continue
-        except OSError as exc:
-            raise CertificationFileError(f"cannot read {path}: {exc.strerror or exc}") from None
-        if not stat.S_ISREG(mode):
+            regular_file_stat(path)
+        except FileReadError as exc:
+            if exc.reason == "missing":
+                continue
+            if exc.reason == "unreadable":
+                raise CertificationFileError(f"cannot read {path}: {exc.detail}") from None
             raise CertificationFileError(
-                f"{path} is {file_kind(mode)}, not a regular file: not a certify file; "
-                "use another path"
-            )
+                f"{path} is {exc.detail}, not a regular file: not a certify file; use another path"
+            ) from None
 
 
 def _has_rows(path: Path) -> bool:

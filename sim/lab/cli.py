@@ -34,7 +34,13 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from sim.scenario import MAX_STEPS, Scenario, course
-from sim.validation import FileReadError, check_writable_folder, file_kind, read_regular_file
+from sim.validation import (
+    FileReadError,
+    check_writable_folder,
+    file_kind,
+    read_regular_file,
+    regular_file_stat,
+)
 
 __all__ = [
     "EXIT_USAGE",
@@ -457,19 +463,27 @@ def add_policy_options(parser: argparse.ArgumentParser, metavar: str | None = No
 
 
 # ------------------------------------------------------------------------ input files
+def _input_error(exc: FileReadError, what: str, max_bytes: int | None = None) -> ValueError:
+    """The ValueError of an input file that :mod:`sim.validation` could not read, naming
+    ``what`` (the option and the file)."""
+    if exc.reason == "missing":
+        return ValueError(f"{what} does not exist")
+    if exc.reason == "not regular":
+        return ValueError(f"{what} must be a regular file, got {exc.detail}")
+    if exc.reason == "too large":
+        return ValueError(
+            f"{what} is larger than {max_bytes:,} bytes: not a file this option reads"
+        )
+    return ValueError(f"{what}: cannot read it ({exc.detail})")
+
+
 def _check_regular(path: Path, what: str) -> os.stat_result:
-    """``os.stat(path)``; ValueError naming ``what`` unless it is a regular file (a FIFO or a
-    device is refused before it is opened: reading it could block or never end)."""
+    """``os.stat(path)`` of a regular file (:func:`sim.validation.regular_file_stat`: a FIFO
+    or a device is refused before it is opened); ValueError naming ``what`` otherwise."""
     try:
-        info = os.stat(path)
-    except FileNotFoundError:
-        raise ValueError(f"{what} does not exist") from None
-    except (OSError, ValueError) as exc:  # a path under a file, a loop, a NUL byte
-        reason = getattr(exc, "strerror", None) or exc
-        raise ValueError(f"{what}: cannot read it ({reason})") from None
-    if not stat.S_ISREG(info.st_mode):
-        raise ValueError(f"{what} must be a regular file, got {file_kind(info.st_mode)}")
-    return info
+        return regular_file_stat(path)
+    except FileReadError as exc:
+        raise _input_error(exc, what) from None
 
 
 def read_input_file(path: str | os.PathLike, what: str, max_bytes: int) -> bytes:
@@ -485,15 +499,7 @@ def read_input_file(path: str | os.PathLike, what: str, max_bytes: int) -> bytes
     try:
         return read_regular_file(path, max_bytes)
     except FileReadError as exc:
-        if exc.reason == "missing":
-            raise ValueError(f"{what} does not exist") from None
-        if exc.reason == "not regular":
-            raise ValueError(f"{what} must be a regular file, got {exc.detail}") from None
-        if exc.reason == "too large":
-            raise ValueError(
-                f"{what} is larger than {max_bytes:,} bytes: not a file this option reads"
-            ) from None
-        raise ValueError(f"{what}: cannot read it ({exc.detail})") from None
+        raise _input_error(exc, what, max_bytes) from None
 
 
 # ------------------------------------------------------------------------ scenarios
