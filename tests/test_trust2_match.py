@@ -8,6 +8,7 @@ posing another problem, by sim.simulate (so by every run of sim.evaluate) and th
 
 from __future__ import annotations
 
+import importlib.util
 from functools import partial
 
 import numpy as np
@@ -87,7 +88,10 @@ def test_the_issue_example_is_refused_naming_both_scenarios():
 
 def test_every_controller_that_knows_its_scenario_is_checked(policy):
     other = COURSE.replace(noise_std=(0.08, 0.08, 0.008), name="loud")
-    for controller in (mpc.CEC(COURSE), mpc.NLP(COURSE), policy, sim.PController(COURSE)):
+    controllers = [mpc.CEC(COURSE), policy, sim.PController(COURSE)]
+    if importlib.util.find_spec("casadi") is not None:  # (the nlp extra)
+        controllers.append(mpc.NLP(COURSE))
+    for controller in controllers:
         assert controller.scenario is COURSE
         with pytest.raises(ValueError, match="'course'.*'loud'.*noise_std differ"):
             sim.simulate(controller, other, seed=0)
