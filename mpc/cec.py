@@ -225,9 +225,10 @@ class CEC:
             if self._disc_table is None
             else np.ascontiguousarray(np.swapaxes(self._disc_table, 1, 2))
         )
-        #: the shortest paths to the reference points keeping m_1 (:mod:`mpc.field`;
+        #: the shortest paths to the reference points (:mod:`mpc.field`; keeping m_1 and a
+        #: share of m_2 − m_1, ``path_corridor``;
         #: None when ``path_field`` is off or discs move)
-        self.paths = _path_field(sc, settings, self.margins[0], self.window.last_step)
+        self.paths = _path_field(sc, settings, self.margins, self.window.last_step)
         # a backend object is reset with each run's QP; a name is built afresh
         self._backend_object = solver if isinstance(solver, Backend) else None
         self.solver = solver.name if isinstance(solver, Backend) else solver
@@ -283,6 +284,7 @@ class CEC:
             del out["turn_backoff"]  # (``backoff`` everywhere, as before it existed)
         if not self.settings.sqp.path_field:
             del out["path_field"], out["path_detour"], out["path_resolution"]
+            del out["path_corridor"]
         if not self.scenario.moving_obstacles:
             del out["moving_screen"]  # it changes nothing without moving obstacles
         out.update(
@@ -722,9 +724,13 @@ def _qp_arguments(
 
 
 def _path_field(
-    scenario: Scenario, settings: CECSettings, first_margin: float, last_step: int | None
+    scenario: Scenario,
+    settings: CECSettings,
+    margins: NDArray[np.float64],
+    last_step: int | None,
 ) -> PathField | None:
-    """The shortest paths to the reference points of ``scenario`` that keep m_1
+    """The shortest paths to the reference points of ``scenario`` that keep
+    m_1 + ``path_corridor`` (m_2 − m_1) of the start-of-run ``margins``
     (:func:`mpc.field.path_field`), for steps 1 ... N of every step a run can ask for
     (up to ``last_step``, the window's: the references past it are not validated);
     None when ``path_field`` is off or discs move. On cells coarser than
@@ -749,7 +755,10 @@ def _path_field(
         )
         if resolution is None:
             return None
-    return path_field(scenario, first_margin, resolution, points)
+    first = float(margins[0])
+    second = float(margins[1]) if len(margins) > 1 else first
+    clearance = first + settings.sqp.path_corridor * (second - first)
+    return path_field(scenario, clearance, resolution, points)
 
 
 def _reduced_arguments(scenario: Scenario, qp_args: dict[str, Any]) -> dict[str, Any] | None:

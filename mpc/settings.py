@@ -123,11 +123,13 @@ class SafetySettings:
         σ_t grows over this many steps, then stays, >= 1 (None: the whole horizon).
         Default 6: about the time to turn round in place.
     risk : float or None
-        Δ, the collision-probability budget of a run, in (0, 1). Default 1e-5. None: a
-        fixed first back-off κ₁ = ``backoff``.
+        Δ, the collision-probability budget of a run, in (0, 1). Default 1e-4: below what
+        a 20,000-run certification can show (1.5e-4), and it tracks better than 1e-5 on
+        the quality suite (docs/design/backoff-and-risk.md). None: a fixed first back-off
+        κ₁ = ``backoff``.
     risk_steps : int
         H >= 1: a step may spend 1/H of what is left of the budget. Default 20, so the
-        first step near an obstacle keeps κ₁ = 4.9 standard deviations.
+        first step near an obstacle keeps κ₁ = 4.4 standard deviations.
     max_backoff : float
         Cap of κ₁ (standard deviations), >= 0. Default 6: a spent budget would make it
         infinite.
@@ -144,7 +146,7 @@ class SafetySettings:
     margin: Any = 0.002
     backoff: float = 2.5
     backoff_steps: int | None = 6
-    risk: float | None = 1e-5
+    risk: float | None = 1e-4
     risk_steps: int = 20
     max_backoff: float = 6.0
     turn_backoff: float | None = None
@@ -230,6 +232,12 @@ class SQPSettings:
         going round one disc whose back-off the straight way crosses is the guide's.
     path_resolution : float
         The path field's grid cell (m, > 0). Default 0.1.
+    path_corridor : float
+        How far beyond m_1 the path field's ways keep from the obstacles and walls, as a
+        share of m_2 − m_1 (>= 0): its paths keep m_1 + ``path_corridor`` (m_2 − m_1).
+        Default 0.25: a gap that m_1 just leaves open is closed by the later steps'
+        back-offs, and a plan the field sends into it waits at its mouth (random-22 with
+        ``risk`` 1e-4: 5 of 5 runs stalled at 0, none at 0.25; docs/design/path-field.md).
     moving_screen : float or None
         A moving disc is screened out of a QP (its rows relaxed, its half-spaces not
         computed) while its edge stays farther than this many steps of travel at the
@@ -264,6 +272,7 @@ class SQPSettings:
     path_field: bool = True
     path_detour: float = 0.5
     path_resolution: float = 0.1
+    path_corridor: float = 0.25
     moving_screen: float | None = 2.0
     solver: str | Backend = "osqp"
     solver_options: dict[str, Any] | None = field(default=None)
@@ -291,6 +300,8 @@ class SQPSettings:
                 name,
                 check_number(name, getattr(self, name), 0.0, low_open=True, limit=MAGNITUDE_LIMIT),
             )
+        corridor = check_number("path_corridor", self.path_corridor, 0.0, limit=MAGNITUDE_LIMIT)
+        _put(self, "path_corridor", corridor)
         reach = check_number(
             "guide_reach", self.guide_reach, 0.0, low_open=True, limit=MAGNITUDE_LIMIT
         )
