@@ -13,7 +13,7 @@ TIGHT = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000, "polishing": True
 STATE = (54, np.array([-1.842, -1.276, -0.81]))
 LOOSE = {"scs": 2e-2}  # first-order conic solver at its default accuracy
 # the back-offs the QP of STATE was chosen at: the plan skirts C1 with its rows binding
-BACKOFFS = {"backoff": 2.5, "turn_backoff": None}
+BACKOFFS = {"backoff": 2.5, "turn_backoff": None, "risk": 1e-5}
 
 
 def _plan(solver, options=None):

@@ -87,9 +87,16 @@ def test_inaccurate_solution_whose_first_step_enters_the_backoff_is_rescued():
     p = c + (0.5 + 0.05) * d
     sc = COURSE.replace(x0=np.array([*p, np.arctan2(*(c - p)[::-1])]))
     backend = _Scripted({1: _inaccurate, 2: _inaccurate})
-    # (the later back-offs 2.5 everywhere: the rescued plan then heads at C2)
+    # (the later back-offs 2.5 everywhere and the budget the case was built at, 1e-5:
+    # the rescued plan then heads at C2)
     ctrl = mpc.CEC(
-        sc, solver=backend, sqp_iters=1, escape_steps=None, backoff=2.5, turn_backoff=None
+        sc,
+        solver=backend,
+        sqp_iters=1,
+        escape_steps=None,
+        backoff=2.5,
+        turn_backoff=None,
+        risk=1e-5,
     )
     assert float(sc.clearance(p)) < ctrl.margins[0]
     u = ctrl(0, sc.x0.copy())

@@ -43,6 +43,15 @@ class _Recording:
         return u
 
 
+def _contained(info) -> bool:
+    """Whether a step whose QP had the injected fault took a fallback, or kept the
+    solution of the SQP iteration before the one that failed."""
+    if info["fallback"] in ("rescue", "shifted", "stop"):
+        return True
+    earlier = info["status"].startswith("solved; SQP iteration ")
+    return earlier and info["fallback"] in ("", None) and not info["rescued"]
+
+
 def _raise_on(calls: set[int], original):
     count = {"n": 0}
 
@@ -68,8 +77,9 @@ def test_osqp_exception_mid_run_is_a_failed_solve(monkeypatch, method):
     assert _in_limits(res.controls, sc)
     failed = [i for i in rec.infos if "injected fault" in i["status"]]
     assert failed, "the fault must show in the step's status"
-    # the failed QP went to the rescue solver (DAQP) or a plan fallback
-    assert all(i["fallback"] in ("rescue", "shifted", "stop") for i in failed)
+    # the failed QP went to the rescue solver (DAQP) or a plan fallback, or it was a
+    # second SQP iteration's and the first iteration's solution was kept
+    assert all(_contained(i) for i in failed)
     assert res.collisions == 0
 
 
@@ -89,7 +99,7 @@ def test_osqp_wrapper_path_contains_faults_and_matches_the_direct_path(monkeypat
     res = sim.simulate(rec, sc, seed=0)
     assert _in_limits(res.controls, sc)
     failed = [i for i in rec.infos if "injected fault" in i["status"]]
-    assert failed and all(i["fallback"] in ("rescue", "shifted", "stop") for i in failed)
+    assert failed and all(_contained(i) for i in failed)
 
 
 def test_osqp_refuses_non_finite_data_and_recovers():

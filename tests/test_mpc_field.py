@@ -106,6 +106,9 @@ def test_the_field_is_memoised_and_timed():
         ({"path_detour": 0.0}, ValueError),
         ({"path_resolution": -0.1}, ValueError),
         ({"path_resolution": float("nan")}, ValueError),
+        ({"path_corridor": -0.1}, ValueError),
+        ({"path_corridor": float("nan")}, ValueError),
+        ({"path_corridor": "0.25"}, TypeError),
     ],
 )
 def test_bad_path_settings_are_refused(overrides, error):
@@ -128,6 +131,7 @@ def test_the_identity_has_the_path_fields_only_when_on():
     assert "path_field" not in mpc.CEC(sc, path_field=False).identity()
     on = mpc.CEC(sc, path_field=True, path_detour=0.75).identity()
     assert on["path_field"] is True and on["path_detour"] == 0.75
+    assert on["path_corridor"] == 0.25
     assert mpc.CEC(sc).paths is not None  # on by default
     assert mpc.CEC(sc, path_field=False).paths is None
 
@@ -144,6 +148,29 @@ def test_the_field_ends_the_stall_behind_a_row_of_discs():
     assert with_field.collisions == 0
     assert with_field.stalled_steps == 0 < base.stalled_steps
     assert with_field.error_trans < 0.5 * base.error_trans
+
+
+def test_the_field_keeps_its_corridor_share_of_the_later_back_off():
+    """The paths keep m_1 + path_corridor (m_2 − m_1) of the start-of-run back-offs."""
+    sc = _wall_of_discs()
+    m = mpc.CEC(sc).margins
+    assert mpc.CEC(sc).paths.clearance == pytest.approx(m[0] + 0.25 * (m[1] - m[0]))
+    assert mpc.CEC(sc, path_corridor=0.0).paths.clearance == pytest.approx(m[0])
+    assert mpc.CEC(sc, path_corridor=1.0).paths.clearance == pytest.approx(m[1])
+    one = mpc.CEC(sc, horizon=1)  # no second step: m_1
+    assert one.paths.clearance == pytest.approx(one.margins[0])
+
+
+def test_the_corridor_keeps_the_field_out_of_a_gap_the_later_back_offs_close():
+    """random-22 with the budget 1e-4: the gap between two discs on its reference is
+    0.43 m, 2 m_1 = 0.36 m, 2 m_2 = 0.55 m. A field keeping m_1 goes through it and the
+    plan, whose later rows the gap closes, waits at its mouth (12 steps stalled at seed
+    0); keeping m_1 + 0.25 (m_2 − m_1) (0.40 m) it goes round, as the plan can."""
+    sc = sim.make_scenario("random-22")
+    into = sim.simulate(mpc.CEC(sc, risk=1e-4, path_corridor=0.0), sc, seed=0)
+    round_ = sim.simulate(mpc.CEC(sc, risk=1e-4), sc, seed=0)
+    assert into.stalled_steps > 0 and round_.stalled_steps == 0
+    assert round_.collisions == 0 and round_.error_trans < 0.5 * into.error_trans
 
 
 def _fresh(monkeypatch):
