@@ -174,9 +174,7 @@ def test_regression_seed_102902_turning_in_place_next_to_c2_with_the_back_off_2(
     # for the 0.1 % clearance quantile is 0.02 m
     assert res.collisions == 0 and res.min_clearance > 0.02
     # (``turn_backoff`` as measured, at the budget 1e-5: 0.035 m; 0.021 m at 1e-4)
-    turning = sim.simulate(
-        mpc.CEC(sc, backoff=2.0, turn_backoff=2.5, risk=1e-5), sc, seed=102902
-    )
+    turning = sim.simulate(mpc.CEC(sc, backoff=2.0, turn_backoff=2.5, risk=1e-5), sc, seed=102902)
     assert turning.collisions == 0 and turning.min_clearance > 0.03
 
 
