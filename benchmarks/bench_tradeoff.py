@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+import mpc
 import sim
 from sim.lab.certify import clopper_pearson
 from sim.lab.cli import (
@@ -47,12 +48,14 @@ from bench_cec import risk_spent
 SETTINGS = [
     ("risk 1e-2", {"risk": 1e-2}),
     ("risk 1e-3", {"risk": 1e-3}),
-    ("risk 1e-4", {"risk": 1e-4}),
-    ("risk 1e-5 (default)", {}),
+    ("risk 1e-4 (default)", {"risk": 1e-4}),
+    ("risk 1e-5", {"risk": 1e-5}),
     ("risk 1e-6", {"risk": 1e-6}),
     ("fixed 3.75 sigma, no budget", {"risk": None, "backoff": 3.75}),
-    ("risk 1e-5, no escape check", {"escape_steps": None}),
+    ("risk 1e-4, no escape check", {"risk": 1e-4, "escape_steps": None}),
 ]
+#: the budget of a setting that does not name one (mpc.SafetySettings' default)
+DEFAULT_RISK = mpc.SafetySettings().risk
 
 
 def row(label: str, overrides: dict, ev: sim.Evaluation) -> dict:
@@ -108,10 +111,13 @@ def figure(rows: list[dict], path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    budget = [r for r in rows if "risk" in r["settings"] and r["settings"]["risk"] is not None]
-    budget += [r for r in rows if not r["settings"]]
-    budget.sort(key=lambda r: r["settings"].get("risk", 1e-5))
-    x = [r["settings"].get("risk", 1e-5) for r in budget]
+    # the run budgets alone, each naming its own (a setting that also changes something
+    # else is a marker)
+    budget = [
+        r for r in rows if set(r["settings"]) == {"risk"} and r["settings"]["risk"] is not None
+    ]
+    budget.sort(key=lambda r: r["settings"].get("risk", DEFAULT_RISK))
+    x = [r["settings"].get("risk", DEFAULT_RISK) for r in budget]
     fig = Figure(figsize=(7, 4.2))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -140,7 +146,7 @@ def figure(rows: list[dict], path: Path) -> None:
     for r in budget:
         ax.annotate(
             f"{r['runs_with_collision']}/{r['runs']}",
-            (r["settings"].get("risk", 1e-5), r["error_trans"]),
+            (r["settings"].get("risk", DEFAULT_RISK), r["error_trans"]),
             textcoords="offset points",
             xytext=(4, 6),
             fontsize=8,
