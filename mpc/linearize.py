@@ -362,7 +362,8 @@ class ObstaclePairs(NamedTuple):
 
 #: The pairs the hull keeps (:func:`obstacle_pairs`' ``within``) are those whose gap is
 #: below this many first-step back-offs m_1: 2 m_1 closes a gap; m_1 grows with the spent
-#: risk budget (by 6 / 4.9 at the default cap), and a wider one recomputes the pairs.
+#: risk budget (by up to 6 / 4.4 at the default budget and cap), and a wider one recomputes
+#: the pairs.
 HULL_PAIR_REACH = 4.0
 
 
