@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-import mpc
 import sim
 from sim.lab.certify import clopper_pearson
 from sim.lab.cli import (
@@ -54,8 +53,6 @@ SETTINGS = [
     ("fixed 3.75 sigma, no budget", {"risk": None, "backoff": 3.75}),
     ("risk 1e-4, no escape check", {"risk": 1e-4, "escape_steps": None}),
 ]
-#: the budget of a setting that does not name one (mpc.SafetySettings' default)
-DEFAULT_RISK = mpc.SafetySettings().risk
 
 
 def row(label: str, overrides: dict, ev: sim.Evaluation) -> dict:
@@ -116,8 +113,8 @@ def figure(rows: list[dict], path: Path) -> None:
     budget = [
         r for r in rows if set(r["settings"]) == {"risk"} and r["settings"]["risk"] is not None
     ]
-    budget.sort(key=lambda r: r["settings"].get("risk", DEFAULT_RISK))
-    x = [r["settings"].get("risk", DEFAULT_RISK) for r in budget]
+    budget.sort(key=lambda r: r["settings"]["risk"])
+    x = [r["settings"]["risk"] for r in budget]
     fig = Figure(figsize=(7, 4.2))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -146,7 +143,7 @@ def figure(rows: list[dict], path: Path) -> None:
     for r in budget:
         ax.annotate(
             f"{r['runs_with_collision']}/{r['runs']}",
-            (r["settings"].get("risk", DEFAULT_RISK), r["error_trans"]),
+            (r["settings"]["risk"], r["error_trans"]),
             textcoords="offset points",
             xytext=(4, 6),
             fontsize=8,

@@ -92,7 +92,8 @@ class PathField:
     period : int or None
         The reference's period (j = k mod period), else None (j clipped to n − 1).
     clearance : float
-        The clearance the paths keep (m; the CEC's m_1 at an unspent budget).
+        The clearance the paths keep (m; the CEC's m_1 + ``path_corridor`` (m_2 − m_1)
+        at an unspent budget).
     seconds : float
         The time it took to compute, or to load from the cache (s).
     path : Path or None
