@@ -26,6 +26,13 @@ of each controller's mean error_trans relative to the best on each scenario.
     python benchmarks/bench_quality.py --workers 2 --json benchmarks/results/quality.json \\
         --markdown benchmarks/results/quality.md --figure benchmarks/results/quality.png
 
+``--random-options KEY=VALUE,...`` draws the random scenarios with those options of
+:func:`sim.random_scenario` (a family a user could bring; the scenarios are then named
+``random-S-custom``, or ``random-S-noise2x`` and the like, and the options are in the JSON):
+
+    python benchmarks/bench_quality.py --builtins none --random 40 --random-start 300 \
+        --random-options obstacles=6,noise_scale=2 --controllers default --workers 2
+
 ``--reuse FILE`` adds, from an earlier ``--json`` file, the rows of the controllers not
 in ``--controllers`` on each scenario with the same fingerprint and noise seeds (marked
 "reused"): when only the CEC changed, its rows are re-run and the GPI's and fatrop's kept.
@@ -57,6 +64,7 @@ from sim.lab.cli import (
     MAX_SEEDS,
     ArgumentParser,
     add_seeds_option,
+    blame,
     distinct_names,
     int_in,
     json_file,
@@ -107,6 +115,34 @@ def parse_settings(text: str) -> dict:
     (each value JSON: ``halfspace_guide=true,guide_reach=0.25``), validated."""
     import mpc
 
+    out = key_values(text)
+    try:
+        mpc.CECSettings(**out)
+    except (TypeError, ValueError) as exc:
+        raise argparse.ArgumentTypeError(one_line(exc)) from None
+    return out
+
+
+#: The options of :func:`sim.random_scenario` that ``--random-options`` may set.
+RANDOM_OPTIONS = ("closed", "noise_scale", "obstacles", "points", "speed")
+
+
+def parse_random_options(text: str) -> dict:
+    """``--random-options``: comma-separated ``KEY=VALUE`` options of
+    :func:`sim.random_scenario` (:data:`RANDOM_OPTIONS`; each value JSON:
+    ``obstacles=6,noise_scale=2``), checked when the scenarios are drawn."""
+    out = key_values(text)
+    unknown = sorted(set(out) - set(RANDOM_OPTIONS))
+    if unknown:
+        raise argparse.ArgumentTypeError(
+            f"{unknown[0]!r} is not an option of sim.random_scenario "
+            f"(one of {', '.join(RANDOM_OPTIONS)})"
+        )
+    return out
+
+
+def key_values(text: str) -> dict:
+    """Comma-separated ``KEY=VALUE`` items, each value JSON, as a dict (no key twice)."""
     out = {}
     for item in (i.strip() for i in text.split(",")):
         key, sep, value = item.partition("=")
@@ -121,10 +157,6 @@ def parse_settings(text: str) -> dict:
             raise argparse.ArgumentTypeError(
                 f"the value of {key} must be JSON (true, 0.25, null), got {value!r}"
             ) from None
-    try:
-        mpc.CECSettings(**out)
-    except (TypeError, ValueError) as exc:
-        raise argparse.ArgumentTypeError(one_line(exc)) from None
     return out
 
 
@@ -448,6 +480,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--random-start", type=int_in(0, 2**62), default=0, help="first random seed (default 0)"
     )
+    parser.add_argument(
+        "--random-options",
+        type=parse_random_options,
+        default={},
+        help="KEY=VALUE,... options of sim.random_scenario for the --random scenarios "
+        f"({', '.join(RANDOM_OPTIONS)}; JSON values), e.g. obstacles=6,noise_scale=2: a "
+        "family of scenarios a user could bring (default: none, each drawn)",
+    )
     add_seeds_option(parser, 5, "noise seeds 0..N-1 (default 5)")
     parser.add_argument(
         "--fatrop-seeds",
@@ -490,7 +530,16 @@ def main(argv: list[str] | None = None) -> int:
             f"argument --fatrop-seeds: must be <= --seeds {args.seeds}, got {args.fatrop_seeds}"
         )
     fatrop_seeds = args.seeds if args.fatrop_seeds is None else args.fatrop_seeds
-    names = args.builtins + [f"random-{args.random_start + i}" for i in range(args.random)]
+    with blame("--random-options", ",".join(f"{k}={v}" for k, v in args.random_options.items())):
+        # drawn up front: options that no seed of the range can draw fail before any run
+        scenarios = {name: sim.make_scenario(name) for name in args.builtins} | {
+            s.name: s
+            for s in (
+                sim.random_scenario(args.random_start + i, **args.random_options)
+                for i in range(args.random)
+            )
+        }
+    names = list(scenarios)
 
     def log(text: str) -> None:
         print(text, file=sys.stderr, flush=True)
@@ -499,7 +548,7 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     for index, name in enumerate(names):
         t0 = time.perf_counter()
-        scenario = sim.make_scenario(name)
+        scenario = scenarios[name]
         log(f"[{index + 1}/{len(names)}] {name}: {scenario.steps} steps")
         made, skipped, alias = factories(scenario, args.controllers, log, args.settings)
         slow = {n: f for n, f in made.items() if n == "fatrop"}
@@ -575,6 +624,7 @@ def main(argv: list[str] | None = None) -> int:
             "seeds": args.seeds,
             "fatrop_seeds": fatrop_seeds,
             "settings": args.settings,
+            "random_options": args.random_options,
             "target": TARGET,
             "ratio": ratio_summary,
             "scenarios": results,

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 from pathlib import Path
+
+import pytest
+
+import sim
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,3 +90,39 @@ def test_reuse_skips_a_scenario_whose_fingerprint_changed():
     reuse["scenarios"]["s"]["controllers"] = entry
     got = bench.reused_rows(reuse, "s", "a", ["default"], seeds)
     assert got["cec-h9"]["error_trans"] == {"mean": 3.0} and "same_as" not in got["cec-h9"]
+
+
+def test_random_options_draw_the_family_asked_and_are_recorded(tmp_path):
+    bench = _bench()
+    out = tmp_path / "family.json"
+    args = ["--builtins", "none", "--random", "2", "--random-start", "300", "--seeds", "1"]
+    options = ["--random-options", "obstacles=2,noise_scale=2,closed=false"]
+    assert bench.main([*args, *options, "--controllers", "default", "--json", str(out)]) == 0
+    payload = json.loads(out.read_text())
+    assert payload["random_options"] == {"obstacles": 2, "noise_scale": 2, "closed": False}
+    assert set(payload["scenarios"]) == {"random-300-custom", "random-301-custom"}
+    for seed, entry in zip((300, 301), payload["scenarios"].values(), strict=True):
+        drawn = sim.random_scenario(seed, obstacles=2, noise_scale=2.0, closed=False)
+        assert entry["fingerprint"] == drawn.fingerprint() and entry["obstacles"] == 2
+        assert entry["period"] is None
+
+
+@pytest.mark.parametrize(
+    ("options", "names"),
+    [
+        ("foo=1", ("--random-options", "'foo'", "noise_scale")),
+        ("obstacles=9", ("--random-options", "obstacles", "9")),
+        ("closed=1", ("--random-options", "closed", "bool")),
+        ("speed", ("--random-options", "KEY=VALUE")),
+    ],
+)
+def test_random_options_out_of_range_are_one_error_line(options, names, tmp_path, capsys):
+    bench = _bench()
+    out = tmp_path / "never.json"
+    argv = ["--builtins", "none", "--random", "1", "--random-options", options, "--json", str(out)]
+    with contextlib.suppress(SystemExit):
+        assert bench.run_main(bench.main, argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) >= 1 and err[-1].startswith("error:")
+    assert all(n in err[-1] for n in names), err[-1]
+    assert not out.exists()
