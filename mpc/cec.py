@@ -21,12 +21,13 @@ from numpy.typing import ArrayLike, NDArray
 from mpc import sqp
 from mpc.backends import Backend, available_solvers, make_backend
 from mpc.field import MAX_FIELD_VALUES, PathField, field_resolution, path_field
-from mpc.guard import Choice, Guard, rollout
+from mpc.guard import Choice, Guard
 from mpc.linearize import HULL_PAIR_REACH, closed_pairs, obstacle_pairs, scene_gaps, unwrap_headings
 from mpc.plan import Fallback, Plan, Status, StepInfo
 from mpc.qp import TrackingQP
 from mpc.settings import CECSettings
 from mpc.window import ReferenceWindow
+from sim.model import euler_states
 from sim.safety.backoff import first_backoff, position_std
 from sim.safety.escape import escape_sequences
 from sim.scenario import Scenario, course
@@ -445,7 +446,7 @@ class CEC:
         # trajectory of the model itself, starting where the robot actually is, so the
         # first predicted position and its obstacle half-space are exact for the nominal
         # control.
-        states = rollout(x, u, self.dt)
+        states = euler_states(x, u, self.dt)
         xs[:] = states[1:]
         return states, u.copy(), z, y
 
@@ -614,7 +615,7 @@ class CEC:
         """The plan's own fields for a shifted or stop fallback (steps 4-5 of the guard)."""
         N = self.settings.cost.horizon
         self.fallback_count += 1
-        states = rollout(x, choice.controls, self.dt)
+        states = euler_states(x, choice.controls, self.dt)
         self._age += 1
         result = choice.last
         return dict(

@@ -54,11 +54,11 @@ from mpc.backends import QPResult
 from mpc.plan import Fallback
 from sim.geometry import clearance as geometry_clearance
 from sim.geometry import point_distances
-from sim.model import wrap_angle
+from sim.model import euler_states, wrap_angle
 from sim.safety.escape import escape_margins
 from sim.scenario import Scenario
 
-__all__ = ["Choice", "Escape", "Guard", "rollout"]
+__all__ = ["Choice", "Escape", "Guard"]
 
 #: Below this distance (m) from the next reference point the stop fallback turns to the
 #: reference's heading instead of towards the point.
@@ -67,26 +67,6 @@ _NEAR_POINT = 1e-6
 #: Two clearances of one point computed by different routes (m) differ by rounding only:
 #: standing still does not come closer than the robot is.
 _SAME_CLEARANCE = 1e-9
-
-
-def rollout(
-    x: NDArray[np.float64], controls: NDArray[np.float64], dt: float
-) -> NDArray[np.float64]:
-    """States x, x_1 ... x_N of the Euler model under ``controls``, headings unwrapped.
-
-    Euler headings are a cumulative sum, and positions then too: vectorised. (The same
-    arithmetic as the rollout inside :func:`sim.safety.escape.escape_margins`, which returns
-    margins, not states.)
-    """
-    n = len(controls)
-    states = np.empty((n + 1, 3))
-    states[0] = x
-    # np.add.accumulate is np.cumsum without its wrapper's few microseconds (a hot path)
-    states[1:, 2] = x[2] + dt * np.add.accumulate(controls[:, 1])
-    theta = states[:n, 2]
-    states[1:, 0] = x[0] + dt * np.add.accumulate(controls[:, 0] * np.cos(theta))
-    states[1:, 1] = x[1] + dt * np.add.accumulate(controls[:, 0] * np.sin(theta))
-    return states
 
 
 @dataclass(frozen=True, eq=False)
@@ -324,7 +304,7 @@ class Guard:
         and the plan gives up. Always False without a second step (m_2 = inf)."""
         if len(controls) < 2 or not math.isfinite(self.second_margin):
             return False
-        second = rollout(x, controls[:2], self.dt)[2, :2]
+        second = euler_states(x, controls[:2], self.dt)[2, :2]
         if not self._moving:
             there = float(geometry_clearance(second, self._bounds, self._static))
         elif self._ahead is not None and len(self._ahead) >= 2:
@@ -448,7 +428,7 @@ class Guard:
         N = len(refs)
         if previous is not None and shift < N:
             controls = previous[shift:]  # within the limits already
-            there = float(self._positions_clearance(rollout(x, controls[:1], self.dt)[1, :2]))
+            there = float(self._positions_clearance(euler_states(x, controls[:1], self.dt)[1, :2]))
             if there >= min(self.first_margin, here):
                 return Fallback.SHIFTED, np.vstack(
                     [controls, np.repeat(controls[-1:], shift, axis=0)]
@@ -530,8 +510,9 @@ class Guard:
         ahead = self._ahead
         if not self._moving or ahead is None or len(ahead) < len(seq):
             return float(self.escape_margin(x, seq))
-        # the float operations of :func:`rollout` and :func:`sim.geometry.clearance`, in
-        # scalar arithmetic (H steps of a few discs; numpy's per-call overhead was most of it)
+        # the float operations of :func:`sim.model.euler_states` and
+        # :func:`sim.geometry.clearance`, in scalar arithmetic (H steps of a few discs;
+        # numpy's per-call overhead was most of it)
         dt = self.dt
         xmin, xmax, ymin, ymax = self._bounds
         x0, y0, theta0 = float(x[0]), float(x[1]), float(x[2])

@@ -13,7 +13,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim.validation import WrongTypeError, check_number, float_array
 
-__all__ = ["jacobian_control", "jacobian_state", "jacobians", "rollout", "step", "wrap_angle"]
+__all__ = [
+    "euler_states",
+    "jacobian_control",
+    "jacobian_state",
+    "jacobians",
+    "rollout",
+    "step",
+    "wrap_angle",
+]
 
 
 def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
@@ -169,20 +177,40 @@ def rollout(x: ArrayLike, controls: ArrayLike, dt: float) -> NDArray[np.float64]
     Returns
     -------
     ndarray, shape (..., H, 3)
-        ``x_1 .. x_H`` of the Euler model (headings not wrapped). Computed with cumulative
-        sums (the heading before step t is ``theta_0 + dt * sum_{s<t} omega_s``), which is
-        :func:`step` applied H times up to rounding and the heading's wrapping.
+        ``x_1 .. x_H`` of the Euler model (headings not wrapped): :func:`euler_states`
+        without its first row, after checking the arguments.
     """
     dt = check_number("dt", dt, 0.0, low_open=True)
     x = _finite("x", x, 3)
     u = _finite("controls", controls, 2)
     if u.ndim < 2 or u.shape[-2] < 1:
         raise ValueError(f"controls must have shape (..., H, 2) with H >= 1, got {u.shape}")
-    cum_w = np.cumsum(u[..., 1], axis=-1)
-    lead = np.zeros((*cum_w.shape[:-1], 1))
-    before = x[..., 2, None] + dt * np.concatenate([lead, cum_w[..., :-1]], axis=-1)
-    out = np.empty(np.broadcast_shapes((*u.shape[:-1], 3), (*x.shape[:-1], 1, 3)))
-    out[..., 0] = x[..., 0, None] + dt * np.cumsum(u[..., 0] * np.cos(before), axis=-1)
-    out[..., 1] = x[..., 1, None] + dt * np.cumsum(u[..., 0] * np.sin(before), axis=-1)
-    out[..., 2] = x[..., 2, None] + dt * cum_w
+    return euler_states(x, u, dt)[..., 1:, :]
+
+
+def euler_states(
+    x: NDArray[np.float64], controls: NDArray[np.float64], dt: float
+) -> NDArray[np.float64]:
+    """States x_0, x_1 ... x_H of the Euler model under ``controls``, headings unwrapped.
+
+    The kernel of :func:`rollout` without its argument checks, for the controllers' hot
+    paths (a few microseconds a call): ``x`` float (..., 3), ``controls`` float
+    (..., H, 2), ``dt`` > 0, all trusted. Computed with cumulative sums (the heading before
+    step t is θ_0 + dt Σ_{s<t} ω_s, the positions then too), which is :func:`step` applied
+    H times up to rounding and the heading's wrapping.
+
+    Returns
+    -------
+    ndarray, shape (..., H + 1, 3)
+        ``x`` broadcast against the leading axes of ``controls``, then x_1 ... x_H.
+    """
+    n = controls.shape[-2]
+    out = np.empty(np.broadcast_shapes((*controls.shape[:-2], n + 1, 3), (*x.shape[:-1], 1, 3)))
+    out[..., 0, :] = x
+    # np.add.accumulate is np.cumsum without its wrapper's few microseconds (a hot path)
+    out[..., 1:, 2] = x[..., 2, None] + dt * np.add.accumulate(controls[..., 1], axis=-1)
+    theta = out[..., :n, 2]
+    v = controls[..., 0]
+    out[..., 1:, 0] = x[..., 0, None] + dt * np.add.accumulate(v * np.cos(theta), axis=-1)
+    out[..., 1:, 1] = x[..., 1, None] + dt * np.add.accumulate(v * np.sin(theta), axis=-1)
     return out

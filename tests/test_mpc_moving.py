@@ -191,7 +191,7 @@ def test_a_disc_judged_out_of_reach_keeps_m1_plus_the_spread_from_every_rollout_
     seq = np.column_stack([speeds, turns])
     if guard.moving_near(x, seq):
         return
-    positions = mpc.guard.rollout(x, seq, sc.dt)[1:, :2]
+    positions = sim.model.euler_states(x, seq, sc.dt)[1:, :2]
     disc = ahead[:, -1]
     gap = np.hypot(*(positions - disc[:, :2]).T) - disc[:, 2]
     spread = guard.escape_backoff * SIGMA * np.sqrt(np.arange(1, H + 1))
