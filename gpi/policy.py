@@ -40,7 +40,7 @@ from gpi.result import SolveResult
 from sim.lab.evaluate import jsonable
 from sim.model import step, wrap_angle
 from sim.safety import escape
-from sim.safety.escape import escape_margins, escape_sequences
+from sim.safety.escape import away_heading, best_escape, escape_margins, escape_sequences
 from sim.safety.fallback import Fallback
 from sim.scenario import Scenario
 from sim.simulate import check_state, check_step
@@ -493,8 +493,11 @@ class Policy:
             # sequence that keeps the most room after the noise of the next few steps
             # (the largest next clearance alone ties all the turns in place, and the
             # noise random-walks a robot that lingers there).
-            margins = escape_margins(self.scenario, x, self._escape, ESCAPE_BACKOFF, k=k)
-            u = self._escape[int(np.argmax(margins)), 0].copy()
+            sc = self.scenario
+            margins = escape_margins(sc, x, self._escape, ESCAPE_BACKOFF, k=k)
+            scale = max(float(sc.noise_std[0]), float(sc.noise_std[1]), 1e-3)
+            away = away_heading(x[:2], sc.bounds, sc.obstacles_at(k + 1), scale)
+            u = self._escape[best_escape(margins, self._escape, float(x[2]), sc.dt, away), 0].copy()
             u_next = step(x, u, self.scenario.dt)
             self._info = {
                 "value": float(self._scores(k, x, u[None], u_next[None])[0]),

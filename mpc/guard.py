@@ -8,7 +8,7 @@ executed, in this order (each a :class:`mpc.Fallback`):
 3. a solution whose first step would enter the first back-off m_1 from outside, or
    come closer than the robot is when it is inside m_1 already, has its speed cut to the
    fastest that keeps m_1 (resp. the robot's clearance) (``"slowed"``); a solution that
-   presses (its second position enters m_1: the plan pushes in, :meth:`Guard.presses`)
+   presses (its first or second position enters m_1: the plan pushes in, :meth:`Guard.presses`)
    keeps m_2 instead; one whose first step still comes within ``margin`` of an obstacle
    and closer than the robot is now (the speed limits barring standing still) is
    dropped;
@@ -55,7 +55,7 @@ from mpc.plan import Fallback
 from sim.geometry import clearance as geometry_clearance
 from sim.geometry import point_distances
 from sim.model import euler_states, wrap_angle
-from sim.safety.escape import escape_margins
+from sim.safety.escape import away_heading, best_escape, escape_margins
 from sim.scenario import Scenario
 
 __all__ = ["Choice", "Escape", "Guard"]
@@ -67,6 +67,9 @@ _NEAR_POINT = 1e-6
 #: Two clearances of one point computed by different routes (m) differ by rounding only:
 #: standing still does not come closer than the robot is.
 _SAME_CLEARANCE = 1e-9
+#: The floor of the distance scale of :func:`sim.safety.escape.away_heading` (m), for a
+#: scenario without noise.
+_AWAY_SCALE = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -299,12 +302,16 @@ class Guard:
 
     def presses(self, x: NDArray[np.float64], controls: NDArray[np.float64]) -> bool:
         """Whether the plan ``controls`` (>= 2 rows, within the limits) from state ``x``
-        presses into an obstacle or wall: its exact noise-free second position is inside
-        the first-step back-off m_1 (less the floor), a back-off the next step must keep
-        and the plan gives up. Always False without a second step (m_2 = inf)."""
+        presses into an obstacle or wall: its exact noise-free first or second position is
+        inside the first-step back-off m_1 (less the floor), a back-off the plan gives up.
+        The first counts too: a plan that runs through a gap its back-offs close has its
+        first position inside and its second beyond (docs/design/escape.md). Always False
+        without a second step (m_2 = inf)."""
         if len(controls) < 2 or not math.isfinite(self.second_margin):
             return False
-        second = euler_states(x, controls[:2], self.dt)[2, :2]
+        first, second = euler_states(x, controls[:2], self.dt)[1:, :2]
+        if float(self._positions_clearance(first)) < self.first_keep():
+            return True
         if not self._moving:
             there = float(geometry_clearance(second, self._bounds, self._static))
         elif self._ahead is not None and len(self._ahead) >= 2:
@@ -498,7 +505,8 @@ class Guard:
         )
         if not closer.all():
             margins = np.where(closer, -np.inf, margins)
-        best = int(np.argmax(margins))
+        away = away_heading(x[:2], self._bounds, self._discs.T, max(self._sigma_step, _AWAY_SCALE))
+        best = best_escape(margins, candidates, float(x[2]), self.dt, away)
         if not margins[best] > own:
             return None
         return Escape(own, float(margins[best]), candidates[best, 0].copy())

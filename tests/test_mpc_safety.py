@@ -204,10 +204,11 @@ def test_a_plan_lingering_next_to_an_obstacle_is_replaced_by_an_escape():
     info = ctrl.step_info()
     assert info["fallback"] == "escape" and "escape (margin" in info["status"]
     margins = ctrl.escape_margin(x, ctrl.escape_candidates)
-    best = int(np.argmax(margins))
-    np.testing.assert_array_equal(u, ctrl.escape_candidates[best, 0])
+    taken = [i for i, seq in enumerate(ctrl.escape_candidates) if np.array_equal(seq[0], u)]
+    assert max(margins[taken]) == pytest.approx(margins.max())  # the best (turns in place tie)
+    assert u[1] > 0.0  # of the tied turns, the one towards the open side (west, from 0.2 rad)
     planned = float(info["status"].split("escape (margin ")[1].split(" ")[0])
-    assert margins[best] > planned
+    assert margins.max() > planned
     assert ctrl.plan.controls[0].tolist() == u.tolist()
     # far from everything the plan is executed as it is
     ctrl.reset()
@@ -324,9 +325,9 @@ def _pressing_setup(gap: float, angle: float):
     speed=st.floats(0.05, 1.0),
 )
 def test_a_plan_that_presses_into_the_first_back_off_is_held_at_the_second(extra, angle, speed):
-    """A QP plan whose second position enters m_1 while its first keeps it (a robot waiting
-    at the edge of m_1, its plan pushing in: random-9 at horizon 20 was pushed inside by the
-    noise and collided in 6 of 300 runs) is slowed so that the executed step keeps
+    """A QP plan whose first or second position enters m_1 (a robot waiting at the edge of
+    m_1, its plan pushing in: random-9 at horizon 20 was pushed inside by the noise and
+    collided in 6 of 300 runs) is slowed so that the executed step keeps
     min(here, m_2 − margin), and one that does not press keeps m_1 as before."""
     sc, ctrl, x = _pressing_setup(1.0, angle)
     guard = ctrl.guard
@@ -341,14 +342,35 @@ def test_a_plan_that_presses_into_the_first_back_off_is_held_at_the_second(extra
     assume(here == pytest.approx(m1 + extra))  # the disc is the nearest, not a wall
     plan = np.array([[speed, 0.0], [1.0, 0.0]])
     presses = guard.presses(x, plan)
-    second = sim.model.rollout(x, plan[:2], sc.dt)[-1, :2]
-    assert presses == (float(sc.clearance(second)) < m1 - floor)
+    positions = sim.model.rollout(x, plan[:2], sc.dt)[:, :2]
+    assert presses == bool(np.min(sc.clearance(positions)) < m1 - floor)
     keep = guard.step_keep(here, presses)
     assert keep == pytest.approx(min(here, (m2 if presses else m1) - floor))
     there = float(sc.clearance(guard.next_position(x, speed)))
     slowed = guard.slowed(x, plan[0], keep, there)
     executed = speed if slowed is None else slowed
     assert float(sc.clearance(guard.next_position(x, executed))) >= keep - 1e-9
+
+
+def test_a_plan_through_a_gap_its_back_offs_close_presses():
+    """random-352 (6 discs, speed 0.9): the plan ran through the 0.30 m gap between two
+    discs that m_1 (0.18 m each side) closes, its first position inside the gap and its
+    second beyond it; slowed to a stop at 0.19-0.22 m step after step, the robot was pushed
+    in by the noise (6 of 2,000 runs collided). Its first position counts: it presses."""
+    sc = sim.Scenario(
+        reference=sim.Waypoints([(-2.0, 0.0), (0.0, 0.0), (2.0, 0.0)], closed=False),
+        obstacles=np.array([(0.0, 0.5, 0.35), (0.0, -0.5, 0.35)]),  # a 0.30 m gap at x = 0
+        x0=np.array([-2.0, 0.0, 0.0]),
+        name="gap",
+    )
+    ctrl = mpc.CEC(sc)
+    x = np.array([-0.3, 0.0, 0.0])
+    ctrl(0, x)
+    guard = ctrl.guard
+    plan = np.array([[0.6, 0.0], [1.0, 0.0]])  # into the gap, then 0.5 m past its middle
+    first, second = sim.model.rollout(x, plan, sc.dt)[:, :2]
+    assert float(sc.clearance(first)) < guard.first_keep() <= float(sc.clearance(second))
+    assert guard.presses(x, plan)
 
 
 def test_presses_is_false_without_a_second_step_and_far_from_everything():

@@ -84,3 +84,69 @@ def test_regression_gpi_course_seed_101048_turned_in_place_into_c1():
     policy = gpi.solve(sim.course(), progress=False)
     res = sim.simulate(policy, sim.course().replace(steps=30), seed=101048)
     assert res.summary()["collisions"] == 0 and res.summary()["min_clearance"] > 0.05
+
+
+BOX = (-3.0, 3.0, -3.0, 3.0)
+
+
+@pytest.mark.parametrize(
+    ("position", "discs", "expected"),
+    [
+        ((2.8, 0.0), [], np.pi),  # by the east wall: west
+        ((-2.8, 0.5), [], 0.0),  # by the west wall: east
+        ((0.3, 2.9), [], -np.pi / 2),  # by the north wall: south
+        ((2.8, 2.8), [], -3 * np.pi / 4),  # in the north-east corner: out of it
+        ((1.0, 0.0), [(0.0, 0.0, 0.5)], 0.0),  # east of a disc: further east
+        ((0.0, -1.0), [(0.0, 0.0, 0.5)], -np.pi / 2),
+    ],
+)
+def test_away_heading_points_away_from_the_nearest_walls_and_discs(position, discs, expected):
+    away = sim.safety.escape.away_heading(position, BOX, np.array(discs).reshape(-1, 3), 0.04)
+    assert away is not None
+    assert abs(sim.wrap_angle(away - expected)) < 1e-6
+
+
+def test_away_heading_is_none_where_the_pushes_cancel():
+    assert sim.safety.escape.away_heading((0.0, 0.0), BOX, np.zeros((0, 3)), 0.04) is None
+
+
+def test_best_escape_breaks_a_tie_of_turns_in_place_towards_the_open_side():
+    """Standing still has the same margin whichever way the robot turns; the first-listed
+    turn (clockwise) made a robot by the east wall of random-355 turn back and forth facing
+    the wall until the noise pushed it in (collisions 8 -> 4 of 2,000 runs with the tie
+    broken towards the open side)."""
+    sc = sim.course()
+    seqs = escape_sequences(sc, 4)
+    standing = np.all(seqs[:, :, 0] == 0.0, axis=1)
+    margins = np.where(standing, -0.1, -0.5)  # every turn in place ties; the rest is worse
+    best = sim.safety.escape.best_escape(margins, seqs, 1.4, sc.dt, np.pi)
+    assert standing[best] and seqs[best, 0, 1] == sc.w_range[1]  # counter-clockwise, to π
+    best = sim.safety.escape.best_escape(margins, seqs, -1.4, sc.dt, -np.pi)
+    assert standing[best] and seqs[best, 0, 1] == sc.w_range[0]
+    # no tie, or no heading to prefer: the largest margin
+    margins[7] = 0.0
+    assert sim.safety.escape.best_escape(margins, seqs, 1.4, sc.dt, np.pi) == 7
+    margins[7] = -0.5
+    assert sim.safety.escape.best_escape(margins, seqs, 1.4, sc.dt, None) == int(
+        np.argmax(margins)
+    )
+
+
+def test_the_cec_escape_by_a_wall_turns_towards_the_open_side():
+    """A robot inside m_1 of the east wall, facing it at 0.6 rad and standing (a plan that
+    only turns in place): the escape turns it counter-clockwise, towards the room."""
+    sc = sim.Scenario(
+        reference=sim.Waypoints([(2.9, 0.0), (2.9, 0.5), (2.9, 1.0)], closed=False),
+        obstacles=np.zeros((0, 3)),
+        x0=np.array([2.9, 0.0, 0.6]),
+        noise_std=(0.08, 0.08, 0.008),
+        name="by-the-wall",
+    )
+    ctrl = mpc.CEC(sc)
+    x = np.array([2.9, 0.0, 0.6])
+    ctrl(0, x)
+    guard = ctrl.guard
+    here = float(sc.clearance(x[:2]))
+    assert here < guard.first_margin
+    escape = guard.escape(x, np.zeros((ctrl.settings.cost.horizon, 2)), here)
+    assert escape is not None and escape.control[1] > 0.0

@@ -11,19 +11,34 @@ escape margin of a control sequence counts that noise: the sequence is rolled ou
 with σ_p one step's position noise (the larger of σ_x, σ_y) and κ the back-off in standard
 deviations. A controller whose own next steps have a negative margin takes the best of
 :func:`escape_sequences` instead, when it does better (``mpc.CEC``'s ``escape_steps``, the
-GPI policy when no candidate keeps its margin).
+GPI policy when no candidate keeps its margin). Standing still has the same margin
+whichever way the robot turns, so :func:`best_escape` breaks such ties towards
+:func:`away_heading`: a robot that must wait turns to face the open side, and can drive
+off when it can (the first-listed turn made it turn back and forth, facing the wall).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sim.geometry import clearance as geometry_clearance
-from sim.model import rollout
+from sim.geometry import point_distances
+from sim.model import rollout, wrap_angle
 from sim.scenario import Scenario
 
-__all__ = ["DEFAULT_BACKOFF", "DEFAULT_STEPS", "LATTICE", "escape_margins", "escape_sequences"]
+__all__ = [
+    "DEFAULT_BACKOFF",
+    "DEFAULT_STEPS",
+    "LATTICE",
+    "TIE",
+    "away_heading",
+    "best_escape",
+    "escape_margins",
+    "escape_sequences",
+]
 
 #: Speeds and turn rates of the constant-control escape sequences (spread over the limits).
 LATTICE = (5, 5)
@@ -32,6 +47,9 @@ LATTICE = (5, 5)
 #: GPI policy's escape).
 DEFAULT_STEPS = 4
 DEFAULT_BACKOFF = 3.0
+#: Margins within this many metres of the best are a tie (:func:`best_escape`): the
+#: sequences that stand still and only turn have equal margins up to rounding.
+TIE = 1e-9
 
 
 def escape_sequences(scenario: Scenario, steps: int) -> NDArray[np.float64]:
@@ -120,3 +138,62 @@ def escape_margins(
     spread = float(backoff) * sigma * np.sqrt(np.arange(1, steps + 1))
     margin = np.min(clearance - spread, axis=1)
     return float(margin[0]) if single else margin
+
+
+def away_heading(
+    position: ArrayLike, bounds: tuple[float, float, float, float], discs: ArrayLike, scale: float
+) -> float | None:
+    """The heading (rad) that points away from the walls and discs nearest ``position``.
+
+    Each wall and disc pushes along its outward normal with weight exp(−(d − d_min) /
+    ``scale``), d its signed distance: the nearest dominates, and in a corner, or between
+    a disc and a wall, the push points out of it. None where the pushes cancel.
+
+    Parameters
+    ----------
+    position : array_like, shape (2,)
+        The point, m.
+    bounds : (xmin, xmax, ymin, ymax)
+        The box's walls, m.
+    discs : array_like, shape (n, 3)
+        Centre x, centre y and radius of each disc, m (n may be 0).
+    scale : float
+        > 0, m: distances further than the nearest by a few ``scale`` hardly push (the
+        controllers pass one step's position noise, floored at 1 mm).
+    """
+    px, py = (float(v) for v in np.asarray(position, dtype=float)[:2])
+    obstacles = np.asarray(discs, dtype=float).reshape(-1, 3)
+    d = point_distances(px, py, bounds, np.ascontiguousarray(obstacles.T))
+    w = np.exp(-(d - d.min()) / float(scale))
+    gx, gy = w[0] - w[1], w[2] - w[3]  # the walls: xmin, xmax, ymin, ymax
+    if len(obstacles):
+        dx, dy = px - obstacles[:, 0], py - obstacles[:, 1]
+        norm = np.hypot(dx, dy)
+        norm[norm == 0.0] = 1.0
+        gx += float(np.sum(w[4:] * dx / norm))
+        gy += float(np.sum(w[4:] * dy / norm))
+    if math.hypot(gx, gy) < 1e-12:
+        return None
+    return math.atan2(gy, gx)
+
+
+def best_escape(
+    margins: NDArray[np.float64],
+    candidates: NDArray[np.float64],
+    heading: float,
+    dt: float,
+    away: float | None,
+) -> int:
+    """The index of the escape to take: the largest of ``margins``; among those within
+    :data:`TIE` of it, the one whose first control turns ``heading`` nearest to ``away``
+    (:func:`away_heading`; no tie-break when None).
+
+    ``candidates`` (C, H, 2) are the sequences whose ``margins`` (C,) were computed (−inf
+    for those not allowed); ``heading`` the robot's, rad; ``dt`` the step, s.
+    """
+    best = int(np.argmax(margins))
+    ties = margins >= margins[best] - TIE
+    if away is None or np.count_nonzero(ties) < 2:
+        return best
+    off = np.abs(wrap_angle(away - (heading + dt * candidates[:, 0, 1])))
+    return int(np.argmin(np.where(ties, off, np.inf)))
