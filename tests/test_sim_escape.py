@@ -127,9 +127,7 @@ def test_best_escape_breaks_a_tie_of_turns_in_place_towards_the_open_side():
     margins[7] = 0.0
     assert sim.safety.escape.best_escape(margins, seqs, 1.4, sc.dt, np.pi) == 7
     margins[7] = -0.5
-    assert sim.safety.escape.best_escape(margins, seqs, 1.4, sc.dt, None) == int(
-        np.argmax(margins)
-    )
+    assert sim.safety.escape.best_escape(margins, seqs, 1.4, sc.dt, None) == int(np.argmax(margins))
 
 
 def test_the_cec_escape_by_a_wall_turns_towards_the_open_side():
