@@ -10,7 +10,8 @@ MDP's control grid for ``u1``, with the stage cost ``l`` evaluated exactly at th
 continuous predicted error. Candidates whose predicted position has clearance below
 ``safety_margin`` are rejected; if every candidate is, the robot escapes: the sequence
 of :func:`sim.safety.escape.escape_sequences` (turn away, then drive off) that keeps the most
-room after the noise of the next ``ESCAPE_STEPS`` steps is started. ``lookahead=False``
+room after the noise of the next ``ESCAPE_STEPS`` steps is started (of the turns in place,
+which tie, the one towards the open side: :func:`sim.safety.escape.best_escape`). ``lookahead=False``
 gives the plain nearest-node lookup of the greedy grid policy.
 
 A policy file binds its arrays to its metadata: the meta records each array's shape, dtype
