@@ -11,8 +11,8 @@ continuous predicted error. Candidates whose predicted position has clearance be
 ``safety_margin`` are rejected; if every candidate is, the robot escapes: the sequence
 of :func:`sim.safety.escape.escape_sequences` (turn away, then drive off) that keeps the most
 room after the noise of the next ``ESCAPE_STEPS`` steps is started (of the turns in place,
-which tie, the one towards the open side: :func:`sim.safety.escape.best_escape`). ``lookahead=False``
-gives the plain nearest-node lookup of the greedy grid policy.
+which tie, the one towards the open side: :func:`sim.safety.escape.best_escape`).
+``lookahead=False`` gives the plain nearest-node lookup of the greedy grid policy.
 
 A policy file binds its arrays to its metadata: the meta records each array's shape, dtype
 and SHA-256, and a checksum over the canonical meta JSON; :meth:`Policy.load` verifies all

@@ -85,6 +85,7 @@ BAD: dict[str, list[str]] = {
     "--builtins": ["nope-scenario"],
     "--fatrop-seeds": ["-1", "abc"],
     "--random-start": ["-1", "abc"],
+    "--random-options": ["foo=1", "obstacles=9", "closed=1", "speed"],
     "--markdown": ["nodir/x.md", "afile/x.md"],
     "--before": ["nodir", "afile"],
     "--after": ["nodir", "adir"],
