@@ -55,7 +55,7 @@ from mpc.plan import Fallback
 from sim.geometry import clearance as geometry_clearance
 from sim.geometry import point_distances
 from sim.model import euler_states, wrap_angle
-from sim.safety.escape import away_heading, best_escape, escape_margins
+from sim.safety.escape import MIN_AWAY_SCALE, away_heading, best_escape, escape_margins
 from sim.scenario import Scenario
 
 __all__ = ["Choice", "Escape", "Guard"]
@@ -67,9 +67,6 @@ _NEAR_POINT = 1e-6
 #: Two clearances of one point computed by different routes (m) differ by rounding only:
 #: standing still does not come closer than the robot is.
 _SAME_CLEARANCE = 1e-9
-#: The floor of the distance scale of :func:`sim.safety.escape.away_heading` (m), for a
-#: scenario without noise.
-_AWAY_SCALE = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -478,7 +475,8 @@ class Guard:
         pushes in is random-walked in by the noise otherwise): the first H =
         ``escape_steps`` controls are rolled out exactly; if the rollout comes within
         κ_e σ_p √t of an obstacle or wall at some step t (:meth:`escape_margin` < 0),
-        the candidate that keeps the largest such margin is taken, when it does better.
+        the candidate that keeps the largest such margin is taken, when it does better
+        (of tied ones, the turn towards the open side: :func:`sim.safety.escape.best_escape`).
         (Outside m_1 the check would fight the plan: see docs/design/escape.md.) With
         moving obstacles also outside m_1 when one is within reach (:meth:`moving_near`):
         there a plan that stands still can be run into.
@@ -505,7 +503,8 @@ class Guard:
         )
         if not closer.all():
             margins = np.where(closer, -np.inf, margins)
-        away = away_heading(x[:2], self._bounds, self._discs.T, max(self._sigma_step, _AWAY_SCALE))
+        scale = max(self._sigma_step, MIN_AWAY_SCALE)
+        away = away_heading(x[:2], self._bounds, self._discs.T, scale)
         best = best_escape(margins, candidates, float(x[2]), self.dt, away)
         if not margins[best] > own:
             return None

@@ -148,3 +148,9 @@ def test_the_cec_escape_by_a_wall_turns_towards_the_open_side():
     assert here < guard.first_margin
     escape = guard.escape(x, np.zeros((ctrl.settings.cost.horizon, 2)), here)
     assert escape is not None and escape.control[1] > 0.0
+
+
+@pytest.mark.parametrize("scale", [0.0, -1.0, float("nan"), float("inf")])
+def test_away_heading_refuses_a_scale_that_is_not_positive(scale):
+    with pytest.raises(ValueError, match="scale must be a finite number > 0"):
+        sim.safety.escape.away_heading((0.0, 0.0), BOX, np.zeros((0, 3)), scale)

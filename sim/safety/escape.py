@@ -33,6 +33,7 @@ __all__ = [
     "DEFAULT_BACKOFF",
     "DEFAULT_STEPS",
     "LATTICE",
+    "MIN_AWAY_SCALE",
     "TIE",
     "away_heading",
     "best_escape",
@@ -50,6 +51,9 @@ DEFAULT_BACKOFF = 3.0
 #: Margins within this many metres of the best are a tie (:func:`best_escape`): the
 #: sequences that stand still and only turn have equal margins up to rounding.
 TIE = 1e-9
+#: The least distance scale (m) the controllers pass to :func:`away_heading` (one step's
+#: position noise otherwise): a noise-free scenario still weighs its walls and discs.
+MIN_AWAY_SCALE = 1e-3
 
 
 def escape_sequences(scenario: Scenario, steps: int) -> NDArray[np.float64]:
@@ -159,8 +163,15 @@ def away_heading(
         Centre x, centre y and radius of each disc, m (n may be 0).
     scale : float
         > 0, m: distances further than the nearest by a few ``scale`` hardly push (the
-        controllers pass one step's position noise, floored at 1 mm).
+        controllers pass one step's position noise, floored at :data:`MIN_AWAY_SCALE`).
+
+    Raises
+    ------
+    ValueError
+        If ``scale`` is not a finite number > 0.
     """
+    if not (math.isfinite(float(scale)) and float(scale) > 0.0):
+        raise ValueError(f"scale must be a finite number > 0 (m), got {scale!r}")
     px, py = (float(v) for v in np.asarray(position, dtype=float)[:2])
     obstacles = np.asarray(discs, dtype=float).reshape(-1, 3)
     d = point_distances(px, py, bounds, np.ascontiguousarray(obstacles.T))
