@@ -306,12 +306,14 @@ class Guard:
         without a second step (m_2 = inf)."""
         if len(controls) < 2 or not math.isfinite(self.second_margin):
             return False
-        first, second = euler_states(x, controls[:2], self.dt)[1:, :2]
+        positions = euler_states(x, controls[:2], self.dt)[1:, :2]
+        if not self._moving:  # both positions in one call
+            there = geometry_clearance(positions, self._bounds, self._static)
+            return bool(there.min() < self.first_keep())
+        first, second = positions
         if float(self._positions_clearance(first)) < self.first_keep():
             return True
-        if not self._moving:
-            there = float(geometry_clearance(second, self._bounds, self._static))
-        elif self._ahead is not None and len(self._ahead) >= 2:
+        if self._ahead is not None and len(self._ahead) >= 2:
             there = float(geometry_clearance(second, self._bounds, self._ahead[1]))
         else:
             there = float(self.scenario.clearance(second, k=self._current_step() + 2))
