@@ -496,7 +496,7 @@ class Policy:
             # noise random-walks a robot that lingers there).
             sc = self.scenario
             margins = escape_margins(sc, x, self._escape, ESCAPE_BACKOFF, k=k)
-            scale = max(float(sc.noise_std[0]), float(sc.noise_std[1]), escape.MIN_AWAY_SCALE)
+            scale = max(escape.position_noise(sc), escape.MIN_AWAY_SCALE)
             away = away_heading(x[:2], sc.bounds, sc.obstacles_at(k + 1), scale)
             u = self._escape[best_escape(margins, self._escape, float(x[2]), sc.dt, away), 0].copy()
             u_next = step(x, u, self.scenario.dt)

@@ -55,7 +55,13 @@ from mpc.plan import Fallback
 from sim.geometry import clearance as geometry_clearance
 from sim.geometry import point_distances
 from sim.model import euler_states, wrap_angle
-from sim.safety.escape import MIN_AWAY_SCALE, away_heading, best_escape, escape_margins
+from sim.safety.escape import (
+    MIN_AWAY_SCALE,
+    away_heading,
+    best_escape,
+    escape_margins,
+    position_noise,
+)
 from sim.scenario import Scenario
 
 __all__ = ["Choice", "Escape", "Guard"]
@@ -185,7 +191,7 @@ class Guard:
             centres = sc.obstacles_at(k)[:, len(sc.obstacles) :, :2]
             moves = np.diff(centres, axis=0)
             self._moving_step = float(np.hypot(moves[..., 0], moves[..., 1]).max(initial=0.0))
-        self._sigma_step = max(float(sc.noise_std[0]), float(sc.noise_std[1]))
+        self._sigma_step = position_noise(sc)
         #: κ_e σ_p √t of the escape check, t = 1 ... H (the rollout's allowance; m)
         steps = np.arange(1, (escape_steps or 0) + 1)
         self._escape_spread = float(escape_backoff) * self._sigma_step * np.sqrt(steps)

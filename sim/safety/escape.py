@@ -39,6 +39,7 @@ __all__ = [
     "best_escape",
     "escape_margins",
     "escape_sequences",
+    "position_noise",
 ]
 
 #: Speeds and turn rates of the constant-control escape sequences (spread over the limits).
@@ -54,6 +55,11 @@ TIE = 1e-9
 #: The least distance scale (m) the controllers pass to :func:`away_heading` (one step's
 #: position noise otherwise): a noise-free scenario still weighs its walls and discs.
 MIN_AWAY_SCALE = 1e-3
+
+
+def position_noise(scenario: Scenario) -> float:
+    """σ_p, one step's position noise (m): the larger of the scenario's σ_x and σ_y."""
+    return max(float(scenario.noise_std[0]), float(scenario.noise_std[1]))
 
 
 def escape_sequences(scenario: Scenario, steps: int) -> NDArray[np.float64]:
@@ -138,8 +144,7 @@ def escape_margins(
         clearance = scenario.clearance(positions, k=int(k) + np.arange(1, steps + 1))
     else:
         clearance = scenario.clearance(positions)
-    sigma = max(float(scenario.noise_std[0]), float(scenario.noise_std[1]))
-    spread = float(backoff) * sigma * np.sqrt(np.arange(1, steps + 1))
+    spread = float(backoff) * position_noise(scenario) * np.sqrt(np.arange(1, steps + 1))
     margin = np.min(clearance - spread, axis=1)
     return float(margin[0]) if single else margin
 
