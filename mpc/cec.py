@@ -22,6 +22,7 @@ from mpc import sqp
 from mpc.backends import Backend, available_solvers, make_backend
 from mpc.field import MAX_FIELD_VALUES, PathField, field_resolution, path_field
 from mpc.guard import Choice, Guard
+from mpc.horizon import HorizonChoice, choose_horizon
 from mpc.linearize import HULL_PAIR_REACH, closed_pairs, obstacle_pairs, scene_gaps, unwrap_headings
 from mpc.plan import Fallback, Plan, Status, StepInfo
 from mpc.qp import TrackingQP
@@ -164,15 +165,10 @@ class CEC:
         settings: CECSettings | None = None,
         **overrides: Any,
     ) -> None:
-        if scenario is None:
-            scenario = course()
-        check_instance("scenario", scenario, Scenario, "a sim.Scenario")
-        if settings is None:
-            settings = CECSettings()
-        elif not isinstance(settings, CECSettings):
-            raise TypeError(f"settings must be an mpc.CECSettings, got {settings!r}")
-        if overrides:
-            settings = settings.replace(**overrides)
+        scenario, settings, choice = _resolved(scenario, settings, overrides)
+        #: how the horizon was chosen (:class:`mpc.horizon.HorizonChoice`); None when
+        #: ``horizon`` was set
+        self.horizon_choice = choice
         self.settings = settings
         self.scenario = scenario
         solver = settings.solver
@@ -266,7 +262,8 @@ class CEC:
         ``rescue_solver`` resolved to the backends' names, the time step ``dt``, the
         start-of-run back-offs ``margins``, the ``escape_candidates`` and the fresh
         controller's ``plan`` (None), ``fallback_count`` (0) and ``risk_spent`` (0.0)
-        (``halfspace_guide`` and ``guide_reach`` only when the guide is on, ``gap_hull``
+        (the ``horizon`` run, chosen or set, without ``horizon_candidates``;
+        ``halfspace_guide`` and ``guide_reach`` only when the guide is on, ``gap_hull``
         and ``gap_backoff`` only when on, ``turn_backoff`` only when set, the ``path_*``
         fields only with the path field, ``moving_screen`` only with moving obstacles):
         the same keys and values :func:`sim.certify.controller_settings` read from the
@@ -274,6 +271,8 @@ class CEC:
         then resumes. Depends on the settings and the scenario only, not on the runs.
         """
         out = {k: v for k, v in self.settings.as_dict().items() if k not in ("solver",)}
+        # the horizon runs as chosen (``horizon``); the candidates only chose it
+        del out["horizon_candidates"]
         if not self.settings.sqp.halfspace_guide:
             # off, they change nothing: a certification recorded before they existed resumes
             del out["halfspace_guide"], out["guide_reach"]
@@ -677,6 +676,27 @@ class CEC:
             "risk_spent": self.risk_spent,
         }
         return u
+
+
+def _resolved(
+    scenario: Scenario | None, settings: CECSettings | None, overrides: dict[str, Any]
+) -> tuple[Scenario, CECSettings, HorizonChoice | None]:
+    """The CEC's scenario (the course by default) and settings (the defaults, with the
+    ``overrides``), checked, with the horizon chosen for the scenario when it is None
+    (:func:`mpc.horizon.choose_horizon`; the choice, else None: the horizon set)."""
+    if scenario is None:
+        scenario = course()
+    check_instance("scenario", scenario, Scenario, "a sim.Scenario")
+    if settings is None:
+        settings = CECSettings()
+    elif not isinstance(settings, CECSettings):
+        raise TypeError(f"settings must be an mpc.CECSettings, got {settings!r}")
+    if overrides:
+        settings = settings.replace(**overrides)
+    if settings.cost.horizon is not None:
+        return scenario, settings, None
+    choice = choose_horizon(scenario, settings, lambda s: CEC(scenario, s))
+    return scenario, settings.replace(horizon=choice.horizon), choice
 
 
 def _disc_table(scenario: Scenario, window: ReferenceWindow, horizon: int) -> NDArray[np.float64]:

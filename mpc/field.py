@@ -21,10 +21,10 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import io
 import json
 import math
 import os
-import tempfile
 import time
 import warnings
 import zipfile
@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from scipy.sparse.csgraph import dijkstra
 
 import sim.scenario
-from sim.cache import cache_folder, digest_files
+from sim.cache import cache_folder, digest_files, prune, write_atomic
 from sim.scenario import Scenario
 from sim.validation import check_instance, check_number, check_writable_folder
 
@@ -483,38 +483,16 @@ def _load(path: Path, key: str, shape: tuple[int, int, int]) -> NDArray[np.float
 
 
 def _save(folder: Path, path: Path, key: str, distances: NDArray[np.float32]) -> Path | None:
-    """Write ``distances`` to ``path`` atomically (a temporary file renamed), prune the
-    folder to :data:`CACHE_FILES` field files; the file, or None if it cannot be written
-    (a warning)."""
+    """Write ``distances`` to ``path`` atomically (:func:`sim.cache.write_atomic`), prune
+    the folder to :data:`CACHE_FILES` field files; the file, or None if it cannot be
+    written (a warning)."""
     meta = {"key": key, "sha256": hashlib.sha256(distances.tobytes()).hexdigest()}
+    buffer = io.BytesIO()
+    np.savez(buffer, distances=distances, meta=np.array(json.dumps(meta)))
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".field-", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, distances=distances, meta=np.array(json.dumps(meta)))
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_atomic(path, buffer.getvalue(), prefix=".field-")
     except OSError as exc:
         _warn(path, f"cannot be written ({exc.strerror or type(exc).__name__}); kept in memory")
         return None
-    _prune(folder)
+    prune(folder, "field-*.npz", CACHE_FILES)
     return path
-
-
-def _prune(folder: Path) -> None:
-    """Delete the least recently used field files beyond :data:`CACHE_FILES`."""
-    dated = []
-    for file in folder.glob("field-*.npz"):
-        try:
-            dated.append((file.stat().st_mtime, file))
-        except OSError:  # deleted by another process meanwhile
-            pass
-    dated.sort()
-    for _, file in dated[: max(0, len(dated) - CACHE_FILES)]:
-        try:
-            file.unlink()
-        except OSError:
-            pass

@@ -18,6 +18,7 @@ when an :class:`NLP` is built, not when this module is imported.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -170,6 +171,11 @@ class NLPSettings(Grouped):
 
     def __post_init__(self) -> None:
         margin, horizon = self.safety.margin, self.cost.horizon
+        if horizon is None:
+            raise ValueError(
+                "horizon must be an int in [1, 1000] for the NLP (it does not choose one "
+                "per scenario as the CEC does), got None"
+            )
         if np.ndim(margin) != 0 and np.shape(margin) != (horizon,):
             raise ValueError(
                 f"margin must be a number >= 0 or an array of shape ({horizon},) (one per "
@@ -187,13 +193,19 @@ class NLPSettings(Grouped):
     def from_cec(cls, settings: CECSettings, **changes: Any) -> NLPSettings:
         """The NLP posing the CEC's problem: ``settings``' shared fields, quadratic heading.
 
+        A CEC's ``horizon=None`` (chosen per scenario) becomes its first
+        ``horizon_candidates`` (9 by default): the NLP does not choose one.
+
         ``changes`` (any field, e.g. ``heading_cost="seed"`` or ``tol=1e-8``) are applied
         after; the CEC's other fields (SQP, slacks, solvers, escape check) have no
         counterpart and are left out.
         """
         if not isinstance(settings, CECSettings):
             raise TypeError(f"settings must be an mpc.CECSettings, got {settings!r}")
-        shared = cls(cost=settings.cost, safety=settings.safety, heading_cost="quadratic")
+        cost = settings.cost
+        if cost.horizon is None:  # the NLP does not choose: the CEC's first candidate
+            cost = dataclasses.replace(cost, horizon=cost.horizon_candidates[0])
+        shared = cls(cost=cost, safety=settings.safety, heading_cost="quadratic")
         return shared.replace(**changes)
 
     def margins(self, scenario: Scenario) -> NDArray[np.float64]:

@@ -63,15 +63,34 @@ def _margin(value: Any) -> float | np.ndarray:
     return arr
 
 
+def _candidates(value: Any) -> tuple[int, ...]:
+    """A non-empty tuple of distinct horizons in [1, MAX_HORIZON] (``horizon_candidates``)."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+        raise TypeError(f"horizon_candidates must be a sequence of ints, got {value!r}")
+    out = tuple(check_int("horizon_candidates", h, 1, MAX_HORIZON) for h in value)
+    if not out or len(set(out)) != len(out):
+        raise ValueError(
+            f"horizon_candidates must be one or more distinct horizons, got {list(out)}"
+        )
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class CostSettings:
     """The horizon and the tracking cost; see :class:`mpc.CEC` for the cost itself.
 
     Attributes
     ----------
-    horizon : int
-        N, predicted steps, in [1, :data:`MAX_HORIZON`]. Default 9 (4.5 s on the course):
-        long enough to plan round an obstacle, short enough for a 0.3 ms step.
+    horizon : int or None
+        N, predicted steps, in [1, :data:`MAX_HORIZON`]; None (the CEC's default): chosen
+        per scenario from ``horizon_candidates`` by noise-free runs
+        (:func:`mpc.horizon.choose_horizon`), and ``mpc.CEC(...).horizon`` is the one
+        chosen. No fixed horizon tracks every scenario well: 9 steps (4.5 s on the course)
+        track most best and fastest, 15 or 25 go round the clusters of obstacles 9 waits
+        in front of (docs/design/horizon-choice.md).
+    horizon_candidates : tuple of int
+        The horizons ``horizon=None`` chooses from, each in [1, :data:`MAX_HORIZON`]; the
+        first unless a later one tracks clearly better. Default (9, 15, 25).
     Q : array_like, (2, 2) or (2,)
         Position weight (1/m²), symmetric positive definite. Default diag(1, 1): the
         course scores the position error.
@@ -88,7 +107,8 @@ class CostSettings:
         the tail beyond the short horizon.
     """
 
-    horizon: int = 9
+    horizon: int | None = None
+    horizon_candidates: Any = (9, 15, 25)
     Q: Any = (1.0, 1.0)
     q: float = 0.01
     R: Any = (0.01, 0.003)
@@ -96,7 +116,9 @@ class CostSettings:
     terminal: float = 20.0
 
     def __post_init__(self) -> None:
-        _put(self, "horizon", check_int("horizon", self.horizon, 1, MAX_HORIZON))
+        if self.horizon is not None:
+            _put(self, "horizon", check_int("horizon", self.horizon, 1, MAX_HORIZON))
+        _put(self, "horizon_candidates", _candidates(self.horizon_candidates))
         _put(self, "Q", check_weight_matrix("Q", self.Q))
         _put(self, "R", check_weight_matrix("R", self.R))
         _put(self, "q", check_number("q", self.q, 0.0, limit=MAGNITUDE_LIMIT))

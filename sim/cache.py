@@ -11,10 +11,19 @@ from __future__ import annotations
 
 import hashlib
 import os
+import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
-__all__ = ["CACHE_DIR_ENV", "DISTRIBUTION", "cache_folder", "cache_origin", "digest_files"]
+__all__ = [
+    "CACHE_DIR_ENV",
+    "DISTRIBUTION",
+    "cache_folder",
+    "cache_origin",
+    "digest_files",
+    "prune",
+    "write_atomic",
+]
 
 #: The environment variable that overrides the default cache folder.
 CACHE_DIR_ENV = "SAFE_TRACKING_CACHE_DIR"
@@ -64,3 +73,38 @@ def digest_files(files: Iterable[str | os.PathLike]) -> str:
         digest.update(f"{Path(path).name}\0{len(data)}\0".encode())
         digest.update(data)
     return digest.hexdigest()
+
+
+def write_atomic(path: str | os.PathLike, data: bytes, prefix: str = ".cache-") -> None:
+    """Write ``data`` to ``path`` atomically: a temporary file (named ``prefix``...) in the
+    same folder, created if missing, renamed over ``path``, so a reader in another process
+    sees the old file or the new one, never half of one. OSError if it cannot be written
+    (the temporary file removed)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def prune(folder: str | os.PathLike, pattern: str, keep: int) -> None:
+    """Delete the least recently modified files of ``folder`` matching ``pattern`` beyond
+    the ``keep`` newest (a reader marks a file used with ``os.utime``); files another
+    process deletes meanwhile are skipped."""
+    dated = []
+    for file in Path(folder).glob(pattern):
+        try:
+            dated.append((file.stat().st_mtime, file))
+        except OSError:
+            pass
+    dated.sort()
+    for _, file in dated[: max(0, len(dated) - keep)]:
+        try:
+            file.unlink()
+        except OSError:
+            pass

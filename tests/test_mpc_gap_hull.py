@@ -70,9 +70,11 @@ def test_gap_hull_removes_the_corner_stall_of_random_8():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         scenario = sim.make_scenario("random-8")
-    # the path field (on by default) ends this stall too: off here, the hull alone
-    guided = sim.simulate(mpc.CEC(scenario, gap_hull=False, path_field=False), scenario, seed=0)
-    hull = sim.simulate(mpc.CEC(scenario, path_field=False), scenario, seed=0)
+    # the path field and the horizon choice (on by default) end this stall too: off here,
+    # the hull alone at horizon 9
+    off = dict(path_field=False, horizon=9)
+    guided = sim.simulate(mpc.CEC(scenario, gap_hull=False, **off), scenario, seed=0)
+    hull = sim.simulate(mpc.CEC(scenario, **off), scenario, seed=0)
     assert guided.stalled_steps > 0
     assert hull.collisions == 0 and hull.stalled_steps == 0
     assert hull.error_trans < 0.5 * guided.error_trans

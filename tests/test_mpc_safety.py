@@ -238,9 +238,14 @@ def test_regression_lemniscate_seed_263_turning_in_place_next_to_the_centre_obst
     assert res.summary()["min_clearance"] > 0.03
     # what the escape check fixes, with the settings of the run that collided (every QP
     # solved to OSQP's tolerance or rescued, no iteration budget; neither the guide nor the
-    # hull: with them the plan goes round the obstacle and does not linger beside it)
+    # hull: with them the plan goes round the obstacle and does not linger beside it; the
+    # horizon 9 it had, not one chosen for these settings)
     solver_then = dict(
-        accept_inaccurate=False, iteration_budget=None, halfspace_guide=False, gap_hull=False
+        accept_inaccurate=False,
+        iteration_budget=None,
+        halfspace_guide=False,
+        gap_hull=False,
+        horizon=9,
     )
     off = sim.simulate(mpc.CEC(sc, escape_steps=None, **solver_then), sc, seed=263)
     assert off.summary()["collisions"] > 0

@@ -1,0 +1,203 @@
+"""The CEC's horizon chosen per scenario (mpc.horizon): the rule, the runs, the cache."""
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+import mpc
+import sim
+from mpc.horizon import MIN_GAIN, SHARE, choose_horizon
+
+
+def _random(seed):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return sim.make_scenario(f"random-{seed}")
+
+
+def _fresh(monkeypatch):
+    """An empty memo, so the next choice is run or read from the disk cache."""
+    monkeypatch.setattr("mpc.horizon._MEMO", {})
+
+
+def _json(identity):
+    return json.dumps(identity, sort_keys=True, default=lambda a: np.asarray(a).tolist())
+
+
+def _build(scenario):
+    return lambda s: mpc.CEC(scenario, s)
+
+
+def test_the_chosen_horizon_is_the_fixed_horizon_controller_bit_for_bit():
+    """random-29: horizon 9 waits in front of a cluster of discs that 25 goes round; the
+    default takes 25, and runs exactly as mpc.CEC(horizon=25)."""
+    scenario = _random(29)
+    chosen = mpc.CEC(scenario)
+    assert chosen.horizon == 25 and chosen.horizon_choice.horizon == 25
+    errors = chosen.horizon_choice.errors
+    assert set(errors) == {9, 15, 25}
+    assert errors[25] < SHARE * errors[9] and errors[9] - errors[25] >= MIN_GAIN
+    fixed = mpc.CEC(scenario, horizon=25)
+    assert fixed.horizon_choice is None
+    a = sim.simulate(chosen, scenario, seed=3)
+    b = sim.simulate(fixed, scenario, seed=3)
+    np.testing.assert_array_equal(a.states, b.states)
+    nine = sim.simulate(mpc.CEC(scenario, horizon=9), scenario, seed=3)
+    assert a.error_trans < 0.7 * nine.error_trans and a.collisions == 0
+
+
+def test_the_course_keeps_horizon_9_and_its_runs():
+    """Where no longer horizon tracks clearly better the first candidate is kept, and the
+    controller is the fixed horizon's (so the certification of horizon 9 stands)."""
+    scenario = sim.course()
+    chosen = mpc.CEC(scenario)
+    assert chosen.horizon == 9
+    assert _json(chosen.identity()) == _json(mpc.CEC(scenario, horizon=9).identity())
+    assert "horizon_candidates" not in chosen.identity()
+    a = sim.simulate(chosen, scenario, seed=1)
+    b = sim.simulate(mpc.CEC(scenario, horizon=9), scenario, seed=1)
+    np.testing.assert_array_equal(a.controls, b.controls)
+    assert "Horizon 9" in chosen.horizon_choice.describe()
+
+
+def test_the_candidates_are_a_setting_and_one_candidate_is_that_horizon():
+    scenario = _random(29)
+    only = mpc.CEC(scenario, horizon_candidates=(12,))
+    assert only.horizon == 12 and list(only.horizon_choice.errors) == [12]
+    two = mpc.CEC(scenario, horizon_candidates=(9, 25))
+    assert two.horizon == 25 and list(two.horizon_choice.errors) == [9, 25]
+    # the first is the base: a longer first keeps itself unless another is clearly better
+    assert mpc.CEC(scenario, horizon_candidates=(25, 9)).horizon == 25
+
+
+@pytest.mark.parametrize(
+    "value, error",
+    [
+        ((), ValueError),
+        ((9, 9), ValueError),
+        ((9, 0), ValueError),
+        ((9, 1001), ValueError),
+        ((9, 15.0), TypeError),
+        ("9", TypeError),
+        (9, TypeError),
+        ((True,), TypeError),
+    ],
+)
+def test_bad_candidates_are_refused_naming_the_field(value, error):
+    with pytest.raises((ValueError, TypeError), match="horizon_candidates") as info:
+        mpc.CECSettings(horizon_candidates=value)
+    assert isinstance(info.value, (ValueError, TypeError))
+
+
+def test_bad_arguments_of_choose_horizon_are_refused():
+    scenario, settings = sim.course(), mpc.CECSettings()
+    with pytest.raises(TypeError, match="scenario"):
+        choose_horizon("course", settings, _build(scenario))
+    with pytest.raises(TypeError, match="settings"):
+        choose_horizon(scenario, {"horizon": None}, _build(scenario))
+    with pytest.raises(TypeError, match="build"):
+        choose_horizon(scenario, settings, None)
+    with pytest.raises(TypeError, match="cache"):
+        choose_horizon(scenario, settings, _build(scenario), cache="yes")
+
+
+def test_the_nlp_does_not_choose():
+    assert mpc.NLPSettings.from_cec(mpc.CECSettings()).horizon == 9
+    assert mpc.NLPSettings.from_cec(mpc.CECSettings(horizon_candidates=(12, 20))).horizon == 12
+    with pytest.raises(ValueError, match="horizon"):
+        mpc.NLPSettings(horizon=None)
+
+
+def test_a_candidate_that_cannot_be_built_is_left_out():
+    """A candidate whose controller cannot be built for the scenario (a ValueError, e.g.
+    a reference not valid that far ahead) is skipped; with none left, the error is raised."""
+    scenario = sim.course()
+
+    def build(settings):
+        if settings.horizon == 15:
+            raise ValueError("no reference that far ahead")
+        return mpc.CEC(scenario, settings)
+
+    choice = choose_horizon(scenario, mpc.CECSettings(q=0.011), build, cache=False)
+    assert choice.horizon == 9 and list(choice.errors) == [9, 25]
+
+    def never(settings):
+        raise ValueError(f"horizon {settings.horizon} is refused")
+
+    with pytest.raises(ValueError, match="horizon 9 is refused"):
+        choose_horizon(scenario, mpc.CECSettings(q=0.012), never, cache=False)
+
+
+def test_the_choice_is_cached_on_disk_and_loaded(tmp_path, monkeypatch):
+    monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
+    scenario = _random(29)
+    _fresh(monkeypatch)
+    a = choose_horizon(scenario, mpc.CECSettings(), _build(scenario))
+    assert not a.loaded and a.path is not None and a.path.parent == tmp_path
+    assert a.path.name.startswith("horizon-") and a.path.suffix == ".json"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary file
+    _fresh(monkeypatch)
+    calls = []
+    b = choose_horizon(scenario, mpc.CECSettings(), lambda s: calls.append(s))
+    assert b.loaded and not calls and b.path == a.path
+    assert (b.horizon, b.errors, b.stalled, b.collided) == (
+        a.horizon,
+        a.errors,
+        a.stalled,
+        a.collided,
+    )
+    # other settings, another key: run again
+    _fresh(monkeypatch)
+    c = choose_horizon(scenario, mpc.CECSettings(q=0.02), _build(scenario))
+    assert not c.loaded and c.path != a.path
+
+
+@pytest.mark.parametrize("damage", ["garbage", "other key", "empty rows"])
+def test_a_corrupt_or_altered_choice_file_is_run_again(tmp_path, monkeypatch, damage):
+    monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
+    scenario = _random(29)
+    _fresh(monkeypatch)
+    a = choose_horizon(scenario, mpc.CECSettings(), _build(scenario))
+    record = json.loads(a.path.read_text())
+    if damage == "garbage":
+        a.path.write_text("{not json")
+    elif damage == "other key":
+        a.path.write_text(json.dumps({**record, "key": "0" * 64}))
+    else:
+        a.path.write_text(json.dumps({**record, "errors": []}))
+    _fresh(monkeypatch)
+    with pytest.warns(RuntimeWarning, match="horizon choice cache"):
+        b = choose_horizon(scenario, mpc.CECSettings(), _build(scenario))
+    assert not b.loaded and b.horizon == a.horizon and b.errors == a.errors
+    _fresh(monkeypatch)
+    assert choose_horizon(scenario, mpc.CECSettings(), _build(scenario)).loaded  # rewritten
+
+
+def test_an_unusable_cache_folder_warns_and_the_choice_is_kept_in_memory(tmp_path, monkeypatch):
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(afile / "cache"))
+    scenario = sim.course()
+    _fresh(monkeypatch)
+    with pytest.warns(RuntimeWarning, match="cannot be written"):
+        cec = mpc.CEC(scenario, path_field=False)
+    assert cec.horizon == 9 and cec.horizon_choice.path is None
+
+
+def test_without_the_cache_nothing_is_written(tmp_path, monkeypatch):
+    monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
+    scenario = sim.course()
+    _fresh(monkeypatch)
+    choice = choose_horizon(scenario, mpc.CECSettings(), _build(scenario), cache=False)
+    assert choice.path is None and not choice.loaded
+    assert not list(tmp_path.glob("horizon-*"))
+
+
+def test_a_cache_dir_that_is_a_file_is_refused(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    scenario = sim.course()
+    with pytest.raises(ValueError, match="cache_dir"):
+        choose_horizon(scenario, mpc.CECSettings(), _build(scenario), cache_dir=afile)
