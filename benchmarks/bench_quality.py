@@ -4,11 +4,12 @@ On every scenario of the suite — the 7 built-ins and ``--random N`` procedural
 ``random-S`` (:func:`sim.random_scenario`, S = ``--random-start`` ...) — every controller
 runs on the same noise seeds 0 ... ``--seeds`` − 1 through :func:`sim.evaluate_many`:
 
-- ``default``: ``mpc.CEC(scenario)``, the defaults (``--settings KEY=VALUE,...``: with
-  those fields changed, a candidate default measured against the others);
+- ``default``: ``mpc.CEC(scenario)``, the defaults, the horizon chosen per scenario
+  (:mod:`mpc.horizon`; ``--settings KEY=VALUE,...``: with those fields changed, a
+  candidate default measured against the others);
 - ``cec-h9``, ``cec-h15``, ``cec-h25``, ``cec-h35``: ``mpc.CEC(scenario, horizon=H)``
-  (``cec-h9`` reuses the default's runs while the default horizon is 9 and the settings
-  are otherwise equal);
+  (one reuses the default's runs where the default chose that horizon and the settings
+  are otherwise equal: the same controller);
 - ``gpi``: the GPI default policy (``gpi.solve_cached``: solved once per scenario and
   cached), on scenarios with a periodic reference only;
 - ``fatrop``: the CEC's problem with exact nonlinear obstacle constraints solved by

@@ -69,6 +69,13 @@ def field_note(controller) -> str | None:
     return f"Path field: computed in {paths.seconds:.3f} s, {where}"
 
 
+def horizon_note(controller) -> str | None:
+    """One line on how the CEC's horizon was chosen (:mod:`mpc.horizon`); None for a
+    controller whose horizon was set, or that has none."""
+    choice = getattr(controller, "horizon_choice", None)
+    return None if choice is None else choice.describe()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -113,9 +120,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(jsonable(summary), indent=2))
         return 0
     print(f"{args.solver}: {note}")
-    field = field_note(controller)
-    if field is not None:
-        print(field)
+    for line in (horizon_note(controller), field_note(controller)):
+        if line is not None:
+            print(line)
     print(f"Scenario: {scenario.name} ({scenario.steps} steps of {scenario.dt:g} s)")
     print(f"Total time: {summary['total_time_s']:.3f} s")
     print(

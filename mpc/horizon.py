@@ -87,14 +87,17 @@ class HorizonChoice:
     loaded: bool = False
 
     def describe(self) -> str:
-        """One line: the chosen horizon and each candidate's error."""
+        """One line: the chosen horizon, where it came from, each candidate's error."""
         runs = ", ".join(
             f"{h}: {e:.3f} m" + (f" ({self.stalled[h]} stalled)" if self.stalled[h] else "")
             for h, e in self.errors.items()
         )
-        how = "loaded" if self.loaded else "chosen"
+        if self.loaded:
+            how = f"loaded from {self.path}"
+        else:
+            how = "chosen, " + ("not cached" if self.path is None else f"saved to {self.path}")
         return (
-            f"Horizon {self.horizon} {how} in {self.seconds:.3f} s (noise-free mean "
+            f"Horizon {self.horizon}: {how}, in {self.seconds:.3f} s (noise-free mean "
             f"position error per step, {runs})"
         )
 

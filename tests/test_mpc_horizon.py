@@ -59,7 +59,7 @@ def test_the_course_keeps_horizon_9_and_its_runs():
     a = sim.simulate(chosen, scenario, seed=1)
     b = sim.simulate(mpc.CEC(scenario, horizon=9), scenario, seed=1)
     np.testing.assert_array_equal(a.controls, b.controls)
-    assert "Horizon 9" in chosen.horizon_choice.describe()
+    assert chosen.horizon_choice.describe().startswith("Horizon 9: ")
 
 
 def test_the_candidates_are_a_setting_and_one_candidate_is_that_horizon():

@@ -188,7 +188,9 @@ def test_scenario_refuses_non_finite_references_and_bad_periods(k0, period):
 
 CEC_CASES = _cases(
     {
-        "horizon": [*INT_BAD, 0],
+        # (horizon=None is valid: chosen per scenario, mpc.horizon)
+        "horizon": [*(v for v in INT_BAD if v is not None), 0],
+        "horizon_candidates": [(), (9, 9), (0,), (2.5,), "9", 9, None, [True]],
         "sqp_iters": [*INT_BAD, 0],
         "backoff_steps": [v for v in INT_BAD if v is not None],
         **{
