@@ -9,7 +9,9 @@ scenario (the controller's own back-offs and guard, the noise left out), so
 :func:`choose_horizon` runs the CEC once at each of ``horizon_candidates`` (9, 15, 25 by
 default) and keeps the first, unless a longer one's mean position error is below
 :data:`SHARE` of the first's and smaller by at least :data:`MIN_GAIN` a step, without
-more stalled steps or a collision; then the one of least error.
+more stalled steps, without more escapes (:attr:`sim.safety.Fallback.ESCAPE`: steps at
+which the plan left the robot where the noise could push it into an obstacle) and
+without a collision; then the one of least error.
 
 Computed once per scenario and settings when ``mpc.CEC`` is built with ``horizon=None``
 (the default; 0.1-1.7 s on the built-ins, 2-core VM), memoised in the process and cached
@@ -34,6 +36,7 @@ import numpy as np
 import sim.scenario
 from mpc.settings import CECSettings
 from sim.cache import cache_folder, digest_files, prune, write_atomic
+from sim.safety.fallback import Fallback
 from sim.scenario import Scenario
 from sim.simulate import Controller, simulate
 from sim.validation import check_instance, check_writable_folder
@@ -47,7 +50,7 @@ SHARE = 0.8
 #: millimetres a step the shares are noise.
 MIN_GAIN = 0.01
 #: The version of the cache files' format (part of their key).
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 #: Choice files kept in the cache folder at most (under 1 kB each).
 CACHE_FILES = 256
 #: The memo of :func:`choose_horizon`, by cache key.
@@ -68,6 +71,9 @@ class HorizonChoice:
         scenario's reference is too short for is left out.
     stalled : dict of int to int
         Each candidate's stalled steps (:attr:`sim.Result.stalled_steps`) in that run.
+    escapes : dict of int to int
+        Each candidate's escapes in that run (steps whose ``step_info()["fallback"]`` is
+        ``"escape"``).
     collided : dict of int to bool
         Whether that run collided.
     seconds : float
@@ -81,6 +87,7 @@ class HorizonChoice:
     horizon: int
     errors: dict[int, float]
     stalled: dict[int, int]
+    escapes: dict[int, int]
     collided: dict[int, bool]
     seconds: float
     path: Path | None = None
@@ -88,10 +95,14 @@ class HorizonChoice:
 
     def describe(self) -> str:
         """One line: the chosen horizon, where it came from, each candidate's error."""
-        runs = ", ".join(
-            f"{h}: {e:.3f} m" + (f" ({self.stalled[h]} stalled)" if self.stalled[h] else "")
-            for h, e in self.errors.items()
-        )
+
+        def note(h: int) -> str:
+            parts = [f"{self.stalled[h]} stalled"] * bool(self.stalled[h])
+            parts += [f"{self.escapes[h]} escapes"] * bool(self.escapes[h])
+            parts += ["collided"] * self.collided[h]
+            return f" ({', '.join(parts)})" if parts else ""
+
+        runs = ", ".join(f"{h}: {e:.3f} m{note(h)}" for h, e in self.errors.items())
         if self.loaded:
             how = f"loaded from {self.path}"
         else:
@@ -102,13 +113,19 @@ class HorizonChoice:
         )
 
 
-def _pick(errors: dict[int, float], stalled: dict[int, int], collided: dict[int, bool]) -> int:
+def _pick(
+    errors: dict[int, float],
+    stalled: dict[int, int],
+    escapes: dict[int, int],
+    collided: dict[int, bool],
+) -> int:
     """The rule of the module docstring, over candidates in the order given."""
     first = next(iter(errors))
     base = errors[first]
     best, best_error = first, base
     for h, e in errors.items():
-        if h == first or collided[h] or stalled[h] > stalled[first]:
+        worse = stalled[h] > stalled[first] or escapes[h] > escapes[first]
+        if h == first or collided[h] or worse:
             continue
         if e < SHARE * base and base - e >= MIN_GAIN and e < best_error:
             best, best_error = h, e
@@ -175,11 +192,13 @@ def choose_horizon(
             path = _save(folder, path, text)
     errors = {int(h): float(e) for h, e in record["errors"]}
     stalled = {int(h): int(s) for h, s in record["stalled"]}
+    escapes = {int(h): int(n) for h, n in record["escapes"]}
     collided = {int(h): bool(c) for h, c in record["collided"]}
     choice = HorizonChoice(
-        horizon=_pick(errors, stalled, collided),
+        horizon=_pick(errors, stalled, escapes, collided),
         errors=errors,
         stalled=stalled,
+        escapes=escapes,
         collided=collided,
         seconds=time.perf_counter() - start,
         path=path,
@@ -194,8 +213,9 @@ def choose_horizon(
 def _runs(
     scenario: Scenario, settings: CECSettings, build: Callable[[CECSettings], Controller]
 ) -> dict[str, list]:
-    """Each candidate's noise-free run: [[H, error], ...], stalled steps, collisions."""
-    errors, stalled, collided = [], [], []
+    """Each candidate's noise-free run: [[H, error], ...], stalled steps, escapes,
+    collisions."""
+    errors, stalled, escapes, collided = [], [], [], []
     first_error: ValueError | None = None
     for h in settings.horizon_candidates:
         try:
@@ -206,10 +226,12 @@ def _runs(
         result = simulate(controller, scenario, noise=False)
         errors.append([int(h), float(result.error_trans) / max(result.steps, 1)])
         stalled.append([int(h), int(result.stalled_steps)])
+        fallbacks = result.info.get("fallback", np.array([], dtype=str))
+        escapes.append([int(h), int(np.count_nonzero(fallbacks == Fallback.ESCAPE.value))])
         collided.append([int(h), bool(result.collisions > 0)])
     if not errors:
         raise first_error  # type: ignore[misc]  # (there was at least one candidate)
-    return {"errors": errors, "stalled": stalled, "collided": collided}
+    return {"errors": errors, "stalled": stalled, "escapes": escapes, "collided": collided}
 
 
 @functools.cache
@@ -258,7 +280,7 @@ def _load(path: Path, key: str) -> dict[str, list] | None:
     try:
         ok = record["key"] == key and all(
             len(record[name]) > 0 and all(len(row) == 2 for row in record[name])
-            for name in ("errors", "stalled", "collided")
+            for name in ("errors", "stalled", "escapes", "collided")
         )
     except (TypeError, KeyError):
         ok = False
