@@ -97,8 +97,9 @@ class HorizonChoice:
         """One line: the chosen horizon, where it came from, each candidate's error."""
 
         def note(h: int) -> str:
+            n = self.escapes[h]
             parts = [f"{self.stalled[h]} stalled"] * bool(self.stalled[h])
-            parts += [f"{self.escapes[h]} escapes"] * bool(self.escapes[h])
+            parts += [f"{n} escape" + "s" * (n > 1)] * bool(n)
             parts += ["collided"] * self.collided[h]
             return f" ({', '.join(parts)})" if parts else ""
 
