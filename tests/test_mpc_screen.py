@@ -91,9 +91,10 @@ def test_a_screened_disc_gives_the_solution_of_the_scenario_without_it(name, sol
         pytest.skip(f"{solver} is not installed")
     sc = sim.make_scenario(name)
     k, x = _far_state(sc)
-    screened = mpc.CEC(sc, solver=solver)
-    kept = mpc.CEC(sc, solver=solver, moving_screen=None)
-    without = mpc.CEC(sc.replace(moving_obstacles=[]), solver=solver)
+    fixed = dict(solver=solver, horizon=9)  # (the same horizon for the three, no probes)
+    screened = mpc.CEC(sc, **fixed)
+    kept = mpc.CEC(sc, moving_screen=None, **fixed)
+    without = mpc.CEC(sc.replace(moving_obstacles=[]), **fixed)
     u = screened(k, x)
     assert screened.qp.n_obstacles == screened.qp.n_static  # the QP without the disc's rows
     assert kept.qp.screened == [] and kept.qp.n_obstacles == kept.qp.n_static + 1
@@ -143,7 +144,7 @@ def test_one_disc_of_two_screened_has_its_rows_relaxed_in_the_full_qp(solver):
     k = 40
     cx, cy, r = sc.obstacles_at(k)[0]
     x = np.array([cx + r + 0.3, cy, np.pi / 2])
-    both = mpc.CEC(sc, solver=solver)
+    both = mpc.CEC(sc, solver=solver, horizon=9)  # (a fixed horizon: no probe runs)
     u = both(k, x)
     assert both.qp.n_obstacles == 2 and both.qp.screened == [1]
     rows = both.qp.layout.rows.obstacles.view(both.qp.lower)

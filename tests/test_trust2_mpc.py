@@ -112,7 +112,8 @@ def valid_osqp_option(draw):
 @given(option=valid_osqp_option())
 def test_property_every_valid_osqp_option_is_accepted_by_osqp(option):
     key, value = option
-    ctrl = mpc.CEC(COURSE, solver_options={key: value})  # OSQP is set up here
+    # OSQP is set up here (horizon 9 set: the horizon choice's runs are not tested here)
+    ctrl = mpc.CEC(COURSE, solver_options={key: value}, horizon=9)
     assert ctrl.settings.solver_options == {key: value}
 
 
