@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import math
 import os
 import time
 import warnings
@@ -184,7 +185,7 @@ def choose_horizon(
         return memo
     start = time.perf_counter()
     path = None if folder is None else folder / f"horizon-{key[:32]}.json"
-    record = None if path is None else _load(path, key)
+    record = None if path is None else _load(path, key, settings.horizon_candidates)
     loaded = record is not None
     if record is None:
         record = _runs(scenario, settings, build)
@@ -268,9 +269,10 @@ def _warn(path: Path, reason: str) -> None:
     warnings.warn(f"horizon choice cache {path}: {reason}", RuntimeWarning, stacklevel=5)
 
 
-def _load(path: Path, key: str) -> dict[str, list] | None:
+def _load(path: Path, key: str, candidates: tuple[int, ...]) -> dict[str, list] | None:
     """The runs saved in ``path`` for ``key``, or None (no file, or one that does not
-    match or is corrupt: a warning, and the runs are made again)."""
+    match, is corrupt or names other horizons than ``candidates`` or errors that are not
+    finite numbers >= 0: a warning, and the runs are made again)."""
     try:
         record = json.loads(path.read_text())
     except (FileNotFoundError, NotADirectoryError):
@@ -282,6 +284,14 @@ def _load(path: Path, key: str) -> dict[str, list] | None:
         ok = record["key"] == key and all(
             len(record[name]) > 0 and all(len(row) == 2 for row in record[name])
             for name in ("errors", "stalled", "escapes", "collided")
+        )
+        ok = ok and all(
+            [row[0] for row in record[name]] == [row[0] for row in record["errors"]]
+            for name in ("stalled", "escapes", "collided")
+        )
+        ok = ok and all(
+            isinstance(h, int) and h in candidates and math.isfinite(e) and e >= 0.0
+            for h, e in record["errors"]
         )
     except (TypeError, KeyError):
         ok = False

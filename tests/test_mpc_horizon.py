@@ -154,7 +154,9 @@ def test_the_choice_is_cached_on_disk_and_loaded(tmp_path, monkeypatch):
     assert not c.loaded and c.path != a.path
 
 
-@pytest.mark.parametrize("damage", ["garbage", "other key", "empty rows"])
+@pytest.mark.parametrize(
+    "damage", ["garbage", "other key", "empty rows", "other horizon", "nan error"]
+)
 def test_a_corrupt_or_altered_choice_file_is_run_again(tmp_path, monkeypatch, damage):
     monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
     scenario = _random(29)
@@ -165,8 +167,14 @@ def test_a_corrupt_or_altered_choice_file_is_run_again(tmp_path, monkeypatch, da
         a.path.write_text("{not json")
     elif damage == "other key":
         a.path.write_text(json.dumps({**record, "key": "0" * 64}))
-    else:
+    elif damage == "empty rows":
         a.path.write_text(json.dumps({**record, "errors": []}))
+    elif damage == "other horizon":
+        rows = [[1000, e] for _, e in record["errors"]]
+        a.path.write_text(json.dumps({**record, "errors": rows}))
+    else:
+        rows = [[h, float("nan")] for h, _ in record["errors"]]
+        a.path.write_text(json.dumps({**record, "errors": rows}))
     _fresh(monkeypatch)
     with pytest.warns(RuntimeWarning, match="horizon choice cache"):
         b = choose_horizon(scenario, mpc.CECSettings(), _build(scenario))
