@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from scipy.sparse.csgraph import dijkstra
 
 import sim.scenario
-from sim.cache import cache_folder, digest_files, prune, write_atomic
+from sim.cache import cache_folder, digest_files, mark_used, prune, remember, write_atomic
 from sim.scenario import Scenario
 from sim.validation import check_instance, check_number, check_writable_folder
 
@@ -332,9 +332,7 @@ def path_field(
         path=path,
         loaded=loaded,
     )
-    if len(_MEMO) >= _MEMO_SIZE:
-        _MEMO.pop(next(iter(_MEMO)))
-    _MEMO[key] = result
+    remember(_MEMO, key, result, _MEMO_SIZE)
     return result
 
 
@@ -475,10 +473,7 @@ def _load(path: Path, key: str, shape: tuple[int, int, int]) -> NDArray[np.float
     ):
         _warn(path, "not the field it is named for (altered or corrupt); computing it again")
         return None
-    try:
-        os.utime(path)  # the least recently used are pruned
-    except OSError:
-        pass
+    mark_used(path)  # the least recently used are pruned
     return distances
 
 

@@ -36,7 +36,7 @@ import numpy as np
 
 import sim.scenario
 from mpc.settings import CECSettings
-from sim.cache import cache_folder, digest_files, prune, write_atomic
+from sim.cache import cache_folder, digest_files, mark_used, prune, remember, write_atomic
 from sim.safety.fallback import Fallback
 from sim.scenario import Scenario
 from sim.simulate import Controller, simulate
@@ -206,9 +206,7 @@ def choose_horizon(
         path=path,
         loaded=loaded,
     )
-    if len(_MEMO) >= _MEMO_SIZE:
-        _MEMO.pop(next(iter(_MEMO)))
-    _MEMO[key] = choice
+    remember(_MEMO, key, choice, _MEMO_SIZE)
     return choice
 
 
@@ -298,10 +296,7 @@ def _load(path: Path, key: str, candidates: tuple[int, ...]) -> dict[str, list] 
     if not ok:
         _warn(path, "not the choice it is named for (altered or corrupt); running again")
         return None
-    try:
-        os.utime(path)  # the least recently used are pruned
-    except OSError:
-        pass
+    mark_used(path)  # the least recently used are pruned
     return record
 
 

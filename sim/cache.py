@@ -21,7 +21,9 @@ __all__ = [
     "cache_folder",
     "cache_origin",
     "digest_files",
+    "mark_used",
     "prune",
+    "remember",
     "write_atomic",
 ]
 
@@ -90,6 +92,23 @@ def write_atomic(path: str | os.PathLike, data: bytes, prefix: str = ".cache-") 
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def remember(memo: dict, key: object, value: object, size: int) -> None:
+    """Put ``value`` in the in-process ``memo`` under ``key``, first dropping the oldest
+    entry when it already holds ``size``."""
+    if len(memo) >= size:
+        memo.pop(next(iter(memo)))
+    memo[key] = value
+
+
+def mark_used(path: str | os.PathLike) -> None:
+    """Touch a cache file that was read, so :func:`prune` keeps the most recently used;
+    a file that cannot be touched is left as it is."""
+    try:
+        os.utime(path)
+    except OSError:
+        pass
 
 
 def prune(folder: str | os.PathLike, pattern: str, keep: int) -> None:
