@@ -7,9 +7,10 @@ runs on the same noise seeds 0 ... ``--seeds`` − 1 through :func:`sim.evaluate
 - ``default``: ``mpc.CEC(scenario)``, the defaults, the horizon chosen per scenario
   (:mod:`mpc.horizon`; ``--settings KEY=VALUE,...``: with those fields changed, a
   candidate default measured against the others);
-- ``cec-h9``, ``cec-h15``, ``cec-h25``, ``cec-h35``: ``mpc.CEC(scenario, horizon=H)``
-  (one reuses the default's runs where the default chose that horizon and the settings
-  are otherwise equal: the same controller);
+- ``cec-h9``, ``cec-h15``, ``cec-h25``, ``cec-h35``: ``mpc.CEC(scenario, horizon=H,
+  gap_backoff=False)``, the CEC at a fixed horizon without the gap cap (one reuses the
+  default's runs where the default chose that horizon and no cap, the settings otherwise
+  equal: the same controller);
 - ``gpi``: the GPI default policy (``gpi.solve_cached``: solved once per scenario and
   cached), on scenarios with a periodic reference only;
 - ``fatrop``: the CEC's problem with exact nonlinear obstacle constraints solved by
@@ -273,7 +274,8 @@ def _same_settings(scenario: sim.Scenario, horizon: int, settings: dict | None =
     import mpc
 
     default = mpc.CEC(scenario, **(settings or {})).settings
-    return repr(default) == repr(mpc.CEC(scenario, horizon=horizon).settings)
+    fixed = mpc.CEC(scenario, horizon=horizon, gap_backoff=False).settings
+    return repr(default) == repr(fixed)
 
 
 def factories(
@@ -298,7 +300,7 @@ def factories(
             if "default" in controllers and _same_settings(scenario, horizon, settings):
                 alias[name] = "default"
             else:
-                out[name] = partial(mpc.CEC, scenario, horizon=horizon)
+                out[name] = partial(mpc.CEC, scenario, horizon=horizon, gap_backoff=False)
         elif name == "gpi":
             if scenario.period is None:
                 skipped[name] = "the reference is not periodic"

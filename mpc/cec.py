@@ -166,8 +166,8 @@ class CEC:
         **overrides: Any,
     ) -> None:
         scenario, settings, choice = _resolved(scenario, settings, overrides)
-        #: how the horizon was chosen (:class:`mpc.horizon.HorizonChoice`); None when
-        #: ``horizon`` was set
+        #: how the horizon and the gap cap were chosen (:class:`mpc.horizon.HorizonChoice`);
+        #: None when both ``horizon`` and ``gap_backoff`` were set
         self.horizon_choice = choice
         self.settings = settings
         self.scenario = scenario
@@ -247,6 +247,13 @@ class CEC:
         if args["gap_backoff"]:
             width = scene_gaps(sc.obstacles, sc.bounds).width
             args["gap_backoff"] = bool(((width > 0.0) & (width < 2.0 * largest.max())).any())
+
+    @property
+    def caps_gaps(self) -> bool:
+        """Whether the gap cap (``gap_backoff``) acts in this controller's QPs: it is on,
+        the discs are static, and the scene has a gap it can cap at the widest back-off a
+        run can take (else the runs are those without it)."""
+        return bool(self._qp_args["gap_backoff"])
 
     @property
     def last_step(self) -> int | None:
@@ -682,8 +689,9 @@ def _resolved(
     scenario: Scenario | None, settings: CECSettings | None, overrides: dict[str, Any]
 ) -> tuple[Scenario, CECSettings, HorizonChoice | None]:
     """The CEC's scenario (the course by default) and settings (the defaults, with the
-    ``overrides``), checked, with the horizon chosen for the scenario when it is None
-    (:func:`mpc.horizon.choose_horizon`; the choice, else None: the horizon set)."""
+    ``overrides``), checked, with the horizon and the gap cap chosen for the scenario
+    where they are None (:func:`mpc.horizon.choose_horizon`; the choice, else None: both
+    set)."""
     if scenario is None:
         scenario = course()
     check_instance("scenario", scenario, Scenario, "a sim.Scenario")
@@ -693,10 +701,11 @@ def _resolved(
         raise TypeError(f"settings must be an mpc.CECSettings, got {settings!r}")
     if overrides:
         settings = settings.replace(**overrides)
-    if settings.cost.horizon is not None:
+    if settings.cost.horizon is not None and settings.sqp.gap_backoff is not None:
         return scenario, settings, None
     choice = choose_horizon(scenario, settings, lambda s: CEC(scenario, s))
-    return scenario, settings.replace(horizon=choice.horizon), choice
+    chosen = settings.replace(horizon=choice.horizon, gap_backoff=choice.gap_backoff)
+    return scenario, chosen, choice
 
 
 def _disc_table(scenario: Scenario, window: ReferenceWindow, horizon: int) -> NDArray[np.float64]:

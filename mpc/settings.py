@@ -233,15 +233,20 @@ class SQPSettings:
         the two tangents meet in a corner in front of the closed gap, where a plan stays
         (random-8). Static discs only, like ``halfspace_guide``: with moving obstacles
         both are left out.
-    gap_backoff : bool
+    gap_backoff : bool or None
         In a gap between two obstacles, or an obstacle and a wall, that the first step's
         back-off m_1 leaves open but a later step's m_t closes (2 m_1 <= width < 2 m_t),
         steps 2 ... N whose nominal or reference is within m_t of both sides take the
         back-off max(m_1, width / 2) on both (:func:`mpc.linearize.gap_margins`); the
-        first step keeps m_1. Default False (opt in): the plan can then enter a gap the
-        robot can pass instead of waiting at its mouth (random-13, random-22), but it
-        also enters gaps that lead into a dead end a short horizon cannot see
-        (random-1; docs/design/gap-backoff.md). Static discs only, like the hull.
+        first step keeps m_1. The plan can then enter a gap the robot can pass instead of
+        waiting at its mouth (random-13, random-22), but it also enters gaps that lead
+        into a dead end a short horizon cannot see (random-1; docs/design/gap-backoff.md).
+        Default None: chosen per scenario with the horizon
+        (:func:`mpc.horizon.choose_horizon`: where the scene has a gap the cap can act
+        on, one more noise-free run, at the horizon chosen, with the cap; kept only when
+        it tracks clearly better than without, by the horizon's rule; a horizon set has
+        its cap chosen too). True or False: as set, and no run. Static discs only, like
+        the hull.
     path_field : bool
         Pull a predicted position round the obstacles by the open way
         (:mod:`mpc.field`): where the shortest path to its reference that keeps m_1 is
@@ -291,7 +296,7 @@ class SQPSettings:
     halfspace_guide: bool = True
     guide_reach: float = 0.25
     gap_hull: bool = True
-    gap_backoff: bool = False
+    gap_backoff: bool | None = None
     path_field: bool = True
     path_detour: float = 0.5
     path_resolution: float = 0.1
@@ -314,8 +319,11 @@ class SQPSettings:
         _put(self, "linearization_speed", speed)
         for flag in ("halfspace_guide", "gap_hull", "gap_backoff", "path_field"):
             value = getattr(self, flag)
+            if flag == "gap_backoff" and value is None:
+                continue
             if not isinstance(value, (bool, np.bool_)):
-                raise TypeError(f"{flag} must be True or False, got {value!r}")
+                choice = " or None" if flag == "gap_backoff" else ""
+                raise TypeError(f"{flag} must be True or False{choice}, got {value!r}")
             _put(self, flag, bool(value))
         for name in ("path_detour", "path_resolution"):
             _put(

@@ -28,7 +28,8 @@ def test_sqp_converges_to_a_fixed_point_of_the_nonlinear_model():
     sc = sim.course()
     ctrl = mpc.CEC(
         sc,
-        horizon=9,  # (set: the horizon choice is not what this tests)
+        horizon=9,
+        gap_backoff=False,  # (set: the horizon choice is not what this tests)
         sqp_iters=60,
         sqp_tol=1e-6,
         iteration_budget=None,
@@ -60,10 +61,13 @@ def test_one_sqp_iteration_differs_from_the_fixed_point_far_from_it():
     """The fixed-point test above is not vacuous: one QP from the reference is not it."""
     sc = sim.course()
     x = np.array([1.6, 0.3, 1.2])
-    one = mpc.CEC(sc, horizon=9, sqp_iters=1, linearization_speed=0.0, solver_options=TIGHT)
+    one = mpc.CEC(
+        sc, horizon=9, gap_backoff=False, sqp_iters=1, linearization_speed=0.0, solver_options=TIGHT
+    )
     many = mpc.CEC(
         sc,
         horizon=9,
+        gap_backoff=False,
         sqp_iters=40,
         sqp_tol=1e-7,
         iteration_budget=None,
@@ -219,7 +223,9 @@ def test_controls_are_finite_and_in_range(state, table, k, solver_fails):
 
     reference.period = len(table)
     sc = sim.course().replace(reference=reference)
-    ctrl = mpc.CEC(sc, rescue_solver=None, horizon=9)  # (a fixed horizon: no probe runs)
+    ctrl = mpc.CEC(
+        sc, rescue_solver=None, horizon=9, gap_backoff=False
+    )  # (a fixed horizon: no probe runs)
     if solver_fails:
         ctrl.backend = _Failing()
     x = np.array(state)
@@ -338,6 +344,6 @@ def _median_step_time(ctrl, sc, steps):
 
 def test_osqp_path_is_at_least_5x_faster_than_cvxpy():
     sc = sim.course()
-    fast = _median_step_time(mpc.CEC(sc, solver="osqp", horizon=9), sc, 40)
-    slow = _median_step_time(mpc.CEC(sc, solver="cvxpy", horizon=9), sc, 15)
+    fast = _median_step_time(mpc.CEC(sc, solver="osqp", horizon=9, gap_backoff=False), sc, 40)
+    slow = _median_step_time(mpc.CEC(sc, solver="cvxpy", horizon=9, gap_backoff=False), sc, 15)
     assert slow / fast >= 5.0, f"osqp {fast * 1e3:.3f} ms vs cvxpy {slow * 1e3:.3f} ms"

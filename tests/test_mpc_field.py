@@ -142,7 +142,7 @@ def test_the_field_ends_the_stall_behind_a_row_of_discs():
     2.0 where the plan moves passes without the field too); with the field it goes round
     (17)."""
     sc = sim.make_scenario("random-22")
-    closing = {"backoff": 2.5, "turn_backoff": None}
+    closing = {"backoff": 2.5, "turn_backoff": None, "gap_backoff": False}  # (the field alone)
     base = sim.simulate(mpc.CEC(sc, path_field=False, **closing), sc, seed=0)
     with_field = sim.simulate(mpc.CEC(sc, path_field=True, **closing), sc, seed=0)
     assert with_field.collisions == 0
@@ -167,8 +167,9 @@ def test_the_corridor_keeps_the_field_out_of_a_gap_the_later_back_offs_close():
     plan, whose later rows the gap closes, waits at its mouth (12 steps stalled at seed
     0); keeping m_1 + 0.25 (m_2 − m_1) (0.40 m) it goes round, as the plan can."""
     sc = sim.make_scenario("random-22")
-    into = sim.simulate(mpc.CEC(sc, risk=1e-4, path_corridor=0.0), sc, seed=0)
-    round_ = sim.simulate(mpc.CEC(sc, risk=1e-4), sc, seed=0)
+    alone = {"risk": 1e-4, "gap_backoff": False}  # (the field alone, without the gap cap)
+    into = sim.simulate(mpc.CEC(sc, path_corridor=0.0, **alone), sc, seed=0)
+    round_ = sim.simulate(mpc.CEC(sc, **alone), sc, seed=0)
     assert into.stalled_steps > 0 and round_.stalled_steps == 0
     assert round_.collisions == 0 and round_.error_trans < 0.5 * into.error_trans
 

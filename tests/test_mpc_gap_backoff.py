@@ -153,13 +153,13 @@ def test_the_box_rows_are_restored_when_the_nominal_leaves_the_gap():
         np.testing.assert_array_equal(a, b)
 
 
-def test_setting_validated_default_off_and_out_of_the_identity():
-    assert mpc.CECSettings().gap_backoff is False
+def test_setting_validated_default_chosen_and_in_the_identity_only_when_on():
+    assert mpc.CECSettings().gap_backoff is None  # (chosen per scenario: mpc.horizon)
     assert mpc.CECSettings(gap_backoff=True).sqp.gap_backoff is True
     with pytest.raises(TypeError, match="gap_backoff"):
         mpc.CECSettings(gap_backoff=1)
     scenario = sim.make_scenario("random-13")
-    assert "gap_backoff" not in mpc.CEC(scenario).identity()
+    assert "gap_backoff" not in mpc.CEC(scenario, horizon=9, gap_backoff=False).identity()
     assert mpc.CEC(scenario, gap_backoff=True).identity()["gap_backoff"] is True
     # off where no gap can be capped (one small disc in a wide box), and with moving obstacles
     alone = sim.course().replace(obstacles=np.array([[0.0, 0.0, 0.1]]), name="alone")
@@ -174,8 +174,8 @@ def test_the_plan_enters_the_gap_of_random_22_instead_of_waiting_at_its_mouth():
     the cap alone is tested; so do today's later back-offs, 2.0 where the plan moves:
     2.5 everywhere here)."""
     sc = sim.make_scenario("random-22")
-    closing = {"backoff": 2.5, "turn_backoff": None, "path_field": False}
-    base = sim.simulate(mpc.CEC(sc, **closing), sc, seed=0)
+    closing = {"backoff": 2.5, "turn_backoff": None, "path_field": False, "horizon": 9}
+    base = sim.simulate(mpc.CEC(sc, gap_backoff=False, **closing), sc, seed=0)
     capped = mpc.CEC(sc, gap_backoff=True, **closing)
     res = sim.simulate(capped, sc, seed=0)
     assert base.stalled_steps > 10

@@ -1,4 +1,5 @@
-"""The CEC's horizon chosen per scenario (mpc.horizon): the rule, the runs, the cache."""
+"""The CEC's horizon and gap cap chosen per scenario (mpc.horizon): the rule, the runs, the
+cache."""
 
 import json
 import warnings
@@ -39,12 +40,13 @@ def test_the_chosen_horizon_is_the_fixed_horizon_controller_bit_for_bit():
     errors = chosen.horizon_choice.errors
     assert set(errors) == {9, 15, 25}
     assert errors[25] < SHARE * errors[9] and errors[9] - errors[25] >= MIN_GAIN
-    fixed = mpc.CEC(scenario, horizon=25)
+    assert chosen.settings.gap_backoff is chosen.horizon_choice.gap_backoff is False
+    fixed = mpc.CEC(scenario, horizon=25, gap_backoff=False)
     assert fixed.horizon_choice is None
     a = sim.simulate(chosen, scenario, seed=3)
     b = sim.simulate(fixed, scenario, seed=3)
     np.testing.assert_array_equal(a.states, b.states)
-    nine = sim.simulate(mpc.CEC(scenario, horizon=9), scenario, seed=3)
+    nine = sim.simulate(mpc.CEC(scenario, horizon=9, gap_backoff=False), scenario, seed=3)
     assert a.error_trans < 0.7 * nine.error_trans and a.collisions == 0
 
 
@@ -53,11 +55,13 @@ def test_the_course_keeps_horizon_9_and_its_runs():
     controller is the fixed horizon's (so the certification of horizon 9 stands)."""
     scenario = sim.course()
     chosen = mpc.CEC(scenario)
-    assert chosen.horizon == 9
-    assert _json(chosen.identity()) == _json(mpc.CEC(scenario, horizon=9).identity())
+    assert chosen.horizon == 9 and chosen.settings.gap_backoff is False
+    fixed = mpc.CEC(scenario, horizon=9, gap_backoff=False)
+    assert _json(chosen.identity()) == _json(fixed.identity())
     assert "horizon_candidates" not in chosen.identity()
+    assert "gap_backoff" not in chosen.identity()  # (off: as the certified controller's)
     a = sim.simulate(chosen, scenario, seed=1)
-    b = sim.simulate(mpc.CEC(scenario, horizon=9), scenario, seed=1)
+    b = sim.simulate(fixed, scenario, seed=1)
     np.testing.assert_array_equal(a.controls, b.controls)
     assert chosen.horizon_choice.describe().startswith("Horizon 9: ")
 
@@ -122,6 +126,7 @@ def test_a_candidate_that_cannot_be_built_is_left_out():
 
     choice = choose_horizon(scenario, mpc.CECSettings(q=0.011), build, cache=False)
     assert choice.horizon == 9 and list(choice.errors) == [9, 25]
+    assert list(choice.runs) == [(9, False), (25, False), (9, True)]
 
     def never(settings):
         raise ValueError(f"horizon {settings.horizon} is refused")
@@ -142,10 +147,11 @@ def test_the_choice_is_cached_on_disk_and_loaded(tmp_path, monkeypatch):
     calls = []
     b = choose_horizon(scenario, mpc.CECSettings(), lambda s: calls.append(s))
     assert b.loaded and not calls and b.path == a.path
-    assert (b.horizon, b.errors, b.stalled, b.collided) == (
-        a.horizon,
+    assert (b.horizon, b.gap_backoff, b.runs) == (a.horizon, a.gap_backoff, a.runs)
+    assert (b.errors, b.stalled, b.escapes, b.collided) == (
         a.errors,
         a.stalled,
+        a.escapes,
         a.collided,
     )
     # other settings, another key: run again
@@ -155,7 +161,7 @@ def test_the_choice_is_cached_on_disk_and_loaded(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize(
-    "damage", ["garbage", "other key", "empty rows", "other horizon", "nan error"]
+    "damage", ["garbage", "other key", "empty rows", "other horizon", "repeated run", "nan error"]
 )
 def test_a_corrupt_or_altered_choice_file_is_run_again(tmp_path, monkeypatch, damage):
     monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
@@ -168,17 +174,20 @@ def test_a_corrupt_or_altered_choice_file_is_run_again(tmp_path, monkeypatch, da
     elif damage == "other key":
         a.path.write_text(json.dumps({**record, "key": "0" * 64}))
     elif damage == "empty rows":
-        a.path.write_text(json.dumps({**record, "errors": []}))
+        a.path.write_text(json.dumps({**record, "runs": []}))
     elif damage == "other horizon":
-        rows = [[1000, e] for _, e in record["errors"]]
-        a.path.write_text(json.dumps({**record, "errors": rows}))
+        rows = [[1000, *row[1:]] for row in record["runs"]]
+        a.path.write_text(json.dumps({**record, "runs": rows}))
+    elif damage == "repeated run":
+        rows = record["runs"] + record["runs"][:1]
+        a.path.write_text(json.dumps({**record, "runs": rows}))
     else:
-        rows = [[h, float("nan")] for h, _ in record["errors"]]
-        a.path.write_text(json.dumps({**record, "errors": rows}))
+        rows = [[*row[:2], float("nan"), *row[3:]] for row in record["runs"]]
+        a.path.write_text(json.dumps({**record, "runs": rows}))
     _fresh(monkeypatch)
     with pytest.warns(RuntimeWarning, match="horizon choice cache"):
         b = choose_horizon(scenario, mpc.CECSettings(), _build(scenario))
-    assert not b.loaded and b.horizon == a.horizon and b.errors == a.errors
+    assert not b.loaded and b.horizon == a.horizon and b.runs == a.runs
     _fresh(monkeypatch)
     assert choose_horizon(scenario, mpc.CECSettings(), _build(scenario)).loaded  # rewritten
 
@@ -209,3 +218,49 @@ def test_a_cache_dir_that_is_a_file_is_refused(tmp_path):
     scenario = sim.course()
     with pytest.raises(ValueError, match="cache_dir"):
         choose_horizon(scenario, mpc.CECSettings(), _build(scenario), cache_dir=afile)
+
+
+def test_the_gap_cap_is_chosen_where_it_lets_the_plan_through_and_runs_as_set():
+    """random-22: the reference runs through a gap m_1 leaves open and the later back-offs
+    close; the noise-free run with the cap (``gap_backoff``) tracks it at less than half
+    the error, so the default takes it, and runs exactly as ``gap_backoff=True``; a
+    horizon set still has the cap chosen, a cap set is kept."""
+    scenario = _random(22)
+    chosen = mpc.CEC(scenario)
+    choice = chosen.horizon_choice
+    assert (chosen.horizon, chosen.settings.gap_backoff) == (9, True)
+    assert choice.gap_backoff is True and list(choice.runs)[-1] == (9, True)
+    cap, base = choice.runs[(9, True)], choice.runs[(9, False)]
+    assert cap.error < SHARE * base.error and base.error - cap.error >= MIN_GAIN
+    assert "gap cap on" in choice.describe() and "9 with the gap cap" in choice.describe()
+    assert chosen.identity()["gap_backoff"] is True
+    fixed = mpc.CEC(scenario, horizon=9, gap_backoff=True)
+    assert fixed.horizon_choice is None
+    a = sim.simulate(chosen, scenario, seed=2)
+    b = sim.simulate(fixed, scenario, seed=2)
+    np.testing.assert_array_equal(a.states, b.states)
+    off = sim.simulate(mpc.CEC(scenario, horizon=9, gap_backoff=False), scenario, seed=2)
+    assert a.error_trans < 0.7 * off.error_trans and a.collisions == 0
+    only_cap = mpc.CEC(scenario, horizon=9)  # the horizon set: the cap alone is chosen
+    assert list(only_cap.horizon_choice.runs) == [(9, False), (9, True)]
+    assert only_cap.settings.gap_backoff is True
+    kept = mpc.CEC(scenario, gap_backoff=False)  # the cap set: the horizons alone
+    assert all(not cap for _, cap in kept.horizon_choice.runs)
+    assert kept.settings.gap_backoff is False
+
+
+def test_the_cap_is_not_run_where_it_cannot_act():
+    """Without a gap the cap can act on (moving discs; a lone disc in a wide box) the
+    run with it would be the run without it: it is not made, and the cap stays off."""
+    alone = sim.course().replace(obstacles=np.array([[0.0, 0.0, 0.1]]), name="alone")
+    for scenario in (alone, sim.make_scenario("crossing")):
+        cec = mpc.CEC(scenario, horizon=9)
+        assert list(cec.horizon_choice.runs) == [(9, False)]
+        assert cec.settings.gap_backoff is False and not cec.caps_gaps
+    assert mpc.CEC(alone, horizon=9, gap_backoff=True).caps_gaps is False
+
+
+@pytest.mark.parametrize("value", [0, 1, "yes", 1.0])
+def test_a_gap_cap_that_is_not_a_bool_or_none_is_refused(value):
+    with pytest.raises(TypeError, match="gap_backoff must be True or False or None"):
+        mpc.CECSettings(gap_backoff=value)

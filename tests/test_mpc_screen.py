@@ -91,7 +91,9 @@ def test_a_screened_disc_gives_the_solution_of_the_scenario_without_it(name, sol
         pytest.skip(f"{solver} is not installed")
     sc = sim.make_scenario(name)
     k, x = _far_state(sc)
-    fixed = dict(solver=solver, horizon=9)  # (the same horizon for the three, no probes)
+    fixed = dict(
+        solver=solver, horizon=9, gap_backoff=False
+    )  # (the same horizon for the three, no probes)
     screened = mpc.CEC(sc, **fixed)
     kept = mpc.CEC(sc, moving_screen=None, **fixed)
     without = mpc.CEC(sc.replace(moving_obstacles=[]), **fixed)
@@ -144,7 +146,9 @@ def test_one_disc_of_two_screened_has_its_rows_relaxed_in_the_full_qp(solver):
     k = 40
     cx, cy, r = sc.obstacles_at(k)[0]
     x = np.array([cx + r + 0.3, cy, np.pi / 2])
-    both = mpc.CEC(sc, solver=solver, horizon=9)  # (a fixed horizon: no probe runs)
+    both = mpc.CEC(
+        sc, solver=solver, horizon=9, gap_backoff=False
+    )  # (a fixed horizon: no probe runs)
     u = both(k, x)
     assert both.qp.n_obstacles == 2 and both.qp.screened == [1]
     rows = both.qp.layout.rows.obstacles.view(both.qp.lower)

@@ -113,7 +113,7 @@ def valid_osqp_option(draw):
 def test_property_every_valid_osqp_option_is_accepted_by_osqp(option):
     key, value = option
     # OSQP is set up here (horizon 9 set: the horizon choice's runs are not tested here)
-    ctrl = mpc.CEC(COURSE, solver_options={key: value}, horizon=9)
+    ctrl = mpc.CEC(COURSE, solver_options={key: value}, horizon=9, gap_backoff=False)
     assert ctrl.settings.solver_options == {key: value}
 
 
