@@ -70,8 +70,8 @@ def field_note(controller) -> str | None:
 
 
 def horizon_note(controller) -> str | None:
-    """One line on how the CEC's horizon was chosen (:mod:`mpc.horizon`); None for a
-    controller whose horizon was set, or that has none."""
+    """One line on how the CEC's horizon and gap cap were chosen (:mod:`mpc.horizon`); None
+    for a controller whose horizon and gap cap were both set, or that has none."""
     choice = getattr(controller, "horizon_choice", None)
     return None if choice is None else choice.describe()
 
