@@ -88,7 +88,8 @@ class CostSettings:
         chosen. No fixed horizon tracks every scenario well: 9 steps (4.5 s on the course)
         track most best and fastest, 15 or 25 go round the clusters of obstacles 9 waits
         in front of (docs/design/horizon-choice.md). The runs use these settings' solver:
-        with a slow one (cvxpy) building takes seconds; a horizon set skips them.
+        with a slow one (cvxpy) building takes seconds; a horizon and a ``gap_backoff``
+        set skip them (a horizon alone still has its gap cap chosen: two runs).
     horizon_candidates : tuple of int
         The horizons ``horizon=None`` chooses from, each in [1, :data:`MAX_HORIZON`]; the
         first unless a later one tracks clearly better. Default (9, 15, 25).
