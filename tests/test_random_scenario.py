@@ -175,3 +175,20 @@ def test_a_seed_whose_drawn_counts_do_not_fit_still_gives_a_scenario():
     assert sim.make_scenario(f"random-{seed}").fingerprint() == sc.fingerprint()
     with pytest.raises(ValueError, match="no feasible scenario"):
         sim.random_scenario(seed, points=10, obstacles=5)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31),
+    speed=st.one_of(st.just(1.0), st.floats(0.9, 1.0)),
+    closed=st.booleans(),
+)
+def test_every_speed_of_the_range_gives_a_drivable_scenario(seed, speed, closed):
+    """Up to the largest speed allowed (v_max = 1 m/s): a loop's lap, rounded to a whole
+    number of steps, is never driven faster than the robot can (seeds 540-599 at 1.0
+    raised "reference speed must be <= v_range[1]" for 20 of the 60)."""
+    scenario = sim.random_scenario(seed, speed=speed, closed=closed)
+    assert scenario.reference.max_speed <= scenario.v_range[1]
+    period = scenario.reference.period
+    if period is not None:  # the next longer lap at most: one step more than asked for
+        assert scenario.reference.max_speed >= speed * (period - 1) / period

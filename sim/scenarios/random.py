@@ -19,7 +19,8 @@ all the same, so e.g. ``closed=False`` changes only the shape):
   smooth closed curve round a centre near the box's, at 75-100 % of the room to
   0.7 m from the walls; or an open random
   walk of 1.2-2.4 m steps turning by at most 70°, never within 1.2 m of its earlier
-  waypoints;
+  waypoints (a loop's lap is the nearest whole number of steps at ``speed``, the next
+  longer one where that would be driven faster than v_max = 1 m/s);
 - the obstacles: radius U(0.2, 0.5) m, each centred beside a random point of the path
   at least 1.5 m along it, its edge at most 0.3 m from that point (so about half of
   them stand on the path).
@@ -356,6 +357,13 @@ def _one_draw(
         with warnings.catch_warnings():  # a lap's whole number of steps moves the speed 1-2 %
             warnings.simplefilter("ignore", UserWarning)
             path = Waypoints(waypoints, speed=speed, dt=0.5, closed=closed)
+            fastest = Scenario.v_range[1]
+            if closed and path.step_speed > fastest:
+                # the lap rounded to the nearer whole number of steps is driven faster
+                # than the robot can (speed near v_max): the next longer lap instead
+                lap = math.ceil(path.length / (speed * path.dt))
+                slower = path.length / (lap * path.dt)
+                path = Waypoints(waypoints, speed=slower, dt=0.5, closed=closed)
     except ValueError:  # a cusp, or too short a loop
         return None
     if closed:
