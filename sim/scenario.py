@@ -82,8 +82,19 @@ def _check_reference_speed(reference, dt: float, v_range: tuple[float, float]) -
             f"reference dt must equal the scenario's dt {dt!r}, got reference dt {ref_dt!r}"
         )
     if float(speed) > v_range[1] * (1.0 + 1e-12):
+        asked, length = getattr(reference, "speed", None), getattr(reference, "length", None)
+        hint = ""
+        if asked is not None and length is not None and float(asked) <= v_range[1]:
+            # a closed sim.Waypoints lap rounded to the nearer whole number of steps
+            most = float(length) / (math.ceil(float(length) / (v_range[1] * dt)) * dt)
+            hint = (
+                f" (speed {float(asked)!r} m/s was asked for: a closed path's lap is a whole "
+                f"number of steps, driven at step_speed; a speed of at most {most:.6g} m/s "
+                "keeps it within)"
+            )
         raise ValueError(
-            f"reference speed must be <= v_range[1] = {v_range[1]!r}, got {float(speed)!r} m/s"
+            f"reference speed must be <= v_range[1] = {v_range[1]!r}, got {float(speed)!r} "
+            f"m/s{hint}"
         )
 
 

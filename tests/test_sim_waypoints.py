@@ -133,3 +133,16 @@ def test_scenario_refuses_a_path_faster_than_v_max():
     assert sc.period == fast.period
     with pytest.raises(ValueError, match="reference dt must equal the scenario's dt 0.25"):
         sim.Scenario(reference=sim.Waypoints(SQUARE), obstacles=[], x0=[0, 0, 0], dt=0.25)
+
+
+def test_a_lap_rounded_faster_than_v_max_says_which_speed_fits():
+    """speed = v_max on a loop whose lap rounds to the shorter whole number of steps is
+    driven faster than v_max: the error says so and names a speed that fits, which does."""
+    square = [[0.0, 0.0], [2.06, 0.0], [2.06, 2.06], [0.0, 2.06]]
+    fast = sim.Waypoints(square, speed=1.0, dt=0.5)  # (0.3 % off: no warning)
+    assert fast.step_speed > 1.0
+    with pytest.raises(ValueError, match="speed 1.0 m/s was asked for") as info:
+        sim.Scenario(reference=fast, obstacles=[], x0=[0.0, 0.0, 0.0])
+    most = float(str(info.value).split("at most ")[1].split(" m/s")[0])
+    fits = sim.Waypoints(square, speed=most, dt=0.5)
+    assert sim.Scenario(reference=fits, obstacles=[], x0=[0.0, 0.0, 0.0]).period == 19
