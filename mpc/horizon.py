@@ -52,6 +52,7 @@ __all__ = [
     "CACHE_FILES",
     "FORMAT_VERSION",
     "MIN_GAIN",
+    "PROBE_STEPS",
     "SHARE",
     "HorizonChoice",
     "ProbeRun",
@@ -64,6 +65,9 @@ SHARE = 0.8
 #: ... and smaller by at least this much (m per step): on a scenario tracked to a few
 #: millimetres a step the shares are noise.
 MIN_GAIN = 0.01
+#: The runs are cut at this many steps (200 s at dt 0.5 s; every built-in has 240 or
+#: fewer): a longer scenario's choice is made on its first ones, at a bounded cost.
+PROBE_STEPS = 400
 #: The version of the cache files' format (part of their key).
 FORMAT_VERSION = 3
 #: Choice files kept in the cache folder at most (under 1 kB each).
@@ -288,13 +292,17 @@ def _runs(
 ) -> list[list]:
     """The candidates' noise-free runs, [[H, cap, error, stalled, escapes, collided], ...]:
     each horizon with the cap set (off when None), then, when it is None, the horizon
-    those choose with the cap, unless the cap does not act in the scene."""
+    those choose with the cap, unless the cap does not act in the scene; each run the
+    scenario's first :data:`PROBE_STEPS` steps at most."""
     rows: list[list] = []
     first_error: ValueError | None = None
     cap = bool(settings.sqp.gap_backoff)
+    probe = scenario
+    if scenario.steps > PROBE_STEPS:
+        probe = scenario.replace(steps=PROBE_STEPS)
 
     def run(h: int, cap: bool, controller: Controller) -> None:
-        result = simulate(controller, scenario, noise=False)
+        result = simulate(controller, probe, noise=False)
         fallbacks = result.info.get("fallback", np.array([], dtype=str))
         rows.append(
             [
@@ -344,7 +352,8 @@ def _code_digest() -> str:
 def _file_key(scenario: Scenario, settings: CECSettings) -> str:
     """The SHA-256 hex digest naming a choice: the scenario's fingerprint, the settings
     (a ``horizon`` or ``gap_backoff`` set changes the candidates), :data:`SHARE`,
-    :data:`MIN_GAIN`, the code, the versions of numpy and OSQP and :data:`FORMAT_VERSION`."""
+    :data:`MIN_GAIN`, :data:`PROBE_STEPS`, the code, the versions of numpy and OSQP and
+    :data:`FORMAT_VERSION`."""
     import osqp
 
     record = {
@@ -352,6 +361,7 @@ def _file_key(scenario: Scenario, settings: CECSettings) -> str:
         "settings": repr(settings),
         "share": SHARE,
         "min_gain": MIN_GAIN,
+        "probe_steps": PROBE_STEPS,
         "code": _code_digest(),
         "numpy": np.__version__,
         "osqp": getattr(osqp, "__version__", "?"),

@@ -264,3 +264,44 @@ def test_the_cap_is_not_run_where_it_cannot_act():
 def test_a_gap_cap_that_is_not_a_bool_or_none_is_refused(value):
     with pytest.raises(TypeError, match="gap_backoff must be True or False or None"):
         mpc.CECSettings(gap_backoff=value)
+
+
+class _Counting:
+    """A controller that counts its calls (and passes everything else on)."""
+
+    def __init__(self, inner):
+        self.inner, self.calls = inner, 0
+        self.caps_gaps = inner.caps_gaps
+
+    def reset(self):
+        self.inner.reset()
+
+    def step_info(self):
+        return self.inner.step_info()
+
+    def __call__(self, k, x):
+        self.calls += 1
+        return self.inner(k, x)
+
+
+def test_a_long_scenario_is_chosen_on_its_first_probe_steps():
+    """A scenario of 1,000 steps is chosen on its first PROBE_STEPS (its cost bounded);
+    one within them runs whole."""
+    from mpc.horizon import PROBE_STEPS
+
+    made = []
+
+    def build(scenario):
+        def one(settings):
+            made.append(_Counting(mpc.CEC(scenario, settings)))
+            return made[-1]
+
+        return one
+
+    long = sim.course().replace(steps=1000, name="course-1000-steps")
+    choice = choose_horizon(long, mpc.CECSettings(), build(long), cache=False)
+    assert choice.horizon == 9 and [c.calls for c in made] == [PROBE_STEPS] * len(made)
+    made.clear()
+    short = sim.course().replace(steps=60, name="course-60-steps")
+    choose_horizon(short, mpc.CECSettings(), build(short), cache=False)
+    assert made and all(c.calls == 60 for c in made)
