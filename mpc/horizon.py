@@ -326,7 +326,10 @@ def _runs(
         raise first_error  # type: ignore[misc]  # (there was at least one candidate)
     if settings.sqp.gap_backoff is None:
         h, _ = _pick(_probe_runs(rows))
-        controller = build(settings.replace(horizon=h, gap_backoff=True))
+        try:
+            controller = build(settings.replace(horizon=h, gap_backoff=True))
+        except ValueError:  # (a build that refuses the cap: the choice is without it)
+            return rows
         if getattr(controller, "caps_gaps", True):  # (else the same run as without)
             run(h, True, controller)
     return rows

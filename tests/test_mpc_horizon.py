@@ -128,6 +128,15 @@ def test_a_candidate_that_cannot_be_built_is_left_out():
     assert choice.horizon == 9 and list(choice.errors) == [9, 25]
     assert list(choice.runs) == [(9, False), (25, False), (9, True)]
 
+    def no_cap(settings):
+        if settings.gap_backoff:
+            raise ValueError("no gap cap here")
+        return mpc.CEC(scenario, settings)
+
+    choice = choose_horizon(scenario, mpc.CECSettings(q=0.013), no_cap, cache=False)
+    assert list(choice.runs) == [(9, False), (15, False), (25, False)]
+    assert choice.gap_backoff is False
+
     def never(settings):
         raise ValueError(f"horizon {settings.horizon} is refused")
 
