@@ -14,6 +14,8 @@ Examples
         --out /tmp/sweep-nlp
     python examples/sweep.py --controller p --grid k_v=0.3,0.55,0.8 --grid k_w=0.5,1,1.5 \
         --out /tmp/sweep-p
+    python examples/sweep.py --grid gap_backoff=true,false,none --grid horizon=9,15 \
+        --scenario random-22 --out /tmp/sweep-cap                # a switch: true/false/none
     RAY_ADDRESS=auto python examples/sweep.py --seeds 100 --workers ray --out /tmp/sweep
 
 ``--out`` is required: nothing is written to the working folder unless asked. A parameter
@@ -99,17 +101,32 @@ def default_grid(cls: type) -> list[str] | None:
     return None if key is None else DEFAULT_GRIDS[key]
 
 
+#: The words ``--grid`` takes for a switch's values.
+_SWITCHES = {"true": True, "false": False, "none": None}
+
+
 def parse_axis(text: str) -> tuple[str, list]:
-    """``--grid``: ``"name=v1,v2,..."`` to (name, values); finite, distinct numbers.
+    """``--grid``: ``"name=v1,v2,..."`` to (name, values); finite, distinct numbers, or
+    ``true``, ``false`` and ``none`` for a switch (e.g. ``gap_backoff=true,false,none``).
 
     A value written without a decimal point or exponent stays an int (``5`` but not
     ``5.0``), so a float where an int is required is refused by the controller. Numbers
-    are ASCII (:func:`sim.lab.cli.parse_float`: no ``_``, no other script's digits).
+    are ASCII (:func:`sim.lab.cli.parse_float`: no ``_``, no other script's digits). One
+    axis takes numbers or switch words, not both.
     """
     name, sep, values = text.partition("=")
     name = name.strip()
     if not sep or not name.isidentifier() or not values.strip():
         raise argparse.ArgumentTypeError(f"must look like name=v1,v2,..., got {text!r}")
+    words = [v.strip().lower() for v in values.split(",")]
+    if any(w in _SWITCHES for w in words):
+        if not all(w in _SWITCHES for w in words):
+            raise argparse.ArgumentTypeError(
+                f"{name}: values must be all numbers or all of true, false, none, got {text!r}"
+            )
+        if len(set(words)) < len(words):
+            raise argparse.ArgumentTypeError(f"{name}: values must be distinct, got {text!r}")
+        return name, [_SWITCHES[w] for w in words]
     out: list = []
     for v in values.split(","):
         v = v.strip()
@@ -222,7 +239,8 @@ def main(argv: list[str] | None = None) -> int:
         "--grid",
         type=parse_axis,
         action="append",
-        help="an axis name=v1,v2,... (give exactly two; defaults depend on --controller)",
+        help="an axis name=v1,v2,... of numbers, or of true, false, none for a switch (give "
+        "exactly two; defaults depend on --controller)",
     )
     add_seeds_option(parser, 10, "noise seeds 0..N-1 (default 10)")
     add_steps_option(parser)

@@ -117,6 +117,10 @@ CASES = [
     ("sweep", ["--grid", "=1,2", "--grid", "q=1,2"], "--grid"),
     ("sweep", ["--grid", "horizon=a,b", "--grid", "q=1,2"], "--grid"),
     ("sweep", ["--grid", "bogus=1,2", "--grid", "q=1,2"], "bogus"),
+    # a switch's words, mixed with numbers or repeated; a word the parameter refuses
+    ("sweep", ["--grid", "gap_backoff=true,1", "--grid", "q=1,2"], "--grid"),
+    ("sweep", ["--grid", "gap_backoff=true,TRUE", "--grid", "q=1,2"], "--grid"),
+    ("sweep", ["--grid", "horizon=true,false", "--grid", "q=1,2"], "horizon"),
     ("sweep", ["--controller", "p", "--grid", "k_v=-1,1", "--grid", "k_w=1,2"], "k_v"),
     ("sweep", ["--controller", "p", "--grid", "scenario=1,2", "--grid", "k_w=1,2"], "scenario"),
     ("sweep", ["--controller", "p", "--grid", "x0_scale=1,2", "--grid", "k_w=1,2"], "x0"),

@@ -13,6 +13,7 @@ import pytest
 from _scripts import load_example
 from scipy import stats
 
+import mpc
 import sim
 from sim.lab.evaluate import METRICS, Evaluation, MetricStats
 
@@ -261,3 +262,19 @@ def test_compare_example_skips_missing_dependencies_and_saves_outputs(
     rows = list(csv.DictReader((tmp_path / "compare.csv").open()))
     ev = sim.Evaluation.from_dict(data["evaluations"]["p"])
     assert [float(r["error_trans"]) for r in rows] == pytest.approx(ev.values("error_trans"))
+
+
+def test_sweep_takes_a_switch_axis_and_maps_each_cell_to_its_parameters(tmp_path):
+    """``--grid gap_backoff=true,false,none``: the switch's three values (None: chosen per
+    scenario), each cell the CEC of that setting."""
+    sweep = load_example("sweep")
+    argv = ["--grid", "gap_backoff=true,false,none", "--grid", "horizon=9"]
+    argv += ["--scenario", "random-22", "--seeds", "1", "--steps", "30", "--out", str(tmp_path)]
+    assert sweep.main(argv) == 0
+    data = json.loads((tmp_path / "sweep.json").read_text())
+    scenario = sim.make_scenario("random-22").replace(steps=30)
+    for i, cap in enumerate((True, False, None)):
+        ev = sim.evaluate(
+            partial(mpc.CEC, scenario, gap_backoff=cap, horizon=9), scenario, seeds=[0]
+        )
+        assert data["mean_error_trans"][i][0] == pytest.approx(ev.stats["error_trans"].mean)
