@@ -16,7 +16,7 @@ Modules, one concept each:
 * :mod:`mpc.sqp`: one step's budgeted SQP iterations;
 * :mod:`mpc.guard`: the ordered fallback chain of a step, in one place;
 * :mod:`mpc.window`: the reference steps a horizon reads, validated;
-* :mod:`mpc.horizon`: the horizon chosen per scenario (noise-free runs of the candidates);
+* :mod:`mpc.horizon`: the horizon and the gap cap chosen per scenario (noise-free runs);
 * :mod:`mpc.field`: the shortest-path field that pulls the plan round obstacles;
 * :mod:`mpc.plan`: :class:`Plan`, its :class:`Status`, :class:`Fallback` and the
   :class:`StepInfo` schema;
