@@ -351,3 +351,34 @@ def test_property_every_group_refuses_bad_numbers_naming_the_field_flat_or_group
         with pytest.raises((TypeError, ValueError)) as info:
             make()
         assert name in str(info.value)
+
+
+#: Certification folders of another controller than today's default CEC, on purpose.
+_OTHER_CONTROLLERS = {"course-1000"}  # a trial of the tool with the previous defaults
+
+
+def test_every_cec_certification_folder_records_todays_default_controller():
+    """Each CEC folder of ``docs/certify`` records the identity of ``mpc.CEC(scenario)``
+    with today's defaults for its scenario (the horizon and gap cap chosen as now): the
+    rows the README's certification table reports are those of the controller a user gets
+    (a default changed without certifying again fails here)."""
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "docs" / "certify"
+    metas = sorted(root.glob("*/runs.meta.json"))
+    if not metas:
+        pytest.skip("no stored certification")
+    checked = []
+    for meta_path in metas:
+        folder = meta_path.parent
+        meta = json.loads(meta_path.read_text())
+        if meta["controller"] != "sqp" or folder.name in _OTHER_CONTROLLERS:
+            continue
+        toml = folder / "scenario.toml"
+        scenario = sim.load_scenario(toml) if toml.exists() else sim.make_scenario(meta["scenario"])
+        assert scenario.fingerprint() == meta["scenario_fingerprint"], folder.name
+        identity = _json(mpc.CEC(scenario).identity())
+        assert identity == _json(meta["settings"]["attributes"]), folder.name
+        checked.append(folder.name)
+    assert "course" in checked and len(checked) >= 20
