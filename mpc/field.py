@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from scipy.sparse.csgraph import dijkstra
 
 import sim.scenario
-from sim.cache import cache_folder, digest_files, mark_used, prune, remember, write_atomic
+from sim.cache import cache_folder, digest_files, mark_used, remember, store
 from sim.scenario import Scenario
 from sim.validation import check_instance, check_number, check_writable_folder
 
@@ -396,7 +396,7 @@ def _cached_distances(
     if distances is not None:
         return distances, path, True
     distances = _distances(scenario, key[1], origin, spacing, shape, refs)
-    return distances, _save(folder, path, file_key, distances), False
+    return distances, _save(path, file_key, distances), False
 
 
 def _distances(
@@ -477,17 +477,14 @@ def _load(path: Path, key: str, shape: tuple[int, int, int]) -> NDArray[np.float
     return distances
 
 
-def _save(folder: Path, path: Path, key: str, distances: NDArray[np.float32]) -> Path | None:
-    """Write ``distances`` to ``path`` atomically (:func:`sim.cache.write_atomic`), prune
-    the folder to :data:`CACHE_FILES` field files; the file, or None if it cannot be
-    written (a warning)."""
+def _save(path: Path, key: str, distances: NDArray[np.float32]) -> Path | None:
+    """Save ``distances`` as the field file ``path`` (:func:`sim.cache.store`, at most
+    :data:`CACHE_FILES` kept); the file, or None if it cannot be written (a warning)."""
     meta = {"key": key, "sha256": hashlib.sha256(distances.tobytes()).hexdigest()}
     buffer = io.BytesIO()
     np.savez(buffer, distances=distances, meta=np.array(json.dumps(meta)))
-    try:
-        write_atomic(path, buffer.getvalue(), prefix=".field-")
-    except OSError as exc:
-        _warn(path, f"cannot be written ({exc.strerror or type(exc).__name__}); kept in memory")
+    problem = store(path, buffer.getvalue(), "field-*.npz", CACHE_FILES)
+    if problem is not None:
+        _warn(path, f"cannot be written ({problem}); kept in memory")
         return None
-    prune(folder, "field-*.npz", CACHE_FILES)
     return path

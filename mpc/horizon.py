@@ -42,7 +42,7 @@ import numpy as np
 
 import sim.scenario
 from mpc.settings import CECSettings
-from sim.cache import cache_folder, digest_files, mark_used, prune, remember, write_atomic
+from sim.cache import cache_folder, digest_files, mark_used, remember, store
 from sim.safety.fallback import Fallback
 from sim.scenario import Scenario
 from sim.simulate import Controller, simulate
@@ -129,29 +129,30 @@ class HorizonChoice:
     path: Path | None = None
     loaded: bool = False
 
-    def _horizon_runs(self) -> dict[int, ProbeRun]:
+    def _by_horizon(self, name: str) -> dict:
+        """Field ``name`` of the horizon candidates' runs (the first run's cap), by horizon."""
         cap = next(iter(self.runs))[1]
-        return {h: run for (h, c), run in self.runs.items() if c == cap}
+        return {h: getattr(run, name) for (h, c), run in self.runs.items() if c == cap}
 
     @property
     def errors(self) -> dict[int, float]:
         """The horizon candidates' errors (m per step), by horizon."""
-        return {h: run.error for h, run in self._horizon_runs().items()}
+        return self._by_horizon("error")
 
     @property
     def stalled(self) -> dict[int, int]:
         """The horizon candidates' stalled steps, by horizon."""
-        return {h: run.stalled for h, run in self._horizon_runs().items()}
+        return self._by_horizon("stalled")
 
     @property
     def escapes(self) -> dict[int, int]:
         """The horizon candidates' escapes, by horizon."""
-        return {h: run.escapes for h, run in self._horizon_runs().items()}
+        return self._by_horizon("escapes")
 
     @property
     def collided(self) -> dict[int, bool]:
         """Whether each horizon candidate's run collided, by horizon."""
-        return {h: run.collided for h, run in self._horizon_runs().items()}
+        return self._by_horizon("collided")
 
     def describe(self) -> str:
         """One line: the chosen horizon and cap, where they came from, each run's error."""
@@ -272,7 +273,7 @@ def choose_horizon(
         record = _runs(scenario, settings, build)
         if path is not None:
             text = json.dumps({"key": key, "runs": record}, sort_keys=True)
-            path = _save(folder, path, text)
+            path = _save(path, text)
     runs = _probe_runs(record)
     horizon, cap = _pick(runs)
     choice = HorizonChoice(
@@ -301,13 +302,13 @@ def _runs(
     if scenario.steps > PROBE_STEPS:
         probe = scenario.replace(steps=PROBE_STEPS)
 
-    def run(h: int, cap: bool, controller: Controller) -> None:
+    def run(h: int, capped: bool, controller: Controller) -> None:
         result = simulate(controller, probe, noise=False)
         fallbacks = result.info.get("fallback", np.array([], dtype=str))
         rows.append(
             [
                 h,
-                cap,
+                capped,
                 float(result.error_trans) / max(result.steps, 1),
                 int(result.stalled_steps),
                 int(np.count_nonzero(fallbacks == Fallback.ESCAPE.value)),
@@ -425,13 +426,11 @@ def _load(path: Path, key: str, settings: CECSettings) -> list[list] | None:
     return rows
 
 
-def _save(folder: Path, path: Path, text: str) -> Path | None:
-    """Write ``text`` to ``path`` atomically and prune the folder to :data:`CACHE_FILES`
-    choice files; the file, or None if it cannot be written (a warning)."""
-    try:
-        write_atomic(path, text.encode(), prefix=".horizon-")
-    except OSError as exc:
-        _warn(path, f"cannot be written ({exc.strerror or type(exc).__name__}); kept in memory")
+def _save(path: Path, text: str) -> Path | None:
+    """Save ``text`` as the choice file ``path`` (:func:`sim.cache.store`, at most
+    :data:`CACHE_FILES` kept); the file, or None if it cannot be written (a warning)."""
+    problem = store(path, text.encode(), "horizon-*.json", CACHE_FILES)
+    if problem is not None:
+        _warn(path, f"cannot be written ({problem}); kept in memory")
         return None
-    prune(folder, "horizon-*.json", CACHE_FILES)
     return path

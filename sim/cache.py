@@ -24,6 +24,7 @@ __all__ = [
     "mark_used",
     "prune",
     "remember",
+    "store",
     "write_atomic",
 ]
 
@@ -92,6 +93,19 @@ def write_atomic(path: str | os.PathLike, data: bytes, prefix: str = ".cache-") 
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def store(path: str | os.PathLike, data: bytes, pattern: str, keep: int) -> str | None:
+    """Save a cache file: ``data`` written to ``path`` atomically (:func:`write_atomic`,
+    the temporary file named after ``pattern``'s stem), then ``path``'s folder pruned to
+    the ``keep`` newest files of ``pattern`` (:func:`prune`). None when saved, else why it
+    could not be written (for the caller's warning; the cache is then kept in memory)."""
+    try:
+        write_atomic(path, data, prefix="." + pattern.split("*", 1)[0])
+    except OSError as exc:
+        return exc.strerror or type(exc).__name__
+    prune(Path(path).parent, pattern, keep)
+    return None
 
 
 def remember(memo: dict, key: object, value: object, size: int) -> None:

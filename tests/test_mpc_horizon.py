@@ -31,6 +31,20 @@ def _build(scenario):
     return lambda s: mpc.CEC(scenario, s)
 
 
+def _runs_as_set(chosen, scenario, seed, horizon, gap_backoff, against):
+    """``chosen`` runs ``seed`` exactly as the CEC of that horizon and cap set (which makes
+    no choice), and tracks it better than 0.7 of the one with ``against`` changed, without
+    a collision."""
+    fixed = mpc.CEC(scenario, horizon=horizon, gap_backoff=gap_backoff)
+    assert fixed.horizon_choice is None
+    a = sim.simulate(chosen, scenario, seed=seed)
+    b = sim.simulate(fixed, scenario, seed=seed)
+    np.testing.assert_array_equal(a.states, b.states)
+    other = {"horizon": horizon, "gap_backoff": gap_backoff, **against}
+    worse = sim.simulate(mpc.CEC(scenario, **other), scenario, seed=seed)
+    assert a.error_trans < 0.7 * worse.error_trans and a.collisions == 0
+
+
 def test_the_chosen_horizon_is_the_fixed_horizon_controller_bit_for_bit():
     """random-29: horizon 9 waits in front of a cluster of discs that 25 goes round; the
     default takes 25, and runs exactly as mpc.CEC(horizon=25)."""
@@ -41,13 +55,7 @@ def test_the_chosen_horizon_is_the_fixed_horizon_controller_bit_for_bit():
     assert set(errors) == {9, 15, 25}
     assert errors[25] < SHARE * errors[9] and errors[9] - errors[25] >= MIN_GAIN
     assert chosen.settings.gap_backoff is chosen.horizon_choice.gap_backoff is False
-    fixed = mpc.CEC(scenario, horizon=25, gap_backoff=False)
-    assert fixed.horizon_choice is None
-    a = sim.simulate(chosen, scenario, seed=3)
-    b = sim.simulate(fixed, scenario, seed=3)
-    np.testing.assert_array_equal(a.states, b.states)
-    nine = sim.simulate(mpc.CEC(scenario, horizon=9, gap_backoff=False), scenario, seed=3)
-    assert a.error_trans < 0.7 * nine.error_trans and a.collisions == 0
+    _runs_as_set(chosen, scenario, 3, horizon=25, gap_backoff=False, against={"horizon": 9})
 
 
 def test_the_course_keeps_horizon_9_and_its_runs():
@@ -243,13 +251,7 @@ def test_the_gap_cap_is_chosen_where_it_lets_the_plan_through_and_runs_as_set():
     assert cap.error < SHARE * base.error and base.error - cap.error >= MIN_GAIN
     assert "gap cap on" in choice.describe() and "9 with the gap cap" in choice.describe()
     assert chosen.identity()["gap_backoff"] is True
-    fixed = mpc.CEC(scenario, horizon=9, gap_backoff=True)
-    assert fixed.horizon_choice is None
-    a = sim.simulate(chosen, scenario, seed=2)
-    b = sim.simulate(fixed, scenario, seed=2)
-    np.testing.assert_array_equal(a.states, b.states)
-    off = sim.simulate(mpc.CEC(scenario, horizon=9, gap_backoff=False), scenario, seed=2)
-    assert a.error_trans < 0.7 * off.error_trans and a.collisions == 0
+    _runs_as_set(chosen, scenario, 2, horizon=9, gap_backoff=True, against={"gap_backoff": False})
     only_cap = mpc.CEC(scenario, horizon=9)  # the horizon set: the cap alone is chosen
     assert list(only_cap.horizon_choice.runs) == [(9, False), (9, True)]
     assert only_cap.settings.gap_backoff is True
