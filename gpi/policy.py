@@ -38,6 +38,7 @@ from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
 from gpi.mdp import Parameters, collision_penalty
 from gpi.result import SolveResult
+from sim.cache import open_archive
 from sim.lab.evaluate import jsonable
 from sim.model import step, wrap_angle
 from sim.safety import escape
@@ -650,7 +651,7 @@ class Policy:
 
 def _read(path: Path) -> tuple[dict[str, NDArray], dict]:
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with open_archive(path) as data:
             arrays = {name: data[name] for name in _ARRAYS}
             meta = json.loads(str(data["meta"]))
     except FileNotFoundError:

@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from scipy.sparse.csgraph import dijkstra
 
 import sim.scenario
-from sim.cache import cache_folder, digest_files, mark_used, remember, store
+from sim.cache import cache_folder, digest_files, mark_used, open_archive, remember, store
 from sim.scenario import Scenario
 from sim.validation import check_instance, check_number, check_writable_folder
 
@@ -456,7 +456,7 @@ def _load(path: Path, key: str, shape: tuple[int, int, int]) -> NDArray[np.float
     """The distances saved in ``path`` for ``key``, or None (no file, or one that does not
     match or is corrupt: a warning, and the field is computed again)."""
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with open_archive(path) as data:
             meta = json.loads(str(data["meta"]))
             distances = data["distances"]
     except (FileNotFoundError, NotADirectoryError):  # none yet, or no folder (_save says)

@@ -69,7 +69,7 @@ MIN_GAIN = 0.01
 #: fewer): a longer scenario's choice is made on its first ones, at a bounded cost.
 PROBE_STEPS = 400
 #: The version of the cache files' format (part of their key).
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 #: Choice files kept in the cache folder at most (under 1 kB each).
 CACHE_FILES = 256
 #: The memo of :func:`choose_horizon`, by cache key.
@@ -272,7 +272,9 @@ def choose_horizon(
     if record is None:
         record = _runs(scenario, settings, build)
         if path is not None:
-            text = json.dumps({"key": key, "runs": record}, sort_keys=True)
+            text = json.dumps(
+                {"key": key, "runs": record, "sha256": _runs_digest(record)}, sort_keys=True
+            )
             path = _save(path, text)
     runs = _probe_runs(record)
     horizon, cap = _pick(runs)
@@ -375,14 +377,22 @@ def _file_key(scenario: Scenario, settings: CECSettings) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def _runs_digest(rows: list[list]) -> str:
+    """The SHA-256 hex digest of the runs ``rows`` as a cache file holds them: a file
+    whose numbers were altered no longer matches it."""
+    text = json.dumps(rows, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def _warn(path: Path, reason: str) -> None:
     warnings.warn(f"horizon choice cache {path}: {reason}", RuntimeWarning, stacklevel=5)
 
 
 def _load(path: Path, key: str, settings: CECSettings) -> list[list] | None:
     """The runs saved in ``path`` for ``key``, or None (no file, or one that does not
-    match, is corrupt, names other horizons or caps than those of ``settings`` or has
-    errors that are not finite numbers >= 0: a warning, and the runs are made again)."""
+    match, is corrupt, names other horizons or caps than those of ``settings``, has
+    errors that are not finite numbers >= 0 or runs that do not match the file's SHA-256
+    digest of them: a warning, and the runs are made again)."""
     horizons = _horizons(settings)
     cap = bool(settings.sqp.gap_backoff)
     caps = (cap, True) if settings.sqp.gap_backoff is None else (cap,)
@@ -416,6 +426,7 @@ def _load(path: Path, key: str, settings: CECSettings) -> list[list] | None:
                 for h, capped, error, stalled, escapes, collided in rows
             )
             and sum(row[1] is True and not cap for row in rows) <= 1
+            and record.get("sha256") == _runs_digest(rows)
         )
     except (TypeError, KeyError, ValueError):
         ok = False

@@ -14,6 +14,9 @@ import os
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 __all__ = [
     "CACHE_DIR_ENV",
@@ -22,6 +25,7 @@ __all__ = [
     "cache_origin",
     "digest_files",
     "mark_used",
+    "open_archive",
     "prune",
     "remember",
     "store",
@@ -76,6 +80,22 @@ def digest_files(files: Iterable[str | os.PathLike]) -> str:
         digest.update(f"{Path(path).name}\0{len(data)}\0".encode())
         digest.update(data)
     return digest.hexdigest()
+
+
+#: The first bytes of a zip archive (an ``.npz`` file) with members, or of an empty one.
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
+
+
+def open_archive(path: str | os.PathLike) -> Any:
+    """``np.load(path, allow_pickle=False)`` of a cache's ``.npz`` file, after checking it
+    is a zip archive at all: a file that is not one (text, a truncated header) raises
+    ``ValueError("... is not an .npz archive ...")`` instead of numpy's advice to load it
+    as a pickle. OSError (FileNotFoundError, IsADirectoryError, ...) as ``open`` raises it."""
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if head not in _ZIP_MAGIC:
+        raise ValueError(f"{os.fspath(path)} is not an .npz archive (it starts with {head!r})")
+    return np.load(path, allow_pickle=False)
 
 
 def write_atomic(path: str | os.PathLike, data: bytes, prefix: str = ".cache-") -> None:

@@ -92,11 +92,14 @@ def test_an_unusable_cache_file_is_solved_again_with_a_warning(scenario, tmp_pat
     path = gpi.cache_path(scenario, small, None, tmp_path / "c")
     path.parent.mkdir(parents=True)
     path.write_bytes(b"garbage")
-    with pytest.warns(UserWarning, match="not usable"):
+    with pytest.warns(UserWarning, match="not usable") as caught:
         _, path2, loaded = gpi.solve_cached(
             scenario, small, cache_dir=tmp_path / "c", progress=False
         )
     assert path2 == path and not loaded
+    # says what is wrong with the file, not numpy's advice to unpickle it
+    message = " ".join(str(w.message) for w in caught)
+    assert "not an .npz archive" in message and "pickle" not in message
     gpi.Policy.load(path, scenario)
 
 

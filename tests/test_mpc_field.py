@@ -215,7 +215,7 @@ def test_a_cached_cec_runs_bit_identical_to_a_computed_one(tmp_path, monkeypatch
     np.testing.assert_array_equal(a.states, b.states)
 
 
-@pytest.mark.parametrize("damage", ["truncate", "alter"])
+@pytest.mark.parametrize("damage", ["truncate", "alter", "text"])
 def test_a_corrupt_or_altered_field_file_is_computed_again(tmp_path, monkeypatch, damage):
     monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
     sc = _wall_of_discs()
@@ -223,14 +223,17 @@ def test_a_corrupt_or_altered_field_file_is_computed_again(tmp_path, monkeypatch
     a = path_field(sc, 0.2)
     if damage == "truncate":
         a.path.write_bytes(a.path.read_bytes()[:100])
+    elif damage == "text":
+        a.path.write_text("not a field\n")
     else:
         with np.load(a.path) as data:
             meta = data["meta"]
         np.savez(a.path, distances=a.distances + np.float32(1.0), meta=meta)
     _fresh(monkeypatch)
-    with pytest.warns(RuntimeWarning, match="computing it again"):
+    with pytest.warns(RuntimeWarning, match="computing it again") as caught:
         b = path_field(sc, 0.2)
     assert not b.loaded and np.array_equal(a.distances, b.distances)
+    assert not any("pickle" in str(w.message) for w in caught)
     _fresh(monkeypatch)
     assert path_field(sc, 0.2).loaded  # the file was written again
 

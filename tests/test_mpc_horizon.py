@@ -178,7 +178,17 @@ def test_the_choice_is_cached_on_disk_and_loaded(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize(
-    "damage", ["garbage", "other key", "empty rows", "other horizon", "repeated run", "nan error"]
+    "damage",
+    [
+        "garbage",
+        "other key",
+        "empty rows",
+        "other horizon",
+        "repeated run",
+        "nan error",
+        "altered error",
+        "no digest",
+    ],
 )
 def test_a_corrupt_or_altered_choice_file_is_run_again(tmp_path, monkeypatch, damage):
     monkeypatch.setenv("SAFE_TRACKING_CACHE_DIR", str(tmp_path))
@@ -198,9 +208,18 @@ def test_a_corrupt_or_altered_choice_file_is_run_again(tmp_path, monkeypatch, da
     elif damage == "repeated run":
         rows = record["runs"] + record["runs"][:1]
         a.path.write_text(json.dumps({**record, "runs": rows}))
-    else:
+    elif damage == "nan error":
         rows = [[*row[:2], float("nan"), *row[3:]] for row in record["runs"]]
         a.path.write_text(json.dumps({**record, "runs": rows}))
+    elif damage == "altered error":  # well-formed, and it would choose another horizon
+        chosen = (a.horizon, a.gap_backoff)
+        rows = [
+            [*row[:2], 1e3 if (row[0], row[1]) == chosen else 0.0, *row[3:]]
+            for row in record["runs"]
+        ]
+        a.path.write_text(json.dumps({**record, "runs": rows}))
+    else:
+        a.path.write_text(json.dumps({k: v for k, v in record.items() if k != "sha256"}))
     _fresh(monkeypatch)
     with pytest.warns(RuntimeWarning, match="horizon choice cache"):
         b = choose_horizon(scenario, mpc.CECSettings(), _build(scenario))
