@@ -44,11 +44,13 @@ from sim.lab.cli import (
     blame,
     blame_policy_file,
     controller_name,
+    description,
     int_in,
     output_dir,
     parse_seed,
     parse_workers,
     policy_file,
+    refuse_unused,
     run_main,
     scenario_from_args,
 )
@@ -98,10 +100,9 @@ def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> 
     """Refuse options the chosen solver does not use, files in ``--out`` that are not
     regular files, and a seed range beyond :data:`MAX_SEED` (so that every call that runs
     can print replay commands that work)."""
-    if args.policy_file is not None and args.solver != "gpi":
-        parser.error(
-            f"argument --policy-file: only used with --solver gpi, got --solver {args.solver}"
-        )
+    if args.solver != "gpi":
+        why = f"only used with --solver gpi, got --solver {args.solver}"
+        refuse_unused(parser, args, ("--policy-file",), why)
     for name in OUT_FILES:  # a FIFO blocks the call that opens it, a device never ends
         file = args.out / name
         if file.exists() and not file.is_file():
@@ -182,7 +183,7 @@ def write_report(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=description(__doc__))
     add_scenario_argument(parser)
     parser.add_argument(
         "--solver",
@@ -217,7 +218,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=output_dir, required=True, help="output folder")
     add_steps_option(parser, "cut the runs short")
     parser.add_argument("--worst", type=int_in(0, 1000), default=5, help="worst runs kept (5)")
-    parser.add_argument("--policy-file", type=policy_file, help="GPI policy file (.npz)")
+    parser.add_argument(
+        "--policy-file",
+        type=policy_file,
+        help="GPI policy file (.npz, appended to a name without an extension; only with "
+        "--solver gpi)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     check_options(parser, args)

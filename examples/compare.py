@@ -36,9 +36,11 @@ from sim.lab.cli import (
     add_scenario_argument,
     blame_policy_file,
     controller_names,
+    description,
     int_in,
     one_line,
     output_dir,
+    refuse_unused,
     run_main,
     scenario_from_args,
 )
@@ -47,6 +49,9 @@ from sim.lab.evaluation import jsonable
 #: The default --controllers; any name of sim.lab.controllers works.
 CONTROLLERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
 OUTPUTS = ("compare.md", "compare.json", "compare.csv", "errors.png", "ms_per_step.png")
+#: ``--cvxpy-seeds`` when not given (the option's default is None, so that it is refused
+#: without the cvxpy controller even when given as 5).
+CVXPY_SEEDS = 5
 
 
 def make_factory(
@@ -89,7 +94,7 @@ def parse_controllers(text: str) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=description(__doc__))
     parser.add_argument(
         "--controllers",
         type=parse_controllers,
@@ -103,15 +108,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--cvxpy-seeds",
         type=int_in(1, MAX_SEEDS),
-        default=5,
+        default=None,
         help="cvxpy (the readable reference, about 100x slower) runs on the first N seeds "
-        "only (default 5)",
+        f"only (default {CVXPY_SEEDS}, capped at --seeds; only with the cvxpy controller)",
     )
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
-    given = {"--policy-file": args.policy_file is not None, "--no-cache": args.no_cache}
-    for option in (o for o, on in given.items() if on and "gpi" not in args.controllers):
-        parser.error(f"argument {option}: only used with the gpi controller")
+    chosen = f"got --controllers {','.join(args.controllers)}"
+    if "gpi" not in args.controllers:
+        why = f"only used with the gpi controller, {chosen}"
+        refuse_unused(parser, args, ("--policy-file", "--no-cache"), why)
+    if "cvxpy" not in args.controllers:
+        why = f"only used with the cvxpy controller, {chosen}"
+        refuse_unused(parser, args, ("--cvxpy-seeds",), why)
+    args.cvxpy_seeds = CVXPY_SEEDS if args.cvxpy_seeds is None else args.cvxpy_seeds
     scenario = scenario_from_args(args)
 
     factories: dict[str, Callable] = {}

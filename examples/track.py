@@ -26,9 +26,11 @@ from sim.lab.cli import (
     blame,
     blame_policy_file,
     controller_name,
+    description,
     gif_file,
     parse_seed,
     plot_file,
+    refuse_unused,
     run_main,
     scenario_from_args,
 )
@@ -36,6 +38,9 @@ from sim.lab.evaluation import diagnostics_text, jsonable
 
 #: The controllers listed first in --help; every name of sim.lab.controllers works.
 SOLVERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
+#: ``--seed`` when not given (the option's default is None, so that it is refused with
+#: ``--no-noise`` even when given as 0).
+SEED = 0
 
 
 def make_controller(
@@ -77,7 +82,7 @@ def horizon_note(controller) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=description(__doc__))
     parser.add_argument(
         "--solver",
         type=controller_name(),
@@ -85,7 +90,12 @@ def main(argv: list[str] | None = None) -> int:
         help=f"a controller of sim.lab.controllers: {', '.join(SOLVERS)}, or any qpsolvers backend "
         "name (daqp, proxqp, piqp, clarabel, ...) for the CEC's QPs (default: sqp)",
     )
-    parser.add_argument("--seed", type=parse_seed, default=0, help="noise seed >= 0 (default 0)")
+    parser.add_argument(
+        "--seed",
+        type=parse_seed,
+        default=None,
+        help=f"noise seed >= 0 (default {SEED}; not with --no-noise)",
+    )
     add_steps_option(parser)
     parser.add_argument("--no-noise", action="store_true", help="run the noise-free model")
     parser.add_argument(
@@ -96,9 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     add_policy_options(parser, metavar="FILE.npz")
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
-    given = {"--policy-file": args.policy_file is not None, "--no-cache": args.no_cache}
-    for option in (o for o, on in given.items() if on and args.solver != "gpi"):
-        parser.error(f"argument {option}: only used with --solver gpi, got --solver {args.solver}")
+    if args.solver != "gpi":
+        why = f"only used with --solver gpi, got --solver {args.solver}"
+        refuse_unused(parser, args, ("--policy-file", "--no-cache"), why)
+    if args.no_noise:
+        refuse_unused(parser, args, ("--seed",), "the noise seed is not used with --no-noise")
+    args.seed = SEED if args.seed is None else args.seed
     if args.plot is not None and args.gif is not None and args.plot.resolve() == args.gif.resolve():
         parser.error(f"argument --gif: the same file as --plot: {str(args.gif)!r}")
 

@@ -71,7 +71,7 @@ class PeriodicReference(ABC):
                 f"period must be an int <= MAX_PERIOD = {MAX_PERIOD} "
                 f"(sim.references.MAX_PERIOD), got {period!r}"
             )
-        self.center = check_array("center", center, (2,))
+        self.center = check_array("center", center, (2,)) + 0.0  # no negative zero
         self.center.setflags(write=False)
 
     @abstractmethod
@@ -134,7 +134,7 @@ class Lissajous(PeriodicReference):
         self.A = check_number("A", A, 0.0, low_open=True)
         self.B = check_number("B", B, 0.0, low_open=True)
         self.ratio = check_int("ratio", ratio, 1)
-        self.delta = check_number("delta", delta)
+        self.delta = check_number("delta", delta) + 0.0  # no negative zero
 
     def _curve(self, s):
         b = self.ratio
@@ -302,7 +302,9 @@ def _waypoint_array(points: ArrayLike) -> NDArray[np.float64]:
             f"points must lie within +-COORDINATE_LIMIT = {COORDINATE_LIMIT:g} m "
             f"(sim.validation.COORDINATE_LIMIT), got points[{i}] = {pts[i].tolist()}"
         )
-    return pts
+    # + 0.0: a negative zero becomes 0.0 (every other value bit for bit), so that a path, its
+    # scenario's fingerprint and its saved file do not depend on the sign of a zero
+    return pts + 0.0
 
 
 class Waypoints:
@@ -439,19 +441,23 @@ class Waypoints:
         """``pts`` without a closed path's repeated closing point; refuse repeats and < 3 points."""
         if len(pts) < 3:
             raise ValueError(f"points must hold at least 3 distinct points, got {pts.tolist()}")
+        n = len(pts)
         if self.closed and np.array_equal(pts[0], pts[-1]):
-            pts = pts[:-1]
-        if self.closed and np.array_equal(pts[0], pts[-1]):
-            raise ValueError(
-                f"points must not repeat consecutively, got the closing point {pts[0].tolist()} "
-                "twice at the end of a closed path"
-            )
+            pts = pts[:-1]  # the closing point: dropping it keeps the indices of the others
+        # repeats among the points kept first: the closing point's message below is only
+        # given when the repeat is the closing point's alone (not for [p, p, p])
         same = np.flatnonzero(np.all(pts[1:] == pts[:-1], axis=1))
         if same.size:
             i = int(same[0])
             raise ValueError(
                 f"points must not repeat consecutively, got points[{i}] == points[{i + 1}] "
                 f"== {pts[i].tolist()}"
+            )
+        if self.closed and np.array_equal(pts[0], pts[-1]):
+            raise ValueError(
+                f"points must not repeat consecutively, got the closing point {pts[0].tolist()} "
+                f"twice at the end of a closed path (points[{n - 2}] == points[{n - 1}] == "
+                "points[0]; give it once)"
             )
         if len(np.unique(pts, axis=0)) < 3:
             raise ValueError(f"points must hold at least 3 distinct points, got {pts.tolist()}")

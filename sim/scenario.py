@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 from collections.abc import Callable
@@ -15,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.geometry import clearance
-from sim.obstacles import MAX_MOVING_OBSTACLES, MovingObstacle
+from sim.obstacles import MAX_MOVING_OBSTACLES, LinearPath, MovingObstacle
 from sim.references import MAX_PERIOD, Lissajous, Waypoints
 from sim.scenarios.toml_writer import write_toml
 from sim.validation import (
@@ -38,6 +39,7 @@ __all__ = [
     "REFERENCE_HORIZON_ALLOWANCE",
     "Scenario",
     "check_reference_values",
+    "check_scenario_fields",
     "course",
     "reference_table",
 ]
@@ -50,7 +52,22 @@ REFERENCE_HORIZON_ALLOWANCE = 64
 
 
 def _float_tuple(name: str, value, size: int) -> tuple[float, ...]:
-    return tuple(float(v) for v in check_array(name, value, (size,)))
+    # + 0.0 turns a negative zero into 0.0 and leaves every other float bit for bit
+    return tuple(float(v) + 0.0 for v in check_array(name, value, (size,)))
+
+
+def _has_negative_zero(values) -> bool:
+    arr = np.asarray(values, dtype=float)
+    return bool(np.any((arr == 0.0) & np.signbit(arr)))
+
+
+def check_scenario_fields(names, where: str) -> None:
+    """Raise ``ValueError`` (also a ``TypeError``) naming the names in ``names`` that are
+    not fields of :class:`Scenario`, ``where`` they were given, and the known fields."""
+    known = [f.name for f in dataclasses.fields(Scenario)]
+    unknown = sorted(set(names) - set(known))
+    if unknown:
+        raise WrongTypeError(f"unknown scenario field(s) {unknown} in {where}; known: {known}")
 
 
 def _limited_tuple(name: str, value, size: int) -> tuple[float, ...]:
@@ -208,6 +225,23 @@ MAX_STEPS = 1_000_000
 MAX_OBSTACLES = 10_000
 
 
+def _without_negative_zero(obstacle):
+    """``obstacle`` itself, or (a sim.LinearPath whose start or velocity holds a negative
+    zero) a copy with 0.0 there, so that the scenario stores no negative zero. The radius
+    is > 0 and a sim.Waypoints path normalises its own points."""
+    path = getattr(obstacle, "path", None)
+    if not isinstance(obstacle, MovingObstacle) or not isinstance(path, LinearPath):
+        return obstacle  # refused or kept as it is by the checks that follow
+    if not _has_negative_zero([*path.start, *path.velocity]):
+        return obstacle
+    path = dataclasses.replace(
+        path,
+        start=tuple(v + 0.0 for v in path.start),
+        velocity=tuple(v + 0.0 for v in path.velocity),
+    )
+    return dataclasses.replace(obstacle, path=path)
+
+
 def _is_array_like(value) -> bool:
     try:
         np.asarray(value)
@@ -249,6 +283,11 @@ class Scenario:
         Discs whose centre moves along a known path (:mod:`sim.obstacles`); none by
         default. At step k the free space is the box minus the static discs and the
         moving discs where they are at k (:meth:`obstacles_at`).
+
+    Every number is stored without a negative zero (``-0.0`` becomes ``0.0``, every other
+    value bit for bit the same; sim's references and moving obstacles' paths store theirs
+    alike), so that the fingerprint, a saved file and every consumer of a scenario built
+    with ``-0.0`` agree with those of the one built with ``0.0``.
 
     Raises
     ------
@@ -318,10 +357,12 @@ class Scenario:
                 f"{COORDINATE_LIMIT:g} m (sim.validation.COORDINATE_LIMIT), got obstacles"
                 f"[{far[0]}] = {obstacles[far[0]].tolist()}"
             )
+        obstacles = obstacles + 0.0  # no negative zero (a copy: the caller's array untouched)
         obstacles.setflags(write=False)
         set_(self, "obstacles", obstacles)
 
-        set_(self, "dt", check_number("dt", self.dt, 0.0, low_open=True, limit=MAGNITUDE_LIMIT))
+        dt = check_number("dt", self.dt, 0.0, low_open=True, limit=MAGNITUDE_LIMIT)
+        set_(self, "dt", dt + 0.0)
         set_(self, "steps", check_int("steps", self.steps, 1, MAX_STEPS))
 
         noise_std = _limited_tuple("noise_std", self.noise_std, 3)
@@ -366,7 +407,7 @@ class Scenario:
                 f"moving_obstacles must hold at most MAX_MOVING_OBSTACLES = "
                 f"{MAX_MOVING_OBSTACLES} (sim.obstacles.MAX_MOVING_OBSTACLES), got {len(moving)}"
             )
-        object.__setattr__(self, "moving_obstacles", tuple(moving))
+        object.__setattr__(self, "moving_obstacles", tuple(map(_without_negative_zero, moving)))
         n = self.steps + 1 + REFERENCE_HORIZON_ALLOWANCE
         k = np.arange(n)
         xmin, xmax, ymin, ymax = self.bounds
@@ -597,15 +638,23 @@ class Scenario:
         """Write this scenario as a TOML scenario file (see :mod:`sim.scenarios.files`).
 
         :func:`sim.load_scenario` reads it back exactly. Raises ``ValueError`` if the
-        reference is not a sim.Lissajous, sim.Circle, sim.Lemniscate or sim.Waypoints.
+        reference is not a sim.Lissajous, sim.Circle, sim.Lemniscate or sim.Waypoints, or
+        if ``path`` cannot be written (the message names the file); ``TypeError`` if
+        ``path`` is not a str or a path-like object.
         """
         return write_toml(self, path)
 
     def replace(self, **changes) -> Scenario:
-        """A copy with some fields changed (validated again)."""
-        from dataclasses import replace
+        """A copy with some fields changed (validated again).
 
-        return replace(self, **changes)
+        Raises
+        ------
+        ValueError
+            For a name that is not a field (also a ``TypeError``; the message names it and
+            lists the known fields), or a bad value (see :class:`Scenario`).
+        """
+        check_scenario_fields(changes, "the changes to Scenario.replace")
+        return dataclasses.replace(self, **changes)
 
 
 def course() -> Scenario:

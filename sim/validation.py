@@ -32,6 +32,7 @@ __all__ = [
     "check_instance",
     "check_int",
     "check_number",
+    "check_path",
     "check_seed",
     "check_weight_matrix",
     "check_writable_folder",
@@ -125,6 +126,16 @@ def check_bool(name: str, value: Any) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise WrongTypeError(f"{name} must be a bool, got {value!r}")
     return bool(value)
+
+
+def check_path(path: Any, name: str = "path") -> Path:
+    """``path`` (a str or a path-like object) as a :class:`~pathlib.Path`: the check of the
+    toolkit's readers and writers of files (:func:`sim.load_scenario`,
+    :meth:`sim.Scenario.save`, :func:`sim.plot.save_gif`), so that a wrong type is a
+    ``TypeError`` naming ``name`` and the value, before anything is computed or written."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"{name} must be a str or a path-like object, got {_short(path)}")
+    return Path(path)
 
 
 def check_seed(name: str, value: Any) -> int | None:

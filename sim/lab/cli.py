@@ -11,6 +11,9 @@ way: one line ``error: ...`` on stderr naming the option and the value, exit sta
 - output paths (``--plot``, ``--gif``, ``--json FILE``, ``--out``, ``--policy-file``) are
   checked at the same time: the folder exists and is writable, the path is not a folder,
   and the extension is a format the writer (matplotlib, Pillow, numpy) can produce;
+- an option the call would not use (``--seed`` with ``--no-noise``, ``--policy-file``
+  without gpi) is refused right after parsing by :func:`refuse_unused`, given with its
+  default value or not (such an option has the default None, filled in after the check);
 - an error the library raises later (``ValueError``, ``TypeError``, ``OSError``, a missing
   optional dependency's ``ImportError``) is printed by :func:`run_main` as one line; wrap
   the call in :func:`blame` to prefix the option it came from.
@@ -60,6 +63,7 @@ __all__ = [
     "controller_name",
     "controller_names",
     "course_scenario",
+    "description",
     "distinct_names",
     "float_in",
     "gif_file",
@@ -80,6 +84,7 @@ __all__ = [
     "policy_file",
     "print_error",
     "read_input_file",
+    "refuse_unused",
     "run_main",
     "scenario_from_args",
     "scenario_listing",
@@ -105,6 +110,29 @@ class ArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_USAGE, f"error: {one_line(message)}\n")
+
+
+def description(doc: str) -> str:
+    """A script's ``--help`` description: the first paragraph of its module docstring
+    ``doc`` on one line (argparse wraps it), not its first line, which may end mid-sentence."""
+    return " ".join(doc.strip().split("\n\n")[0].split())
+
+
+def refuse_unused(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, options: Iterable[str], why: str
+) -> None:
+    """Refuse the first of ``options`` given on the command line, which the call would not
+    use: ``parser.error("argument OPTION: WHY")`` (one ``error:`` line, exit 2).
+
+    ``options`` are spelt as on the command line (``"--policy-file"``); one counts as given
+    when its value is not None and not False, so a refusable option has the default None
+    (the script fills in its default after this check: given with its default value, it is
+    refused too) or is a flag (``store_true``).
+    """
+    for option in options:
+        value = getattr(args, option.lstrip("-").replace("-", "_"))
+        if value is not None and value is not False:
+            parser.error(f"argument {option}: {why}")
 
 
 def one_line(exc: BaseException | str) -> str:
@@ -404,14 +432,27 @@ output_dir = _as_type(lambda text: check_output_dir(text, repr(text)), "folder")
 
 
 def _check_policy_file(text: str) -> Path:
-    what = repr(text)
+    """The policy file ``--policy-file text`` reads or writes: ``text`` if it ends in
+    ``.npz``, else with ``.npz`` appended to a name without an extension
+    (:func:`gpi.cache.policy_path`, the rule of :meth:`gpi.Policy.save`); another
+    extension is refused, as are a folder, a missing or unwritable folder, and an existing
+    file that is not a readable ``.npz`` archive."""
     if not text.strip():
-        raise ValueError(f"{what}: an empty path")
-    path = Path(text)
+        raise ValueError(f"{text!r}: an empty path")
+    given = Path(text)
+    if given.is_dir() or text.endswith(("/", os.sep)):
+        raise ValueError(f"{text!r} is a folder, not a policy file (.npz)")
+    if given.suffix not in ("", ".npz"):
+        raise ValueError(
+            f"{text!r}: a policy file ends in .npz, not {given.suffix} (.npz is appended "
+            "only to a name without an extension)"
+        )
+    from gpi.cache import policy_path
+
+    path = policy_path(given)
+    what = repr(text) if path == given else f"{str(path)!r} (.npz appended to {text!r})"
     if path.is_dir():
         raise ValueError(f"{what} is a folder, not a policy file (.npz)")
-    if path.suffix.lower() != ".npz":
-        raise ValueError(f"{what}: a policy file must end in .npz")
     if not path.exists():
         check_folder(path.parent, what)  # it will be solved and saved there
         return path
@@ -427,7 +468,8 @@ def _check_policy_file(text: str) -> Path:
     return path
 
 
-#: ``--policy-file FILE.npz``: an existing readable policy, or a new file in a writable folder.
+#: ``--policy-file FILE[.npz]``: an existing readable policy, or a new file in a writable
+#: folder (``.npz`` appended to a name without an extension, as :meth:`gpi.Policy.save` does).
 policy_file = _as_type(_check_policy_file, "policy file")
 
 
@@ -453,7 +495,8 @@ def add_policy_options(parser: argparse.ArgumentParser, metavar: str | None = No
         "--policy-file",
         type=policy_file,
         metavar=metavar,
-        help="the GPI policy file: loaded if it exists, else solved and saved there",
+        help="the GPI policy file: loaded if it exists, else solved and saved there (.npz "
+        "is appended to a name without an extension)",
     )
     policy.add_argument(
         "--no-cache",

@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import os
 import platform
+import stat
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -22,7 +23,13 @@ from PIL import Image
 from sim.lab.evaluation import Evaluation
 from sim.scenario import Scenario
 from sim.simulate import Result
-from sim.validation import check_instance, check_int
+from sim.validation import (
+    check_instance,
+    check_int,
+    check_path,
+    check_writable_folder,
+    file_kind,
+)
 
 __all__ = [
     "TRAIL_STEPS",
@@ -54,6 +61,40 @@ def _check_evaluations(evaluations: Mapping[str, Evaluation]) -> dict[str, Evalu
         if not isinstance(ev, Evaluation):
             raise TypeError(f"evaluations[{label!r}] must be a sim.Evaluation, got {ev!r}")
     return dict(evaluations)
+
+
+def _check_output(path, suffix: str, what: str) -> Path:
+    """``path`` checked as a file this module can write, before anything is drawn.
+
+    A ``TypeError`` unless it is a str or a path-like object; a ``ValueError`` naming the
+    file unless it ends in ``suffix`` (any case), its folder exists, is a folder and is
+    writable, and the file itself, if it exists, is a regular file that can be written.
+    Nothing is created or changed.
+    """
+    path = check_path(path)
+    shown = repr(str(path))
+    if path.suffix.lower() != suffix:
+        raise ValueError(
+            f"path must end in {suffix} (the {what} is a {suffix[1:].upper()}), got {shown}"
+        )
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        mode = None
+    except (OSError, ValueError) as exc:  # under a file, a loop, a NUL byte, ...
+        reason = getattr(exc, "strerror", None) or str(exc)
+        raise ValueError(f"path {shown}: cannot write the {what}: {reason}") from None
+    if mode is not None and not stat.S_ISREG(mode):
+        raise ValueError(f"path {shown}: cannot write the {what}: it is {file_kind(mode)}")
+    check_writable_folder(path.parent, f"path {shown}")
+    if mode is not None:
+        try:  # an existing file: opened for appending, which changes nothing in it
+            with open(path, "ab"):
+                pass
+        except OSError as exc:
+            reason = exc.strerror or str(exc)
+            raise ValueError(f"path {shown}: cannot write the {what}: {reason}") from None
+    return path
 
 
 def _new_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Axes]:
@@ -243,7 +284,7 @@ def save_gif(
     result : Result
         The run to animate.
     path : str or Path
-        Output file.
+        Output file, ending in ``.gif``; checked before any frame is drawn.
     stride : int
         One frame every ``stride`` steps.
     fps : int
@@ -255,14 +296,21 @@ def save_gif(
     -------
     Path
         The file written.
+
+    Raises
+    ------
+    ValueError
+        Naming the file, before anything is drawn, if ``path`` does not end in ``.gif``,
+        is a folder or not a regular file, lies in a folder that does not exist or cannot
+        be written, or is a file that cannot be written; or if writing fails (a full disk).
+    TypeError
+        If ``path`` is not a str or a path-like object, or ``result`` not a sim.Result.
     """
     _check_result(result)
     stride = check_int("stride", stride, 1)
     fps = check_int("fps", fps, 1, 100)
     dpi = check_int("dpi", dpi, 10, 1000)
-    path = Path(path)
-    if path.suffix.lower() != ".gif":
-        raise ValueError(f"path must end in .gif (the animation is a GIF), got {str(path)!r}")
+    path = _check_output(path, ".gif", "animation")
     fig, ax = _new_axes(None, (5.0, 5.0))
     obstacles = draw_scene(ax, result.scenario, len(result.refs))
     s, refs = result.states, result.refs
@@ -291,7 +339,13 @@ def save_gif(
             fig.draw_artist(artist)
         rgba = np.asarray(canvas.buffer_rgba())
         frames.append(Image.fromarray(rgba[..., :3]).quantize(colors=64))
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+    try:
+        frames[0].save(
+            path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0
+        )
+    except OSError as exc:  # e.g. the disk filled up, or the folder went away meanwhile
+        reason = exc.strerror or str(exc)
+        raise ValueError(f"path {str(path)!r}: cannot write the animation: {reason}") from None
     return path
 
 

@@ -58,7 +58,7 @@ from sim.obstacles import MAX_MOVING_OBSTACLES, LinearPath, MovingObstacle
 from sim.references import REFERENCE_TYPES, Waypoints
 from sim.scenario import Scenario
 from sim.scenarios.toml_writer import MAX_FILE_BYTES, write_toml
-from sim.validation import FileReadError, check_instance, read_regular_file
+from sim.validation import FileReadError, check_instance, check_path, read_regular_file
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -246,9 +246,7 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     TypeError
         If ``path`` is not a str or a path-like object.
     """
-    if not isinstance(path, (str, os.PathLike)):
-        raise TypeError(f"path must be a str or a path-like object, got {_short(path)}")
-    path = Path(path)
+    path = check_path(path)
     text = _read_text(path)
     try:
         data = tomllib.loads(text)

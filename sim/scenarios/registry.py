@@ -9,7 +9,6 @@ built-ins are documented with pictures in ``docs/scenarios/``. The names
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import re
 from collections.abc import Callable
@@ -18,14 +17,13 @@ import numpy as np
 
 from sim.obstacles import LinearPath, MovingObstacle
 from sim.references import Circle, Lemniscate, Waypoints
-from sim.scenario import Scenario, course
+from sim.scenario import Scenario, check_scenario_fields, course
 from sim.scenarios.random import parse_random_name, random_scenario
 
 __all__ = ["describe_scenario", "list_scenarios", "make_scenario", "register_scenario"]
 
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*\Z")
 _REGISTRY: dict[str, Callable[[], Scenario]] = {}
-_FIELDS = tuple(f.name for f in dataclasses.fields(Scenario))
 
 
 def register_scenario(name: str, factory: Callable[[], Scenario]) -> None:
@@ -116,11 +114,7 @@ def make_scenario(name: str | os.PathLike, /, **overrides) -> Scenario:
     TypeError
         If a factory does not return a Scenario.
     """
-    unknown = sorted(set(overrides) - set(_FIELDS))
-    if unknown:
-        raise ValueError(
-            f"unknown scenario field(s) {unknown} in the overrides; known: {list(_FIELDS)}"
-        )
+    check_scenario_fields(overrides, "the overrides")
     if _is_file_name(name):
         from sim.scenarios.files import load_scenario
 

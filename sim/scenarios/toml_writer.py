@@ -18,6 +18,7 @@ import numpy as np
 
 from sim.obstacles import LinearPath
 from sim.references import REFERENCE_TYPES, Waypoints
+from sim.validation import check_path
 
 if TYPE_CHECKING:
     from sim.scenario import Scenario
@@ -132,7 +133,7 @@ def write_toml(scenario: Scenario, path: str | os.PathLike) -> Path:
         in a missing directory or cannot be written; nothing is written then, and the
         message names the file.
     """
-    path = Path(path)
+    path = check_path(path)
     reference = _reference_table(scenario)
     moving = _moving_tables(scenario)
     top = {
