@@ -18,8 +18,14 @@ the robot's, W = :data:`WINDOW` = 20):
    *unless* the nearest of the points of about the same time, r_{k-W} ... r_{k+W}, is
    more than :data:`HYSTERESIS` = 0.25 m closer to p_k: then j_k is that one (the robot
    took a shortcut and rejoined the reference near on time).
-3. *Progress* π_k = max_{i <= k} σ_{j_i}, the farthest the robot has got along the
-   reference (so dithering back and forth does not count as progress).
+3. *Progress* π_k = max_{i <= k} min(σ_{j_i}, σ_i + :data:`LEAD`), the farthest the
+   robot has got along the reference (so dithering back and forth does not count as
+   progress), counted at most LEAD = 0.5 m ahead of where the reference itself was at
+   that step: a point matched far ahead of the reference (the robot waiting ahead of
+   it, or the nearest point carried along a loop that curves back towards a robot
+   beside it, 1 m of arc a step) banks no progress that would later make a robot
+   tracking on time look stalled. With LEAD <= (1 − SHARE) MIN_ADVANCE, a robot at or
+   ahead of its reference's arc length (σ_{j_k} >= σ_k) is never stalled at k.
 4. *Stalled step.* For k >= W, the reference advanced a_k = σ_k − σ_{k-W} and the robot
    d_k = π_k − π_{k-W} over the last W steps. Step k is stalled if a_k >=
    :data:`MIN_ADVANCE` = 1 m (the reference moved on) and d_k < :data:`SHARE` · a_k =
@@ -43,6 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "HYSTERESIS",
+    "LEAD",
     "MAX_INDICES",
     "MIN_ADVANCE",
     "REACH",
@@ -64,6 +71,8 @@ REACH = 1.0
 MAX_INDICES = 200
 #: How much closer (m) a point of the same time must be to take it instead.
 HYSTERESIS = 0.25
+#: Progress counts at most this far (m) ahead of the reference's own arc length.
+LEAD = 0.5
 
 
 def _arc(refs: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -146,8 +155,9 @@ def stalled_mask(
     -------
     ndarray of bool, shape (N + 1,)
     """
-    pi = np.maximum.accumulate(progress(states, refs, max(REACH, 2.0 * abs(v_max) * dt)))
     sigma = _arc(np.asarray(refs, dtype=float)[:, :2])
+    reached = progress(states, refs, max(REACH, 2.0 * abs(v_max) * dt))
+    pi = np.maximum.accumulate(np.minimum(reached, sigma + LEAD))
     out = np.zeros(len(pi), dtype=bool)
     if len(pi) > WINDOW:
         advance = sigma[WINDOW:] - sigma[:-WINDOW]

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 import mpc
 import sim
-from sim.stall import SHARE, WINDOW, stalled_mask
+from sim.stall import LEAD, MIN_ADVANCE, SHARE, WINDOW, stalled_mask
 
 STILL = int((1 - SHARE) * WINDOW)  # steps standing still before the window counts a stall
 
@@ -108,6 +108,33 @@ def test_no_stall_when_the_reference_stops():
     states = refs.copy()
     states[25:, :2] = refs[25, :2]  # stops 0.7 m short of the end
     assert stalled_mask(states, refs)[60:].sum() == 0
+
+
+@settings(max_examples=30, deadline=None)
+@given(step=st.floats(0.05, 0.3), ahead=st.floats(0.5, 5.0), heading=st.floats(-3.1, 3.1))
+def test_a_robot_that_waits_ahead_of_its_reference_and_then_tracks_never_stalls(
+    step, ahead, heading
+):
+    """The reference (a straight line, ``step`` m a step) reaches the robot, which waited
+    ``ahead`` m along it, and the robot then tracks it on time. Before LEAD the point the
+    robot was at banked the whole lead, and once tracking on time it looked stalled for
+    up to 40 steps (slow references: a loop's nearest point carried ahead of a robot
+    beside it did the same, random-769 at 0.1 m/s)."""
+    n = 240
+    direction = np.array([np.cos(heading), np.sin(heading)])
+    refs = np.zeros((n + 1, 3))
+    refs[:, :2] = np.minimum(np.arange(n + 1) * step, 30.0)[:, None] * direction
+    refs[:, 2] = heading
+    states = refs.copy()
+    arrive = int(np.ceil(ahead / step))
+    states[:arrive, :2] = ahead * direction
+    assert not stalled_mask(states, refs).any()
+
+
+def test_the_lead_keeps_a_robot_on_time_out_of_the_stalls():
+    """LEAD <= (1 - SHARE) MIN_ADVANCE: a robot at or ahead of the reference's arc length
+    at step k has made at least MIN_ADVANCE − LEAD >= SHARE x the advance (module docstring)."""
+    assert 0.0 < LEAD <= (1.0 - SHARE) * MIN_ADVANCE
 
 
 def test_bad_shapes_are_refused():
