@@ -298,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     sim.plot.plot_grid(axes, error, rate, title).savefig(out / "sweep.png", dpi=110)
     payload = {
         "controller": args.controller,
+        "scenario": scenario.name,
+        "scenario_fingerprint": scenario.fingerprint(),
         "axes": {n1: v1, n2: v2},
         "seeds": args.seeds,
         "steps": scenario.steps,
@@ -309,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
         "best": best["label"],
     }
     (out / "sweep.json").write_text(json.dumps(jsonable(payload), indent=1) + "\n")
-    (out / "sweep.md").write_text(table)
+    (out / "sweep.md").write_text(f"{title}\n\n{table}")
     print(f"saved {out}/{', '.join(OUTPUTS)}")
     return 0
 

@@ -200,6 +200,13 @@ def test_bad_inputs(kwargs, exc, match):
 def test_bad_factory_and_scenario():
     with pytest.raises(TypeError, match="make_controller must be callable, got 3"):
         sim.evaluate(3, SCENARIO, seeds=[0])
+    # a controller where its factory belongs: told so before any run
+    controller = sim.PController(SCENARIO)
+    with pytest.raises(TypeError, match=r"factory called without arguments.*lambda: controller"):
+        sim.evaluate(controller, SCENARIO, seeds=[0])
+    with pytest.raises(TypeError, match="factory called without arguments"):
+        sim.evaluate_many({"p": controller}, SCENARIO, seeds=[0])
+    assert sim.evaluate(lambda: controller, SCENARIO, seeds=[0]).n_runs == 1
     with pytest.raises(TypeError, match="scenario must be a sim.Scenario, got str"):
         sim.evaluate(_p_factory(), "course", seeds=[0])
     # Lambdas work in-process but cannot be sent to worker processes.
@@ -217,6 +224,10 @@ def test_sweep_example_maps_each_cell_to_its_parameters(tmp_path):
     data = json.loads((tmp_path / "sweep.json").read_text())
     assert (tmp_path / "sweep.png").stat().st_size > 0
     scenario = sim.course().replace(steps=40)
+    # the files say which scenario the grid ran on
+    assert data["scenario"] == "course"
+    assert data["scenario_fingerprint"] == scenario.fingerprint()
+    assert "on course" in (tmp_path / "sweep.md").read_text().splitlines()[0]
     for i, k_v in enumerate((0.3, 0.8)):
         for j, k_w in enumerate((0.5, 1.5)):
             ev = sim.evaluate(

@@ -18,7 +18,25 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-HEAVY = ("matplotlib", "PIL", "tqdm", "cvxpy", "casadi", "ray", "gymnasium", "scipy.stats")
+HEAVY = (
+    "matplotlib",
+    "PIL",
+    "tqdm",
+    "cvxpy",
+    "casadi",
+    "ray",
+    "gymnasium",
+    "scipy.stats",
+    # qpsolvers imports every QP solver it finds (the `qp` extra's among them): mpc imports
+    # it on first use
+    "qpsolvers",
+    "daqp",
+    "clarabel",
+    "piqp",
+    "proxsuite",
+    "scs",
+    "highspy",
+)
 
 
 def _modules_after_import(package: str) -> list[str]:

@@ -1,10 +1,13 @@
 """Any solver of qpsolvers, on the same QP converted to qpsolvers' form.
 
 Registered when ``qpsolvers`` imports: every name in ``qpsolvers.available_solvers``.
+``qpsolvers`` (which imports every solver it finds) is imported on first use, not with
+``mpc``.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import Any
 
@@ -15,16 +18,23 @@ from mpc.backends.base import Backend, QPResult
 from mpc.exceptions import SolverNotFound
 from mpc.qp import TrackingQP
 
-try:  # pragma: no cover - import guard
-    import qpsolvers
-except ImportError:  # pragma: no cover
-    qpsolvers = None
+
+@functools.cache
+def _qpsolvers() -> Any:
+    """The ``qpsolvers`` module, imported on first use (None when it is not installed)."""
+    try:
+        import qpsolvers
+    except ImportError:  # pragma: no cover - import guard
+        return None
+    return qpsolvers
+
 
 __all__ = ["QpsolversBackend", "installed"]
 
 
 def installed() -> list[str]:
     """The qpsolvers solvers installed (``qpsolvers.available_solvers``)."""
+    qpsolvers = _qpsolvers()
     return [] if qpsolvers is None else list(qpsolvers.available_solvers)
 
 
@@ -42,6 +52,7 @@ class QpsolversBackend(Backend):
     """
 
     def __init__(self, qp: TrackingQP, name: str, **options: Any) -> None:
+        qpsolvers = _qpsolvers()
         if qpsolvers is None or name not in qpsolvers.available_solvers:
             raise SolverNotFound(name, installed())
         self.name = name
@@ -77,7 +88,7 @@ class QpsolversBackend(Backend):
             P = qp.P_full
         h = np.r_[-qp.lower[lower_rows], qp.upper[self._upper_rows]]
         b = qp.lower[self._eq_rows]
-        return qpsolvers.Problem(P, qp.linear_cost.copy(), G, h, Aeq, b, self.lb, self.ub)
+        return _qpsolvers().Problem(P, qp.linear_cost.copy(), G, h, Aeq, b, self.lb, self.ub)
 
     def solve(self, qp, warm_primal=None, warm_dual=None) -> QPResult:
         """Build the qpsolvers problem and solve it, warm-started from ``warm_primal``.
@@ -87,7 +98,7 @@ class QpsolversBackend(Backend):
         """
         t0 = time.perf_counter()
         try:
-            sol = qpsolvers.solve_problem(
+            sol = _qpsolvers().solve_problem(
                 self.problem(qp), solver=self.name, initvals=warm_primal, **self.options
             )
         except Exception as exc:  # a backend crash must not crash the run

@@ -16,6 +16,7 @@ controller is reused for the seeds of one batch. Timings of course differ.
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
@@ -51,6 +52,24 @@ __all__ = [
 ]
 
 Factory = Callable[[], Callable]
+
+
+def _check_factory(make: Any, label: str) -> None:
+    """``make`` must be callable without arguments (a factory of fresh controllers): a
+    controller passed by mistake (``controller(k, x)``) is told so, naming ``label``."""
+    if not callable(make):
+        raise TypeError(f"make_controller must be callable, got {make!r} for {label!r}")
+    try:
+        inspect.signature(make).bind()
+    except TypeError:
+        raise TypeError(
+            f"make_controller must be a factory called without arguments that returns a "
+            f"fresh controller, got {type(make).__name__} {make!r} for {label!r}, which "
+            "needs arguments (a controller itself? pass e.g. `lambda: controller`, or the "
+            "class)"
+        ) from None
+    except ValueError:  # no signature to inspect (some builtins): left to the call
+        pass
 
 
 def _default_name(make_controller: Callable) -> str:
@@ -137,8 +156,7 @@ def evaluate_many(
     for label, make in controllers.items():
         if not isinstance(label, str):
             raise TypeError(f"controllers keys must be str labels, got {label!r}")
-        if not callable(make):
-            raise TypeError(f"make_controller must be callable, got {make!r} for {label!r}")
+        _check_factory(make, label)
     check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     seeds = check_seeds(seeds)
     workers = check_workers(workers)
