@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpi.grid import Grid
-from gpi.mdp import Parameters, SliceChunk, build_chunks, slice_chunks
+from gpi.mdp import Parameters, SliceChunk, build_chunks, check_solve_size, slice_chunks
 from gpi.result import SolveResult
 from gpi.sweeps import LocalEngine, SliceData, greedy_backup, iterate
 from sim.scenario import Scenario
@@ -96,9 +96,16 @@ def backward_induction(
     result : SolveResult
         ``nit``/``residuals`` are the terminal slice's; ``nsweeps`` counts the one
         backward sweep too.
+
+    Raises
+    ------
+    ValueError
+        If the solve would need more than :data:`gpi.mdp.MAX_SOLVE_BYTES`
+        (:func:`gpi.mdp.check_solve_size`).
     """
     t0 = time.perf_counter()
     n_steps = scenario.steps
+    check_solve_size(grid, n_steps + 1, finite=True)
     refs = scenario.references(np.arange(n_steps + 1))
     held = held_reference_slice(scenario, grid, params, refs[-1], step=n_steps)
     terminal = LocalEngine([held], params.gamma)

@@ -31,7 +31,7 @@ from gpi.exceptions import PolicyFileError
 from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
 from gpi.mdp import Parameters
-from gpi.policy import FORMAT_VERSION, Policy
+from gpi.policy import FORMAT_VERSION, Policy, policy_path
 from gpi.solver import solve
 from sim.cache import CACHE_DIR_ENV, DISTRIBUTION, cache_folder, cache_origin, digest_files
 from sim.scenario import Scenario
@@ -172,19 +172,6 @@ def cache_path(
 _cache_dir = cache_dir
 
 
-def policy_path(path: str | os.PathLike) -> Path:
-    """The file a policy given as ``path`` is read from and saved to.
-
-    The rule of :meth:`gpi.Policy.save`: ``path`` itself if its name ends in ``.npz``,
-    else ``path`` with ``.npz`` appended (``"x"`` is ``x.npz``, ``"x.txt"`` is
-    ``x.txt.npz``).
-    """
-    if not isinstance(path, (str, os.PathLike)) or os.fspath(path) == "":
-        raise TypeError(f"path must be a non-empty path, got {path!r}")
-    path = Path(path)
-    return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
-
-
 def solve_cached(
     scenario: Scenario,
     grid: Grid | None = None,
@@ -204,8 +191,9 @@ def solve_cached(
     path : path-like, optional
         The policy file to use; by default :func:`cache_path` in the cache folder. ``.npz``
         is appended to a name that does not end in it (:func:`policy_path`, the rule of
-        :meth:`gpi.Policy.save`), and that file is the one read, written and returned, so a
-        second call with the same ``path`` loads it. A file given here is checked against
+        :meth:`gpi.Policy.save` and :meth:`gpi.Policy.load`), and that file is the one
+        read, written and returned, so a second call with the same ``path`` loads it
+        (``a.NPZ`` is ``a.NPZ.npz``). A file given here is checked against
         the scenario only, not against the settings, and is never overwritten: if it
         exists but cannot be loaded, the error is raised.
     cache_dir : path-like, optional

@@ -2,8 +2,11 @@
 
 The error states of a slice are split by heading into ``workers`` contiguous ranges, one per
 Ray actor (:class:`HeadingBlock`). An actor builds and keeps only its range of every slice:
-the rows of the heading spreads, the position spreads, the costs, the forbidden controls,
-the values and the greedy controls, so each holds about ``1 / workers`` of the MDP. A
+the position spreads, the costs, the forbidden controls, the values and the greedy
+controls, so each holds about ``1 / workers`` of the MDP; it holds the heading spreads
+whole (``n_t * n_w * n_theta**2`` float32, 10 MB on ``fine``), because its backup mixes
+the next slice over all headings with the same product as the single-process backup and
+keeps its rows (BLAS rounds a row differently with the number of rows multiplied). A
 backup of slice t needs the whole next slice ``V_{t+1}`` (the heading spread mixes all
 headings) but writes only the actor's range, so in a backward sweep all the actors back up
 their ranges of slice t *at the same time*; each then receives the others' new parts of
@@ -12,8 +15,9 @@ a whole sweep as a chain of Ray tasks whose arguments are the previous slice's o
 references, so the parts go actor to actor through the object store, never through the
 driver; it waits only for the residual at the end of a greedy sweep.
 
-The iterates are exactly those of the single-process Gauss-Seidel solve (the same backups,
-split by rows), and the loop is the same :func:`gpi.sweeps.iterate`.
+The iterates are bit for bit those of the single-process Gauss-Seidel solve (the same
+backups, split by rows: the values, greedy controls and residuals are equal, tests on
+``Grid.small()``), and the loop is the same :func:`gpi.sweeps.iterate`.
 
 Ray connects to the cluster named by ``RAY_ADDRESS`` when it is set and starts a local one
 otherwise (:func:`sim.lab.parallel.init_ray`). Per backup of a slice each actor sends its part
@@ -90,7 +94,7 @@ class HeadingBlock:
         n_k, n_xy = stop - start, n_x * n_y
         self.gamma = params.gamma
         self.start, self.stop = start, stop
-        self.heading = np.empty((n_t, grid.n_w, n_k, n_th), np.float32)
+        self.heading = np.empty((n_t, grid.n_w, n_th, n_th), np.float32)  # all rows
         # the 1-D position spreads, banded per slice (about 10 of 41 entries a row are
         # non-zero on `fine`): (column indices, probabilities), made dense per backup
         self.x_band: list[tuple[NDArray[np.uint16], NDArray[np.float32]]] = []
@@ -120,6 +124,7 @@ class HeadingBlock:
     def _data(self, t: int) -> SliceData:
         return SliceData(
             heading=self.heading[t],
+            first=self.start,
             x_spread=_from_band(*self.x_band[t], self._n_x),
             y_spread_t=_from_band(*self.y_band_t[t], self._n_y),
             state_cost=self.state_cost[t],
@@ -232,8 +237,8 @@ def solve_ray(
     -------
     Policy
         With ``policy.result.backend == "ray"``, ``result.workers`` the actors and
-        ``result.worker_peak_rss_mb`` their peak memory; the values equal the
-        single-process solve's to float rounding.
+        ``result.worker_peak_rss_mb`` their peak memory; the values, greedy controls
+        and residuals are bit for bit the single-process solve's.
 
     Raises
     ------

@@ -33,7 +33,9 @@ with ``forbid_unsafe`` the controls whose noise-free next position is unsafe are
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -45,26 +47,126 @@ from gpi.spreading import hat_weights, periodic_hat_weights, truncate
 from sim.geometry import grid_clearance
 from sim.model import wrap_angle
 from sim.scenario import Scenario
-from sim.validation import MAGNITUDE_LIMIT, check_instance, check_number, check_weight_matrix
+from sim.validation import (
+    MAGNITUDE_LIMIT,
+    check_instance,
+    check_int,
+    check_number,
+    check_weight_matrix,
+)
 
 __all__ = [
     "BUILD_CHUNK_BYTES",
+    "MAX_SOLVE_BYTES",
     "MDP",
     "Parameters",
     "SliceChunk",
     "build",
     "build_chunks",
     "check_scenario",
+    "check_solve_size",
     "collision_penalty",
     "costs",
     "refuse_moving_obstacles",
     "slice_chunks",
+    "solve_bytes",
     "spreads",
 ]
 
 #: Bytes of float64 workspace per chunk of time slices built at once by :func:`build`
 #: (the spreads' and the forbidden controls' intermediates); bounds the build's peak memory.
 BUILD_CHUNK_BYTES = 16 * 2**20
+
+#: The most bytes a solve may need by :func:`solve_bytes` (64 GiB), checked by
+#: :func:`gpi.solve` and :func:`build` before anything is allocated. The benchmark's largest
+#: grid, ``fine-u`` (41 x 41 x 48 errors, 11 x 21 controls, 100 slices), needs about 1.1 GB;
+#: 2001 x 2001 x 24 on the course about 720 GiB.
+MAX_SOLVE_BYTES = 64 * 2**30
+
+
+def solve_bytes(grid: Grid, n_t: int, *, finite: bool = False) -> int:
+    """An estimate of the peak bytes of the arrays a solve of ``n_t`` slices on ``grid``
+    allocates in one process (the interpreter and libraries not counted).
+
+    The sum of: the spreads, costs and forbidden controls of every slice (``finite``, the
+    backward induction of :mod:`gpi.backward`: of one build chunk and the terminal slice
+    only), the values and greedy controls twice (the solver's and the policy's) and the
+    policy's padded values, and the larger of a backup's workspace (about
+    ``4 * N * (2 n_controls + 2 n_w)`` bytes, N the states of a slice) and a build chunk's
+    float64 workspace. Measured against tracemalloc's peak of a course solve: default
+    grid 96 MB estimated, 82 MB allocated; ``fine`` (41 x 41 x 48) 659 / 608 MB;
+    ``fine-u`` (41 x 41 x 48, 11 x 21 controls) 1144 / 1055 MB; a finite horizon
+    (``crossing``, 300 steps, default grid) 71 / 52 MB. On the default grid a finite
+    horizon needs about 171 kB a step, so :data:`MAX_SOLVE_BYTES` admits about 400,000.
+
+    Raises
+    ------
+    TypeError
+        If ``grid`` is not a :class:`Grid`.
+    ValueError
+        If ``n_t`` is not an int >= 1.
+    """
+    grid = check_instance("grid", grid, Grid, "a gpi.Grid")
+    n_th, n_x, n_y = grid.slice_shape
+    n_v, n_w, n_c = grid.n_v, grid.n_w, grid.n_controls
+    n = grid.states_per_slice
+    per_slice = (
+        4 * (n_w * n_th * n_th + n_th * n_v * (n_x * n_x + n_y * n_y))  # the spreads
+        + 4 * n  # state cost
+        + n_v * n  # forbidden controls
+        + n_x * n_y  # unsafe nodes
+    )
+    n_t = check_int("n_t", n_t, 1)
+    chunk = _chunk_size(n_t, grid)
+    stored = (chunk + 1) * per_slice if finite else n_t * per_slice
+    kept = 2 * n_t * n * (4 + 2) + 4 * n_t * (n_th + 1) * n_x * n_y
+    backup = 4 * n * (2 * n_c + 2 * n_w) + 16 * n
+    return int(stored + kept + max(backup, chunk * _build_workspace(grid)))
+
+
+def _grid_text(grid: Grid, n_t: int) -> str:
+    return (
+        f"grid {grid.n_x} x {grid.n_y} x {grid.n_theta} (n_x x n_y x n_theta) with "
+        f"{grid.n_v} x {grid.n_w} controls and {n_t} time slices"
+    )
+
+
+def check_solve_size(grid: Grid, n_t: int, *, finite: bool = False) -> int:
+    """:func:`solve_bytes`, checked to be at most :data:`MAX_SOLVE_BYTES`.
+
+    Raises
+    ------
+    ValueError
+        Naming ``grid``, its sizes, the slices, the estimate and the limit.
+    """
+    need = solve_bytes(grid, n_t, finite=finite)
+    if need > MAX_SOLVE_BYTES:
+        raise ValueError(
+            f"grid is too large: {_grid_text(grid, n_t)} needs about {need / 2**30:,.1f} GiB "
+            f"to solve (gpi.mdp.solve_bytes), more than MAX_SOLVE_BYTES = "
+            f"{MAX_SOLVE_BYTES / 2**30:.0f} GiB (gpi.mdp.MAX_SOLVE_BYTES); got {grid!r}"
+        )
+    return need
+
+
+class _NamedMemoryError(MemoryError):
+    """A MemoryError whose message already names the grid and the estimate."""
+
+
+@contextlib.contextmanager
+def memory_named(grid: Grid, n_t: int, *, finite: bool = False) -> Iterator[None]:
+    """Re-raise a ``MemoryError`` inside as one naming the grid and :func:`solve_bytes`."""
+    try:
+        yield
+    except _NamedMemoryError:
+        raise
+    except MemoryError as exc:
+        need = solve_bytes(grid, n_t, finite=finite)
+        raise _NamedMemoryError(
+            f"out of memory solving on {_grid_text(grid, n_t)}: the solve needs about "
+            f"{need / 2**30:,.2f} GiB (gpi.mdp.solve_bytes), more than this machine could "
+            f"allocate ({exc}); use a coarser grid"
+        ) from exc
 
 
 @dataclass(frozen=True)
@@ -389,11 +491,13 @@ def spreads(
     refs : ndarray, shape (n + 1, 3)
         The references ``r_t .. r_{t+n}`` of n consecutive slices and the next one.
     headings : slice
-        The heading nodes k (rows) to compute, all by default (n_k of them).
+        The heading nodes k (rows) of the position spreads, all by default (n_k of them).
+        The heading spread always has all rows (a backup of any range mixes over all of
+        them, :class:`gpi.sweeps.SliceData`), computed as for the whole slice.
 
     Returns
     -------
-    heading : (n, n_w, n_k, n_theta) float32
+    heading : (n, n_w, n_theta, n_theta) float32
     x : (n, n_k, n_v, n_x, n_x) float32
     y : (n, n_k, n_v, n_y, n_y) float32
         See :class:`MDP`; each row holds the hat expectations of one axis, entries below
@@ -407,9 +511,9 @@ def spreads(
     r0, r1 = refs[:-1], refs[1:]
     tol = params.prob_tol
 
-    # heading spread, rows (t, w, k)
+    # heading spread, rows (t, w, k) for every heading k
     turn = wrap_angle(r0[:, 2] - r1[:, 2])[:, None, None]
-    mean_th = rows[None, None, :] + dt * w[None, :, None] + turn
+    mean_th = thn[None, None, :] + dt * w[None, :, None] + turn
     heading = truncate(periodic_hat_weights(mean_th, thn, sth), tol)
 
     # position spreads: the mean displacement of (t, k, v), the same from every node
@@ -422,25 +526,35 @@ def spreads(
     return heading, x, y
 
 
+def _build_workspace(grid: Grid) -> int:
+    """Bytes of float64 build workspace per time slice."""
+    n_th, n_x, n_y = grid.slice_shape
+    return 8 * n_th * grid.n_v * (n_x * n_x + n_y * n_y + 4 * n_x * n_y)
+
+
+def _chunk_size(n_t: int, grid: Grid) -> int:
+    """Time slices per chunk of :func:`slice_chunks`."""
+    return max(1, min(n_t, BUILD_CHUNK_BYTES // _build_workspace(grid)))
+
+
 def slice_chunks(n_t: int, grid: Grid) -> list[tuple[int, int]]:
     """Ranges of time slices built together, each within :data:`BUILD_CHUNK_BYTES`."""
-    n_th, n_x, n_y = grid.slice_shape
-    per_slice = 8 * n_th * grid.n_v * (n_x * n_x + n_y * n_y + 4 * n_x * n_y)
-    size = max(1, min(n_t, BUILD_CHUNK_BYTES // per_slice))
+    size = _chunk_size(n_t, grid)
     return [(a, min(a + size, n_t)) for a in range(0, n_t, size)]
 
 
 @dataclass(eq=False)
 class SliceChunk:
     """The spreads and costs of the consecutive slices ``start .. stop - 1`` (see :class:`MDP`
-    for the arrays' meaning; ``n = stop - start``, ``n_k`` the headings asked for).
+    for the arrays' meaning; ``n = stop - start``, ``n_k`` the headings asked for; the
+    heading spread has every heading's row whatever was asked, see :func:`spreads`).
 
     ``y_spread_t`` is a transposed view of the y spreads (not contiguous).
     """
 
     start: int
     stop: int
-    heading_spread: NDArray[np.float32]  # (n, n_w, n_k, n_theta)
+    heading_spread: NDArray[np.float32]  # (n, n_w, n_theta, n_theta): all rows
     x_spread: NDArray[np.float32]  # (n, n_k, n_v, n_x, n_x)
     y_spread_t: NDArray[np.float32]  # (n, n_k, n_v, n_y, n_y)
     state_cost: NDArray[np.float32]  # (n, n_k * n_x * n_y)
@@ -504,10 +618,14 @@ def build(
     Raises
     ------
     ValueError
-        For a non-periodic reference or bad parameters (naming them).
+        For a non-periodic reference or bad parameters (naming them), or a grid whose
+        solve would need more than :data:`MAX_SOLVE_BYTES` (:func:`check_solve_size`).
     TypeError
         For a scenario that is not a :class:`sim.Scenario` or a grid that is not a
         :class:`Grid`.
+    MemoryError
+        If the machine cannot allocate the MDP; the message names the grid and
+        :func:`solve_bytes`.
     """
     t0 = time.perf_counter()
     n_t = check_scenario(scenario)
@@ -517,6 +635,13 @@ def build(
         params = Parameters(**kwargs)
     elif kwargs:
         raise ValueError(f"give either params or keyword parameters, got both: {sorted(kwargs)}")
+    check_solve_size(grid, n_t)
+    with memory_named(grid, n_t):
+        return _build(scenario, grid, params, n_t, t0)
+
+
+def _build(scenario: Scenario, grid: Grid, params: Parameters, n_t: int, t0: float) -> MDP:
+    """The arrays of :func:`build`, its arguments checked."""
     refs = scenario.references(np.arange(n_t + 1))
 
     n_th, n_x, n_y = grid.slice_shape

@@ -56,14 +56,20 @@ __all__ = [
     "ESCAPE_BACKOFF",
     "ESCAPE_STEPS",
     "FORMAT_VERSION",
+    "MAX_CANDIDATES",
     "Policy",
     "interpolate",
+    "policy_path",
 ]
 
 #: Version of the .npz policy file layout; files of another version are refused.
 FORMAT_VERSION = 2
 #: Speeds x turn rates of the lookahead's candidate controls (spread over the limits).
 DEFAULT_CANDIDATES = (11, 21)
+#: The most candidate controls (speeds x turn rates) a policy's lookahead may score: every
+#: call steps, checks and interpolates each of them (with ``quadrature`` q at q² noise
+#: points), so 10,000 keeps a call's arrays within tens of MB (the default is 231).
+MAX_CANDIDATES = 10_000
 #: Gauss-Hermite points per position axis of the noise expectation at the last step.
 DEFAULT_QUADRATURE = 1
 #: Steps of the lookahead (1 or 2).
@@ -180,7 +186,14 @@ def _check_options(options: dict[str, Any]) -> dict[str, Any]:
                 or min(value) < 2
             ):
                 raise ValueError(f"candidates must be two ints >= 2, got {value!r}")
-            out[name] = (int(value[0]), int(value[1]))
+            n_v, n_w = int(value[0]), int(value[1])
+            if n_v * n_w > MAX_CANDIDATES:
+                raise ValueError(
+                    f"candidates must be two ints >= 2 whose product is at most "
+                    f"MAX_CANDIDATES = {MAX_CANDIDATES:,} (gpi.policy.MAX_CANDIDATES), got "
+                    f"{value!r}: {n_v * n_w:,} candidate controls"
+                )
+            out[name] = (n_v, n_w)
         elif name == "safety_margin":
             if value is not None:
                 value = check_number("safety_margin", value, 0.0)
@@ -198,6 +211,30 @@ def _check_options(options: dict[str, Any]) -> dict[str, Any]:
         else:
             raise TypeError(f"unexpected keyword argument {name!r}; the options are {OPTIONS}")
     return out
+
+
+def policy_path(path: str | os.PathLike) -> Path:
+    """The file a policy given as ``path`` is saved to and read from.
+
+    The one rule of :meth:`Policy.save`, :meth:`Policy.load` and
+    :func:`gpi.solve_cached` (``path=``), also :func:`gpi.cache.policy_path`: ``path``
+    itself if its name ends in ``.npz`` (lower case), else ``path`` with ``.npz`` appended
+    (``"x"`` is ``x.npz``, ``"x.txt"`` is ``x.txt.npz``, ``"x.NPZ"`` is ``x.NPZ.npz``,
+    ``"c.d.e"`` is ``c.d.e.npz``), so that ``load(p)`` reads what ``save(p)`` wrote.
+
+    Raises
+    ------
+    TypeError
+        If ``path`` is not a non-empty str or path-like object.
+    ValueError
+        If it names no file (``"."``, ``".."``, ``"/"``).
+    """
+    if not isinstance(path, (str, os.PathLike)) or os.fspath(path) == "":
+        raise TypeError(f"path must be a non-empty path, got {path!r}")
+    given = Path(path)
+    if given.name in ("", ".."):
+        raise ValueError(f"path must name a file, got {os.fspath(path)!r}")
+    return given if given.suffix == ".npz" else given.with_name(given.name + ".npz")
 
 
 def _canonical(meta: dict) -> bytes:
@@ -257,7 +294,8 @@ class Policy:
     lookahead : bool
         Lookahead on the interpolated values (default) or nearest-node lookup.
     candidates : (int, int)
-        Speeds x turn rates of the lookahead's candidate controls, each >= 2; default
+        Speeds x turn rates of the lookahead's candidate controls, each >= 2, their
+        product at most :data:`MAX_CANDIDATES` (10,000); default
         :data:`DEFAULT_CANDIDATES`.
     safety_margin : float, optional
         Clearance in metres below which a predicted position is rejected; by default the
@@ -576,11 +614,16 @@ class Policy:
         Returns
         -------
         Path
-            The file written (``.npz`` is added if missing).
+            The file written, :func:`policy_path` of ``path``: ``path`` if its name ends
+            in ``.npz``, else ``path`` with ``.npz`` appended (``a.NPZ`` is written as
+            ``a.NPZ.npz``, ``b.txt`` as ``b.txt.npz``); :meth:`load` applies the same rule.
+
+        Raises
+        ------
+        TypeError, ValueError
+            For a ``path`` :func:`policy_path` refuses.
         """
-        path = Path(path)
-        if path.suffix != ".npz":
-            path = path.with_name(path.name + ".npz")
+        path = policy_path(path)
         arrays = {"values": self.values, "actions": self.actions}
         meta = {
             "format": "gpi.Policy",
@@ -613,9 +656,15 @@ class Policy:
         Parameters
         ----------
         path : path-like
+            The file read is :func:`policy_path` of it, as :meth:`save` writes: ``.npz``
+            is appended to a name that does not end in ``.npz``.
         scenario : Scenario
             Must pose the MDP the policy was solved for (:func:`gpi.mdp_fingerprint`); its
-            ``steps``, ``x0`` and name may differ.
+            ``x0`` and name may differ, and its ``steps`` when the reference is periodic
+            without moving obstacles (the cyclic policy's slices repeat). A
+            finite-horizon policy (a reference that is not periodic, or moving obstacles:
+            :mod:`gpi.backward`) is solved over the run's steps, so there ``steps`` must be
+            the same too.
         **options
             Override the saved ``lookahead``, ``candidates``, ``safety_margin``,
             ``quadrature``, ``horizon`` or ``prune``.
@@ -623,39 +672,86 @@ class Policy:
         Raises
         ------
         TypeError
-            For an unknown keyword or a scenario that is not a :class:`sim.Scenario`.
+            For an unknown keyword, a scenario that is not a :class:`sim.Scenario`, or a
+            ``path`` that is not a non-empty path (:func:`policy_path`).
         ValueError
-            For a bad option value (naming it).
+            For a bad option value (naming it; ``candidates`` beyond
+            :data:`MAX_CANDIDATES` included) or a ``path`` naming no file.
         PolicyFileError
             (a ValueError) if the file is missing, corrupt, altered or not a gpi policy;
             the message names what does not match.
         ScenarioMismatchError
-            (a PolicyFileError) if it was solved for an MDP of another scenario.
+            (a PolicyFileError) if it was solved for an MDP of another scenario; the
+            message says what differs: for a finite-horizon policy whose scenario differs
+            only in ``steps``, the two step counts.
         """
         overrides = _check_options(options)
-        path = Path(path)
+        given = path
+        path = policy_path(path)
         check_instance("scenario", scenario, Scenario, "a sim.Scenario")
         fingerprint = mdp_fingerprint(scenario)
-        arrays, meta = _read(path)
+        arrays, meta = _read(path, given)
         _verify(path, arrays, meta)
         if meta["fingerprint"] != fingerprint:
             raise ScenarioMismatchError(
                 f"{path} was solved for scenario {meta.get('scenario')!r} whose MDP has "
                 f"fingerprint {meta['fingerprint']!r}, not for {scenario.name!r} "
-                f"({fingerprint!r}): its reference, obstacles, bounds, dt, noise or limits differ"
+                f"({fingerprint!r}): {_mismatch(scenario, meta)}"
             )
         grid, params, stored, result = _parse_meta(path, meta, arrays)
         stored.update(overrides)
         return cls(scenario, grid, params, arrays["values"], arrays["actions"], result, **stored)
 
 
-def _read(path: Path) -> tuple[dict[str, NDArray], dict]:
+def _finite_horizon(scenario: Scenario) -> bool:
+    """Whether ``scenario``'s policy is solved over its run's steps (:mod:`gpi.backward`)."""
+    return scenario.period is None or bool(scenario.moving_obstacles)
+
+
+def _mismatch(scenario: Scenario, meta: dict) -> str:
+    """What differs between ``scenario`` and the one a verified policy file was solved for.
+
+    A finite-horizon file holds ``steps + 1`` slices (``n_t``): when the scenario with the
+    file's steps has the file's fingerprint, only ``steps`` differs.
+    """
+    n_t = meta.get("n_t")
+    if _finite_horizon(scenario) and isinstance(n_t, int) and n_t - 1 != scenario.steps:
+        try:
+            same = mdp_fingerprint(scenario.replace(steps=n_t - 1)) == meta["fingerprint"]
+        except (TypeError, ValueError):
+            same = False
+        if same:
+            return (
+                f"only steps differs: the file was solved for a run of {n_t - 1} steps, "
+                f"the scenario has steps={scenario.steps}; a finite-horizon policy (a "
+                "reference that is not periodic, or moving obstacles) is solved over the "
+                "run's steps, so use it for runs of that length or solve one for "
+                f"{scenario.steps} steps"
+            )
+    if _finite_horizon(scenario):
+        covered = (
+            "its steps, reference over the run, moving obstacles, obstacles, bounds, dt, "
+            "noise or limits differ"
+        )
+    else:
+        covered = (
+            "its reference over one period, period, obstacles, bounds, dt, noise or limits differ"
+        )
+    if isinstance(n_t, int):
+        n = scenario.steps + 1 if _finite_horizon(scenario) else scenario.period
+        covered += f" (the file holds {n_t} time slices, this scenario has {n})"
+    return covered
+
+
+def _read(path: Path, given: str | os.PathLike | None = None) -> tuple[dict[str, NDArray], dict]:
     try:
         with open_archive(path) as data:
             arrays = {name: data[name] for name in _ARRAYS}
             meta = json.loads(str(data["meta"]))
     except FileNotFoundError:
-        raise PolicyFileError(f"no policy file at {path}") from None
+        appended = given is not None and os.fspath(given) != os.fspath(path)
+        note = f" (.npz appended to {os.fspath(given)!r}, as Policy.save does)" if appended else ""
+        raise PolicyFileError(f"no policy file at {path}{note}") from None
     except IsADirectoryError:
         raise PolicyFileError(f"{path} is a directory, not a gpi policy file") from None
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:

@@ -23,12 +23,12 @@ from numpy.typing import NDArray
 from gpi.backward import backward_induction
 from gpi.distributed import solve_ray
 from gpi.grid import Grid
-from gpi.mdp import MDP, Parameters, build
+from gpi.mdp import MDP, Parameters, build, check_solve_size, memory_named
 from gpi.policy import Policy
 from gpi.result import SolveResult
 from gpi.sweeps import LocalEngine, SliceData, iterate
 from sim.scenario import Scenario
-from sim.validation import check_instance, check_int, check_number
+from sim.validation import check_bool, check_instance, check_int, check_number
 
 __all__ = ["BACKENDS", "check_options", "slice_data", "solve", "solve_mdp"]
 
@@ -67,6 +67,9 @@ def solve_mdp(
 ) -> tuple[NDArray[np.float32], NDArray[np.int16], SolveResult]:
     """Solve a built :class:`MDP` in this process.
 
+    ``tol``, ``max_iters``, ``eval_sweeps`` and ``progress`` (a bool) as for :func:`solve`
+    (a ValueError, a TypeError for a ``progress`` that is not a bool, names a bad one).
+
     Returns
     -------
     values : (n_t, N) float32
@@ -76,6 +79,7 @@ def solve_mdp(
     result : SolveResult
     """
     tol, max_iters, eval_sweeps = check_options(tol, max_iters, eval_sweeps)
+    progress = check_bool("progress", progress)
     t0 = time.perf_counter()
     engine = LocalEngine([slice_data(mdp, t) for t in range(mdp.n_t)], mdp.params.gamma, values)
     info = iterate(engine, tol=tol, max_iters=max_iters, eval_sweeps=eval_sweeps, progress=progress)
@@ -105,19 +109,26 @@ def _checked(
     eval_sweeps)."""
     check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     options = check_options(*options)
-    if backend not in BACKENDS:
+    if not isinstance(backend, str) or backend not in BACKENDS:
         raise ValueError(f"backend must be 'numpy' or 'ray', got {backend!r}")
     grid = Grid.default() if grid is None else grid
+    check_instance("grid", grid, Grid, "a gpi.Grid")
     if params is None:
         params = Parameters(**kwargs)
     elif kwargs:
         raise ValueError(f"give either params or keyword parameters, got both: {sorted(kwargs)}")
+    check_instance("params", params, Parameters, "a gpi.Parameters")
     if backend == "ray" and (scenario.period is None or scenario.moving_obstacles):
         raise ValueError(
             "backend='ray' solves periodic references without moving obstacles only; "
             "this scenario is one backward sweep (gpi.backward), use backend='numpy'"
         )
     return grid, params, options
+
+
+def _finite(scenario: Scenario) -> bool:
+    """Whether ``scenario`` is solved by finite-horizon backward induction."""
+    return scenario.period is None or bool(scenario.moving_obstacles)
 
 
 def solve(
@@ -153,12 +164,15 @@ def solve(
     eval_sweeps : int
         Value-update sweeps per improvement, >= 1 (1 is value iteration).
     progress : bool
-        Show a tqdm progress bar with the residual.
+        Show a tqdm progress bar with the residual; ``True`` or ``False`` (Python or
+        numpy), checked with every backend.
     backend : {"numpy", "ray"}
         "ray" splits every slice's headings over ``workers`` Ray actors that back up
         their parts at the same time (:mod:`gpi.distributed`).
     workers : int
-        Number of Ray actors for ``backend="ray"``.
+        Number of Ray actors for ``backend="ray"``, an int >= 1 (Python or numpy),
+        checked with every backend; the numpy backend runs in this process whatever it
+        is (``result.workers`` is 1).
 
     Returns
     -------
@@ -169,29 +183,46 @@ def solve(
     ------
     ValueError
         Naming the parameter and the value, for a bad ``tol``, ``max_iters``,
-        ``eval_sweeps``, ``backend``, ``workers`` or cost parameter.
+        ``eval_sweeps``, ``backend``, ``workers`` (below 1) or cost parameter; for a
+        ``grid`` whose solve would need more than :data:`gpi.mdp.MAX_SOLVE_BYTES`
+        (64 GiB by :func:`gpi.mdp.solve_bytes`, for the scenario's slices: its period,
+        or ``steps + 1`` for a finite horizon), before anything is allocated.
+    TypeError
+        (a :class:`sim.validation.WrongTypeError`, also a ValueError) for a ``workers``
+        that is not an int (a bool, float, str or None) or a ``progress`` that is not a
+        bool; a plain TypeError for a ``scenario``, ``grid`` or ``params`` of the wrong
+        class.
+    MemoryError
+        If the machine cannot allocate what the solve needs (under the limit); the
+        message names the grid and the estimate.
     """
     grid, params, (tol, max_iters, eval_sweeps) = _checked(
         scenario, grid, params, backend, kwargs, (tol, max_iters, eval_sweeps)
     )
-    if scenario.period is None or scenario.moving_obstacles:
-        values, actions, result = backward_induction(
-            scenario, grid, params, tol=tol, max_iters=max_iters, progress=progress
+    workers = check_int("workers", workers, 1)
+    progress = check_bool("progress", progress)
+    finite = _finite(scenario)
+    n_t = scenario.steps + 1 if finite else int(scenario.period)
+    check_solve_size(grid, n_t, finite=finite)
+    with memory_named(grid, n_t, finite=finite):
+        if finite:
+            values, actions, result = backward_induction(
+                scenario, grid, params, tol=tol, max_iters=max_iters, progress=progress
+            )
+            return Policy(scenario, grid, params, values, actions, result=result)
+        if backend == "ray":
+            return solve_ray(
+                scenario,
+                grid,
+                params,
+                tol=tol,
+                max_iters=max_iters,
+                eval_sweeps=eval_sweeps,
+                progress=progress,
+                workers=workers,
+            )
+        mdp = build(scenario, grid, params)
+        values, actions, result = solve_mdp(
+            mdp, tol=tol, max_iters=max_iters, eval_sweeps=eval_sweeps, progress=progress
         )
         return Policy(scenario, grid, params, values, actions, result=result)
-    if backend == "ray":
-        return solve_ray(
-            scenario,
-            grid,
-            params,
-            tol=tol,
-            max_iters=max_iters,
-            eval_sweeps=eval_sweeps,
-            progress=progress,
-            workers=check_int("workers", workers, 1),
-        )
-    mdp = build(scenario, grid, params)
-    values, actions, result = solve_mdp(
-        mdp, tol=tol, max_iters=max_iters, eval_sweeps=eval_sweeps, progress=progress
-    )
-    return Policy(scenario, grid, params, values, actions, result=result)

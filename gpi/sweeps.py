@@ -11,7 +11,11 @@ every state and control is
 batched small matrix products (numpy ``matmul`` on stacked arrays) over all headings and
 controls at once. The workspace is one slice's states times its controls. A backup may
 cover only a range of headings k of the slice (the rows of ``SliceData``), which is how
-:mod:`gpi.distributed` splits a slice over actors.
+:mod:`gpi.distributed` splits a slice over actors. The heading mix ``W`` is then still
+computed for all the slice's headings and cut to the range: BLAS rounds a row of a
+product differently with the number of rows multiplied (on ``Grid.small()`` a 6-row
+product differed from the 12-row one in the last bits), so only the same product as the
+single-process backup gives the same bits.
 
 :func:`iterate` is the GPI loop itself, written once: it drives an :class:`Engine` (the
 in-process :class:`LocalEngine`, or the Ray engine of :mod:`gpi.distributed`).
@@ -40,12 +44,14 @@ __all__ = [
 
 @dataclass(eq=False)
 class SliceData:
-    """What a backup of the headings ``k0 .. k0 + n_k - 1`` of slice t needs.
+    """What a backup of the headings ``first .. first + n_k - 1`` of slice t needs.
 
     Attributes
     ----------
-    heading : ndarray of float32, shape (n_w, n_k, n_theta)
-        The rows of this range of headings of the heading spreads ``H[t, w]``.
+    heading : ndarray of float32, shape (n_w, n_theta, n_theta)
+        The heading spreads ``H[t, w]``, all rows (whatever the range: the backup mixes
+        every heading and keeps its range, so that its bits are the single-process
+        backup's; see the module doc).
     x_spread : ndarray of float32, shape (n_k, n_v, n_x, n_x)
         ``X[t, k, v]`` for the headings of the range.
     y_spread_t : ndarray of float32, shape (n_k, n_v, n_y, n_y)
@@ -53,6 +59,9 @@ class SliceData:
     state_cost : ndarray of float32, shape (n_k * n_x * n_y,)
     control_cost : ndarray of float32, shape (n_v, n_w)
     forbidden : ndarray of bool, shape (n_v, n_k * n_x * n_y), or None
+    first : int
+        The first heading node of the range (0: the range starts at the slice's first
+        heading); ``n_k`` is ``x_spread.shape[0]``.
     """
 
     heading: NDArray[np.float32]
@@ -61,6 +70,7 @@ class SliceData:
     state_cost: NDArray[np.float32]
     control_cost: NDArray[np.float32]
     forbidden: NDArray[np.bool_] | None
+    first: int = 0
 
     @property
     def n_states(self) -> int:
@@ -73,8 +83,9 @@ def expected_next(
 ) -> NDArray[np.float32]:
     """``scale * E[V_{t+1} | s, u]`` for the states of ``data`` and every control.
 
-    Every product is a stack of small matrix products: ``H[w]`` (n_k x n_theta) against
-    each ``V[:, i', :]`` (n_theta x n_y), then each slab ``W[k, w]`` (n_x x n_y) against
+    Every product is a stack of small matrix products: ``H[w]`` (n_theta x n_theta, all
+    rows, of which the range ``data.first .. + n_k`` is kept) against each
+    ``V[:, i', :]`` (n_theta x n_y), then each slab ``W[k, w]`` (n_x x n_y) against
     ``Y[k, v]^T`` and ``X[k, v]`` against the result. Each is far below OpenBLAS's
     threading threshold (m n k <= 262144, so up to about 60 nodes per axis), so a backup
     runs on one core whatever the BLAS settings: threaded BLAS on such small products
@@ -94,15 +105,16 @@ def expected_next(
     ndarray of float32, shape (n_k, n_v, n_w, n_x * n_y)
         Indexed ``[k, iv, iw, i * n_y + j]``.
     """
-    n_w, n_k, n_th = data.heading.shape
-    n_v, n_x = data.x_spread.shape[1:3]
+    n_w, n_th = data.heading.shape[:2]
+    n_k, n_v, n_x = data.x_spread.shape[:3]
     n_y = data.y_spread_t.shape[-1]
+    k0 = data.first
     v = v_next.reshape(n_th, n_x, n_y).transpose(1, 0, 2)  # (i', k', j')
     if scale != 1.0:
         v = v * np.float32(scale)
-    # W[i', w, k, j'] = sum_k' H[w][k, k'] V[k', i', j']
+    # W[i', w, k, j'] = sum_k' H[w][k, k'] V[k', i', j'], over all rows k, then the range
     w = np.matmul(data.heading[None], v[:, None])  # (i', w, k, j')
-    w = np.ascontiguousarray(w.transpose(2, 1, 0, 3))  # (k, w, i', j')
+    w = np.ascontiguousarray(w.transpose(2, 1, 0, 3)[k0 : k0 + n_k])  # (k, w, i', j')
     u = np.matmul(w[:, None], data.y_spread_t[:, :, None])  # (k, v, w, i', j)
     q = np.matmul(data.x_spread[:, :, None], u)  # (k, v, w, i, j)
     return q.reshape(n_k, n_v, n_w, n_x * n_y)
