@@ -24,7 +24,6 @@ Examples
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import platform
 import shlex
@@ -55,6 +54,7 @@ from sim.lab.cli import (
     scenario_from_args,
 )
 from sim.lab.evaluation import table
+from sim.lab.parallel import init_ray
 
 COURSE_STEPS = 240
 #: The files of ``--out`` read or written by name (the worst runs' plots are new names).
@@ -113,6 +113,26 @@ def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> 
             f"argument --seed-start: the last seed {args.seed_start} + {args.runs} - 1 = {last} "
             f"exceeds {MAX_SEED}"
         )
+
+
+def missing_folders(path: Path) -> list[Path]:
+    """``path`` and those of its parents that do not exist, the deepest first: what
+    ``path.mkdir(parents=True)`` creates."""
+    missing = []
+    while not path.exists() and path != path.parent:
+        missing.append(path)
+        path = path.parent
+    return missing
+
+
+def remove_empty(folders: list[Path]) -> None:
+    """Remove ``folders`` (the deepest first) while they are empty: a call that wrote
+    nothing leaves no folder it created."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (or gone): keep it and its parents
+            return
 
 
 def _worst_plots(cert: sim.Certification, factory: Callable, args, out: Path) -> list[str]:
@@ -231,7 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     scenario = scenario_from_args(args)
     factory = make_factory(args.solver, scenario, args.policy_file, not args.no_progress)
     csv_path = args.out / "runs.csv"
-    created = not args.out.exists()
+    if args.workers == "ray":  # Ray missing or no cluster: refused before --out is created
+        init_ray("--workers ray")
+    created = missing_folders(args.out)
     args.out.mkdir(parents=True, exist_ok=True)
     try:
         cert = sim.certify(
@@ -246,11 +268,6 @@ def main(argv: list[str] | None = None) -> int:
             fresh=args.solver != "gpi",  # a GPI policy is stateless and large to load
             progress=not args.no_progress,
         )
-    except (ValueError, TypeError):  # refused: leave no folder behind
-        if created:
-            with contextlib.suppress(OSError):
-                args.out.rmdir()
-        raise
     except RuntimeError as exc:  # a killed worker: the finished batches are saved
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -261,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 143 if isinstance(exc, Terminated) else 130
+    finally:  # refused (or stopped before writing): leave no folder behind
+        remove_empty(created)
 
     if cert.new_runs < cert.n_runs:
         print(

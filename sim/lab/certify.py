@@ -49,7 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.lab.evaluation import table
-from sim.lab.parallel import init_ray
+from sim.lab.parallel import init_ray, is_ray_signal_handler
 from sim.lab.runner import (
     Executor,
     SeedRunner,
@@ -794,8 +794,11 @@ class Terminated(KeyboardInterrupt):
 class _Interrupts:
     """SIGTERM (and Ctrl-C) as exceptions in the main thread, held back while rows are written.
 
-    Installed only in the main thread and only over the default handlers, so a program's
-    own handlers (or an ignored SIGINT) are left alone.
+    Installed only in the main thread and only over the default handlers and Ray's (with
+    ``workers="ray"``, ``ray.init`` has made SIGTERM ``sys.exit(15)``, which would end the
+    call as "failed"), so a program's own handlers (or an ignored SIGINT) are left alone.
+    The previous handlers are put back when the block ends (Ray's own shutdown, at exit,
+    is unchanged: a script that exits on :class:`Terminated` still shuts Ray down).
     """
 
     def __init__(self) -> None:
@@ -807,7 +810,8 @@ class _Interrupts:
         if threading.current_thread() is threading.main_thread():
             defaults = {signal.SIGTERM: signal.SIG_DFL, signal.SIGINT: signal.default_int_handler}
             for sig, default in defaults.items():
-                if signal.getsignal(sig) is default:
+                handler = signal.getsignal(sig)
+                if handler is default or is_ray_signal_handler(handler):
                     self.previous[sig] = signal.signal(sig, self._handle)
         return self
 
@@ -1117,6 +1121,9 @@ def certify(
     TypeError, ValueError
         Bad arguments; :class:`CertificationFileError` (:class:`CertificationLockedError`)
         for a file of other arguments, corrupt (held by another call): nothing is written.
+    ImportError, ConnectionError
+        ``workers="ray"`` without Ray, or no cluster at ``RAY_ADDRESS``
+        (:func:`sim.lab.parallel.init_ray`): nothing is written.
     RuntimeError, KeyboardInterrupt
         A worker process died; Ctrl-C (:class:`Terminated`: SIGTERM). The finished batches
         are saved and the call is logged in :func:`sessions_path`.
