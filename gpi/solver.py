@@ -205,24 +205,43 @@ def solve(
     n_t = scenario.steps + 1 if finite else int(scenario.period)
     check_solve_size(grid, n_t, finite=finite)
     with memory_named(grid, n_t, finite=finite):
-        if finite:
-            values, actions, result = backward_induction(
-                scenario, grid, params, tol=tol, max_iters=max_iters, progress=progress
-            )
-            return Policy(scenario, grid, params, values, actions, result=result)
-        if backend == "ray":
-            return solve_ray(
-                scenario,
-                grid,
-                params,
-                tol=tol,
-                max_iters=max_iters,
-                eval_sweeps=eval_sweeps,
-                progress=progress,
-                workers=workers,
-            )
-        mdp = build(scenario, grid, params)
-        values, actions, result = solve_mdp(
-            mdp, tol=tol, max_iters=max_iters, eval_sweeps=eval_sweeps, progress=progress
+        return _solve_checked(
+            scenario, grid, params, finite, backend, workers, tol, max_iters, eval_sweeps, progress
+        )
+
+
+def _solve_checked(
+    scenario: Scenario,
+    grid: Grid,
+    params: Parameters,
+    finite: bool,
+    backend: str,
+    workers: int,
+    tol: float,
+    max_iters: int,
+    eval_sweeps: int,
+    progress: bool,
+) -> Policy:
+    """:func:`solve` once its arguments are checked: backward induction for a finite
+    horizon, else GPI on the numpy or the Ray backend."""
+    if finite:
+        values, actions, result = backward_induction(
+            scenario, grid, params, tol=tol, max_iters=max_iters, progress=progress
         )
         return Policy(scenario, grid, params, values, actions, result=result)
+    if backend == "ray":
+        return solve_ray(
+            scenario,
+            grid,
+            params,
+            tol=tol,
+            max_iters=max_iters,
+            eval_sweeps=eval_sweeps,
+            progress=progress,
+            workers=workers,
+        )
+    mdp = build(scenario, grid, params)
+    values, actions, result = solve_mdp(
+        mdp, tol=tol, max_iters=max_iters, eval_sweeps=eval_sweeps, progress=progress
+    )
+    return Policy(scenario, grid, params, values, actions, result=result)
