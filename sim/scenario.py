@@ -1,6 +1,7 @@
 """Scenarios: a reference, obstacles, the start, limits and noise, validated once.
 
-:func:`course` is the seed document's standard scenario (see ``shared/SCENARIO.md``).
+:func:`course` is the task's standard scenario (its numbers: the task's ``SCENARIO.md``, not
+part of this repository; pictured in ``docs/scenarios/``).
 """
 
 from __future__ import annotations
@@ -658,7 +659,7 @@ class Scenario:
 
 
 def course() -> Scenario:
-    """The seed document's standard scenario, exactly as in ``shared/SCENARIO.md``.
+    """The task's standard scenario, exactly as its ``SCENARIO.md`` gives it.
 
     Lissajous reference (period 100 steps), dt 0.5 s, 240 steps, x0 = (1.5, 0, pi/2),
     v in [0, 1], omega in [-1, 1], noise std (0.04, 0.04, 0.004), obstacles
