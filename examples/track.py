@@ -123,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     diagnostics = result.info_summary()
     if diagnostics:
         summary["diagnostics"] = diagnostics
+    account = risk_account(controller)
+    if account is not None:
+        summary["risk_spent"], summary["risk_budget"] = account
     if args.plot:
         figure = sim.plot.plot_trajectory(result, title=f"{args.solver}: {note}")
         figure.savefig(args.plot, dpi=120)
@@ -153,12 +156,32 @@ def main(argv: list[str] | None = None) -> int:
         f"Collisions: {summary['collisions']}, minimum clearance "
         f"{summary['min_clearance']:.3f} m, clipped controls {summary['clipped']}"
     )
+    if account is not None:
+        spent, budget = account
+        over = (
+            ": over the budget, beyond what the controller can promise on this scenario"
+            " (its noise against the room its obstacles leave)"
+            if spent > budget
+            else ""
+        )
+        print(f"Risk account: {spent:.2g} spent of the run's budget {budget:.2g}{over}")
     if diagnostics:
         print(f"Diagnostics: {diagnostics_text(diagnostics)}")
     for name, path in (("trajectory", args.plot), ("animation", args.gif)):
         if path:
             print(f"Saved {name} to {path}")
     return 0
+
+
+def risk_account(controller) -> tuple[float, float] | None:
+    """(the collision risk the CEC's guard booked over the run, its run budget), or None
+    for a controller without a risk account (or without a budget: ``risk=None``)."""
+    spent = getattr(controller, "risk_spent", None)
+    settings = getattr(controller, "settings", None)
+    budget = getattr(getattr(settings, "safety", None), "risk", None)
+    if spent is None or budget is None:
+        return None
+    return float(spent), float(budget)
 
 
 if __name__ == "__main__":
