@@ -57,6 +57,8 @@ SETTINGS = [
 
 def row(label: str, overrides: dict, ev: sim.Evaluation) -> dict:
     """The table row of one setting."""
+    import mpc
+
     hits = ev.values("collisions") > 0
     clearance = ev.values("min_clearance")
     k, n = int(hits.sum()), ev.n_runs
@@ -64,6 +66,8 @@ def row(label: str, overrides: dict, ev: sim.Evaluation) -> dict:
     return {
         "label": label,
         "settings": overrides,
+        # the run budget in force (None: fixed back-offs), also for the defaults' row
+        "budget": mpc.CECSettings(**overrides).safety.risk,
         "runs": n,
         "error_trans": stats.mean,
         "error_trans_ci95": (stats.ci_high - stats.ci_low) / 2,
@@ -110,11 +114,12 @@ def figure(rows: list[dict], path: Path) -> None:
 
     # the run budgets alone, each naming its own (a setting that also changes something
     # else is a marker)
-    budget = [
-        r for r in rows if set(r["settings"]) == {"risk"} and r["settings"]["risk"] is not None
-    ]
-    budget.sort(key=lambda r: r["settings"]["risk"])
-    x = [r["settings"]["risk"] for r in budget]
+    def run_budget(r: dict) -> float | None:  # rows written before "budget": the setting
+        return r["budget"] if "budget" in r else r["settings"].get("risk")
+
+    budget = [r for r in rows if set(r["settings"]) <= {"risk"} and run_budget(r) is not None]
+    budget.sort(key=run_budget)
+    x = [run_budget(r) for r in budget]
     fig = Figure(figsize=(7, 4.2))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -143,7 +148,7 @@ def figure(rows: list[dict], path: Path) -> None:
     for r in budget:
         ax.annotate(
             f"{r['runs_with_collision']}/{r['runs']}",
-            (r["settings"]["risk"], r["error_trans"]),
+            (run_budget(r), r["error_trans"]),
             textcoords="offset points",
             xytext=(4, 6),
             fontsize=8,
