@@ -452,10 +452,8 @@ def random_scenario(
     speed : float, optional
         m/s, in [0.1, 1.0].
     noise_scale : float, optional
-        Multiple of the course's noise standard deviations, in [0, 4]. "Feasible" is
-        geometric (a path with 0.3 m clearance): at 4 (σ_p 0.16 m a step) that is under
-        2 σ of one step, and the CEC's risk budget cannot always be kept (1 collision in
-        800 runs of random-600 … 639; ``docs/design/tracking-quality.md``, ninth session).
+        Multiple of the course's noise deviations, in [0, 4] (at 4 the 0.3 m clearance is
+        under 2 σ of a step: ``docs/design/tracking-quality.md``, ninth session).
     name : str, optional
         The scenario's name; by default its registry name (``random-SEED`` with
         ``-open``/``-closed`` and ``-noise1x``/``-noise2x`` for the options given), or
