@@ -33,3 +33,14 @@ def run_script(module: ModuleType, args: list[str], capsys) -> tuple[int, str, s
         code = exc.code
     out = capsys.readouterr()
     return code, out.out, out.err
+
+
+def one_error(code: int, out: str, err: str, *names: str) -> str:
+    """The one error line of a refused call (exit 2, nothing on stdout), naming ``names``."""
+    lines = err.splitlines()
+    assert code == 2 and out == "", (code, out, err)
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    for name in names:
+        assert name in lines[0], (name, lines[0])
+    return lines[0]

@@ -33,6 +33,19 @@ def pytest_unconfigure(config):
 
 
 @pytest.fixture
+def nothing_run(monkeypatch):
+    """Make the closed-loop entry points fail loudly: a refusal must come before them
+    (the script tests' check that an option is refused before anything runs)."""
+    import sim
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a run started before the options were checked")
+
+    for name in ("simulate", "evaluate", "evaluate_many", "certify"):
+        monkeypatch.setattr(sim, name, refuse)
+
+
+@pytest.fixture
 def isolated_cache(tmp_path, monkeypatch):
     """The user cache folder in ``tmp_path / "user-cache"`` (yielded),
     ``$SAFE_TRACKING_CACHE_DIR`` unset, and an empty working directory that must stay

@@ -5,27 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from _gpi import open_scenario
 
 import gpi
 import sim
 from gpi.mdp import costs, spreads
 
 TINY = gpi.Grid(n_x=5, n_y=4, n_theta=6, n_v=2, n_w=3, extent=1.5, concentration=1.0)
-
-
-def open_scenario(steps: int = 6) -> sim.Scenario:
-    path = sim.Waypoints(
-        [(-1.0, -0.5), (0.0, 0.4), (1.0, -0.2), (1.8, 0.6)], speed=0.4, closed=False
-    )
-    return sim.Scenario(
-        reference=path,
-        obstacles=np.array([[0.6, 0.6, 0.25]]),
-        x0=np.array([-1.0, -0.6, 0.5]),
-        bounds=(-3.0, 3.0, -3.0, 3.0),
-        noise_std=(0.1, 0.05, 0.2),
-        steps=steps,
-        name="open-tiny",
-    )
 
 
 def _dense_slices(scenario, grid, params, refs):

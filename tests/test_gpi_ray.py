@@ -6,6 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
+from _gpi import DirectActor
 
 import gpi
 import sim
@@ -22,24 +23,13 @@ def test_split_headings_cover_the_axis():
         split_headings(10, 0)
 
 
-class _DirectActor:
-    """A HeadingBlock called like a Ray actor handle (``actor.greedy.remote(...)``)."""
-
-    def __init__(self, block: HeadingBlock) -> None:
-        self.block = block
-
-    def __getattr__(self, name: str):
-        method = getattr(self.block, name)
-        return type("_Remote", (), {"remote": staticmethod(method)})()
-
-
 def test_heading_blocks_run_the_single_process_iterates():
     # without Ray: the actor class itself on the engine's exact schedule, three blocks
     scenario = sim.course()
     grid = gpi.Grid.small()
     params = gpi.Parameters()
     blocks = [HeadingBlock(scenario, grid, params, a, b) for a, b in split_headings(12, 3)]
-    engine = RayEngine([_DirectActor(b) for b in blocks], scenario.period, get=lambda x: x)
+    engine = RayEngine([DirectActor(b) for b in blocks], scenario.period, get=lambda x: x)
     info = iterate(engine, tol=1e-12, max_iters=2, eval_sweeps=2)
     values, actions = engine.solution()
     mdp = gpi.build(scenario, grid, params)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _gpi import DirectActor, open_scenario
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -23,21 +24,6 @@ from gpi.sweeps import SliceData, expected_next, iterate
 
 TINY = gpi.Grid(n_x=5, n_y=4, n_theta=6, n_v=2, n_w=3, extent=1.5, concentration=1.0)
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def open_scenario(steps: int = 6) -> sim.Scenario:
-    path = sim.Waypoints(
-        [(-1.0, -0.5), (0.0, 0.4), (1.0, -0.2), (1.8, 0.6)], speed=0.4, closed=False
-    )
-    return sim.Scenario(
-        reference=path,
-        obstacles=np.array([[0.6, 0.6, 0.25]]),
-        x0=np.array([-1.0, -0.6, 0.5]),
-        bounds=(-3.0, 3.0, -3.0, 3.0),
-        noise_std=(0.1, 0.05, 0.2),
-        steps=steps,
-        name="open-tiny",
-    )
 
 
 @pytest.fixture(scope="module")
@@ -89,24 +75,13 @@ def test_a_periodic_policy_drives_other_steps_and_a_real_difference_is_not_calle
 # ------------------------------------------------------------ 2. heading splits, bit for bit
 
 
-class _DirectActor:
-    """A HeadingBlock called like a Ray actor handle (``actor.greedy.remote(...)``)."""
-
-    def __init__(self, block: HeadingBlock) -> None:
-        self.block = block
-
-    def __getattr__(self, name: str):
-        method = getattr(self.block, name)
-        return type("_Remote", (), {"remote": staticmethod(method)})()
-
-
 @pytest.mark.parametrize("workers", [2, 3, 5])
 def test_heading_blocks_give_the_single_process_solve_bit_for_bit(workers):
     scenario = sim.make_scenario("course", steps=20)
     grid, params = gpi.Grid.small(), gpi.Parameters()
     ranges = split_headings(grid.n_theta, workers)
     blocks = [HeadingBlock(scenario, grid, params, a, b) for a, b in ranges]
-    engine = RayEngine([_DirectActor(b) for b in blocks], scenario.period, get=lambda x: x)
+    engine = RayEngine([DirectActor(b) for b in blocks], scenario.period, get=lambda x: x)
     info = iterate(engine, tol=1e-4, max_iters=200, eval_sweeps=2)
     values, actions = engine.solution()
     local = gpi.solve(scenario, grid, params, eval_sweeps=2, progress=False)

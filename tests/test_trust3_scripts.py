@@ -14,7 +14,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from _scripts import load_example, run_script
+from _scripts import load_example, one_error, run_script
 
 import sim
 import sim.lab.cli as cli
@@ -39,28 +39,6 @@ def sweep():
 @pytest.fixture(scope="module")
 def certify():
     return load_example("certify")
-
-
-@pytest.fixture
-def nothing_run(monkeypatch):
-    """Make the closed-loop entry points fail loudly: a refusal must come before them."""
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("a run started before the options were checked")
-
-    for name in ("simulate", "evaluate", "evaluate_many", "certify"):
-        monkeypatch.setattr(sim, name, refuse)
-
-
-def one_error(code: int, out: str, err: str, *names: str) -> str:
-    """The one error line of a refused call (exit 2, nothing on stdout), naming ``names``."""
-    lines = err.splitlines()
-    assert code == 2 and out == "", (code, out, err)
-    assert len(lines) == 1 and lines[0].startswith("error: "), err
-    assert "Traceback" not in err
-    for name in names:
-        assert name in lines[0], (name, lines[0])
-    return lines[0]
 
 
 # ------------------------------------------------------------------ integers (item 16)

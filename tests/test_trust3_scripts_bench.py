@@ -20,7 +20,7 @@ from types import ModuleType
 
 import numpy as np
 import pytest
-from _scripts import run_script
+from _scripts import one_error, run_script
 
 import sim
 import sim.lab.cli as cli
@@ -36,16 +36,6 @@ def load_bench(name: str) -> ModuleType:
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-def one_error(code: int, out: str, err: str, *names: str) -> str:
-    """The one error line of a refused call (exit 2, nothing on stdout), naming ``names``."""
-    lines = err.splitlines()
-    assert code == 2 and out == "", (code, out, err)
-    assert len(lines) == 1 and lines[0].startswith("error: "), err
-    for name in names:
-        assert name in lines[0], (name, lines[0])
-    return lines[0]
 
 
 def strict_json(text: str):
