@@ -16,6 +16,7 @@ the disc where it is at each step. A :class:`sim.Scenario` validates its moving 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -40,11 +41,46 @@ __all__ = ["MAX_MOVING_OBSTACLES", "LinearPath", "MovingObstacle", "path_centres
 MAX_MOVING_OBSTACLES = 100
 
 
+#: Largest step index a path is asked for, :data:`sim.scenario.MAX_STEP_INDEX` (k plus a
+#: horizon stays within numpy's int64; an unsigned index beyond it would wrap negative).
+_MAX_STEP_INDEX = 2**62
+
+
+def _short(value: Any) -> str:
+    """``repr(value)``, cut to 120 characters (an array of steps can be long)."""
+    text = repr(value)
+    return text if len(text) <= 120 else text[:120] + "..."
+
+
 def _integer_steps(k: ArrayLike) -> NDArray[np.int64]:
+    """``k`` as int64 step indices in [0, 2**62] (TypeError or ValueError naming it)."""
     k_arr = np.asarray(k)
-    if k_arr.dtype.kind not in "iu":
-        raise TypeError(f"k must be an int or an integer array (step indices), got {k!r}")
+    if k_arr.dtype.kind not in "iu" or isinstance(k, (bool, np.bool_)):
+        raise TypeError(f"k must be an int or an integer array (step indices), got {_short(k)}")
+    if k_arr.size and (k_arr.min() < 0 or k_arr.max() > _MAX_STEP_INDEX):
+        raise ValueError(f"k must be step indices in [0, 2**62], got {_short(k)}")
     return k_arr.astype(np.int64, copy=False)
+
+
+def _bounce_box(bounds: Any, radius: Any) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The ranges ``(xmin + r, xmax - r), (ymin + r, ymax - r)`` a bouncing centre folds
+    into, ``bounds`` and ``radius`` checked (ValueError or TypeError naming them)."""
+    if bounds is None:
+        raise ValueError("bounds must be given for a bouncing LinearPath, got None")
+    if type(bounds) is tuple and len(bounds) == 4 and all(type(v) is float for v in bounds):
+        box = bounds  # a scenario's (validated) bounds: the hot path
+    else:
+        box = tuple(check_array("bounds", bounds, (4,), what="(xmin, xmax, ymin, ymax)").tolist())
+    xmin, xmax, ymin, ymax = box
+    r = check_number("radius", radius, 0.0)
+    if not (xmin + r <= xmax - r and ymin + r <= ymax - r):  # False for a NaN too
+        raise ValueError(
+            f"bounds must be finite and hold a bouncing disc of radius {r!r} (xmin + r <= "
+            f"xmax - r and ymin + r <= ymax - r), got bounds {list(box)}"
+        )
+    if not math.isfinite(xmax - xmin + ymax - ymin):
+        raise ValueError(f"bounds must be finite, got {list(box)}")
+    return (xmin + r, xmax - r), (ymin + r, ymax - r)
 
 
 def _triangle(u: NDArray[np.float64], lo: float, hi: float) -> NDArray[np.float64]:
@@ -105,16 +141,15 @@ class LinearPath:
     ) -> NDArray[np.float64]:
         """Centres at step(s) ``k``, shape (..., 2) (vectorised, closed form); the arguments
         as for :func:`path_centres` (``bounds`` is needed when ``bounce``)."""
-        t = _integer_steps(k).astype(float)[..., None] * float(dt)
+        dt = check_number("dt", dt, 0.0, low_open=True)
+        box = _bounce_box(bounds, radius) if self.bounce else None
+        t = _integer_steps(k).astype(float)[..., None] * dt
         raw = np.asarray(self.start) + t * np.asarray(self.velocity)
-        if not self.bounce:
+        if box is None:
             return raw
-        if bounds is None:
-            raise ValueError("bounds must be given for a bouncing LinearPath, got None")
-        xmin, xmax, ymin, ymax = bounds
         out = np.empty_like(raw)
-        out[..., 0] = _triangle(raw[..., 0], xmin + radius, xmax - radius)
-        out[..., 1] = _triangle(raw[..., 1], ymin + radius, ymax - radius)
+        out[..., 0] = _triangle(raw[..., 0], *box[0])
+        out[..., 1] = _triangle(raw[..., 1], *box[1])
         return out
 
 
@@ -183,9 +218,13 @@ def path_centres(
     TypeError
         If ``k`` is not an int or an integer array.
     ValueError
-        If a callable's output does not have the shape (..., 2) or is not numeric.
+        If ``k`` holds a step outside [0, 2**62], ``dt`` is not a finite number > 0, a
+        bouncing path's ``bounds`` are not (xmin, xmax, ymin, ymax) with room for a disc of
+        ``radius`` (a finite number >= 0), or a callable's output does not have the shape
+        (..., 2), is not numeric or is not finite (the message names the first such step).
     """
     k_arr = _integer_steps(k)
+    dt = check_number("dt", dt, 0.0, low_open=True)
     if isinstance(path, LinearPath):
         return path.centres(k_arr, dt, bounds, radius)
     if isinstance(path, Waypoints):
@@ -198,5 +237,14 @@ def path_centres(
         raise ValueError(
             f"path(k) for k of shape {k_arr.shape} must return shape {(*k_arr.shape, 2)}, "
             f"got shape {out.shape}"
+        )
+    finite = np.isfinite(out).all(axis=-1)
+    if not finite.all():
+        first = np.argwhere(~finite)[0]
+        step = int(k_arr[tuple(first)]) if k_arr.ndim else int(k_arr)
+        where = out[tuple(first)] if k_arr.ndim else out
+        raise ValueError(
+            f"path(k) must return finite centres, got {where.tolist()} at step k={step} "
+            f"({np.count_nonzero(~finite)} of {finite.size} steps not finite)"
         )
     return out

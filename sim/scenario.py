@@ -424,7 +424,7 @@ class Scenario:
                 raise ValueError(
                     f"{name}.path.dt must equal the scenario's dt {self.dt!r}, got {path.dt!r}"
                 )
-            if getattr(path, "bounce", False):
+            if isinstance(path, LinearPath) and path.bounce:
                 sx, sy = path.start
                 if not (xmin + r <= sx <= xmax - r and ymin + r <= sy <= ymax - r):
                     raise ValueError(
@@ -523,6 +523,10 @@ class Scenario:
         ------
         TypeError
             If ``k`` is not an int or an integer array.
+        ValueError
+            If ``k`` holds a step outside [0, 2**62], or a moving obstacle's callable path
+            fails or is not finite at one (beyond the steps the scenario validated; the
+            message names ``moving_obstacles[j]`` and the step).
         """
         k_arr = _steps_of(k)
         static = np.broadcast_to(self.obstacles, k_arr.shape + self.obstacles.shape)
@@ -530,7 +534,10 @@ class Scenario:
             return static
         moving = np.empty((*k_arr.shape, len(self.moving_obstacles), 3))
         for j, obstacle in enumerate(self.moving_obstacles):
-            moving[..., j, :2] = obstacle.centres(k_arr, self.dt, self.bounds)
+            try:
+                moving[..., j, :2] = obstacle.centres(k_arr, self.dt, self.bounds)
+            except ValueError as exc:  # a callable path not finite beyond the validated steps
+                raise type(exc)(f"moving_obstacles[{j}]: {exc}") from exc
             moving[..., j, 2] = obstacle.radius
         return np.concatenate([static, moving], axis=-2)
 

@@ -21,7 +21,7 @@ from matplotlib.patches import Circle, Rectangle
 from PIL import Image
 
 from sim.lab.evaluation import Evaluation
-from sim.scenario import Scenario
+from sim.scenario import MAX_STEP_INDEX, MAX_STEPS, Scenario
 from sim.simulate import Result
 from sim.validation import (
     check_instance,
@@ -132,9 +132,14 @@ def draw_scene(
     list
         The moving obstacles' artists, per obstacle a (disc, trail, outline) triple (empty when
         nothing moves): :func:`move_obstacles` moves them to another step.
+
+    Raises
+    ------
+    ValueError
+        For a ``step`` or ``trail`` that is not an int in the range of :func:`move_obstacles`
+        (also a ``TypeError``), before anything is drawn.
     """
-    step = 0 if step is None else check_int("step", step, 0)
-    trail = check_int("trail", trail, 0)
+    step, trail = _step_and_trail(0 if step is None else step, trail)
     xmin, xmax, ymin, ymax = scenario.bounds
     ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, ec="0.3", lw=1.0))
     for cx, cy, r in scenario.obstacles:
@@ -162,13 +167,26 @@ def draw_scene(
     return artists
 
 
+def _step_and_trail(step, trail) -> tuple[int, int]:
+    """``step`` and ``trail`` checked: ints in [0, 2**62] and [0, MAX_STEPS]."""
+    return check_int("step", step, 0, MAX_STEP_INDEX), check_int("trail", trail, 0, MAX_STEPS)
+
+
 def move_obstacles(artists: list, scenario: Scenario, step: int, trail: int = TRAIL_STEPS) -> None:
     """Move the moving obstacles' artists of :func:`draw_scene` to step ``step``.
 
     Each disc is centred where its obstacle is at ``step``, its trail line runs through its
     centres over the ``trail`` steps before, and its outline marks where it was ``trail``
     steps before (at step 0 until then).
+
+    Raises
+    ------
+    ValueError
+        If ``step`` is not an int in [0, :data:`sim.scenario.MAX_STEP_INDEX`] or ``trail``
+        not an int in [0, :data:`sim.scenario.MAX_STEPS`] (also a ``TypeError`` for a
+        wrong type).
     """
+    step, trail = _step_and_trail(step, trail)
     if not artists:
         return
     k = np.arange(max(0, step - trail), step + 1)
