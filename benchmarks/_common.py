@@ -1,4 +1,5 @@
-"""What the benchmark scripts share: the results folder and the writing of their JSON.
+"""What the benchmark scripts share: the results folder, the writing of their JSON and the
+machine it records, the defaults of options refused when unused, and their child processes.
 
 Not a script. A benchmark imports it as a sibling module, after putting its own folder
 first on ``sys.path`` (so that it imports however the script is started, also when a test
@@ -10,8 +11,12 @@ loads it from its file path)::
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import json
 import os
+import platform
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -21,7 +26,7 @@ import numpy as np
 from sim.lab.cli import check_output_file
 from sim.lab.evaluation import jsonable
 
-__all__ = ["RESULTS", "publish", "results_json", "write_json"]
+__all__ = ["RESULTS", "child_json", "defaults", "machine", "publish", "results_json", "write_json"]
 
 #: ``benchmarks/results``, where the benchmarks write by default.
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -32,6 +37,66 @@ def results_json(given: Path | None, name: str, what: str = "") -> Path:
     ``RESULTS / name``, checked writable now (:func:`sim.lab.cli.check_output_file`;
     ``what`` names it in the error)."""
     return given or check_output_file(RESULTS / name, ["json"], what)
+
+
+def machine() -> dict[str, Any]:
+    """The machine a benchmark ran on, for its JSON: Python, the platform, the CPU (its
+    model name from ``/proc/cpuinfo`` on Linux), the CPU count, the memory and the load
+    average when it was asked. Every benchmark records it under ``"machine"``."""
+    info: dict[str, Any] = {
+        "node": platform.node(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cpu": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+    }
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu"] = line.split(":", 1)[1].strip()
+                break
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal"):
+                info["memory_gb"] = round(int(line.split()[1]) / 1024**2, 1)
+                break
+    info["load_average"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    return info
+
+
+def defaults(args: argparse.Namespace, **values: Any) -> None:
+    """Fill in the options of ``args`` still None with ``values`` (option name: default).
+
+    An option that :func:`sim.lab.cli.refuse_unused` may refuse has the default None, so
+    that it is refused when given with its default value too; this sets its real default
+    once the combinations are checked.
+    """
+    for name, value in values.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+
+
+def child_json(command: list[str], what: str, timeout: float | None = None) -> Any:
+    """The JSON value of the last line a child process (``command``) prints.
+
+    Raises
+    ------
+    ChildProcessError
+        (an ``OSError``: :func:`sim.lab.cli.run_main` prints it as one ``error:`` line)
+        naming ``what`` when the child fails, prints nothing, or runs past ``timeout``
+        seconds; the message ends with the child's last line on stderr.
+    """
+    try:
+        proc = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise ChildProcessError(f"{what}: stopped after {timeout:g} s") from None
+    last = (proc.stderr.strip().splitlines() or ["no message"])[-1]
+    lines = proc.stdout.strip().splitlines()
+    if proc.returncode != 0 or not lines:
+        raise ChildProcessError(f"{what} failed (exit status {proc.returncode}): {last}")
+    try:
+        return json.loads(lines[-1])
+    except ValueError:
+        raise ChildProcessError(f"{what} printed no JSON: {lines[-1][:200]!r}") from None
 
 
 def _numpy_value(obj: Any) -> Any:

@@ -20,8 +20,6 @@ Not a test: absolute times depend on the machine and its load.
 
 from __future__ import annotations
 
-import os
-import platform
 import sys
 from functools import partial
 from pathlib import Path
@@ -36,12 +34,13 @@ from sim.lab.cli import (
     add_steps_option,
     output_file,
     parse_processes,
+    refuse_repeated,
     run_main,
 )
 from sim.lab.evaluation import table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import publish, results_json
+from _common import machine, publish, results_json
 
 METRICS = ("error_trans", "error_rot", "course_error_trans", "course_error_rot")
 
@@ -100,16 +99,6 @@ def evaluate(
         name=solver,
         metrics=EXTRA_METRICS,
     )
-
-
-def _machine() -> dict:
-    return {
-        "python": platform.python_version(),
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(),
-        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
-    }
 
 
 def speed(seeds: int, steps: int | None, solvers: list[str], scenario: str = "course") -> dict:
@@ -226,7 +215,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     add_seeds_option(parser, 3, "noise seeds 0 .. SEEDS-1 (default 3)")
     add_steps_option(parser, "steps per run (default all)")
-    parser.add_argument("--out", type=output_file(["json"]), default=None, help="JSON output path")
+    parser.add_argument(
+        "--out",
+        type=output_file(["json"]),
+        default=None,
+        help="JSON output (default benchmarks/results/cec.json; cec_quality.json with --quality)",
+    )
     parser.add_argument(
         "--solvers",
         nargs="+",
@@ -243,8 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.quality and args.solvers is not None:
         parser.error("argument --solvers: not used with --quality (use --solver)")
-    if args.solvers is not None and len(set(args.solvers)) != len(args.solvers):
-        parser.error(f"argument --solvers: names must be distinct, got {' '.join(args.solvers)}")
+    refuse_repeated(parser, args, ["--solvers"])
     for option in ("solver", "workers"):
         if not args.quality and getattr(args, option) is not None:
             parser.error(f"argument --{option}: only used with --quality")
@@ -261,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
         names = QUALITY_SCENARIOS if args.scenario is None else (args.scenario,)
         rows = quality(args.seeds, args.steps, args.workers, args.solver, names)
         text = quality_table(rows)
+        scenario = list(names)
     else:
         solvers = args.solvers or mpc.available_solvers()
         unknown = sorted(set(solvers) - set(mpc.available_solvers()))
@@ -271,15 +265,16 @@ def main(argv: list[str] | None = None) -> int:
         out = results_json(args.out, "cec.json")
         # the fast path first, the cvxpy reference last
         solvers = sorted(solvers, key=lambda s: (s != "osqp", s == "cvxpy", s))
-        rows = speed(args.seeds, args.steps, solvers, args.scenario or "course")
+        scenario = args.scenario or "course"
+        rows = speed(args.seeds, args.steps, solvers, scenario)
         text = speed_table(rows)
     return publish(
         out,
         text,
         rows,
-        _machine(),
+        machine(),
         mode="quality" if args.quality else "speed",
-        scenario=args.scenario,
+        scenario=scenario,
         seeds=args.seeds,
         steps=args.steps,
     )

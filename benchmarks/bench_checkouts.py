@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -33,13 +32,14 @@ from sim.lab.cli import (
     add_seeds_option,
     int_in,
     json_file,
+    refuse_repeated,
     run_main,
     scenario_name,
 )
 from sim.lab.evaluation import table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_json
+from _common import machine, write_json
 
 HERE = Path(__file__).resolve().parents[1]
 
@@ -131,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--json", type=json_file, default=None, help="write the results")
     args = parser.parse_args(argv)
+    refuse_repeated(parser, args, ["names"])
     folders = {"before": args.before, "after": args.after}
     rows = {name: measure(name, folders, args.seeds, args.repeat) for name in args.names}
     cells = [
@@ -155,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             "processes asked in turn (order alternating)",
             "before": str(args.before),
             "after": str(args.after),
-            "machine": {"machine": "2-core shared VM", "python": platform.python_version()},
+            "machine": machine(),
             "scenarios": rows,
             "table": text,
         }

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import platform
 import resource
 import subprocess
 import sys
@@ -48,12 +47,14 @@ from sim.lab.cli import (
     json_file,
     parse_processes,
     policy_file,
+    refuse_repeated,
+    refuse_unused,
     run_main,
 )
 from sim.lab.evaluation import table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, write_json
+from _common import RESULTS, defaults, machine, write_json
 
 #: Largest ``--timeout`` (s, 11.6 days) and ``--memory-gb`` (1 PB): beyond, the numbers
 #: overflow what subprocess and setrlimit take.
@@ -96,26 +97,6 @@ def _grid(name: str):
 
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
-
-
-def machine() -> dict:
-    """A description of the machine the numbers were measured on."""
-    import os
-
-    info = {"python": platform.python_version(), "platform": platform.platform()}
-    info["cpus"] = os.cpu_count()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                info["cpu"] = line.split(":", 1)[1].strip()
-                break
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal"):
-                info["memory_gb"] = round(int(line.split()[1]) / 1024**2, 1)
-                break
-    except OSError:
-        pass
-    return info
 
 
 # ---------------------------------------------------------------- child: solve
@@ -507,52 +488,66 @@ def periodic_reference_error(scenario: sim.Scenario, option: str) -> str | None:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
+#: The defaults of the options a mode may not use (None on the parser, so that
+#: :func:`sim.lab.cli.refuse_unused` refuses them when given with these values too).
+DEFAULTS = {
+    "repeat": 1,
+    "ray": [],
+    "eval_sweeps": 1,
+    "tol": 1e-4,
+    "compare_grids": ["micro", "tiny", "small", "default"],
+    "timeout": 300.0,
+    "memory_gb": 6.0,
+    "seeds": 100,
+    "workers": 2,
+}
+#: The options of the solve and toolbox runs, not used with ``--closed-loop``.
+SOLVE_OPTIONS = ("--repeat", "--ray", "--ray-only", "--eval-sweeps", "--tol", "--no-compare")
+#: The options of the toolbox comparison, not used with ``--no-compare``.
+COMPARE_OPTIONS = ("--compare-grids", "--timeout", "--memory-gb")
+
+
+def build_parser() -> ArgumentParser:
+    """The command line of the benchmark (the defaults of :data:`DEFAULTS` in the help)."""
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
-    parser.add_argument("--grids", nargs="+", default=["small", "default"], choices=list(GRIDS))
+    grids = ", ".join(GRIDS)
     parser.add_argument(
-        "--repeat", type=int_in(1, 100), default=1, help="solve runs per grid, 1-100 (best kept)"
+        "--grids", nargs="+", default=["small", "default"], choices=list(GRIDS), metavar="GRID",
+        help=f"the grids solved or run in closed loop ({grids}; default: small default)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--repeat", type=int_in(1, 100), help="solve runs per grid, 1-100 (best kept; default 1)"
     )
     parser.add_argument(
-        "--ray",
-        type=int_in(1, 1024),
-        nargs="+",
-        default=[],
-        metavar="N",
+        "--ray", type=int_in(1, 1024), nargs="+", metavar="N",
         help="also solve each grid with backend='ray' and N actors, 1-1024 (e.g. --ray 1 2)",
-    )
+    )  # fmt: skip
     parser.add_argument(
         "--ray-only", action="store_true", help="with --ray: skip the single-process solves"
     )
     parser.add_argument(
-        "--eval-sweeps", type=int_in(1, 1000), default=1, help="sweeps per iteration, 1-1000"
+        "--eval-sweeps", type=int_in(1, 1000), help="sweeps per iteration, 1-1000 (default 1)"
     )
     parser.add_argument(
-        "--tol", type=float_in(0, 1, open_min=True), default=1e-4, help="residual, in (0, 1]"
+        "--tol", type=float_in(0, 1, open_min=True), help="residual, in (0, 1] (default 1e-4)"
     )
     parser.add_argument("--no-compare", action="store_true", help="skip the toolbox comparison")
     parser.add_argument(
-        "--compare-grids",
-        nargs="+",
-        default=["micro", "tiny", "small", "default"],
-        choices=list(GRIDS),
-    )
+        "--compare-grids", nargs="+", choices=list(GRIDS), metavar="GRID",
+        help="the grids of the toolbox comparison (default: micro tiny small default)",
+    )  # fmt: skip
     parser.add_argument(
-        "--timeout",
-        type=float_in(0, MAX_TIMEOUT_S, open_min=True),
-        default=300,
-        help=f"seconds per toolbox run, in (0, {MAX_TIMEOUT_S:g}]",
-    )
+        "--timeout", type=float_in(0, MAX_TIMEOUT_S, open_min=True),
+        help=f"seconds per toolbox run, in (0, {MAX_TIMEOUT_S:g}] (default 300)",
+    )  # fmt: skip
     parser.add_argument(
-        "--memory-gb",
-        type=float_in(0, MAX_MEMORY_GB, open_min=True),
-        default=6,
-        help=f"address-space cap per run, in (0, {MAX_MEMORY_GB:g}]",
-    )
+        "--memory-gb", type=float_in(0, MAX_MEMORY_GB, open_min=True),
+        help=f"address-space cap per toolbox run, in (0, {MAX_MEMORY_GB:g}] (default 6)",
+    )  # fmt: skip
     parser.add_argument("--closed-loop", action="store_true", help="run the closed-loop check")
-    add_seeds_option(parser, 100, "closed-loop seeds")
-    parser.add_argument("--workers", type=parse_processes, default=2, help="closed-loop processes")
+    add_seeds_option(parser, None, "closed-loop seeds (default 100)")
+    parser.add_argument("--workers", type=parse_processes, help="closed-loop processes (default 2)")
     parser.add_argument(
         "--policy-file",
         type=policy_file,
@@ -561,30 +556,96 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--json", type=json_file, default=None, help="output JSON file")
     add_scenario_argument(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse the options the run would not use and repeated grids, then fill in the
+    defaults."""
+    refuse_repeated(parser, args, ("--grids", "--compare-grids", "--ray"))
+    if args.closed_loop:
+        refuse_unused(parser, args, SOLVE_OPTIONS + COMPARE_OPTIONS, "not used with --closed-loop")
+    else:
+        refuse_unused(parser, args, ("--seeds", "--workers"), "only used with --closed-loop")
+        if args.policy_file is not None:
+            parser.error("argument --policy-file: only used with --closed-loop")
     if args.ray_only and not args.ray:
         parser.error("argument --ray-only: only used with --ray N")
-    if args.policy_file is not None and not args.closed_loop:
-        parser.error("argument --policy-file: only used with --closed-loop")
+    if args.no_compare:
+        refuse_unused(parser, args, COMPARE_OPTIONS, "not used with --no-compare")
     if args.policy_file is not None and len(args.grids) > 1:
         parser.error(
             "argument --policy-file: a policy file holds the policy of one grid, got "
             f"--grids {' '.join(args.grids)}; give one grid"
         )
+    defaults(args, **DEFAULTS)
 
+
+def run_child(args: argparse.Namespace) -> int:
+    """``--child KIND ...``: one measurement in this (fresh) process, printed as JSON."""
+    kind, *rest = args.child
+    if kind == "solve":
+        out = child_solve(args.scenario, rest[0], int(rest[1]), float(rest[2]), int(rest[3]))
+    elif kind == "compare":
+        out = child_compare(args.scenario, rest[0], float(rest[1]), rest[2], float(rest[3]))
+    elif kind == "closed-loop":
+        grid, seeds, workers, policy = rest
+        out = child_closed_loop(args.scenario, grid, int(seeds), int(workers), policy or None)
+    else:
+        raise UsageError(f"--child: unknown child {kind!r}")
+    print(json.dumps(out))
+    return 0
+
+
+def run_closed_loop(args: argparse.Namespace, report: dict) -> None:
+    """``--closed-loop``: each grid's policy run on the scenario, in a child process."""
+    report["closed_loop"] = []
+    for grid in args.grids:
+        policy = "" if args.policy_file is None else str(args.policy_file)
+        out = _spawn(
+            ["closed-loop", grid, str(args.seeds), str(args.workers), policy], args.scenario
+        )
+        out.setdefault("grid", grid)
+        report["closed_loop"].append(out)
+        summary = {k: v for k, v in out.items() if k != "evaluation"}
+        print(json.dumps(summary, indent=2))
+
+
+def run_solves(args: argparse.Namespace, report: dict) -> None:
+    """The solves of every grid (best of ``--repeat``), then the toolbox comparison."""
+    solves = []
+    for grid in args.grids:
+        for ray_workers in ([] if args.ray_only and args.ray else [0]) + args.ray:
+            cmd = ["solve", grid, str(args.eval_sweeps), str(args.tol), str(ray_workers)]
+            runs = [_spawn(cmd, args.scenario) for _ in range(args.repeat)]
+            ok = [r for r in runs if "error" not in r]
+            best = min(ok, key=lambda r: r["total_s"]) if ok else runs[0]
+            best.setdefault("grid", grid)
+            best["repeats_total_s"] = [r.get("total_s") for r in runs]
+            solves.append(best)
+    report["solve"] = solves
+    print_solve_table(solves)
+    if args.no_compare:
+        return
+    comparisons = []
+    for g in args.compare_grids:
+        for solver in TOOLBOX_SOLVERS:
+            cmd = ["compare", g, str(args.tol), solver, str(args.memory_gb)]
+            entry = _spawn(cmd, args.scenario, timeout=args.timeout)
+            entry.setdefault("grid", g)
+            entry.setdefault("solver", TOOLBOX_SOLVERS[solver])
+            comparisons.append(entry)
+    report["compare"] = comparisons
+    print()
+    print_compare_table(comparisons)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    check_options(parser, args)
     if args.child:
-        kind, *rest = args.child
-        if kind == "solve":
-            out = child_solve(args.scenario, rest[0], int(rest[1]), float(rest[2]), int(rest[3]))
-        elif kind == "compare":
-            out = child_compare(args.scenario, rest[0], float(rest[1]), rest[2], float(rest[3]))
-        elif kind == "closed-loop":
-            grid, seeds, workers, policy = rest
-            out = child_closed_loop(args.scenario, grid, int(seeds), int(workers), policy or None)
-        else:
-            raise UsageError(f"--child: unknown child {kind!r}")
-        print(json.dumps(out))
-        return 0
+        return run_child(args)
 
     from sim.scenarios.registry import make_scenario
 
@@ -597,42 +658,7 @@ def main(argv: list[str] | None = None) -> int:
     path = args.json or check_output_file(RESULTS / default, ["json"], "the JSON output")
     report: dict = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M")}
     report["scenario"] = args.scenario
-    if args.closed_loop:
-        report["closed_loop"] = []
-        for grid in args.grids:
-            policy = "" if args.policy_file is None else str(args.policy_file)
-            out = _spawn(
-                ["closed-loop", grid, str(args.seeds), str(args.workers), policy], args.scenario
-            )
-            out.setdefault("grid", grid)
-            report["closed_loop"].append(out)
-            summary = {k: v for k, v in out.items() if k != "evaluation"}
-            print(json.dumps(summary, indent=2))
-    else:
-        solves = []
-        for grid in args.grids:
-            for ray_workers in ([] if args.ray_only and args.ray else [0]) + args.ray:
-                cmd = ["solve", grid, str(args.eval_sweeps), str(args.tol), str(ray_workers)]
-                runs = [_spawn(cmd, args.scenario) for _ in range(args.repeat)]
-                ok = [r for r in runs if "error" not in r]
-                best = min(ok, key=lambda r: r["total_s"]) if ok else runs[0]
-                best.setdefault("grid", grid)
-                best["repeats_total_s"] = [r.get("total_s") for r in runs]
-                solves.append(best)
-        report["solve"] = solves
-        print_solve_table(solves)
-        if not args.no_compare:
-            comparisons = []
-            for g in args.compare_grids:
-                for solver in TOOLBOX_SOLVERS:
-                    cmd = ["compare", g, str(args.tol), solver, str(args.memory_gb)]
-                    entry = _spawn(cmd, args.scenario, timeout=args.timeout)
-                    entry.setdefault("grid", g)
-                    entry.setdefault("solver", TOOLBOX_SOLVERS[solver])
-                    comparisons.append(entry)
-            report["compare"] = comparisons
-            print()
-            print_compare_table(comparisons)
+    (run_closed_loop if args.closed_loop else run_solves)(args, report)
     write_json(path, report)
     print(f"\nmachine: {report['machine']}\nwrote {path}")
     return 0

@@ -17,10 +17,7 @@ Targets (issue 20): solve <= 10 s and <= 2 GB, 0 collisions in 200 runs, error_t
 
 from __future__ import annotations
 
-import json
-import platform
 import resource
-import subprocess
 import sys
 import time
 from functools import partial
@@ -30,7 +27,7 @@ from sim.lab.cli import ArgumentParser, int_in, json_file, parse_workers, run_ma
 from sim.lab.evaluation import table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_json
+from _common import child_json, machine, write_json
 
 
 def open_lab():
@@ -79,10 +76,8 @@ def measure_solve(index: int, n_random: int) -> dict:
     from pathlib import Path
 
     code = _CHILD.format(here=str(Path(__file__).resolve().parent), n_random=n_random, index=index)
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600
-    )
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    what = f"the GPI solve of scenario {index} (a child process)"
+    return child_json([sys.executable, "-c", code], what, timeout=600)
 
 
 def _table(rows: list[dict], columns: list[tuple[str, str]]) -> str:
@@ -92,11 +87,28 @@ def _table(rows: list[dict], columns: list[tuple[str, str]]) -> str:
     return table(cells, [title for _, title in columns])
 
 
+#: The columns of the table: (key of a row, title).
+COLUMNS = [
+    ("scenario", "scenario"),
+    ("solve_s", "solve s"),
+    ("peak_mb", "peak MB"),
+    ("gpi_error_trans", "GPI error_trans"),
+    ("cec_error_trans", "CEC error_trans"),
+    ("ratio", "GPI / CEC"),
+    ("gpi_runs_with_collision", "GPI runs with collision"),
+    ("gpi_worst_clearance", "GPI worst clearance m"),
+]
+
+
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int_in(1, 100_000), default=200, help="runs (200)")
-    parser.add_argument("--random", type=int_in(0, 100), default=0, help="open random scenarios")
-    parser.add_argument("--workers", type=parse_workers, default=None, help="1, N or 'ray'")
+    parser.add_argument(
+        "--random", type=int_in(0, 100), default=0, help="open random scenarios (default 0)"
+    )
+    parser.add_argument(
+        "--workers", type=parse_workers, default=None, help="1 (default), N or 'ray'"
+    )
     parser.add_argument("--json", type=json_file, default=None, help="write the results")
     args = parser.parse_args(argv)
 
@@ -149,21 +161,10 @@ def main(argv=None) -> int:
             f"cec {c.mean:.2f} ± {row['cec_ci']:.2f} ({hits_cec} coll.), ratio {row['ratio']:.3f}",
             file=sys.stderr,
         )
-    columns = [
-        ("scenario", "scenario"),
-        ("solve_s", "solve s"),
-        ("peak_mb", "peak MB"),
-        ("gpi_error_trans", "GPI error_trans"),
-        ("cec_error_trans", "CEC error_trans"),
-        ("ratio", "GPI / CEC"),
-        ("gpi_runs_with_collision", "GPI runs with collision"),
-        ("gpi_worst_clearance", "GPI worst clearance m"),
-    ]
-    print(_table(rows, columns))
+    print(_table(rows, COLUMNS))
     if args.json is not None:
         meta = {
-            "machine": platform.processor() or platform.machine(),
-            "python": platform.python_version(),
+            "machine": machine(),
             "seeds": args.seeds,
             "peak_rss_parent_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         }

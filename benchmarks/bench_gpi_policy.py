@@ -46,7 +46,7 @@ from sim.lab.evaluation import jsonable, table
 from sim.lab.statistics import MetricStats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import results_json, write_json
+from _common import machine, results_json, write_json
 from bench_cec import quality_scenarios
 
 #: The default of ``--seeds`` and ``--other-seeds``.
@@ -259,7 +259,9 @@ def main(argv: list[str] | None = None) -> int:
         print()
         print(_table(rows))
         out = {"ablation": rows}
-    write_json(path, out)
+    # the course, or each scenario's rows name theirs
+    where = {"scenario": "course"} if not args.scenarios else {}
+    write_json(path, {**where, "machine": machine(), **out})
     print(f"wrote {path}")
     return 0
 

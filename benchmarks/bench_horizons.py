@@ -18,7 +18,6 @@ built-ins at 15, 25, 40 (the 58 rows of that file, 580 runs at 10 seeds).
 from __future__ import annotations
 
 import functools
-import platform
 import sys
 from pathlib import Path
 
@@ -32,11 +31,12 @@ from sim.lab.cli import (
     output_file,
     parse_scenario,
     parse_workers,
+    refuse_repeated,
     run_main,
 )
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import publish, results_json
+from _common import machine, publish, results_json
 
 #: The default rows: (scenario, horizons).
 DEFAULT_ROWS = tuple((f"random-{i}", (5, 15, 25, 40)) for i in range(60, 70)) + tuple(
@@ -139,11 +139,11 @@ def main(argv: list[str] | None = None) -> int:
         help="JSON output (results/stall-horizons-unseen.json)",
     )
     args = parser.parse_args(argv)
+    refuse_repeated(parser, args, ["--scenarios", "--horizons"])
     out = results_json(args.out, "stall-horizons-unseen.json")
     pairs = _rows(args.scenarios, args.horizons)
     rows = [measure(name, horizon, args.seeds, args.workers) for name, horizon in pairs]
-    machine = {"machine": platform.node() or "unknown", "python": platform.python_version()}
-    return publish(out, markdown(rows), rows, machine, seeds=args.seeds, seed_start=SEED_START)
+    return publish(out, markdown(rows), rows, machine(), seeds=args.seeds, seed_start=SEED_START)
 
 
 if __name__ == "__main__":

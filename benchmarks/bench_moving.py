@@ -19,7 +19,6 @@ Not a test: absolute times depend on the machine and its load.
 
 from __future__ import annotations
 
-import platform
 import sys
 import time
 from pathlib import Path
@@ -31,7 +30,7 @@ from sim.lab.cli import ArgumentParser, add_run_options, int_in, output_file, ru
 from sim.lab.evaluation import table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import publish, results_json
+from _common import machine, publish, results_json
 
 #: The built-ins with moving obstacles.
 SCENARIOS = ("crossing", "oncoming", "patrol")
@@ -150,8 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     out = results_json(args.out, "moving.json")
     rows = {name: measure(name, args.seeds, args.steps, args.repeat) for name in SCENARIOS}
     text = markdown(rows)
-    machine = {"machine": "2-core shared VM", "python": platform.python_version()}
-    return publish(out, text, rows, machine, seeds=args.seeds, steps=args.steps, repeat=args.repeat)
+    return publish(
+        out, text, rows, machine(), seeds=args.seeds, steps=args.steps, repeat=args.repeat
+    )
 
 
 if __name__ == "__main__":

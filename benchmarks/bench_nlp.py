@@ -154,7 +154,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     add_run_options(parser, seeds=10)
     parser.add_argument(
-        "--out", type=json_file, default=str(RESULTS / "nlp.json"), help="JSON output"
+        "--out",
+        type=json_file,
+        default=str(RESULTS / "nlp.json"),
+        help="JSON output (default benchmarks/results/nlp.json)",
     )
     add_scenario_argument(parser)
     args = parser.parse_args(argv)

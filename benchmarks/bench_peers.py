@@ -326,7 +326,10 @@ def main(argv: list[str] | None = None) -> int:
         help=f"do-mpc's clearance (m), in [0, {MAX_MARGIN:g}]",
     )
     parser.add_argument(
-        "--out", type=json_file, default=str(RESULTS / "peers.json"), help="JSON output"
+        "--out",
+        type=json_file,
+        default=str(RESULTS / "peers.json"),
+        help="JSON output (default benchmarks/results/peers.json)",
     )
     args = parser.parse_args(argv)
     try:

@@ -75,13 +75,14 @@ from sim.lab.cli import (
     parse_workers,
     plot_file,
     read_input_file,
+    refuse_unused,
     run_main,
 )
 from sim.lab.evaluation import table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import write_json
+from _common import defaults, write_json
 from _fatrop_cec import FatropCEC, fatrop_available
 
 HORIZONS = (9, 15, 25, 35)
@@ -469,6 +470,32 @@ def cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
+def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse what the run cannot do or would not use (:func:`sim.lab.cli.refuse_unused`),
+    then fill in the defaults of the options refused when not used."""
+    if not args.builtins and args.random == 0:
+        parser.error("argument --random: no scenario to run (--builtins none and --random 0)")
+    if args.random == 0:
+        refuse_unused(
+            parser, args, ("--random-start", "--random-options"), "not used with --random 0"
+        )
+    if "fatrop" not in args.controllers:
+        refuse_unused(parser, args, ("--fatrop-seeds",), "only used when --controllers has fatrop")
+    if "default" not in args.controllers:
+        why = "it sets the 'default' controller, which --controllers does not run"
+        refuse_unused(parser, args, ("--settings",), why)
+    if args.reuse is not None and set(args.controllers) == set(CONTROLLERS):
+        parser.error(
+            "argument --reuse: --controllers runs every controller, so no row can be reused; "
+            "give --controllers the ones to run again"
+        )
+    if args.fatrop_seeds is not None and args.fatrop_seeds > args.seeds:
+        parser.error(
+            f"argument --fatrop-seeds: must be <= --seeds {args.seeds}, got {args.fatrop_seeds}"
+        )
+    defaults(args, random_start=0, random_options={}, settings={})
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -481,12 +508,12 @@ def main(argv: list[str] | None = None) -> int:
         "--random", type=int_in(0, 10_000), default=30, help="random scenarios (default 30)"
     )
     parser.add_argument(
-        "--random-start", type=int_in(0, 2**62), default=0, help="first random seed (default 0)"
+        "--random-start", type=int_in(0, 2**62), default=None, help="first random seed (default 0)"
     )
     parser.add_argument(
         "--random-options",
         type=parse_random_options,
-        default={},
+        default=None,
         help="KEY=VALUE,... options of sim.random_scenario for the --random scenarios "
         f"({', '.join(RANDOM_OPTIONS)}; JSON values), e.g. obstacles=6,noise_scale=2: a "
         "family of scenarios a user could bring (default: none, each drawn)",
@@ -507,7 +534,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--settings",
         type=parse_settings,
-        default={},
+        default=None,
         help="KEY=VALUE,... mpc.CECSettings fields (JSON values) of the 'default' "
         "controller: a candidate default measured against the others (default: none)",
     )
@@ -526,12 +553,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--markdown", type=markdown_file, help="write the tables (.md)")
     parser.add_argument("--figure", type=plot_file, help="write the heat map (.png, .pdf, ...)")
     args = parser.parse_args(argv)
-    if not args.builtins and args.random == 0:
-        parser.error("argument --random: no scenario to run (--builtins none and --random 0)")
-    if args.fatrop_seeds is not None and args.fatrop_seeds > args.seeds:
-        parser.error(
-            f"argument --fatrop-seeds: must be <= --seeds {args.seeds}, got {args.fatrop_seeds}"
-        )
+    check_options(parser, args)
     fatrop_seeds = args.seeds if args.fatrop_seeds is None else args.fatrop_seeds
     with blame("--random-options", ",".join(f"{k}={v}" for k, v in args.random_options.items())):
         # drawn up front: options that no seed of the range can draw fail before any run

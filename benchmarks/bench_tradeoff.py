@@ -16,7 +16,6 @@ Not a test: 1,000 runs per setting take about 1.5 min on 2 cores.
 
 from __future__ import annotations
 
-import platform
 import sys
 from functools import partial
 from pathlib import Path
@@ -40,7 +39,7 @@ from sim.lab.cli import (
 from sim.lab.evaluation import table as markdown
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, write_json
+from _common import RESULTS, machine, write_json
 from bench_cec import risk_spent
 
 #: (label, CECSettings overrides): the run budgets, then the fixed back-offs.
@@ -164,10 +163,17 @@ def figure(rows: list[dict], path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--runs", type=int_in(2, MAX_SEEDS), default=1000, help="seeds per setting, >= 2"
+        "--runs",
+        type=int_in(2, MAX_SEEDS),
+        default=1000,
+        help="seeds per setting, >= 2 (default 1000)",
     )
-    parser.add_argument("--seed-start", type=parse_seed, default=200000, help="first seed")
-    parser.add_argument("--workers", type=parse_workers, default=2, help="processes or 'ray'")
+    parser.add_argument(
+        "--seed-start", type=parse_seed, default=200000, help="first seed (default 200000)"
+    )
+    parser.add_argument(
+        "--workers", type=parse_workers, default=2, help="processes or 'ray' (default 2)"
+    )
     parser.add_argument(
         "--out",
         type=json_file,
@@ -175,7 +181,10 @@ def main(argv: list[str] | None = None) -> int:
         help="JSON output (default benchmarks/results/tradeoff.json), checked before the runs",
     )
     parser.add_argument(
-        "--figure", type=output_file(["png", "pdf", "svg"]), default=None, help="the figure"
+        "--figure",
+        type=output_file(["png", "pdf", "svg"]),
+        default=None,
+        help="write the figure (.png, .pdf, .svg; default: none)",
     )
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
@@ -204,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     payload = {
         "scenario": scenario.name,
         "seeds": [seeds.start, seeds.stop - 1],
-        "machine": {"python": platform.python_version(), "platform": platform.platform()},
+        "machine": machine(),
         "rows": rows,
         "table": text,
     }

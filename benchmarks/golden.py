@@ -32,6 +32,7 @@ from sim.lab.cli import (
     one_line,
     output_file,
     read_input_file,
+    refuse_repeated,
     run_main,
     scenario_name,
 )
@@ -130,11 +131,20 @@ def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=output_file(["npz"]), help="save the runs (.npz)")
     parser.add_argument("--compare", type=_existing_npz, help="a .npz saved before")
-    parser.add_argument("--seeds", type=int_in(1, 100), default=len(SEEDS), help="seeds 0..N-1")
     parser.add_argument(
-        "--scenario", type=scenario_name, action="append", help="only this built-in (repeatable)"
+        "--seeds",
+        type=int_in(1, 100),
+        default=len(SEEDS),
+        help=f"seeds 0..N-1 (default {len(SEEDS)})",
+    )
+    parser.add_argument(
+        "--scenario",
+        type=scenario_name,
+        action="append",
+        help="only this built-in (repeatable; default: every built-in)",
     )
     args = parser.parse_args(argv)
+    refuse_repeated(parser, args, ["--scenario"])
     if args.out is None and args.compare is None:
         parser.error("give --out, --compare or both")
     if args.out is not None and args.compare is not None and same_file(args.out, args.compare):

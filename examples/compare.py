@@ -39,7 +39,7 @@ from sim.lab.cli import (
     description,
     int_in,
     one_line,
-    output_dir,
+    output_dir_for,
     refuse_unused,
     run_main,
     scenario_from_args,
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         f"default: {','.join(CONTROLLERS)})",
     )
     add_run_options(parser, seeds=20)
-    parser.add_argument("--out", type=output_dir, required=True, help="output folder")
+    parser.add_argument("--out", type=output_dir_for(OUTPUTS), required=True, help="output folder")
     add_policy_options(parser)
     parser.add_argument(
         "--cvxpy-seeds",

@@ -48,7 +48,7 @@ from sim.lab.cli import (
     add_steps_option,
     blame,
     controller_name,
-    output_dir,
+    output_dir_for,
     parse_float,
     parse_int,
     parse_workers,
@@ -245,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     add_seeds_option(parser, 10, "noise seeds 0..N-1 (default 10)")
     add_steps_option(parser)
     parser.add_argument("--workers", type=parse_workers, default=None, help="1, an int, or 'ray'")
-    parser.add_argument("--out", type=output_dir, required=True, help="output folder")
+    parser.add_argument("--out", type=output_dir_for(OUTPUTS), required=True, help="output folder")
     add_scenario_argument(parser)
     args = parser.parse_args(argv)
     cls = controller_class(args.controller)

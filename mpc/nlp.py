@@ -18,8 +18,12 @@ when an :class:`NLP` is built, not when this module is imported.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -39,6 +43,41 @@ __all__ = ["NLP", "NLPPlan", "NLPSettings"]
 
 _INSTALL_HINT = "pip install safe-tracking[nlp]"
 _SUCCESS = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
+
+
+@contextlib.contextmanager
+def _keep_interrupts() -> Iterator[None]:
+    """Raise :class:`KeyboardInterrupt` after the block when a SIGINT (Ctrl-C) came in it.
+
+    CasADi runs Python's SIGINT handler while IPOPT iterates and takes the
+    ``KeyboardInterrupt`` it raises for a failed solve (its status
+    ``NonIpopt_Exception_Thrown``, or an error of its own): the run would go on. The
+    handler in force is wrapped for the block to note the signal (in the main thread, when
+    it is a Python function: one the program ignores or leaves to the system is left alone).
+    """
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or not callable(previous):
+        yield
+        return
+    seen: list[int] = []
+
+    def note(signum: int, frame: Any) -> Any:
+        seen.append(signum)
+        return previous(signum, frame)
+
+    signal.signal(signal.SIGINT, note)
+    try:
+        yield
+    except Exception:  # CasADi raising its own error for the interrupt
+        if seen:
+            raise KeyboardInterrupt from None
+        raise
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if seen:
+        raise KeyboardInterrupt
+
+
 # How far inside its current clearance a constraint is relaxed when noise has pushed the
 # robot into the margin (so that the problem stays feasible), in metres.
 _RELAX = 1e-3
@@ -519,14 +558,15 @@ class NLP:
         w0 = self.initial_guess(x, refs)
         t0 = time.perf_counter()
         try:  # a CasADi or IPOPT exception is a failed solve, like a non-convergence
-            sol = self.nlpsol(
-                x0=w0,
-                p=np.concatenate([x, refs.ravel()]),
-                lbx=lbx,
-                ubx=ubx,
-                lbg=lbg,
-                ubg=self._ubg,
-            )
+            with _keep_interrupts():  # but not Ctrl-C, which CasADi takes for one
+                sol = self.nlpsol(
+                    x0=w0,
+                    p=np.concatenate([x, refs.ravel()]),
+                    lbx=lbx,
+                    ubx=ubx,
+                    lbg=lbg,
+                    ubg=self._ubg,
+                )
             st = self.nlpsol.stats()
             status = str(st.get("return_status", "unknown"))
             iterations = int(st.get("iter_count", 0))

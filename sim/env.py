@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -156,7 +156,8 @@ class TrackingEnv(gym.Env):
         :data:`~sim.obstacles.MAX_MOVING_OBSTACLES`]; the scenario's number of moving
         obstacles by default (0 for a static scenario: its observation is unchanged).
     render_mode : None or "rgb_array"
-        "rgb_array": :meth:`render` returns an image of the scene and the path so far.
+        "rgb_array": :meth:`render` returns an image of the scene and the path so far,
+        one frame a step: ``metadata["render_fps"]`` is ``1 / scenario.dt`` (at most 10^6).
 
     Raises
     ------
@@ -169,7 +170,7 @@ class TrackingEnv(gym.Env):
         ``render_mode``, or a reference that is not finite at a step observed.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 2}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 2}  # noqa: RUF012
 
     def __init__(
         self,
@@ -198,6 +199,9 @@ class TrackingEnv(gym.Env):
         ):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
+        # A frame a step in real time (Gymnasium's video recorders play at render_fps).
+        fps = 1.0 / self.scenario.dt
+        self.metadata = {**type(self).metadata, "render_fps": fps if fps < 1e6 else 1e6}
         n_moving = len(self.scenario.moving_obstacles)
         self.moving_observed = (
             n_moving
@@ -220,6 +224,13 @@ class TrackingEnv(gym.Env):
         self._noise = np.zeros((sc.steps, 3))
         self._k = 0
         self._states = np.empty((sc.steps + 1, 3))
+        self._states[0] = sc.x0[0], sc.x0[1], wrap_angle(sc.x0[2])  # render() before reset()
+        # Per step k = 1 ... steps: the position and heading errors to r_k (the tracking
+        # errors) and to r_{k-1} (the course errors), whether x_k collides; the clearance
+        # of x_k from k = 0. Kept as the episode goes, so that info costs O(1) a step.
+        self._errors = np.zeros((4, sc.steps + 1))
+        self._collided = np.zeros(sc.steps + 1, dtype=bool)
+        self._clearances = np.zeros(sc.steps + 1)
         self._clipped = 0
         self._done = True
 
@@ -267,6 +278,7 @@ class TrackingEnv(gym.Env):
         self._k = 0
         self._states[0] = sc.x0
         self._states[0, 2] = wrap_angle(sc.x0[2])
+        self._record(0)
         self._clipped = 0
         self._done = False
         return self._observation(), self._info()
@@ -300,7 +312,8 @@ class TrackingEnv(gym.Env):
         e = x[:2] - ref[:2]
         e_theta = float(wrap_angle(x[2] - ref[2]))
         cost = float(e @ self.Q @ e + self.q * e_theta**2 + u_clipped @ self.R @ u_clipped)
-        collided = bool(self._in_collision(x[:2], k + 1))
+        self._record(k + 1)
+        collided = bool(self._collided[k + 1])
         reward = -cost - (self.collision_penalty if collided else 0.0)
         terminated = collided
         truncated = not terminated and self._k >= sc.steps
@@ -432,32 +445,43 @@ class TrackingEnv(gym.Env):
             return np.concatenate([x, rel_all])
         return np.concatenate([x, rel_all, self._moving_observation(x)])
 
+    def _record(self, k: int) -> None:
+        """Store the errors, the collision and the clearance of the state of step ``k``.
+
+        Each is what :class:`sim.Result` computes for that step (the same operations on the
+        same numbers, one row at a time), so the sums in :meth:`_info` are its metrics.
+        """
+        sc = self.scenario
+        x = self._states[k : k + 1]
+        steps = np.array([k])
+        if sc.moving_obstacles:
+            self._clearances[k] = sc.clearance(x[:, :2], k=steps)[0]
+        else:
+            self._clearances[k] = sc.clearance(x[:, :2])[0]
+        if k == 0:
+            return
+        ref, previous = self._refs[k : k + 1], self._refs[k - 1 : k]
+        self._errors[0, k] = np.linalg.norm(x[:, :2] - ref[:, :2], axis=1)[0]
+        self._errors[1, k] = np.abs(wrap_angle(x[:, 2] - ref[:, 2]))[0]
+        self._errors[2, k] = np.linalg.norm(x[:, :2] - previous[:, :2], axis=1)[0]
+        self._errors[3, k] = np.abs(wrap_angle(x[:, 2] - previous[:, 2]))[0]
+        self._collided[k] = self._in_collision(x[:, :2], steps)[0]
+
     def _info(self) -> dict[str, Any]:
         k = self._k
-        states = self._states[: k + 1]
-        refs = self._refs[: k + 1]
-        pos_err = np.linalg.norm(states[1:, :2] - refs[1:, :2], axis=1)
-        rot_err = np.abs(wrap_angle(states[1:, 2] - refs[1:, 2]))
-        course_pos = np.linalg.norm(states[1:, :2] - refs[:-1, :2], axis=1)
-        course_rot = np.abs(wrap_angle(states[1:, 2] - refs[:-1, 2]))
-        sc = self.scenario
-        steps = np.arange(k + 1)
-        if sc.moving_obstacles:
-            clearances = sc.clearance(states[:, :2], k=steps)
-        else:
-            clearances = sc.clearance(states[:, :2])
+        errors = self._errors[:, 1 : k + 1]
         return {
             "step": k,
-            "error_trans": float(pos_err.sum()),
-            "error_rot": float(rot_err.sum()),
-            "course_error_trans": float(course_pos.sum()),
-            "course_error_rot": float(course_rot.sum()),
-            "collisions": int(np.count_nonzero(self._in_collision(states[1:, :2], steps[1:]))),
-            "min_clearance": float(clearances[1:].min()) if k > 0 else float("inf"),
-            "clearance": float(clearances[-1]),
+            "error_trans": float(errors[0].sum()),
+            "error_rot": float(errors[1].sum()),
+            "course_error_trans": float(errors[2].sum()),
+            "course_error_rot": float(errors[3].sum()),
+            "collisions": int(np.count_nonzero(self._collided[1 : k + 1])),
+            "min_clearance": float(self._clearances[1 : k + 1].min()) if k > 0 else float("inf"),
+            "clearance": float(self._clearances[k]),
             "clipped": int(self._clipped),
-            "state": states[-1].copy(),
-            "reference": refs[-1].copy(),
+            "state": self._states[k].copy(),
+            "reference": self._refs[k].copy(),
             "cost": 0.0,
         }
 

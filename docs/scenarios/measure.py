@@ -21,12 +21,17 @@ from sim.lab.cli import (
     MAX_SEEDS,
     ArgumentParser,
     int_in,
-    output_dir,
+    output_dir_for,
     parse_scenario,
     parse_workers,
+    refuse_repeated,
     run_main,
 )
+from sim.lab.evaluation import jsonable
 from sim.lab.evaluation import table as markdown
+
+#: The files written in ``--out``.
+OUTPUTS = ("results.md", "results.json")
 
 
 def measure(names: list[str], seeds: int, workers) -> dict[str, sim.Evaluation]:
@@ -87,20 +92,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=parse_workers, default=None, help="1, an int, 'ray'")
     parser.add_argument(
         "--out",
-        type=output_dir,
+        type=output_dir_for(OUTPUTS),
         default=str(Path(__file__).parent),
         help="output folder (created if missing; default: this script's folder)",
     )
     args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    refuse_repeated(parser, args, ["names"])
     evaluations = measure(args.names or sim.list_scenarios(), args.seeds, args.workers)
     text = table(evaluations)
     machine = f"{platform.node()}, Python {platform.python_version()}, workers={args.workers or 1}"
     print(text)
     print(machine)
+    args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.md").write_text(text + "\n\n" + machine + "\n")
     payload = {"machine": machine, "evaluations": {n: e.to_dict() for n, e in evaluations.items()}}
-    (args.out / "results.json").write_text(json.dumps(payload, indent=1) + "\n")
+    (args.out / "results.json").write_text(
+        json.dumps(jsonable(payload), indent=1, allow_nan=False) + "\n"
+    )
     print(f"wrote {args.out / 'results.md'} and results.json", file=sys.stderr)
     return 0
 

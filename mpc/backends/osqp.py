@@ -8,6 +8,7 @@ through ``solver_options``, every key checked against :data:`OSQP_OPTIONS` first
 from __future__ import annotations
 
 import math
+import signal
 import time
 from types import MappingProxyType
 from typing import Any
@@ -182,6 +183,10 @@ class OSQPBackend(Backend):
         self.settings = {**OSQP_SETTINGS, **settings}
         self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
         self._inaccurate = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+        # OSQP catches SIGINT (Ctrl-C) while it solves and returns this status: the
+        # interrupt is then raised here, not taken for a failed QP (unless the program
+        # ignores SIGINT: then it is the failed QP OSQP reports)
+        self._sigint = int(getattr(osqp.SolverStatus, "OSQP_SIGINT", -1))
         # OSQP's bound for "infinite", which its Python wrapper clips l and u to
         self._infinity = float(osqp.constant("OSQP_INFTY"))
         self._setup(qp)
@@ -281,6 +286,8 @@ class OSQPBackend(Backend):
         finite = bool(np.isfinite(primal).all()) and bool(np.isfinite(dual).all())
         self._broken = not finite
         status = int(info.status_val)
+        if status == self._sigint and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+            raise KeyboardInterrupt("OSQP was interrupted (SIGINT)")
         return QPResult(
             primal=primal,
             dual=dual,

@@ -72,6 +72,7 @@ __all__ = [
     "max_workers",
     "one_line",
     "output_dir",
+    "output_dir_for",
     "output_file",
     "parse_float",
     "parse_int",
@@ -84,6 +85,7 @@ __all__ = [
     "policy_file",
     "print_error",
     "read_input_file",
+    "refuse_repeated",
     "refuse_unused",
     "run_main",
     "scenario_from_args",
@@ -133,6 +135,22 @@ def refuse_unused(
         value = getattr(args, option.lstrip("-").replace("-", "_"))
         if value is not None and value is not False:
             parser.error(f"argument {option}: {why}")
+
+
+def refuse_repeated(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, options: Iterable[str]
+) -> None:
+    """Refuse the first of ``options`` (spelt as on the command line; a list of values, from
+    ``nargs`` or ``action="append"``) that names a value twice, which would be run twice or
+    overwrite its own row: ``parser.error`` (one ``error:`` line, exit 2)."""
+    for option in options:
+        seen: list[Any] = []
+        for value in getattr(args, option.lstrip("-").replace("-", "_")) or ():
+            if value in seen:
+                parser.error(
+                    f"argument {option}: values must be distinct, {value!r} is given twice"
+                )
+            seen.append(value)
 
 
 def one_line(exc: BaseException | str) -> str:
@@ -308,8 +326,8 @@ def check_output_file(path: str | os.PathLike, formats: Iterable[str], what: str
     ------
     ValueError
         If the path is empty or a folder, its extension is missing or not in ``formats``,
-        its folder does not exist or is not writable, or the file exists read-only or is
-        not a regular file (a FIFO, a device).
+        its folder does not exist or is not writable (a dangling link's target's folder
+        too), or the file exists read-only or is not a regular file (a FIFO, a device).
     """
     text = os.fspath(path)
     what = what or repr(text)
@@ -329,6 +347,7 @@ def check_output_file(path: str | os.PathLike, formats: Iterable[str], what: str
             f"{what}: .{suffix} is not a format that can be written; use one of {choices}"
         )
     check_folder(path.parent, what)
+    _check_link_target(path, what)
     if path.exists():
         mode = path.stat().st_mode
         if not stat.S_ISREG(mode):  # writing a FIFO blocks, a device is not a result
@@ -338,6 +357,14 @@ def check_output_file(path: str | os.PathLike, formats: Iterable[str], what: str
     return path
 
 
+def _check_link_target(path: Path, what: str) -> None:
+    """For a dangling link ``path`` (writing it creates its target), the check of
+    :func:`check_folder` on the target's folder."""
+    if path.is_symlink() and not path.exists():
+        target = Path(os.path.realpath(path))
+        check_folder(target.parent, f"{what} (a link to {str(target)!r})")
+
+
 def check_folder(folder: Path, what: str) -> None:
     """Raise ValueError unless ``folder`` exists, is a folder, and a file can be created in
     it (:func:`sim.validation.check_writable_folder`); ``what`` is the option's value,
@@ -345,8 +372,10 @@ def check_folder(folder: Path, what: str) -> None:
     check_writable_folder(folder, what)
 
 
-def check_output_dir(path: str | os.PathLike, what: str = "") -> Path:
-    """Check that ``path`` is a writable folder or can be created (its parents included)."""
+def check_output_dir(path: str | os.PathLike, what: str = "", files: Iterable[str] = ()) -> Path:
+    """Check that ``path`` is a writable folder or can be created (its parents included),
+    and that each of the ``files`` it already holds (names the script will write there) is
+    a writable regular file: not a folder, a FIFO (writing it would block) or a device."""
     text = os.fspath(path)
     what = what or repr(text)
     if not text.strip():
@@ -356,6 +385,15 @@ def check_output_dir(path: str | os.PathLike, what: str = "") -> Path:
         if not path.is_dir():
             raise ValueError(f"{what} exists and is not a folder")
         check_folder(path, what)
+        for name in files:
+            target = path / name
+            if target.exists():
+                mode = target.stat().st_mode
+                if not stat.S_ISREG(mode):
+                    kind = file_kind(mode)
+                    raise ValueError(f"{what}: {str(target)!r} exists and is {kind}, not a file")
+                if not os.access(target, os.W_OK):
+                    raise ValueError(f"{what}: {str(target)!r} exists and is not writable")
         return path
     ancestor = path.parent
     while not ancestor.exists() and ancestor != ancestor.parent:
@@ -431,6 +469,13 @@ json_file = output_file(("json",), "JSON file")
 output_dir = _as_type(lambda text: check_output_dir(text, repr(text)), "folder")
 
 
+def output_dir_for(files: Iterable[str]) -> Callable[[str], Path]:
+    """``--out FOLDER`` of a script that writes ``files`` there: :data:`output_dir`, and
+    each of them that exists must be a writable regular file (:func:`check_output_dir`)."""
+    files = tuple(files)
+    return _as_type(lambda text: check_output_dir(text, repr(text), files), "folder")
+
+
 def _check_policy_file(text: str) -> Path:
     """The policy file ``--policy-file text`` reads or writes: ``text`` if it ends in
     ``.npz``, else with ``.npz`` appended to a name without an extension
@@ -455,6 +500,7 @@ def _check_policy_file(text: str) -> Path:
         raise ValueError(f"{what} is a folder, not a policy file (.npz)")
     if not path.exists():
         check_folder(path.parent, what)  # it will be solved and saved there
+        _check_link_target(path, what)
         return path
     _check_regular(path, what)
     if not os.access(path, os.R_OK):

@@ -240,7 +240,9 @@ def evaluate(
         Label of the controller; the factory's name by default.
     metrics : mapping of str to callable, optional
         Extra per-run metrics ``fn(result) -> float``, computed in the workers and
-        aggregated like the built-in ones (picklable for processes and Ray).
+        aggregated like the built-in ones (picklable for processes and Ray). A value
+        that is not a finite number (nan, inf, a bool, a str) is a ``ValueError`` (or
+        ``TypeError``) naming the metric, the seed and the value.
     confidence : float
         Level of the confidence intervals, 0.95 by default.
 

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.lab.statistics import METRICS, MetricStats
+from sim.validation import WrongTypeError, check_path
 
 __all__ = ["Evaluation", "diagnostics_text", "jsonable", "markdown_table", "table", "write_csv"]
 
@@ -107,6 +108,13 @@ def jsonable(obj: Any) -> Any:
 
 def _from_json_value(obj: Any) -> Any:
     return math.nan if obj is None else obj
+
+
+#: The keys :meth:`Evaluation.from_dict` needs (``step_ms`` and ``diagnostics`` are optional).
+_REQUIRED_KEYS = (
+    "name", "scenario", "fingerprint", "seeds", "runs", "timing", "noise", "workers",
+    "wall_time_s", "confidence", "metric_names",
+)  # fmt: skip
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,7 +239,25 @@ class Evaluation:
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Evaluation:
-        """Rebuild an Evaluation from :meth:`to_dict` output (statistics are recomputed)."""
+        """Rebuild an Evaluation from :meth:`to_dict` output (statistics are recomputed).
+
+        Raises
+        ------
+        ValueError
+            If ``data`` is not a mapping (a :class:`~sim.validation.WrongTypeError`, also a
+            ``TypeError``) with every key :meth:`to_dict` writes but the optional
+            ``step_ms`` and ``diagnostics`` (the message names the missing ones).
+        """
+        if not isinstance(data, Mapping):
+            raise WrongTypeError(
+                f"data must be a dict written by Evaluation.to_dict, got {type(data).__name__}"
+            )
+        missing = [key for key in _REQUIRED_KEYS if key not in data]
+        if missing:
+            raise ValueError(
+                f"data is not an Evaluation.to_dict output: it has no {', '.join(missing)} "
+                f"(its keys: {', '.join(map(str, list(data)[:20]))})"
+            )
         runs = tuple({k: _from_json_value(v) for k, v in run.items()} for run in data["runs"])
         step_ms = data.get("step_ms")
         return cls(
@@ -252,14 +278,24 @@ class Evaluation:
 
     def to_json(self, path: str | os.PathLike, step_times: bool = False) -> Path:
         """Write :meth:`to_dict` as JSON to ``path``; returns the path."""
-        path = Path(path)
+        path = check_path(path)
         path.write_text(json.dumps(self.to_dict(step_times), indent=1) + "\n")
         return path
 
     @classmethod
     def from_json(cls, path: str | os.PathLike) -> Evaluation:
-        """Read an Evaluation written by :meth:`to_json`."""
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        """Read an Evaluation written by :meth:`to_json`.
+
+        Raises
+        ------
+        ValueError
+            Naming the file, if it is not JSON or not an Evaluation (:meth:`from_dict`).
+        """
+        path = check_path(path)
+        try:
+            return cls.from_dict(json.loads(path.read_text()))
+        except ValueError as exc:
+            raise ValueError(f"{str(path)!r}: {exc}") from None
 
     def to_csv(self, path: str | os.PathLike) -> Path:
         """Write the per-seed summaries as CSV (one row per seed, a ``controller`` column)."""
@@ -371,6 +407,13 @@ def write_csv(evaluations: Iterable[Evaluation], path: str | os.PathLike) -> Pat
 
     The columns are the union of the runs' keys in first-seen order (empty where a run
     lacks one).
+
+    Raises
+    ------
+    TypeError
+        If ``evaluations`` is not an iterable of Evaluations or ``path`` not a path.
+    ValueError
+        If ``evaluations`` is empty (nothing is written).
     """
     if isinstance(evaluations, Mapping):
         evaluations = list(evaluations.values())
@@ -381,7 +424,9 @@ def write_csv(evaluations: Iterable[Evaluation], path: str | os.PathLike) -> Pat
     for ev in evaluations:
         if not isinstance(ev, Evaluation):
             raise TypeError(f"evaluations must hold sim.Evaluation objects, got {ev!r}")
-    path = Path(path)
+    if not evaluations:  # as markdown_table: a CSV of no runs is a header alone
+        raise ValueError("evaluations must contain at least one Evaluation, got none")
+    path = check_path(path)
     rows = [{"controller": ev.name, **run} for ev in evaluations for run in ev.runs]
     columns = list(dict.fromkeys(["controller", *(key for row in rows for key in row)]))
     with path.open("w", newline="") as fh:

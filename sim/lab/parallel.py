@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import socket
 import threading
 import time
@@ -135,12 +136,16 @@ def is_ray_signal_handler(handler: object) -> bool:
 
 
 def exit_with_parent(parent_pid: int) -> None:
-    """Start a daemon thread that ends this process when ``parent_pid`` is no longer its parent.
+    """Start a daemon thread that ends this process when ``parent_pid`` is no longer its parent,
+    and ignore SIGINT here.
 
     A process pool's workers are not told when the parent is killed (SIGTERM, SIGKILL);
     they would run on, orphaned, using the CPU. Pass as ``initializer=exit_with_parent,
-    initargs=(os.getpid(),)``.
+    initargs=(os.getpid(),)``. Ctrl-C reaches every process of the terminal's group: the
+    parent stops the pool (:meth:`sim.lab.runner.Executor.close` terminates its workers),
+    so a worker ignores it rather than print its own traceback on the way out.
     """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def watch() -> None:
         while os.getppid() == parent_pid:

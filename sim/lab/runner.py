@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from sim.lab.parallel import exit_with_parent, init_ray
 from sim.scenario import Scenario
 from sim.simulate import Result, simulate
-from sim.validation import int_within
+from sim.validation import check_number, int_within
 
 __all__ = [
     "MAX_WORKERS",
@@ -74,7 +74,8 @@ class SeedRunner:
     scenario : Scenario
     noise : bool
     metrics : mapping of str to callable
-        Extra per-run metrics ``fn(result) -> float`` (for the default record).
+        Extra per-run metrics ``fn(result) -> float`` (for the default record): a finite
+        number, else a ``ValueError``/``TypeError`` naming the metric, the seed and the value.
     fresh : bool
         Build a fresh controller for every seed instead of one per :meth:`run`.
     record : callable, optional
@@ -114,7 +115,7 @@ class SeedRunner:
             return self.record(result, seed)
         summary = result.summary()
         for name, fn in self.metrics.items():
-            summary[name] = float(fn(result))
+            summary[name] = check_number(f"metric {name!r} (of seed {seed})", fn(result))
         return RunRecord(seed, summary, result.step_times * 1e3, result.info)
 
 

@@ -26,6 +26,12 @@ _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*\Z")
 _REGISTRY: dict[str, Callable[[], Scenario]] = {}
 
 
+def _shown(name: object) -> str:
+    """``repr(name)`` for a message, cut to 80 characters when it is longer than 100."""
+    text = repr(name)
+    return text if len(text) <= 100 else f"{text[:80]}... ({len(text)} characters)"
+
+
 def register_scenario(name: str, factory: Callable[[], Scenario]) -> None:
     """Register ``factory`` (called without arguments, returns a Scenario) as ``name``.
 
@@ -47,7 +53,7 @@ def register_scenario(name: str, factory: Callable[[], Scenario]) -> None:
     if not isinstance(name, str) or not _NAME.match(name) or name.lower().endswith(".toml"):
         raise ValueError(
             "scenario name must be letters, digits, '-', '_' or '.', starting with a letter "
-            f"or digit and not ending in '.toml', got {name!r}"
+            f"or digit and not ending in '.toml', got {_shown(name)}"
         )
     if name in _REGISTRY:
         raise ValueError(f"scenario {name!r} is already registered")
@@ -73,7 +79,8 @@ def describe_scenario(name: str) -> str:
     """
     if name not in _REGISTRY:
         raise ValueError(
-            f"name must be a registered scenario ({', '.join(list_scenarios())}), got {name!r}"
+            f"name must be a registered scenario ({', '.join(list_scenarios())}), "
+            f"got {_shown(name)}"
         )
     doc = (_REGISTRY[name].__doc__ or "").strip().splitlines()
     return doc[0] if doc else ""
@@ -121,14 +128,14 @@ def make_scenario(name: str | os.PathLike, /, **overrides) -> Scenario:
         scenario = load_scenario(name)
     else:
         if not isinstance(name, str):
-            raise TypeError(f"scenario name must be a str or a path, got {name!r}")
+            raise TypeError(f"scenario name must be a str or a path, got {_shown(name)}")
         factory = _REGISTRY.get(name)
         random_options = parse_random_name(name) if factory is None else None
         if random_options is not None:
             factory = lambda: random_scenario(**random_options)  # noqa: E731
         if factory is None:
             raise ValueError(
-                f"unknown scenario {name!r}; registered: {', '.join(list_scenarios())} "
+                f"unknown scenario {_shown(name)}; registered: {', '.join(list_scenarios())} "
                 "(or random-SEED[-open|-closed][-noise1x|-noise2x], or give the path of a "
                 ".toml scenario file)"
             )
