@@ -4,8 +4,11 @@ pytest puts this folder on ``sys.path``)."""
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 from types import ModuleType
+
+import pytest
 
 from sim.lab.cli import run_main
 
@@ -44,3 +47,8 @@ def one_error(code: int, out: str, err: str, *names: str) -> str:
     for name in names:
         assert name in lines[0], (name, lines[0])
     return lines[0]
+
+
+def strict_json(text: str):
+    """``json.loads`` that fails on the NaN and Infinity tokens (not JSON, RFC 8259)."""
+    return json.loads(text, parse_constant=lambda token: pytest.fail(f"{token} in the JSON"))

@@ -46,6 +46,18 @@ def nothing_run(monkeypatch):
 
 
 @pytest.fixture
+def nothing_spawned(monkeypatch, nothing_run):
+    """:func:`nothing_run`, and no child process either (``subprocess.run``: the benchmark
+    scripts that run their measurements in a child)."""
+    import subprocess
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a child process started before the options were checked")
+
+    monkeypatch.setattr(subprocess, "run", refuse)
+
+
+@pytest.fixture
 def isolated_cache(tmp_path, monkeypatch):
     """The user cache folder in ``tmp_path / "user-cache"`` (yielded),
     ``$SAFE_TRACKING_CACHE_DIR`` unset, and an empty working directory that must stay
@@ -72,3 +84,23 @@ def pytest_collection_modifyitems(config, items):
             for item in items:
                 if marker in item.keywords:
                     item.add_marker(skip)
+
+
+def _example_fixture(name: str):
+    """A module-scoped fixture: ``examples/NAME.py`` loaded as a module (``_scripts``)."""
+
+    @pytest.fixture(scope="module")
+    def example():
+        from _scripts import load_example
+
+        return load_example(name)
+
+    example.__name__ = name
+    return example
+
+
+#: The example scripts, loaded once a test module (for the tests that call their ``main``).
+track = _example_fixture("track")
+compare = _example_fixture("compare")
+sweep = _example_fixture("sweep")
+certify = _example_fixture("certify")

@@ -14,31 +14,11 @@ import shutil
 from pathlib import Path
 
 import pytest
-from _scripts import load_example, one_error, run_script
+from _scripts import one_error, run_script
 
 import sim
 import sim.lab.cli as cli
 import sim.lab.controllers as catalogue
-
-
-@pytest.fixture(scope="module")
-def track():
-    return load_example("track")
-
-
-@pytest.fixture(scope="module")
-def compare():
-    return load_example("compare")
-
-
-@pytest.fixture(scope="module")
-def sweep():
-    return load_example("sweep")
-
-
-@pytest.fixture(scope="module")
-def certify():
-    return load_example("certify")
 
 
 # ------------------------------------------------------------------ integers (item 16)

@@ -20,7 +20,7 @@ from types import ModuleType
 
 import numpy as np
 import pytest
-from _scripts import one_error, run_script
+from _scripts import one_error, run_script, strict_json
 
 import sim
 import sim.lab.cli as cli
@@ -36,23 +36,6 @@ def load_bench(name: str) -> ModuleType:
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-def strict_json(text: str):
-    """``json.loads`` that fails on the NaN and Infinity tokens (not JSON, RFC 8259)."""
-    return json.loads(text, parse_constant=lambda token: pytest.fail(f"{token} in the JSON"))
-
-
-@pytest.fixture
-def nothing_spawned(monkeypatch):
-    """Make a child process or a closed loop fail loudly: a refusal must come before."""
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("something ran before the options were checked")
-
-    monkeypatch.setattr(subprocess, "run", refuse)
-    for name in ("simulate", "evaluate", "evaluate_many", "certify"):
-        monkeypatch.setattr(sim, name, refuse)
 
 
 @pytest.fixture(scope="module")

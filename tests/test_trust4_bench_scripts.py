@@ -19,7 +19,7 @@ from types import ModuleType
 
 import numpy as np
 import pytest
-from _scripts import one_error, run_script
+from _scripts import one_error, run_script, strict_json
 
 import sim
 
@@ -39,23 +39,6 @@ def load(path: Path) -> ModuleType:
 
 def bench(name: str) -> ModuleType:
     return load(BENCHMARKS / f"{name}.py")
-
-
-def strict_json(text: str):
-    """``json.loads`` that fails on the NaN and Infinity tokens (not JSON)."""
-    return json.loads(text, parse_constant=lambda token: pytest.fail(f"{token} in the JSON"))
-
-
-@pytest.fixture
-def nothing_computed(monkeypatch):
-    """Make a child process or a closed loop fail loudly: a refusal must come before."""
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("something ran before the options were checked")
-
-    monkeypatch.setattr(subprocess, "run", refuse)
-    for name in ("simulate", "evaluate", "evaluate_many", "certify"):
-        monkeypatch.setattr(sim, name, refuse)
 
 
 def _env() -> dict[str, str]:
@@ -78,9 +61,7 @@ def _env() -> dict[str, str]:
         (["--no-compare", "--memory-gb", "6"], ["--memory-gb", "--no-compare"]),
     ],
 )
-def test_bench_gpi_refuses_options_its_mode_ignores(
-    tmp_path, capsys, nothing_computed, args, names
-):
+def test_bench_gpi_refuses_options_its_mode_ignores(tmp_path, capsys, nothing_spawned, args, names):
     module = bench("bench_gpi")
     argv = ["--grids", "micro", *args, "--json", str(tmp_path / "g.json")]
     one_error(*run_script(module, argv, capsys), *names)
@@ -97,7 +78,7 @@ def test_bench_gpi_refuses_options_its_mode_ignores(
     ],
 )
 def test_bench_quality_refuses_options_the_run_ignores(
-    tmp_path, capsys, nothing_computed, args, names
+    tmp_path, capsys, nothing_spawned, args, names
 ):
     module = bench("bench_quality")
     argv = ["--builtins", "circle", *args, "--json", str(tmp_path / "q.json")]
@@ -105,7 +86,7 @@ def test_bench_quality_refuses_options_the_run_ignores(
     assert list(tmp_path.iterdir()) == []
 
 
-def test_bench_quality_refuses_reuse_when_every_controller_runs(tmp_path, capsys, nothing_computed):
+def test_bench_quality_refuses_reuse_when_every_controller_runs(tmp_path, capsys, nothing_spawned):
     earlier = tmp_path / "earlier.json"
     earlier.write_text(json.dumps({"scenarios": {}}))
     module = bench("bench_quality")
@@ -130,7 +111,7 @@ def test_bench_quality_refuses_reuse_when_every_controller_runs(tmp_path, capsys
     ],
 )
 def test_a_value_given_twice_is_refused(
-    tmp_path, capsys, monkeypatch, nothing_computed, script, args, option
+    tmp_path, capsys, monkeypatch, nothing_spawned, script, args, option
 ):
     """It would be run twice (a table row twice) or overwrite its own row (a dict)."""
     module = load(MEASURE) if script == "measure" else bench(script)
@@ -153,7 +134,7 @@ def test_every_option_of_every_script_has_a_help_text(capsys):
 
 
 # ------------------------------------------------------------------ outputs
-def test_measure_checks_the_files_it_writes_before_running(tmp_path, capsys, nothing_computed):
+def test_measure_checks_the_files_it_writes_before_running(tmp_path, capsys, nothing_spawned):
     out = tmp_path / "out"
     (out / "results.json").mkdir(parents=True)
     argv = ["circle", "--seeds", "1", "--out", str(out)]
@@ -182,7 +163,7 @@ def test_measure_creates_its_folder_only_when_it_writes(tmp_path, capsys, monkey
     ],
 )
 def test_a_dangling_link_as_output_is_refused_before_running(
-    tmp_path, capsys, nothing_computed, script, option, name
+    tmp_path, capsys, nothing_spawned, script, option, name
 ):
     """Writing through the link would fail once the runs are done (its target's folder is
     missing)."""

@@ -28,7 +28,7 @@ from functools import partial
 
 import numpy as np
 import pytest
-from _scripts import load_example, one_error, run_script
+from _scripts import one_error, run_script
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -38,16 +38,6 @@ from sim.scenarios.registry import describe_scenario
 
 gymnasium = pytest.importorskip("gymnasium")
 import sim.env  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def compare():
-    return load_example("compare")
-
-
-@pytest.fixture(scope="module")
-def sweep():
-    return load_example("sweep")
 
 
 # ------------------------------------------------------------------ the environment
