@@ -37,7 +37,7 @@ from sim.lab.cli import (
     refuse_repeated,
     run_main,
 )
-from sim.lab.evaluation import table
+from sim.lab.evaluation import mean_spread_cell, table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, publish, results_json
@@ -196,7 +196,7 @@ def quality_table(rows: dict) -> str:
         [
             name,
             r["runs"],
-            *(f"{r[m]['mean']:.2f} ± {r[m]['std']:.2f}" for m in METRICS),
+            *(mean_spread_cell(r[m]["mean"], r[m]["std"], 2) for m in METRICS),
             f"{r['collisions_total']} ({r['runs_with_collision']})",
             f"{r['min_clearance']:.3f}",
             f"{r['risk_bound_per_run']:.1e}",

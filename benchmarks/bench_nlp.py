@@ -25,6 +25,7 @@ ratio, measured in one run, is the figure to quote.
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import sys
@@ -113,8 +114,21 @@ def horizon_cost(cec, k: int, x: np.ndarray, controls: np.ndarray) -> tuple[floa
     return cost, violation
 
 
+#: The figures of :func:`open_loop_gap` besides the seed and the count of states compared.
+GAP_KEYS = (
+    "sqp_cost_mean", "nlp_cost_mean", "relative_gap_mean", "relative_gap_median",
+    "relative_gap_p95", "sqp_at_least_as_good_fraction", "sqp_max_backoff_violation_m",
+    "nlp_max_backoff_violation_m",
+)  # fmt: skip
+
+
 def open_loop_gap(scenario: sim.Scenario, seed: int) -> dict:
-    """Score SQP and matched-NLP plans made at the same states along one SQP run."""
+    """Score SQP and matched-NLP plans made at the same states along one SQP run.
+
+    The states where IPOPT failed are left out; if it failed at every one, nothing is
+    compared: ``steps_compared`` is 0, the figures of :data:`GAP_KEYS` are None (null in
+    the JSON) and ``note`` says why.
+    """
     import mpc
     from mpc.nlp import NLP
 
@@ -134,6 +148,9 @@ def open_loop_gap(scenario: sim.Scenario, seed: int) -> dict:
             j_nlp, v_nlp = horizon_cost(cec, k, x, nlp.plan.controls)
             rows.append((j_sqp, j_nlp, v_sqp, v_nlp))
         x = sim.step(x, scenario.clip_control(u), scenario.dt, w[k])
+    if not rows:
+        note = f"IPOPT failed at all {scenario.steps} steps: no plans to compare"
+        return {"seed": seed, "steps_compared": 0, **dict.fromkeys(GAP_KEYS), "note": note}
     arr = np.array(rows)
     rel = (arr[:, 0] - arr[:, 1]) / np.maximum(arr[:, 1], 1e-12)
     return {
@@ -150,7 +167,21 @@ def open_loop_gap(scenario: sim.Scenario, seed: int) -> dict:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
+def gap_line(gap: dict) -> str:
+    """The line of the open-loop gap (its ``note`` when no state could be compared)."""
+    if not gap["steps_compared"]:
+        return f"open-loop gap (seed {gap['seed']}): none, {gap['note']}"
+    return (
+        f"open-loop gap on {gap['steps_compared']} shared states (seed {gap['seed']}): mean "
+        f"{gap['relative_gap_mean']:+.2%}, median {gap['relative_gap_median']:+.2%}, "
+        f"p95 {gap['relative_gap_p95']:+.2%}; SQP max back-off violation "
+        f"{gap['sqp_max_backoff_violation_m']:.3f} m (soft), NLP "
+        f"{gap['nlp_max_backoff_violation_m']:.3f} m"
+    )
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The options, checked (the output file while parsing)."""
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     add_run_options(parser, seeds=10)
     parser.add_argument(
@@ -160,9 +191,12 @@ def main(argv: list[str] | None = None) -> int:
         help="JSON output (default benchmarks/results/nlp.json)",
     )
     add_scenario_argument(parser)
-    args = parser.parse_args(argv)
-    workers = args.workers
+    return parser.parse_args(argv)
 
+
+def import_controllers() -> tuple[type, type, type]:
+    """``mpc.CEC``, ``mpc.nlp.NLP`` and ``NLPSettings``; a :class:`UsageError` (one
+    ``error:`` line) when mpc or CasADi/IPOPT cannot be imported or built."""
     try:
         import mpc
 
@@ -172,11 +206,21 @@ def main(argv: list[str] | None = None) -> int:
         NLP(horizon=1)
     except (ImportError, AttributeError) as exc:
         raise UsageError(f"cannot run: {exc}") from None
+    return cec_cls, NLP, NLPSettings
 
+
+def run(args: argparse.Namespace) -> dict:
+    """The closed-loop evaluations of the three controllers and the open-loop gap.
+
+    Returns
+    -------
+    dict
+        ``scenario``, ``matched_settings`` (what ``nlp-matched`` is built with), ``evs``
+        (label to :class:`sim.Evaluation`), ``gap`` (:func:`open_loop_gap`) and ``wall``.
+    """
+    cec_cls, NLP, NLPSettings = import_controllers()
     scenario = scenario_from_args(args)
     cec = cec_cls(scenario)
-    # what NLP(scenario, settings=cec.settings) is built with, for the record
-    matched_settings = NLPSettings.from_cec(cec.settings)
     seed = dict(SEED_WEIGHTS, R=NLPSettings().R)
     costs = {
         "cost_cec_weights": partial(realised_cost, Q=cec.Q, q=cec.q, R=cec.R, heading="quadratic"),
@@ -192,21 +236,27 @@ def main(argv: list[str] | None = None) -> int:
     }
     t0 = time.perf_counter()
     evs = sim.evaluate_many(
-        factories, scenario, seeds=range(args.seeds), workers=workers, metrics=costs
+        factories, scenario, seeds=range(args.seeds), workers=args.workers, metrics=costs
     )
     gap = open_loop_gap(scenario, seed=0)
-    wall = time.perf_counter() - t0
+    return {
+        "scenario": scenario,
+        "matched_settings": NLPSettings.from_cec(cec.settings),
+        "evs": evs,
+        "gap": gap,
+        "wall": time.perf_counter() - t0,
+    }
 
-    machine = (
-        f"{platform.node()} ({platform.machine()}, {os.cpu_count()} CPUs, "
-        f"Python {platform.python_version()}), workers={workers or 1}, shared CPU"
-    )
-    print(sim.markdown_table(evs))
+
+TIMING_COLUMNS = (
+    "controller", "ms/step median", "p95", "p99", "ratio to sqp (median)", "ratio (p95)",
+    "cost, CEC weights", "cost, seed weights", "discounted, seed", "error_trans",
+)  # fmt: skip
+
+
+def summarise(evs: dict[str, sim.Evaluation]) -> tuple[list[list], dict]:
+    """The rows of the timing table and the JSON summary of each controller."""
     sqp = evs["sqp"]
-    columns = (
-        "controller", "ms/step median", "p95", "p99", "ratio to sqp (median)", "ratio (p95)",
-        "cost, CEC weights", "cost, seed weights", "discounted, seed", "error_trans",
-    )  # fmt: skip
     cells = []
     summary = {}
     for name, ev in evs.items():
@@ -235,33 +285,38 @@ def main(argv: list[str] | None = None) -> int:
             "ci95_half_width": {m: st.half_width for m, st in s.items()},
             "collision_rate": ev.collision_rate,
         }
-    print(table(cells, columns, "l" + "r" * (len(columns) - 1)))
+    return cells, summary
+
+
+def report(args: argparse.Namespace, done: dict) -> None:
+    """Print the tables and the gaps, and write the JSON to ``--out``."""
+    evs, gap, scenario, wall = done["evs"], done["gap"], done["scenario"], done["wall"]
+    machine = (
+        f"{platform.node()} ({platform.machine()}, {os.cpu_count()} CPUs, "
+        f"Python {platform.python_version()}), workers={args.workers or 1}, shared CPU"
+    )
+    print(sim.markdown_table(evs))
+    cells, summary = summarise(evs)
+    print(table(cells, TIMING_COLUMNS, "l" + "r" * (len(TIMING_COLUMNS) - 1)))
     matched = evs["nlp-matched"].stats["cost_cec_weights"].mean
-    closed_gap = (sqp.stats["cost_cec_weights"].mean - matched) / matched
+    closed_gap = (evs["sqp"].stats["cost_cec_weights"].mean - matched) / matched
     print(
         f"\nclosed-loop cost gap (CEC weights), (sqp - nlp-matched) / nlp-matched: "
         f"{closed_gap:+.2%}"
     )
-    print(
-        f"open-loop gap on {gap['steps_compared']} shared states (seed 0): mean "
-        f"{gap['relative_gap_mean']:+.2%}, median {gap['relative_gap_median']:+.2%}, "
-        f"p95 {gap['relative_gap_p95']:+.2%}; SQP max back-off violation "
-        f"{gap['sqp_max_backoff_violation_m']:.3f} m (soft), NLP "
-        f"{gap['nlp_max_backoff_violation_m']:.3f} m"
-    )
+    print(gap_line(gap))
     print(
         f"{machine}; scenario {scenario.name!r}; {args.seeds} seeds x {scenario.steps} steps; "
         f"wall {wall:.1f} s"
     )
-
     payload = {
         "machine": machine,
         "scenario": scenario.name,
         "seeds": args.seeds,
         "steps": scenario.steps,
-        "workers": str(workers or 1),
+        "workers": str(args.workers or 1),
         "wall_time_s": wall,
-        "nlp_matched_kwargs": settings_record(matched_settings),
+        "nlp_matched_kwargs": settings_record(done["matched_settings"]),
         "controllers": summary,
         "closed_loop_cost_gap_cec_weights": closed_gap,
         "open_loop_gap": gap,
@@ -269,6 +324,12 @@ def main(argv: list[str] | None = None) -> int:
     }
     write_json(args.out, payload)
     print(f"wrote {args.out}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse and check the options, run the controllers, print and write the results."""
+    args = parse_args(argv)
+    report(args, run(args))
     return 0
 
 

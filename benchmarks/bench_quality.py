@@ -78,7 +78,7 @@ from sim.lab.cli import (
     refuse_unused,
     run_main,
 )
-from sim.lab.evaluation import table
+from sim.lab.evaluation import mean_spread_cell, number_cell, table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -344,10 +344,6 @@ def summarise(ev: sim.Evaluation) -> dict:
     }
 
 
-def _fmt(x: float, digits: int = 1) -> str:
-    return "–" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
-
-
 RESULT_COLUMNS = (
     "scenario",
     "controller",
@@ -379,11 +375,11 @@ def tables(results: dict, controllers: list[str]) -> tuple[str, str, dict]:
                     scenario,
                     f"{name}{same}",
                     row["runs"],
-                    f"{_fmt(err['mean'])} ± {_fmt(row['error_trans_half_width'])}",
+                    mean_spread_cell(err["mean"], row["error_trans_half_width"]),
                     f"{row['collision_runs']}/{row['runs']}",
                     f"{row['stalled_runs']}/{row['runs']}",
-                    _fmt(row["median_ms"], 2),
-                    _fmt(row["p99_ms"], 2),
+                    number_cell(row["median_ms"], 2),
+                    number_cell(row["p99_ms"], 2),
                 ]
             )
         if "default" not in rows:
@@ -402,7 +398,9 @@ def tables(results: dict, controllers: list[str]) -> tuple[str, str, dict]:
         best = min(others, key=others.get)
         ratio = default / others[best]
         ratios[scenario] = {"ratio": ratio, "best_other": best, "best_error": others[best]}
-        ratio_cells.append([scenario, _fmt(default), _fmt(others[best]), best, f"{ratio:.2f}"])
+        ratio_cells.append(
+            [scenario, number_cell(default), number_cell(others[best]), best, f"{ratio:.2f}"]
+        )
     values = np.array([r["ratio"] for r in ratios.values()])
     summary = {
         "scenarios": len(values),
@@ -496,7 +494,8 @@ def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> 
     defaults(args, random_start=0, random_options={}, settings={})
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command's options (each value checked while parsing)."""
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--builtins",
@@ -552,71 +551,93 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=json_file, help="write the results as JSON")
     parser.add_argument("--markdown", type=markdown_file, help="write the tables (.md)")
     parser.add_argument("--figure", type=plot_file, help="write the heat map (.png, .pdf, ...)")
+    return parser
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The options, checked (:func:`check_options`), with ``fatrop_seeds`` resolved."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     check_options(parser, args)
-    fatrop_seeds = args.seeds if args.fatrop_seeds is None else args.fatrop_seeds
+    args.fatrop_seeds = args.seeds if args.fatrop_seeds is None else args.fatrop_seeds
+    return args
+
+
+def draw_scenarios(args: argparse.Namespace) -> dict[str, sim.Scenario]:
+    """The built-in and random scenarios, by name, all drawn up front: options that no
+    seed of the range can draw fail before any run."""
     with blame("--random-options", ",".join(f"{k}={v}" for k, v in args.random_options.items())):
-        # drawn up front: options that no seed of the range can draw fail before any run
-        scenarios = {name: sim.make_scenario(name) for name in args.builtins} | {
+        return {name: sim.make_scenario(name) for name in args.builtins} | {
             s.name: s
             for s in (
                 sim.random_scenario(args.random_start + i, **args.random_options)
                 for i in range(args.random)
             )
         }
-    names = list(scenarios)
 
-    def log(text: str) -> None:
-        print(text, file=sys.stderr, flush=True)
 
-    results: dict[str, dict] = {}
-    t_start = time.perf_counter()
-    for index, name in enumerate(names):
-        t0 = time.perf_counter()
-        scenario = scenarios[name]
-        log(f"[{index + 1}/{len(names)}] {name}: {scenario.steps} steps")
-        made, skipped, alias = factories(scenario, args.controllers, log, args.settings)
-        slow = {n: f for n, f in made.items() if n == "fatrop"}
-        fast = {n: f for n, f in made.items() if n not in slow}
-        evaluations: dict[str, sim.Evaluation] = {}
-        if fast:
+def _log(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def measure(name: str, scenario: sim.Scenario, args: argparse.Namespace) -> dict:
+    """The entry of ``scenario`` in the results: every controller's row, the skipped ones
+    (fatrop failing to build is a result here) and the wall time."""
+    t0 = time.perf_counter()
+    made, skipped, alias = factories(scenario, args.controllers, _log, args.settings)
+    slow = {n: f for n, f in made.items() if n == "fatrop"}
+    fast = {n: f for n, f in made.items() if n not in slow}
+    evaluations: dict[str, sim.Evaluation] = {}
+    if fast:
+        evaluations.update(
+            sim.evaluate_many(fast, scenario, range(args.seeds), workers=args.workers)
+        )
+    if slow:
+        try:
             evaluations.update(
-                sim.evaluate_many(fast, scenario, range(args.seeds), workers=args.workers)
+                sim.evaluate_many(slow, scenario, range(args.fatrop_seeds), workers=args.workers)
             )
-        if slow:
-            try:
-                evaluations.update(
-                    sim.evaluate_many(slow, scenario, range(fatrop_seeds), workers=args.workers)
-                )
-            except Exception as exc:  # fatrop or CasADi failing to build is a result here
-                skipped["fatrop"] = f"failed: {one_line(exc)}"
-                log(f"  fatrop failed: {one_line(exc)}")
-        rows = {n: summarise(ev) for n, ev in evaluations.items()}
-        for n, target in alias.items():
-            rows[n] = {**rows[target], "same_as": target}
-        fingerprint = scenario.fingerprint()
-        same_seeds = {"fatrop": list(range(fatrop_seeds)), "others": list(range(args.seeds))}
-        rows.update(reused_rows(args.reuse, name, fingerprint, args.controllers, same_seeds))
-        results[name] = {
-            "fingerprint": fingerprint,
-            "steps": scenario.steps,
-            "period": scenario.period,
-            "obstacles": len(scenario.obstacles),
-            "controllers": {c: rows[c] for c in CONTROLLERS if c in rows},
-            "skipped": skipped,
-            "wall_time_s": time.perf_counter() - t0,
-        }
-        log(f"  done in {time.perf_counter() - t0:.1f} s")
-    wall = time.perf_counter() - t_start
+        except Exception as exc:  # fatrop or CasADi failing to build is a result here
+            skipped["fatrop"] = f"failed: {one_line(exc)}"
+            _log(f"  fatrop failed: {one_line(exc)}")
+    rows = {n: summarise(ev) for n, ev in evaluations.items()}
+    for n, target in alias.items():
+        rows[n] = {**rows[target], "same_as": target}
+    fingerprint = scenario.fingerprint()
+    same_seeds = {"fatrop": list(range(args.fatrop_seeds)), "others": list(range(args.seeds))}
+    rows.update(reused_rows(args.reuse, name, fingerprint, args.controllers, same_seeds))
+    return {
+        "fingerprint": fingerprint,
+        "steps": scenario.steps,
+        "period": scenario.period,
+        "obstacles": len(scenario.obstacles),
+        "controllers": {c: rows[c] for c in CONTROLLERS if c in rows},
+        "skipped": skipped,
+        "wall_time_s": time.perf_counter() - t0,
+    }
 
+
+def run(args: argparse.Namespace, scenarios: dict[str, sim.Scenario]) -> dict[str, dict]:
+    """:func:`measure` of every scenario, in order, with a progress line on stderr each."""
+    results: dict[str, dict] = {}
+    for index, (name, scenario) in enumerate(scenarios.items()):
+        _log(f"[{index + 1}/{len(scenarios)}] {name}: {scenario.steps} steps")
+        results[name] = measure(name, scenario, args)
+        _log(f"  done in {results[name]['wall_time_s']:.1f} s")
+    return results
+
+
+def report_text(args: argparse.Namespace, argv, results: dict, wall: float) -> tuple[str, dict]:
+    """The markdown report of ``results`` and the JSON payload (the tables' ratio summary
+    and the machine line with the others)."""
     shown = [c for c in CONTROLLERS if any(c in e["controllers"] for e in results.values())]
     table, ratio_table, ratio_summary = tables(results, shown)
     machine = (
         f"{platform.node()} ({cpu_name()}, {os.cpu_count()} CPUs, "
         f"Python {platform.python_version()}, numpy {np.__version__}); "
-        f"workers={args.workers or 1}; seeds 0..{args.seeds - 1} (fatrop 0..{fatrop_seeds - 1}); "
-        f"{len(names)} scenarios; {wall:.0f} s; load average "
-        f"{', '.join(f'{x:.1f}' for x in os.getloadavg())} at the end"
+        f"workers={args.workers or 1}; seeds 0..{args.seeds - 1} "
+        f"(fatrop 0..{args.fatrop_seeds - 1}); {len(results)} scenarios; {wall:.0f} s; "
+        f"load average {', '.join(f'{x:.1f}' for x in os.getloadavg())} at the end"
     )
     skipped_lines = "".join(
         f"- {name}: skipped {c} ({why})\n"
@@ -624,42 +645,52 @@ def main(argv: list[str] | None = None) -> int:
         for c, why in entry["skipped"].items()
         if not (c == "gpi" and why == "the reference is not periodic")
     )
-    command = "python benchmarks/bench_quality.py " + " ".join(
-        sys.argv[1:] if argv is None else list(argv)
-    )
+    given = sys.argv[1:] if argv is None else list(argv)
+    command = "python benchmarks/bench_quality.py " + " ".join(given)
     text = (
-        f"# Tracking quality: {len(names)} scenarios\n\n`{command.strip()}`\n\n"
-        + table
-        + "\n"
-        + ratio_table
-        + "\n"
-        + machine
-        + "\n"
-        + skipped_lines
+        f"# Tracking quality: {len(results)} scenarios\n\n`{command.strip()}`\n\n"
+        f"{table}\n{ratio_table}\n{machine}\n{skipped_lines}"
     )
+    payload = {
+        "machine": machine,
+        "argv": given,
+        "controllers": args.controllers,
+        "reused": None if args.reuse is None else args.reuse["path"],
+        "seeds": args.seeds,
+        "fatrop_seeds": args.fatrop_seeds,
+        "settings": args.settings,
+        "random_options": args.random_options,
+        "target": TARGET,
+        "ratio": ratio_summary,
+        "scenarios": results,
+    }
+    return text, payload
+
+
+def write_outputs(args: argparse.Namespace, text: str, payload: dict) -> None:
+    """Print the report and write the files asked for (--markdown, --json, --figure)."""
     print(text, end="")
     if args.markdown:
         args.markdown.write_text(text)
     if args.json:
-        payload = {
-            "machine": machine,
-            "argv": sys.argv[1:] if argv is None else list(argv),
-            "controllers": args.controllers,
-            "reused": None if args.reuse is None else args.reuse["path"],
-            "seeds": args.seeds,
-            "fatrop_seeds": fatrop_seeds,
-            "settings": args.settings,
-            "random_options": args.random_options,
-            "target": TARGET,
-            "ratio": ratio_summary,
-            "scenarios": results,
-        }
         write_json(args.json, payload, indent=1)
     if args.figure:
+        results = payload["scenarios"]
+        shown = [c for c in CONTROLLERS if any(c in e["controllers"] for e in results.values())]
         figure(results, shown, args.figure)
     saved = [str(p) for p in (args.json, args.markdown, args.figure) if p]
     if saved:
         print(f"saved {', '.join(saved)}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse and check the options, draw the scenarios, run them, print and write."""
+    args = parse_args(argv)
+    scenarios = draw_scenarios(args)
+    t_start = time.perf_counter()
+    results = run(args, scenarios)
+    text, payload = report_text(args, argv, results, time.perf_counter() - t_start)
+    write_outputs(args, text, payload)
     return 0
 
 

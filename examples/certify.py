@@ -45,7 +45,7 @@ from sim.lab.cli import (
     controller_name,
     description,
     int_in,
-    output_dir,
+    output_dir_for,
     parse_seed,
     parse_workers,
     policy_file,
@@ -57,7 +57,9 @@ from sim.lab.evaluation import table
 from sim.lab.parallel import init_ray
 
 COURSE_STEPS = 240
-#: The files of ``--out`` read or written by name (the worst runs' plots are new names).
+#: The files of ``--out`` read or written by name (the worst runs' plots are new names):
+#: each that exists must be a writable regular file (a FIFO blocks the call that opens it,
+#: a device never ends).
 OUT_FILES = (
     "runs.csv", "runs.meta.json", "runs.sessions.jsonl", "runs.lock", "report.md",
     "summary.json", "min_clearance.png",
@@ -97,16 +99,12 @@ def replay_command(args: argparse.Namespace, seed: int) -> str:
 
 
 def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """Refuse options the chosen solver does not use, files in ``--out`` that are not
-    regular files, and a seed range beyond :data:`MAX_SEED` (so that every call that runs
-    can print replay commands that work)."""
+    """Refuse options the chosen solver does not use and a seed range beyond
+    :data:`MAX_SEED` (so that every call that runs can print replay commands that work);
+    ``--out``'s files are checked while parsing (:func:`sim.lab.cli.output_dir_for`)."""
     if args.solver != "gpi":
         why = f"only used with --solver gpi, got --solver {args.solver}"
         refuse_unused(parser, args, ("--policy-file",), why)
-    for name in OUT_FILES:  # a FIFO blocks the call that opens it, a device never ends
-        file = args.out / name
-        if file.exists() and not file.is_file():
-            parser.error(f"argument --out: {str(file)!r} exists and is not a regular file")
     last = args.seed_start + args.runs - 1
     if last > MAX_SEED:
         parser.error(
@@ -235,7 +233,9 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="seeds per batch (rows saved after each; default 25 per worker)",
     )
-    parser.add_argument("--out", type=output_dir, required=True, help="output folder")
+    parser.add_argument(
+        "--out", type=output_dir_for(OUT_FILES), required=True, help="output folder"
+    )
     add_steps_option(parser, "cut the runs short")
     parser.add_argument("--worst", type=int_in(0, 1000), default=5, help="worst runs kept (5)")
     parser.add_argument(

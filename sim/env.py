@@ -292,7 +292,8 @@ class TrackingEnv(gym.Env):
             If the episode is over (or was never started): call :meth:`reset`.
         ValueError
             If ``action`` is not 2 finite numbers (strings and bools are refused; finite
-            actions outside the limits are clipped and counted).
+            actions outside the limits are clipped and counted, an int too large for int64
+            such as ``2**70`` too, and one beyond the float range is not finite).
         """
         if self._done:
             raise RuntimeError("the episode is over: call reset() before step()")

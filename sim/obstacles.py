@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.references import Waypoints
+from sim.references import PeriodicReference, Waypoints
 from sim.validation import (
     COORDINATE_LIMIT,
     WrongTypeError,
@@ -153,6 +153,23 @@ class LinearPath:
         return out
 
 
+def _check_path(path: Any) -> None:
+    """Raise a TypeError naming ``path`` unless it is a path of centres: a
+    :class:`LinearPath` or :class:`sim.Waypoints` instance, or a callable ``centre(k)``. A
+    class (``sim.LinearPath`` itself) is callable but makes paths; a periodic reference
+    (``sim.Circle()``) gives (x, y, theta), not a centre (x, y)."""
+    what = "path must be a sim.LinearPath, a sim.Waypoints or a callable centre(k) -> (x, y)"
+    if isinstance(path, type):
+        raise TypeError(f"{what} (an instance, not a class), got the class {path.__name__}")
+    if isinstance(path, PeriodicReference):
+        raise TypeError(
+            f"{what}, got the reference {path!r}, which gives (x, y, theta) at k: for a disc "
+            "going round it, use sim.Waypoints(...) or a callable returning its (x, y)"
+        )
+    if not isinstance(path, (LinearPath, Waypoints)) and not callable(path):
+        raise TypeError(f"{what}, got {type(path).__name__} {_short(path)}")
+
+
 @dataclass(frozen=True, eq=False)
 class MovingObstacle:
     """A disc of fixed ``radius`` whose centre follows ``path``.
@@ -170,7 +187,8 @@ class MovingObstacle:
     ValueError
         For a radius that is not a finite number > 0 (or beyond the coordinate limit).
     TypeError
-        For a path that is none of the above.
+        For a path that is none of the above: a class (``sim.LinearPath`` itself) or a
+        periodic reference such as ``sim.Circle()`` (its (x, y, theta) is no centre) too.
     """
 
     radius: float
@@ -179,11 +197,7 @@ class MovingObstacle:
     def __post_init__(self) -> None:
         radius = check_number("radius", self.radius, 0.0, COORDINATE_LIMIT, low_open=True)
         object.__setattr__(self, "radius", radius)
-        if not isinstance(self.path, (LinearPath, Waypoints)) and not callable(self.path):
-            raise TypeError(
-                "path must be a sim.LinearPath, a sim.Waypoints or a callable centre(k) -> "
-                f"(x, y), got {type(self.path).__name__} {self.path!r}"
-            )
+        _check_path(self.path)
 
     def centres(
         self, k: ArrayLike, dt: float, bounds: tuple[float, float, float, float] | None = None

@@ -158,8 +158,15 @@ class Result:
 
     @property
     def min_clearance(self) -> float:
-        """Smallest signed distance to an obstacle or the box over the run (< 0: a hit)."""
+        """Smallest signed distance to an obstacle or the box over the run (< 0: a hit):
+        over the steps k = 1 ... N the controller drove to (x_0 is given, not driven)."""
         return float(self.clearances[1:].min())
+
+    @property
+    def min_clearance_step(self) -> int:
+        """The step k in 1 ... N of :attr:`min_clearance` (the first one on a tie): where
+        the run came closest, by the same definition."""
+        return int(np.argmin(self.clearances[1:])) + 1
 
     @property
     def stalled(self) -> NDArray[np.bool_]:

@@ -31,6 +31,7 @@ __all__ = [
     "check_bool",
     "check_instance",
     "check_int",
+    "check_label",
     "check_number",
     "check_path",
     "check_seed",
@@ -83,16 +84,40 @@ def float_array(value: Any, copy: bool = True) -> NDArray[np.float64] | None:
     """``value`` as a float array, or None when it is not numbers (ints or floats).
 
     Strings, objects, booleans and ragged sequences give None, so that the caller raises
-    an error that names its parameter; nothing is silently converted. ``copy=False``
+    an error that names its parameter; nothing is silently converted. Ints too large for
+    int64 are numbers too, converted like ``float()`` does (±inf beyond the float range,
+    which the callers' finiteness checks refuse). ``copy=False``
     returns a float array given as it is (the model's hot path).
     """
     try:
         raw = np.asarray(value)
     except (TypeError, ValueError, RecursionError, OverflowError):
         return None
-    if raw.dtype.kind not in "iuf" or _holds_bool(value):
+    if _holds_bool(value):
+        return None
+    if raw.dtype.kind == "O":
+        return _real_objects(raw)
+    if raw.dtype.kind not in "iuf":
         return None
     return raw.astype(float, copy=copy)
+
+
+def _real_objects(raw: NDArray[Any]) -> NDArray[np.float64] | None:
+    """An object array of real numbers (ints too large for int64, such as ``2**70``, make
+    numpy hold them as objects) as floats, as ``float()`` converts each: an int beyond the
+    float range (``2**1100``) gives ±inf, which the callers refuse as not finite. None if
+    an entry is not a real number."""
+    flat = raw.ravel()
+    kinds = (int, float, np.integer, np.floating)
+    if not all(isinstance(v, kinds) and not isinstance(v, (bool, np.bool_)) for v in flat):
+        return None
+    out = np.empty(flat.shape, dtype=float)
+    for i, v in enumerate(flat):
+        try:
+            out[i] = float(v)
+        except OverflowError:
+            out[i] = math.inf if v > 0 else -math.inf
+    return out.reshape(raw.shape)
 
 
 def int_within(
@@ -136,6 +161,29 @@ def check_path(path: Any, name: str = "path") -> Path:
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"{name} must be a str or a path-like object, got {_short(path)}")
     return Path(path)
+
+
+def check_label(name: str, value: Any, optional: bool = False) -> str | None:
+    """``value`` itself if it is a str with a visible character: a label shown as a row or
+    a key of a table (a controller's name); an empty or blank one would label nothing.
+    ``optional``: None is accepted too (and returned).
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is not a str (nor None, when ``optional``).
+    ValueError
+        If it is empty or only whitespace.
+    """
+    if optional and value is None:
+        return None
+    if not isinstance(value, str):
+        raise TypeError(
+            f"{name} must be a str{' or None' if optional else ''}, got {_short(value)}"
+        )
+    if not value.strip():
+        raise ValueError(f"{name} must be a non-empty label (not only whitespace), got {value!r}")
+    return value
 
 
 def check_seed(name: str, value: Any) -> int | None:
@@ -237,9 +285,10 @@ def check_array(
         raw = np.asarray(value)
     except (TypeError, ValueError):
         raise ValueError(f"{text}, got {value!r}") from None
-    if (raw.dtype.kind not in "iuf" and raw.size) or _holds_bool(value):
+    arr = _real_objects(raw) if raw.dtype.kind == "O" and raw.size else None
+    if (arr is None and raw.dtype.kind not in "iuf" and raw.size) or _holds_bool(value):
         raise WrongTypeError(f"{text} of numbers, got {_short(value)}")
-    arr = raw.astype(float)
+    arr = raw.astype(float) if arr is None else arr
     if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
         raise ValueError(f"{text}, got shape {arr.shape}: {_short(value)}")
     if not np.all(np.isfinite(arr)):

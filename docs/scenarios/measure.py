@@ -27,7 +27,7 @@ from sim.lab.cli import (
     refuse_repeated,
     run_main,
 )
-from sim.lab.evaluation import jsonable
+from sim.lab.evaluation import jsonable, mean_spread_cell
 from sim.lab.evaluation import table as markdown
 
 #: The files written in ``--out``.
@@ -68,8 +68,8 @@ def table(evaluations: dict[str, sim.Evaluation]) -> str:
                 name,
                 ev.n_runs,
                 int((ev.values("collisions") > 0).sum()),
-                f"{st['error_trans'].mean:.2f} ± {st['error_trans'].half_width:.2f}",
-                f"{st['error_rot'].mean:.2f} ± {st['error_rot'].half_width:.2f}",
+                mean_spread_cell(st["error_trans"].mean, st["error_trans"].half_width, 2),
+                mean_spread_cell(st["error_rot"].mean, st["error_rot"].half_width, 2),
                 f"{st['min_clearance'].min:.3f}",
                 f"{ev.timing['median_ms']:.2f}",
                 f"{ev.timing['p99_ms']:.2f}",

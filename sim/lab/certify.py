@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.lab.evaluation import table
+from sim.lab.evaluation import mean_spread_cell, table
 from sim.lab.parallel import init_ray, is_ray_signal_handler
 from sim.lab.runner import (
     Executor,
@@ -65,6 +65,7 @@ from sim.validation import (
     FileReadError,
     check_bool,
     check_instance,
+    check_label,
     file_kind,
     regular_file_stat,
 )
@@ -461,7 +462,7 @@ class Certification:
         """The figures as a one-row markdown table, with a line saying how they are defined."""
         q = self.clearance_quantiles
         mean, half = self.error_trans
-        err = f"{mean:.2f}" if not math.isfinite(half) else f"{mean:.2f} ± {half:.2f}"
+        err = mean_spread_cell(mean, half, 2)
         rate = self.overall_runs_per_second
         level = f"{self.confidence:.0%}"
         columns = [
@@ -563,7 +564,6 @@ class Certification:
 # --------------------------------------------------------------------------- rows
 def _row(result: Result, seed: int) -> tuple:
     """The CSV row of ``seed``'s run (the :class:`~sim.lab.runner.SeedRunner` record)."""
-    clearances = result.clearances[1:]
     hits = np.flatnonzero(result.collision_mask[1:])
     ms = result.step_times * 1e3
     return (
@@ -572,8 +572,8 @@ def _row(result: Result, seed: int) -> tuple:
         result.error_rot,
         result.course_error_trans,
         result.course_error_rot,
-        float(clearances.min()),
-        int(np.argmin(clearances)) + 1,
+        result.min_clearance,
+        result.min_clearance_step,
         len(hits),
         int(hits[0]) + 1 if len(hits) else -1,
         int(result.clipped),
@@ -1055,8 +1055,7 @@ def _checked_call(
         _digest(settings)
     except TypeError as exc:
         raise TypeError(f"settings must be JSON-serialisable, got {settings!r}: {exc}") from None
-    if name is not None and not isinstance(name, str):
-        raise TypeError(f"name must be a str or None, got {name!r}")
+    name = check_label("name", name, optional=True)
     label = _default_name(make_controller) if name is None else name
     seeds = range(seed_start, seed_start + runs)
     return _Call(
@@ -1098,7 +1097,7 @@ def certify(
         are of the same scenario, controller (name, settings), seeds, noise and fresh.
         None: nothing is written or resumed.
     name : str, optional
-        The controller's label; the factory's name by default.
+        The controller's label, not empty or blank; the factory's name by default.
     settings : dict, optional
         What identifies the controller (JSON-serialisable); :func:`controller_settings`.
     noise : bool

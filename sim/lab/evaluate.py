@@ -37,7 +37,7 @@ from sim.lab.runner import (
 from sim.lab.statistics import METRICS, MetricStats, timing_stats
 from sim.scenario import Scenario
 from sim.simulate import Result, info_summary
-from sim.validation import check_bool, check_instance
+from sim.validation import check_bool, check_instance, check_label
 
 __all__ = [
     "METRICS",
@@ -154,8 +154,7 @@ def evaluate_many(
             f"controllers must be a non-empty mapping of label to factory, got {controllers!r}"
         )
     for label, make in controllers.items():
-        if not isinstance(label, str):
-            raise TypeError(f"controllers keys must be str labels, got {label!r}")
+        check_label("controllers keys", label)
         _check_factory(make, label)
     check_instance("scenario", scenario, Scenario, "a sim.Scenario")
     seeds = check_seeds(seeds)
@@ -237,7 +236,7 @@ def evaluate(
     noise : bool
         Run with motion noise (the default) or noise-free.
     name : str, optional
-        Label of the controller; the factory's name by default.
+        Label of the controller, not empty or blank; the factory's name by default.
     metrics : mapping of str to callable, optional
         Extra per-run metrics ``fn(result) -> float``, computed in the workers and
         aggregated like the built-in ones (picklable for processes and Ray). A value
@@ -258,8 +257,8 @@ def evaluate(
         is not a :class:`sim.Scenario`, ``seeds`` holds non-ints or ``workers`` has a wrong
         type.
     ValueError
-        If ``seeds`` is empty, negative or has duplicates, or ``workers`` is an int < 1 or
-        a string other than "ray".
+        If ``seeds`` is empty, negative or has duplicates, ``workers`` is an int < 1 or
+        a string other than "ray", or ``name`` is empty or only whitespace.
     ImportError
         For ``workers="ray"`` without Ray installed.
 
@@ -273,8 +272,7 @@ def evaluate(
     >>> print(ev.to_markdown())  # doctest: +ELLIPSIS
     | controller | runs | error_trans | ...
     """
-    if name is not None and not isinstance(name, str):
-        raise TypeError(f"name must be a str or None, got {name!r}")
+    name = check_label("name", name, optional=True)
     label = _default_name(make_controller) if name is None else name
     runs = {label: make_controller}
     return evaluate_many(

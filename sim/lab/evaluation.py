@@ -21,9 +21,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.lab.statistics import METRICS, MetricStats
-from sim.validation import WrongTypeError, check_path
+from sim.validation import WrongTypeError, check_label, check_path
 
-__all__ = ["Evaluation", "diagnostics_text", "jsonable", "markdown_table", "table", "write_csv"]
+__all__ = [
+    "Evaluation",
+    "diagnostics_text",
+    "jsonable",
+    "markdown_table",
+    "mean_spread_cell",
+    "number_cell",
+    "table",
+    "write_csv",
+]
 
 _ALIGN = {"l": "---", "r": "---:", "c": ":---:"}
 
@@ -124,7 +133,7 @@ class Evaluation:
     Attributes
     ----------
     name : str
-        The controller's label.
+        The controller's label (not empty or blank: a ``ValueError``).
     scenario : str
         The scenario's name.
     fingerprint : str
@@ -169,6 +178,9 @@ class Evaluation:
     metric_names: tuple[str, ...] = METRICS
     step_ms: NDArray[np.float64] | None = field(default=None, repr=False)
     diagnostics: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_label("name", self.name)  # the row label of every table
 
     def values(self, metric: str) -> NDArray[np.float64]:
         """The per-seed values of ``metric``, in seed order.
@@ -306,14 +318,22 @@ class Evaluation:
         return markdown_table([self])
 
 
-def _fmt(value: float, digits: int) -> str:
-    return "–" if not math.isfinite(value) else f"{value:.{digits}f}"
+def number_cell(value: float | None, digits: int = 1) -> str:
+    """A table cell of ``value`` with ``digits`` decimals; "–" for a value that is not a
+    finite number (nan, inf, or None: a JSON null)."""
+    if value is None or not math.isfinite(value):
+        return "–"
+    return f"{value:.{digits}f}"
+
+
+def mean_spread_cell(mean: float | None, spread: float | None, digits: int = 1) -> str:
+    """A table cell ``"mean ± spread"`` (a half-width or a standard deviation), each part
+    as :func:`number_cell` writes it: one run has no spread, shown ``"1.23 ± –"``."""
+    return f"{number_cell(mean, digits)} ± {number_cell(spread, digits)}"
 
 
 def _mean_ci(s: MetricStats, digits: int = 1) -> str:
-    if not math.isfinite(s.half_width):
-        return _fmt(s.mean, digits)
-    return f"{_fmt(s.mean, digits)} ± {_fmt(s.half_width, digits)}"
+    return mean_spread_cell(s.mean, s.half_width, digits)
 
 
 def markdown_table(evaluations: Iterable[Evaluation] | Mapping[str, Evaluation]) -> str:
@@ -367,11 +387,11 @@ def markdown_table(evaluations: Iterable[Evaluation] | Mapping[str, Evaluation])
                 _mean_ci(s["error_rot"]),
                 _mean_ci(s["course_error_trans"]),
                 _mean_ci(s["course_error_rot"]),
-                _fmt(s["min_clearance"].min, 3),
+                number_cell(s["min_clearance"].min, 3),
                 f"{hits}/{ev.n_runs} ({ev.collision_rate:.0%})",
-                _fmt(ev.timing["median_ms"], 2),
-                _fmt(ev.timing["p95_ms"], 2),
-                _fmt(ev.timing["p99_ms"], 2),
+                number_cell(ev.timing["median_ms"], 2),
+                number_cell(ev.timing["p95_ms"], 2),
+                number_cell(ev.timing["p99_ms"], 2),
             ]
         )
     note = (

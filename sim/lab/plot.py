@@ -227,7 +227,7 @@ def plot_trajectory(
     arrow_every = check_int("arrow_every", arrow_every, 1)
     fig, ax = _new_axes(ax, (6.0, 6.0))
     # moving obstacles drawn where they are at the run's closest approach, with their trail
-    closest = int(np.argmin(result.clearances)) if result.scenario.moving_obstacles else None
+    closest = result.min_clearance_step if result.scenario.moving_obstacles else None
     draw_scene(ax, result.scenario, len(result.refs), step=closest)
     s = result.states
     ax.plot(s[:, 0], s[:, 1], "-", color="tab:blue", lw=1.4, label="robot")
