@@ -348,13 +348,19 @@ def check_output_file(path: str | os.PathLike, formats: Iterable[str], what: str
         )
     check_folder(path.parent, what)
     _check_link_target(path, what)
+    _check_existing_output(path, what, "file")
+    return path
+
+
+def _check_existing_output(path: Path, what: str, name: str) -> None:
+    """Raise ValueError if ``path`` exists and is not a writable regular file (writing a
+    FIFO blocks, a device or a folder is not a result); ``name`` says it in the message."""
     if path.exists():
         mode = path.stat().st_mode
-        if not stat.S_ISREG(mode):  # writing a FIFO blocks, a device is not a result
-            raise ValueError(f"{what} exists and is {file_kind(mode)}, not a regular file")
+        if not stat.S_ISREG(mode):
+            raise ValueError(f"{what}: {name} exists and is {file_kind(mode)}, not a regular file")
         if not os.access(path, os.W_OK):
-            raise ValueError(f"{what}: file exists and is not writable")
-    return path
+            raise ValueError(f"{what}: {name} exists and is not writable")
 
 
 def _check_link_target(path: Path, what: str) -> None:
@@ -387,13 +393,7 @@ def check_output_dir(path: str | os.PathLike, what: str = "", files: Iterable[st
         check_folder(path, what)
         for name in files:
             target = path / name
-            if target.exists():
-                mode = target.stat().st_mode
-                if not stat.S_ISREG(mode):
-                    kind = file_kind(mode)
-                    raise ValueError(f"{what}: {str(target)!r} exists and is {kind}, not a file")
-                if not os.access(target, os.W_OK):
-                    raise ValueError(f"{what}: {str(target)!r} exists and is not writable")
+            _check_existing_output(target, what, repr(str(target)))
         return path
     ancestor = path.parent
     while not ancestor.exists() and ancestor != ancestor.parent:
