@@ -12,10 +12,8 @@ loads it from its file path)::
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
-import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -25,6 +23,7 @@ import numpy as np
 
 from sim.lab.cli import check_output_file
 from sim.lab.evaluation import jsonable
+from sim.lab.machine import machine
 
 __all__ = ["RESULTS", "child_json", "defaults", "machine", "publish", "results_json", "write_json"]
 
@@ -37,30 +36,6 @@ def results_json(given: Path | None, name: str, what: str = "") -> Path:
     ``RESULTS / name``, checked writable now (:func:`sim.lab.cli.check_output_file`;
     ``what`` names it in the error)."""
     return given or check_output_file(RESULTS / name, ["json"], what)
-
-
-def machine() -> dict[str, Any]:
-    """The machine a benchmark ran on, for its JSON: Python, the platform, the CPU (its
-    model name from ``/proc/cpuinfo`` on Linux), the CPU count, the memory and the load
-    average when it was asked. Every benchmark records it under ``"machine"``."""
-    info: dict[str, Any] = {
-        "node": platform.node(),
-        "python": platform.python_version(),
-        "platform": platform.platform(),
-        "cpu": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(),
-    }
-    with contextlib.suppress(OSError, ValueError, IndexError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                info["cpu"] = line.split(":", 1)[1].strip()
-                break
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal"):
-                info["memory_gb"] = round(int(line.split()[1]) / 1024**2, 1)
-                break
-    info["load_average"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
-    return info
 
 
 def defaults(args: argparse.Namespace, **values: Any) -> None:

@@ -26,8 +26,6 @@ ratio, measured in one run, is the figure to quote.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import time
 from functools import partial
@@ -46,6 +44,7 @@ from sim.lab.cli import (
     scenario_from_args,
 )
 from sim.lab.evaluation import table
+from sim.lab.machine import machine_line
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS, write_json
@@ -291,10 +290,7 @@ def summarise(evs: dict[str, sim.Evaluation]) -> tuple[list[list], dict]:
 def report(args: argparse.Namespace, done: dict) -> None:
     """Print the tables and the gaps, and write the JSON to ``--out``."""
     evs, gap, scenario, wall = done["evs"], done["gap"], done["scenario"], done["wall"]
-    machine = (
-        f"{platform.node()} ({platform.machine()}, {os.cpu_count()} CPUs, "
-        f"Python {platform.python_version()}), workers={args.workers or 1}, shared CPU"
-    )
+    machine = f"{machine_line()}, workers={args.workers or 1}, shared CPU"
     print(sim.markdown_table(evs))
     cells, summary = summarise(evs)
     print(table(cells, TIMING_COLUMNS, "l" + "r" * (len(TIMING_COLUMNS) - 1)))

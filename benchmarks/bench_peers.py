@@ -24,8 +24,6 @@ Timings on a shared CPU are noisy: quote the ratio, measured in one run.
 
 from __future__ import annotations
 
-import os
-import platform
 import sys
 import time
 import warnings
@@ -44,6 +42,7 @@ from sim.lab.cli import (
     run_main,
 )
 from sim.lab.evaluation import table
+from sim.lab.machine import machine
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS, write_json
@@ -289,12 +288,7 @@ def _write(args, argv, scenario, peer, build_s, t0, runs, cpu, failures, do_mpc)
     table = _table(cec_stats, peer_stats, done)
     payload = {
         "command": "python benchmarks/bench_peers.py " + " ".join(argv or sys.argv[1:]),
-        "machine": {
-            "node": platform.node(),
-            "cpus": os.cpu_count(),
-            "python": platform.python_version(),
-            "do_mpc": do_mpc.__version__,
-        },
+        "machine": {**machine(), "do_mpc": do_mpc.__version__},
         "scenario": scenario.name,
         "steps": scenario.steps,
         "seeds": args.seeds,

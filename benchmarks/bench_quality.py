@@ -52,7 +52,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 import time
 from collections.abc import Callable
@@ -79,6 +78,7 @@ from sim.lab.cli import (
     run_main,
 )
 from sim.lab.evaluation import mean_spread_cell, number_cell, table
+from sim.lab.machine import machine_line
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -457,17 +457,6 @@ def figure(results: dict, controllers: list[str], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def cpu_name() -> str:
-    """The CPU's model name (from /proc/cpuinfo on Linux), else what platform says."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """Refuse what the run cannot do or would not use (:func:`sim.lab.cli.refuse_unused`),
     then fill in the defaults of the options refused when not used."""
@@ -633,8 +622,7 @@ def report_text(args: argparse.Namespace, argv, results: dict, wall: float) -> t
     shown = [c for c in CONTROLLERS if any(c in e["controllers"] for e in results.values())]
     table, ratio_table, ratio_summary = tables(results, shown)
     machine = (
-        f"{platform.node()} ({cpu_name()}, {os.cpu_count()} CPUs, "
-        f"Python {platform.python_version()}, numpy {np.__version__}); "
+        f"{machine_line()}; "
         f"workers={args.workers or 1}; seeds 0..{args.seeds - 1} "
         f"(fatrop 0..{args.fatrop_seeds - 1}); {len(results)} scenarios; {wall:.0f} s; "
         f"load average {', '.join(f'{x:.1f}' for x in os.getloadavg())} at the end"

@@ -24,8 +24,6 @@ Examples
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import shlex
 import sys
 from collections.abc import Callable
@@ -54,6 +52,7 @@ from sim.lab.cli import (
     scenario_from_args,
 )
 from sim.lab.evaluation import table
+from sim.lab.machine import machine_line
 from sim.lab.parallel import init_ray
 
 COURSE_STEPS = 240
@@ -179,7 +178,7 @@ def write_report(
     fig = cert.plot_histogram(worst=args.worst)
     fig.savefig(args.out / "min_clearance.png", dpi=120)
     cert.to_json(args.out / "summary.json")
-    machine = f"{platform.node()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
+    machine = machine_line()
     command = shlex.join(["python", "examples/certify.py", *(argv or sys.argv[1:])])
     report = [
         f"# Certification: {args.solver} on {cert.scenario.name}",

@@ -20,8 +20,6 @@ Examples
 from __future__ import annotations
 
 import json
-import os
-import platform
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -45,6 +43,7 @@ from sim.lab.cli import (
     scenario_from_args,
 )
 from sim.lab.evaluation import jsonable
+from sim.lab.machine import machine_line
 
 #: The default --controllers; any name of sim.lab.controllers works.
 CONTROLLERS = ("p", "sqp", "cvxpy", "gpi", "nlp")
@@ -146,8 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     evaluations = {name: done[name] for name in factories}
     table = sim.markdown_table(evaluations)
     machine = (
-        f"{platform.node()} ({platform.machine()}, {os.cpu_count()} CPUs, "
-        f"Python {platform.python_version()}); workers={args.workers or 1}; "
+        f"{machine_line()}; workers={args.workers or 1}; "
         f"{args.seeds} seeds x {scenario.steps} steps on scenario {scenario.name!r}"
     )
     skipped_lines = "".join(f"- skipped {n}: {r}\n" for n, r in skipped.items())

@@ -11,7 +11,6 @@ runs and the time per control step (median, p99 over all steps of all runs), mea
 from __future__ import annotations
 
 import json
-import platform
 import sys
 from functools import partial
 from pathlib import Path
@@ -29,6 +28,7 @@ from sim.lab.cli import (
 )
 from sim.lab.evaluation import jsonable, mean_spread_cell
 from sim.lab.evaluation import table as markdown
+from sim.lab.machine import machine_line
 
 #: The files written in ``--out``.
 OUTPUTS = ("results.md", "results.json")
@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     refuse_repeated(parser, args, ["names"])
     evaluations = measure(args.names or sim.list_scenarios(), args.seeds, args.workers)
     text = table(evaluations)
-    machine = f"{platform.node()}, Python {platform.python_version()}, workers={args.workers or 1}"
+    machine = f"{machine_line()}, workers={args.workers or 1}"
     print(text)
     print(machine)
     args.out.mkdir(parents=True, exist_ok=True)
