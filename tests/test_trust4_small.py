@@ -195,3 +195,40 @@ def test_the_benchmarks_functions_are_at_most_80_lines(script):
         if isinstance(node, ast.FunctionDef) and node.end_lineno - node.lineno + 1 > 80
     }
     assert long == {}
+
+
+# --------------------------------------------------------------------------- interrupted pool
+def test_an_interrupted_pool_reports_no_cancelled_futures_from_its_manager_thread():
+    """Python 3.11's pool sets an exception on the futures ``close(wait=False)`` cancelled
+    when its terminated workers break it: ``InvalidStateError: CANCELLED`` printed after a
+    clean interrupt (``certify.py --workers 2`` stopped by SIGTERM). Other thread errors
+    still reach the hook."""
+    import concurrent.futures
+    import threading
+
+    from sim.lab.controllers import controller_factory
+    from sim.lab.runner import Executor, SeedRunner, _cancelled_futures_quiet
+
+    seen: list[BaseException] = []
+    previous = threading.excepthook
+    threading.excepthook = lambda args: seen.append(args.exc_value)
+    try:
+        scenario = sim.course().replace(steps=40)
+        runner = SeedRunner(controller_factory("p", scenario), scenario)
+        for _ in range(3):
+            executor = Executor(2)
+            stream = executor.stream([(runner, (s,)) for s in range(40)])
+            next(iter(stream))
+            executor.close(wait=False)
+        with _cancelled_futures_quiet():
+            for error in (concurrent.futures.InvalidStateError("CANCELLED"), KeyError("k")):
+                thread = threading.Thread(target=_raise, args=(error,))
+                thread.start()
+                thread.join()
+    finally:
+        threading.excepthook = previous
+    assert [type(e) for e in seen] == [KeyError]
+
+
+def _raise(error: BaseException) -> None:
+    raise error

@@ -14,10 +14,12 @@ each run), so the way the seeds are split over workers does not change the numbe
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
+import threading
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, InvalidStateError, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from typing import Any, NamedTuple
@@ -239,12 +241,40 @@ class Executor:
         if self._pool is not None:
             # the standard library has no public way to stop running tasks before 3.14
             processes = list((getattr(self._pool, "_processes", None) or {}).values())
+            manager = getattr(self._pool, "_executor_manager_thread", None)
             self._pool.shutdown(wait=wait, cancel_futures=True)
             if not wait:
-                for process in processes:
-                    process.terminate()
+                with _cancelled_futures_quiet():
+                    for process in processes:
+                        process.terminate()
+                    if manager is not None:
+                        manager.join(timeout=_MANAGER_JOIN_S)
             self._pool = None
         self._kept.clear()
+
+
+#: How long :meth:`Executor.close` waits (s) for the pool's manager thread to see its
+#: terminated workers, so that what it reports of them comes while the hook is in place.
+_MANAGER_JOIN_S = 5.0
+
+
+@contextlib.contextmanager
+def _cancelled_futures_quiet() -> Iterator[None]:
+    """Drop the ``InvalidStateError: CANCELLED`` that Python 3.11's process pool raises in
+    its manager thread when its terminated workers break it (it sets an exception on the
+    futures :meth:`Executor.close` cancelled: a traceback after a clean interrupt); any
+    other thread exception goes to the hook in force."""
+    previous = threading.excepthook
+
+    def hook(args: threading.ExceptHookArgs) -> None:
+        if not isinstance(args.exc_value, InvalidStateError):
+            previous(args)
+
+    threading.excepthook = hook
+    try:
+        yield
+    finally:
+        threading.excepthook = previous
 
 
 def run_batches(batches: Sequence[Task], workers: int | str) -> list[list[Any]]:
