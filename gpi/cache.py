@@ -97,8 +97,9 @@ def cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
     """The folder of the cached policies.
 
     ``cache_dir`` if given, else ``$SAFE_TRACKING_CACHE_DIR`` if set and not empty, else
-    ``platformdirs.user_cache_dir("safe-tracking") / "gpi"``. Nothing is checked or created
-    here (see :func:`check_cache_dir`).
+    ``platformdirs.user_cache_dir("safe-tracking") / "gpi"``, made absolute
+    (:func:`sim.cache.cache_folder`). Nothing is checked or created here (see
+    :func:`check_cache_dir`).
     """
     return cache_folder("gpi", cache_dir)
 
@@ -217,7 +218,8 @@ def solve_cached(
     -------
     policy : Policy
     path : Path or None
-        The file it was loaded from or saved to (None without the cache).
+        The file it was loaded from or saved to (None without the cache, or when the
+        cache file could not be written: a warning says why).
     loaded : bool
         True if it came from the file, False if it was solved now.
     """
@@ -250,7 +252,23 @@ def solve_cached(
                 f"cached policy {path} is not usable ({exc}); solving again", stacklevel=2
             )
     policy = solve(scenario, grid, params, **solve_options)
-    return policy, policy.save(path), False
+    return policy, _save(policy, path, given), False
+
+
+def _save(policy: Policy, path: Path, given: bool) -> Path | None:
+    """Save the policy solved for the cache file ``path``; None, with a warning, when the
+    cache file cannot be written (a folder in its place, a full disk, a folder changed
+    since it was checked), so the solve is not lost. A ``path`` the caller gave that
+    cannot be written raises the OSError."""
+    try:
+        return policy.save(path)
+    except OSError as exc:
+        if given:
+            raise
+        reason = exc.strerror or str(exc)
+        message = f"cached policy {path} cannot be written ({reason}); not cached"
+        warnings.warn(message, stacklevel=3)
+        return None
 
 
 def _note(policy: Policy, path: Path | None, loaded: bool) -> str:
@@ -295,7 +313,8 @@ def policy_factory(
 ) -> Callable[[], Policy]:
     """Solve or load the policy now; a picklable factory of it for worker processes.
 
-    The factory loads the policy file (:meth:`gpi.Policy.load`) when there is one, else
+    The factory loads the policy file (:meth:`gpi.Policy.load`, by its absolute path, so
+    a worker started in another working directory loads the same file) when there is one, else
     (``use_cache=False``) returns a copy of the policy solved here. Keywords as for
     :func:`cached_policy`.
     """
@@ -304,4 +323,4 @@ def policy_factory(
         report(_note(policy, path, loaded))
     if path is None:
         return functools.partial(copy.deepcopy, policy)
-    return functools.partial(Policy.load, path, scenario)
+    return functools.partial(Policy.load, path.absolute(), scenario)  # whatever the cwd

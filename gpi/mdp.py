@@ -34,6 +34,7 @@ with ``forbid_unsafe`` the controls whose noise-free next position is unsafe are
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
@@ -132,12 +133,17 @@ def _grid_text(grid: Grid, n_t: int) -> str:
 
 
 def check_solve_size(grid: Grid, n_t: int, *, finite: bool = False) -> int:
-    """:func:`solve_bytes`, checked to be at most :data:`MAX_SOLVE_BYTES`.
+    """:func:`solve_bytes`, checked to be at most :data:`MAX_SOLVE_BYTES` and at most the
+    machine's physical memory.
 
     Raises
     ------
     ValueError
         Naming ``grid``, its sizes, the slices, the estimate and the limit.
+    MemoryError
+        If the estimate exceeds the machine's memory: refused before anything is
+        allocated (the kernel would otherwise kill the process mid-solve, with no
+        message), naming the grid, the estimate and the memory.
     """
     need = solve_bytes(grid, n_t, finite=finite)
     if need > MAX_SOLVE_BYTES:
@@ -146,7 +152,23 @@ def check_solve_size(grid: Grid, n_t: int, *, finite: bool = False) -> int:
             f"to solve (gpi.mdp.solve_bytes), more than MAX_SOLVE_BYTES = "
             f"{MAX_SOLVE_BYTES / 2**30:.0f} GiB (gpi.mdp.MAX_SOLVE_BYTES); got {grid!r}"
         )
+    memory = _physical_memory()
+    if memory is not None and need > memory:
+        raise _NamedMemoryError(
+            f"out of memory solving on {_grid_text(grid, n_t)}: the solve needs about "
+            f"{need / 2**30:,.2f} GiB (gpi.mdp.solve_bytes), more than this machine's "
+            f"{memory / 2**30:,.2f} GiB of memory (refused before allocating); use a "
+            "coarser grid"
+        )
     return need
+
+
+def _physical_memory() -> int | None:
+    """The machine's physical memory in bytes (``os.sysconf``), None where unknown."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return None
 
 
 class _NamedMemoryError(MemoryError):

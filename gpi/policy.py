@@ -22,6 +22,7 @@ of them and names what does not match.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import math
 import os
@@ -38,7 +39,7 @@ from gpi.fingerprint import mdp_fingerprint
 from gpi.grid import Grid
 from gpi.mdp import Parameters, collision_penalty
 from gpi.result import SolveResult
-from sim.cache import open_archive
+from sim.cache import open_archive, write_atomic
 from sim.lab.evaluate import jsonable
 from sim.model import step, wrap_angle
 from sim.safety import escape
@@ -609,7 +610,9 @@ class Policy:
         """Save to ``path`` (.npz): values, actions, grid, parameters, MDP fingerprint.
 
         The meta records the shape, dtype and SHA-256 of each array and a checksum of the
-        canonical meta JSON, which :meth:`load` verifies.
+        canonical meta JSON, which :meth:`load` verifies. The file is written atomically
+        (:func:`sim.cache.write_atomic`): a process loading it meanwhile reads the old file
+        or the new one, never half of one.
 
         Returns
         -------
@@ -622,6 +625,9 @@ class Policy:
         ------
         TypeError, ValueError
             For a ``path`` :func:`policy_path` refuses.
+        OSError
+            If the file cannot be written (no temporary file is left behind, and a file
+            already at ``path`` is left as it was).
         """
         path = policy_path(path)
         arrays = {"values": self.values, "actions": self.actions}
@@ -645,8 +651,9 @@ class Policy:
             },
         }
         meta["checksum"] = hashlib.sha256(_canonical(meta)).hexdigest()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, **arrays, meta=np.array(json.dumps(meta)))
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **arrays, meta=np.array(json.dumps(meta)))
+        write_atomic(path, buffer.getvalue(), prefix=".policy-")
         return path
 
     @classmethod

@@ -42,7 +42,7 @@ import numpy as np
 
 import sim.scenario
 from mpc.settings import CECSettings
-from sim.cache import cache_folder, digest_files, mark_used, remember, store
+from sim.cache import cache_folder, digest_files, mark_used, read_regular, remember, store
 from sim.safety.fallback import Fallback
 from sim.scenario import Scenario
 from sim.simulate import Controller, simulate
@@ -397,7 +397,7 @@ def _load(path: Path, key: str, settings: CECSettings) -> list[list] | None:
     cap = bool(settings.sqp.gap_backoff)
     caps = (cap, True) if settings.sqp.gap_backoff is None else (cap,)
     try:
-        record = json.loads(path.read_text())
+        record = json.loads(read_regular(path).decode())
     except (FileNotFoundError, NotADirectoryError):
         return None
     except (OSError, ValueError) as exc:

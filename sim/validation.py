@@ -343,6 +343,17 @@ def check_weight_matrix(name: str, value: Any, definite: bool = True) -> NDArray
 _WRITE_ERRORS = frozenset({errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT})
 
 
+def _dangling_link(path: str | os.PathLike) -> str | None:
+    """Why ``path`` cannot be reached when it, or one of its parents, is a symbolic link
+    to nothing (``"'a' is a link to 'b', which does not exist"``); else None."""
+    path = Path(path)
+    for link in (path, *path.parents):
+        if link.is_symlink() and not link.exists():
+            where = "" if link == path else f"{str(path)!r}: "
+            return f"{where}{str(link)!r} is a link to {os.readlink(link)!r}, which does not exist"
+    return None
+
+
 def check_writable_folder(folder: Path, what: str, create: bool = False) -> None:
     """Raise ValueError unless ``folder`` is a writable folder (or, with ``create``, can be
     created as one: its nearest existing ancestor is a writable folder).
@@ -350,8 +361,12 @@ def check_writable_folder(folder: Path, what: str, create: bool = False) -> None
     The check creates and deletes a temporary file there (``os.access`` says yes to root
     even on a read-only file system); nothing else is created. The message names
     ``what`` (the parameter, or an option's value already quoted) once, then the folder.
+    A link to nothing (the folder or one of its parents) is refused, naming its target.
     """
     shown = repr(str(folder))
+    dangling = _dangling_link(folder)
+    if dangling is not None:
+        raise ValueError(f"{what}: {dangling}")
     if folder.exists():
         if not folder.is_dir():
             raise ValueError(f"{what}: {shown} is not a folder")

@@ -741,7 +741,8 @@ def add_seeds_option(
 
 
 def add_steps_option(
-    parser: argparse.ArgumentParser, help_text: str = "control steps (default 240)"
+    parser: argparse.ArgumentParser,
+    help_text: str = "control steps (default: the scenario's, 240 for the course)",
 ) -> None:
     """Add ``--steps N``, control steps per run (:func:`parse_steps`; default None: the
     scenario's)."""
@@ -757,7 +758,7 @@ def add_run_options(
 ) -> None:
     """Add the options of a script that runs seeds: ``--seeds`` (noise seeds 0..N-1,
     default ``seeds``), and ``--steps`` (control steps; ``steps_help`` its help when the
-    default is not 240) and ``--workers`` (1, an int or 'ray') unless told not to, with
+    default is not the scenario's) and ``--workers`` (1, an int or 'ray') unless told not to, with
     their checks."""
     add_seeds_option(parser, seeds, f"noise seeds 0..N-1 (default {seeds})")
     if steps:
