@@ -132,9 +132,10 @@ def _grid_text(grid: Grid, n_t: int) -> str:
     )
 
 
-def check_solve_size(grid: Grid, n_t: int, *, finite: bool = False) -> int:
-    """:func:`solve_bytes`, checked to be at most :data:`MAX_SOLVE_BYTES` and at most the
-    machine's physical memory.
+def check_solve_size(grid: Grid, n_t: int, *, finite: bool = False, local: bool = True) -> int:
+    """:func:`solve_bytes`, checked to be at most :data:`MAX_SOLVE_BYTES` and, for a solve
+    in this process (``local``; not the Ray backend's actors, which may be on other
+    machines), at most this machine's physical memory.
 
     Raises
     ------
@@ -152,7 +153,7 @@ def check_solve_size(grid: Grid, n_t: int, *, finite: bool = False) -> int:
             f"to solve (gpi.mdp.solve_bytes), more than MAX_SOLVE_BYTES = "
             f"{MAX_SOLVE_BYTES / 2**30:.0f} GiB (gpi.mdp.MAX_SOLVE_BYTES); got {grid!r}"
         )
-    memory = _physical_memory()
+    memory = _physical_memory() if local else None
     if memory is not None and need > memory:
         raise _NamedMemoryError(
             f"out of memory solving on {_grid_text(grid, n_t)}: the solve needs about "

@@ -203,7 +203,7 @@ def solve(
     progress = check_bool("progress", progress)
     finite = _finite(scenario)
     n_t = scenario.steps + 1 if finite else int(scenario.period)
-    check_solve_size(grid, n_t, finite=finite)
+    check_solve_size(grid, n_t, finite=finite, local=backend != "ray")
     with memory_named(grid, n_t, finite=finite):
         return _solve_checked(
             scenario, grid, params, finite, backend, workers, tol, max_iters, eval_sweeps, progress

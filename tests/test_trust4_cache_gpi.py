@@ -226,5 +226,7 @@ def test_a_solve_beyond_the_machines_memory_is_refused_before_allocating(monkeyp
     assert "out of memory solving on grid 11 x 11 x 12" in message
     assert "(gpi.mdp.solve_bytes), more than this machine's" in message
     assert "refused before allocating" in message
+    # the Ray backend's actors may be on other machines: not this machine's memory
+    assert gpi.mdp.check_solve_size(SMALL, 100, local=False) == need
     monkeypatch.setattr("gpi.mdp._physical_memory", lambda: None)  # unknown: not checked
     assert gpi.mdp.check_solve_size(SMALL, 100) == need
