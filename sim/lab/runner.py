@@ -228,6 +228,14 @@ class Executor:
             while pending:
                 done, pending = ray.wait(pending, num_returns=1)
                 yield index[done[0]], ray.get(done[0])
+        except GeneratorExit:  # the caller stopped iterating: the rest is cancelled
+            raise
+        except BaseException:
+            # an interrupt or an error inside Ray's wait: the caller shuts Ray down, which
+            # stops the tasks; cancelling them now can race with their completion inside
+            # Ray (a check failure that ended a SIGTERM'd certification with status 1)
+            pending = []
+            raise
         finally:
             for ref in pending:
                 ray.cancel(ref)
