@@ -33,12 +33,21 @@ from gpi.grid import Grid
 from gpi.mdp import Parameters
 from gpi.policy import FORMAT_VERSION, Policy, policy_path
 from gpi.solver import solve
-from sim.cache import CACHE_DIR_ENV, DISTRIBUTION, cache_folder, cache_origin, digest_files
+from sim.cache import (
+    CACHE_DIR_ENV,
+    DISTRIBUTION,
+    cache_folder,
+    cache_origin,
+    digest_files,
+    mark_used,
+    prune,
+)
 from sim.scenario import Scenario
 from sim.validation import check_instance, check_writable_folder
 
 __all__ = [
     "CACHE_DIR_ENV",
+    "CACHE_FILES",
     "cache_dir",
     "cache_key",
     "cache_path",
@@ -50,6 +59,11 @@ __all__ = [
     "source_files",
     "source_hash",
 ]
+
+#: Policy files kept in the cache folder at most (about 4 MB each on the default grid, more
+#: on finer ones); the least recently used beyond are deleted when one is saved there
+#: (a policy file given as ``path`` is never counted or deleted).
+CACHE_FILES = 32
 
 #: Solver options that change how a policy is computed, not what it is.
 _NOT_IN_KEY = ("progress", "workers", "backend")
@@ -242,26 +256,38 @@ def solve_cached(
     else:
         check_cache_dir(cache_dir)
         path = cache_path(scenario, grid, params, cache_dir, **solve_options)
-    if path.exists():
-        try:
-            return Policy.load(path, scenario), path, True
-        except PolicyFileError as exc:
-            if given:
-                raise
-            warnings.warn(
-                f"cached policy {path} is not usable ({exc}); solving again", stacklevel=2
-            )
+    policy = _load(path, scenario, given) if path.exists() else None
+    if policy is not None:
+        return policy, path, True
     policy = solve(scenario, grid, params, **solve_options)
     return policy, _save(policy, path, given), False
 
 
+def _load(path: Path, scenario: Scenario, given: bool) -> Policy | None:
+    """The policy in the existing file ``path``, marked used when it is a cache file (the
+    eviction keeps what is used); None, with a warning, for a cache file that is not
+    usable (it is solved again). A ``path`` the caller gave that is not usable raises the
+    :class:`~gpi.exceptions.PolicyFileError`."""
+    try:
+        policy = Policy.load(path, scenario)
+    except PolicyFileError as exc:
+        if given:
+            raise
+        warnings.warn(f"cached policy {path} is not usable ({exc}); solving again", stacklevel=3)
+        return None
+    if not given:
+        mark_used(path)
+    return policy
+
+
 def _save(policy: Policy, path: Path, given: bool) -> Path | None:
-    """Save the policy solved for the cache file ``path``; None, with a warning, when the
+    """Save the policy solved for the cache file ``path`` (a cache file: the folder then
+    pruned to :data:`CACHE_FILES` policies); None, with a warning, when the
     cache file cannot be written (a folder in its place, a full disk, a folder changed
     since it was checked), so the solve is not lost. A ``path`` the caller gave that
     cannot be written raises the OSError."""
     try:
-        return policy.save(path)
+        saved = policy.save(path)
     except OSError as exc:
         if given:
             raise
@@ -269,6 +295,9 @@ def _save(policy: Policy, path: Path, given: bool) -> Path | None:
         message = f"cached policy {path} cannot be written ({reason}); not cached"
         warnings.warn(message, stacklevel=3)
         return None
+    if not given:
+        prune(saved.parent, "policy-*.npz", CACHE_FILES, spare=saved)
+    return saved
 
 
 def _note(policy: Policy, path: Path | None, loaded: bool) -> str:

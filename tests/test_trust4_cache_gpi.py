@@ -230,3 +230,21 @@ def test_a_solve_beyond_the_machines_memory_is_refused_before_allocating(monkeyp
     assert gpi.mdp.check_solve_size(SMALL, 100, local=False) == need
     monkeypatch.setattr("gpi.mdp._physical_memory", lambda: None)  # unknown: not checked
     assert gpi.mdp.check_solve_size(SMALL, 100) == need
+
+
+def test_the_policy_cache_keeps_the_most_recently_used_files(scenario, tmp_path, monkeypatch):
+    """Like the field's and the horizon choice's caches: at most CACHE_FILES policies, the
+    least recently used deleted when one is saved; a loaded file counts as used, and a
+    policy file given as ``path`` is neither counted nor deleted."""
+    monkeypatch.setattr("gpi.cache.CACHE_FILES", 2)
+    mine = tmp_path / "mine.npz"
+    gpi.solve_cached(scenario, SMALL, path=mine, progress=False)
+    first = gpi.solve_cached(scenario, SMALL, cache_dir=tmp_path, progress=False)[1]
+    os.utime(first, (1.0, 1.0))  # an old file ...
+    second = gpi.solve_cached(scenario, SMALL, cache_dir=tmp_path, progress=False, tol=1e-3)[1]
+    os.utime(second, (2.0, 2.0))
+    _, again, loaded = gpi.solve_cached(scenario, SMALL, cache_dir=tmp_path, progress=False)
+    assert loaded and again == first  # ... made the most recent by its use
+    third = gpi.solve_cached(scenario, SMALL, cache_dir=tmp_path, progress=False, tol=1e-2)[1]
+    assert sorted(p.name for p in tmp_path.glob("policy-*.npz")) == sorted([first.name, third.name])
+    assert mine.exists() and not second.exists()
