@@ -173,12 +173,16 @@ def test_a_dangling_link_as_output_is_refused_before_running(
     one_error(*run_script(bench(script), argv, capsys), option, "a link to", "does not exist")
 
 
-def test_bench_cec_json_names_the_scenario_and_the_machine(tmp_path, capsys):
-    path = tmp_path / "cec.json"
-    argv = ["--seeds", "1", "--steps", "2", "--solvers", "osqp", "--out", str(path)]
-    code, out, _ = run_script(bench("bench_cec"), argv, capsys)
+def _run_for_json(script: str, argv: list[str], path: Path, capsys) -> tuple[dict, str]:
+    """Run ``script`` with ``argv`` (writing ``path``): its JSON and its stdout."""
+    code, out, _ = run_script(bench(script), [*argv, "--out", str(path)], capsys)
     assert code == 0
-    payload = strict_json(path.read_text())
+    return strict_json(path.read_text()), out
+
+
+def test_bench_cec_json_names_the_scenario_and_the_machine(tmp_path, capsys):
+    argv = ["--seeds", "1", "--steps", "2", "--solvers", "osqp"]
+    payload, out = _run_for_json("bench_cec", argv, tmp_path / "cec.json", capsys)
     assert payload["scenario"] == "course"
     assert payload["machine"]["cpus"] == os.cpu_count() and payload["machine"]["python"]
     assert payload["table"] == out.strip()
@@ -187,11 +191,8 @@ def test_bench_cec_json_names_the_scenario_and_the_machine(tmp_path, capsys):
 
 
 def test_bench_moving_records_this_machine(tmp_path, capsys):
-    path = tmp_path / "moving.json"
-    argv = ["--seeds", "1", "--steps", "2", "--repeat", "1", "--out", str(path)]
-    code, out, _ = run_script(bench("bench_moving"), argv, capsys)
-    assert code == 0
-    payload = strict_json(path.read_text())
+    argv = ["--seeds", "1", "--steps", "2", "--repeat", "1"]
+    payload, out = _run_for_json("bench_moving", argv, tmp_path / "moving.json", capsys)
     machine = payload["machine"]
     assert machine["cpus"] == os.cpu_count() and "2-core shared VM" not in json.dumps(machine)
     assert payload["table"] == out.strip()
